@@ -1,0 +1,1 @@
+"""Reference estimators that fgnav's smoother is compared against."""

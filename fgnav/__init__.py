@@ -1,0 +1,8 @@
+"""fgnav: spacecraft GPS/SINS/CNS integrated navigation in the J2000 inertial frame.
+
+A truth simulator writes a run log; a reference error-state EKF (``baselines.ekf``) and a GTSAM
+factor-graph smoother (``fgnav.smoother``) read it and write estimate files; ``fgnav.evaluate``
+compares estimates against truth.
+"""
+
+__version__ = "0.1.0"

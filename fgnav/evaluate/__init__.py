@@ -1,0 +1,1 @@
+"""Evaluation: metrics against truth, HTML report, rerun visualisation. Reads files only."""

@@ -1,0 +1,1 @@
+"""GPS: RINEX/SP3 readers, broadcast ephemeris, built-in constellation, spaceborne receiver model."""

@@ -1,0 +1,1 @@
+"""Sensor error models: IMU (gyro, accelerometer) and star tracker."""

@@ -1,0 +1,1 @@
+"""GTSAM factor-graph smoother: batch, iSAM2 and fixed-lag."""
