@@ -1,0 +1,342 @@
+"""Scenario TOML -> frozen dataclasses in SI units.
+
+Every key is declared once in ``_SCHEMA`` with its type, its bound and its unit conversion. Loading checks
+everything: an unknown key (with the closest valid key suggested), a missing key, a wrong type, a value out of
+range (negative sigma, ...) or an outage window outside the run is a :class:`FgnavInputError` whose one-line
+message names the file, the key and the value. Keys whose unit is not SI carry it in their name
+(``gyro_bias_sigma_deg_per_h``) and are converted here, once.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fgnav.errors import FgnavInputError
+
+DEG = math.pi / 180.0
+ARCSEC = DEG / 3600.0
+DEG_PER_H = DEG / 3600.0
+MICRO_G = 9.80665e-6
+PPM = 1e-6
+
+
+@dataclass(frozen=True)
+class _Key:
+    kind: str  # "float", "int", "str", "bool", "vec3", "windows", "strlist"
+    default: object = None  # None: required
+    scale: float = 1.0  # multiply the TOML value by this to get SI
+    min: float | None = None  # inclusive lower bound (after scaling)
+    max: float | None = None
+    positive: bool = False  # strictly > 0
+    choices: tuple = ()
+    si_name: str | None = None  # field name in the dataclass (default: key without its unit suffix)
+
+
+_REQ = None
+
+_SCHEMA: dict[str, dict[str, _Key]] = {
+    "run": {
+        "name": _Key("str"),
+        "start_gps": _Key("str"),
+        "duration_s": _Key("float", positive=True, si_name="duration_s"),
+        "seed": _Key("int", default=1, min=0),
+    },
+    "orbit": {
+        "r0_km": _Key("vec3", scale=1e3, si_name="r0_eci"),
+        "v0_mps": _Key("vec3", si_name="v0_eci"),
+        "gravity": _Key("str", default="egm2008", choices=("point_mass", "j2", "zonal", "egm2008")),
+        "gravity_degree": _Key("int", default=20, min=2, max=120),
+        "drag": _Key("bool", default=False),
+        "ballistic_coefficient_kg_per_m2": _Key("float", default=100.0, positive=True,
+                                                si_name="ballistic_coefficient"),
+    },
+    "attitude": {
+        "mode": _Key("str", default="lvlh", choices=("lvlh",)),
+        "offset_rpy_deg": _Key("vec3", default=(0.0, 0.0, 0.0), scale=DEG, si_name="offset_rpy"),
+    },
+    "imu": {
+        "rate_hz": _Key("float", positive=True),
+        "gyro_range_deg_per_s": _Key("float", positive=True, scale=DEG, si_name="gyro_range"),
+        "gyro_noise_sigma_deg_per_h": _Key("float", min=0, scale=DEG_PER_H, si_name="gyro_noise_sigma"),
+        "gyro_bias_sigma_deg_per_h": _Key("float", min=0, scale=DEG_PER_H, si_name="gyro_bias_sigma"),
+        "gyro_bias_tau_h": _Key("float", positive=True, scale=3600.0, si_name="gyro_bias_tau_s"),
+        "gyro_scale_sigma_ppm": _Key("float", default=0.0, min=0, scale=PPM, si_name="gyro_scale_sigma"),
+        "gyro_misalignment_sigma_arcsec": _Key("float", default=0.0, min=0, scale=ARCSEC,
+                                               si_name="gyro_misalignment_sigma"),
+        "gyro_resolution_deg_per_h": _Key("float", default=0.0, min=0, scale=DEG_PER_H,
+                                          si_name="gyro_resolution"),
+        "accel_range_g": _Key("float", default=10.0, positive=True, scale=9.80665, si_name="accel_range"),
+        "accel_noise_sigma_ug": _Key("float", min=0, scale=MICRO_G, si_name="accel_noise_sigma"),
+        "accel_bias_sigma_ug": _Key("float", min=0, scale=MICRO_G, si_name="accel_bias_sigma"),
+        "accel_bias_tau_h": _Key("float", positive=True, scale=3600.0, si_name="accel_bias_tau_s"),
+        "accel_resolution_ug": _Key("float", default=0.0, min=0, scale=MICRO_G, si_name="accel_resolution"),
+        "accel_scale_sigma_ppm": _Key("float", default=0.0, min=0, scale=PPM, si_name="accel_scale_sigma"),
+        "accel_misalignment_sigma_arcsec": _Key("float", default=0.0, min=0, scale=ARCSEC,
+                                                si_name="accel_misalignment_sigma"),
+    },
+    "gnss": {
+        "enabled": _Key("bool", default=True),
+        "rate_hz": _Key("float", default=1.0, positive=True),
+        "constellation": _Key("str", default="builtin"),
+        "pseudorange_sigma_m": _Key("float", positive=True, si_name="pseudorange_sigma"),
+        "pseudorange_rate_sigma_mps": _Key("float", positive=True, si_name="pseudorange_rate_sigma"),
+        "antenna_half_cone_deg": _Key("float", default=90.0, positive=True, max=180.0, scale=DEG,
+                                      si_name="antenna_half_cone"),
+        "mask_height_km": _Key("float", default=50.0, min=0, scale=1e3, si_name="mask_height"),
+        "max_channels": _Key("int", default=12, min=1),
+        "lever_arm_m": _Key("vec3", default=(0.0, 0.0, 0.0), si_name="lever_arm_b"),
+        "clock_h0": _Key("float", default=2e-19, min=0),
+        "clock_h_minus2": _Key("float", default=2e-20, min=0),
+        "clock_beta_per_s": _Key("float", default=0.0, min=0, si_name="clock_beta"),
+        "clock_bias0_m": _Key("float", default=0.0, si_name="clock_bias0"),
+        "clock_drift0_mps": _Key("float", default=0.0, si_name="clock_drift0"),
+    },
+    "star_tracker": {
+        "enabled": _Key("bool", default=True),
+        "model": _Key("str", default="quaternion", choices=("quaternion", "image")),
+        "rate_hz": _Key("float", positive=True),
+        "noise_cross_arcsec": _Key("float", positive=True, scale=ARCSEC, si_name="sigma_cross"),
+        "noise_roll_arcsec": _Key("float", positive=True, scale=ARCSEC, si_name="sigma_roll"),
+        "mount_rpy_deg": _Key("vec3", default=(0.0, 0.0, 0.0), scale=DEG, si_name="mount_rpy"),
+        "sun_exclusion_deg": _Key("float", default=0.0, min=0, max=180.0, scale=DEG, si_name="sun_exclusion"),
+        "earth_exclusion_deg": _Key("float", default=0.0, min=0, max=180.0, scale=DEG,
+                                    si_name="earth_exclusion"),
+    },
+    "initial_error": {
+        "position_sigma_m": _Key("float", positive=True, si_name="position_sigma"),
+        "velocity_sigma_mps": _Key("float", positive=True, si_name="velocity_sigma"),
+        "attitude_sigma_deg": _Key("float", positive=True, scale=DEG, si_name="attitude_sigma"),
+        "clock_bias_sigma_m": _Key("float", default=1000.0, positive=True, si_name="clock_bias_sigma"),
+        "clock_drift_sigma_mps": _Key("float", default=1.0, positive=True, si_name="clock_drift_sigma"),
+        "random": _Key("bool", default=True),
+    },
+    "star_camera": {
+        "fov_deg": _Key("float", default=20.0, scale=DEG, si_name="fov"),
+        "resolution_px": _Key("int", default=1024),
+        "magnitude_limit": _Key("float", default=6.0),
+        "exposure_s": _Key("float", default=0.1, positive=True),
+        "psf_sigma_px": _Key("float", default=1.0, positive=True),
+        "read_noise_e": _Key("float", default=10.0, min=0),
+        "aperture_mm": _Key("float", default=25.0, positive=True, scale=1e-3, si_name="aperture"),
+        "background_e": _Key("float", default=20.0, min=0),
+        "full_well_e": _Key("float", default=60000.0, positive=True),
+        "quantum_efficiency": _Key("float", default=0.6, positive=True, max=1.0),
+        "sun_exclusion_deg": _Key("float", default=30.0, min=0, max=180.0, scale=DEG, si_name="sun_exclusion"),
+        "earth_exclusion_deg": _Key("float", default=20.0, min=0, max=180.0, scale=DEG,
+                                    si_name="earth_exclusion"),
+        "moon_exclusion_deg": _Key("float", default=10.0, min=0, max=180.0, scale=DEG,
+                                   si_name="moon_exclusion"),
+    },
+}
+_OPTIONAL_SECTIONS = {"star_camera", "gnss", "star_tracker"}
+_OUTAGE_KEYS = {"start_s": _Key("float", min=0), "end_s": _Key("float", min=0),
+                "sensors": _Key("strlist", default=("gnss", "star_tracker"))}
+_OUTAGE_SENSORS = ("gnss", "star_tracker")
+
+
+def _si_name(key: str, spec: _Key) -> str:
+    return spec.si_name or key
+
+
+@dataclass(frozen=True)
+class Section:
+    """One scenario section: its SI values by field name (``section.rate_hz``)."""
+
+    name: str
+    values: dict = field(default_factory=dict)
+
+    def __getattr__(self, item: str):
+        try:
+            return self.__dict__["values"][item]
+        except KeyError:
+            raise AttributeError(f"[{self.__dict__['name']}] has no field {item!r}") from None
+
+
+@dataclass(frozen=True)
+class Outage:
+    """A window in which the listed sensors give no measurement."""
+
+    start_s: float
+    end_s: float
+    sensors: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario, all quantities in SI units."""
+
+    path: Path
+    text: str
+    epoch_gps_s: int
+    run: Section
+    orbit: Section
+    attitude: Section
+    imu: Section
+    gnss: Section
+    star_tracker: Section
+    initial_error: Section
+    star_camera: Section
+    outages: tuple[Outage, ...]
+
+    def outage_windows(self, sensor: str) -> list[tuple[float, float]]:
+        """The (start, end) windows in seconds during which ``sensor`` is out."""
+        return [(o.start_s, o.end_s) for o in self.outages if sensor in o.sensors]
+
+    def with_seed(self, seed: int) -> Scenario:
+        """The same scenario with another seed (the run is a pure function of scenario and seed)."""
+        run = Section("run", {**self.run.values, "seed": int(seed)})
+        return Scenario(**{**self.__dict__, "run": run})
+
+
+def _fail(path: Path, where: str, value, message: str):
+    raise FgnavInputError(f"{path}: {where} = {value!r}: {message}")
+
+
+def _convert(path: Path, where: str, spec: _Key, value):
+    kind = spec.kind
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            _fail(path, where, value, "expected a number")
+        x = float(value) * spec.scale
+        if not math.isfinite(x):
+            _fail(path, where, value, "expected a finite number")
+    elif kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            _fail(path, where, value, "expected an integer")
+        x = int(value)
+    elif kind == "str":
+        if not isinstance(value, str):
+            _fail(path, where, value, "expected a string")
+        if spec.choices and value not in spec.choices:
+            _fail(path, where, value, f"expected one of {', '.join(spec.choices)}")
+        return value
+    elif kind == "bool":
+        if not isinstance(value, bool):
+            _fail(path, where, value, "expected true or false")
+        return value
+    elif kind == "vec3":
+        if (not isinstance(value, list | tuple) or len(value) != 3
+                or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)):
+            _fail(path, where, value, "expected a list of 3 numbers")
+        return tuple(float(v) * spec.scale for v in value)
+    elif kind == "strlist":
+        if not isinstance(value, list | tuple) or any(not isinstance(v, str) for v in value):
+            _fail(path, where, value, "expected a list of strings")
+        return tuple(value)
+    else:  # pragma: no cover - schema error
+        raise AssertionError(kind)
+    shown = value
+    if spec.positive and not x > 0:
+        _fail(path, where, shown, "must be positive")
+    if spec.min is not None and x < spec.min:
+        _fail(path, where, shown, f"must be at least {spec.min / spec.scale:g}")
+    if spec.max is not None and x > spec.max:
+        _fail(path, where, shown, f"must be at most {spec.max / spec.scale:g}")
+    return x
+
+
+def _unknown(path: Path, where: str, value, valid) -> None:
+    name = where.rsplit(".", 1)[-1].strip("[]")
+    close = difflib.get_close_matches(name, list(valid), n=1, cutoff=0.5)
+    hint = f"; did you mean '{close[0]}'?" if close else f"; valid keys: {', '.join(sorted(valid))}"
+    shown = "{...}" if isinstance(value, dict) else value
+    raise FgnavInputError(f"{path}: unknown key {where} = {shown!r}{hint}")
+
+
+def _section(path: Path, name: str, raw: dict) -> Section:
+    schema = _SCHEMA[name]
+    if not isinstance(raw, dict):
+        _fail(path, f"[{name}]", raw, "expected a table")
+    for key, value in raw.items():
+        if key not in schema:
+            _unknown(path, f"[{name}].{key}", value, schema)
+    values = {}
+    for key, spec in schema.items():
+        where = f"[{name}].{key}"
+        if key in raw:
+            values[_si_name(key, spec)] = _convert(path, where, spec, raw[key])
+        elif spec.default is None:
+            raise FgnavInputError(f"{path}: missing key {where}")
+        else:
+            values[_si_name(key, spec)] = _convert(path, where, spec, spec.default)
+    return Section(name, values)
+
+
+def _check_camera(path: Path, cam: Section) -> None:
+    if not 0.0 < cam.fov < math.pi:
+        _fail(path, "[star_camera].fov_deg", cam.fov / DEG, "must be between 0 and 180 degrees")
+    if cam.resolution_px < 8:
+        _fail(path, "[star_camera].resolution_px", cam.resolution_px, "must be at least 8 pixels")
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    """Load and validate a scenario TOML file. Raises FgnavInputError naming file, key and value."""
+    from fgnav.timescales import gps_seconds_from_iso
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise FgnavInputError(f"{path}: cannot read scenario ({exc.strerror})") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise FgnavInputError(f"{path}: not valid TOML ({exc})") from None
+    valid_top = set(_SCHEMA) | {"outage"}
+    for key, value in raw.items():
+        if key not in valid_top:
+            _unknown(path, f"[{key}]", value, valid_top)
+    sections = {}
+    for name in _SCHEMA:
+        if name not in raw and name not in _OPTIONAL_SECTIONS:
+            raise FgnavInputError(f"{path}: missing section [{name}]")
+        sections[name] = _section(path, name, raw.get(name, {}))
+    run = sections["run"]
+    try:
+        epoch = gps_seconds_from_iso(run.start_gps)
+    except (ValueError, TypeError) as exc:
+        raise FgnavInputError(
+            f"{path}: [run].start_gps = {run.start_gps!r}: expected an ISO time in GPST such as "
+            f"'2022-01-01T02:00:00' ({exc})") from None
+    if sections["star_tracker"].model == "image":
+        _check_camera(path, sections["star_camera"])
+    outages = []
+    raw_outages = raw.get("outage", [])
+    if not isinstance(raw_outages, list):
+        _fail(path, "[[outage]]", raw_outages, "expected an array of tables [[outage]]")
+    for i, item in enumerate(raw_outages):
+        where = f"[[outage]][{i}]"
+        if not isinstance(item, dict):
+            _fail(path, where, item, "expected a table")
+        for key, value in item.items():
+            if key not in _OUTAGE_KEYS:
+                _unknown(path, f"{where}.{key}", value, _OUTAGE_KEYS)
+        vals = {}
+        for key, spec in _OUTAGE_KEYS.items():
+            if key in item:
+                vals[key] = _convert(path, f"{where}.{key}", spec, item[key])
+            elif spec.default is None:
+                raise FgnavInputError(f"{path}: missing key {where}.{key}")
+            else:
+                vals[key] = spec.default
+        for sensor in vals["sensors"]:
+            if sensor not in _OUTAGE_SENSORS:
+                close = difflib.get_close_matches(sensor, _OUTAGE_SENSORS, n=1)
+                hint = f"; did you mean '{close[0]}'?" if close else ""
+                _fail(path, f"{where}.sensors", sensor, f"unknown sensor (valid: gnss, star_tracker){hint}")
+        if vals["end_s"] <= vals["start_s"]:
+            _fail(path, f"{where}.end_s", item["end_s"], f"must be after start_s = {item['start_s']!r}")
+        if vals["end_s"] > run.duration_s:
+            _fail(path, f"{where}.end_s", item["end_s"], f"ends after the run ([run].duration_s = {run.duration_s:g})")
+        outages.append(Outage(vals["start_s"], vals["end_s"], vals["sensors"]))
+    return Scenario(path=path, text=text, epoch_gps_s=epoch, outages=tuple(outages), **sections)
+
+
+def scenario_keys() -> dict[str, list[str]]:
+    """All valid keys by section (for documentation and error hints)."""
+    return {name: list(schema) for name, schema in _SCHEMA.items()} | {"outage": list(_OUTAGE_KEYS)}
