@@ -1,0 +1,229 @@
+"""Strapdown inertial navigation in J2000 at the IMU rate (shared by the EKF and the smoother's initial guess).
+
+State: position ``r_eci`` (m) and velocity ``v_eci`` (m/s) in J2000, attitude ``q_ib`` ([w, x, y, z], Hamilton,
+body -> J2000). IMU samples are point samples of the body angular rate ``gyro`` (rad/s) and specific force
+``accel`` (m/s^2, body frame) at times ``t_k = t_0 + k dt``; bias estimates are subtracted before use.
+
+Over each interval [t_k, t_k+1] (h = dt) the rates are taken as varying linearly between the samples:
+
+- attitude: q_k+1 = q_k (x) Exp(phi_k), with the rotation vector of a linearly varying rate, second order
+  in the rate change (Bortz equation): phi_k = h (w_k + w_k+1) / 2 + h^2 (w_k x w_k+1) / 12 (the coning term);
+- velocity: v_k+1 = v_k + h (a_k + a_k+1) / 2, with a_k = R(q_k) f_k + g(r_k) (trapezoid on the inertial
+  acceleration: the specific force is rotated at each sample, which is the sculling-consistent form for
+  point-sampled data);
+- position: r_k+1 = r_k + h v_k + h^2 (2 a_k + a_k+1) / 6 (exact for linearly varying acceleration).
+
+The scheme is implicit in g(r_k+1); :func:`propagate` solves it by fixed-point (Picard) iteration over
+blocks of samples with all gravity evaluations vectorised: the first guess is a constant-acceleration arc,
+whose error over a 2 s block is about (1/6) |dg/dt| h^3 ~ 1e-2 m, and each pass multiplies the error by
+about |dg/dr| T^2 / 2 ~ 5e-6, so two passes reach the implicit solution to far below a micrometre.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+try:
+    from fgnav.attitude import quat_multiply as _attitude_quat_multiply
+    from fgnav.attitude import quat_to_rotmat as _attitude_quat_to_rotmat
+except ImportError:  # pragma: no cover - the attitude module is optional at import time
+    _attitude_quat_multiply = None
+    _attitude_quat_to_rotmat = None
+
+
+class GravityModel(Protocol):
+    """Anything with ``accel(r_eci) -> (N,3)`` gravitational acceleration in J2000 (m/s^2)."""
+
+    def accel(self, r_eci: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass
+class InsState:
+    """One strapdown state: J2000 position (m), velocity (m/s), attitude q_ib [w, x, y, z]."""
+
+    r_eci: np.ndarray
+    v_eci: np.ndarray
+    q_ib: np.ndarray
+
+
+@dataclass
+class InsTrajectory:
+    """States at consecutive IMU samples: r_eci (n,3), v_eci (n,3), q_ib (n,4)."""
+
+    r_eci: np.ndarray
+    v_eci: np.ndarray
+    q_ib: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.r_eci)
+
+    def state(self, i: int) -> InsState:
+        """The state at row ``i`` (copies)."""
+        return InsState(self.r_eci[i].copy(), self.v_eci[i].copy(), self.q_ib[i].copy())
+
+
+# -- quaternion algebra (vectorised over leading axes) ----------------------------------------------------
+
+def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product p (x) q of [w, x, y, z] quaternions, broadcasting over leading axes."""
+    if _attitude_quat_multiply is not None:
+        return _attitude_quat_multiply(p, q)
+    pw, px, py, pz = np.moveaxis(np.asarray(p, float), -1, 0)
+    qw, qx, qy, qz = np.moveaxis(np.asarray(q, float), -1, 0)
+    return np.stack([pw * qw - px * qx - py * qy - pz * qz,
+                     pw * qx + px * qw + py * qz - pz * qy,
+                     pw * qy - px * qz + py * qw + pz * qx,
+                     pw * qz + px * qy - py * qx + pz * qw], axis=-1)
+
+
+def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix R(q) (..., 3, 3) with v_J2000 = R v_body for q = q_ib; q need not be unit."""
+    if _attitude_quat_to_rotmat is not None:
+        return _attitude_quat_to_rotmat(q)
+    q = np.asarray(q, float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
+    ], axis=-2)
+
+
+def quat_exp(phi: np.ndarray) -> np.ndarray:
+    """Unit quaternion Exp(phi) of a rotation vector phi (..., 3) rad: [cos(|phi|/2), sin(|phi|/2) phi/|phi|]."""
+    phi = np.asarray(phi, float)
+    angle = np.linalg.norm(phi, axis=-1, keepdims=True)
+    # np.sinc(x) = sin(pi x)/(pi x): sin(a/2)/a = sinc(a / (2 pi)) / 2, regular at a = 0
+    return np.concatenate([np.cos(angle / 2), 0.5 * np.sinc(angle / (2 * np.pi)) * phi], axis=-1)
+
+
+def quat_log(q: np.ndarray) -> np.ndarray:
+    """Rotation vector (..., 3) rad of a unit quaternion, taking the short way (angle in [0, pi])."""
+    q = np.asarray(q, float)
+    q = np.where(q[..., :1] < 0, -q, q)
+    vec = q[..., 1:]
+    s = np.linalg.norm(vec, axis=-1, keepdims=True)
+    angle = 2 * np.arctan2(s, q[..., :1])
+    scale = np.where(s > 1e-12, angle / np.maximum(s, 1e-300), 2.0 / np.maximum(q[..., :1], 1e-300))
+    return scale * vec
+
+
+def _prefix_products(dq: np.ndarray) -> np.ndarray:
+    """Inclusive scan P_k = dq_0 (x) ... (x) dq_k (Hillis-Steele, log2(n) vectorised passes)."""
+    out = dq.copy()
+    shift = 1
+    n = len(out)
+    while shift < n:
+        out[shift:] = quat_multiply(out[:-shift], out[shift:])
+        shift *= 2
+    return out
+
+
+def rotation_increments(gyro: np.ndarray, dt: float) -> np.ndarray:
+    """Rotation vectors phi_k (n-1, 3) over [t_k, t_k+1] from point-sampled body rates gyro (n,3) rad/s.
+
+    phi_k = dt (w_k + w_k+1)/2 + dt^2 (w_k x w_k+1)/12: the solution of the Bortz equation for a rate that
+    varies linearly over the interval, to second order (the cross term is the coning correction).
+    """
+    w0 = gyro[:-1]
+    w1 = gyro[1:]
+    return 0.5 * dt * (w0 + w1) + (dt * dt / 12.0) * np.cross(w0, w1)
+
+
+def integrate_attitude(q0: np.ndarray, gyro: np.ndarray, dt: float) -> np.ndarray:
+    """Attitudes q_ib (n,4) at the n samples of ``gyro`` (bias-corrected rates, rad/s), starting at q0."""
+    n = len(gyro)
+    out = np.empty((n, 4))
+    out[0] = q0
+    if n > 1:
+        dq = _prefix_products(quat_exp(rotation_increments(gyro, dt)))
+        out[1:] = quat_multiply(np.asarray(q0, float), dq)
+        out /= np.linalg.norm(out, axis=1, keepdims=True)
+    return out
+
+
+# -- mechanization ---------------------------------------------------------------------------------------
+
+def strapdown_step(state: InsState, gyro01: np.ndarray, accel01: np.ndarray, dt: float,
+                   gravity: GravityModel, n_iter: int = 2) -> InsState:
+    """One IMU interval: the state at t_k+1 from the state at t_k and the samples k, k+1 (each (2,3)).
+
+    Same equations as :func:`propagate` (module docstring), scalar form; ``gyro01``/``accel01`` are
+    bias-corrected. Reference implementation and building block for per-sample use.
+    """
+    gyro01 = np.asarray(gyro01, float)
+    accel01 = np.asarray(accel01, float)
+    phi = rotation_increments(gyro01, dt)[0]
+    q1 = quat_multiply(state.q_ib, quat_exp(phi))
+    q1 = q1 / np.linalg.norm(q1)
+    rot = quat_to_rotmat(np.stack([state.q_ib, q1]))
+    f_i = np.einsum("nij,nj->ni", rot, accel01)
+    a0 = f_i[0] + np.asarray(gravity.accel(state.r_eci)).reshape(3)
+    r1 = state.r_eci + dt * state.v_eci + 0.5 * dt * dt * a0
+    for _ in range(n_iter):
+        a1 = f_i[1] + np.asarray(gravity.accel(r1)).reshape(3)
+        r1 = state.r_eci + dt * state.v_eci + dt * dt * (2 * a0 + a1) / 6.0
+    a1 = f_i[1] + np.asarray(gravity.accel(r1)).reshape(3)
+    v1 = state.v_eci + 0.5 * dt * (a0 + a1)
+    return InsState(r1, v1, q1)
+
+
+def _translate_block(r0, v0, f_i, dt, gravity, n_iter):
+    """Positions/velocities (n,3) over one block given the inertial specific force f_i (n,3)."""
+    n = len(f_i)
+    tk = dt * np.arange(n)[:, None]
+    g0 = np.asarray(gravity.accel(r0)).reshape(3)
+    r = r0 + v0 * tk + 0.5 * g0 * tk * tk  # first guess for the gravity evaluation points only
+    for _ in range(n_iter):
+        a = f_i + np.asarray(gravity.accel(r)).reshape(n, 3)
+        dv = np.cumsum(0.5 * dt * (a[:-1] + a[1:]), axis=0)
+        v = np.concatenate([v0[None], v0 + dv])
+        dr = np.cumsum(dt * v[:-1] + dt * dt * (2 * a[:-1] + a[1:]) / 6.0, axis=0)
+        r = np.concatenate([r0[None], r0 + dr])
+    return r, v
+
+
+def propagate(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: float,
+              gravity: GravityModel | None = None, *, gyro_bias: np.ndarray | None = None,
+              accel_bias: np.ndarray | None = None, epoch_gps_s: int | None = None,
+              n_iter: int = 2, block: int = 200) -> InsTrajectory:
+    """Strapdown states at every sample of ``gyro``/``accel`` (n,3), the first being ``state``.
+
+    ``state`` holds at the time of sample 0; row i of the result at sample i (n rows, n-1 intervals of
+    ``dt`` s). The bias estimates ``gyro_bias`` (rad/s) and ``accel_bias`` (m/s^2), constant over the call,
+    are subtracted from the samples. ``gravity`` is any object with ``accel(r_eci)`` in J2000; by default
+    ``fgnav.gravity.EstimatorGravity(epoch_gps_s, degree=2)`` (J2, the estimators' model). Equations in
+    the module docstring; vectorised per block of ``block`` samples, ``n_iter`` Picard passes on gravity.
+    """
+    if gravity is None:
+        if epoch_gps_s is None:
+            raise ValueError("propagate: give a gravity model or epoch_gps_s for the default J2 model")
+        from fgnav.gravity import EstimatorGravity
+
+        gravity = EstimatorGravity(epoch_gps_s, degree=2)
+    gyro = np.asarray(gyro, float)
+    accel = np.asarray(accel, float)
+    if gyro_bias is not None:
+        gyro = gyro - gyro_bias
+    if accel_bias is not None:
+        accel = accel - accel_bias
+    n = len(gyro)
+    q = integrate_attitude(np.asarray(state.q_ib, float), gyro, dt)
+    rot = quat_to_rotmat(q)
+    f_i = np.einsum("nij,nj->ni", rot, accel)
+    r = np.empty((n, 3))
+    v = np.empty((n, 3))
+    r[0] = state.r_eci
+    v[0] = state.v_eci
+    start = 0
+    while start < n - 1:
+        stop = min(start + block, n - 1)
+        rb, vb = _translate_block(r[start].copy(), v[start].copy(), f_i[start:stop + 1], dt, gravity, n_iter)
+        r[start + 1:stop + 1] = rb[1:]
+        v[start + 1:stop + 1] = vb[1:]
+        start = stop
+    return InsTrajectory(r, v, q)
