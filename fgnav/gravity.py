@@ -1,0 +1,358 @@
+"""Earth gravity models with their gradient dg/dr.
+
+Three models, one place:
+
+- :class:`ZonalGravity`: point mass plus the zonal harmonics J2..J6 (EGM2008 values), with the analytic
+  gravity gradient, in a frame whose z axis is the Earth's rotation pole. Fast for single (3,) vectors.
+- :class:`EstimatorGravity`: the estimators' model in J2000; the zonal field about the true pole of date
+  of the run's epoch (``fgnav.frames.pole_of_date_rotation``), constant over a run.
+- :class:`SphericalHarmonicGravity`: the EGM2008 field to degree and order 20 in ITRF, for the truth.
+
+Coefficients: NGA EGM2008, tide-free, fully normalised, shipped in ``fgnav/data/egm2008_tide_free_20.txt``
+(GM = 3.986004415e14 m^3/s^2, a = 6378136.3 m).
+
+Units: SI throughout (m, m/s^2, 1/s^2). Accelerations are the gradient of the potential V (V > 0, the
+geodesy sign convention: g = grad V).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from importlib import resources
+
+import numpy as np
+from numpy.polynomial import legendre as _legendre
+
+from fgnav.errors import FgnavInputError
+
+GM_EGM2008 = 3.986004415e14
+"""EGM2008 geocentric gravitational constant, m^3/s^2."""
+RADIUS_EGM2008 = 6378136.3
+"""EGM2008 reference radius, m."""
+GM_WGS84 = 3.986004418e14
+"""WGS84 geocentric gravitational constant, m^3/s^2 (the estimators' default)."""
+RADIUS_WGS84 = 6378137.0
+"""WGS84 semi-major axis, m (the estimators' default reference radius)."""
+
+_COEFFICIENT_FILE = "egm2008_tide_free_20.txt"
+_MAX_ZONAL_DEGREE = 6
+
+
+@lru_cache(maxsize=1)
+def _egm2008_table() -> np.ndarray:
+    text = resources.files("fgnav").joinpath("data", _COEFFICIENT_FILE).read_text(encoding="ascii")
+    rows = [line.split() for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")]
+    return np.array(rows, dtype=float)
+
+
+def egm2008_max_degree() -> int:
+    """Highest degree of the EGM2008 coefficients shipped with fgnav."""
+    return int(_egm2008_table()[:, 0].max())
+
+
+def egm2008_coefficients(degree: int = 20, order: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """EGM2008 tide-free fully normalised coefficients Cbar_nm, Sbar_nm as (degree+1, degree+1) arrays.
+
+    Row n, column m; Cbar_00 = 1, degree 1 zero; entries with m > order are zero. Reference: Pavlis et al.
+    (2012), JGR 117, B04406; the shipped file names its source.
+    """
+    order = degree if order is None else order
+    nmax = egm2008_max_degree()
+    if not (0 <= degree <= nmax):
+        raise FgnavInputError(f"{_COEFFICIENT_FILE}: degree {degree} outside the shipped range 0..{nmax}")
+    if not (0 <= order <= degree):
+        raise FgnavInputError(f"{_COEFFICIENT_FILE}: order {order} outside 0..degree ({degree})")
+    c = np.zeros((degree + 1, degree + 1))
+    s = np.zeros((degree + 1, degree + 1))
+    c[0, 0] = 1.0
+    for n, m, cnm, snm in _egm2008_table():
+        n, m = int(n), int(m)
+        if n <= degree and m <= order:
+            c[n, m] = cnm
+            s[n, m] = snm
+    return c, s
+
+
+def egm2008_zonal_j(degree: int = _MAX_ZONAL_DEGREE) -> np.ndarray:
+    """Unnormalised zonal coefficients J_n = -sqrt(2n+1) Cbar_n0 of EGM2008, index n (J_0 = J_1 = 0).
+
+    Referred to the EGM2008 radius 6378136.3 m (J2 = 1.0826358e-3).
+    """
+    c, _ = egm2008_coefficients(degree, 0)
+    j = -np.sqrt(2.0 * np.arange(degree + 1) + 1.0) * c[:, 0]
+    j[:2] = 0.0
+    return j
+
+
+def _as_positions(r, name: str) -> tuple[np.ndarray, bool]:
+    """(N,3) float array from (3,) or (N,3) input, and whether the input was a single vector."""
+    arr = np.asarray(r, dtype=float)
+    if arr.ndim == 1 and arr.shape[0] == 3:
+        return arr[None, :], True
+    if arr.ndim == 2 and arr.shape[1] == 3:
+        return arr, False
+    raise FgnavInputError(f"gravity: {name} must have shape (3,) or (N,3), got shape {arr.shape}")
+
+
+class ZonalGravity:
+    """Point mass plus zonal harmonics J2..J_degree (degree <= 6), with the analytic gravity gradient.
+
+    Potential (frame with z along the pole ``p``; u = p.r / |r|, the sine of the geocentric latitude):
+
+        V(r) = GM/r [1 - sum_{n=2}^{degree} J_n (R/r)^n P_n(u)]
+
+    with P_n the Legendre polynomials and J_n the EGM2008 values (J_n = -sqrt(2n+1) Cbar_n0), rescaled
+    to the reference radius R used here (J_n R^n is the invariant), so the field is EGM2008's zonal part
+    for any choice of R; GM is the caller's (default WGS84, 3.986004418e14).
+
+    Writing V as a sum of monomials z^k r^-m gives closed forms for every order of derivative:
+
+        g = grad V = alpha p + beta r
+        dg/dr = gamma p p^T + delta (r p^T + p r^T) + beta I + eps r r^T        (symmetric, trace 0)
+
+    with scalar alpha, beta, gamma, delta, eps functions of (|r|, u). J2 only has its own closed form.
+
+    Parameters: ``degree`` 0 (point mass) or 2..6; ``gm`` in m^3/s^2; ``radius`` in m; ``pole`` the unit
+    vector of the rotation axis in the input frame (default (0, 0, 1): ECEF / true-of-date);
+    ``zonal_j`` replaces the EGM2008 values by J_n (index n, referred to ``radius``), e.g. a normal field.
+    Inputs (3,) or (N,3) m; outputs (3,) / (3,3) or (N,3) / (N,3,3).
+    """
+
+    def __init__(
+        self,
+        degree: int = 2,
+        gm: float = GM_WGS84,
+        radius: float = RADIUS_WGS84,
+        *,
+        pole=None,
+        zonal_j=None,
+    ) -> None:
+        if degree not in (0, 2, 3, 4, 5, 6):
+            raise FgnavInputError(f"ZonalGravity: degree must be 0 or 2..{_MAX_ZONAL_DEGREE}, got {degree!r}")
+        if not (gm > 0.0 and radius > 0.0):
+            raise FgnavInputError(f"ZonalGravity: gm and radius must be positive, got gm={gm}, radius={radius}")
+        self.degree = int(degree)
+        self.gm = float(gm)
+        self.radius = float(radius)
+        p = np.array([0.0, 0.0, 1.0]) if pole is None else np.asarray(pole, dtype=float).reshape(-1)
+        if p.shape != (3,) or not abs(np.linalg.norm(p) - 1.0) < 1e-12:
+            raise FgnavInputError(f"ZonalGravity: pole must be a unit 3-vector, got {pole!r}")
+        self.pole = p
+        self._pole_tuple = tuple(float(v) for v in p)
+        j_egm = egm2008_zonal_j(_MAX_ZONAL_DEGREE)
+        n_idx = np.arange(_MAX_ZONAL_DEGREE + 1)
+        # J_n R^n is invariant under a change of reference radius.
+        self.j = np.where(n_idx <= self.degree, j_egm * (RADIUS_EGM2008 / self.radius) ** n_idx, 0.0)
+        if zonal_j is not None:
+            j_user = np.zeros(_MAX_ZONAL_DEGREE + 1)
+            given = np.asarray(zonal_j, dtype=float).reshape(-1)[: _MAX_ZONAL_DEGREE + 1]
+            j_user[: given.size] = given
+            self.j = np.where((n_idx >= 2) & (n_idx <= self.degree), j_user, 0.0)
+        self._k_j2 = float(self.gm * self.j[2] * self.radius**2)
+        self._build_tables()
+
+    def _build_tables(self) -> None:
+        """Polynomial tables in u for the potential and the five gradient scalars, per degree."""
+        degrees = [0] + list(range(2, self.degree + 1))
+        kmax = max(degrees)
+        # ctil[n][k]: coefficient of u^k in P~_n(u) = -J_n P_n(u) (P~_0 = 1).
+        tables = {name: np.zeros((len(degrees), kmax + 1)) for name in ("v", "al", "be", "ga", "de", "ep")}
+        self._scalar_terms = []
+        for row, n in enumerate(degrees):
+            if n == 0:
+                ctil = np.array([1.0])
+            else:
+                ctil = -self.j[n] * _legendre.leg2poly(np.eye(n + 1)[n])
+            per_degree = {name: np.zeros(kmax + 1) for name in tables}
+            for k, c in enumerate(ctil):
+                if c == 0.0:
+                    continue
+                m = n + 1 + k
+                per_degree["v"][k] += c
+                if k >= 1:
+                    per_degree["al"][k - 1] += c * k
+                    per_degree["de"][k - 1] += -c * m * k
+                per_degree["be"][k] += -c * m
+                if k >= 2:
+                    per_degree["ga"][k - 2] += c * k * (k - 1)
+                per_degree["ep"][k] += c * m * (m + 2)
+            for name in tables:
+                tables[name][row] = per_degree[name]
+            self._scalar_terms.append(
+                (n, tuple(tuple(float(v) for v in per_degree[name][::-1]) for name in
+                          ("v", "al", "be", "ga", "de", "ep")))
+            )
+        self._degrees = np.array(degrees)
+        self._kmax = kmax
+        self._tables = tables
+
+    # ---------------------------------------------------------------- scalar (single vector) paths
+    def _scalars_one(self, x: float, y: float, z: float) -> tuple[float, ...]:
+        """(V, alpha, beta, gamma, delta, eps) at one point, pure Python floats."""
+        px, py, pz = self._pole_tuple
+        r2 = x * x + y * y + z * z
+        q = 1.0 / math.sqrt(r2)
+        u = (px * x + py * y + pz * z) * q
+        gm = self.gm
+        if self.degree == 2:
+            # Closed form, J2 only: K = GM J2 R^2.
+            k = self._k_j2
+            q2 = q * q
+            q3 = q2 * q
+            q5 = q3 * q2
+            u2 = u * u
+            v = gm * q + 0.5 * k * q3 * (1.0 - 3.0 * u2)
+            alpha = -3.0 * k * u * q3 * q
+            beta = -gm * q3 + 0.5 * k * q5 * (15.0 * u2 - 3.0)
+            gamma = -3.0 * k * q5
+            delta = 15.0 * k * u * q5 * q
+            eps = 3.0 * gm * q5 + 0.5 * k * q5 * q2 * (15.0 - 105.0 * u2)
+            return v, alpha, beta, gamma, delta, eps
+        aq = self.radius * q
+        sums = [0.0] * 6
+        for n, polys in self._scalar_terms:
+            sn = aq**n
+            for i, coeffs in enumerate(polys):
+                acc = 0.0
+                for c in coeffs:
+                    acc = acc * u + c
+                sums[i] += sn * acc
+        q2 = q * q
+        return (
+            gm * q * sums[0],
+            gm * q2 * sums[1],
+            gm * q2 * q * sums[2],
+            gm * q2 * q * sums[3],
+            gm * q2 * q2 * sums[4],
+            gm * q2 * q2 * q * sums[5],
+        )
+
+    def _accel_one(self, x: float, y: float, z: float) -> np.ndarray:
+        _, alpha, beta, _, _, _ = self._scalars_one(x, y, z)
+        px, py, pz = self._pole_tuple
+        return np.array((alpha * px + beta * x, alpha * py + beta * y, alpha * pz + beta * z))
+
+    def _accel_gradient_one(self, x: float, y: float, z: float) -> tuple[np.ndarray, np.ndarray]:
+        _, alpha, beta, gamma, delta, eps = self._scalars_one(x, y, z)
+        px, py, pz = self._pole_tuple
+        gpx, gpy, gpz = gamma * px, gamma * py, gamma * pz
+        # Row i of dg/dr: gamma p_i p + delta (x_i p + p_i x) + beta e_i + eps x_i x.
+        dx, dy, dz = delta * x, delta * y, delta * z
+        ex, ey, ez = eps * x, eps * y, eps * z
+        g00 = gpx * px + 2.0 * dx * px + beta + ex * x
+        g11 = gpy * py + 2.0 * dy * py + beta + ey * y
+        g22 = gpz * pz + 2.0 * dz * pz + beta + ez * z
+        g01 = gpx * py + dx * py + dy * px + ex * y
+        g02 = gpx * pz + dx * pz + dz * px + ex * z
+        g12 = gpy * pz + dy * pz + dz * py + ey * z
+        accel = np.array((alpha * px + beta * x, alpha * py + beta * y, alpha * pz + beta * z))
+        grad = np.array((g00, g01, g02, g01, g11, g12, g02, g12, g22)).reshape(3, 3)
+        return accel, grad
+
+    # ---------------------------------------------------------------- vectorised path
+    def _scalars_many(self, r: np.ndarray) -> tuple[np.ndarray, ...]:
+        rn = np.sqrt(np.einsum("ij,ij->i", r, r))
+        q = 1.0 / rn
+        u = (r @ self.pole) * q
+        upow = u[:, None] ** np.arange(self._kmax + 1)
+        spow = (self.radius * q)[:, None] ** self._degrees
+        out = []
+        for name, qp in (("v", 1), ("al", 2), ("be", 3), ("ga", 3), ("de", 4), ("ep", 5)):
+            poly = np.einsum("in,nk,ik->i", spow, self._tables[name], upow)
+            out.append(self.gm * q**qp * poly)
+        return tuple(out)
+
+    # ---------------------------------------------------------------- public API
+    def potential(self, r) -> np.ndarray | float:
+        """Gravitational potential V (m^2/s^2, positive) at r (m): float for (3,), (N,) for (N,3)."""
+        pts, single = _as_positions(r, "r")
+        if single:
+            return self._scalars_one(*pts[0].tolist())[0]
+        return self._scalars_many(pts)[0]
+
+    def accel(self, r) -> np.ndarray:
+        """Gravitational acceleration g = grad V (m/s^2) at r (m), (3,) or (N,3), same frame as r."""
+        if type(r) is np.ndarray and r.shape == (3,):
+            return self._accel_one(*r.tolist())
+        pts, single = _as_positions(r, "r")
+        if single:
+            return self._accel_one(*pts[0].tolist())
+        _, alpha, beta, _, _, _ = self._scalars_many(pts)
+        return alpha[:, None] * self.pole + beta[:, None] * pts
+
+    def gradient(self, r) -> np.ndarray:
+        """Gravity gradient dg/dr (1/s^2, symmetric, trace 0) at r (m): (3,3) or (N,3,3)."""
+        return self.accel_and_gradient(r)[1]
+
+    def accel_and_gradient(self, r) -> tuple[np.ndarray, np.ndarray]:
+        """(g, dg/dr) at r in one evaluation: ((3,), (3,3)) or ((N,3), (N,3,3))."""
+        if type(r) is np.ndarray and r.shape == (3,):
+            return self._accel_gradient_one(*r.tolist())
+        pts, single = _as_positions(r, "r")
+        if single:
+            return self._accel_gradient_one(*pts[0].tolist())
+        _, alpha, beta, gamma, delta, eps = self._scalars_many(pts)
+        p = self.pole
+        accel = alpha[:, None] * p + beta[:, None] * pts
+        xp = pts[:, :, None] * p[None, None, :]
+        grad = (
+            gamma[:, None, None] * np.outer(p, p)[None]
+            + delta[:, None, None] * (xp + xp.transpose(0, 2, 1))
+            + beta[:, None, None] * np.eye(3)[None]
+            + eps[:, None, None] * (pts[:, :, None] * pts[:, None, :])
+        )
+        return accel, grad
+
+
+class EstimatorGravity:
+    """The estimators' gravity model in J2000: point mass + zonal J2..J_degree about the pole of date.
+
+    The zonal field is symmetric about the Earth's rotation axis, so it needs only the pole direction:
+    p = R^T e_z with R = ``fgnav.frames.pole_of_date_rotation(epoch_gps_s)`` (J2000 -> true equator of
+    date), held constant over a run (the pole moves by ~0.1 arcsec per day). The formulas of
+    :class:`ZonalGravity` are then evaluated directly in J2000, equivalent to rotating into the true-of-date
+    frame and back: g_J2000(r) = R^T g_TOD(R r), G_J2000 = R^T G_TOD R.
+
+    ``rotation`` (optional, (3,3)) replaces the frames call (for tests or a known matrix).
+    ``.accel(r_eci)``, ``.gradient(r_eci)``, ``.accel_and_gradient(r_eci)`` take (3,) or (N,3) m.
+    """
+
+    def __init__(
+        self,
+        epoch_gps_s: int,
+        degree: int = 2,
+        gm: float = GM_WGS84,
+        radius: float = RADIUS_WGS84,
+        *,
+        rotation=None,
+    ) -> None:
+        if rotation is None:
+            from fgnav import frames
+
+            rotation = frames.pole_of_date_rotation(epoch_gps_s)
+        rot = np.asarray(rotation, dtype=float)
+        if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-12):
+            raise FgnavInputError(f"EstimatorGravity: rotation must be a (3,3) rotation matrix, got {rotation!r}")
+        self.epoch_gps_s = int(epoch_gps_s)
+        self.rotation_j2000_to_tod = rot
+        pole = rot[2, :] / np.linalg.norm(rot[2, :])
+        self._zonal = ZonalGravity(degree, gm, radius, pole=pole)
+        self.degree = self._zonal.degree
+        self.pole_eci = self._zonal.pole
+
+    def potential(self, r_eci) -> np.ndarray | float:
+        """Gravitational potential V (m^2/s^2) at r_eci (m), (3,) or (N,3)."""
+        return self._zonal.potential(r_eci)
+
+    def accel(self, r_eci) -> np.ndarray:
+        """Gravitational acceleration (m/s^2, J2000) at r_eci (m, J2000), (3,) or (N,3)."""
+        return self._zonal.accel(r_eci)
+
+    def gradient(self, r_eci) -> np.ndarray:
+        """Gravity gradient dg/dr (1/s^2, J2000) at r_eci (m), (3,3) or (N,3,3)."""
+        return self._zonal.accel_and_gradient(r_eci)[1]
+
+    def accel_and_gradient(self, r_eci) -> tuple[np.ndarray, np.ndarray]:
+        """(g, dg/dr) in J2000 at r_eci (m): ((3,), (3,3)) or ((N,3), (N,3,3))."""
+        return self._zonal.accel_and_gradient(r_eci)
