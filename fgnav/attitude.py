@@ -1,0 +1,259 @@
+"""Quaternion helpers and truth attitude profiles (LVLH hold with offset, eigen-axis slews).
+
+Conventions (DESIGN.md): quaternions are ``[w, x, y, z]``, Hamilton product, unit norm; ``q_ib`` rotates
+body vectors into J2000, v_J2000 = R(q_ib) v_body. Attitude errors are right (body-frame) perturbations,
+R_true = R_est Exp(dtheta). All helpers are vectorised over leading axes: quaternions (..., 4),
+rotation vectors (..., 3), matrices (..., 3, 3).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from fgnav.errors import FgnavInputError
+from fgnav.frames import rot_j2000_to_lvlh
+
+_SMALL_ANGLE = 1e-4  # below this (rad), series expansions replace sin(x)/x
+
+
+def quat_normalize(q: ArrayLike) -> np.ndarray:
+    """Unit quaternion(s) q / |q|."""
+    q = np.asarray(q, dtype=np.float64)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def quat_conjugate(q: ArrayLike) -> np.ndarray:
+    """Conjugate [w, -x, -y, -z] (the inverse of a unit quaternion)."""
+    q = np.asarray(q, dtype=np.float64)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_multiply(p: ArrayLike, q: ArrayLike) -> np.ndarray:
+    """Hamilton product p (x) q; R(p (x) q) = R(p) R(q)."""
+    p = np.asarray(p, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
+    pw, px, py, pz = np.moveaxis(p, -1, 0)
+    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_to_rotmat(q: ArrayLike) -> np.ndarray:
+    """Rotation matrix (..., 3, 3) of unit quaternion(s): v' = R v = q (x) [0, v] (x) q*."""
+    w, x, y, z = np.moveaxis(quat_normalize(q), -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def rotmat_to_quat(r: ArrayLike) -> np.ndarray:
+    """Unit quaternion(s) (..., 4) with w >= 0 of rotation matrices (Shepperd's method, well conditioned)."""
+    r = np.asarray(r, dtype=np.float64)
+    trace = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
+    # four candidate forms: 4w^2, 4x^2, 4y^2, 4z^2 = 1 + trace, 1 + 2 r_ii - trace
+    cand = np.stack(
+        [1 + trace, 1 + 2 * r[..., 0, 0] - trace, 1 + 2 * r[..., 1, 1] - trace, 1 + 2 * r[..., 2, 2] - trace],
+        axis=-1,
+    )
+    best = np.argmax(cand, axis=-1)
+    out = np.empty((*r.shape[:-2], 4))
+    s32, s13, s21 = r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]
+    a12, a13, a23 = r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0], r[..., 1, 2] + r[..., 2, 1]
+    forms = [
+        np.stack([cand[..., 0], s32, s13, s21], axis=-1),
+        np.stack([s32, cand[..., 1], a12, a13], axis=-1),
+        np.stack([s13, a12, cand[..., 2], a23], axis=-1),
+        np.stack([s21, a13, a23, cand[..., 3]], axis=-1),
+    ]
+    for k in range(4):
+        sel = best == k
+        out[sel] = forms[k][sel]
+    out = quat_normalize(out)
+    return np.where(out[..., :1] < 0, -out, out)
+
+
+def quat_from_rotvec(phi: ArrayLike) -> np.ndarray:
+    """Exp map: unit quaternion of rotation vector(s) phi (rad), [cos(|phi|/2), sin(|phi|/2) phi/|phi|]."""
+    phi = np.asarray(phi, dtype=np.float64)
+    angle = np.linalg.norm(phi, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    small = angle < _SMALL_ANGLE
+    # sin(a/2)/a with its Taylor series near 0
+    scale = np.where(small, 0.5 - angle**2 / 48.0, np.sin(half) / np.where(small, 1.0, angle))
+    return np.concatenate([np.cos(half), scale * phi], axis=-1)
+
+
+def quat_to_rotvec(q: ArrayLike) -> np.ndarray:
+    """Log map: rotation vector(s) (rad, |phi| <= pi) of unit quaternion(s); q and -q give the same."""
+    q = quat_normalize(q)
+    q = np.where(q[..., :1] < 0, -q, q)
+    w = np.clip(q[..., :1], -1.0, 1.0)
+    v = q[..., 1:]
+    vnorm = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(vnorm, w)
+    small = vnorm < 0.5 * _SMALL_ANGLE
+    scale = np.where(small, 2.0 / w * (1.0 - vnorm**2 / (3.0 * w * w)), angle / np.where(small, 1.0, vnorm))
+    return scale * v
+
+
+def rotmat_from_rotvec(phi: ArrayLike) -> np.ndarray:
+    """Rotation matrix Exp([phi]x) (..., 3, 3)."""
+    return quat_to_rotmat(quat_from_rotvec(phi))
+
+
+def rotmat_to_rotvec(r: ArrayLike) -> np.ndarray:
+    """Rotation vector Log(R) (..., 3)."""
+    return quat_to_rotvec(rotmat_to_quat(r))
+
+
+def quat_rotate(q: ArrayLike, v: ArrayLike) -> np.ndarray:
+    """R(q) v for vectors (..., 3)."""
+    return np.einsum("...ij,...j->...i", quat_to_rotmat(q), np.asarray(v, dtype=np.float64))
+
+
+def euler_rpy_to_rotmat(rpy: ArrayLike) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) (active rotations) from ``rpy = [roll, pitch, yaw]`` (rad), (..., 3, 3)."""
+    rpy = np.asarray(rpy, dtype=np.float64)
+    cr, sr = np.cos(rpy[..., 0]), np.sin(rpy[..., 0])
+    cp, sp = np.cos(rpy[..., 1]), np.sin(rpy[..., 1])
+    cy, sy = np.cos(rpy[..., 2]), np.sin(rpy[..., 2])
+    return np.stack(
+        [
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
+            np.stack([-sp, cp * sr, cp * cr], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def attitude_error_body(q_true: ArrayLike, q_est: ArrayLike) -> np.ndarray:
+    """Body-frame attitude error dtheta (..., 3) rad with R_true = R_est Exp(dtheta): Log(q_est* (x) q_true).
+
+    Components are roll/pitch/yaw errors about body x/y/z.
+    """
+    return quat_to_rotvec(quat_multiply(quat_conjugate(q_est), q_true))
+
+
+def quat_sign_continuous(q: ArrayLike) -> np.ndarray:
+    """Flip signs along axis 0 so consecutive quaternions have a positive dot product (same rotations)."""
+    q = np.array(q, dtype=np.float64)
+    if q.shape[0] > 1:
+        flips = np.sum(q[1:] * q[:-1], axis=-1) < 0
+        sign = np.concatenate([[1.0], np.where(np.cumsum(flips) % 2 == 1, -1.0, 1.0)])
+        q *= sign[:, None]
+    return q
+
+
+@dataclass(frozen=True)
+class Slew:
+    """Eigen-axis slew of the body relative to its LVLH offset.
+
+    Starting at ``t_start`` (s) and lasting ``duration_s``, the body turns about a body-fixed axis by the
+    rotation ``euler_rpy_to_rotmat(delta_rpy_rad)`` (applied on the body side: R_lb <- R_lb R(delta)).
+    The angle follows s(tau) = tau - sin(2 pi tau) / (2 pi), tau = (t - t_start) / duration: rate
+    (1 - cos 2 pi tau) / duration, zero with zero angular acceleration at both ends.
+    """
+
+    t_start: float
+    duration_s: float
+    delta_rpy_rad: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.t_start) and self.duration_s > 0):
+            raise FgnavInputError(
+                f"attitude.Slew: need finite t_start and duration_s > 0, got {self.t_start}, {self.duration_s}"
+            )
+        if np.shape(self.delta_rpy_rad) != (3,):
+            raise FgnavInputError(f"attitude.Slew: delta_rpy_rad must have 3 values, got {self.delta_rpy_rad!r}")
+
+    def progress(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fraction of the slew angle done, s(t) in [0, 1], and its rate ds/dt (1/s)."""
+        tau = np.clip((t - self.t_start) / self.duration_s, 0.0, 1.0)
+        s = tau - np.sin(2 * np.pi * tau) / (2 * np.pi)
+        s_dot = (1.0 - np.cos(2 * np.pi * tau)) / self.duration_s
+        return s, s_dot
+
+
+def lvlh_rate(r_eci: ArrayLike, v_eci: ArrayLike, a_eci: ArrayLike) -> np.ndarray:
+    """Angular velocity (N,3) rad/s of the LVLH frame w.r.t. J2000, in LVLH axes.
+
+    With h = r x v, a_h = a . h/|h| the out-of-plane acceleration: omega = (|h|/r^2) h_hat + (r a_h/|h|) r_hat
+    (the second term turns the orbit plane; exact for any trajectory with r'' = a). In LVLH axes
+    (x = y x z, y = -h_hat, z = -r_hat): omega_l = [0, -|h|/r^2, -r a_h/|h|].
+    """
+    r = np.atleast_2d(np.asarray(r_eci, dtype=np.float64))
+    v = np.atleast_2d(np.asarray(v_eci, dtype=np.float64))
+    a = np.atleast_2d(np.asarray(a_eci, dtype=np.float64))
+    h = np.cross(r, v)
+    h_norm = np.linalg.norm(h, axis=-1)
+    r_norm = np.linalg.norm(r, axis=-1)
+    a_h = np.sum(a * h, axis=-1) / h_norm
+    zeros = np.zeros_like(r_norm)
+    return np.stack([zeros, -h_norm / r_norm**2, -r_norm * a_h / h_norm], axis=-1)
+
+
+def lvlh_hold(
+    r_eci: ArrayLike,
+    v_eci: ArrayLike,
+    a_eci: ArrayLike,
+    offset_rpy_rad: ArrayLike,
+    t: ArrayLike | None = None,
+    slews: Sequence[Slew] = (),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Attitude q_ib (N,4) and body rate w_ib^b (N,3) rad/s for an LVLH (nadir) hold with an offset.
+
+    Body = LVLH rotated by the fixed offset R_lb = euler_rpy_to_rotmat(offset_rpy_rad) (v_LVLH = R_lb v_b),
+    then by the slews (if any, in list order): R_lb(t) = R_lb0 Exp(phi_1 s_1(t)) ... Exp(phi_n s_n(t)) with
+    phi_k = Log(euler_rpy_to_rotmat(delta_k)). R_ib = C^T R_lb with C = frames.rot_j2000_to_lvlh(r, v).
+    Body rate (analytic): w_ib^b = R_lb^T omega_l + sum_k (E_{k+1}..E_n)^T phi_k s_k'(t), omega_l from
+    ``lvlh_rate`` (r, v, a of the same trajectory; a is the total acceleration r'').
+    The quaternion history is made sign-continuous.
+    """
+    r = np.atleast_2d(np.asarray(r_eci, dtype=np.float64))
+    v = np.atleast_2d(np.asarray(v_eci, dtype=np.float64))
+    a = np.atleast_2d(np.asarray(a_eci, dtype=np.float64))
+    n = r.shape[0]
+    if v.shape != r.shape or a.shape != r.shape or r.shape[-1] != 3:
+        raise FgnavInputError(f"attitude.lvlh_hold: r, v, a must all be (N,3); got {r.shape}, {v.shape}, {a.shape}")
+    r_lb = np.broadcast_to(euler_rpy_to_rotmat(offset_rpy_rad), (n, 3, 3))
+    omega_l = lvlh_rate(r, v, a)
+    w_slew = np.zeros((n, 3))
+    if slews:
+        if t is None:
+            raise FgnavInputError("attitude.lvlh_hold: slews need the times t")
+        t = np.asarray(t, dtype=np.float64)
+        if t.shape != (n,):
+            raise FgnavInputError(f"attitude.lvlh_hold: t must be ({n},), got {t.shape}")
+        exps, rates = [], []
+        for slew in slews:
+            phi = rotmat_to_rotvec(euler_rpy_to_rotmat(slew.delta_rpy_rad))
+            s, s_dot = slew.progress(t)
+            exps.append(rotmat_from_rotvec(s[:, None] * phi))
+            rates.append(s_dot[:, None] * phi)
+        # body rate of the product: accumulate from the last factor backwards
+        after = np.broadcast_to(np.eye(3), (n, 3, 3))
+        for e_k, rate_k in zip(reversed(exps), reversed(rates), strict=True):
+            w_slew += np.einsum("nji,nj->ni", after, rate_k)
+            after = e_k @ after
+        r_lb = r_lb @ after
+    c_li = rot_j2000_to_lvlh(r, v)
+    r_ib = np.swapaxes(c_li, -1, -2) @ r_lb
+    w_ib_b = np.einsum("nji,nj->ni", r_lb, omega_l) + w_slew
+    return quat_sign_continuous(rotmat_to_quat(r_ib)), w_ib_b
