@@ -356,3 +356,217 @@ class EstimatorGravity:
     def accel_and_gradient(self, r_eci) -> tuple[np.ndarray, np.ndarray]:
         """(g, dg/dr) in J2000 at r_eci (m): ((3,), (3,3)) or ((N,3), (N,3,3))."""
         return self._zonal.accel_and_gradient(r_eci)
+
+
+class SphericalHarmonicGravity:
+    """EGM2008 spherical-harmonic gravity field to degree and order 20, in ITRF (Earth-fixed), vectorised.
+
+    Potential (geodesy convention, fully normalised coefficients Cbar_nm, Sbar_nm of EGM2008 tide-free):
+
+        V = GM/r sum_{n=0}^{N} (a/r)^n sum_{m=0}^{min(n,M)} Pbar_nm(sin phi) (Cbar_nm cos m lam + Sbar_nm sin m lam)
+
+    Evaluation (pole-free, Cartesian): the solid harmonics E_nm = V_nm + i W_nm = (a/r)^{n+1} P_nm(sin phi)
+    e^{i m lam} of Cunningham (1970) as in Montenbruck & Gill, Satellite Orbits (2000), sec. 3.2.4 (their
+    recursions 3.30-3.31 for V_nm, W_nm, written for the complex pair). Their derivative identities, in
+    complex form with D+- = d/dx +- i d/dy and orders m < 0 through E_{n,-m} = (-1)^m (n-m)!/(n+m)! E*_nm,
+
+        a D+ E_nm = -E_{n+1,m+1},  a D- E_nm = (n-m+1)(n-m+2) E_{n+1,m-1},  a dE_nm/dz = -(n-m+1) E_{n+1,m},
+
+    give the acceleration (M&G eq. 3.33) from degree N+1 and, applied twice, the gravity gradient exactly
+    from degree N+2 (trace zero by construction). The unnormalised recursion is exact to rounding for
+    the degrees used here (it is limited to N <= 60 to keep clear of overflow); the shipped coefficients
+    go to degree 20.
+
+    ``.accel(r_ecef) -> (N,3)`` m/s^2, ``.gradient(r_ecef) -> (N,3,3)`` 1/s^2, ``.potential(r_ecef) -> (N,)``
+    m^2/s^2, ``.accel_and_gradient``; inputs (3,) or (N,3) in m (a (3,) input gives (3,) / (3,3)).
+    """
+
+    _CHUNK = 2048
+
+    def __init__(
+        self,
+        degree: int = 20,
+        order: int = 20,
+        gm: float = GM_EGM2008,
+        radius: float = RADIUS_EGM2008,
+        *,
+        coefficients: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
+        if coefficients is None:
+            if not (0 <= order <= degree <= egm2008_max_degree()):
+                raise FgnavInputError(
+                    f"SphericalHarmonicGravity: need 0 <= order <= degree <= {egm2008_max_degree()}, "
+                    f"got degree={degree!r}, order={order!r}"
+                )
+            cbar, sbar = egm2008_coefficients(degree, order)
+        else:
+            cbar, sbar = (np.asarray(a, dtype=float) for a in coefficients)
+            if cbar.shape != sbar.shape or cbar.ndim != 2 or cbar.shape[0] != cbar.shape[1]:
+                raise FgnavInputError(f"SphericalHarmonicGravity: coefficients must be two equal square arrays, "
+                                      f"got {cbar.shape} and {sbar.shape}")
+            if not (0 <= order <= degree <= cbar.shape[0] - 1):
+                raise FgnavInputError(f"SphericalHarmonicGravity: degree {degree} / order {order} do not fit "
+                                      f"coefficients of shape {cbar.shape}")
+            cbar = cbar[: degree + 1, : degree + 1].copy()
+            sbar = sbar[: degree + 1, : degree + 1].copy()
+            cbar[:, order + 1:] = 0.0
+            sbar[:, order + 1:] = 0.0
+        if degree > 60:
+            raise FgnavInputError(f"SphericalHarmonicGravity: degree {degree} > 60 is not supported")
+        self.degree = int(degree)
+        self.order = int(order)
+        self.gm = float(gm)
+        self.radius = float(radius)
+        # Unnormalised K_nm = Nbar_nm (Cbar_nm - i Sbar_nm), Nbar_nm = sqrt((2 - d_m0)(2n+1)(n-m)!/(n+m)!),
+        # so that V = GM/a Re sum K_nm E_nm.
+        k = np.zeros((degree + 1, order + 1), dtype=complex)
+        for n in range(degree + 1):
+            for m in range(min(n, order) + 1):
+                ratio = math.exp(math.lgamma(n - m + 1) - math.lgamma(n + m + 1))
+                k[n, m] = math.sqrt((2.0 - (m == 0)) * (2 * n + 1) * ratio) * (cbar[n, m] - 1j * sbar[n, m])
+        self._k = k
+        self._tables = {extra: self._output_rows(extra) for extra in (0, 1, 2)}
+
+    def _output_rows(self, extra: int) -> np.ndarray:
+        """Real matrix mapping the stacked (V_nm, W_nm) to the outputs, for E to degree N + extra.
+
+        extra 0: [V]; extra 1: [gx, gy, gz]; extra 2: [gx, gy, gz, gxx, gyy, gzz, gxy, gxz, gyz], each in
+        units of GM/a (potential), GM/a^2 (acceleration), GM/a^3 (gradient).
+        """
+        nd, mo = self.degree, self.order
+        ne, me = nd + extra, min(mo + extra, nd + extra)
+        n_src = np.arange(nd + 1)[:, None]
+        m_src = np.arange(mo + 1)[None, :]
+        d = (n_src - m_src).astype(float)
+        k = self._k
+
+        def combo(parts):
+            """Q (on E) and Qc (on conj E) for sum over parts (factor, dn, dm) of factor_nm E_{n+dn, m+dm}."""
+            q = np.zeros((ne + 1, me + 1), dtype=complex)
+            qc = np.zeros((ne + 1, me + 1), dtype=complex)
+            for factor, dn, dm in parts:
+                for n in range(nd + 1):
+                    for m in range(min(n, mo) + 1):
+                        c = factor[n, m]
+                        if c == 0:
+                            continue
+                        n2, m2 = n + dn, m + dm
+                        if m2 >= 0:
+                            q[n2, m2] += c
+                        else:
+                            # E_{n,-j} = (-1)^j (n-j)!/(n+j)! conj(E_{n,j})
+                            j = -m2
+                            qc[n2, j] += c * (-1) ** j * math.exp(math.lgamma(n2 - j + 1) - math.lgamma(n2 + j + 1))
+            return q, qc
+
+        def row(parts, take):
+            q, qc = combo(parts)
+            if take == "re":
+                return np.concatenate([(q + qc).real.ravel(), (-(q - qc).imag).ravel()])
+            return np.concatenate([(q + qc).imag.ravel(), (q - qc).real.ravel()])
+
+        if extra == 0:
+            return row([(k, 0, 0)], "re")[None, :]
+        plus = (-k, 1, 1)
+        minus = (k * (d + 1) * (d + 2), 1, -1)
+        zed = (-k * (d + 1), 1, 0)
+
+        def half(part):
+            return (0.5 * part[0], part[1], part[2])
+
+        def neg(part):
+            return (-part[0], part[1], part[2])
+
+        rows = [
+            row([half(plus), half(minus)], "re"),
+            row([half(plus), neg(half(minus))], "im"),
+            row([zed], "re"),
+        ]
+        if extra == 2:
+            pp = (k, 2, 2)
+            mm = (k * (d + 1) * (d + 2) * (d + 3) * (d + 4), 2, -2)
+            zz = (k * (d + 1) * (d + 2), 2, 0)
+            zp = (k * (d + 1), 2, 1)
+            zm = (-k * (d + 1) * (d + 2) * (d + 3), 2, -1)
+
+            def sc(part, f):
+                return (f * part[0], part[1], part[2])
+
+            rows += [
+                row([sc(pp, 0.25), sc(mm, 0.25), sc(zz, -0.5)], "re"),
+                row([sc(pp, -0.25), sc(mm, -0.25), sc(zz, -0.5)], "re"),
+                row([zz], "re"),
+                row([sc(pp, 0.25), sc(mm, -0.25)], "im"),
+                row([sc(zp, 0.5), sc(zm, 0.5)], "re"),
+                row([sc(zp, 0.5), sc(zm, -0.5)], "im"),
+            ]
+        return np.array(rows)
+
+    def _recursion_factors(self, nmax: int, mmax: int) -> tuple[np.ndarray, np.ndarray]:
+        a = np.zeros((nmax + 1, mmax + 1, 1))
+        b = np.zeros((nmax + 1, mmax + 1, 1))
+        for n in range(1, nmax + 1):
+            for m in range(min(n, mmax + 1)):
+                a[n, m, 0] = (2 * n - 1) / (n - m)
+                b[n, m, 0] = (n + m - 1) / (n - m)
+        return a, b
+
+    def _outputs(self, pts: np.ndarray, extra: int) -> np.ndarray:
+        """Rows of ``_tables[extra]`` evaluated at pts: (n_out, N), unscaled."""
+        table = self._tables[extra]
+        nmax = self.degree + extra
+        mmax = min(self.order + extra, nmax)
+        key = (nmax, mmax)
+        if getattr(self, "_factor_key", None) != key:
+            self._factors = self._recursion_factors(nmax, mmax)
+            self._factor_key = key
+        fa, fb = self._factors
+        out = np.empty((table.shape[0], pts.shape[0]))
+        a = self.radius
+        for start in range(0, pts.shape[0], self._CHUNK):
+            p = pts[start : start + self._CHUNK]
+            x, y, z = p[:, 0], p[:, 1], p[:, 2]
+            r2 = x * x + y * y + z * z
+            rho = a / r2
+            xr, yr, zr = x * rho, y * rho, z * rho
+            rr = a * rho
+            # e[0] = V_nm, e[1] = W_nm (Montenbruck & Gill eq. 3.30-3.31).
+            e = np.zeros((2, nmax + 1, mmax + 1, p.shape[0]))
+            v, w = e[0], e[1]
+            v[0, 0] = a / np.sqrt(r2)
+            for n in range(1, nmax + 1):
+                top = min(n, mmax + 1)
+                e[:, n, :top] = fa[n, :top] * zr * e[:, n - 1, :top]
+                if n >= 2:
+                    e[:, n, :top] -= fb[n, :top] * rr * e[:, n - 2, :top]
+                if n <= mmax:
+                    f = 2 * n - 1
+                    v[n, n] = f * (xr * v[n - 1, n - 1] - yr * w[n - 1, n - 1])
+                    w[n, n] = f * (xr * w[n - 1, n - 1] + yr * v[n - 1, n - 1])
+            out[:, start : start + p.shape[0]] = table @ e.reshape(-1, p.shape[0])
+        return out
+
+    def potential(self, r_ecef) -> np.ndarray | float:
+        """Gravitational potential V (m^2/s^2) at r_ecef (m, ITRF): float for (3,), (N,) for (N,3)."""
+        pts, single = _as_positions(r_ecef, "r_ecef")
+        out = self._outputs(pts, 0)[0] * (self.gm / self.radius)
+        return float(out[0]) if single else out
+
+    def accel(self, r_ecef) -> np.ndarray:
+        """Gravitational acceleration (m/s^2, ITRF) at r_ecef (m, ITRF), (3,) or (N,3)."""
+        pts, single = _as_positions(r_ecef, "r_ecef")
+        accel = self._outputs(pts, 1).T * (self.gm / self.radius**2)
+        return accel[0] if single else accel
+
+    def gradient(self, r_ecef) -> np.ndarray:
+        """Gravity gradient dg/dr (1/s^2, ITRF, symmetric, trace 0) at r_ecef (m): (3,3) or (N,3,3)."""
+        return self.accel_and_gradient(r_ecef)[1]
+
+    def accel_and_gradient(self, r_ecef) -> tuple[np.ndarray, np.ndarray]:
+        """(g, dg/dr) at r_ecef (m, ITRF): ((3,), (3,3)) or ((N,3), (N,3,3))."""
+        pts, single = _as_positions(r_ecef, "r_ecef")
+        out = self._outputs(pts, 2)
+        accel = out[:3].T * (self.gm / self.radius**2)
+        gxx, gyy, gzz, gxy, gxz, gyz = out[3:] * (self.gm / self.radius**3)
+        grad = np.stack([gxx, gxy, gxz, gxy, gyy, gyz, gxz, gyz, gzz], axis=-1).reshape(-1, 3, 3)
+        return (accel[0], grad[0]) if single else (accel, grad)

@@ -1,8 +1,11 @@
 """Gravity models: gradients against finite differences, fields against published values and
 independent formulas."""
 
+import math
+
 import numpy as np
 import pytest
+from scipy.special import lpmv
 
 from fgnav.errors import FgnavInputError
 from fgnav.gravity import (
@@ -11,6 +14,7 @@ from fgnav.gravity import (
     RADIUS_EGM2008,
     RADIUS_WGS84,
     EstimatorGravity,
+    SphericalHarmonicGravity,
     ZonalGravity,
     egm2008_coefficients,
     egm2008_zonal_j,
@@ -180,3 +184,128 @@ def test_bad_inputs_raise():
         ZonalGravity(2).accel(np.zeros((4, 2)))
     with pytest.raises(FgnavInputError, match="rotation"):
         EstimatorGravity(0, rotation=np.ones((3, 3)))
+
+
+# ----------------------------------------------------------------------------- spherical harmonics
+
+
+@pytest.fixture(scope="module")
+def egm20():
+    return SphericalHarmonicGravity(20, 20)
+
+
+def _independent_potential(r_ecef, degree, order):
+    """EGM2008 potential summed term by term in spherical coordinates with scipy's Legendre functions
+    (lpmv carries the Condon-Shortley phase (-1)^m, removed here), an implementation independent of
+    the Cartesian recursion under test."""
+    cbar, sbar = egm2008_coefficients(degree, order)
+    x, y, z = r_ecef
+    r = math.sqrt(x * x + y * y + z * z)
+    sin_phi, lam = z / r, math.atan2(y, x)
+    total = 0.0
+    for n in range(degree + 1):
+        for m in range(min(n, order) + 1):
+            norm = math.sqrt((2 - (m == 0)) * (2 * n + 1) * math.factorial(n - m) / math.factorial(n + m))
+            pbar = norm * (-1) ** m * lpmv(m, n, sin_phi)
+            harmonic = cbar[n, m] * math.cos(m * lam) + sbar[n, m] * math.sin(m * lam)
+            total += (RADIUS_EGM2008 / r) ** n * pbar * harmonic
+    return GM_EGM2008 / r * total
+
+
+def test_sh_degree2_zonal_equals_zonal_j2():
+    c, s = egm2008_coefficients(2, 0)
+    sh = SphericalHarmonicGravity(2, 0, coefficients=(c, s))
+    zonal = ZonalGravity(2, GM_EGM2008, RADIUS_EGM2008)
+    a_sh, g_sh = sh.accel_and_gradient(POINTS)
+    a_z, g_z = zonal.accel_and_gradient(POINTS)
+    err_a = (np.abs(a_sh - a_z).max(axis=1) / np.linalg.norm(a_z, axis=1)).max()
+    err_g = (np.abs(g_sh - g_z).max(axis=(1, 2)) / np.abs(g_z).max(axis=(1, 2))).max()
+    assert err_a < 1e-12, f"SH (2,0) vs ZonalGravity J2: accel rel err {err_a:.1e} > 1e-12"
+    assert err_g < 1e-12, f"SH (2,0) vs ZonalGravity J2: gradient rel err {err_g:.1e} > 1e-12"
+
+
+def test_sh_zonal_part_equals_zonal_j2_to_j6():
+    c, s = egm2008_coefficients(6, 0)
+    a_sh = SphericalHarmonicGravity(6, 0, coefficients=(c, s)).accel(POINTS)
+    a_z = ZonalGravity(6, GM_EGM2008, RADIUS_EGM2008).accel(POINTS)
+    err = (np.abs(a_sh - a_z).max(axis=1) / np.linalg.norm(a_z, axis=1)).max()
+    assert err < 1e-12, f"SH (6,0) vs ZonalGravity(6): rel err {err:.1e} > 1e-12"
+
+
+def test_sh_potential_matches_independent_legendre_sum(egm20):
+    for r in POINTS[:4]:
+        ref = _independent_potential(r, 20, 20)
+        got = egm20.potential(r)
+        # Compare the non-central part (about 1e-3 of V) so that the bound tests the harmonics.
+        central = GM_EGM2008 / np.linalg.norm(r)
+        err = abs((got - central) - (ref - central)) / abs(ref - central)
+        assert err < 1e-10, f"at {r}: non-central potential rel err {err:.1e} > 1e-10"
+
+
+def test_sh_accel_matches_gradient_of_independent_potential(egm20):
+    h = 20.0
+    for r in POINTS[:3]:
+        fd = np.array(
+            [(_independent_potential(r + h * e, 20, 20) - _independent_potential(r - h * e, 20, 20)) / (2 * h)
+             for e in np.eye(3)]
+        )
+        got = egm20.accel(r)
+        err = np.abs(got - fd).max() / np.linalg.norm(got)
+        assert err < 1e-9, f"at {r}: accel vs grad of independent V rel err {err:.1e} > 1e-9"
+
+
+def test_sh_accel_is_gradient_of_potential(egm20):
+    h = 50.0
+    for r in POINTS:
+        fd = np.array([(egm20.potential(r + h * e) - egm20.potential(r - h * e)) / (2 * h) for e in np.eye(3)])
+        got = egm20.accel(r)
+        err = np.abs(got - fd).max() / np.linalg.norm(got)
+        assert err < 1e-9, f"at {r}: accel vs grad V rel err {err:.1e} > 1e-9"
+
+
+def test_sh_gradient_matches_central_differences(egm20):
+    for r in POINTS:
+        grad = egm20.gradient(r)
+        fd = _central_difference_jacobian(egm20.accel, r, h=50.0)
+        err = np.abs(grad - fd).max() / np.abs(grad).max()
+        assert err < 1e-8, f"at {r}: SH gradient vs central differences rel err {err:.1e} > 1e-8"
+    # The tesseral part alone, so that the bound is not met by the central term only.
+    zonal = ZonalGravity(6, GM_EGM2008, RADIUS_EGM2008)
+    r = POINTS[0]
+    tess = egm20.gradient(r) - zonal.gradient(r)
+    fd = _central_difference_jacobian(lambda p: egm20.accel(p) - zonal.accel(p), r, h=200.0)
+    err = np.abs(tess - fd).max() / np.abs(tess).max()
+    assert err < 1e-5, f"tesseral gradient vs central differences rel err {err:.1e} > 1e-5"
+
+
+def test_sh_gradient_symmetric_and_traceless(egm20):
+    _, grad = egm20.accel_and_gradient(POINTS)
+    scale = np.abs(grad).max(axis=(1, 2))
+    asym = np.abs(grad - grad.transpose(0, 2, 1)).max(axis=(1, 2)) / scale
+    trace = np.abs(np.trace(grad, axis1=1, axis2=2)) / scale
+    assert asym.max() < 1e-14, f"asymmetry {asym.max():.1e}"
+    assert trace.max() < 1e-13, f"Laplace: |trace| / |G| = {trace.max():.1e} > 1e-13"
+
+
+def test_sh_single_and_batch_paths_agree(egm20):
+    a_many, g_many = egm20.accel_and_gradient(POINTS)
+    a_only = egm20.accel(POINTS)
+    assert np.allclose(a_only, a_many, rtol=1e-14, atol=0)
+    for i, r in enumerate(POINTS):
+        a_one, g_one = egm20.accel_and_gradient(r)
+        assert a_one.shape == (3,) and g_one.shape == (3, 3)
+        assert np.allclose(a_one, a_many[i], rtol=1e-14, atol=0)
+        assert np.allclose(g_one, g_many[i], rtol=1e-13, atol=0)
+
+
+def test_sh_equator_surface_gravity_near_normal_gravity(egm20):
+    # Along the equator on the ellipsoid: |gravitation + centrifugal| vs WGS84 normal gravity. Degree-20
+    # gravity disturbances on the ellipsoid (anomaly plus the geoid-height term, 0.31 mGal per metre)
+    # stay within about +-100 mGal; their longitude mean leaves only the zonal difference (~2e-5 m/s^2).
+    lam = np.linspace(0.0, 2.0 * np.pi, 360, endpoint=False)
+    pts = RADIUS_WGS84 * np.stack([np.cos(lam), np.sin(lam), np.zeros_like(lam)], axis=1)
+    g = egm20.accel(pts) + WGS84_OMEGA**2 * pts * np.array([1.0, 1.0, 0.0])
+    anomaly = np.linalg.norm(g, axis=1) - WGS84_GAMMA_EQUATOR
+    assert np.abs(anomaly).max() < 1e-3, f"max |g| - gamma_e = {np.abs(anomaly).max():.2e} m/s^2 > 1e-3"
+    assert np.abs(anomaly).max() > 1e-5, "tesseral field missing: no gravity anomaly along the equator"
+    assert abs(anomaly.mean()) < 3e-5, f"longitude mean of |g| - gamma_e = {anomaly.mean():.2e} > 3e-5"
