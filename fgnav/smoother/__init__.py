@@ -1,1 +1,10 @@
-"""GTSAM factor-graph smoother: batch, iSAM2 and fixed-lag."""
+"""GTSAM factor-graph smoother in J2000: batch (LM), iSAM2 and fixed lag.
+
+``run_batch(path, keyframe_interval_s=1.0, **opts) -> Estimate``,
+``run_isam2(path, ...) -> (Estimate final, Estimate online)``, ``run_fixedlag(path, lag_s=60.0, ...) -> Estimate``.
+Options: :class:`fgnav.smoother.graph.SmootherOptions`.
+"""
+
+from fgnav.smoother.batch import run_batch
+
+__all__ = ["run_batch"]

@@ -1,0 +1,214 @@
+"""Factors of the smoother, all evaluated in GTSAM's C++ (no Python callbacks inside the optimisers).
+
+Keys (``gtsam.symbol``): ``x`` Pose3 of the body in J2000, ``v`` velocity (J2000, m/s), ``b``
+``imuBias.ConstantBias`` [accel m/s^2, gyro rad/s], ``c`` receiver clock bias (double, **seconds**, as
+GTSAM's pseudorange factors take it), ``d`` receiver clock drift (double, s/s).
+
+Linear relations (bias Markov process, clock eq. 2, linearised pseudorange rate) are Gaussian factors
+wrapped in ``gtsam.LinearContainerFactor``: for a relation that is linear in vector-space variables the
+wrapped Jacobian is exact at every linearisation point, and LM, ISAM2 and the fixed-lag smoother treat it
+like any nonlinear factor.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import gtsam
+import numpy as np
+from scipy.linalg import expm
+
+C_LIGHT = 299792458.0
+
+__all__ = [
+    "C_LIGHT",
+    "X",
+    "V",
+    "B",
+    "C",
+    "D",
+    "bias_markov_factor",
+    "bias_markov_discrete",
+    "clock_factor",
+    "clock_discrete",
+    "pseudorange_factor",
+    "pseudorange_rate_factor",
+    "star_tracker_factor",
+    "star_tracker_covariance_body",
+]
+
+
+def X(k: int) -> int:  # noqa: N802 - GTSAM's key letters
+    """Key of the Pose3 at keyframe k."""
+    return gtsam.symbol("x", k)
+
+
+def V(k: int) -> int:  # noqa: N802
+    """Key of the J2000 velocity at keyframe k."""
+    return gtsam.symbol("v", k)
+
+
+def B(k: int) -> int:  # noqa: N802
+    """Key of the IMU bias at keyframe k."""
+    return gtsam.symbol("b", k)
+
+
+def C(k: int) -> int:  # noqa: N802
+    """Key of the receiver clock bias (s) at keyframe k."""
+    return gtsam.symbol("c", k)
+
+
+def D(k: int) -> int:  # noqa: N802
+    """Key of the receiver clock drift (s/s) at keyframe k."""
+    return gtsam.symbol("d", k)
+
+
+def _linear(factor: gtsam.GaussianFactor, linpoint: gtsam.Values) -> gtsam.LinearContainerFactor:
+    return gtsam.LinearContainerFactor(factor, linpoint)
+
+
+def bias_markov_discrete(dt: float, sigma: float, tau: float) -> tuple[float, float]:
+    """Exact discretisation of a first-order Gauss-Markov bias over dt s.
+
+    b_k+1 = phi b_k + w, phi = exp(-dt/tau), Var(w) = sigma^2 (1 - exp(-2 dt/tau)), so the stationary
+    standard deviation stays sigma (the paper's eq. 9 biases; tau = inf gives a constant bias, phi = 1, and
+    a zero variance is replaced by a tiny one so the factor stays a proper density)."""
+    if not np.isfinite(tau) or tau <= 0:
+        return 1.0, 1e-30
+    phi = float(np.exp(-dt / tau))
+    var = sigma**2 * (-np.expm1(-2.0 * dt / tau))
+    return phi, max(var, 1e-30)
+
+
+def bias_markov_factor(
+    k_i: int,
+    k_j: int,
+    dt: float,
+    gyro_sigma: float,
+    gyro_tau: float,
+    accel_sigma: float,
+    accel_tau: float,
+) -> gtsam.LinearContainerFactor:
+    """First-order Markov transition between the biases of keyframes k_i and k_j (6 rows).
+
+    Residual (whitened): Q^-1/2 (b_j - Phi b_i), Phi = diag(phi_a I3, phi_g I3) on GTSAM's bias vector
+    [accel, gyro]; see ``bias_markov_discrete`` for phi and Q. Exact (linear)."""
+    phi_a, var_a = bias_markov_discrete(dt, accel_sigma, accel_tau)
+    phi_g, var_g = bias_markov_discrete(dt, gyro_sigma, gyro_tau)
+    phi = np.diag([phi_a] * 3 + [phi_g] * 3)
+    sigmas = np.sqrt([var_a] * 3 + [var_g] * 3)
+    jf = gtsam.JacobianFactor(B(k_i), -phi, B(k_j), np.eye(6), np.zeros(6), gtsam.noiseModel.Diagonal.Sigmas(sigmas))
+    lin = gtsam.Values()
+    zero = gtsam.imuBias.ConstantBias()
+    lin.insert(B(k_i), zero)
+    lin.insert(B(k_j), zero)
+    return _linear(jf, lin)
+
+
+@functools.lru_cache(maxsize=64)
+def clock_discrete(dt: float, beta: float, q_bias: float, q_drift: float) -> tuple[np.ndarray, np.ndarray]:
+    """Transition Phi (2,2) and process covariance Q (2,2) of the receiver clock over dt s (paper eq. 2).
+
+    State [bias, drift]; d(bias)/dt = drift + w_u, d(drift)/dt = -beta drift + w_ru with white-noise
+    densities q_bias, q_drift (units of the state squared per second). Van Loan's exact discretisation."""
+    f = np.array([[0.0, 1.0], [0.0, -beta]])
+    qc = np.diag([q_bias, q_drift])
+    m = np.zeros((4, 4))
+    m[:2, :2] = -f
+    m[:2, 2:] = qc
+    m[2:, 2:] = f.T
+    em = expm(m * dt)
+    phi = em[2:, 2:].T
+    q = phi @ em[:2, 2:]
+    return phi, 0.5 * (q + q.T)
+
+
+def clock_factor(
+    k_i: int, k_j: int, dt: float, beta: float, q_bias_m2_s: float, q_drift_m2_s3: float
+) -> gtsam.LinearContainerFactor:
+    """Receiver clock transition (eq. 2) between keyframes k_i and k_j on the (c, d) keys, in seconds.
+
+    Residual Q^-1/2 ([c_j, d_j] - Phi [c_i, d_i]) with Phi, Q from ``clock_discrete``; the densities are
+    given in metres (m^2/s, m^2/s^3) and converted by c^2. Exact (linear)."""
+    phi, q = clock_discrete(float(dt), float(beta), q_bias_m2_s / C_LIGHT**2, q_drift_m2_s3 / C_LIGHT**2)
+    w = np.linalg.inv(np.linalg.cholesky(q + 1e-40 * np.eye(2)))
+    terms = [
+        (C(k_j), w @ np.array([[1.0], [0.0]])),
+        (D(k_j), w @ np.array([[0.0], [1.0]])),
+        (C(k_i), w @ -phi[:, :1]),
+        (D(k_i), w @ -phi[:, 1:]),
+    ]
+    cond = gtsam.GaussianConditional(terms, 1, np.zeros(2), gtsam.noiseModel.Unit.Create(2))
+    lin = gtsam.Values()
+    for key in (C(k_i), D(k_i), C(k_j), D(k_j)):
+        lin.insert(key, 0.0)
+    return _linear(gtsam.JacobianFactor(cond), lin)
+
+
+def pseudorange_factor(
+    k: int,
+    pseudorange_m: float,
+    sat_pos_ecef_tx: np.ndarray,
+    sat_clock_m: float,
+    rot_itrf_to_j2000_rx: np.ndarray,
+    lever_arm_b: np.ndarray,
+    noise: gtsam.noiseModel.Base,
+) -> gtsam.PseudorangeFactorArm:
+    """Pseudorange at keyframe k in J2000 with GTSAM's ``PseudorangeFactorArm`` (C++).
+
+    rho = |r_sat,ITRF(t_tx) - R_ITRF<-J2000(t_rx) (r + R_ib l)| + Sagnac + c (dt_rx - dt_sat): the pose is
+    mapped into ITRF at the receive time (``ecef_T_nav``), the satellite is at its ITRF position at
+    transmit time, and the factor's first-order Sagnac term is then exactly the Earth rotation during the
+    light time, so the range equals the inertial |r_sat,J2000(t_tx) - r_rx,J2000(t_rx)| (checked against
+    ``fgnav.gnss.geometry.predict_pseudorange`` in the tests: < 1e-3 m). Satellite clock in metres here."""
+    ecef_t_nav = gtsam.Pose3(gtsam.Rot3(np.asarray(rot_itrf_to_j2000_rx).T), np.zeros(3))
+    return gtsam.PseudorangeFactorArm(
+        X(k),
+        C(k),
+        float(pseudorange_m),
+        np.asarray(sat_pos_ecef_tx, dtype=float),
+        np.asarray(lever_arm_b, dtype=float),
+        ecef_t_nav,
+        float(sat_clock_m) / C_LIGHT,
+        noise,
+    )
+
+
+def pseudorange_rate_factor(
+    k: int,
+    residual_mps: float,
+    d_rate_d_v: np.ndarray,
+    v_lin: np.ndarray,
+    drift_lin_s_s: float,
+    sigma_mps: float,
+) -> gtsam.LinearContainerFactor:
+    """Pseudorange rate at keyframe k, linearised in velocity and clock drift (inertial model).
+
+    rate(v, d) = rate(v0, d0) + H_v (v - v0) + c (d - d0), with ``residual_mps`` = measured - rate(v0, d0)
+    from ``fgnav.gnss.geometry.predict_pseudorange`` and H_v = d rate / d v (1,3) at the current estimate.
+    The rate is exactly linear in v and d for a fixed line of sight; the line of sight (position) is
+    refreshed with the estimate (outer iterations). GTSAM's DopplerFactorArm lacks -Omega x r for an
+    inertial velocity and is not used."""
+    a_v = np.asarray(d_rate_d_v, dtype=float).reshape(1, 3) / sigma_mps
+    a_d = np.array([[C_LIGHT / sigma_mps]])
+    jf = gtsam.JacobianFactor(V(k), a_v, D(k), a_d, np.array([residual_mps / sigma_mps]),
+                              gtsam.noiseModel.Unit.Create(1))
+    lin = gtsam.Values()
+    lin.insert(V(k), np.asarray(v_lin, dtype=float))
+    lin.insert(D(k), float(drift_lin_s_s))
+    return _linear(jf, lin)
+
+
+def star_tracker_covariance_body(rot_bs: np.ndarray, sigma_cross: float, sigma_roll: float) -> np.ndarray:
+    """Star-tracker attitude noise covariance (3,3) rad^2 in the body frame.
+
+    The noise is diagonal in the sensor frame (cross-boresight sigma about sensor x, y; roll sigma about
+    the boresight z): Sigma_b = R_bs diag(sx^2, sx^2, sr^2) R_bs^T."""
+    rot_bs = np.asarray(rot_bs, dtype=float)
+    return rot_bs @ np.diag([sigma_cross**2, sigma_cross**2, sigma_roll**2]) @ rot_bs.T
+
+
+def star_tracker_factor(k: int, rot_ib_meas: np.ndarray, noise: gtsam.noiseModel.Base) -> gtsam.PoseRotationPrior3D:
+    """Star-tracker attitude at keyframe k: ``PoseRotationPrior3D``, residual Logmap(R_meas^T R_ib) (body
+    frame), with the full body-frame covariance of ``star_tracker_covariance_body``."""
+    return gtsam.PoseRotationPrior3D(X(k), gtsam.Rot3(np.asarray(rot_ib_meas, dtype=float)), noise)

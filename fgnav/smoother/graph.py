@@ -1,0 +1,457 @@
+"""Run log -> factor graph: keyframes, measurement association, initial guess, factor construction.
+
+Keyframes every ``keyframe_interval_s`` from the first IMU sample to the last, through outages. GNSS
+measurements are used at the keyframe they coincide with (|t - t_k| < 1 ms; the default scenarios have
+GPS at integer seconds and keyframes at integer seconds); others are recorded as not used (status 3).
+Star-tracker attitudes at any time are transported to the nearest keyframe with the gyro-integrated
+rotation over at most half an interval (R_ib(t_k) = R_meas(t) Exp(int_t^t_k (w - b_g) dt), coning
+neglected: < 1e-10 rad at the orbit's body rates, against 1e-4 rad star noise).
+
+The state of a solve is a :class:`State`: the keyframe path (``preintegration.KeyframePath``) plus the
+receiver clock bias (s) and drift (s/s); everything that depends on the estimate (gravity along the
+path, satellite light time, pseudorange-rate line of sight) is rebuilt from a State.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from fgnav.errors import FgnavInputError
+from fgnav.smoother import factors as F
+from fgnav.smoother import preintegration as P
+
+__all__ = ["SmootherOptions", "State", "Problem"]
+
+
+@dataclass
+class SmootherOptions:
+    """Options shared by the batch, iSAM2 and fixed-lag smoothers (SI units).
+
+    keyframe_interval_s: keyframe spacing. outer_iterations: gravity/light-time refresh passes (batch).
+    use_pseudorange_rate: add the (linearised, inertial) pseudorange-rate factors.
+    robust: None, "huber" or "cauchy" on pseudoranges and rates, with threshold ``robust_k`` sigmas.
+    gravity_degree: zonal degree of the estimator gravity (fgnav.gravity.EstimatorGravity).
+    gravity_mode: "variation" (default) | "midpoint" | "start" | "zero" (see preintegration).
+    accel_extra_psd: white acceleration density (m/s^2)^2/Hz added to the accelerometer noise to cover
+    the gravity-model error (J2..Jn against the real field). star_max_offset_s: star measurements farther
+    than this from a keyframe are not used.
+    """
+
+    keyframe_interval_s: float = 1.0
+    outer_iterations: int = 3
+    outer_tol_m: float = 0.02
+    use_pseudorange_rate: bool = True
+    robust: str | None = None
+    robust_k: float = 3.0
+    gravity_degree: int = 2
+    gravity_mode: str = "variation"
+    accel_extra_psd: float = 4e-9
+    star_max_offset_s: float | None = None
+    lm_max_iterations: int = 30
+    covariance: bool = True
+
+    @classmethod
+    def from_kwargs(cls, **opts) -> SmootherOptions:
+        """Build from keyword options; unknown names are input errors."""
+        names = set(cls.__dataclass_fields__)
+        bad = [k for k in opts if k not in names]
+        if bad:
+            raise FgnavInputError(f"smoother options: unknown {bad}; valid: {sorted(names)}")
+        return cls(**opts)
+
+
+@dataclass
+class State:
+    """Estimated trajectory at the keyframes: path (J2000) and receiver clock (bias s, drift s/s)."""
+
+    path: P.KeyframePath
+    clock_bias_s: np.ndarray
+    clock_drift: np.ndarray
+
+    def copy(self) -> State:
+        p = self.path
+        return State(
+            P.KeyframePath(p.t.copy(), p.r.copy(), p.v.copy(), p.rot.copy(), p.gyro_bias.copy(),
+                           p.accel_bias.copy()),
+            self.clock_bias_s.copy(),
+            self.clock_drift.copy(),
+        )
+
+    @property
+    def bias(self) -> np.ndarray:
+        """(K,6) GTSAM bias vectors [accel, gyro]."""
+        return np.hstack([self.path.accel_bias, self.path.gyro_bias])
+
+
+def _quat_to_rotmat(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=float).reshape(-1, 4)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
+        ],
+        axis=1,
+    )
+
+
+def rotmat_to_quat(rot: np.ndarray) -> np.ndarray:
+    """Rotation matrices (N,3,3) -> unit quaternions [w, x, y, z] (N,4), w >= 0."""
+    out = np.array([gtsam.Rot3(r).toQuaternion().coeffs() for r in np.asarray(rot).reshape(-1, 3, 3)])
+    q = out[:, [3, 0, 1, 2]]  # Eigen coeffs are x, y, z, w
+    return q * np.where(q[:, :1] < 0, -1.0, 1.0)
+
+
+class GnssModel:
+    """The shared inertial pseudorange model (fgnav.gnss.geometry) bound to one run's ephemeris."""
+
+    def __init__(self, runlog, earth) -> None:
+        from fgnav.gnss import geometry
+        from fgnav.gnss.ephemeris import BroadcastEphemeris
+
+        if runlog.ephemeris is None:
+            raise FgnavInputError(f"{runlog.path}: /gnss/ephemeris is missing; the smoother needs it")
+        self._geometry = geometry
+        self.source = BroadcastEphemeris.from_datasets(runlog.ephemeris)
+        self.earth = earth
+        self.epoch_gps_s = runlog.epoch_gps_s
+
+    def states(self, t_rx: np.ndarray, prn: np.ndarray, r_rx_eci: np.ndarray):
+        """TransmitStates at receive times t_rx for receiver positions r_rx_eci (M,3)."""
+        return self._geometry.transmit_states_eci(self.source, self.earth, self.epoch_gps_s, t_rx, prn, r_rx_eci)
+
+    def predict(self, r_rx, v_rx, clock_bias_m, clock_drift_mps, sats):
+        """Predicted pseudorange (m) and rate (m/s)."""
+        rho, rate, _ = self._geometry.predict_pseudorange(r_rx, v_rx, clock_bias_m, clock_drift_mps, sats)
+        return np.asarray(rho), np.asarray(rate)
+
+
+@dataclass
+class Problem:
+    """Everything the smoothers need from a run log, and the factor builders."""
+
+    runlog: object
+    options: SmootherOptions
+    gravity: object = None
+    gnss_model: object = None
+    earth: object = None
+    t_key: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        log, opt = self.runlog, self.options
+        if log.imu is None or len(log.imu.t) < 2:
+            raise FgnavInputError(f"{log.path}: /imu is missing or empty; the smoother needs an IMU")
+        if not opt.keyframe_interval_s > 0:
+            raise FgnavInputError(f"keyframe_interval_s must be > 0, got {opt.keyframe_interval_s}")
+        imu = log.imu
+        self.t_imu = np.asarray(imu.t, dtype=float)
+        self.gyro = np.asarray(imu.gyro, dtype=float)
+        self.accel = np.asarray(imu.accel, dtype=float)
+        t0 = self.t_imu[0]
+        n_key = int(np.floor((self.t_imu[-1] - t0) / opt.keyframe_interval_s + 1e-9)) + 1
+        if n_key < 2:
+            raise FgnavInputError(f"{log.path}: /imu spans less than one keyframe interval")
+        self.t_key = t0 + opt.keyframe_interval_s * np.arange(n_key)
+        self.seg = P.segment_imu(self.t_imu, self.t_key)
+        a = imu.attrs
+        rate_hz = float(a.get("rate_hz", 1.0 / np.median(np.diff(self.t_imu))))
+        self.noise = P.ImuNoise.from_sample_sigmas(
+            float(a["gyro_noise_sigma"]), float(a["accel_noise_sigma"]), rate_hz,
+            float(a.get("accel_resolution", 0.0)), opt.accel_extra_psd,
+        )
+        self.gyro_bias_sigma = float(a["gyro_bias_sigma"])
+        self.gyro_bias_tau = float(a["gyro_bias_tau_s"])
+        self.accel_bias_sigma = float(a["accel_bias_sigma"])
+        self.accel_bias_tau = float(a["accel_bias_tau_s"])
+        if self.gravity is None:
+            from fgnav.gravity import EstimatorGravity
+
+            self.gravity = EstimatorGravity(log.epoch_gps_s, degree=opt.gravity_degree)
+        self._associate_gnss()
+        self._associate_star()
+
+    # ---- measurement association ------------------------------------------------------------------
+    def _nearest_key(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = np.rint((t - self.t_key[0]) / self.options.keyframe_interval_s).astype(int)
+        k = np.clip(k, 0, len(self.t_key) - 1)
+        return k, t - self.t_key[k]
+
+    def _associate_gnss(self) -> None:
+        log = self.runlog
+        g = log.gnss
+        if g is None or len(g.t) == 0:
+            self.gnss_t = np.zeros(0)
+            self.gnss_prn = np.zeros(0, dtype=int)
+            self.gnss_rho = self.gnss_rate = np.zeros(0)
+            self.gnss_k = np.zeros(0, dtype=int)
+            self.gnss_ok = np.zeros(0, dtype=bool)
+            self.lever_arm = np.zeros(3)
+            self.rho_sigma, self.rate_sigma = 15.0, 0.2
+            self.clock_beta, self.clock_q_bias, self.clock_q_drift = 0.0, 1.0, 1e-2
+            return
+        a = g.attrs
+        self.gnss_t = np.asarray(g.t, dtype=float)
+        self.gnss_prn = np.asarray(g.prn, dtype=int)
+        self.gnss_rho = np.asarray(g.pseudorange, dtype=float)
+        self.gnss_rate = np.asarray(g.pseudorange_rate, dtype=float)
+        self.gnss_k, offset = self._nearest_key(self.gnss_t)
+        self.gnss_ok = (np.abs(offset) < 1e-3) & np.isfinite(self.gnss_rho)
+        self.lever_arm = np.asarray(a.get("lever_arm_b", np.zeros(3)), dtype=float).reshape(3)
+        self.rho_sigma = float(a["pseudorange_sigma"])
+        self.rate_sigma = float(a["pseudorange_rate_sigma"])
+        self.clock_beta = float(a.get("clock_beta", 0.0))
+        self.clock_q_bias = float(a["clock_q_bias"])
+        self.clock_q_drift = float(a["clock_q_drift"])
+        if self.gnss_model is None and len(self.gnss_t):
+            if self.earth is None:
+                from fgnav.frames import EarthOrientation
+
+                self.earth = EarthOrientation(log.epoch_gps_s, float(self.t_key[0]) - 1.0, float(self.t_key[-1]) + 1.0)
+            self.gnss_model = GnssModel(log, self.earth)
+        if len(self.gnss_t):
+            self.rot_itrf_j2000_key = np.asarray(self.gnss_model.earth.r_itrf_to_j2000(self.t_key))
+
+    def _associate_star(self) -> None:
+        s = self.runlog.star
+        if s is None or len(s.t) == 0:
+            self.star_t = np.zeros(0)
+            self.star_k = np.zeros(0, dtype=int)
+            self.star_rot = np.zeros((0, 3, 3))
+            self.star_noise = None
+            self.star_ok = np.zeros(0, dtype=bool)
+            return
+        a = s.attrs
+        self.star_t = np.asarray(s.t, dtype=float)
+        self.star_k, offset = self._nearest_key(self.star_t)
+        max_off = self.options.star_max_offset_s
+        max_off = 0.5 * self.options.keyframe_interval_s + 1e-9 if max_off is None else max_off
+        self.star_ok = np.abs(offset) <= max_off
+        # transport: integral of the gyro from t to t_k (cumulative sum over the IMU segments)
+        cum = np.concatenate([np.zeros((1, 3)), np.cumsum(self.gyro[self.seg.sample] * self.seg.dt[:, None], axis=0)])
+        t_nodes = np.concatenate([self.seg.t_start, [self.seg.t_start[-1] + self.seg.dt[-1]]])
+        integ = np.stack([np.interp(self.star_t, t_nodes, cum[:, i]) for i in range(3)], axis=1)
+        integ_k = np.stack([np.interp(self.t_key[self.star_k], t_nodes, cum[:, i]) for i in range(3)], axis=1)
+        b_g = np.asarray(self.runlog.initial.gyro_bias, dtype=float).reshape(3)
+        dtheta = integ_k - integ - b_g * (self.t_key[self.star_k] - self.star_t)[:, None]
+        self.star_rot = np.einsum("nij,njk->nik", _quat_to_rotmat(s.q_ib), P.rotvec_to_rotmat(dtheta))
+        q_bs = np.asarray(a.get("q_bs", [1.0, 0.0, 0.0, 0.0]), dtype=float)
+        cov_b = F.star_tracker_covariance_body(_quat_to_rotmat(q_bs)[0], float(a["sigma_cross"]),
+                                               float(a["sigma_roll"]))
+        self.star_cov_body = cov_b
+        self.star_noise = gtsam.noiseModel.Gaussian.Covariance(cov_b)
+
+    # ---- initial guess --------------------------------------------------------------------------
+    def initial_state(self) -> State:
+        """Strapdown propagation from /initial through the whole run with the factors' own preintegration;
+        receiver clock from /initial, replaced at GNSS epochs by a single-epoch least-squares clock."""
+        ini = self.runlog.initial
+        n_key = len(self.t_key)
+        bias = np.tile(np.concatenate([np.ravel(ini.accel_bias), np.ravel(ini.gyro_bias)]), (n_key, 1))
+        path = P.propagate(
+            self.gyro, self.accel, self.seg, self.t_key, np.ravel(ini.r_eci), np.ravel(ini.v_eci),
+            _quat_to_rotmat(ini.q_ib)[0], bias, self.gravity, self.noise, mode=self.options.gravity_mode,
+        )
+        clock_m = float(ini.clock_bias) + float(ini.clock_drift) * (self.t_key - self.t_key[0])
+        drift = np.full(n_key, float(ini.clock_drift) / F.C_LIGHT)
+        state = State(path, clock_m / F.C_LIGHT, drift)
+        ok = self.gnss_ok
+        if ok.any():
+            sats = self.sat_states(state)
+            rho_pred, _ = self.gnss_model.predict(
+                path.r[self.gnss_k[ok]], path.v[self.gnss_k[ok]], np.zeros(ok.sum()), np.zeros(ok.sum()), sats
+            )
+            resid = self.gnss_rho[ok] - rho_pred
+            keys = self.gnss_k[ok]
+            uniq = np.unique(keys)
+            med = np.array([np.median(resid[keys == k]) for k in uniq])
+            state.clock_bias_s = np.interp(np.arange(n_key), uniq, med) / F.C_LIGHT
+        return state
+
+    # ---- estimate-dependent pieces ---------------------------------------------------------------
+    def sat_states(self, state: State):
+        """Transmit states of the used GNSS measurements for the current receiver positions."""
+        ok = self.gnss_ok
+        k = self.gnss_k[ok]
+        r_ant = state.path.r[k] + np.einsum("nij,j->ni", state.path.rot[k], self.lever_arm)
+        return self.gnss_model.states(self.gnss_t[ok], self.gnss_prn[ok], r_ant)
+
+    def imu_factors(self, state: State, intervals=None) -> list:
+        """ImuFactor per keyframe interval with gravity along ``state`` (see preintegration)."""
+        g_nav, dg_body = P.gravity_inputs(state.path, self.seg, self.gravity, self.options.gravity_mode)
+        if intervals is None:
+            intervals = range(len(self.t_key) - 1)
+        pims = P.preintegrate(self.gyro, self.accel, self.seg, g_nav, dg_body, self.noise, state.bias, intervals)
+        return [gtsam.ImuFactor(F.X(k), F.V(k), F.X(k + 1), F.V(k + 1), F.B(k), pim)
+                for k, pim in zip(intervals, pims, strict=True)]
+
+    def _robust(self, base: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
+        kind = self.options.robust
+        if kind is None:
+            return base
+        k = self.options.robust_k
+        if kind == "huber":
+            m = gtsam.noiseModel.mEstimator.Huber.Create(k)
+        elif kind == "cauchy":
+            m = gtsam.noiseModel.mEstimator.Cauchy.Create(k)
+        else:
+            raise FgnavInputError(f"smoother option robust={kind!r}: use None, 'huber' or 'cauchy'")
+        return gtsam.noiseModel.Robust.Create(m, base)
+
+    def gnss_factors(self, state: State, sats=None, select: np.ndarray | None = None) -> tuple[list, np.ndarray]:
+        """Pseudorange (and rate) factors of the used measurements; returns (factors, keyframe of each).
+
+        ``select`` (bool over the used measurements) restricts to a subset (incremental smoothers)."""
+        ok_idx = np.flatnonzero(self.gnss_ok)
+        if len(ok_idx) == 0:
+            return [], np.zeros(0, dtype=int)
+        if sats is None:
+            sats = self.sat_states(state)
+        if select is None:
+            select = np.ones(len(ok_idx), dtype=bool)
+        k_all = self.gnss_k[ok_idx]
+        rho_noise = self._robust(gtsam.noiseModel.Isotropic.Sigma(1, self.rho_sigma))
+        out, keys = [], []
+        pos_ecef = np.asarray(sats.sat_pos_ecef_tx)
+        clk = np.asarray(sats.sat_clock_m)
+        for j in np.flatnonzero(select):
+            k = int(k_all[j])
+            out.append(F.pseudorange_factor(k, self.gnss_rho[ok_idx[j]], pos_ecef[j], clk[j],
+                                            self.rot_itrf_j2000_key[k], self.lever_arm, rho_noise))
+            keys.append(k)
+        if self.options.use_pseudorange_rate:
+            rates = self.gnss_rate[ok_idx]
+            finite = np.isfinite(rates) & select
+            if finite.any():
+                resid, h_v = self._rate_linearisation(state, sats, k_all)
+                for j in np.flatnonzero(finite):
+                    k = int(k_all[j])
+                    out.append(F.pseudorange_rate_factor(k, resid[j], h_v[j], state.path.v[k],
+                                                         state.clock_drift[k], self.rate_sigma))
+                    keys.append(k)
+        return out, np.asarray(keys, dtype=int)
+
+    def _rate_linearisation(self, state: State, sats, k_all: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r = state.path.r[k_all]
+        v = state.path.v[k_all]
+        clk_m = state.clock_bias_s[k_all] * F.C_LIGHT
+        drift_mps = state.clock_drift[k_all] * F.C_LIGHT
+        _, rate0 = self.gnss_model.predict(r, v, clk_m, drift_mps, sats)
+        h_v = np.zeros((len(k_all), 3))
+        for i in range(3):
+            dv = np.zeros(3)
+            dv[i] = 1.0
+            _, rate_i = self.gnss_model.predict(r, v + dv, clk_m, drift_mps, sats)
+            h_v[:, i] = rate_i - rate0
+        return self.gnss_rate[self.gnss_ok] - rate0, h_v
+
+    def star_factors(self, select: np.ndarray | None = None) -> tuple[list, np.ndarray]:
+        """Star-tracker rotation priors (transported to their keyframes)."""
+        idx = np.flatnonzero(self.star_ok if select is None else (self.star_ok & select))
+        return [F.star_tracker_factor(int(self.star_k[i]), self.star_rot[i], self.star_noise) for i in idx], \
+            self.star_k[idx]
+
+    def process_factors(self, k: int) -> list:
+        """Bias Markov and clock transitions from keyframe k to k+1 (linear, exact)."""
+        dt = float(self.t_key[k + 1] - self.t_key[k])
+        return [
+            F.bias_markov_factor(k, k + 1, dt, self.gyro_bias_sigma, self.gyro_bias_tau,
+                                 self.accel_bias_sigma, self.accel_bias_tau),
+            F.clock_factor(k, k + 1, dt, self.clock_beta, self.clock_q_bias, self.clock_q_drift),
+        ]
+
+    def prior_factors(self) -> list:
+        """Priors at keyframe 0 from /initial (sigmas floored: an outage at the start must still solve)."""
+        ini = self.runlog.initial
+
+        def sig(x, n, floor):
+            s = np.broadcast_to(np.asarray(x, dtype=float).ravel(), (n,)) if np.size(x) in (1, n) else None
+            if s is None:
+                raise FgnavInputError(f"{self.runlog.path}: /initial sigma of size {np.size(x)}, expected 1 or {n}")
+            return np.maximum(np.nan_to_num(s, nan=floor), floor)
+
+        rot0 = _quat_to_rotmat(ini.q_ib)[0]
+        s_att = sig(ini.sigma_att, 3, 1e-6)
+        s_r = sig(ini.sigma_r, 3, 1e-3)
+        cov_pose = np.zeros((6, 6))
+        cov_pose[:3, :3] = np.diag(s_att**2)
+        cov_pose[3:, 3:] = rot0.T @ np.diag(s_r**2) @ rot0  # Pose3 translation tangent is in body axes
+        pose0 = gtsam.Pose3(gtsam.Rot3(rot0), np.ravel(ini.r_eci))
+        s_bg = sig(ini.sigma_gyro_bias, 3, 1e-3 * max(self.gyro_bias_sigma, 1e-12))
+        s_ba = sig(ini.sigma_accel_bias, 3, 1e-3 * max(self.accel_bias_sigma, 1e-12))
+        s_bg = np.where(s_bg > 0, s_bg, self.gyro_bias_sigma)
+        s_ba = np.where(s_ba > 0, s_ba, self.accel_bias_sigma)
+        bias0 = gtsam.imuBias.ConstantBias(np.ravel(ini.accel_bias), np.ravel(ini.gyro_bias))
+        s_cb = max(float(ini.sigma_clock_bias), 1e-3) / F.C_LIGHT
+        s_cd = max(float(ini.sigma_clock_drift), 1e-6) / F.C_LIGHT
+        nm = gtsam.noiseModel
+        return [
+            gtsam.PriorFactorPose3(F.X(0), pose0, nm.Gaussian.Covariance(cov_pose)),
+            gtsam.PriorFactorVector(F.V(0), np.ravel(ini.v_eci), nm.Diagonal.Sigmas(sig(ini.sigma_v, 3, 1e-6))),
+            gtsam.PriorFactorConstantBias(F.B(0), bias0, nm.Diagonal.Sigmas(np.concatenate([s_ba, s_bg]))),
+            gtsam.PriorFactorDouble(F.C(0), float(ini.clock_bias) / F.C_LIGHT, nm.Isotropic.Sigma(1, s_cb)),
+            gtsam.PriorFactorDouble(F.D(0), float(ini.clock_drift) / F.C_LIGHT, nm.Isotropic.Sigma(1, s_cd)),
+        ]
+
+    # ---- values <-> state -----------------------------------------------------------------------
+    @staticmethod
+    def insert_values(values: gtsam.Values, state: State, ks) -> None:
+        """Insert the state of keyframes ``ks`` into ``values``."""
+        p = state.path
+        for k in ks:
+            values.insert(F.X(k), gtsam.Pose3(gtsam.Rot3(p.rot[k]), p.r[k]))
+            values.insert(F.V(k), p.v[k])
+            values.insert(F.B(k), gtsam.imuBias.ConstantBias(p.accel_bias[k], p.gyro_bias[k]))
+            values.insert(F.C(k), float(state.clock_bias_s[k]))
+            values.insert(F.D(k), float(state.clock_drift[k]))
+
+    def values(self, state: State) -> gtsam.Values:
+        values = gtsam.Values()
+        self.insert_values(values, state, range(len(self.t_key)))
+        return values
+
+    @staticmethod
+    def read_values(values: gtsam.Values, state: State, ks) -> None:
+        """Copy keyframes ``ks`` from ``values`` into ``state`` (in place)."""
+        p = state.path
+        for k in ks:
+            pose = values.atPose3(F.X(k))
+            p.rot[k] = pose.rotation().matrix()
+            p.r[k] = pose.translation()
+            p.v[k] = values.atVector(F.V(k))
+            b = values.atConstantBias(F.B(k))
+            p.accel_bias[k] = b.accelerometer()
+            p.gyro_bias[k] = b.gyroscope()
+            state.clock_bias_s[k] = values.atDouble(F.C(k))
+            state.clock_drift[k] = values.atDouble(F.D(k))
+
+    def full_graph(self, state: State, sats=None) -> gtsam.NonlinearFactorGraph:
+        """Every factor of the run for the batch solve, with estimate-dependent parts built on ``state``."""
+        graph = gtsam.NonlinearFactorGraph()
+        for f in self.prior_factors():
+            graph.add(f)
+        for f in self.imu_factors(state):
+            graph.add(f)
+        for k in range(len(self.t_key) - 1):
+            for f in self.process_factors(k):
+                graph.add(f)
+        for f in self.gnss_factors(state, sats)[0]:
+            graph.add(f)
+        for f in self.star_factors()[0]:
+            graph.add(f)
+        return graph
+
+
+def threshold_map() -> gtsam.ISAM2ThresholdMap:
+    """ISAM2 relinearisation thresholds for every key letter (rotation rad, translation m, m/s, bias, s)."""
+    tm = gtsam.ISAM2ThresholdMap()
+    tm.insert(ord("x"), np.array([2e-6, 2e-6, 2e-6, 0.02, 0.02, 0.02]))
+    tm.insert(ord("v"), np.full(3, 2e-4))
+    tm.insert(ord("b"), np.array([2e-7, 2e-7, 2e-7, 2e-9, 2e-9, 2e-9]))
+    tm.insert(ord("c"), np.array([3e-11]))
+    tm.insert(ord("d"), np.array([3e-13]))
+    return tm

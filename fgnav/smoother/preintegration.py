@@ -1,0 +1,301 @@
+"""IMU preintegration in orbit: GTSAM preintegration with gravity evaluated along the estimated path.
+
+GTSAM's preintegration (Forster et al. 2017) assumes one constant navigation-frame gravity vector per
+factor. In a 560 km orbit gravity turns at about 1.1e-3 rad/s and changes by ~9e-3 m/s^2 over a 1 s
+keyframe interval, so a constant vector is wrong by metres per minute. Here each keyframe interval
+[t_k, t_k+1] gets its own ``PreintegrationParams`` with
+
+    n_gravity_k = g(r(t_mid))                                       (J2000, m/s^2)
+
+evaluated on the current estimate of the path, and the remaining small variation of gravity along the
+path is fed into the accelerometer input, rotated into the body frame with the estimated attitude:
+
+    a_in(t_i) = f_b(t_i) + R_ib(t_i)^T [g(r(t_i + dt_i/2)) - n_gravity_k]        (body, m/s^2)
+
+so that R_ib a_in + n_gravity_k = R_ib f_b + g(r) exactly along that path. Feeding the *full* gravity
+through a_in would couple attitude errors into velocity with a 8 m/s^2 lever; the variation is only
+~5e-3 m/s^2, so an attitude error of 1e-4 rad maps to 5e-7 m/s^2 there. Within an interval the path is
+the cubic Hermite interpolant of the keyframe positions and velocities (error ~dt^4 w^4 r / 384 = 3e-8 m
+at w = 1.1e-3 rad/s) and the attitude the geodesic between the keyframe rotations.
+
+Gravity enters as a constant of each factor: its dependence on position (the gradient dg/dr) is not in
+the factor Jacobians. The estimate is made consistent by re-evaluating gravity on the new estimate and
+re-preintegrating (outer iterations, see ``fgnav.smoother.batch``); the covariance misses the
+gradient coupling (measured in ``tests/test_smoother_imu.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+__all__ = [
+    "ImuNoise",
+    "KeyframePath",
+    "ImuSegments",
+    "segment_imu",
+    "gravity_inputs",
+    "preintegrate",
+    "hermite_positions",
+    "rotvec_to_rotmat",
+    "rotmat_to_rotvec",
+]
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Continuous-time IMU white-noise densities for GTSAM's preintegration covariance.
+
+    gyro_psd: (rad/s)^2/Hz, accel_psd: (m/s^2)^2/Hz, integration_psd: m^2/s^2 per s (position random walk
+    standing for the interpolation/integration error). A per-sample sigma s at rate f gives psd = s^2 / f.
+    """
+
+    gyro_psd: float
+    accel_psd: float
+    integration_psd: float = 1e-12
+
+    @classmethod
+    def from_sample_sigmas(
+        cls,
+        gyro_noise_sigma: float,
+        accel_noise_sigma: float,
+        rate_hz: float,
+        accel_resolution: float = 0.0,
+        accel_extra_psd: float = 0.0,
+    ) -> ImuNoise:
+        """From per-sample white-noise sigmas (rad/s, m/s^2) at ``rate_hz``, plus quantisation res^2/12
+        and an extra accelerometer-level white noise density (e.g. for gravity-model error)."""
+        accel_var = accel_noise_sigma**2 + accel_resolution**2 / 12.0
+        return cls(gyro_psd=gyro_noise_sigma**2 / rate_hz, accel_psd=accel_var / rate_hz + accel_extra_psd)
+
+
+@dataclass
+class KeyframePath:
+    """Estimated states at the keyframes (J2000): t (K,), r (K,3) m, v (K,3) m/s, rot (K,3,3) body->J2000,
+    gyro_bias, accel_bias (K,3)."""
+
+    t: np.ndarray
+    r: np.ndarray
+    v: np.ndarray
+    rot: np.ndarray
+    gyro_bias: np.ndarray
+    accel_bias: np.ndarray
+
+
+@dataclass
+class ImuSegments:
+    """IMU samples cut at the keyframe times.
+
+    Segment j covers [t_start[j], t_start[j] + dt[j]] inside keyframe interval ``interval[j]`` and uses
+    IMU sample ``sample[j]`` (the last sample at or before t_start[j], held constant: zero-order hold).
+    ``first[k]:first[k+1]`` are the segments of interval k.
+    """
+
+    t_start: np.ndarray
+    dt: np.ndarray
+    sample: np.ndarray
+    interval: np.ndarray
+    first: np.ndarray
+
+
+def segment_imu(t_imu: np.ndarray, t_key: np.ndarray) -> ImuSegments:
+    """Cut the IMU timeline at the keyframe times (keyframes need not coincide with IMU samples)."""
+    t_imu = np.asarray(t_imu, dtype=float)
+    t_key = np.asarray(t_key, dtype=float)
+    inside = (t_imu > t_key[0]) & (t_imu < t_key[-1])
+    bounds = np.unique(np.concatenate([t_key, t_imu[inside]]))
+    t_start = bounds[:-1]
+    dt = np.diff(bounds)
+    sample = np.clip(np.searchsorted(t_imu, t_start + 1e-9, side="right") - 1, 0, len(t_imu) - 1)
+    interval = np.clip(np.searchsorted(t_key, t_start + 1e-9, side="right") - 1, 0, len(t_key) - 2)
+    first = np.searchsorted(interval, np.arange(len(t_key)), side="left")
+    keep = dt > 1e-12
+    if not keep.all():
+        t_start, dt, sample, interval = t_start[keep], dt[keep], sample[keep], interval[keep]
+        first = np.searchsorted(interval, np.arange(len(t_key)), side="left")
+    return ImuSegments(t_start=t_start, dt=dt, sample=sample, interval=interval, first=first)
+
+
+def hermite_positions(path: KeyframePath, interval: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Cubic Hermite interpolation of position between keyframes interval and interval+1 at times t."""
+    t0 = path.t[interval]
+    h = path.t[interval + 1] - t0
+    s = ((t - t0) / h)[:, None]
+    h = h[:, None]
+    h00 = 2 * s**3 - 3 * s**2 + 1
+    h10 = s**3 - 2 * s**2 + s
+    h01 = -2 * s**3 + 3 * s**2
+    h11 = s**3 - s**2
+    r0, r1 = path.r[interval], path.r[interval + 1]
+    v0, v1 = path.v[interval], path.v[interval + 1]
+    return h00 * r0 + h10 * h * v0 + h01 * r1 + h11 * h * v1
+
+
+def rotvec_to_rotmat(w: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation vectors (N,3) rad -> rotation matrices (N,3,3)."""
+    w = np.atleast_2d(w)
+    th = np.linalg.norm(w, axis=1)
+    small = th < 1e-8
+    th_safe = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th**2 / 6.0, np.sin(th) / th_safe)
+    b = np.where(small, 0.5 - th**2 / 24.0, (1.0 - np.cos(th)) / th_safe**2)
+    k = np.zeros((len(w), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    return np.eye(3) + a[:, None, None] * k + b[:, None, None] * (k @ k)
+
+
+def rotmat_to_rotvec(rot: np.ndarray) -> np.ndarray:
+    """Logarithm of rotation matrices (N,3,3) -> rotation vectors (N,3) rad (angles below ~3 rad)."""
+    rot = np.asarray(rot).reshape(-1, 3, 3)
+    cos_th = np.clip((np.trace(rot, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    th = np.arccos(cos_th)
+    vee = np.stack([rot[:, 2, 1] - rot[:, 1, 2], rot[:, 0, 2] - rot[:, 2, 0], rot[:, 1, 0] - rot[:, 0, 1]], axis=1)
+    small = th < 1e-6
+    scale = np.where(small, 0.5 + th**2 / 12.0, th / (2.0 * np.sin(np.where(small, 1.0, th))))
+    return scale[:, None] * vee
+
+
+def gravity_inputs(
+    path: KeyframePath,
+    seg: ImuSegments,
+    gravity,
+    mode: str = "variation",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-interval navigation gravity (K-1,3) and per-segment body-frame input correction (S,3).
+
+    ``gravity`` has ``.accel(r_eci (N,3)) -> (N,3)`` in J2000 (``fgnav.gravity.EstimatorGravity``).
+    Modes: ``variation`` (midpoint gravity + variation through the accelerometer input, the method of
+    this module), ``midpoint`` (one constant gravity per interval, at its midpoint), ``start`` (one
+    constant gravity per interval at its start keyframe: the naive use of GTSAM's params),
+    ``zero`` (no gravity at all).
+    """
+    n_int = len(path.t) - 1
+    intervals = np.arange(n_int)
+    t_mid = 0.5 * (path.t[:-1] + path.t[1:])
+    if mode == "zero":
+        return np.zeros((n_int, 3)), np.zeros((len(seg.dt), 3))
+    if mode == "start":
+        return np.asarray(gravity.accel(path.r[:-1]), dtype=float), np.zeros((len(seg.dt), 3))
+    g_mid = np.asarray(gravity.accel(hermite_positions(path, intervals, t_mid)), dtype=float)
+    if mode == "midpoint":
+        return g_mid, np.zeros((len(seg.dt), 3))
+    if mode != "variation":
+        raise ValueError(f"unknown gravity mode {mode!r}")
+    t_eval = seg.t_start + 0.5 * seg.dt
+    r_eval = hermite_positions(path, seg.interval, t_eval)
+    dg = np.asarray(gravity.accel(r_eval), dtype=float) - g_mid[seg.interval]
+    # attitude along the interval: geodesic from R_k to R_k+1
+    rel = np.einsum("kji,kjl->kil", path.rot[:-1], path.rot[1:])
+    w_rel = rotmat_to_rotvec(rel)
+    frac = (t_eval - path.t[seg.interval]) / (path.t[seg.interval + 1] - path.t[seg.interval])
+    rot_t = np.einsum("sij,sjk->sik", path.rot[seg.interval], rotvec_to_rotmat(w_rel[seg.interval] * frac[:, None]))
+    dg_body = np.einsum("sji,sj->si", rot_t, dg)
+    return g_mid, dg_body
+
+
+def make_params(n_gravity: np.ndarray, noise: ImuNoise) -> gtsam.PreintegrationParams:
+    """Preintegration parameters for one interval (shared by reference inside GTSAM: one per interval)."""
+    params = gtsam.PreintegrationParams(np.asarray(n_gravity, dtype=float))
+    params.setGyroscopeCovariance(noise.gyro_psd * np.eye(3))
+    params.setAccelerometerCovariance(noise.accel_psd * np.eye(3))
+    params.setIntegrationCovariance(noise.integration_psd * np.eye(3))
+    return params
+
+
+def preintegrate(
+    gyro: np.ndarray,
+    accel: np.ndarray,
+    seg: ImuSegments,
+    g_nav: np.ndarray,
+    dg_body: np.ndarray,
+    noise: ImuNoise,
+    bias_hat: np.ndarray,
+    intervals: range | np.ndarray | None = None,
+) -> list[gtsam.PreintegratedImuMeasurements]:
+    """Preintegrate each keyframe interval with its own gravity (see module docstring).
+
+    gyro (N,3) rad/s and accel (N,3) m/s^2 are the raw body-frame samples; bias_hat (K,6) the current
+    bias estimate [accel, gyro] per keyframe (GTSAM's ConstantBias vector order), the linearisation
+    point of the factors' bias correction. Returns one ``PreintegratedImuMeasurements`` per interval.
+    """
+    if intervals is None:
+        intervals = range(len(g_nav))
+    acc_in = accel[seg.sample] + dg_body
+    gyr_in = gyro[seg.sample]
+    out = []
+    for k in intervals:
+        params = make_params(g_nav[k], noise)
+        bias = gtsam.imuBias.ConstantBias(bias_hat[k, :3], bias_hat[k, 3:])
+        pim = gtsam.PreintegratedImuMeasurements(params, bias)
+        for j in range(seg.first[k], seg.first[k + 1]):
+            pim.integrateMeasurement(acc_in[j], gyr_in[j], seg.dt[j])
+        out.append(pim)
+    return out
+
+
+def propagate(
+    gyro: np.ndarray,
+    accel: np.ndarray,
+    seg: ImuSegments,
+    t_key: np.ndarray,
+    r0: np.ndarray,
+    v0: np.ndarray,
+    rot0: np.ndarray,
+    bias: np.ndarray,
+    gravity,
+    noise: ImuNoise,
+    mode: str = "variation",
+    start: int = 0,
+    path: KeyframePath | None = None,
+    stop: int | None = None,
+) -> KeyframePath:
+    """Strapdown propagation keyframe to keyframe with the same preintegration as the factors.
+
+    Starts from (r0, v0, rot0) at keyframe ``start`` with the bias estimates ``bias`` (K,6) [accel, gyro].
+    For each interval the path used for gravity is the free-fall guess r_k + v_k tau + g(r_k) tau^2/2
+    (error ~1e-3 m over 1 s, 4e-9 m/s^2 in gravity). Fills ``path`` (or a new one) in place from
+    ``start`` to ``stop`` (default: the last keyframe) and returns it.
+    """
+    n_key = len(t_key)
+    stop = n_key - 1 if stop is None else stop
+    if path is None:
+        path = KeyframePath(
+            t=np.asarray(t_key, dtype=float).copy(),
+            r=np.zeros((n_key, 3)),
+            v=np.zeros((n_key, 3)),
+            rot=np.tile(np.eye(3), (n_key, 1, 1)),
+            gyro_bias=bias[:, 3:].copy(),
+            accel_bias=bias[:, :3].copy(),
+        )
+    path.r[start], path.v[start], path.rot[start] = r0, v0, rot0
+    for k in range(start, stop):
+        h = t_key[k + 1] - t_key[k]
+        g0 = np.asarray(gravity.accel(path.r[k][None, :]), dtype=float)[0]
+        js = slice(seg.first[k], seg.first[k + 1])
+        w = (gyro[seg.sample[js]] - bias[k, 3:]) * seg.dt[js, None]
+        local = KeyframePath(
+            t=np.array([t_key[k], t_key[k + 1]]),
+            r=np.stack([path.r[k], path.r[k] + path.v[k] * h + 0.5 * g0 * h * h]),
+            v=np.stack([path.v[k], path.v[k] + g0 * h]),
+            rot=np.stack([path.rot[k], path.rot[k] @ rotvec_to_rotmat(w.sum(axis=0))[0]]),
+            gyro_bias=bias[k : k + 2, 3:],
+            accel_bias=bias[k : k + 2, :3],
+        )
+        local_seg = ImuSegments(
+            t_start=seg.t_start[js],
+            dt=seg.dt[js],
+            sample=seg.sample[js],
+            interval=np.zeros(js.stop - js.start, dtype=int),
+            first=np.array([0, js.stop - js.start]),
+        )
+        g_nav, dg_body = gravity_inputs(local, local_seg, gravity, mode)
+        pim = preintegrate(gyro, accel, local_seg, g_nav, dg_body, noise, bias[k : k + 1])[0]
+        state = gtsam.NavState(gtsam.Rot3(path.rot[k]), path.r[k], path.v[k])
+        nxt = pim.predict(state, gtsam.imuBias.ConstantBias(bias[k, :3], bias[k, 3:]))
+        path.r[k + 1] = nxt.position()
+        path.v[k + 1] = nxt.velocity()
+        path.rot[k + 1] = nxt.attitude().matrix()
+    return path
