@@ -26,12 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
-try:
-    from fgnav.attitude import quat_multiply as _attitude_quat_multiply
-    from fgnav.attitude import quat_to_rotmat as _attitude_quat_to_rotmat
-except ImportError:  # pragma: no cover - the attitude module is optional at import time
-    _attitude_quat_multiply = None
-    _attitude_quat_to_rotmat = None
+from fgnav.attitude import quat_from_rotvec, quat_multiply, quat_to_rotmat
 
 
 class GravityModel(Protocol):
@@ -65,52 +60,7 @@ class InsTrajectory:
         return InsState(self.r_eci[i].copy(), self.v_eci[i].copy(), self.q_ib[i].copy())
 
 
-# -- quaternion algebra (vectorised over leading axes) ----------------------------------------------------
-
-def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Hamilton product p (x) q of [w, x, y, z] quaternions, broadcasting over leading axes."""
-    if _attitude_quat_multiply is not None:
-        return _attitude_quat_multiply(p, q)
-    pw, px, py, pz = np.moveaxis(np.asarray(p, float), -1, 0)
-    qw, qx, qy, qz = np.moveaxis(np.asarray(q, float), -1, 0)
-    return np.stack([pw * qw - px * qx - py * qy - pz * qz,
-                     pw * qx + px * qw + py * qz - pz * qy,
-                     pw * qy - px * qz + py * qw + pz * qx,
-                     pw * qz + px * qy - py * qx + pz * qw], axis=-1)
-
-
-def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix R(q) (..., 3, 3) with v_J2000 = R v_body for q = q_ib; q need not be unit."""
-    if _attitude_quat_to_rotmat is not None:
-        return _attitude_quat_to_rotmat(q)
-    q = np.asarray(q, float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
-    ], axis=-2)
-
-
-def quat_exp(phi: np.ndarray) -> np.ndarray:
-    """Unit quaternion Exp(phi) of a rotation vector phi (..., 3) rad: [cos(|phi|/2), sin(|phi|/2) phi/|phi|]."""
-    phi = np.asarray(phi, float)
-    angle = np.linalg.norm(phi, axis=-1, keepdims=True)
-    # np.sinc(x) = sin(pi x)/(pi x): sin(a/2)/a = sinc(a / (2 pi)) / 2, regular at a = 0
-    return np.concatenate([np.cos(angle / 2), 0.5 * np.sinc(angle / (2 * np.pi)) * phi], axis=-1)
-
-
-def quat_log(q: np.ndarray) -> np.ndarray:
-    """Rotation vector (..., 3) rad of a unit quaternion, taking the short way (angle in [0, pi])."""
-    q = np.asarray(q, float)
-    q = np.where(q[..., :1] < 0, -q, q)
-    vec = q[..., 1:]
-    s = np.linalg.norm(vec, axis=-1, keepdims=True)
-    angle = 2 * np.arctan2(s, q[..., :1])
-    scale = np.where(s > 1e-12, angle / np.maximum(s, 1e-300), 2.0 / np.maximum(q[..., :1], 1e-300))
-    return scale * vec
-
+# -- attitude integration -------------------------------------------------------------------------------
 
 def _prefix_products(dq: np.ndarray) -> np.ndarray:
     """Inclusive scan P_k = dq_0 (x) ... (x) dq_k (Hillis-Steele, log2(n) vectorised passes)."""
@@ -140,7 +90,7 @@ def integrate_attitude(q0: np.ndarray, gyro: np.ndarray, dt: float) -> np.ndarra
     out = np.empty((n, 4))
     out[0] = q0
     if n > 1:
-        dq = _prefix_products(quat_exp(rotation_increments(gyro, dt)))
+        dq = _prefix_products(quat_from_rotvec(rotation_increments(gyro, dt)))
         out[1:] = quat_multiply(np.asarray(q0, float), dq)
         out /= np.linalg.norm(out, axis=1, keepdims=True)
     return out
@@ -158,7 +108,7 @@ def strapdown_step(state: InsState, gyro01: np.ndarray, accel01: np.ndarray, dt:
     gyro01 = np.asarray(gyro01, float)
     accel01 = np.asarray(accel01, float)
     phi = rotation_increments(gyro01, dt)[0]
-    q1 = quat_multiply(state.q_ib, quat_exp(phi))
+    q1 = quat_multiply(state.q_ib, quat_from_rotvec(phi))
     q1 = q1 / np.linalg.norm(q1)
     rot = quat_to_rotmat(np.stack([state.q_ib, q1]))
     f_i = np.einsum("nij,nj->ni", rot, accel01)

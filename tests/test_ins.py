@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from fgnav import attitude as att
 from fgnav import ins
 
 GM = 3.986004418e14
@@ -47,15 +48,15 @@ Q0 = np.array([0.9, 0.1, -0.3, 0.3]) / np.linalg.norm([0.9, 0.1, -0.3, 0.3])
 
 def _truth_attitude(t):
     """q(t) = q0 (x) Exp(W1 t) (x) Exp(W2 t); body rate w = R(Exp(W2 t))^T W1 + W2 (analytic)."""
-    e1 = ins.quat_exp(t[:, None] * W1)
-    e2 = ins.quat_exp(t[:, None] * W2)
-    q = ins.quat_multiply(Q0, ins.quat_multiply(e1, e2))
-    w = np.einsum("nji,j->ni", ins.quat_to_rotmat(e2), W1) + W2
+    e1 = att.quat_from_rotvec(t[:, None] * W1)
+    e2 = att.quat_from_rotvec(t[:, None] * W2)
+    q = att.quat_multiply(Q0, att.quat_multiply(e1, e2))
+    w = np.einsum("nji,j->ni", att.quat_to_rotmat(e2), W1) + W2
     return q, w
 
 
 def _angle_between(q_true, q_est):
-    return np.linalg.norm(ins.quat_log(ins.quat_multiply(q_est * [1, -1, -1, -1], q_true)), axis=1)
+    return np.linalg.norm(att.quat_to_rotvec(att.quat_multiply(q_est * [1, -1, -1, -1], q_true)), axis=1)
 
 
 @pytest.mark.parametrize("thrust", [np.zeros(3), np.array([2e-3, -1e-3, 5e-4])])
@@ -65,7 +66,7 @@ def test_free_fall_and_thrust_follow_truth_orbit_600s(thrust):
     t = np.arange(60001) * dt
     r_true, v_true = _truth_orbit(t, thrust)
     q_true, w_true = _truth_attitude(t)
-    f_body = np.einsum("nji,j->ni", ins.quat_to_rotmat(q_true), thrust)
+    f_body = np.einsum("nji,j->ni", att.quat_to_rotmat(q_true), thrust)
     traj = ins.propagate(ins.InsState(R0, V0, q_true[0]), w_true, f_body, dt, PointMassJ2())
     pos_err = np.max(np.linalg.norm(traj.r_eci - r_true, axis=1))
     vel_err = np.max(np.linalg.norm(traj.v_eci - v_true, axis=1))

@@ -1,0 +1,214 @@
+"""Error-state model of the reference EKF: state layout, F, G, Q (eqs. 11-15) and the measurement Jacobians.
+
+Error state (17), true = estimate + error, except the attitude (right, body-frame perturbation as in DESIGN:
+R_true = R_est Exp(dtheta)):
+
+    x = [dr (3, m, J2000), dv (3, m/s, J2000), dtheta (3, rad, body), db_g (3, rad/s), db_a (3, m/s^2),
+         d clock bias (m), d clock drift (m/s)]
+
+It is the paper's eq. 12 with the 4-element dq replaced by dtheta. Continuous dynamics (eq. 11, 13):
+
+    dr'     = dv
+    dv'     = E dr + D dtheta - R db_a - R n_a + w_grav,  E = dg/dr (gravity gradient), D = -R [f x]
+    dtheta' = -[w x] dtheta - db_g - n_g
+    db_g'   = -db_g / tau_g + w_bg,   db_a' = -db_a / tau_a + w_ba          (first-order Markov)
+    dcb'    = dcd + w_u,   dcd' = -beta dcd + w_ru                              (eq. 2)
+
+with R = R(q_ib), f and w the bias-corrected specific force and body rate. The body-frame attitude error
+replaces the paper's Omega(w) and Q(q) blocks by -[w x] and -I. Noise W = [n_g, n_a, w_bg, w_ba, w_u, w_ru]
+(eq. 15) with power spectral densities: white sensor noise sigma^2 dt (sigma per sample at the IMU interval
+dt), Markov drives 2 sigma_b^2 / tau, clock q_bias (m^2/s), q_drift (m^2/s^3); plus ``w_grav``, a white
+acceleration standing for the estimator's J2 field against the real one (see :func:`noise_psd`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+N_STATE = 17
+R_IDX = slice(0, 3)
+V_IDX = slice(3, 6)
+TH_IDX = slice(6, 9)
+BG_IDX = slice(9, 12)
+BA_IDX = slice(12, 15)
+CB_IDX = 15
+CD_IDX = 16
+STATE_ORDER = ("dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z,bg_x,bg_y,bg_z,ba_x,ba_y,ba_z,"
+               "clock_bias,clock_drift")
+"""Covariance state order (SI: m, m/s, rad body-frame right perturbation, rad/s, m/s^2, m, m/s)."""
+
+C_LIGHT = 299792458.0
+
+
+def skew(a: np.ndarray) -> np.ndarray:
+    """Cross-product matrix [a x] (3,3) with [a x] b = a x b."""
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Power spectral densities of the process noise (SI) and the Markov/clock time constants.
+
+    gyro_psd (rad^2/s), accel_psd (m^2/s^3), gyro_bias_psd (rad^2/s^3), accel_bias_psd (m^2/s^5),
+    clock_q_bias (m^2/s), clock_q_drift (m^2/s^3), gravity_psd (m^2/s^3, isotropic, on dv);
+    gyro_bias_tau_s, accel_bias_tau_s (s), clock_beta (1/s).
+    """
+
+    gyro_psd: float
+    accel_psd: float
+    gyro_bias_psd: float
+    accel_bias_psd: float
+    gyro_bias_tau_s: float
+    accel_bias_tau_s: float
+    clock_q_bias: float
+    clock_q_drift: float
+    clock_beta: float
+    gravity_psd: float
+
+
+def noise_psd(imu_attrs: dict, gnss_attrs: dict, dt: float, gravity_psd: float) -> NoiseModel:
+    """Process noise from the run log's sensor specs: per-sample sigmas -> PSD = sigma^2 dt (eq. 15).
+
+    A first-order Markov bias b' = -b/tau + w with stationary sigma_b has drive PSD 2 sigma_b^2 / tau.
+    """
+    gyro_tau = float(imu_attrs["gyro_bias_tau_s"])
+    accel_tau = float(imu_attrs["accel_bias_tau_s"])
+    return NoiseModel(
+        gyro_psd=float(imu_attrs["gyro_noise_sigma"]) ** 2 * dt,
+        accel_psd=float(imu_attrs["accel_noise_sigma"]) ** 2 * dt,
+        gyro_bias_psd=2.0 * float(imu_attrs["gyro_bias_sigma"]) ** 2 / gyro_tau,
+        accel_bias_psd=2.0 * float(imu_attrs["accel_bias_sigma"]) ** 2 / accel_tau,
+        gyro_bias_tau_s=gyro_tau,
+        accel_bias_tau_s=accel_tau,
+        clock_q_bias=float(gnss_attrs.get("clock_q_bias", 0.0)),
+        clock_q_drift=float(gnss_attrs.get("clock_q_drift", 0.0)),
+        clock_beta=float(gnss_attrs.get("clock_beta", 0.0)),
+        gravity_psd=float(gravity_psd),
+    )
+
+
+def error_dynamics(rot_ib: np.ndarray, f_b: np.ndarray, w_b: np.ndarray, grav_gradient: np.ndarray,
+                   noise: NoiseModel) -> np.ndarray:
+    """F (17,17) of eq. 13 for the body-frame attitude error, at attitude R(q_ib), specific force f_b,
+    body rate w_b (bias-corrected) and gravity gradient E = dg/dr (J2000, 1/s^2)."""
+    F = np.zeros((N_STATE, N_STATE))
+    F[R_IDX, V_IDX] = np.eye(3)
+    F[V_IDX, R_IDX] = grav_gradient
+    F[V_IDX, TH_IDX] = -rot_ib @ skew(f_b)
+    F[V_IDX, BA_IDX] = -rot_ib
+    F[TH_IDX, TH_IDX] = -skew(w_b)
+    F[TH_IDX, BG_IDX] = -np.eye(3)
+    F[BG_IDX, BG_IDX] = -np.eye(3) / noise.gyro_bias_tau_s
+    F[BA_IDX, BA_IDX] = -np.eye(3) / noise.accel_bias_tau_s
+    F[CB_IDX, CD_IDX] = 1.0
+    F[CD_IDX, CD_IDX] = -noise.clock_beta
+    return F
+
+
+def noise_covariance_rate(rot_ib: np.ndarray, noise: NoiseModel) -> np.ndarray:
+    """G Q G^T (17,17) of eqs. 14-15 (continuous, per second), plus the gravity-mismatch PSD on dv.
+
+    The accelerometer white noise enters dv through R(q) (isotropic PSD, so R q R^T = q I); the gyro noise
+    enters dtheta directly in the body frame.
+    """
+    Qc = np.zeros((N_STATE, N_STATE))
+    Qc[V_IDX, V_IDX] = np.eye(3) * (noise.accel_psd + noise.gravity_psd)
+    Qc[TH_IDX, TH_IDX] = np.eye(3) * noise.gyro_psd
+    Qc[BG_IDX, BG_IDX] = np.eye(3) * noise.gyro_bias_psd
+    Qc[BA_IDX, BA_IDX] = np.eye(3) * noise.accel_bias_psd
+    Qc[CB_IDX, CB_IDX] = noise.clock_q_bias
+    Qc[CD_IDX, CD_IDX] = noise.clock_q_drift
+    return Qc
+
+
+def _clock_block(q_bias: float, q_drift: float, beta: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact Phi and Qd (2x2) of the clock model eq. 2 (bias' = drift + w_u, drift' = -beta drift + w_ru)."""
+    x = beta * dt
+    if x < 1e-4:  # beta -> 0 limits, relative error < 1e-4 (the closed form cancels below this)
+        phi = np.array([[1.0, dt], [0.0, 1.0]])
+        qd = np.array([[q_bias * dt + q_drift * dt**3 / 3.0, q_drift * dt**2 / 2.0],
+                       [q_drift * dt**2 / 2.0, q_drift * dt]])
+        return phi, qd
+    e1 = -np.expm1(-x)  # 1 - exp(-beta dt)
+    e2 = -np.expm1(-2 * x)
+    phi = np.array([[1.0, e1 / beta], [0.0, 1.0 - e1]])
+    q11 = q_bias * dt + q_drift * (dt - 2 * e1 / beta + e2 / (2 * beta)) / beta**2
+    q12 = q_drift * (e1 - e2 / 2) / beta**2
+    q22 = q_drift * e2 / (2 * beta)
+    return phi, np.array([[q11, q12], [q12, q22]])
+
+
+def discretize(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Transition Phi and discrete process noise Qd over dt for constant F and Qc.
+
+    Phi = I + F dt + F^2 dt^2/2 + F^3 dt^3/6; Qd from the Van Loan integral int_0^dt Phi(s) Qc Phi(s)^T ds
+    expanded to third order: Qc dt + (F Qc + Qc F^T) dt^2/2 + (F^2 Qc + 2 F Qc F^T + Qc F^T^2) dt^3/6.
+    The expansion is exact for the double integrator (dr, dv); the neglected terms are of order |F dt|^3
+    <= 1e-8 for dt <= 1 s (|E| ~ 2.4e-6 /s^2, |w| ~ 1e-3 rad/s, 1/tau ~ 2e-4 /s). The clock block, which
+    is decoupled from the rest and whose beta may be large, is replaced by its exact solution.
+    """
+    Fdt = F * dt
+    F2 = Fdt @ Fdt
+    phi = np.eye(N_STATE) + Fdt + F2 / 2.0 + (F2 @ Fdt) / 6.0
+    FQ = F @ Qc
+    FQFt = FQ @ F.T
+    Qd = Qc * dt + (FQ + FQ.T) * (dt * dt / 2.0) + (F @ FQ + 2.0 * FQFt + (F @ FQ).T) * (dt**3 / 6.0)
+    c = slice(CB_IDX, CD_IDX + 1)
+    phi[c, c], Qd[c, c] = _clock_block(Qc[CB_IDX, CB_IDX], Qc[CD_IDX, CD_IDX], -F[CD_IDX, CD_IDX], dt)
+    return phi, 0.5 * (Qd + Qd.T)
+
+
+# -- measurement Jacobians ----------------------------------------------------------------------------
+
+def antenna_state(r_eci: np.ndarray, v_eci: np.ndarray, rot_ib: np.ndarray, w_b: np.ndarray,
+                  lever_arm_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Antenna phase-centre position and velocity in J2000: r + R l, v + R (w x l)."""
+    return r_eci + rot_ib @ lever_arm_b, v_eci + rot_ib @ np.cross(w_b, lever_arm_b)
+
+
+def pseudorange_jacobians(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci: np.ndarray,
+                          v_ant_eci: np.ndarray, rot_ib: np.ndarray, w_b: np.ndarray,
+                          lever_arm_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows H (M,17) of the pseudorange (eq. 1) and pseudorange rate with respect to the error state.
+
+    rho = |r_sat(t - tau) - r_ant| + cb - c dt_sat, tau = geometric range / c; with u the unit line of sight
+    receiver -> satellite, d rho = -u . d r_ant / (1 + u . v_sat / c) (light-time coupling) and
+    d r_ant = dr - R [l x] dtheta. rho_rate = k u . (v_sat - v_ant) + cd - c dt_sat' (the shared
+    model, :mod:`fgnav.gnss.geometry`, with k = 1 / (1 + u . v_sat / c)):
+    d rho_rate / d r_ant = -k (v_rel - u (u . v_rel))^T / |r_sat - r_ant|, d/dv = -k u,
+    v_ant = v + R Exp(dtheta) ((w - db_g) x l).
+    """
+    u = np.asarray(los_unit, float)
+    m = len(u)
+    lx = skew(lever_arm_b)
+    wl = np.cross(w_b, lever_arm_b)
+    k = 1.0 / (1.0 + np.einsum("ij,ij->i", u, sat_vel_eci) / C_LIGHT)
+    d_rant_dtheta = -rot_ib @ lx  # (3,3)
+    H_rho = np.zeros((m, N_STATE))
+    H_rho[:, R_IDX] = -u * k[:, None]
+    H_rho[:, TH_IDX] = (-u * k[:, None]) @ d_rant_dtheta
+    H_rho[:, CB_IDX] = 1.0
+    v_rel = sat_vel_eci - v_ant_eci
+    d_rate_dr = -(v_rel - u * np.einsum("ij,ij->i", u, v_rel)[:, None]) / np.asarray(range_m, float)[:, None]
+    H_rate = np.zeros((m, N_STATE))
+    H_rate[:, R_IDX] = d_rate_dr
+    H_rate[:, V_IDX] = -u
+    H_rate[:, TH_IDX] = d_rate_dr @ d_rant_dtheta + u @ (rot_ib @ skew(wl))
+    H_rate[:, BG_IDX] = -u @ (rot_ib @ lx)
+    H_rate[:, :CB_IDX] *= k[:, None]
+    H_rate[:, CD_IDX] = 1.0
+    return H_rho, H_rate
+
+
+def star_tracker_noise_body(q_bs: np.ndarray, sigma_cross: float, sigma_roll: float,
+                            rotmat) -> np.ndarray:
+    """Star-tracker noise covariance (3,3) on the body-frame attitude error: R_bs diag(sc^2, sc^2, sr^2) R_bs^T.
+
+    The sensor reports q_is = q_ib (x) q_bs with noise Exp(n_s) on the right, n_s in sensor axes (x, y
+    cross-boresight, z boresight); the body attitude it implies is q_ib (x) Exp(R_bs n_s), so the noise on
+    dtheta (body) is R_bs n_s. ``rotmat`` converts a quaternion to its rotation matrix.
+    """
+    r_bs = rotmat(np.asarray(q_bs, float))
+    return r_bs @ np.diag([sigma_cross**2, sigma_cross**2, sigma_roll**2]) @ r_bs.T
