@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from smoother_synthetic import GRAVITY, make_run
+from test_smoother_synthetic import GRAVITY, make_run
 
 from fgnav.smoother.batch import run_batch
 from fgnav.smoother.graph import Problem, SmootherOptions
@@ -29,7 +29,8 @@ def test_batch_errors_are_within_own_sigmas(solved):
 
     rot_est = _quat_to_rotmat(est.q_ib)
     e_att = rotmat_to_rotvec(np.einsum("nji,njk->nik", rot_est, truth.rot))
-    for name, e, s in (("position", e_r, est.sigma_r), ("velocity", e_v, est.sigma_v), ("attitude", e_att, est.sigma_att)):
+    cases = (("position", e_r, est.sigma_r), ("velocity", e_v, est.sigma_v), ("attitude", e_att, est.sigma_att))
+    for name, e, s in cases:
         frac = np.mean(np.all(np.abs(e) < 4 * s, axis=1))
         assert frac > 0.99, f"{name}: only {frac:.3f} of keyframes inside 4 sigma (bound 0.99)"
     nees = np.mean(np.sum((e_r / est.sigma_r) ** 2, axis=1))
