@@ -1,1 +1,113 @@
-"""The reference error-state EKF in J2000 (Lu, Yang, Zhou 2011, eqs. 3-16) and its RTS smoother."""
+"""The reference error-state EKF in J2000 (Lu, Yang, Zhou 2011, eqs. 3-16) and its RTS smoother.
+
+``run_ekf(runlog_path)`` returns the filter's :class:`fgnav.estimate.Estimate` (method ``ekf``);
+``run_ekf(runlog_path, rts=True)`` returns ``(ekf, ekf_rts)``, the filter and the Rauch-Tung-Striebel
+smoothed estimates from one filter pass. Model: :mod:`baselines.ekf.model`; filter loop:
+:mod:`baselines.ekf.filter`; smoother: :mod:`baselines.ekf.rts`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+import numpy as np
+
+from baselines.ekf.filter import EkfOptions, FilterHistory, covariance_health, run_filter
+from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, R_IDX, STATE_ORDER, TH_IDX, V_IDX
+from baselines.ekf.rts import rts_smooth
+from fgnav import attitude as att
+from fgnav.errors import FgnavInputError
+from fgnav.estimate import Estimate
+
+__all__ = ["EkfOptions", "run_ekf"]
+
+
+def _options(options: dict) -> EkfOptions:
+    names = {f.name for f in dataclasses.fields(EkfOptions)}
+    unknown = sorted(set(options) - names)
+    if unknown:
+        raise FgnavInputError(f"run_ekf: unknown options {unknown}; valid: {sorted(names)}")
+    return EkfOptions(**options)
+
+
+def _estimate(method: str, hist: FilterHistory, sel: np.ndarray, states: dict, P: np.ndarray,
+              epoch_gps_s: int, path: str, wall: float, store_cov: bool, attrs: dict,
+              monitor: dict) -> Estimate:
+    sig = np.sqrt(np.clip(np.einsum("nii->ni", P), 0.0, None))
+    return Estimate(
+        method=method, epoch_gps_s=epoch_gps_s, t=hist.t[sel],
+        r_eci=states["r"], v_eci=states["v"], q_ib=states["q"], gyro_bias=states["bg"],
+        accel_bias=states["ba"], clock_bias=states["cb"], clock_drift=states["cd"],
+        sigma_r=sig[:, R_IDX], sigma_v=sig[:, V_IDX], sigma_att=sig[:, TH_IDX],
+        cov=P if store_cov else None, state_order=STATE_ORDER if store_cov else None,
+        run_log=path, wall_time_s=wall, attrs=attrs, monitor=monitor)
+
+
+def run_ekf(runlog_path: str | os.PathLike, rts: bool = False, progress: bool = False,
+            **options) -> Estimate | tuple[Estimate, Estimate]:
+    """Run the EKF (and with ``rts=True`` its RTS smoother) on a run log; outputs at integer seconds.
+
+    Options (:class:`EkfOptions`): ``gravity_degree`` (2 = J2), ``gravity_psd`` (m^2/s^3, white
+    acceleration for the gravity-model mismatch), ``gate_probability`` (chi-square gate, 0.99999),
+    ``cov_step_s`` (longest covariance step, 1 s), ``output_step_s`` (1 s), ``use_pseudorange``,
+    ``use_pseudorange_rate``, ``use_star``, ``pseudorange_sigma``/``pseudorange_rate_sigma`` (override
+    the log's), ``store_cov`` (full covariance in the estimate). The estimate carries the covariance in
+    :data:`baselines.ekf.model.STATE_ORDER`, the gating counts as attributes and the monitor arrays.
+    Works without ``/truth``.
+    """
+    from fgnav.runlog import read_runlog
+
+    opts = _options(options)
+    start = time.perf_counter()
+    log = read_runlog(runlog_path, load_truth=False)
+    hist = run_filter(log, opts, progress=progress)
+    t_filter = time.perf_counter() - start
+
+    step = opts.output_step_s
+    ratio = hist.t / step
+    sel = np.flatnonzero(np.abs(ratio - np.round(ratio)) < 1e-6)
+    P_out = hist.P_post[sel]
+    min_eig, cond = covariance_health(P_out)
+    mon = hist.monitor
+    monitor = {"t": hist.t[sel], "n_gnss_used": mon["n_gnss_used"][sel],
+               "n_gnss_rejected": mon["n_gnss_rejected"][sel], "star_used": mon["star_used"][sel],
+               "cov_min_eig": min_eig, "cov_asymmetry": mon["cov_asymmetry"][sel], "cov_condition": cond}
+    # epochs that are not output times (measurements between integer seconds) fold into the next output
+    if len(sel) and len(sel) < len(hist.t):
+        slot = np.searchsorted(sel, np.arange(len(hist.t)))
+        ok = slot < len(sel)
+        for name in ("n_gnss_used", "n_gnss_rejected", "star_used"):
+            acc = np.zeros(len(sel), np.int64)
+            np.add.at(acc, slot[ok], mon[name][ok])
+            monitor[name] = acc.astype(mon[name].dtype)
+    for name in ("meas_t", "meas_prn", "meas_kind", "meas_status", "meas_nis", "meas_residual"):
+        monitor[name] = mon[name]
+    attrs = {f"n_{k}": int(v) for k, v in hist.counts.items()}
+    attrs.update({"gravity_degree": opts.gravity_degree, "gravity_psd": opts.gravity_psd,
+                  "gate_probability": opts.gate_probability, "cov_step_s": opts.cov_step_s,
+                  "attitude_error": "body-frame right perturbation R_true = R_est Exp(dtheta)"})
+    states = {"r": hist.r[sel], "v": hist.v[sel], "q": hist.q[sel], "bg": hist.bg[sel], "ba": hist.ba[sel],
+              "cb": hist.cb[sel], "cd": hist.cd[sel]}
+    path = str(runlog_path)
+    ekf = _estimate("ekf", hist, sel, states, P_out, log.epoch_gps_s, path, t_filter, opts.store_cov,
+                    dict(attrs), monitor)
+    if not rts:
+        return ekf
+
+    s, Ps = rts_smooth(hist)
+    s_out = s[sel]
+    states_s = {"r": states["r"] + s_out[:, R_IDX], "v": states["v"] + s_out[:, V_IDX],
+                "q": att.quat_multiply(states["q"], att.quat_from_rotvec(s_out[:, TH_IDX])),
+                "bg": states["bg"] + s_out[:, BG_IDX], "ba": states["ba"] + s_out[:, BA_IDX],
+                "cb": states["cb"] + s_out[:, CB_IDX], "cd": states["cd"] + s_out[:, CD_IDX]}
+    states_s["q"] /= np.linalg.norm(states_s["q"], axis=1, keepdims=True)
+    Ps_out = Ps[sel]
+    min_eig_s, cond_s = covariance_health(Ps_out)
+    monitor_s = dict(monitor)
+    monitor_s.update({"cov_min_eig": min_eig_s, "cov_condition": cond_s,
+                      "cov_asymmetry": np.zeros(len(sel))})
+    smoothed = _estimate("ekf-rts", hist, sel, states_s, Ps_out, log.epoch_gps_s, path,
+                         time.perf_counter() - start, opts.store_cov, dict(attrs), monitor_s)
+    return ekf, smoothed

@@ -1,0 +1,420 @@
+"""The reference GPS/SINS/CNS error-state EKF in J2000 (Lu, Yang, Zhou 2011, eqs. 1-16), closed loop.
+
+Nominal state: strapdown mechanization (:mod:`fgnav.ins`) at the IMU rate with the estimator gravity
+(:class:`fgnav.gravity.EstimatorGravity`, J2 by default), bias estimates, receiver clock bias/drift.
+Error state and its model: :mod:`baselines.ekf.model` (17 states, body-frame attitude error).
+
+Epochs: the covariance is propagated from one filter epoch to the next, an epoch being every IMU sample
+that carries a measurement (GNSS at 1 Hz, star tracker) or an output time (integer seconds), with at most
+``cov_step_s`` between epochs. Over these <= 1 s steps F is nearly constant (|F dt| <= 2.4e-6 for the
+gravity gradient, 1e-3 for the body rate), so F evaluated at the mid-interval state with the third-order
+Van Loan expansion (:func:`model.discretize`) is exact to ~1e-9; propagating the 17x17 covariance at the
+100 Hz IMU rate would buy nothing and cost 100 times more.
+
+Updates at an epoch, sequential and scalar for GNSS (each pseudorange, then each pseudorange rate, R
+diagonal), then the star tracker as one 3-vector (its noise is correlated in body axes); each with a
+chi-square innovation gate on the normalised innovation squared (NIS) against the covariance of the moment,
+Joseph form, and the accumulated error state fed back into the nominal state at the end of the epoch.
+Measurement models: :mod:`fgnav.gnss.geometry` (the simulator's own light-time pseudorange model),
+satellites from the log's broadcast ephemeris; star tracker q_ib with sensor-frame noise.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from baselines.ekf import model
+from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, N_STATE, R_IDX, TH_IDX, V_IDX
+from fgnav import attitude as att
+from fgnav import ins
+from fgnav.errors import FgnavInputError
+
+DEFAULT_GRAVITY_PSD = 1.0e-7
+"""White acceleration PSD (m^2/s^3) standing for the J2-only estimator field against the real one.
+
+The EGM2008 20x20 field minus J2 along the paper's 561 km orbit has an RMS of about 3e-5 m/s^2 per axis,
+correlated over ~100 s of flight (the length of a degree-20 wave at 7.6 km/s is ~1000 km, 130 s); a white
+process matching the velocity error of such an acceleration over its correlation time T has
+q = sigma^2 T = (3e-5)^2 * 100 ~ 1e-7 m^2/s^3 (ten times the accelerometer white noise PSD, 9.6e-9).
+"""
+
+
+@dataclass
+class EkfOptions:
+    """Filter options (SI). ``gate_probability``: chi-square acceptance probability of the innovation gate."""
+
+    gravity_degree: int = 2
+    gravity_psd: float = DEFAULT_GRAVITY_PSD
+    gate_probability: float = 0.99999
+    cov_step_s: float = 1.0
+    output_step_s: float = 1.0
+    use_pseudorange: bool = True
+    use_pseudorange_rate: bool = True
+    use_star: bool = True
+    pseudorange_sigma: float | None = None
+    pseudorange_rate_sigma: float | None = None
+    store_cov: bool = True
+
+
+@dataclass
+class FilterHistory:
+    """What the filter stores at every epoch for the output and the RTS smoother (E epochs)."""
+
+    t: np.ndarray
+    k: np.ndarray
+    r: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    bg: np.ndarray
+    ba: np.ndarray
+    cb: np.ndarray
+    cd: np.ndarray
+    P_prior: np.ndarray
+    P_post: np.ndarray
+    phi: np.ndarray
+    dx: np.ndarray
+    monitor: dict = field(default_factory=dict)
+    counts: dict = field(default_factory=dict)
+
+
+def _as3(value, name: str) -> np.ndarray:
+    arr = np.asarray(value, float).reshape(-1)
+    if arr.size == 1:
+        arr = np.repeat(arr, 3)
+    if arr.size != 3:
+        raise FgnavInputError(f"run log '/initial/{name}': expected 3 values, got {value!r}")
+    return arr
+
+
+def _epoch_index(t_imu: np.ndarray, t_meas: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """IMU sample index at or just before each measurement time, and the offset t_meas - t_imu[k] (s)."""
+    tol = 1e-6 * dt
+    k = np.searchsorted(t_imu, t_meas + tol, side="right") - 1
+    return k, t_meas - t_imu[np.clip(k, 0, len(t_imu) - 1)]
+
+
+def _quat_conj(q: np.ndarray) -> np.ndarray:
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+class _Gnss:
+    """GNSS measurements grouped by receive time, with the shared geometry model."""
+
+    def __init__(self, log, earth, sigma_rho: float, sigma_rate: float):
+        from fgnav.gnss.ephemeris import BroadcastEphemeris
+
+        g = log.gnss
+        if log.ephemeris is None:
+            raise FgnavInputError(f"{log.path}: '/gnss/ephemeris' is missing (needed for satellite positions)")
+        self.source = BroadcastEphemeris.from_datasets(log.ephemeris)
+        self.earth = earth
+        self.epoch = log.epoch_gps_s
+        self.t = g.t
+        self.prn = g.prn
+        self.rho = g.pseudorange
+        self.rate = g.pseudorange_rate
+        self.lever = np.asarray(g.attrs.get("lever_arm_b", np.zeros(3)), float).reshape(3)
+        self.var_rho = sigma_rho**2
+        self.var_rate = sigma_rate**2
+        t_unique, start = np.unique(g.t, return_index=True)
+        self.t_unique = t_unique
+        self.bounds = np.append(start, len(g.t))
+
+
+def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistory:
+    """Run the EKF over a read run log (:class:`fgnav.runlog.RunLog`); returns the epoch history."""
+    from fgnav.gravity import EstimatorGravity
+
+    if log.imu is None or len(log.imu.t) < 2:
+        raise FgnavInputError(f"{log.path}: the EKF needs '/imu' samples (none found)")
+    t_imu = log.imu.t
+    dt_all = np.diff(t_imu)
+    dt = float(np.median(dt_all))
+    if np.max(np.abs(dt_all - dt)) > 1e-6 * dt:
+        k = int(np.argmax(np.abs(dt_all - dt)))
+        raise FgnavInputError(f"{log.path}: '/imu/t' is not uniformly sampled (step {dt_all[k]!r} s at row {k})")
+    gyro = log.imu.gyro
+    accel = log.imu.accel
+    n_imu = len(t_imu)
+    gravity = EstimatorGravity(log.epoch_gps_s, degree=options.gravity_degree)
+    noise = model.noise_psd(log.imu.attrs, log.gnss.attrs if log.gnss is not None else {}, dt,
+                            options.gravity_psd)
+    qc_template = model.noise_covariance_rate(np.eye(3), noise)
+    decay_g = noise.gyro_bias_tau_s
+    decay_a = noise.accel_bias_tau_s
+
+    # --- measurements and epochs ----------------------------------------------------------------------
+    gnss = None
+    if log.gnss is not None and len(log.gnss.t) and (options.use_pseudorange or options.use_pseudorange_rate):
+        from fgnav.frames import EarthOrientation
+
+        earth = EarthOrientation(log.epoch_gps_s, float(t_imu[0]) - 60.0, float(t_imu[-1]) + 60.0)
+        ga = log.gnss.attrs
+        gnss = _Gnss(log, earth,
+                     options.pseudorange_sigma or float(ga["pseudorange_sigma"]),
+                     options.pseudorange_rate_sigma or float(ga["pseudorange_rate_sigma"]))
+    star = log.star if (options.use_star and log.star is not None and len(log.star.t)) else None
+
+    epochs_k = [np.array([0])]
+    gnss_k = np.zeros(0, int)
+    if gnss is not None:
+        gnss_k, gnss_off = _epoch_index(t_imu, gnss.t_unique, dt)
+        keep = (gnss_k >= 0) & (gnss_k < n_imu) & (gnss_off < dt)
+        gnss_k = np.where(keep, gnss_k, -1)
+        epochs_k.append(gnss_k[keep])
+    star_k = np.zeros(0, int)
+    if star is not None:
+        star_k, star_off = _epoch_index(t_imu, star.t, dt)
+        keep = (star_k >= 0) & (star_k < n_imu) & (star_off < dt)
+        star_k = np.where(keep, star_k, -1)
+        epochs_k.append(star_k[keep])
+    t_out = np.arange(np.ceil(t_imu[0] / options.output_step_s), np.floor(t_imu[-1] / options.output_step_s) + 1)
+    t_out = t_out * options.output_step_s
+    k_out, off_out = _epoch_index(t_imu, t_out, dt)
+    epochs_k.append(k_out[(k_out >= 0) & (np.abs(off_out) < 1e-6 * dt)])
+    step = max(1, int(round(options.cov_step_s / dt)))
+    epochs_k.append(np.arange(0, n_imu, step))
+    epochs_k.append(np.array([n_imu - 1]))
+    ek = np.unique(np.concatenate(epochs_k))
+    n_ep = len(ek)
+    gnss_at = {int(k): i for i, k in enumerate(gnss_k) if k >= 0}
+    star_at: dict[int, list[int]] = {}
+    for i, k in enumerate(star_k):
+        if k >= 0:
+            star_at.setdefault(int(k), []).append(i)
+    if star is not None:
+        sa = star.attrs
+        r_star = model.star_tracker_noise_body(np.asarray(sa.get("q_bs", [1.0, 0, 0, 0]), float),
+                                               float(sa["sigma_cross"]), float(sa["sigma_roll"]),
+                                               att.quat_to_rotmat)
+
+    gate1 = float(chi2.ppf(options.gate_probability, 1))
+    gate3 = float(chi2.ppf(options.gate_probability, 3))
+
+    # --- initial state ----------------------------------------------------------------------------------
+    ini = log.initial
+    r = np.asarray(ini.r_eci, float).copy()
+    v = np.asarray(ini.v_eci, float).copy()
+    q = np.asarray(ini.q_ib, float) / np.linalg.norm(ini.q_ib)
+    bg = np.asarray(ini.gyro_bias, float).copy()
+    ba = np.asarray(ini.accel_bias, float).copy()
+    cb = float(ini.clock_bias)
+    cd = float(ini.clock_drift)
+    P = np.diag(np.concatenate([_as3(ini.sigma_r, "sigma_r") ** 2, _as3(ini.sigma_v, "sigma_v") ** 2,
+                                _as3(ini.sigma_att, "sigma_att") ** 2,
+                                _as3(ini.sigma_gyro_bias, "sigma_gyro_bias") ** 2,
+                                _as3(ini.sigma_accel_bias, "sigma_accel_bias") ** 2,
+                                [float(ini.sigma_clock_bias) ** 2, float(ini.sigma_clock_drift) ** 2]]))
+
+    # --- storage ----------------------------------------------------------------------------------------
+    H = FilterHistory(
+        t=t_imu[ek].copy(), k=ek, r=np.empty((n_ep, 3)), v=np.empty((n_ep, 3)), q=np.empty((n_ep, 4)),
+        bg=np.empty((n_ep, 3)), ba=np.empty((n_ep, 3)), cb=np.empty(n_ep), cd=np.empty(n_ep),
+        P_prior=np.empty((n_ep, N_STATE, N_STATE)), P_post=np.empty((n_ep, N_STATE, N_STATE)),
+        phi=np.empty((n_ep, N_STATE, N_STATE)), dx=np.zeros((n_ep, N_STATE)))
+    n_meas = (2 * len(gnss.t) if gnss is not None else 0) + (len(star.t) if star is not None else 0)
+    m_t = np.full(n_meas, np.nan)
+    m_prn = np.zeros(n_meas, np.int32)
+    m_kind = np.zeros(n_meas, np.int8)
+    m_status = np.full(n_meas, 3, np.int8)
+    m_nis = np.full(n_meas, np.nan)
+    m_res = np.full(n_meas, np.nan)
+    n_used_ep = np.zeros(n_ep, np.int16)
+    n_rej_ep = np.zeros(n_ep, np.int16)
+    star_used_ep = np.zeros(n_ep, np.int8)
+    asym_ep = np.zeros(n_ep)
+    counts = {"pseudorange_used": 0, "pseudorange_rejected": 0, "pseudorange_rate_used": 0,
+              "pseudorange_rate_rejected": 0, "star_used": 0, "star_rejected": 0}
+    mi = 0
+
+    eye = np.eye(N_STATE)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=float(t_imu[-1] - t_imu[0]), unit="s", desc="ekf", leave=False)
+
+    k_prev = 0
+    for e in range(n_ep):
+        k = int(ek[e])
+        # --- propagation ------------------------------------------------------------------------------
+        if k > k_prev:
+            traj = ins.propagate(ins.InsState(r, v, q), gyro[k_prev:k + 1], accel[k_prev:k + 1], dt, gravity,
+                                 gyro_bias=bg, accel_bias=ba)
+            span = (k - k_prev) * dt
+            m = (k - k_prev) // 2
+            rot_mid = att.quat_to_rotmat(traj.q_ib[m])
+            w_mid = gyro[k_prev:k + 1].mean(axis=0) - bg
+            f_mid = accel[k_prev:k + 1].mean(axis=0) - ba
+            grad = gravity.gradient(traj.r_eci[m])
+            F = model.error_dynamics(rot_mid, f_mid, w_mid, grad, noise)
+            phi, Qd = model.discretize(F, qc_template, span)
+            P = phi @ P @ phi.T + Qd
+            r = traj.r_eci[-1].copy()
+            v = traj.v_eci[-1].copy()
+            q = traj.q_ib[-1].copy()
+            bg = bg * np.exp(-span / decay_g)
+            ba = ba * np.exp(-span / decay_a)
+            if noise.clock_beta > 0:
+                decay = np.exp(-noise.clock_beta * span)
+                cb += cd * (1.0 - decay) / noise.clock_beta
+                cd *= decay
+            else:
+                cb += cd * span
+            if bar is not None and (e % 50 == 0 or e == n_ep - 1):
+                bar.n = float(t_imu[k] - t_imu[0])
+                bar.refresh()
+        else:
+            phi = eye
+        H.phi[e] = phi
+        H.P_prior[e] = P
+        k_prev = k
+
+        # --- updates ------------------------------------------------------------------------------------
+        dx = np.zeros(N_STATE)
+        updated = False
+        w_now = gyro[k] - bg
+        gi = gnss_at.get(k)
+        if gi is not None:
+            a, b = gnss.bounds[gi], gnss.bounds[gi + 1]
+            t_m = gnss.t_unique[gi]
+            off = float(t_m - t_imu[k])
+            rot = att.quat_to_rotmat(q)
+            g_now = gravity.accel(r)
+            r_m = r + v * off + 0.5 * g_now * off * off
+            v_m = v + g_now * off
+            r_ant, v_ant = model.antenna_state(r_m, v_m, rot, w_now, gnss.lever)
+            nsat = b - a
+            from fgnav.gnss.geometry import predict_pseudorange, transmit_states_eci
+
+            sats = transmit_states_eci(gnss.source, gnss.earth, gnss.epoch, gnss.t[a:b], gnss.prn[a:b],
+                                       np.broadcast_to(r_ant, (nsat, 3)))
+            rho, rho_rate, los = predict_pseudorange(np.broadcast_to(r_ant, (nsat, 3)),
+                                                     np.broadcast_to(v_ant, (nsat, 3)), cb + cd * off, cd, sats)
+            rng = np.linalg.norm(sats.sat_pos_eci - r_ant, axis=1)
+            H_rho, H_rate = model.pseudorange_jacobians(los, rng, sats.sat_vel_eci, v_ant, rot, w_now, gnss.lever)
+            if off != 0.0:
+                H_rho[:, V_IDX] += H_rho[:, R_IDX] * off
+                H_rho[:, CD_IDX] += off
+            y_rho = gnss.rho[a:b] - rho
+            y_rate = gnss.rate[a:b] - rho_rate
+            n_ok = 0
+            n_bad = 0
+            for kind, use, Hm, y, var, key in (
+                    (0, options.use_pseudorange, H_rho, y_rho, gnss.var_rho, "pseudorange"),
+                    (1, options.use_pseudorange_rate, H_rate, y_rate, gnss.var_rate, "pseudorange_rate")):
+                for j in range(nsat):
+                    m_t[mi] = t_m
+                    m_prn[mi] = gnss.prn[a + j]
+                    m_kind[mi] = kind
+                    if not use or not np.isfinite(y[j]):
+                        mi += 1
+                        continue
+                    h = Hm[j]
+                    ph = P @ h
+                    s = float(h @ ph) + var
+                    nu = float(y[j] - h @ dx)
+                    nis = nu * nu / s
+                    m_nis[mi] = nis
+                    m_res[mi] = nu
+                    if nis > gate1:
+                        m_status[mi] = 1
+                        counts[key + "_rejected"] += 1
+                        n_bad += 1
+                    else:
+                        m_status[mi] = 0
+                        counts[key + "_used"] += 1
+                        if kind == 0:
+                            n_ok += 1
+                        gain = ph / s
+                        dx += gain * nu
+                        A = eye - np.outer(gain, h)
+                        P = A @ P @ A.T + var * np.outer(gain, gain)
+                        updated = True
+                    mi += 1
+            n_used_ep[e] = n_ok
+            n_rej_ep[e] = n_bad
+        for si in star_at.get(k, ()):
+            off = float(star.t[si] - t_imu[k])
+            q_m = att.quat_multiply(q, att.quat_from_rotvec(w_now * off)) if off != 0.0 else q
+            z = att.quat_to_rotvec(att.quat_multiply(_quat_conj(q_m), star.q_ib[si]))
+            nu = z - dx[TH_IDX]
+            S = P[TH_IDX, TH_IDX] + r_star
+            S_inv = np.linalg.inv(S)
+            nis = float(nu @ S_inv @ nu)
+            m_t[mi] = star.t[si]
+            m_prn[mi] = 0
+            m_kind[mi] = 2
+            m_nis[mi] = nis
+            m_res[mi] = float(np.linalg.norm(nu))
+            if nis > gate3:
+                m_status[mi] = 1
+                counts["star_rejected"] += 1
+            else:
+                m_status[mi] = 0
+                counts["star_used"] += 1
+                star_used_ep[e] = 1
+                gain = P[:, TH_IDX] @ S_inv
+                dx += gain @ nu
+                A = eye.copy()
+                A[:, TH_IDX] -= gain
+                P = A @ P @ A.T + gain @ r_star @ gain.T
+                updated = True
+            mi += 1
+
+        # --- closed-loop feedback -------------------------------------------------------------------
+        asym_ep[e] = np.max(np.abs(P - P.T)) / np.max(np.abs(P))
+        P = 0.5 * (P + P.T)
+        if updated:
+            r = r + dx[R_IDX]
+            v = v + dx[V_IDX]
+            q = att.quat_multiply(q, att.quat_from_rotvec(dx[TH_IDX]))
+            q = q / np.linalg.norm(q)
+            bg = bg + dx[BG_IDX]
+            ba = ba + dx[BA_IDX]
+            cb += dx[CB_IDX]
+            cd += dx[CD_IDX]
+        H.dx[e] = dx
+        H.P_post[e] = P
+        H.r[e] = r
+        H.v[e] = v
+        H.q[e] = q
+        H.bg[e] = bg
+        H.ba[e] = ba
+        H.cb[e] = cb
+        H.cd[e] = cd
+    if bar is not None:
+        bar.close()
+
+    H.counts = counts
+    H.monitor = {
+        "n_gnss_used": n_used_ep, "n_gnss_rejected": n_rej_ep, "star_used": star_used_ep,
+        "cov_asymmetry": asym_ep,
+        "meas_t": m_t[:mi], "meas_prn": m_prn[:mi], "meas_kind": m_kind[:mi], "meas_status": m_status[:mi],
+        "meas_nis": m_nis[:mi], "meas_residual": m_res[:mi],
+    }
+    return H
+
+
+def covariance_health(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per covariance (N,n,n): smallest eigenvalue (SI, mixed units) and the condition number of the
+    correlation matrix D^-1/2 P D^-1/2 (the raw condition number mixes units from 1e-14 rad^2/s^2 to 1e6 m^2
+    and says nothing). The asymmetry max|P - P^T| / max|P| is measured in the filter before symmetrising."""
+    Ps = 0.5 * (P + np.swapaxes(P, 1, 2))
+    min_eig = np.linalg.eigvalsh(Ps)[:, 0]
+    d = 1.0 / np.sqrt(np.clip(np.einsum("nii->ni", Ps), 1e-300, None))
+    corr = Ps * d[:, :, None] * d[:, None, :]
+    ev = np.linalg.eigvalsh(corr)
+    cond = ev[:, -1] / np.clip(ev[:, 0], 1e-300, None)
+    return min_eig, cond
+
+
+def timed(fn, *args, **kwargs):
+    """(result, wall seconds) of fn(*args, **kwargs)."""
+    start = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - start

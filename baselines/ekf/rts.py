@@ -1,0 +1,41 @@
+"""Rauch-Tung-Striebel smoother over the stored history of the closed-loop error-state EKF.
+
+At every filter epoch e the filter stored its prior and posterior covariances P-_e, P+_e, the transition
+Phi_e from epoch e-1, the correction dx_e it fed back, and the posterior nominal state x+_e. Because the
+filter resets its error state after each feedback, the prior error mean at e+1 is zero and the classical
+RTS recursion (Rauch, Tung, Striebel 1965) becomes, for the smoothed correction s_e to x+_e:
+
+    C_e   = P+_e Phi_e+1^T (P-_e+1)^-1
+    s_e   = C_e (dx_e+1 + s_e+1)            (dx_e+1 + s_e+1: the smoothed error of the prior nominal at e+1)
+    Ps_e  = P+_e + C_e (Ps_e+1 - P-_e+1) C_e^T
+
+and the smoothed state is x+_e (+) s_e (additive, the attitude by q (x) Exp(s_theta), the same body-frame
+right perturbation as the filter). The two attitude corrections are added to first order (they are
+arcseconds). The inverse is taken on the correlation-scaled prior, whose condition is moderate, where the raw
+covariance mixes units over twenty decades.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from baselines.ekf.filter import FilterHistory
+from baselines.ekf.model import N_STATE
+
+
+def rts_smooth(hist: FilterHistory) -> tuple[np.ndarray, np.ndarray]:
+    """Smoothed corrections s (E,17) to the posterior nominal states and smoothed covariances (E,17,17)."""
+    n = len(hist.t)
+    s = np.zeros((n, N_STATE))
+    Ps = np.empty_like(hist.P_post)
+    Ps[-1] = hist.P_post[-1]
+    for e in range(n - 2, -1, -1):
+        Pp = hist.P_prior[e + 1]
+        d = 1.0 / np.sqrt(np.diag(Pp))
+        Pn = Pp * d[:, None] * d[None, :]
+        X = (hist.phi[e + 1] @ hist.P_post[e]) * d[:, None]
+        C = (np.linalg.solve(Pn, X) * d[:, None]).T
+        s[e] = C @ (hist.dx[e + 1] + s[e + 1])
+        M = hist.P_post[e] + C @ (Ps[e + 1] - Pp) @ C.T
+        Ps[e] = 0.5 * (M + M.T)
+    return s, Ps

@@ -1,0 +1,178 @@
+"""The EKF on short synthetic run logs: accuracy against its own sigmas, gating of a bad pseudorange, RTS."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from baselines.ekf import run_ekf
+from fgnav import attitude as att
+from fgnav.frames import EarthOrientation
+from fgnav.gnss.constellation import builtin_constellation
+from fgnav.gnss.receiver import GnssSpec, simulate_gnss
+from fgnav.gravity import EstimatorGravity
+from fgnav.runlog import GnssLog, ImuLog, InitialState, RunLog, StarLog, Truth, write_runlog
+from fgnav.sensors.imu import ImuSpec, simulate_imu
+
+EPOCH = 1325037600  # 2022-01-01T02:00:00 GPST
+R0 = np.array([6938.0e3, -17.032e3, 119.9e3])  # the paper's Table 3
+V0 = np.array([-132.0, -1066.0, 7506.5])
+DEG_H = np.pi / 180 / 3600
+UG = 9.80665e-6
+ARCSEC = np.pi / 180 / 3600
+
+
+def make_runlog(path, duration_s=300.0, seed=1, gnss_outages=(), pr_jump=None):
+    """A run log with the paper's sensors (Table 1) along a J2 truth orbit, LVLH hold with 1 deg offsets.
+
+    ``gnss_outages``: [(start, end)] windows without GNSS and star rows; ``pr_jump``: (t, prn_index, metres)
+    added to one pseudorange. Returns the path.
+    """
+    rng = np.random.default_rng(seed)
+    dt = 0.01
+    t = np.arange(round(duration_s / dt) + 1) * dt
+    grav = EstimatorGravity(EPOCH)
+    sol = solve_ivp(lambda _, y: np.concatenate([y[3:], grav.accel(y[:3])]), (0, t[-1]),
+                    np.concatenate([R0, V0]), method="DOP853", t_eval=t, rtol=1e-12, atol=1e-6)
+    r, v = sol.y[:3].T, sol.y[3:].T
+    q, w = att.lvlh_hold(r, v, grav.accel(r), np.radians([1.0, 1.0, 1.0]))
+    imu_spec = ImuSpec(rate_hz=100.0, gyro_noise_sigma=1.0 * DEG_H, gyro_bias_sigma=0.1 * DEG_H,
+                       gyro_bias_tau_s=5400.0, accel_noise_sigma=100 * UG, accel_bias_sigma=20 * UG,
+                       accel_bias_tau_s=5400.0, accel_resolution=10 * UG)
+    imu = simulate_imu(t, w, np.zeros_like(w), imu_spec, rng)
+    spec = GnssSpec(lever_arm_b=np.array([0.0, 0.0, -1.0]), clock_bias0=1500.0, clock_drift0=3.0)
+    t_ep = np.arange(0.0, duration_s + 0.5, 1.0)
+    keep = np.ones(len(t_ep), bool)
+    for a, b in gnss_outages:
+        keep &= ~((t_ep >= a) & (t_ep < b))
+    earth = EarthOrientation(EPOCH, -60.0, duration_s + 60.0)
+    source = builtin_constellation(EPOCH)
+    g = simulate_gnss(EPOCH, t, r, v, q, t_ep, spec, source, earth, rng, keep_mask=keep, w_ib_b=w)
+    rho = g["pseudorange"].copy()
+    if pr_jump is not None:
+        rows = np.flatnonzero(np.isclose(g["t"], pr_jump[0]))
+        rho[rows[pr_jump[1]]] += pr_jump[2]
+    # star tracker, 1 Hz, boresight along body -z; noise in sensor axes (cross 20", roll 100")
+    q_bs = att.rotmat_to_quat(att.euler_rpy_to_rotmat(np.radians([180.0, 0.0, 0.0])))
+    k_star = np.flatnonzero(np.isclose(t % 1.0, 0.0) | np.isclose(t % 1.0, 1.0))
+    k_star = k_star[keep[np.round(t[k_star]).astype(int)]]
+    n_s = rng.standard_normal((len(k_star), 3)) * np.array([20, 20, 100]) * ARCSEC
+    q_is = att.quat_multiply(att.quat_multiply(q[k_star], q_bs), att.quat_from_rotvec(n_s))
+    q_star = att.quat_multiply(q_is, att.quat_conjugate(q_bs))
+    dtheta = rng.normal(0, np.radians(0.1), 3)
+    initial = InitialState(
+        r_eci=r[0] + rng.normal(0, 5.0, 3), v_eci=v[0] + rng.normal(0, 0.1, 3),
+        q_ib=att.quat_multiply(q[0], att.quat_from_rotvec(-dtheta)), gyro_bias=np.zeros(3),
+        accel_bias=np.zeros(3), clock_bias=float(g["clock_bias"][0] + rng.normal(0, 1000.0)),
+        clock_drift=float(g["clock_drift"][0] + rng.normal(0, 5.0)), sigma_r=np.full(3, 5.0),
+        sigma_v=np.full(3, 0.1), sigma_att=np.full(3, np.radians(0.1)), sigma_gyro_bias=np.full(3, 0.1 * DEG_H),
+        sigma_accel_bias=np.full(3, 20 * UG), sigma_clock_bias=1000.0, sigma_clock_drift=5.0)
+    imu_attrs = {"rate_hz": 100.0, "gyro_noise_sigma": imu_spec.gyro_noise_sigma,
+                 "accel_noise_sigma": imu_spec.accel_noise_sigma, "gyro_bias_sigma": imu_spec.gyro_bias_sigma,
+                 "gyro_bias_tau_s": 5400.0, "accel_bias_sigma": imu_spec.accel_bias_sigma,
+                 "accel_bias_tau_s": 5400.0, "gyro_range": np.radians(2.0), "accel_resolution": 10 * UG}
+    gnss_attrs = {"pseudorange_sigma": 15.0, "pseudorange_rate_sigma": 0.2, "lever_arm_b": spec.lever_arm_b,
+                  "clock_q_bias": g["clock_q_bias"], "clock_q_drift": g["clock_q_drift"], "clock_beta": 0.0,
+                  "ephemeris_source": "builtin"}
+    log = RunLog(
+        epoch_gps_s=EPOCH, initial=initial,
+        imu=ImuLog(t=t, gyro=imu.gyro, accel=imu.accel, attrs=imu_attrs),
+        gnss=GnssLog(t=g["t"], prn=g["prn"], pseudorange=rho, pseudorange_rate=g["pseudorange_rate"],
+                     attrs=gnss_attrs),
+        ephemeris=source.to_datasets(),
+        star=StarLog(t=t[k_star], q_ib=q_star, attrs={"rate_hz": 1.0, "sigma_cross": 20 * ARCSEC,
+                                                       "sigma_roll": 100 * ARCSEC, "q_bs": q_bs}),
+        truth=Truth(t=t, r_eci=r, v_eci=v, q_ib=q, w_ib_b=w, gyro_bias=imu.gyro_bias, accel_bias=imu.accel_bias,
+                    clock_bias=g["clock_bias"], clock_drift=g["clock_drift"]),
+        attrs={"duration_s": duration_s})
+    return write_runlog(path, log)
+
+
+def errors(est, truth_log):
+    """Position, velocity (J2000) and body-frame attitude errors (estimate - truth) at the estimate times."""
+    tr = truth_log.truth
+    k = np.searchsorted(tr.t, est.t - 1e-9)
+    dr = est.r_eci - tr.r_eci[k]
+    dv = est.v_eci - tr.v_eci[k]
+    # R_true = R_est Exp(dtheta): dtheta is the truth seen from the estimate
+    dth = att.quat_to_rotvec(att.quat_multiply(att.quat_conjugate(est.q_ib), tr.q_ib[k]))
+    return dr, dv, dth
+
+
+@pytest.fixture(scope="module")
+def nominal_log(tmp_path_factory):
+    return make_runlog(tmp_path_factory.mktemp("ekf") / "nominal.h5", duration_s=400.0, seed=11)
+
+
+@pytest.fixture(scope="module")
+def nominal_run(nominal_log):
+    from fgnav.runlog import read_runlog
+
+    ekf, rts = run_ekf(nominal_log, rts=True)
+    return read_runlog(nominal_log), ekf, rts
+
+
+def test_errors_within_own_three_sigma(nominal_run):
+    """After 100 s of convergence, >= 97 % of position/velocity/attitude errors lie inside the filter's 3 sigma
+    (a consistent Gaussian filter: 99.7 %), and the time-averaged NEES per block is below 2x its dimension."""
+    log, ekf, _ = nominal_run
+    dr, dv, dth = errors(ekf, log)
+    late = ekf.t >= 100.0
+    for name, e, s in (("position", dr, ekf.sigma_r), ("velocity", dv, ekf.sigma_v),
+                       ("attitude", dth, ekf.sigma_att)):
+        frac = np.mean(np.abs(e[late]) < 3 * s[late])
+        assert frac >= 0.97, f"{name}: {frac:.3f} of errors within 3 sigma, bound 0.97"
+    P = ekf.cov[late]
+    for name, e, sl in (("position", dr, slice(0, 3)), ("velocity", dv, slice(3, 6)), ("attitude", dth, slice(6, 9))):
+        nees = np.mean(np.einsum("ni,nij,nj->n", e[late], np.linalg.inv(P[:, sl, sl]), e[late]))
+        assert 0.3 < nees < 6.0, f"{name} time-averaged NEES {nees:.2f}, expected near 3 (bounds 0.3-6)"
+
+
+def test_accuracy_beats_paper_bounds(nominal_run):
+    """The paper's continuous-mode figures (10 m, 0.2 m/s, 4e-4 rad) after convergence, with margin."""
+    log, ekf, _ = nominal_run
+    dr, dv, dth = errors(ekf, log)
+    late = ekf.t >= 100.0
+    pos = np.max(np.linalg.norm(dr[late], axis=1))
+    vel = np.max(np.linalg.norm(dv[late], axis=1))
+    ang = np.max(np.abs(dth[late]))
+    assert pos < 10.0, f"max 3-D position error {pos:.2f} m, bound 10 m"
+    assert vel < 0.2, f"max 3-D velocity error {vel:.3f} m/s, bound 0.2 m/s"
+    assert ang < 4e-4, f"max attitude error {ang:.2e} rad per axis, bound 4e-4"
+
+
+def test_rts_is_more_accurate_than_filter(nominal_run):
+    """The RTS smoother reduces the RMS position error and its sigmas never exceed the filter's."""
+    log, ekf, rts = nominal_run
+    late = ekf.t >= 100.0
+    rms_f = np.sqrt(np.mean(np.sum(errors(ekf, log)[0][late] ** 2, axis=1)))
+    rms_s = np.sqrt(np.mean(np.sum(errors(rts, log)[0][late] ** 2, axis=1)))
+    assert rms_s < rms_f, f"RTS position RMS {rms_s:.2f} m not below filter {rms_f:.2f} m"
+    assert np.all(rts.sigma_r <= ekf.sigma_r * (1 + 1e-9)), "smoothed sigma above filtered sigma"
+    assert rts.method == "ekf-rts" and ekf.method == "ekf"
+
+
+def test_monitor_and_counts(nominal_run):
+    """Monitor arrays are present and coherent; nothing is rejected on a clean log."""
+    _, ekf, _ = nominal_run
+    mon = ekf.monitor
+    assert len(mon["t"]) == len(ekf.t)
+    n_pr = int(np.sum(mon["meas_kind"] == 0))
+    assert ekf.attrs["n_pseudorange_used"] + ekf.attrs["n_pseudorange_rejected"] == n_pr
+    assert ekf.attrs["n_pseudorange_rejected"] <= 2, "clean log: pseudoranges rejected"
+    assert np.all(mon["cov_min_eig"] > 0), "covariance lost positive definiteness"
+    assert np.sum(mon["n_gnss_used"]) == ekf.attrs["n_pseudorange_used"]
+
+
+def test_pseudorange_jump_is_gated(tmp_path, nominal_log, nominal_run):
+    """A 1 km jump on one pseudorange at t = 200 s is rejected by the chi-square gate, and the solution after
+    it equals the clean one to well within its sigma."""
+    _, ekf_clean, _ = nominal_run
+    bad = make_runlog(tmp_path / "jump.h5", duration_s=400.0, seed=11, pr_jump=(200.0, 2, 1000.0))
+    ekf = run_ekf(bad)
+    mon = ekf.monitor
+    hit = (mon["meas_kind"] == 0) & np.isclose(mon["meas_t"], 200.0) & (mon["meas_status"] == 1)
+    assert hit.sum() == 1, f"{hit.sum()} pseudoranges gated at 200 s, expected 1"
+    assert mon["meas_nis"][hit][0] > 1000.0
+    assert ekf.attrs["n_pseudorange_rejected"] == ekf_clean.attrs["n_pseudorange_rejected"] + 1
+    diff = np.max(np.linalg.norm(ekf.r_eci - ekf_clean.r_eci, axis=1))
+    assert diff < 0.5 * np.min(ekf.sigma_r[ekf.t >= 100]), f"solution moved by {diff:.2f} m"
