@@ -1,0 +1,127 @@
+"""Star tracker noise statistics (sensor and body frames), decimation, exclusion geometry, Sun direction."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from fgnav import attitude as att
+from fgnav import frames
+from fgnav import timescales as ts
+from fgnav.errors import FgnavInputError
+from fgnav.sensors.startracker import (
+    ARCSEC,
+    StarTrackerSpec,
+    simulate_star_tracker,
+    sun_direction_j2000,
+)
+
+ALPHA = 1e-6
+Z = stats.norm.ppf(1 - ALPHA / 2)
+Q_BS = tuple(att.rotmat_to_quat(att.euler_rpy_to_rotmat(np.radians([30.0, -50.0, 110.0]))))
+
+
+def _run(n=100_000, **over):
+    spec = StarTrackerSpec(rate_hz=1.0, sigma_cross=20 * ARCSEC, sigma_roll=150 * ARCSEC, q_bs=Q_BS, **over)
+    t = np.arange(n, dtype=float)
+    q_true = att.quat_normalize(np.random.default_rng(5).normal(size=(n, 4)))
+    t_k, q_meas = simulate_star_tracker(t, q_true, spec, np.random.default_rng(6))
+    e_b = att.attitude_error_body(q_meas, q_true)  # R_meas = R_true Exp(e_b)
+    return spec, t_k, e_b
+
+
+def test_sensor_frame_errors_match_sigmas_chi_square():
+    spec, _, e_b = _run()
+    n = e_b.shape[0]
+    r_bs = att.quat_to_rotmat(np.array(spec.q_bs))
+    e_s = e_b @ r_bs  # R_bs^T e_b
+    sig = np.array([spec.sigma_cross, spec.sigma_cross, spec.sigma_roll])
+    lo, hi = stats.chi2.ppf(ALPHA / 2, n) / n, stats.chi2.ppf(1 - ALPHA / 2, n) / n
+    ratio = np.mean(e_s**2, axis=0) / sig**2
+    assert np.all((ratio > lo) & (ratio < hi)), f"sensor-axis power/sigma^2 = {ratio}, bounds [{lo:.4f}, {hi:.4f}]"
+    corr = np.corrcoef(e_s.T)[np.triu_indices(3, 1)]
+    assert np.all(np.abs(corr) < Z / np.sqrt(n)), f"sensor-axis correlations {corr}"
+
+
+def test_body_frame_covariance_is_rotated_sensor_covariance():
+    spec, _, e_b = _run()
+    n = e_b.shape[0]
+    r_bs = att.quat_to_rotmat(np.array(spec.q_bs))
+    cov = r_bs @ np.diag([spec.sigma_cross, spec.sigma_cross, spec.sigma_roll]) ** 2 @ r_bs.T
+    sample = e_b.T @ e_b / n
+    # sampling sd of a Gaussian second moment: sqrt((S_ii S_jj + S_ij^2) / n)
+    sd = np.sqrt((np.outer(np.diag(cov), np.diag(cov)) + cov**2) / n)
+    dev = np.abs(sample - cov) / sd
+    assert dev.max() < Z, f"body covariance off by {dev.max():.1f} sd (bound {Z:.1f})"
+    # the mounting matters: the unrotated sensor covariance is rejected by the same statistic
+    unrotated = np.diag([spec.sigma_cross, spec.sigma_cross, spec.sigma_roll]) ** 2
+    assert (np.abs(sample - unrotated) / sd).max() > 10 * Z
+
+
+def test_rate_decimation_from_imu_rate():
+    t = np.arange(0, 10.0, 0.01)
+    q = np.tile([1.0, 0, 0, 0], (t.size, 1))
+    spec = StarTrackerSpec(rate_hz=4.0)
+    t_k, q_m = simulate_star_tracker(t, q, spec, np.random.default_rng(0))
+    np.testing.assert_allclose(t_k, np.arange(0, 10.0, 0.25), atol=1e-12)
+    assert q_m.shape == (40, 4)
+
+
+def test_exclusion_drops_constructed_epochs():
+    # spacecraft on +x at 7000 km; boresight swept in the x-y plane at angle a from +x (zenith); Sun on +y.
+    # Earth half-angle asin(6378.137/7000) = 65.69 deg about nadir (-x): the boresight is 180 - a from nadir.
+    a = np.radians(np.arange(0.25, 360.0, 0.5))  # no sample exactly on a cone edge
+    n = a.size
+    r = np.tile([7.0e6, 0.0, 0.0], (n, 1))
+    # body z (boresight, q_bs = identity) = (cos a, sin a, 0): body = rotation about x by -90 deg, then z by a
+    r_ib = att.rotmat_from_rotvec(np.stack([np.zeros(n), np.zeros(n), a], 1)) @ att.rotmat_from_rotvec(
+        [0.0, np.pi / 2, 0.0]
+    )
+    q = att.rotmat_to_quat(r_ib)
+    spec = StarTrackerSpec(rate_hz=1.0, sun_exclusion_rad=np.radians(30.0), earth_exclusion_rad=np.radians(20.0))
+    t_k, _ = simulate_star_tracker(
+        np.arange(n, dtype=float), q, spec, np.random.default_rng(1), r_eci=r, sun_dir_eci=np.array([0.0, 1.0, 0.0])
+    )
+    deg = np.degrees(a)
+    half = np.degrees(np.arcsin(6378.137 / 7000.0))
+    from_nadir = 180.0 - np.abs(((deg + 180.0) % 360.0) - 180.0)
+    from_sun = np.abs(((deg - 90.0 + 180.0) % 360.0) - 180.0)
+    expected = (from_nadir - half >= 20.0) & (from_sun >= 30.0)
+    np.testing.assert_array_equal(np.isin(np.arange(n), t_k.astype(int)), expected)
+    # the sweep must exercise both cones and keep some epochs
+    assert 0 < expected.sum() < n and np.any(from_sun < 30) and np.any(from_nadir - half < 20)
+
+
+def test_exclusion_never_changes_noise_of_kept_epochs():
+    n = 50
+    t = np.arange(n, dtype=float)
+    q = np.tile([1.0, 0, 0, 0], (n, 1))
+    sun = np.tile([0.0, 0.0, 1.0], (n, 1))
+    sun[::2] = [1.0, 0.0, 0.0]  # boresight (z) points at the Sun on odd epochs only
+    t_all, q_all = simulate_star_tracker(t, q, StarTrackerSpec(rate_hz=1.0), np.random.default_rng(3))
+    spec = StarTrackerSpec(rate_hz=1.0, sun_exclusion_rad=0.5)
+    t_k, q_k = simulate_star_tracker(t, q, spec, np.random.default_rng(3), sun_dir_eci=sun)
+    np.testing.assert_array_equal(t_k, t[::2])
+    np.testing.assert_array_equal(q_k, q_all[::2])
+
+
+def test_exclusion_needs_geometry():
+    spec = StarTrackerSpec(rate_hz=1.0, sun_exclusion_rad=0.5)
+    with pytest.raises(FgnavInputError, match="sun_dir_eci"):
+        simulate_star_tracker(np.arange(3.0), np.tile([1.0, 0, 0, 0], (3, 1)), spec, np.random.default_rng(0))
+
+
+def _declination_of_date(epoch, t):
+    s = sun_direction_j2000(epoch, np.array([t]))[0]
+    return np.degrees(np.arcsin((frames.pole_of_date_rotation(epoch) @ s)[2]))
+
+
+def test_sun_direction_equinox_and_solstice_2022():
+    # USNO: March equinox 2022-03-20 15:33 UTC (declination of date 0); June solstice 2022-06-21 09:14 UTC
+    # (declination = obliquity of date, 23.4364 deg incl. nutation, +-3"). Aberration shifts the geometric
+    # Sun by < 20" (8" in declination at the equinox).
+    epoch, _ = ts.gps_from_utc_iso("2022-03-20T15:33:00")
+    dec = _declination_of_date(epoch, 0.0) * 3600.0
+    assert abs(dec) < 15.0, f"declination at equinox {dec:.1f} arcsec"
+    epoch, _ = ts.gps_from_utc_iso("2022-06-21T09:14:00")
+    dec = _declination_of_date(epoch, 0.0)
+    assert abs(dec - 23.4364) * 3600.0 < 20.0, f"declination at solstice {dec:.5f} deg"
