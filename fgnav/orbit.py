@@ -1,0 +1,265 @@
+"""Truth orbit propagation in J2000 with an EGM2008 field evaluated in ITRF, dense output at the IMU rate.
+
+Equations of motion (J2000, inertial):
+
+    r'' = R(t) g_ITRF(R(t)^T r) + a_drag(r, r')
+
+with R(t) the ITRF -> J2000 rotation of ``fgnav.frames.EarthOrientation`` and g the gravity field of
+``fgnav.gravity``. Integrated by scipy's DOP853 (Dormand-Prince 8(5,3), Hairer, Norsett & Wanner,
+Solving ODEs I, 1993) with its 7th-order dense output, evaluated at every output time in one
+vectorised pass; the force model is then recomputed at the outputs (vectorised) for ``a_eci``.
+
+Gravity options:
+
+- ``"point_mass"``: GM/r^2 (EGM2008 GM), no Earth orientation needed.
+- ``"j2"`` / ``"zonal"`` (``degree`` 2..6): EGM2008 zonal field about the true pole of date at the epoch
+  (``frames.pole_of_date_rotation``, held constant over the run), no Earth rotation needed.
+- ``"egm2008"``: the spherical-harmonic field to ``degree`` x ``order`` (default 20 x 20) in ITRF.
+
+Drag (optional, :class:`ExponentialDrag`): exponential atmosphere co-rotating with the Earth; it is the
+only non-gravitational (specific) force, returned as ``a_nongrav_eci``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.interpolate import CubicSpline
+
+from fgnav import gravity as _gravity
+from fgnav.errors import FgnavInputError
+
+EARTH_ROTATION_RATE = 7.292115e-5
+"""Nominal Earth rotation rate, rad/s (WGS84); used for the co-rotating atmosphere."""
+_ERA_RATE = 2.0 * math.pi * 1.00273781191135448 / 86400.0
+"""Rate of the Earth rotation angle (IERS Conventions 2010 eq. 5.15), rad per UT1 second."""
+_FLATTENING_WGS84 = 1.0 / 298.257223563
+
+GRAVITY_MODELS = ("point_mass", "j2", "zonal", "egm2008")
+
+
+@dataclass(frozen=True)
+class ExponentialDrag:
+    """Atmospheric drag with an exponential density profile, atmosphere co-rotating with the Earth.
+
+    a_drag = -1/2 rho(h) B |v_rel| v_rel,  v_rel = v - omega_E x r,  rho(h) = rho0 exp(-(h - h0)/H),
+    B = C_D A / m (m^2/kg). Defaults: the 500-600 km band of Vallado, Fundamentals of Astrodynamics
+    (4th ed., 2013), Table 8-4 (rho0 = 6.967e-13 kg/m^3 at 500 km, H = 63.822 km). Height above an
+    ellipsoid approximated at the geocentric latitude, h = |r| - a (1 - f sin^2 phi).
+    """
+
+    ballistic_coefficient: float
+    rho0: float = 6.967e-13
+    h0: float = 500.0e3
+    scale_height: float = 63.822e3
+
+    def __post_init__(self) -> None:
+        for name in ("ballistic_coefficient", "rho0", "scale_height"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0.0):
+                raise FgnavInputError(f"ExponentialDrag: {name} must be a positive number, got {value!r}")
+
+    def accel(self, r_eci: np.ndarray, v_eci: np.ndarray, pole_eci: np.ndarray) -> np.ndarray:
+        """Drag acceleration (N,3) m/s^2 for positions (N,3) m and velocities (N,3) m/s in J2000."""
+        rn = np.linalg.norm(r_eci, axis=1)
+        sin_phi = (r_eci @ pole_eci) / rn
+        h = rn - _gravity.RADIUS_WGS84 * (1.0 - _FLATTENING_WGS84 * sin_phi**2)
+        rho = self.rho0 * np.exp(-(h - self.h0) / self.scale_height)
+        v_rel = v_eci - np.cross(EARTH_ROTATION_RATE * pole_eci, r_eci)
+        speed = np.linalg.norm(v_rel, axis=1)
+        return (-0.5 * self.ballistic_coefficient * rho * speed)[:, None] * v_rel
+
+
+@dataclass
+class OrbitTruth:
+    """Truth trajectory at the output times, J2000, SI.
+
+    ``t`` (N,) s since ``epoch_gps_s``; ``r_eci``, ``v_eci`` (N,3) m, m/s; ``a_eci`` (N,3) total
+    acceleration m/s^2; ``a_nongrav_eci`` (N,3) non-gravitational acceleration (the specific force an
+    accelerometer at the centre of mass senses; zero without drag). ``info`` holds the model and
+    integrator figures (gravity, degree, order, rtol, atol, n_rhs, n_steps).
+    """
+
+    t: np.ndarray
+    r_eci: np.ndarray
+    v_eci: np.ndarray
+    a_eci: np.ndarray
+    a_nongrav_eci: np.ndarray
+    epoch_gps_s: int = 0
+    info: dict = field(default_factory=dict)
+
+
+class _EarthRotationInterpolator:
+    """ITRF -> J2000 rotation R(t) = S(t) Rz(w0 t) from a grid of ``EarthOrientation`` matrices.
+
+    S(t) = R(t) Rz(w0 t)^T carries precession-nutation, polar motion and UT1 - w0 t: slow, so a cubic
+    spline of its elements on a 60 s grid reproduces R(t) to < 1e-13 rad (checked in tests); Rz(w0 t)
+    is exact. This gives the integrator a rotation in a few microseconds per call.
+    """
+
+    def __init__(self, earth, t_end: float, step_s: float = 60.0) -> None:
+        n = max(int(math.ceil(t_end / step_s)), 1)
+        grid = step_s * np.arange(-1, n + 2, dtype=float)
+        rot = earth.r_itrf_to_j2000(grid)
+        s = np.einsum("nij,nkj->nik", rot, self._rz(grid))
+        self._spline = CubicSpline(grid, s.reshape(-1, 9), axis=0)
+        self._t0 = float(grid[0])
+        self._step = float(step_s)
+        self._coef = [np.ascontiguousarray(self._spline.c[k]) for k in range(4)]
+        self._nseg = self._coef[0].shape[0]
+
+    @staticmethod
+    def _rz(t: np.ndarray) -> np.ndarray:
+        c, s = np.cos(_ERA_RATE * t), np.sin(_ERA_RATE * t)
+        out = np.zeros((t.size, 3, 3))
+        out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1], out[:, 2, 2] = c, -s, s, c, 1.0
+        return out
+
+    def one(self, t: float) -> np.ndarray:
+        """R(t) (3,3) for a single time."""
+        i = min(max(int((t - self._t0) // self._step), 0), self._nseg - 1)
+        dt = t - (self._t0 + i * self._step)
+        c0, c1, c2, c3 = self._coef
+        s = (((c0[i] * dt + c1[i]) * dt + c2[i]) * dt + c3[i]).reshape(3, 3)
+        th = _ERA_RATE * t
+        c, sn = math.cos(th), math.sin(th)
+        out = np.empty((3, 3))
+        out[:, 0] = c * s[:, 0] + sn * s[:, 1]
+        out[:, 1] = c * s[:, 1] - sn * s[:, 0]
+        out[:, 2] = s[:, 2]
+        return out
+
+    def many(self, t: np.ndarray) -> np.ndarray:
+        """R(t) (N,3,3) for an array of times."""
+        s = self._spline(t).reshape(-1, 3, 3)
+        return np.einsum("nij,njk->nik", s, self._rz(t))
+
+
+def _check_inputs(r0_eci, v0_eci, t_out) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r0 = np.asarray(r0_eci, dtype=float).reshape(-1)
+    v0 = np.asarray(v0_eci, dtype=float).reshape(-1)
+    t = np.asarray(t_out, dtype=float).reshape(-1)
+    if r0.shape != (3,) or not np.all(np.isfinite(r0)) or np.linalg.norm(r0) < 6.0e6:
+        raise FgnavInputError(
+            f"propagate_truth: r0_eci must be a finite (3,) position outside the Earth, got {r0_eci!r}"
+        )
+    if v0.shape != (3,) or not np.all(np.isfinite(v0)):
+        raise FgnavInputError(f"propagate_truth: v0_eci must be a finite (3,) velocity, got {v0_eci!r}")
+    if t.size == 0 or not np.all(np.isfinite(t)) or t[0] < 0.0 or np.any(np.diff(t) < 0.0):
+        raise FgnavInputError("propagate_truth: t_out must be a non-empty, non-decreasing array of times >= 0 s, "
+                              f"got {t.size} values starting {t[:3]!r}")
+    return r0, v0, t
+
+
+def propagate_truth(
+    epoch_gps_s: int,
+    r0_eci,
+    v0_eci,
+    t_out,
+    gravity: str = "egm2008",
+    degree: int = 20,
+    drag: ExponentialDrag | None = None,
+    *,
+    order: int | None = None,
+    rtol: float = 1e-12,
+    atol: float = 1e-6,
+    earth=None,
+) -> OrbitTruth:
+    """Propagate the truth orbit from (r0_eci, v0_eci) at t = 0 (``epoch_gps_s``) to the times ``t_out``.
+
+    Parameters: position (3,) m and velocity (3,) m/s in J2000 at the epoch; ``t_out`` (N,) s since the
+    epoch, non-decreasing, >= 0; ``gravity`` one of ``GRAVITY_MODELS`` with ``degree`` (and ``order``,
+    default = degree, for ``"egm2008"``); ``drag`` an :class:`ExponentialDrag` or None; ``rtol`` and
+    ``atol`` (m for position; m/s scaled by 1e-3 for velocity) of DOP853; ``earth`` an existing
+    ``frames.EarthOrientation`` covering [0, max(t_out)] (built here when needed and not given).
+
+    Returns :class:`OrbitTruth` at ``t_out``.
+    """
+    r0, v0, t_eval = _check_inputs(r0_eci, v0_eci, t_out)
+    if gravity not in GRAVITY_MODELS:
+        raise FgnavInputError(f"propagate_truth: gravity must be one of {GRAVITY_MODELS}, got {gravity!r}")
+    if drag is not None and not isinstance(drag, ExponentialDrag):
+        raise FgnavInputError(f"propagate_truth: drag must be an ExponentialDrag or None, got {drag!r}")
+    if not (0.0 < rtol < 1e-3 and atol > 0.0):
+        raise FgnavInputError(f"propagate_truth: need 0 < rtol < 1e-3 and atol > 0, got rtol={rtol}, atol={atol}")
+    t_end = float(t_eval[-1])
+    gm = _gravity.GM_EGM2008
+
+    rotation = None
+    if gravity == "egm2008":
+        if earth is None:
+            from fgnav.frames import EarthOrientation
+
+            earth = EarthOrientation(epoch_gps_s, 0.0, max(t_end, 1.0))
+        rotation = _EarthRotationInterpolator(earth, max(t_end, 1.0))
+        field_model = _gravity.SphericalHarmonicGravity(degree, degree if order is None else order)
+        rot_mid = rotation.one(0.5 * t_end)
+        pole_eci = rot_mid[:, 2].copy()
+    else:
+        from fgnav.frames import pole_of_date_rotation
+
+        pole_eci = pole_of_date_rotation(epoch_gps_s)[2, :].copy()
+        zonal_degree = {"point_mass": 0, "j2": 2}.get(gravity, degree)
+        if gravity == "zonal" and zonal_degree not in (2, 3, 4, 5, 6):
+            raise FgnavInputError(f"propagate_truth: zonal degree must be 2..6, got {degree!r}")
+        field_model = _gravity.ZonalGravity(zonal_degree, gm, _gravity.RADIUS_EGM2008, pole=pole_eci)
+
+    n_rhs = 0
+
+    def accel_one(t: float, r: np.ndarray) -> np.ndarray:
+        if rotation is None:
+            return field_model.accel(r)
+        rot = rotation.one(t)
+        return rot @ field_model.accel(rot.T @ r)
+
+    def rhs(t: float, y: np.ndarray) -> np.ndarray:
+        nonlocal n_rhs
+        n_rhs += 1
+        r = y[:3]
+        a = accel_one(t, r)
+        if drag is not None:
+            a = a + drag.accel(r[None], y[None, 3:], pole_eci)[0]
+        return np.concatenate((y[3:], a))
+
+    y0 = np.concatenate((r0, v0))
+    atol_vec = np.array([atol] * 3 + [atol * 1e-3] * 3)
+    if t_end > 0.0:
+        sol = solve_ivp(rhs, (0.0, t_end), y0, method="DOP853", rtol=rtol, atol=atol_vec, dense_output=True)
+        if not sol.success:
+            raise RuntimeError(f"propagate_truth: integration failed: {sol.message}")
+        states = sol.sol(t_eval).T
+        n_steps = int(sol.t.size - 1)
+        # The dense output at exactly t = 0 is the initial state; keep it bit-exact.
+        states[t_eval == 0.0] = y0
+    else:
+        states = np.tile(y0, (t_eval.size, 1))
+        n_steps = 0
+    r_eci = np.ascontiguousarray(states[:, :3])
+    v_eci = np.ascontiguousarray(states[:, 3:])
+
+    if rotation is None:
+        a_grav = field_model.accel(r_eci)
+    else:
+        a_grav = np.empty_like(r_eci)
+        chunk = 65536
+        for start in range(0, t_eval.size, chunk):
+            sl = slice(start, start + chunk)
+            rot = rotation.many(t_eval[sl])
+            r_itrf = np.einsum("nji,nj->ni", rot, r_eci[sl])
+            a_grav[sl] = np.einsum("nij,nj->ni", rot, field_model.accel(r_itrf))
+    a_nongrav = np.zeros_like(r_eci) if drag is None else drag.accel(r_eci, v_eci, pole_eci)
+    info = {
+        "gravity": gravity,
+        "degree": {"point_mass": 0, "j2": 2}.get(gravity, degree),
+        "order": 0 if gravity != "egm2008" else (degree if order is None else order),
+        "gm": gm,
+        "rtol": rtol,
+        "atol": atol,
+        "n_rhs": n_rhs,
+        "n_steps": n_steps,
+        "drag": None if drag is None else drag.__dict__.copy(),
+    }
+    return OrbitTruth(t_eval.copy(), r_eci, v_eci, a_grav + a_nongrav, a_nongrav, int(epoch_gps_s), info)
