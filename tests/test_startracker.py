@@ -77,7 +77,7 @@ def test_exclusion_drops_constructed_epochs():
         [0.0, np.pi / 2, 0.0]
     )
     q = att.rotmat_to_quat(r_ib)
-    spec = StarTrackerSpec(rate_hz=1.0, sun_exclusion_rad=np.radians(30.0), earth_exclusion_rad=np.radians(20.0))
+    spec = StarTrackerSpec(rate_hz=1.0, sun_exclusion=np.radians(30.0), earth_exclusion=np.radians(20.0))
     t_k, _ = simulate_star_tracker(
         np.arange(n, dtype=float), q, spec, np.random.default_rng(1), r_eci=r, sun_dir_eci=np.array([0.0, 1.0, 0.0])
     )
@@ -98,14 +98,31 @@ def test_exclusion_never_changes_noise_of_kept_epochs():
     sun = np.tile([0.0, 0.0, 1.0], (n, 1))
     sun[::2] = [1.0, 0.0, 0.0]  # boresight (z) points at the Sun on odd epochs only
     t_all, q_all = simulate_star_tracker(t, q, StarTrackerSpec(rate_hz=1.0), np.random.default_rng(3))
-    spec = StarTrackerSpec(rate_hz=1.0, sun_exclusion_rad=0.5)
+    spec = StarTrackerSpec(rate_hz=1.0, sun_exclusion=0.5)
     t_k, q_k = simulate_star_tracker(t, q, spec, np.random.default_rng(3), sun_dir_eci=sun)
     np.testing.assert_array_equal(t_k, t[::2])
     np.testing.assert_array_equal(q_k, q_all[::2])
 
 
+def test_sun_exclusion_from_run_epoch_and_zero_is_off():
+    # Sun direction computed from the epoch: pointing the boresight at it must drop every epoch
+    epoch = 1325037600
+    t = np.arange(5.0)
+    sun = sun_direction_j2000(epoch, t)
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(z, sun)
+    angle = np.arccos(sun @ z)
+    q = att.quat_from_rotvec(axis / np.linalg.norm(axis, axis=1, keepdims=True) * angle[:, None])
+    spec = StarTrackerSpec(rate_hz=1.0, sun_exclusion=np.radians(30.0))
+    t_k, _ = simulate_star_tracker(t, q, spec, np.random.default_rng(0), epoch_gps_s=epoch)
+    assert t_k.size == 0
+    off = StarTrackerSpec(rate_hz=1.0, sun_exclusion=0.0, earth_exclusion=0.0)
+    t_k, _ = simulate_star_tracker(t, q, off, np.random.default_rng(0), r_eci=-7e6 * z * np.ones((5, 1)))
+    assert t_k.size == 5
+
+
 def test_exclusion_needs_geometry():
-    spec = StarTrackerSpec(rate_hz=1.0, sun_exclusion_rad=0.5)
+    spec = StarTrackerSpec(rate_hz=1.0, sun_exclusion=0.5)
     with pytest.raises(FgnavInputError, match="sun_dir_eci"):
         simulate_star_tracker(np.arange(3.0), np.tile([1.0, 0, 0, 0], (3, 1)), spec, np.random.default_rng(0))
 

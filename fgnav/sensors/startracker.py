@@ -11,9 +11,11 @@ so the body-frame error R_true^T R_meas = Exp(e_b) has e_b = R_bs e_s, covarianc
 Roll about the boresight is several times noisier than cross-boresight (DESIGN.md).
 
 Rate: measurements are taken at the input epochs nearest to multiples of 1/rate_hz (seconds since the
-run epoch). Exclusion (optional): an epoch is dropped when the boresight is within ``sun_exclusion_rad``
-of the Sun direction, or within ``earth_exclusion_rad`` of the Earth's limb (or points at the Earth),
-the limb being the edge of a sphere of radius ``earth_radius_m + limb_height_m`` seen from r_eci.
+run epoch). Exclusion (optional; an angle of 0 or None switches it off): an epoch is dropped when the
+boresight is within ``sun_exclusion`` (rad) of the Sun direction, or within ``earth_exclusion`` (rad) of the
+Earth's limb (or points at the Earth), the limb being the edge of a sphere of radius
+``earth_radius_m + limb_height_m`` seen from r_eci. The Sun direction is given, or computed from the run
+epoch (``sun_direction_j2000``).
 
 Random numbers: one child stream of the given generator's seed sequence (child 0: attitude noise);
 noise is drawn for every decimated epoch before exclusion, so exclusion settings never change the noise
@@ -47,8 +49,8 @@ class StarTrackerSpec:
     sigma_cross: float = 20.0 * ARCSEC  # rad, about sensor x and y
     sigma_roll: float = 120.0 * ARCSEC  # rad, about sensor z (boresight)
     q_bs: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # sensor -> body
-    sun_exclusion_rad: float | None = None
-    earth_exclusion_rad: float | None = None  # angle above the limb
+    sun_exclusion: float | None = None  # rad from the Sun direction; 0 or None: off
+    earth_exclusion: float | None = None  # rad above the Earth's limb; 0 or None: off
     earth_radius_m: float = 6378137.0
     limb_height_m: float = 0.0  # e.g. 50e3 to keep the bright atmosphere out
 
@@ -59,7 +61,7 @@ class StarTrackerSpec:
         for name in ("sigma_cross", "sigma_roll", "earth_radius_m", "limb_height_m"):
             if not getattr(self, name) >= 0:
                 raise FgnavInputError(f"StarTrackerSpec: field {name} must be >= 0, got {getattr(self, name)!r}")
-        for name in ("sun_exclusion_rad", "earth_exclusion_rad"):
+        for name in ("sun_exclusion", "earth_exclusion"):
             value = getattr(self, name)
             if value is not None and not 0 <= value <= np.pi:
                 raise FgnavInputError(f"StarTrackerSpec: field {name} must be in [0, pi] rad, got {value!r}")
@@ -94,22 +96,22 @@ def exclusion_mask(
 ) -> np.ndarray:
     """True where the measurement is kept (boresight clear of the Sun and Earth exclusion cones)."""
     keep = np.ones(boresight.shape[0], dtype=bool)
-    if spec.sun_exclusion_rad is not None:
+    if spec.sun_exclusion:
         if sun_dir_eci is None:
-            raise FgnavInputError("startracker: sun_exclusion_rad is set but no sun_dir_eci was given")
+            raise FgnavInputError("startracker: sun_exclusion is set but neither sun_dir_eci nor epoch_gps_s given")
         sun = np.asarray(sun_dir_eci, dtype=np.float64)
         sun = np.broadcast_to(sun / np.linalg.norm(sun, axis=-1, keepdims=True), boresight.shape)
         sun_angle = np.arccos(np.clip(np.sum(boresight * sun, axis=-1), -1.0, 1.0))
-        keep &= sun_angle >= spec.sun_exclusion_rad
-    if spec.earth_exclusion_rad is not None:
+        keep &= sun_angle >= spec.sun_exclusion
+    if spec.earth_exclusion:
         if r_eci is None:
-            raise FgnavInputError("startracker: earth_exclusion_rad is set but no r_eci was given")
+            raise FgnavInputError("startracker: earth_exclusion is set but no r_eci was given")
         r = np.broadcast_to(np.asarray(r_eci, dtype=np.float64), boresight.shape)
         r_norm = np.linalg.norm(r, axis=-1)
         limb_radius = spec.earth_radius_m + spec.limb_height_m
         half_angle = np.arcsin(np.clip(limb_radius / r_norm, 0.0, 1.0))
         nadir_angle = np.arccos(np.clip(-np.sum(boresight * r, axis=-1) / r_norm, -1.0, 1.0))
-        keep &= nadir_angle - half_angle >= spec.earth_exclusion_rad
+        keep &= nadir_angle - half_angle >= spec.earth_exclusion
     return keep
 
 
@@ -120,11 +122,13 @@ def simulate_star_tracker(
     rng: np.random.Generator | np.random.SeedSequence,
     r_eci: ArrayLike | None = None,
     sun_dir_eci: ArrayLike | None = None,
+    epoch_gps_s: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Measured body attitudes at the tracker rate: returns (t_kept (S,), q_ib_meas (S,4)).
 
     ``t_star`` (N,) and ``q_ib_true`` (N,4) give the truth (e.g. at the IMU rate); ``r_eci`` (N,3) m and
-    ``sun_dir_eci`` (N,3) or (3,) are needed only for the exclusion tests. Model in the module docstring.
+    ``sun_dir_eci`` (N,3) or (3,) are needed only for the exclusion tests; without ``sun_dir_eci`` the Sun
+    direction is computed from ``epoch_gps_s`` (run epoch, GPS s). Model in the module docstring.
     """
     t = np.asarray(t_star, dtype=np.float64)
     q = np.asarray(q_ib_true, dtype=np.float64)
@@ -146,6 +150,8 @@ def simulate_star_tracker(
     sun = None if sun_dir_eci is None else np.asarray(sun_dir_eci, dtype=np.float64)
     if sun is not None and sun.ndim == 2:
         sun = sun[idx]
+    if sun is None and spec.sun_exclusion and epoch_gps_s is not None:
+        sun = sun_direction_j2000(epoch_gps_s, t[idx])
     r_sel = None if r_eci is None else np.asarray(r_eci, dtype=np.float64)[idx]
     keep = exclusion_mask(boresight_eci(q_true, q_bs), spec, r_sel, sun)
     return t[idx][keep], q_meas[keep]
