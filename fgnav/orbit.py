@@ -23,6 +23,7 @@ only non-gravitational (specific) force, returned as ``a_nongrav_eci``.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -138,6 +139,22 @@ class _EarthRotationInterpolator:
         return np.einsum("nij,njk->nik", s, self._rz(t))
 
 
+def _as_drag(drag) -> ExponentialDrag | None:
+    """None, an ExponentialDrag, or a mapping of its fields (e.g. {"ballistic_coefficient": 0.02})."""
+    if drag is None or isinstance(drag, ExponentialDrag):
+        return drag
+    if isinstance(drag, Mapping):
+        known = set(ExponentialDrag.__dataclass_fields__)
+        unknown = sorted(set(drag) - known)
+        if unknown or "ballistic_coefficient" not in drag:
+            raise FgnavInputError(
+                f"propagate_truth: drag keys must be among {sorted(known)} and include ballistic_coefficient, "
+                f"got {dict(drag)!r}"
+            )
+        return ExponentialDrag(**{k: float(v) for k, v in drag.items()})
+    raise FgnavInputError(f"propagate_truth: drag must be None, an ExponentialDrag or a mapping, got {drag!r}")
+
+
 def _check_inputs(r0_eci, v0_eci, t_out) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r0 = np.asarray(r0_eci, dtype=float).reshape(-1)
     v0 = np.asarray(v0_eci, dtype=float).reshape(-1)
@@ -172,7 +189,8 @@ def propagate_truth(
 
     Parameters: position (3,) m and velocity (3,) m/s in J2000 at the epoch; ``t_out`` (N,) s since the
     epoch, non-decreasing, >= 0; ``gravity`` one of ``GRAVITY_MODELS`` with ``degree`` (and ``order``,
-    default = degree, for ``"egm2008"``); ``drag`` an :class:`ExponentialDrag` or None; ``rtol`` and
+    default = degree, for ``"egm2008"``; degree <= 20, the shipped coefficients); ``drag`` an
+    :class:`ExponentialDrag`, a mapping of its fields, or None; ``rtol`` and
     ``atol`` (m for position; m/s scaled by 1e-3 for velocity) of DOP853; ``earth`` an existing
     ``frames.EarthOrientation`` covering [0, max(t_out)] (built here when needed and not given).
 
@@ -181,8 +199,7 @@ def propagate_truth(
     r0, v0, t_eval = _check_inputs(r0_eci, v0_eci, t_out)
     if gravity not in GRAVITY_MODELS:
         raise FgnavInputError(f"propagate_truth: gravity must be one of {GRAVITY_MODELS}, got {gravity!r}")
-    if drag is not None and not isinstance(drag, ExponentialDrag):
-        raise FgnavInputError(f"propagate_truth: drag must be an ExponentialDrag or None, got {drag!r}")
+    drag = _as_drag(drag)
     if not (0.0 < rtol < 1e-3 and atol > 0.0):
         raise FgnavInputError(f"propagate_truth: need 0 < rtol < 1e-3 and atol > 0, got rtol={rtol}, atol={atol}")
     t_end = float(t_eval[-1])

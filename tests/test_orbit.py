@@ -151,3 +151,14 @@ def test_bad_inputs_raise():
         propagate_truth(EPOCH, [1.0, 2.0], V0, T_RUN)
     with pytest.raises(FgnavInputError, match="ballistic_coefficient"):
         ExponentialDrag(ballistic_coefficient=-1.0)
+    with pytest.raises(FgnavInputError, match="drag keys"):
+        propagate_truth(EPOCH, R0, V0, T_RUN, gravity="point_mass", drag={"ballistic": 0.02})
+    with pytest.raises(FgnavInputError, match="degree"):
+        propagate_truth(EPOCH, R0, V0, T_RUN, gravity="egm2008", degree=30)
+
+
+def test_drag_given_as_mapping_equals_dataclass():
+    t = np.linspace(0.0, 600.0, 61)
+    a = propagate_truth(EPOCH, R0, V0, t, gravity="j2", drag={"ballistic_coefficient": 0.02})
+    b = propagate_truth(EPOCH, R0, V0, t, gravity="j2", drag=ExponentialDrag(0.02))
+    assert np.array_equal(a.r_eci, b.r_eci) and np.all(np.linalg.norm(a.a_nongrav_eci, axis=1) > 1e-8)
