@@ -314,6 +314,8 @@ class EstimatorGravity:
     :class:`ZonalGravity` are then evaluated directly in J2000, equivalent to rotating into the true-of-date
     frame and back: g_J2000(r) = R^T g_TOD(R r), G_J2000 = R^T G_TOD R.
 
+    GM and the reference radius default to EGM2008's (3.986004415e14 m^3/s^2, 6378136.3 m), the constants
+    of the truth field, so the estimators' model is exactly the zonal part of the truth gravity.
     ``rotation`` (optional, (3,3)) replaces the frames call (for tests or a known matrix).
     ``.accel(r_eci)``, ``.gradient(r_eci)``, ``.accel_and_gradient(r_eci)`` take (3,) or (N,3) m.
     """
@@ -322,8 +324,8 @@ class EstimatorGravity:
         self,
         epoch_gps_s: int,
         degree: int = 2,
-        gm: float = GM_WGS84,
-        radius: float = RADIUS_WGS84,
+        gm: float = GM_EGM2008,
+        radius: float = RADIUS_EGM2008,
         *,
         rotation=None,
     ) -> None:
@@ -425,7 +427,13 @@ class SphericalHarmonicGravity:
                 ratio = math.exp(math.lgamma(n - m + 1) - math.lgamma(n + m + 1))
                 k[n, m] = math.sqrt((2.0 - (m == 0)) * (2 * n + 1) * ratio) * (cbar[n, m] - 1j * sbar[n, m])
         self._k = k
-        self._tables = {extra: self._output_rows(extra) for extra in (0, 1, 2)}
+        self._layouts = {}
+        for extra in (0, 1, 2):
+            offsets, fa, fb, full_index = self._packed_layout(extra)
+            rows = self._output_rows(extra)
+            half = rows.shape[1] // 2
+            table = np.ascontiguousarray(np.concatenate([rows[:, full_index], rows[:, half + full_index]], axis=1))
+            self._layouts[extra] = (table, offsets, fa, fb)
 
     def _output_rows(self, extra: int) -> np.ndarray:
         """Real matrix mapping the stacked (V_nm, W_nm) to the outputs, for E to degree N + extra.
@@ -502,25 +510,30 @@ class SphericalHarmonicGravity:
             ]
         return np.array(rows)
 
-    def _recursion_factors(self, nmax: int, mmax: int) -> tuple[np.ndarray, np.ndarray]:
-        a = np.zeros((nmax + 1, mmax + 1, 1))
-        b = np.zeros((nmax + 1, mmax + 1, 1))
-        for n in range(1, nmax + 1):
-            for m in range(min(n, mmax + 1)):
-                a[n, m, 0] = (2 * n - 1) / (n - m)
-                b[n, m, 0] = (n + m - 1) / (n - m)
-        return a, b
-
-    def _outputs(self, pts: np.ndarray, extra: int) -> np.ndarray:
-        """Rows of ``_tables[extra]`` evaluated at pts: (n_out, N), unscaled."""
-        table = self._tables[extra]
+    def _packed_layout(self, extra: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Offsets of row n in the packed (n, m <= min(n, mmax)) layout, the recursion factors, and the
+        packed positions inside the full (n, m) grid used by the output tables."""
         nmax = self.degree + extra
         mmax = min(self.order + extra, nmax)
-        key = (nmax, mmax)
-        if getattr(self, "_factor_key", None) != key:
-            self._factors = self._recursion_factors(nmax, mmax)
-            self._factor_key = key
-        fa, fb = self._factors
+        lengths = np.minimum(np.arange(nmax + 1), mmax) + 1
+        offsets = np.concatenate([[0], np.cumsum(lengths)])
+        fa = np.zeros((offsets[-1], 1))
+        fb = np.zeros((offsets[-1], 1))
+        full_index = []
+        for n in range(nmax + 1):
+            for m in range(lengths[n]):
+                full_index.append(n * (mmax + 1) + m)
+                if m < n:
+                    fa[offsets[n] + m, 0] = (2 * n - 1) / (n - m)
+                    fb[offsets[n] + m, 0] = (n + m - 1) / (n - m)
+        return offsets, fa, fb, np.array(full_index)
+
+    def _outputs(self, pts: np.ndarray, extra: int) -> np.ndarray:
+        """Rows of the output table for ``extra`` evaluated at pts: (n_out, N), unscaled."""
+        table, offsets, fa, fb = self._layouts[extra]
+        nmax = self.degree + extra
+        mmax = min(self.order + extra, nmax)
+        size = offsets[-1]
         out = np.empty((table.shape[0], pts.shape[0]))
         a = self.radius
         for start in range(0, pts.shape[0], self._CHUNK):
@@ -530,20 +543,26 @@ class SphericalHarmonicGravity:
             rho = a / r2
             xr, yr, zr = x * rho, y * rho, z * rho
             rr = a * rho
-            # e[0] = V_nm, e[1] = W_nm (Montenbruck & Gill eq. 3.30-3.31).
-            e = np.zeros((2, nmax + 1, mmax + 1, p.shape[0]))
+            # e[0] = V_nm, e[1] = W_nm, packed by degree (Montenbruck & Gill eq. 3.30-3.31).
+            e = np.empty((2, size, p.shape[0]))
             v, w = e[0], e[1]
-            v[0, 0] = a / np.sqrt(r2)
+            v[0] = a / np.sqrt(r2)
+            w[0] = 0.0
             for n in range(1, nmax + 1):
+                o, o1, o2 = offsets[n], offsets[n - 1], offsets[max(n - 2, 0)]
                 top = min(n, mmax + 1)
-                e[:, n, :top] = fa[n, :top] * zr * e[:, n - 1, :top]
+                row = e[:, o : o + top]
+                np.multiply(e[:, o1 : o1 + top], zr, out=row)
+                row *= fa[o : o + top]
                 if n >= 2:
-                    e[:, n, :top] -= fb[n, :top] * rr * e[:, n - 2, :top]
+                    top2 = min(n - 1, mmax + 1)
+                    row[:, :top2] -= (fb[o : o + top2] * rr) * e[:, o2 : o2 + top2]
                 if n <= mmax:
                     f = 2 * n - 1
-                    v[n, n] = f * (xr * v[n - 1, n - 1] - yr * w[n - 1, n - 1])
-                    w[n, n] = f * (xr * w[n - 1, n - 1] + yr * v[n - 1, n - 1])
-            out[:, start : start + p.shape[0]] = table @ e.reshape(-1, p.shape[0])
+                    vp, wp = v[o1 + n - 1], w[o1 + n - 1]
+                    v[o + n] = f * (xr * vp - yr * wp)
+                    w[o + n] = f * (xr * wp + yr * vp)
+            out[:, start : start + p.shape[0]] = table @ e.reshape(2 * size, p.shape[0])
         return out
 
     def potential(self, r_ecef) -> np.ndarray | float:

@@ -153,7 +153,7 @@ def test_egm2008_zonal_surface_gravity_near_normal_gravity():
 def test_estimator_gravity_equals_rotate_evaluate_rotate_back():
     rot = _random_rotation(7)
     model = EstimatorGravity(1325037600, degree=4, rotation=rot)
-    zonal = ZonalGravity(4)
+    zonal = ZonalGravity(4, GM_EGM2008, RADIUS_EGM2008)
     for r_eci in POINTS:
         a_ref, g_ref = zonal.accel_and_gradient(rot @ r_eci)
         a, g = model.accel_and_gradient(r_eci)
@@ -173,7 +173,7 @@ def test_estimator_gravity_uses_pole_of_date():
     rot = frames.pole_of_date_rotation(epoch)
     r = POINTS[0]
     got = EstimatorGravity(epoch).accel(r)
-    ref = rot.T @ ZonalGravity(2).accel(rot @ r)
+    ref = rot.T @ ZonalGravity(2, GM_EGM2008, RADIUS_EGM2008).accel(rot @ r)
     assert np.allclose(got, ref, rtol=0, atol=1e-13)
 
 
