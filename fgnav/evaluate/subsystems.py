@@ -18,6 +18,7 @@ log's broadcast ephemeris (``/gnss/ephemeris``). Linearisation (Misra and Enge, 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -120,15 +121,15 @@ def gps_point_solution(log: RunLog, max_iter: int = 10, tol_m: float = 1e-3) -> 
     the true antenna position ``r + R(q_ib) lever_arm_b`` and velocity (rotation-rate term of the lever arm
     included). Vectorised over all epochs: every Gauss-Newton pass is one call of the shared pseudorange model.
     """
-    from fgnav.frames import EarthOrientation
-    from fgnav.gnss.ephemeris import BroadcastEphemeris
-    from fgnav.gnss.geometry import predict_pseudorange, transmit_states_eci
-
     g = log.gnss
     if g is None or g.t.size == 0:
         raise FgnavInputError(f"{log.path}: no '/gnss' measurements for a GPS point solution")
     if not log.ephemeris:
         raise FgnavInputError(f"{log.path}: no '/gnss/ephemeris' records for a GPS point solution")
+    from fgnav.frames import EarthOrientation
+    from fgnav.gnss.ephemeris import BroadcastEphemeris
+    from fgnav.gnss.geometry import predict_pseudorange, transmit_states_eci
+
     eph = BroadcastEphemeris.from_datasets(log.ephemeris)
     t_epochs, starts, counts = np.unique(g.t, return_index=True, return_counts=True)
     epoch_of_row = np.repeat(np.arange(t_epochs.size), counts)
@@ -325,14 +326,18 @@ class Subsystems:
 
 
 def evaluate_subsystems(log: RunLog) -> Subsystems:
-    """GPS-alone, CNS-alone and SINS-alone evaluations; a subsystem whose data are missing is skipped with a
-    note (the reason) instead of failing the whole evaluation."""
+    """GPS-alone, CNS-alone and SINS-alone evaluations; a subsystem whose data are missing (or whose evaluation
+    fails) is skipped with a note giving the reason, shown in the report, instead of failing the whole job."""
     notes: dict = {}
     results = {}
     for name, fn in (("gps", gps_point_solution), ("cns", star_tracker_errors), ("sins", free_inertial)):
         try:
             results[name] = fn(log)
-        except (FgnavInputError, ImportError) as exc:
+        except FgnavInputError as exc:
             results[name] = None
             notes[name] = str(exc)
+        except Exception as exc:  # noqa: BLE001 - one failing subsystem must not hide the others
+            results[name] = None
+            notes[name] = f"evaluation failed: {type(exc).__name__}: {exc}"
+            warnings.warn(f"{name} subsystem evaluation failed: {exc!r}", stacklevel=2)
     return Subsystems(results["gps"], results["cns"], results["sins"], notes)
