@@ -57,35 +57,43 @@ class _EarthRotationParts:
     w_dot: np.ndarray  # (N,3,3) 1/s
 
     def rotation(self) -> np.ndarray:
-        return self.q_cirs_to_j2000 @ _rz_active(self.era) @ self.w_itrf_to_tirs
+        return self.q_cirs_to_j2000 @ _rz_active_times(self.era, self.w_itrf_to_tirs)
 
-    def omega_j2000(self, rot: np.ndarray) -> np.ndarray:
-        """Angular velocity of ITRF w.r.t. J2000, in J2000: the axial vector of dR/dt R^T."""
-        rz = _rz_active(self.era)
-        rz_dot = rz @ _E_Z_CROSS * self.era_rate[..., None, None]
-        q, w = self.q_cirs_to_j2000, self.w_itrf_to_tirs
-        rot_dot = self.q_dot @ rz @ w + q @ rz_dot @ w + q @ rz @ self.w_dot
-        skew = rot_dot @ np.swapaxes(rot, -1, -2)
-        return 0.5 * np.stack(
-            [skew[..., 2, 1] - skew[..., 1, 2], skew[..., 0, 2] - skew[..., 2, 0], skew[..., 1, 0] - skew[..., 0, 1]],
-            axis=-1,
-        )
+    def omega_j2000(self) -> np.ndarray:
+        """Angular velocity of ITRF w.r.t. J2000, in J2000: the axial vector of dR/dt R^T.
 
-
-_E_Z_CROSS = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-_DIFF_STEP_S = 30.0
+        With R = Q Rz W: vee(dR/dt R^T) = vee(dQ/dt Q^T) + Q e_z dERA/dt + Q Rz vee(dW/dt W^T).
+        """
+        q = self.q_cirs_to_j2000
+        w_tirs = _vee_of_product(self.w_dot, self.w_itrf_to_tirs)
+        c, s = np.cos(self.era), np.sin(self.era)
+        w_cirs = np.stack([c * w_tirs[:, 0] - s * w_tirs[:, 1], s * w_tirs[:, 0] + c * w_tirs[:, 1], w_tirs[:, 2]], -1)
+        w_cirs[:, 2] += self.era_rate
+        return _vee_of_product(self.q_dot, q) + np.einsum("nij,nj->ni", q, w_cirs)
 
 
-def _rz_active(angle: np.ndarray) -> np.ndarray:
-    """Active rotation by ``angle`` (rad) about z, (N,3,3): v' = Rz v."""
-    c, s = np.cos(angle), np.sin(angle)
-    out = np.zeros((*np.shape(angle), 3, 3))
-    out[..., 0, 0] = c
-    out[..., 0, 1] = -s
-    out[..., 1, 0] = s
-    out[..., 1, 1] = c
-    out[..., 2, 2] = 1.0
+def _vee_of_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Axial vector of the skew part of a b^T, (N,3), without forming the product."""
+
+    def element(i: int, j: int) -> np.ndarray:
+        return np.einsum("nk,nk->n", a[:, i], b[:, j])
+
+    return 0.5 * np.stack(
+        [element(2, 1) - element(1, 2), element(0, 2) - element(2, 0), element(1, 0) - element(0, 1)], axis=-1
+    )
+
+
+def _rz_active_times(angle: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """Rz(angle) @ m for stacks (N,3,3), using the structure of Rz (two rows mixed, one kept)."""
+    c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    out = np.empty_like(m)
+    out[:, 0] = c * m[:, 0] - s * m[:, 1]
+    out[:, 1] = s * m[:, 0] + c * m[:, 1]
+    out[:, 2] = m[:, 2]
     return out
+
+
+_DIFF_STEP_S = 30.0
 
 
 def _celestial_and_polar(epoch_gps_s: int, t: np.ndarray, eop: timescales.Eop) -> tuple[np.ndarray, np.ndarray]:
@@ -152,7 +160,7 @@ def rot_itrf_to_gcrs(epoch_gps_s: int, t: ArrayLike, eop: timescales.Eop | None 
 def omega_earth_j2000(epoch_gps_s: int, t: ArrayLike, eop: timescales.Eop | None = None) -> np.ndarray:
     """Angular velocity (N,3) rad/s of ITRF w.r.t. J2000, expressed in J2000 (exact chain, module notes)."""
     parts = _parts_exact(epoch_gps_s, t, eop, with_rates=True)
-    return parts.omega_j2000(parts.rotation())
+    return parts.omega_j2000()
 
 
 def itrf_to_j2000_exact(
@@ -168,7 +176,7 @@ def itrf_to_j2000_exact(
     """
     parts = _parts_exact(epoch_gps_s, t, eop, with_rates=v_itrf is not None)
     rot = parts.rotation()
-    return _apply_forward(rot, parts.omega_j2000(rot), r_itrf, v_itrf)
+    return _apply_forward(rot, parts.omega_j2000(), r_itrf, v_itrf)
 
 
 def _as_vectors(x: ArrayLike, n: int, name: str) -> np.ndarray:
@@ -260,7 +268,7 @@ class EarthOrientation:
     def omega_itrf_in_j2000(self, t: ArrayLike) -> np.ndarray:
         """Angular velocity (N,3) rad/s of ITRF w.r.t. J2000, in J2000 (axial vector of dR/dt R^T)."""
         parts = self._parts(t, with_rates=True)
-        return parts.omega_j2000(parts.rotation())
+        return parts.omega_j2000()
 
     def itrf_to_j2000(
         self, t: ArrayLike, r: ArrayLike, v: ArrayLike | None = None
@@ -268,7 +276,7 @@ class EarthOrientation:
         """ITRF position (m) [and velocity (m/s)] to J2000: r' = R r, v' = R v + omega x r'. (N,3)."""
         parts = self._parts(t, with_rates=v is not None)
         rot = parts.rotation()
-        return _apply_forward(rot, parts.omega_j2000(rot) if v is not None else None, r, v)
+        return _apply_forward(rot, parts.omega_j2000() if v is not None else None, r, v)
 
     def j2000_to_itrf(
         self, t: ArrayLike, r: ArrayLike, v: ArrayLike | None = None
@@ -276,7 +284,7 @@ class EarthOrientation:
         """J2000 position (m) [and velocity (m/s)] to ITRF: r' = R^T r, v' = R^T (v - omega x r). (N,3)."""
         parts = self._parts(t, with_rates=v is not None)
         rot = parts.rotation()
-        return _apply_inverse(rot, parts.omega_j2000(rot) if v is not None else None, r, v)
+        return _apply_inverse(rot, parts.omega_j2000() if v is not None else None, r, v)
 
 
 def pole_of_date_rotation(epoch_gps_s: int) -> np.ndarray:
