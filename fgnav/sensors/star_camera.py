@@ -36,13 +36,9 @@ import erfa
 import numpy as np
 from scipy.special import erf
 
+from fgnav import frames, timescales
 from fgnav.errors import FgnavInputError
-from fgnav.sensors.star_catalog import (
-    StarCatalog,
-    epoch_jd_tt,
-    frame_bias_icrs_to_j2000,
-    star_catalog,
-)
+from fgnav.sensors.star_catalog import StarCatalog, star_catalog
 from fgnav.sensors.star_vectors import quat_from_rotmat, rotmat_from_quat
 
 _AU_M = 149597870700.0
@@ -98,6 +94,7 @@ class StarCameraSpec:
     detection_sigma: float = 5.0
     min_pixels: int = 3
     centroid_half_width_px: int = 4
+    centroid_method: str = "gaussian"
     centroid_sigma_floor_px: float = 0.01
     saturated_sigma_px: float = 0.1
     match_gate_px: float = 4.0
@@ -140,6 +137,8 @@ class StarCameraSpec:
             bad("distortion_k1", self.distortion_k1, "must be finite with |k1| <= 1")
         if int(self.centroid_half_width_px) < 1:
             bad("centroid_half_width_px", self.centroid_half_width_px, "must be >= 1")
+        if self.centroid_method not in ("gaussian", "moment"):
+            bad("centroid_method", self.centroid_method, "must be 'gaussian' or 'moment'")
         if int(self.min_pixels) < 1:
             bad("min_pixels", self.min_pixels, "must be >= 1")
         if int(self.lis_stars) < 3:
@@ -212,11 +211,9 @@ def sun_moon_directions_j2000(
     Sun: -(heliocentric Earth position) of erfa.epv00; Moon: erfa.moon98 (GCRS); TT ~ TDB (< 2 ms).
     """
     t = np.atleast_1d(np.asarray(t, dtype=np.float64))
-    jd0 = epoch_jd_tt(epoch_gps_s)
-    jd1 = np.full(t.shape, math.floor(jd0))
-    jd2 = (jd0 - jd1) + t / 86400.0
+    jd1, jd2 = timescales.gps_to_jd_tt(epoch_gps_s, t)
     pvh, _ = erfa.epv00(jd1, jd2)
-    bias = frame_bias_icrs_to_j2000()
+    bias = frames.frame_bias_matrix()
     sun = -np.asarray(pvh["p"]).reshape(-1, 3) @ bias.T
     moon = np.asarray(erfa.moon98(jd1, jd2)["p"]).reshape(-1, 3) * _AU_M @ bias.T
     if r_eci is not None:

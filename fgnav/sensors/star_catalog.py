@@ -18,10 +18,11 @@ bytes    field      meaning
 
 Directions: linear proper motion on the tangent plane from J1991.25 to the run epoch (parallax and
 radial velocity neglected: below 0.8 arcsec for every star, below 0.05 arcsec for all but a handful),
-then the IAU 2000 frame-bias matrix (ICRS -> mean equator and equinox of J2000.0, about 23 mas;
-``erfa.bp00``), so the unit vectors are in J2000 = EME2000 as everywhere in fgnav. No aberration is
-applied: the simulated camera sees the catalog (astrometric) directions, and the processing uses the
-same directions, so aberration (about 20 arcsec annual) is a modelling choice left to the user.
+then the frame-bias matrix (ICRS -> mean equator and equinox of J2000.0, about 23 mas;
+``fgnav.frames.frame_bias_matrix``, IAU 2006), so the unit vectors are in J2000 = EME2000 as
+everywhere in fgnav. No aberration is applied: the simulated camera sees the catalog (astrometric)
+directions and the processing uses the same ones; aberration (about 20 arcsec annual, 5 arcsec from
+the orbital velocity) is left out of both.
 """
 
 from __future__ import annotations
@@ -30,15 +31,13 @@ import functools
 from dataclasses import dataclass
 from pathlib import Path
 
-import erfa
 import numpy as np
 
+from fgnav import frames, timescales
 from fgnav.errors import FgnavInputError
 
 #: Hipparcos catalog epoch J1991.25 as a TT Julian date.
 HIPPARCOS_EPOCH_JD_TT = 2448349.0625
-_GPS_EPOCH_JD = 2444244.5  # 1980-01-06T00:00:00 GPST as a Julian date (GPST scale)
-_TT_MINUS_GPS_S = 51.184
 _MAS_TO_RAD = np.pi / 180.0 / 3600.0e3
 _LINE_BYTES = 277  # 276 characters + newline
 
@@ -112,15 +111,9 @@ def load_hipparcos2(path: str | None = None) -> dict[str, np.ndarray]:
 
 
 def epoch_jd_tt(epoch_gps_s: int, t: float = 0.0) -> float:
-    """TT Julian date of GPS time epoch_gps_s + t (TT = GPST + 51.184 s)."""
-    days, rem = divmod(int(epoch_gps_s), 86400)
-    return _GPS_EPOCH_JD + days + (rem + float(t) + _TT_MINUS_GPS_S) / 86400.0
-
-
-def frame_bias_icrs_to_j2000() -> np.ndarray:
-    """IAU 2000 frame-bias matrix B (3,3): r_J2000 = B r_ICRS (erfa.bp00, constant)."""
-    rb, _, _ = erfa.bp00(2451545.0, 0.0)
-    return np.asarray(rb)
+    """TT Julian date (one float, ~20 us resolution) of GPS time epoch_gps_s + t (TT = GPST + 51.184 s)."""
+    jd1, jd2 = timescales.gps_to_jd_tt(epoch_gps_s, float(t))
+    return float(jd1) + float(jd2)
 
 
 def radec_to_unit(ra_rad: np.ndarray, dec_rad: np.ndarray) -> np.ndarray:
@@ -147,7 +140,7 @@ def star_unit_vectors_j2000(cat: dict[str, np.ndarray], jd_tt: float, rows: np.n
     e_d = np.stack([-sd * ca, -sd * sa, cd], axis=-1)
     u = u + mu_a[:, None] * e_a + mu_d[:, None] * e_d
     u /= np.linalg.norm(u, axis=1, keepdims=True)
-    return u @ frame_bias_icrs_to_j2000().T
+    return u @ frames.frame_bias_matrix().T
 
 
 @functools.lru_cache(maxsize=16)

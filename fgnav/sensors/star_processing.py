@@ -2,9 +2,14 @@
 
 Centroids: the background level and noise are estimated from a sub-sampled image (median, clipped
 standard deviation); pixels above background + k sigma are grouped with cv2.connectedComponentsWithStats
-(8-connectivity); each blob's centroid is the background-subtracted intensity-weighted first moment over
-a (2h+1)^2 window centred on the blob (recentred once). Its 1-sigma error follows from the linearised
-moment, sigma_u^2 = sum_i (u_i - u_c)^2 var_i / F^2 with var_i = signal_i + sigma_bg^2 (e-), F the flux.
+(8-connectivity); each blob gets a (2h+1)^2 window centred on its background-subtracted first moment
+(recentred once). centroid_method "moment": the intensity-weighted first moment over the window, 1-sigma
+error from the linearised moment, sigma_u^2 = sum_i (u_i - u_c)^2 var_i / F^2 (var_i = signal_i +
+sigma_bg^2 in e-, F the flux). "gaussian" (default): the fixed point of the Gaussian-weighted centroid,
+sum_i w_i (u_i - u_c) I_i = 0 with w_i = exp(-|x_i - x_c|^2 / (2 sigma_psf^2)) (a matched filter: near the
+Cramer-Rao bound when the background dominates, 1.24x it when photon noise dominates; the plain moment is
+3-4x the bound for a magnitude-5.5 star over 81 background pixels); linearised variance
+sigma_u^2 = sum_i w_i^2 (u_i - u_c)^2 var_i / S_u^2, S_u = sum_i w_i I_i (1 - (u_i - u_c)^2 / sigma_psf^2).
 
 Identification: with an attitude prior, catalog stars are predicted in the image and matched to the
 detections by mutual nearest neighbour inside a gate (pixels). Lost in space: the angular distances of a
@@ -29,9 +34,16 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from fgnav.errors import FgnavInputError
 from fgnav.sensors.star_camera import StarCamera, StarCameraSpec
 from fgnav.sensors.star_catalog import StarCatalog
-from fgnav.sensors.star_vectors import quat_from_rotmat, rotmat_from_quat, star_vector_information
+from fgnav.sensors.star_vectors import (
+    quat_from_rotmat,
+    rotmat_exp,
+    rotmat_from_quat,
+    rotmat_log,
+    star_vector_information,
+)
 
 
 @dataclass
@@ -83,6 +95,33 @@ def _background(image: np.ndarray) -> tuple[float, float]:
     return level, max(noise, 0.5)
 
 
+def _gaussian_weighted(win, var_pix, colf, rowf, u, v, sigma_w, iterations=10):
+    """Fixed point of the Gaussian-weighted centroid and its linearised variance (see detect_centroids)."""
+    k = 0.5 / sigma_w**2
+    for _ in range(iterations):
+        wu = np.exp(-k * (colf - u[:, None]) ** 2)
+        wv = np.exp(-k * (rowf - v[:, None]) ** 2)
+        wi = win * wv[:, :, None] * wu[:, None, :]
+        tot = wi.sum(axis=(1, 2))
+        u = np.einsum("nij,nj->n", wi, colf) / tot
+        v = np.einsum("nij,ni->n", wi, rowf) / tot
+    wu = np.exp(-k * (colf - u[:, None]) ** 2)
+    wv = np.exp(-k * (rowf - v[:, None]) ** 2)
+    w = wv[:, :, None] * wu[:, None, :]
+    du = colf - u[:, None]
+    dv = rowf - v[:, None]
+    wi = w * win
+    s_u = np.abs(np.einsum("nij,nj->n", wi, 1.0 - du**2 / sigma_w**2))
+    s_v = np.abs(np.einsum("nij,ni->n", wi, 1.0 - dv**2 / sigma_w**2))
+    tot = wi.sum(axis=(1, 2))
+    s_u = np.maximum(s_u, 0.1 * tot)
+    s_v = np.maximum(s_v, 0.1 * tot)
+    w2v = w**2 * var_pix
+    var_u = np.einsum("nij,nj->n", w2v, du**2) / s_u**2
+    var_v = np.einsum("nij,ni->n", w2v, dv**2) / s_v**2
+    return u, v, var_u, var_v
+
+
 def detect_centroids(image: np.ndarray, spec: StarCameraSpec) -> Centroids:
     """Sub-pixel centroids of the stars in `image` (H,W) DN (module docstring for the method)."""
     level, noise = _background(image)
@@ -120,10 +159,15 @@ def detect_centroids(image: np.ndarray, spec: StarCameraSpec) -> Centroids:
             break
         centre = new_centre
     var_pix = np.maximum(win, 0.0) + (noise * gain) ** 2
-    du2 = (cols - u[:, None]) ** 2
-    dv2 = (rows - v[:, None]) ** 2
-    var_u = np.einsum("nij,nj->n", var_pix, du2) / flux**2
-    var_v = np.einsum("nij,ni->n", var_pix, dv2) / flux**2
+    colf = cols.astype(np.float64)
+    rowf = rows.astype(np.float64)
+    if spec.centroid_method == "moment":
+        du2 = (colf - u[:, None]) ** 2
+        dv2 = (rowf - v[:, None]) ** 2
+        var_u = np.einsum("nij,nj->n", var_pix, du2) / flux**2
+        var_v = np.einsum("nij,ni->n", var_pix, dv2) / flux**2
+    else:
+        u, v, var_u, var_v = _gaussian_weighted(win, var_pix, colf, rowf, u, v, spec.psf_sigma_px)
     sigma_px = np.maximum(np.sqrt(0.5 * (var_u + var_v)), spec.centroid_sigma_floor_px)
     saturated = win.max(axis=(1, 2)) >= (spec.adc_max_dn - level) * gain
     sigma_px[saturated] = np.maximum(sigma_px[saturated], spec.saturated_sigma_px)
@@ -340,7 +384,163 @@ def attitude_error_sensor(q_true: np.ndarray, q_est: np.ndarray, q_bs: np.ndarra
 
     Components 0, 1 are cross-boresight, 2 is roll about the boresight.
     """
-    from fgnav.sensors.star_vectors import rotmat_log
-
     r_err = np.swapaxes(rotmat_from_quat(q_est), -1, -2) @ rotmat_from_quat(q_true)
     return rotmat_log(r_err) @ rotmat_from_quat(np.asarray(q_bs))
+
+
+@functools.lru_cache(maxsize=4)
+def star_processor(spec: StarCameraSpec, epoch_gps_s: int) -> StarProcessor:
+    """A StarProcessor (camera, catalogs, pair table) for a spec and epoch, built once per process."""
+    return StarProcessor(StarCamera(spec, epoch_gps_s))
+
+
+def _extrapolate_prior(q_prev: np.ndarray, t_prev: float, q_last: np.ndarray, t_last: float, t: float) -> np.ndarray:
+    """Attitude at t from the last two solutions at constant body rate (right perturbation)."""
+    r_prev, r_last = rotmat_from_quat(q_prev), rotmat_from_quat(q_last)
+    rate = rotmat_log(r_prev.T @ r_last) / (t_last - t_prev)
+    return quat_from_rotmat(r_last @ rotmat_exp(rate * (t - t_last)))
+
+
+def simulate_star_images(
+    t_frames: np.ndarray,
+    q_ib_true: np.ndarray,
+    r_eci: np.ndarray | None,
+    camera: StarCameraSpec,
+    rng: np.random.Generator,
+    epoch_gps_s: int,
+    *,
+    max_prior_gap_s: float = 30.0,
+) -> dict:
+    """Star-image star tracker along a trajectory: render, centroid, identify and solve every frame.
+
+    Inputs: t_frames (S,) s since epoch_gps_s, q_ib_true (S,4) true attitude at those times, r_eci (S,3) m
+    (Earth-limb exclusion and Moon parallax; None skips the Earth check), the camera spec, the star
+    tracker's own random stream. Frames with the Sun, the Moon or the Earth's limb inside the exclusion
+    angles are not taken. Identification uses the previous solutions as a prior (constant-rate
+    extrapolation of the last two, or the last one) when the last solution is less than max_prior_gap_s
+    old, else lost in space; a frame with fewer than min_matches identified stars gives no output.
+
+    Returns a dict of arrays for the run log and statistics:
+      "star": t (S',), q_ib (S',4), cov (S',3,3) rad^2 (body-frame dtheta), n_stars (S',),
+              lost_in_space (S',) bool;
+      "star_vectors": t (K,), frame (K,) row in "star", u_body (K,3), u_eci (K,3) J2000, sigma (K,) rad,
+              hip (K,);
+      "attrs": sigma_cross, sigma_roll (rad, median 1-sigma over solved frames, sensor axes), q_bs (4,);
+      "stats": frames, excluded_sun, excluded_moon, excluded_earth, attempted, solved,
+              identification_rate (solved / attempted), frames_with_misidentification, misidentified_stars,
+              stars_per_frame_mean, detections_per_frame_mean, lost_in_space_runs, error_cross_rms,
+              error_roll_rms (rad, solution against truth, sensor axes), sigma_cross_rms, sigma_roll_rms
+              (rad, from the covariances).
+    """
+    t_frames = np.asarray(t_frames, dtype=np.float64).reshape(-1)
+    q_true = np.asarray(q_ib_true, dtype=np.float64).reshape(-1, 4)
+    if q_true.shape[0] != t_frames.size:
+        raise FgnavInputError(
+            f"simulate_star_images: field q_ib_true, value shape {q_true.shape}: needs one row per frame "
+            f"({t_frames.size})"
+        )
+    proc = star_processor(camera, int(epoch_gps_s))
+    cam = proc.camera
+    excl = cam.exclusion(t_frames, q_true, r_eci) if t_frames.size else np.zeros(0, dtype=np.int8)
+    r_bs = cam.r_bs
+    out_t, out_q, out_cov, out_n, out_lis = [], [], [], [], []
+    vec_t, vec_frame, vec_b, vec_u, vec_sigma, vec_hip = [], [], [], [], [], []
+    err, sig = [], []
+    history: list[tuple[float, np.ndarray]] = []
+    mis_frames = mis_stars = lis_runs = 0
+    detections = []
+    gate_px = 1.0
+    for k in np.flatnonzero(excl == 0):
+        t = float(t_frames[k])
+        frame = cam.render(q_true[k], rng)
+        cents = detect_centroids(frame.image, camera)
+        detections.append(cents.uv_px.shape[0])
+        sol = None
+        if history and t - history[-1][0] <= max_prior_gap_s:
+            if len(history) >= 2 and history[-1][0] > history[-2][0]:
+                q_prior = _extrapolate_prior(history[-2][1], history[-2][0], history[-1][1], history[-1][0], t)
+            else:
+                q_prior = history[-1][1]
+            sol = proc.solve_with_prior(cents, q_prior)
+        if sol is None:
+            lis_runs += 1
+            sol = proc.solve_lost_in_space(cents)
+        if sol is None:
+            history.clear()
+            continue
+        history = history[-1:] + [(t, sol.q_ib)]
+        # identification truth: the identified star must be the one drawn at the centroid
+        truth_uv = {int(h): uv for h, uv in zip(frame.hip, frame.uv_px, strict=True)}
+        wrong = sum(
+            1 for h, uv in zip(sol.hip, sol.uv_px, strict=True)
+            if int(h) not in truth_uv or np.hypot(*(uv - truth_uv[int(h)])) > gate_px
+        )
+        mis_stars += wrong
+        mis_frames += wrong > 0
+        row = len(out_t)
+        out_t.append(t)
+        out_q.append(sol.q_ib)
+        out_cov.append(sol.cov)
+        out_n.append(sol.hip.size)
+        out_lis.append(sol.method == "lost-in-space")
+        n = sol.hip.size
+        vec_t.append(np.full(n, t))
+        vec_frame.append(np.full(n, row, dtype=np.int64))
+        vec_b.append(sol.b_body)
+        vec_u.append(sol.u_eci)
+        vec_sigma.append(sol.sigma)
+        vec_hip.append(sol.hip)
+        err.append(attitude_error_sensor(q_true[k], sol.q_ib, camera.q_bs))
+        sig.append(np.sqrt(np.diag(r_bs.T @ sol.cov @ r_bs)))
+
+    def cat(parts, shape, dtype=np.float64):
+        return np.concatenate(parts).astype(dtype) if parts else np.zeros(shape, dtype=dtype)
+
+    err_a = np.array(err).reshape(-1, 3)
+    sig_a = np.array(sig).reshape(-1, 3)
+    attempted = int(np.sum(excl == 0))
+    solved = len(out_t)
+
+    def rms(x: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(x**2))) if x.size else float("nan")
+
+    return {
+        "star": {
+            "t": np.array(out_t, dtype=np.float64),
+            "q_ib": np.array(out_q, dtype=np.float64).reshape(-1, 4),
+            "cov": np.array(out_cov, dtype=np.float64).reshape(-1, 3, 3),
+            "n_stars": np.array(out_n, dtype=np.int64),
+            "lost_in_space": np.array(out_lis, dtype=bool),
+        },
+        "star_vectors": {
+            "t": cat(vec_t, (0,)),
+            "frame": cat(vec_frame, (0,), np.int64),
+            "u_body": cat(vec_b, (0, 3)),
+            "u_eci": cat(vec_u, (0, 3)),
+            "sigma": cat(vec_sigma, (0,)),
+            "hip": cat(vec_hip, (0,), np.int64),
+        },
+        "attrs": {
+            "sigma_cross": float(np.median(sig_a[:, :2])) if solved else float("nan"),
+            "sigma_roll": float(np.median(sig_a[:, 2])) if solved else float("nan"),
+            "q_bs": np.asarray(camera.q_bs, dtype=np.float64),
+        },
+        "stats": {
+            "frames": int(t_frames.size),
+            "excluded_sun": int(np.sum(excl == 1)),
+            "excluded_moon": int(np.sum(excl == 2)),
+            "excluded_earth": int(np.sum(excl == 3)),
+            "attempted": attempted,
+            "solved": solved,
+            "identification_rate": solved / attempted if attempted else float("nan"),
+            "frames_with_misidentification": int(mis_frames),
+            "misidentified_stars": int(mis_stars),
+            "stars_per_frame_mean": float(np.mean(out_n)) if solved else 0.0,
+            "detections_per_frame_mean": float(np.mean(detections)) if detections else 0.0,
+            "lost_in_space_runs": int(lis_runs),
+            "error_cross_rms": rms(err_a[:, :2]),
+            "error_roll_rms": rms(err_a[:, 2]),
+            "sigma_cross_rms": rms(sig_a[:, :2]),
+            "sigma_roll_rms": rms(sig_a[:, 2]),
+        },
+    }

@@ -1,0 +1,102 @@
+"""Star-direction measurement model: Jacobian against finite differences, GTSAM factor agreement."""
+
+import numpy as np
+import pytest
+
+from fgnav.sensors.star_vectors import (
+    gtsam_star_factor,
+    predict_star_body,
+    quat_from_rotmat,
+    rotmat_exp,
+    rotmat_from_quat,
+    rotmat_log,
+    star_vector_residual,
+    tangent_basis,
+)
+
+
+def _random_quats(rng, n):
+    q = rng.normal(size=(n, 4))
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _random_units(rng, n):
+    u = rng.normal(size=(n, 3))
+    return u / np.linalg.norm(u, axis=1, keepdims=True)
+
+
+def test_quaternion_rotation_round_trips():
+    rng = np.random.default_rng(0)
+    q = _random_quats(rng, 500)
+    q *= np.sign(q[:, :1])
+    np.testing.assert_allclose(quat_from_rotmat(rotmat_from_quat(q)), q, atol=1e-14)
+    v = _random_units(rng, 500) * rng.uniform(0, 3.1, (500, 1))  # angles below pi
+    np.testing.assert_allclose(rotmat_log(rotmat_exp(v)), v, atol=1e-12)
+    # Hamilton convention: 90 deg about z maps x to y
+    r = rotmat_from_quat(np.array([np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)]))
+    np.testing.assert_allclose(r @ [1.0, 0, 0], [0, 1.0, 0], atol=1e-15)
+
+
+def test_tangent_basis_orthonormal_right_handed():
+    rng = np.random.default_rng(1)
+    b = _random_units(rng, 300)
+    e = tangent_basis(b)
+    np.testing.assert_allclose(np.einsum("nki,nkj->nij", e, e), np.broadcast_to(np.eye(2), (300, 2, 2)), atol=1e-14)
+    np.testing.assert_allclose(np.einsum("nk,nki->ni", b, e), 0.0, atol=1e-14)
+    np.testing.assert_allclose(np.cross(e[:, :, 0], e[:, :, 1]), b, atol=1e-14)
+
+
+def test_residual_zero_at_truth():
+    rng = np.random.default_rng(2)
+    q = _random_quats(rng, 1)[0]
+    u = _random_units(rng, 20)
+    z, _ = star_vector_residual(q, u, predict_star_body(q, u))
+    assert np.max(np.abs(z)) < 1e-15
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_jacobian_matches_central_differences(seed):
+    """d z / d dtheta = -H, dtheta the right perturbation R -> R Exp(dtheta): central differences, step 1e-6."""
+    rng = np.random.default_rng(seed)
+    q = _random_quats(rng, 1)[0]
+    u = _random_units(rng, 10)
+    r = rotmat_from_quat(q)
+    b_meas = predict_star_body(q, u) + 1e-4 * rng.normal(size=(10, 3))  # off the prediction, like real data
+    b_meas /= np.linalg.norm(b_meas, axis=1, keepdims=True)
+    _, h = star_vector_residual(q, u, b_meas)
+    step = 1e-6
+    num = np.zeros_like(h)
+    for k in range(3):
+        d = np.zeros(3)
+        d[k] = step
+        zp, _ = star_vector_residual(quat_from_rotmat(r @ rotmat_exp(d)), u, b_meas)
+        zm, _ = star_vector_residual(quat_from_rotmat(r @ rotmat_exp(-d)), u, b_meas)
+        num[:, :, k] = -(zp - zm) / (2 * step)
+    err = np.max(np.abs(num - h))
+    assert err < 1e-9, f"Jacobian vs central differences: {err:.2e}, bound 1e-9"
+
+
+def test_gtsam_attitude_factor_agrees_with_residual_model():
+    """AttitudeFactorPose3 error norm = |z| to second order, and its chi-square 0.5 |z|^2 / sigma^2, at 5 poses."""
+    gtsam = pytest.importorskip("gtsam")
+    rng = np.random.default_rng(6)
+    sigma = 2e-5
+    for q in _random_quats(rng, 5):
+        u = _random_units(rng, 1)[0]
+        r_true = rotmat_from_quat(q)
+        b_meas = r_true.T @ u
+        r_est = r_true @ rotmat_exp(rng.normal(size=3) * 1e-4)
+        q_est = quat_from_rotmat(r_est)
+        z, h = star_vector_residual(q_est, u[None], b_meas[None])
+        factor = gtsam_star_factor(1, u, b_meas, sigma)
+        values = gtsam.Values()
+        values.insert(1, gtsam.Pose3(gtsam.Rot3(r_est), np.zeros(3)))
+        e = factor.unwhitenedError(values)
+        assert abs(np.linalg.norm(e) - np.linalg.norm(z)) < 1e-3 * np.linalg.norm(z) + 1e-12, (
+            f"|gtsam error| {np.linalg.norm(e):.6e} vs |z| {np.linalg.norm(z):.6e}"
+        )
+        chi2 = 0.5 * float(np.sum(z**2)) / sigma**2
+        assert abs(factor.error(values) - chi2) < 2e-3 * chi2
+        # Jacobian: same information on the attitude (H^T H vs J^T J over the rotation part)
+        jac = factor.linearize(values).jacobian()[0][:, :3] * sigma
+        np.testing.assert_allclose(jac.T @ jac, h[0].T @ h[0], atol=1e-3)
