@@ -1,0 +1,74 @@
+"""run_compare on a synthetic run log with stand-in estimators: layout of metrics.json, files, recomputation."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from test_evaluate_metrics import make_estimate, make_runlog
+
+from fgnav.errors import FgnavInputError
+from fgnav.evaluate.compare import run_compare
+from fgnav.runlog import read_runlog
+
+ERRORS_M = {"ekf": 2.0, "ekf-rts": 1.0, "batch": 0.5, "isam2": 0.6, "isam2-online": 1.5, "fixedlag": 0.8}
+
+
+def stand_in_runner(producer, runlog_path, out_paths, options):
+    """Writes truth + a constant x error per method; counts its calls in a file beside the run log."""
+    log = read_runlog(runlog_path)
+    with open(f"{runlog_path}.calls", "a") as fh:
+        fh.write(producer + "\n")
+    done = {}
+    for method, path in out_paths.items():
+        make_estimate(path, log, dr=[ERRORS_M[method], 0, 0], dv=[0, 0, 0.01], dtheta=[0, 0, 1e-5], method=method,
+                      wall_time_s=0.25)
+        done[method] = {"path": path, "wall_time_s": 0.25}
+    done["_elapsed_s"] = 0.01
+    return done
+
+
+@pytest.fixture(scope="module")
+def runlog_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("compare") / "run.h5"
+    make_runlog(path, t_end=1200.0, truth_dt=0.5)
+    return path
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_compare_writes_outputs_and_metrics_layout(runlog_path, tmp_path, jobs):
+    methods = ["ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag"]
+    calls = runlog_path.with_name(runlog_path.name + ".calls")
+    calls.unlink(missing_ok=True)
+    doc = run_compare(runlog_path, methods, tmp_path / "out", jobs=jobs, progress=False, runner=stand_in_runner)
+    out = tmp_path / "out"
+    for name in ("metrics.json", "report.html", "recording.rrd"):
+        assert (out / name).stat().st_size > 0, name
+    for m in methods:
+        assert (out / f"est_{m}.h5").exists(), m
+    produced = sorted(calls.read_text().split())
+    assert produced == ["batch", "ekf-rts", "fixedlag", "isam2"], f"each producer once: {produced}"
+    disk = json.loads((out / "metrics.json").read_text())
+    assert set(disk["methods"]) == set(methods)
+    for m in methods:
+        entry = disk["methods"][m]
+        for window in ("all", "signal", "outage", "after_outage"):
+            w = entry[window]
+            assert len(w["pos_rms_m"]) == 4 and len(w["vel_rms_mps"]) == 4 and len(w["att_rms_rad"]) == 4
+            np.testing.assert_allclose(w["pos_rms_m"], [ERRORS_M[m], 0, 0, ERRORS_M[m]], atol=1e-6,
+                                       err_msg=f"{m} {window}: constant x error -> RMS")
+            np.testing.assert_allclose(w["pos_max_m"][0], ERRORS_M[m], atol=1e-6)
+            np.testing.assert_allclose(w["vel_rms_mps"][3], 0.01, rtol=1e-6)
+            np.testing.assert_allclose(w["att_rms_rad"], [0, 0, 1e-5, 1e-5], atol=1e-10)
+        assert {"pos", "vel", "att"} <= set(entry["nees"])
+        assert entry["wall_time_s"] == 0.25
+    assert disk["scenario"]["input_kind"] == "runlog"
+    assert doc["wall_time_s"] > 0
+
+
+def test_compare_refuses_seeds_for_a_run_log_and_unknown_methods(runlog_path, tmp_path):
+    with pytest.raises(FgnavInputError, match="seeds"):
+        run_compare(runlog_path, ["ekf"], tmp_path, seeds=[1, 2], progress=False, runner=stand_in_runner)
+    with pytest.raises(FgnavInputError, match="valid methods"):
+        run_compare(runlog_path, ["kalman"], tmp_path, progress=False, runner=stand_in_runner)
