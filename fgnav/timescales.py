@@ -23,6 +23,7 @@ from __future__ import annotations
 import datetime as _dt
 import functools
 import os
+import warnings
 from dataclasses import dataclass
 
 import erfa
@@ -227,7 +228,7 @@ def load_eop_table(path: str | None = None) -> EopTable:
 
     Columns used (Bulletin A, which includes predictions): MJD 8-15, xp 19-27 ("), yp 38-46 ("),
     UT1-UTC 59-68 (s), dX 98-106 (mas), dY 117-125 (mas). Rows without polar motion or UT1 end the
-    table; dX, dY absent in the far prediction are set to zero (their size is below 1 mas).
+    table; dX, dY absent in the far prediction hold their last given value (they are below 1 mas).
     """
     path = path or eop_file_path()
     try:
@@ -259,15 +260,28 @@ def load_eop_table(path: str | None = None) -> EopTable:
         xp=xp * ARCSEC_TO_RAD,
         yp=yp * ARCSEC_TO_RAD,
         ut1_minus_tai_s=dut1 - tai_minus_utc,
-        dx=np.nan_to_num(dx, nan=0.0) * 1e-3 * ARCSEC_TO_RAD,
-        dy=np.nan_to_num(dy, nan=0.0) * 1e-3 * ARCSEC_TO_RAD,
+        dx=_hold_last(dx) * 1e-3 * ARCSEC_TO_RAD,
+        dy=_hold_last(dy) * 1e-3 * ARCSEC_TO_RAD,
     )
 
 
+def _hold_last(x: np.ndarray) -> np.ndarray:
+    """Fill NaNs with the previous finite value (zero before the first one)."""
+    finite = np.isfinite(x)
+    idx = np.maximum.accumulate(np.where(finite, np.arange(x.size), -1))
+    return np.where(idx >= 0, x[np.maximum(idx, 0)], 0.0)
+
+
 def _tai_minus_utc_at_mjd(mjd_utc: np.ndarray) -> np.ndarray:
-    """TAI - UTC (s) at 0h UTC of each (integer) MJD, via erfa.dat."""
+    """TAI - UTC (s) at 0h UTC of each (integer) MJD, via erfa.dat.
+
+    erfa.dat flags years more than 5 years past its release as "dubious" (a warning): no leap second is
+    known beyond its table, so its last value is the best available and the warning is silenced here.
+    """
     iy, im, iday, _ = erfa.jd2cal(MJD_ZERO, mjd_utc)
-    return np.asarray(erfa.dat(iy, im, iday, 0.0), dtype=np.float64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", erfa.ErfaWarning)
+        return np.asarray(erfa.dat(iy, im, iday, 0.0), dtype=np.float64)
 
 
 def eop_at(epoch_gps_s: int, t: ArrayLike, table: EopTable | None = None) -> Eop:

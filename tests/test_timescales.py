@@ -114,3 +114,16 @@ def test_bad_iso_is_an_error():
         ts.gps_seconds_from_iso("2022-13-01T00:00:00")
     with pytest.raises(FgnavInputError):
         ts.gps_seconds_from_iso("2022-01-01T00:00:00.5")
+
+
+def test_eop_table_matches_vallado_example_values():
+    # Vallado ex. 3-15 quotes the IERS EOP of 2004-04-06: xp -0.140682", yp 0.333309", UT1-UTC -0.4399619 s,
+    # dX -0.205 mas, dY -0.136 mas; today's finals2000A revises them by up to ~0.3 mas / 20 us
+    epoch, frac = ts.gps_from_utc_iso("2004-04-06T00:00:00")
+    eop = ts.eop_at(epoch, np.array([frac]))
+    mas = ts.ARCSEC_TO_RAD * 1e-3
+    assert abs(eop.xp[0] / mas - (-140.682)) < 0.5
+    assert abs(eop.yp[0] / mas - 333.309) < 0.5
+    assert abs(eop.ut1_minus_tai_s[0] + 32.0 - (-0.4399619)) < 5e-5
+    assert abs(eop.dx[0] / mas - (-0.205)) < 0.3 and abs(eop.dy[0] / mas - (-0.136)) < 0.3
+    assert abs(eop.lod_s[0] - 0.0015563) < 3e-4  # slope of the UT1 interpolation vs the quoted LOD
