@@ -377,8 +377,11 @@ class SphericalHarmonicGravity:
     give the acceleration (M&G eq. 3.33) from degree N+1 and, applied twice, the gravity gradient exactly
     from degree N+2 (trace zero by construction). The unnormalised recursion is exact to rounding for
     the degrees used here (it is limited to N <= 60 to keep clear of overflow); the shipped coefficients
-    go to degree 20.
+    go to degree 20. Every output (V, g, dg/dr) is linear in the (V_nm, W_nm): the identities above are
+    folded once into a real matrix per output set, so a batch costs the recursion (vectorised over
+    points, chunked to stay in cache) plus one matrix product.
 
+    ``coefficients`` (optional, (Cbar, Sbar) square arrays) replaces EGM2008, e.g. a truncated field.
     ``.accel(r_ecef) -> (N,3)`` m/s^2, ``.gradient(r_ecef) -> (N,3,3)`` 1/s^2, ``.potential(r_ecef) -> (N,)``
     m^2/s^2, ``.accel_and_gradient``; inputs (3,) or (N,3) in m (a (3,) input gives (3,) / (3,3)).
     """
