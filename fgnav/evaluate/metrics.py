@@ -225,25 +225,33 @@ _BLOCK_NAMES = {
 def covariance_blocks(cov: np.ndarray | None, state_order: str | None) -> dict[str, np.ndarray] | None:
     """3x3 position / velocity / attitude blocks ``{"pos", "vel", "att"}`` (N,3,3) of a full covariance.
 
-    ``state_order`` lists the state's components in order, separated by commas or spaces, each a name with an
-    optional size (``r_eci:3``, ``gyro_bias[3]``; known names have default sizes). Returns None when the
-    covariance is absent or the order cannot be parsed to the covariance's size.
+    ``state_order`` lists the state's components in order, separated by commas or spaces: one token per
+    component (``dr_x,dr_y,dr_z,dv_x,...``) or per block with an optional size (``r_eci:3``, ``gyro_bias[3]``;
+    known names have default sizes). Returns None when the covariance is absent or the order cannot be parsed
+    to the covariance's size.
     """
     if cov is None or not state_order or cov.ndim != 3:
         return None
     offsets: dict[str, int] = {}
+    sizes: dict[str, int] = {}
     pos = 0
     for token in re.split(r"[,\s;]+", str(state_order).strip()):
         if not token:
             continue
+        # one component per token ("dr_x", "bg_2") or one block per token ("r_eci:3", "gyro_bias[3]", "v")
+        comp = re.fullmatch(r"([A-Za-z_]+?)_([xyz]|[0-9])", token)
         m = re.fullmatch(r"([A-Za-z_]+)(?:[:\[(](\d+)[\])]?)?", token)
-        if not m:
+        if comp and comp.group(1).lower() in _STATE_SIZES:
+            name, size = comp.group(1).lower(), 1
+        elif m:
+            name = m.group(1).lower()
+            size = int(m.group(2)) if m.group(2) else _STATE_SIZES.get(name)
+            if size is None:
+                return None
+        else:
             return None
-        name = m.group(1).lower()
-        size = int(m.group(2)) if m.group(2) else _STATE_SIZES.get(name)
-        if size is None:
-            return None
-        offsets[name] = pos
+        offsets.setdefault(name, pos)
+        sizes[name] = sizes.get(name, 0) + size
         pos += size
     if pos != cov.shape[1]:
         return None
@@ -253,6 +261,9 @@ def covariance_blocks(cov: np.ndarray | None, state_order: str | None) -> dict[s
         if not hit:
             return None
         k = hit[0]
+        name = next(n for n in names if n in offsets)
+        if sizes[name] != 3:
+            return None
         blocks[key] = cov[:, k:k + 3, k:k + 3]
     return blocks
 
