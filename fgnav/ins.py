@@ -122,6 +122,14 @@ def strapdown_step(state: InsState, gyro01: np.ndarray, accel01: np.ndarray, dt:
     return InsState(r1, v1, q1)
 
 
+def _rotate_rows(q: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """R(q_k) x_k for unit quaternions (n,4) and vectors (n,3): x + 2w (v x x) + 2 v x (v x x) (Rodrigues)."""
+    w = q[:, :1]
+    vec = q[:, 1:]
+    t = 2.0 * np.cross(vec, x)
+    return x + w * t + np.cross(vec, t)
+
+
 def _translate_block(r0, v0, f_i, dt, gravity, n_iter):
     """Positions/velocities (n,3) over one block given the inertial specific force f_i (n,3)."""
     n = len(f_i)
@@ -163,8 +171,7 @@ def propagate(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: float,
         accel = accel - accel_bias
     n = len(gyro)
     q = integrate_attitude(np.asarray(state.q_ib, float), gyro, dt)
-    rot = quat_to_rotmat(q)
-    f_i = np.einsum("nij,nj->ni", rot, accel)
+    f_i = _rotate_rows(q, accel)
     r = np.empty((n, 3))
     v = np.empty((n, 3))
     r[0] = state.r_eci

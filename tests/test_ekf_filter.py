@@ -9,7 +9,7 @@ from fgnav import attitude as att
 from fgnav.frames import EarthOrientation
 from fgnav.gnss.constellation import builtin_constellation
 from fgnav.gnss.receiver import GnssSpec, simulate_gnss
-from fgnav.gravity import EstimatorGravity
+from fgnav.gravity import EstimatorGravity, SphericalHarmonicGravity
 from fgnav.runlog import GnssLog, ImuLog, InitialState, RunLog, StarLog, Truth, write_runlog
 from fgnav.sensors.imu import ImuSpec, simulate_imu
 
@@ -21,8 +21,9 @@ UG = 9.80665e-6
 ARCSEC = np.pi / 180 / 3600
 
 
-def make_runlog(path, duration_s=300.0, seed=1, gnss_outages=(), pr_jump=None):
-    """A run log with the paper's sensors (Table 1) along a J2 truth orbit, LVLH hold with 1 deg offsets.
+def make_runlog(path, duration_s=300.0, seed=1, gnss_outages=(), pr_jump=None, truth_gravity="egm2008"):
+    """A run log with the paper's sensors (Table 1) along a truth orbit in the EGM2008 20x20 field (or the
+    estimators' J2 field with ``truth_gravity="j2"``), LVLH hold with 1 deg offsets.
 
     ``gnss_outages``: [(start, end)] windows without GNSS and star rows; ``pr_jump``: (t, prn_index, metres)
     added to one pseudorange. Returns the path.
@@ -30,11 +31,23 @@ def make_runlog(path, duration_s=300.0, seed=1, gnss_outages=(), pr_jump=None):
     rng = np.random.default_rng(seed)
     dt = 0.01
     t = np.arange(round(duration_s / dt) + 1) * dt
-    grav = EstimatorGravity(EPOCH)
-    sol = solve_ivp(lambda _, y: np.concatenate([y[3:], grav.accel(y[:3])]), (0, t[-1]),
+    earth = EarthOrientation(EPOCH, -60.0, duration_s + 60.0)
+    if truth_gravity == "j2":
+        grav = EstimatorGravity(EPOCH)
+
+        def accel(tt, rr):
+            return grav.accel(rr)
+    else:
+        field = SphericalHarmonicGravity(20, 20)
+
+        def accel(tt, rr):
+            rot = earth.r_itrf_to_j2000(np.atleast_1d(tt))
+            r_ecef = np.einsum("nji,nj->ni", rot, np.atleast_2d(rr))
+            return np.einsum("nij,nj->ni", rot, field.accel(r_ecef)).reshape(np.shape(rr))
+    sol = solve_ivp(lambda tt, y: np.concatenate([y[3:], accel(tt, y[:3])]), (0, t[-1]),
                     np.concatenate([R0, V0]), method="DOP853", t_eval=t, rtol=1e-12, atol=1e-6)
     r, v = sol.y[:3].T, sol.y[3:].T
-    q, w = att.lvlh_hold(r, v, grav.accel(r), np.radians([1.0, 1.0, 1.0]))
+    q, w = att.lvlh_hold(r, v, accel(t, r), np.radians([1.0, 1.0, 1.0]))
     imu_spec = ImuSpec(rate_hz=100.0, gyro_noise_sigma=1.0 * DEG_H, gyro_bias_sigma=0.1 * DEG_H,
                        gyro_bias_tau_s=5400.0, accel_noise_sigma=100 * UG, accel_bias_sigma=20 * UG,
                        accel_bias_tau_s=5400.0, accel_resolution=10 * UG)
@@ -44,7 +57,6 @@ def make_runlog(path, duration_s=300.0, seed=1, gnss_outages=(), pr_jump=None):
     keep = np.ones(len(t_ep), bool)
     for a, b in gnss_outages:
         keep &= ~((t_ep >= a) & (t_ep < b))
-    earth = EarthOrientation(EPOCH, -60.0, duration_s + 60.0)
     source = builtin_constellation(EPOCH)
     g = simulate_gnss(EPOCH, t, r, v, q, t_ep, spec, source, earth, rng, keep_mask=keep, w_ib_b=w)
     rho = g["pseudorange"].copy()

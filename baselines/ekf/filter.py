@@ -32,6 +32,7 @@ from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, N_STATE, R_IDX, 
 from fgnav import attitude as att
 from fgnav import ins
 from fgnav.errors import FgnavInputError
+from fgnav.gnss.geometry import predict_pseudorange
 
 DEFAULT_GRAVITY_PSD = 1.0e-7
 """White acceleration PSD (m^2/s^3) standing for the J2-only estimator field against the real one.
@@ -58,6 +59,7 @@ class EkfOptions:
     pseudorange_sigma: float | None = None
     pseudorange_rate_sigma: float | None = None
     store_cov: bool = True
+    light_time_block_s: float = 10.0
 
 
 @dataclass
@@ -123,6 +125,29 @@ class _Gnss:
         t_unique, start = np.unique(g.t, return_index=True)
         self.t_unique = t_unique
         self.bounds = np.append(start, len(g.t))
+        self._block = (-1, -1, 0, None)
+
+    def transmit_states(self, gi: int, r_ant: np.ndarray, v_ant: np.ndarray, g_now: np.ndarray, block_s: float):
+        """Satellite states at transmit time (shared light-time model) for the rows of receive epoch ``gi``.
+
+        The light-time solution is computed for all epochs within ``block_s`` seconds at once, with the
+        antenna position extrapolated from the current one (r + v dt + g dt^2 / 2, about 1.5 m off after
+        10 s, more after a large update). A receiver position error d shifts the light time by |d|/c and
+        the satellite by |v_sat| |d| / c = 1.3e-5 |d|: 0.1 mm for 10 m, far below the 15 m noise; the range
+        itself is then computed from the actual antenna position by ``predict_pseudorange``.
+        """
+        from fgnav.gnss.geometry import transmit_states_eci
+
+        first, last, a0, sats = self._block
+        if not first <= gi < last:
+            last = max(gi + 1, int(np.searchsorted(self.t_unique, self.t_unique[gi] + block_s, side="left")))
+            a0, b0 = self.bounds[gi], self.bounds[last]
+            ahead = (self.t[a0:b0] - self.t_unique[gi])[:, None]
+            r_pred = r_ant + v_ant * ahead + 0.5 * g_now * ahead * ahead
+            sats = transmit_states_eci(self.source, self.earth, self.epoch, self.t[a0:b0], self.prn[a0:b0], r_pred)
+            self._block = (gi, last, a0, sats)
+        rows = slice(self.bounds[gi] - a0, self.bounds[gi + 1] - a0)
+        return sats.subset(rows)
 
 
 def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistory:
@@ -244,7 +269,7 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
         # --- propagation ------------------------------------------------------------------------------
         if k > k_prev:
             traj = ins.propagate(ins.InsState(r, v, q), gyro[k_prev:k + 1], accel[k_prev:k + 1], dt, gravity,
-                                 gyro_bias=bg, accel_bias=ba)
+                                 gyro_bias=bg, accel_bias=ba, n_iter=1)
             span = (k - k_prev) * dt
             m = (k - k_prev) // 2
             rot_mid = att.quat_to_rotmat(traj.q_ib[m])
@@ -289,10 +314,7 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
             v_m = v + g_now * off
             r_ant, v_ant = model.antenna_state(r_m, v_m, rot, w_now, gnss.lever)
             nsat = b - a
-            from fgnav.gnss.geometry import predict_pseudorange, transmit_states_eci
-
-            sats = transmit_states_eci(gnss.source, gnss.earth, gnss.epoch, gnss.t[a:b], gnss.prn[a:b],
-                                       np.broadcast_to(r_ant, (nsat, 3)))
+            sats = gnss.transmit_states(gi, r_ant, v_ant, g_now, options.light_time_block_s)
             rho, rho_rate, los = predict_pseudorange(np.broadcast_to(r_ant, (nsat, 3)),
                                                      np.broadcast_to(v_ant, (nsat, 3)), cb + cd * off, cd, sats)
             rng = np.linalg.norm(sats.sat_pos_eci - r_ant, axis=1)
