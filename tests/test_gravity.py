@@ -309,3 +309,21 @@ def test_sh_equator_surface_gravity_near_normal_gravity(egm20):
     assert np.abs(anomaly).max() < 1e-3, f"max |g| - gamma_e = {np.abs(anomaly).max():.2e} m/s^2 > 1e-3"
     assert np.abs(anomaly).max() > 1e-5, "tesseral field missing: no gravity anomaly along the equator"
     assert abs(anomaly.mean()) < 3e-5, f"longitude mean of |g| - gamma_e = {anomaly.mean():.2e} > 3e-5"
+
+
+def test_estimator_gravity_matches_itrf_zonal_field_within_polar_motion():
+    # The estimators' zonal field about the pole of date against the same zonal field evaluated in ITRF
+    # and rotated to J2000: they differ only by the CIP-to-ITRF-pole tilt (polar motion, < 1e-6 rad),
+    # which moves the J2 acceleration (1.5e-2 m/s^2) by < 1e-7 m/s^2.
+    frames = pytest.importorskip("fgnav.frames")
+    epoch = 1325037600
+    rot = frames.rot_itrf_to_j2000(epoch, np.zeros(1))[0]
+    c, s = egm2008_coefficients(6, 0)
+    sh_zonal = SphericalHarmonicGravity(6, 0, coefficients=(c, s))
+    est = EstimatorGravity(epoch, degree=6)
+    for r_eci in POINTS[:3]:
+        ref = rot @ sh_zonal.accel(rot.T @ r_eci)
+        err = np.linalg.norm(est.accel(r_eci) - ref)
+        assert err < 2e-7, f"estimator vs ITRF zonal field: {err:.1e} m/s^2 > 2e-7"
+        # and the difference is not zero: the two poles are distinct
+        assert err > 1e-12

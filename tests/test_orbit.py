@@ -162,3 +162,12 @@ def test_drag_given_as_mapping_equals_dataclass():
     a = propagate_truth(EPOCH, R0, V0, t, gravity="j2", drag={"ballistic_coefficient": 0.02})
     b = propagate_truth(EPOCH, R0, V0, t, gravity="j2", drag=ExponentialDrag(0.02))
     assert np.array_equal(a.r_eci, b.r_eci) and np.all(np.linalg.norm(a.a_nongrav_eci, axis=1) > 1e-8)
+
+
+def test_zonal_degree_two_is_the_j2_model(truth_j2):
+    zonal = propagate_truth(EPOCH, R0, V0, T_RUN, gravity="zonal", degree=2)
+    assert np.array_equal(zonal.r_eci, truth_j2.r_eci)
+    six = propagate_truth(EPOCH, R0, V0, T_RUN, gravity="zonal", degree=6)
+    diff = np.linalg.norm(six.r_eci - truth_j2.r_eci, axis=1).max()
+    # J3..J6 (~1e-6 of the central field) move the orbit by tens to hundreds of metres in 6000 s.
+    assert 5.0 < diff < 1000.0, f"J2..J6 vs J2 orbit: max difference {diff:.1f} m, expected 5..1000 m"
