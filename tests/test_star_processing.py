@@ -242,3 +242,32 @@ def test_simulate_star_images_rejects_mismatched_shapes():
     with pytest.raises(FgnavInputError, match="q_ib_true"):
         simulate_star_images(np.arange(3.0), np.tile([1.0, 0, 0, 0], (2, 1)), None, SPEC,
                              np.random.default_rng(0), EPOCH)
+
+
+@pytest.mark.slow
+def test_orbit_attitude_error_matches_theory_200_frames():
+    """200 frames, 10 s apart, zenith camera in LVLH hold on the paper's orbit (two-body circular):
+    identification >= 99 %, none wrong, and the RMS error per sensor axis within 25 % of Shuster's
+    predicted sigma (200-400 samples: sampling error of an RMS about 4-5 %)."""
+    gm = 3.986004418e14
+    r0 = np.array([6938.0e3, -17.032e3, 119.9e3])
+    v0 = np.array([-132.0, -1066.0, 7506.5])
+    n = math.sqrt(gm / np.linalg.norm(r0) ** 3)
+    t = np.arange(200) * 10.0
+    x_hat = r0 / np.linalg.norm(r0)
+    h_hat = np.cross(r0, v0) / np.linalg.norm(np.cross(r0, v0))
+    y_hat = np.cross(h_hat, x_hat)
+    r_eci = np.linalg.norm(r0) * (np.cos(n * t)[:, None] * x_hat + np.sin(n * t)[:, None] * y_hat)
+    v_dir = -np.sin(n * t)[:, None] * x_hat + np.cos(n * t)[:, None] * y_hat
+    z = -r_eci / np.linalg.norm(r_eci, axis=1, keepdims=True)  # LVLH z nadir, y -h, x = y cross z
+    y = np.broadcast_to(-h_hat, z.shape)
+    x = np.cross(y, z)
+    assert np.all(np.sum(x * v_dir, axis=1) > 0.99)
+    q_ib = quat_from_rotmat(np.stack([x, y, z], axis=-1))
+    out = simulate_star_images(t, q_ib, r_eci, SPEC, np.random.default_rng(50), EPOCH)
+    st = out["stats"]
+    assert st["identification_rate"] >= 0.99 and st["frames_with_misidentification"] == 0, st
+    ratio_cross = st["error_cross_rms"] / st["sigma_cross_rms"]
+    ratio_roll = st["error_roll_rms"] / st["sigma_roll_rms"]
+    assert 0.75 < ratio_cross < 1.25, f"cross-boresight RMS / predicted {ratio_cross:.3f}"
+    assert 0.75 < ratio_roll < 1.25, f"roll RMS / predicted {ratio_roll:.3f}"

@@ -84,15 +84,29 @@ class StarSolution:
 
 
 def _background(image: np.ndarray) -> tuple[float, float]:
-    """Background level and noise (DN) of an image from a 1/16 sub-sample: median, 2x clipped std."""
-    sample = image[::4, ::4].astype(np.float32).ravel()
-    level = float(np.median(sample))
-    noise = float(np.std(sample))
-    for _ in range(3):
-        keep = np.abs(sample - level) < 4.0 * noise + 1.0
-        level = float(np.median(sample[keep]))
-        noise = float(np.std(sample[keep]))
-    return level, max(noise, 0.5)
+    """Background level and noise (DN) of an image from a 1/16 sub-sample: mean and standard deviation
+    within median +- (4 sigma + 1 DN), clipped three times (stars cover well under 1 % of a star field;
+    the clipped mean, unlike the median of integer DN, is not quantised).
+
+    Computed on the histogram of the integer DN values (cheap for a 16-bit ADC), identical to sorting.
+    """
+    sample = np.ascontiguousarray(image[::4, ::4]).ravel()
+    if sample.dtype.kind not in "ui":
+        sample = np.rint(sample).astype(np.int64)
+    counts = np.bincount(sample.astype(np.int64, copy=False)).astype(np.float64)
+    values = np.arange(counts.size, dtype=np.float64)
+    lo, hi = 0, counts.size
+    level, noise = 0.0, 0.0
+    for _ in range(4):
+        c = counts[lo:hi]
+        x = values[lo:hi]
+        cum = np.cumsum(c)
+        level = float(x[np.searchsorted(cum, 0.5 * cum[-1])])
+        mean = float(np.sum(c * x) / cum[-1])
+        noise = float(np.sqrt(np.sum(c * (x - mean) ** 2) / cum[-1]))
+        lo = max(int(math.ceil(level - 4.0 * noise - 1.0)), 0)
+        hi = min(int(math.floor(level + 4.0 * noise + 1.0)) + 1, counts.size)
+    return mean, max(noise, 0.5)
 
 
 def _gaussian_weighted(win, var_pix, colf, rowf, u, v, sigma_w, iterations=10):
@@ -211,27 +225,16 @@ class PairTable:
     n_stars: int
 
 
-@functools.lru_cache(maxsize=8)
-def _pair_table_cached(catalog_key: int, max_angle_rad: float) -> PairTable:
-    cat = _PAIR_TABLE_CATALOGS[catalog_key]
-    u = cat.u_eci
+def pair_table(catalog: StarCatalog, max_angle_rad: float) -> PairTable:
+    """Sorted table of all catalog pairs closer than max_angle_rad (about 0.15 s for 4,400 stars, 28 deg)."""
+    u = catalog.u_eci
     chord = 2.0 * math.sin(max_angle_rad / 2.0)
     pairs = cKDTree(u).query_pairs(chord, output_type="ndarray")
     cosang = np.einsum("ni,ni->n", u[pairs[:, 0]], u[pairs[:, 1]])
     angle = np.arccos(np.clip(cosang, -1.0, 1.0))
     order = np.argsort(angle, kind="stable")
     return PairTable(i=pairs[order, 0].astype(np.int32), j=pairs[order, 1].astype(np.int32),
-                     angle=angle[order], n_stars=len(cat))
-
-
-_PAIR_TABLE_CATALOGS: dict[int, StarCatalog] = {}
-
-
-def pair_table(catalog: StarCatalog, max_angle_rad: float) -> PairTable:
-    """Sorted table of all catalog pairs closer than max_angle_rad (built once per catalog and angle)."""
-    key = id(catalog)
-    _PAIR_TABLE_CATALOGS[key] = catalog
-    return _pair_table_cached(key, round(float(max_angle_rad), 9))
+                     angle=angle[order], n_stars=len(catalog))
 
 
 def isolated_stars(catalog: StarCatalog, neighbours: StarCatalog, radius_rad: float) -> StarCatalog:
