@@ -52,38 +52,50 @@ def quat_multiply(p: ArrayLike, q: ArrayLike) -> np.ndarray:
 def quat_to_rotmat(q: ArrayLike) -> np.ndarray:
     """Rotation matrix (..., 3, 3) of unit quaternion(s): v' = R v = q (x) [0, v] (x) q*."""
     w, x, y, z = np.moveaxis(quat_normalize(q), -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
-        ],
-        axis=-2,
-    )
+    out = np.empty((*np.shape(w), 3, 3))
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    out[..., 0, 0] = 1 - 2 * (yy + zz)
+    out[..., 0, 1] = 2 * (xy - wz)
+    out[..., 0, 2] = 2 * (xz + wy)
+    out[..., 1, 0] = 2 * (xy + wz)
+    out[..., 1, 1] = 1 - 2 * (xx + zz)
+    out[..., 1, 2] = 2 * (yz - wx)
+    out[..., 2, 0] = 2 * (xz - wy)
+    out[..., 2, 1] = 2 * (yz + wx)
+    out[..., 2, 2] = 1 - 2 * (xx + yy)
+    return out
 
 
 def rotmat_to_quat(r: ArrayLike) -> np.ndarray:
-    """Unit quaternion(s) (..., 4) with w >= 0 of rotation matrices (Shepperd's method, well conditioned)."""
+    """Unit quaternion(s) (..., 4) with w >= 0 of rotation matrices (Shepperd's method, well conditioned).
+
+    Of 4w^2, 4x^2, 4y^2, 4z^2 (1 + trace, 1 + 2 r_ii - trace) the largest fixes the division-free form.
+    """
     r = np.asarray(r, dtype=np.float64)
-    trace = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
-    # four candidate forms: 4w^2, 4x^2, 4y^2, 4z^2 = 1 + trace, 1 + 2 r_ii - trace
-    cand = np.stack(
-        [1 + trace, 1 + 2 * r[..., 0, 0] - trace, 1 + 2 * r[..., 1, 1] - trace, 1 + 2 * r[..., 2, 2] - trace],
+    r00, r01, r02 = r[..., 0, 0], r[..., 0, 1], r[..., 0, 2]
+    r10, r11, r12 = r[..., 1, 0], r[..., 1, 1], r[..., 1, 2]
+    r20, r21, r22 = r[..., 2, 0], r[..., 2, 1], r[..., 2, 2]
+    trace = r00 + r11 + r22
+    cand = np.stack([1 + trace, 1 + 2 * r00 - trace, 1 + 2 * r11 - trace, 1 + 2 * r22 - trace], axis=-1)
+    best = np.argmax(cand, axis=-1)
+    s32, s13, s21 = r21 - r12, r02 - r20, r10 - r01
+    a12, a13, a23 = r01 + r10, r02 + r20, r12 + r21
+    b0, b1, b2 = best == 0, best == 1, best == 2
+
+    def pick(f0, f1, f2, f3):
+        return np.where(b0, f0, np.where(b1, f1, np.where(b2, f2, f3)))
+
+    out = np.stack(
+        [
+            pick(cand[..., 0], s32, s13, s21),
+            pick(s32, cand[..., 1], a12, a13),
+            pick(s13, a12, cand[..., 2], a23),
+            pick(s21, a13, a23, cand[..., 3]),
+        ],
         axis=-1,
     )
-    best = np.argmax(cand, axis=-1)
-    out = np.empty((*r.shape[:-2], 4))
-    s32, s13, s21 = r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]
-    a12, a13, a23 = r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0], r[..., 1, 2] + r[..., 2, 1]
-    forms = [
-        np.stack([cand[..., 0], s32, s13, s21], axis=-1),
-        np.stack([s32, cand[..., 1], a12, a13], axis=-1),
-        np.stack([s13, a12, cand[..., 2], a23], axis=-1),
-        np.stack([s21, a13, a23, cand[..., 3]], axis=-1),
-    ]
-    for k in range(4):
-        sel = best == k
-        out[sel] = forms[k][sel]
     out = quat_normalize(out)
     return np.where(out[..., :1] < 0, -out, out)
 
@@ -232,8 +244,19 @@ def lvlh_hold(
     n = r.shape[0]
     if v.shape != r.shape or a.shape != r.shape or r.shape[-1] != 3:
         raise FgnavInputError(f"attitude.lvlh_hold: r, v, a must all be (N,3); got {r.shape}, {v.shape}, {a.shape}")
-    r_lb = np.broadcast_to(euler_rpy_to_rotmat(offset_rpy_rad), (n, 3, 3))
+    r_lb0 = euler_rpy_to_rotmat(offset_rpy_rad)
+    if r_lb0.shape != (3, 3):
+        raise FgnavInputError(f"attitude.lvlh_hold: offset_rpy_rad must have 3 values, got {offset_rpy_rad!r}")
     omega_l = lvlh_rate(r, v, a)
+    c_li = rot_j2000_to_lvlh(r, v)
+    if not slews:
+        # constant offset: R_ib = C^T R_lb and w_b = R_lb^T omega_l, written out column by column (fast)
+        r_ib = np.empty((n, 3, 3))
+        for k in range(3):
+            r_ib[:, :, k] = c_li[:, 0] * r_lb0[0, k] + c_li[:, 1] * r_lb0[1, k] + c_li[:, 2] * r_lb0[2, k]
+        w_ib_b = omega_l[:, 1:2] * r_lb0[1] + omega_l[:, 2:3] * r_lb0[2]  # omega_l[:, 0] is zero
+        return quat_sign_continuous(rotmat_to_quat(r_ib)), w_ib_b
+    r_lb = np.broadcast_to(r_lb0, (n, 3, 3))
     w_slew = np.zeros((n, 3))
     if slews:
         if t is None:
@@ -253,7 +276,6 @@ def lvlh_hold(
             w_slew += np.einsum("nji,nj->ni", after, rate_k)
             after = e_k @ after
         r_lb = r_lb @ after
-    c_li = rot_j2000_to_lvlh(r, v)
     r_ib = np.swapaxes(c_li, -1, -2) @ r_lb
     w_ib_b = np.einsum("nji,nj->ni", r_lb, omega_l) + w_slew
     return quat_sign_continuous(rotmat_to_quat(r_ib)), w_ib_b
