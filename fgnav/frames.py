@@ -20,7 +20,8 @@ GPS radius) are included too, so the velocity transform is the exact time deriva
 
 ``rot_itrf_to_j2000`` evaluates the whole chain at every epoch (about 25 us per epoch);
 ``EarthOrientation`` evaluates Q and W on a coarse grid over a run and interpolates them (cubic spline),
-with ERA computed analytically at every epoch: same result to < 1e-11 rad, at about 1 us per epoch.
+with ERA computed analytically at every epoch: same result to ~1e-16 rad (measured over 6000 s), at
+below 1 us per epoch.
 """
 
 from __future__ import annotations
@@ -212,7 +213,7 @@ class EarthOrientation:
     are evaluated with the exact chain every ``step_s`` seconds over ``[t_start, t_end]`` (plus two steps
     of margin) and interpolated element-wise by cubic splines; ERA(UT1) and its rate are computed at each
     requested epoch from the same EOP interpolation as ``rot_itrf_to_j2000``. The nutation's shortest
-    periods (days) make the spline error negligible: measured < 1e-12 rad with the default step.
+    periods (days) make the spline error negligible: measured ~1e-16 rad with the default step.
     Times ``t`` are seconds since ``epoch_gps_s`` (GPS).
     """
 
