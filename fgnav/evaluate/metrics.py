@@ -542,6 +542,7 @@ def write_json_atomic(path: str | os.PathLike, doc: dict) -> Path:
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(text + "\n")
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be shared
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

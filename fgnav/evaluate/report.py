@@ -189,8 +189,8 @@ def figure_monitor(results: list[MethodResult], windows: Windows | None) -> str 
     with_mon = [(i, r) for i, r in enumerate(results) if r.monitor]
     if not with_mon:
         return None
-    fig = Figure(figsize=(13.0, 8.4))
-    axs = fig.subplots(4, 1, sharex=True)
+    fig = Figure(figsize=(13.0, 10.0))
+    axs = fig.subplots(5, 1, sharex=True)
     for i, res in with_mon:
         m = res.monitor
         c = _color(res.method, i)
@@ -204,7 +204,7 @@ def figure_monitor(results: list[MethodResult], windows: Windows | None) -> str 
                 rej = np.asarray(m["n_gnss_rejected"])[s]
                 axs[0].plot(t, -rej, color=c, lw=0.9, ls=":", drawstyle="steps-post")
             for key, ax, style in (("cov_min_eig", axs[2], "-"), ("cov_condition", axs[3], "-"),
-                                   ("cov_asymmetry", axs[3], ":")):
+                                   ("cov_asymmetry", axs[4], "-")):
                 if key in m:
                     v = np.abs(np.asarray(m[key], dtype=float)[s])
                     ax.semilogy(t, np.maximum(v, 1e-30), color=c, lw=0.8, ls=style,
@@ -224,8 +224,9 @@ def figure_monitor(results: list[MethodResult], windows: Windows | None) -> str 
     axs[0].set_ylabel("GNSS used (+) / rejected (-)")
     axs[1].set_ylabel("pseudorange NIS")
     axs[2].set_ylabel("cov min eigenvalue")
-    axs[3].set_ylabel("cov condition (-), asymmetry (:)")
-    axs[3].set_xlabel("time since epoch [s]")
+    axs[3].set_ylabel("cov condition number")
+    axs[4].set_ylabel("cov asymmetry")
+    axs[4].set_xlabel("time since epoch [s]")
     for ax in axs:
         ax.grid(alpha=0.3)
         _shade(ax, windows)
@@ -476,7 +477,7 @@ def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, su
     mon = figure_monitor(results, windows)
     parts.append("<h2>Status monitoring</h2>")
     parts.append(mon if mon else "<p class='note'>No estimate file carries a monitor group.</p>")
-    timing = metrics_doc.get("timing_s")
+    timing = {k: v for k, v in (metrics_doc.get("timing_s") or {}).items() if v not in (None, {}, [])}
     if timing:
         parts.append("<h2>Timing</h2>")
         parts.append(_kv_table(timing))
@@ -492,6 +493,7 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be shared
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
