@@ -36,6 +36,8 @@ EPOCH = 1325037600  # 2022-01-01T02:00:00 GPST
         ("read_noise_e", -1.0),
         ("gain_e_per_dn", 0.0),
         ("adc_bits", 0),
+        ("quantum_efficiency", 1.5),
+        ("resolution_px", 0),
         ("q_bs", (1.0, 1.0, 0.0, 0.0)),
         ("lis_stars", 2),
     ],
@@ -93,10 +95,10 @@ def test_rendered_star_flux_conserved_noise_free():
 
 
 def test_photometry_zero_point():
-    """N_e = F0 (pi D^2/4) t 10^(-0.4 m): magnitude 5 differs from 0 by exactly 100x."""
+    """N_e = F0 QE (pi D^2/4) t 10^(-0.4 m): magnitude 5 differs from 0 by exactly 100x."""
     spec = StarCameraSpec()
     e0, e5 = spec.electrons(np.array([0.0, 5.0]))
-    assert abs(e0 - 1e10 * math.pi * 0.025**2 / 4 * 0.1) < 1e-6 * e0
+    assert abs(e0 - 1.7e10 * 0.6 * math.pi * 0.025**2 / 4 * 0.1) < 1e-6 * e0
     assert abs(e0 / e5 - 100.0) < 1e-9
 
 
@@ -173,3 +175,15 @@ def test_render_places_stars_where_projected():
     s = frame.u_eci @ (rotmat_from_quat(q) @ cam.r_bs)
     np.testing.assert_allclose(cam.project_sensor(s), frame.uv_px)
     assert frame.image.shape == (1024, 1024) and frame.image.dtype == np.uint16
+
+
+def test_from_config_section_converts_si_fields():
+    """The parsed [star_camera] section (SI names) maps onto the spec: fov rad -> deg, aperture m, square image."""
+    section = {"fov": math.radians(15.0), "resolution_px": 512, "aperture": 0.03, "sun_exclusion": math.radians(40.0),
+               "earth_exclusion": math.radians(20.0), "quantum_efficiency": 0.5}
+    spec = StarCameraSpec.from_config(section, (0.0, 1.0, 0.0, 0.0))
+    assert spec.resolution_px == (512, 512) and abs(spec.fov_deg - 15.0) < 1e-12
+    assert spec.aperture_diameter_m == 0.03 and abs(spec.sun_exclusion_deg - 40.0) < 1e-12
+    assert abs(spec.earth_limb_exclusion_deg - 20.0) < 1e-12 and spec.quantum_efficiency == 0.5
+    with pytest.raises(FgnavInputError, match="fov_deg"):
+        StarCameraSpec.from_config({"fov": 0.0}, (1.0, 0.0, 0.0, 0.0))

@@ -228,11 +228,11 @@ def test_simulate_star_images_outputs_and_exclusion():
     np.testing.assert_array_equal(out["star"]["t"], np.delete(t, [5, 6]))
     vec = out["star_vectors"]
     k = vec["t"].size
-    assert vec["u_body"].shape == (k, 3) and vec["u_eci"].shape == (k, 3) and vec["sigma"].shape == (k,)
+    assert vec["body"].shape == (k, 3) and vec["catalog"].shape == (k, 3) and vec["sigma"].shape == (k,)
     assert k == int(np.sum(out["star"]["n_stars"]))
     # each body vector, rotated by the true attitude, is its catalog vector to within 6 sigma
     rows = np.searchsorted(t, vec["t"])
-    resid = np.linalg.norm(np.einsum("nij,nj->ni", r_ib[rows], vec["u_body"]) - vec["u_eci"], axis=1)
+    resid = np.linalg.norm(np.einsum("nij,nj->ni", r_ib[rows], vec["body"]) - vec["catalog"], axis=1)
     assert np.all(resid < 6 * math.sqrt(2) * vec["sigma"] + 2e-5), f"worst {np.max(resid / vec['sigma']):.1f} sigma"
     assert np.array_equal(vec["t"], out["star"]["t"][vec["frame"]])
     assert 0 < out["attrs"]["sigma_cross"] < out["attrs"]["sigma_roll"]

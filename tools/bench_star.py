@@ -69,7 +69,7 @@ def _accuracy(frames: int, frame_interval_s: float, spec: StarCameraSpec, seed: 
     for row in range(out["star"]["t"].size):
         sel = vec["frame"] == row
         sigma = vec["sigma"][sel]
-        rho = np.arccos(np.clip(vec["u_body"][sel] @ bore_b, -1.0, 1.0))
+        rho = np.arccos(np.clip(vec["body"][sel] @ bore_b, -1.0, 1.0))
         s_eff = 1.0 / math.sqrt(np.sum(1.0 / sigma**2))
         th_cross.append(s_eff)
         th_roll.append(s_eff / math.sqrt(np.sum(rho**2 / sigma**2) / np.sum(1.0 / sigma**2)))

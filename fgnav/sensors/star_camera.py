@@ -9,10 +9,11 @@ distorted (x, y)(1 + k1 r^2), r^2 = x^2 + y^2; pixel (u, v) = (c_u + f x_d, c_v 
 centres at integer coordinates, c_u = (W - 1)/2, c_v = (H - 1)/2 and focal length in pixels
 f = (W/2) / tan(fov/2) (fov across the image width, square pixels).
 
-Signal: N_e = F0 A t_exp 10^(-0.4 m) photoelectrons for a star of magnitude m (F0: zero point in
-photoelectrons per second per m^2 of aperture for m = 0, including optics transmission and quantum
-efficiency; default 1e10, the order of the Johnson V zero point of Bessell (1998), about 1000 photons
-s^-1 cm^-2 A^-1 over about 1000 A of a silicon detector's band). Spread by a circular Gaussian PSF
+Signal: N_e = F0 QE A t_exp 10^(-0.4 m) photoelectrons for a star of magnitude m, A = pi D^2 / 4 (F0:
+photons per second per m^2 of aperture reaching the detector from a star of m = 0; default 1.7e10: the
+Johnson V zero point of Bessell (1998), about 1000 photons s^-1 cm^-2 A^-1, is 8.8e9 over the 88 nm V
+band, about doubled for a 400-800 nm silicon band with optics losses; QE default 0.6, so 1e10 e- s^-1
+m^-2). The Hipparcos Hp magnitude stands for the instrument magnitude. Spread by a circular Gaussian PSF
 integrated exactly over each pixel (product of erf differences), so the centroid truth is sub-pixel exact.
 
 Noise: the star signal in each pixel is Poisson; the background (stray light, dark current; per pixel per
@@ -61,7 +62,7 @@ class StarCameraSpec:
 
     Optics and detector: fov_deg (full field across the width), resolution_px (width, height),
     distortion_k1 (radial, in normalised coordinates), psf_sigma_px, aperture_diameter_m, exposure_s,
-    zero_point_e_per_s_m2, background_e (per pixel per exposure), read_noise_e, full_well_e,
+    zero_point_photons_per_s_m2, quantum_efficiency, background_e (per pixel per exposure), read_noise_e, full_well_e,
     gain_e_per_dn, adc_bits. Mount: q_bs (sensor -> body, [w,x,y,z]). Catalogs: magnitude_limit (stars
     used for identification), render_magnitude_limit (stars drawn; default magnitude_limit + 0.5).
     Exclusion half-angles: sun_exclusion_deg, moon_exclusion_deg, earth_limb_exclusion_deg (from the
@@ -77,7 +78,8 @@ class StarCameraSpec:
     psf_sigma_px: float = 1.0
     aperture_diameter_m: float = 0.025
     exposure_s: float = 0.1
-    zero_point_e_per_s_m2: float = 1.0e10
+    zero_point_photons_per_s_m2: float = 1.7e10
+    quantum_efficiency: float = 0.6
     background_e: float = 50.0
     read_noise_e: float = 20.0
     full_well_e: float = 100000.0
@@ -107,16 +109,18 @@ class StarCameraSpec:
 
         if not (np.isfinite(self.fov_deg) and 0.0 < self.fov_deg < 180.0):
             bad("fov_deg", self.fov_deg, "field of view must be in (0, 180) deg")
-        res = tuple(self.resolution_px)
+        res = self.resolution_px
+        res = (res, res) if np.ndim(res) == 0 else tuple(res)
         if len(res) != 2 or any((not float(n).is_integer()) or n < 1 for n in res):
-            bad("resolution_px", self.resolution_px, "must be two integers >= 1 (width, height)")
+            bad("resolution_px", self.resolution_px, "must be an integer >= 1 or two (width, height)")
         object.__setattr__(self, "resolution_px", (int(res[0]), int(res[1])))
         diag_half = math.degrees(math.atan(math.tan(math.radians(self.fov_deg) / 2) * math.hypot(*res) / res[0]))
         if diag_half >= 89.0:
             bad("fov_deg", self.fov_deg, f"half-diagonal field {diag_half:.1f} deg must stay below 89 deg")
         positive = {
             "psf_sigma_px": self.psf_sigma_px, "aperture_diameter_m": self.aperture_diameter_m,
-            "exposure_s": self.exposure_s, "zero_point_e_per_s_m2": self.zero_point_e_per_s_m2,
+            "exposure_s": self.exposure_s, "zero_point_photons_per_s_m2": self.zero_point_photons_per_s_m2,
+            "quantum_efficiency": self.quantum_efficiency,
             "full_well_e": self.full_well_e, "gain_e_per_dn": self.gain_e_per_dn,
             "detection_sigma": self.detection_sigma, "match_gate_px": self.match_gate_px,
             "centroid_sigma_floor_px": self.centroid_sigma_floor_px, "saturated_sigma_px": self.saturated_sigma_px,
@@ -131,6 +135,8 @@ class StarCameraSpec:
                 bad(name, value, "must be >= 0")
         if self.background_e + self.read_noise_e**2 <= 0:
             bad("background_e", self.background_e, "background and read noise cannot both be zero")
+        if self.quantum_efficiency > 1.0:
+            bad("quantum_efficiency", self.quantum_efficiency, "must be in (0, 1]")
         if not (1 <= int(self.adc_bits) <= 16):
             bad("adc_bits", self.adc_bits, "must be in 1..16")
         if not np.isfinite(self.distortion_k1) or abs(self.distortion_k1) > 1.0:
@@ -180,9 +186,10 @@ class StarCameraSpec:
         return 2 ** int(self.adc_bits) - 1
 
     def electrons(self, magnitude: np.ndarray) -> np.ndarray:
-        """Photoelectrons N_e = F0 (pi D^2 / 4) t_exp 10^(-0.4 m) of stars of the given magnitudes."""
+        """Photoelectrons N_e = F0 QE (pi D^2 / 4) t_exp 10^(-0.4 m) of stars of the given magnitudes."""
         area = math.pi * self.aperture_diameter_m**2 / 4.0
-        return self.zero_point_e_per_s_m2 * area * self.exposure_s * 10.0 ** (-0.4 * np.asarray(magnitude))
+        rate = self.zero_point_photons_per_s_m2 * self.quantum_efficiency * area
+        return rate * self.exposure_s * 10.0 ** (-0.4 * np.asarray(magnitude))
 
     @classmethod
     def from_mapping(cls, cfg: dict) -> StarCameraSpec:
@@ -196,11 +203,48 @@ class StarCameraSpec:
         unknown = sorted(set(cfg) - known)
         if unknown:
             raise FgnavInputError(f"star camera: field {unknown[0]}, value {cfg[unknown[0]]!r}: unknown key")
-        if "resolution_px" in cfg:
+        if "resolution_px" in cfg and np.ndim(cfg["resolution_px"]) > 0:
             cfg["resolution_px"] = tuple(cfg["resolution_px"])
         if "q_bs" in cfg:
             cfg["q_bs"] = tuple(float(x) for x in cfg["q_bs"])
         return cls(**cfg)
+
+
+    @classmethod
+    def from_config(cls, section, q_bs, **overrides) -> StarCameraSpec:
+        """Build from a parsed [star_camera] scenario section (SI field names, fgnav.config) and a mount.
+
+        Reads, where present: fov (rad), resolution_px, magnitude_limit, exposure_s, psf_sigma_px,
+        read_noise_e, aperture (m), background_e, full_well_e, quantum_efficiency, sun_exclusion,
+        earth_exclusion (from the limb), moon_exclusion (rad); `overrides` are StarCameraSpec fields.
+        """
+        def get(name):
+            return section.get(name) if isinstance(section, dict) else getattr(section, name, None)
+
+        cfg = {}
+        for src, dst, scale in (
+            ("fov", "fov_deg", 180.0 / math.pi), ("resolution_px", "resolution_px", None),
+            ("magnitude_limit", "magnitude_limit", None), ("exposure_s", "exposure_s", None),
+            ("psf_sigma_px", "psf_sigma_px", None), ("read_noise_e", "read_noise_e", None),
+            ("aperture", "aperture_diameter_m", None), ("background_e", "background_e", None),
+            ("full_well_e", "full_well_e", None), ("quantum_efficiency", "quantum_efficiency", None),
+            ("sun_exclusion", "sun_exclusion_deg", 180.0 / math.pi),
+            ("earth_exclusion", "earth_limb_exclusion_deg", 180.0 / math.pi),
+            ("moon_exclusion", "moon_exclusion_deg", 180.0 / math.pi),
+        ):
+            value = get(src)
+            if value is not None:
+                cfg[dst] = value * scale if scale is not None else value
+        cfg["q_bs"] = tuple(float(x) for x in np.asarray(q_bs, dtype=float).reshape(4))
+        cfg.update(overrides)
+        return cls.from_mapping(cfg)
+
+
+def simulate_star_images(*args, **kwargs) -> dict:
+    """The star-image star tracker along a trajectory: see fgnav.sensors.star_processing.simulate_star_images."""
+    from fgnav.sensors.star_processing import simulate_star_images as run
+
+    return run(*args, **kwargs)
 
 
 def sun_moon_directions_j2000(

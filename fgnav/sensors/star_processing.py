@@ -426,8 +426,8 @@ def simulate_star_images(
     Returns a dict of arrays for the run log and statistics:
       "star": t (S',), q_ib (S',4), cov (S',3,3) rad^2 (body-frame dtheta), n_stars (S',),
               lost_in_space (S',) bool;
-      "star_vectors": t (K,), frame (K,) row in "star", u_body (K,3), u_eci (K,3) J2000, sigma (K,) rad,
-              hip (K,);
+      "star_vectors": t (K,), frame (K,) row in "star", body (K,3) measured body-frame unit vectors,
+              catalog (K,3) J2000 catalog unit vectors, sigma (K,) rad per tangent axis, hip (K,);
       "attrs": sigma_cross, sigma_roll (rad, median 1-sigma over solved frames, sensor axes), q_bs (4,);
       "stats": frames, excluded_sun, excluded_moon, excluded_earth, attempted, solved,
               identification_rate (solved / attempted), frames_with_misidentification, misidentified_stars,
@@ -518,8 +518,8 @@ def simulate_star_images(
         "star_vectors": {
             "t": cat(vec_t, (0,)),
             "frame": cat(vec_frame, (0,), np.int64),
-            "u_body": cat(vec_b, (0, 3)),
-            "u_eci": cat(vec_u, (0, 3)),
+            "body": cat(vec_b, (0, 3)),
+            "catalog": cat(vec_u, (0, 3)),
             "sigma": cat(vec_sigma, (0,)),
             "hip": cat(vec_hip, (0,), np.int64),
         },
