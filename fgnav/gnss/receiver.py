@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
+from fgnav.attitude import quat_to_rotmat
 from fgnav.errors import FgnavInputError
 from fgnav.gnss.geometry import SPEED_OF_LIGHT, predict_pseudorange, transmit_states_eci
 
@@ -139,23 +140,6 @@ def simulate_clock(t: ArrayLike, spec: GnssSpec, rng: np.random.Generator) -> tu
     return bias, drift
 
 
-def _rotmat_from_quat(q: np.ndarray) -> np.ndarray:
-    """R (N,3,3) of Hamilton quaternions [w,x,y,z] (N,4): v_J2000 = R v_body for q_ib."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    r = np.empty((len(q), 3, 3))
-    r[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    r[:, 0, 1] = 2 * (x * y - w * z)
-    r[:, 0, 2] = 2 * (x * z + w * y)
-    r[:, 1, 0] = 2 * (x * y + w * z)
-    r[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    r[:, 1, 2] = 2 * (y * z - w * x)
-    r[:, 2, 0] = 2 * (x * z - w * y)
-    r[:, 2, 1] = 2 * (y * z + w * x)
-    r[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return r
-
-
 def _interpolate_truth(t_truth, r, v, q, w, t):
     """Receiver truth at times t: samples where t hits the truth grid, else cubic Hermite (r, v), nlerp (q)."""
     idx = np.clip(np.searchsorted(t_truth, t), 1, len(t_truth) - 1)
@@ -238,7 +222,7 @@ def simulate_gnss(
 
     t_kept = t_epochs[keep]
     r_b, v_b, q_b, w_b = _interpolate_truth(t_truth, r_eci, v_eci, q_ib, w, t_kept)
-    rot_body = _rotmat_from_quat(q_b)
+    rot_body = quat_to_rotmat(q_b)
     lever = np.asarray(spec.lever_arm_b, dtype=np.float64).reshape(3)
     r_ant = r_b + rot_body @ lever
     v_ant = v_b if w_b is None else v_b + np.einsum("nij,nj->ni", rot_body, np.cross(w_b, lever))
