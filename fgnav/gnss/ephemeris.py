@@ -88,10 +88,21 @@ class BroadcastEphemeris:
         self._sel_half_fit = rec["fit_interval"][self._sel_index] * 1800.0
 
     def _cache_arrays(self) -> None:
+        """Per-record constants of Table 20-IV in one (F, K) table, so an evaluation gathers once."""
         rec = self.records
-        self._a = rec["sqrt_a"] ** 2
-        self._n0 = np.sqrt(GM_WGS84 / self._a**3)
-        self._toe_sow = np.mod(rec["toe_gps_s"], SECONDS_PER_WEEK).astype(np.float64)
+        a = rec["sqrt_a"] ** 2
+        toe_sow = np.mod(rec["toe_gps_s"], SECONDS_PER_WEEK).astype(np.float64)
+        columns = {
+            "a": a, "n": np.sqrt(GM_WGS84 / a**3) + rec["delta_n"], "e": rec["e"], "m0": rec["m0"],
+            "omega": rec["omega"], "cus": rec["cus"], "cuc": rec["cuc"], "crs": rec["crs"], "crc": rec["crc"],
+            "cis": rec["cis"], "cic": rec["cic"], "i0": rec["i0"], "idot": rec["idot"],
+            "omega_dot_k": rec["omega_dot"] - OMEGA_E_WGS84,
+            "omega_toe": rec["omega0"] - OMEGA_E_WGS84 * toe_sow,
+            "af0": rec["af0"], "af1": rec["af1"], "af2": rec["af2"], "sqrt_a": rec["sqrt_a"], "tgd": rec["tgd"],
+        }  # fmt: skip
+        self._columns = {name: i for i, name in enumerate(columns)}
+        self._table = np.vstack(list(columns.values()))
+        self._times = np.vstack([rec["toe_gps_s"], rec["toc_gps_s"]])
 
     @property
     def prns(self) -> np.ndarray:
@@ -150,13 +161,12 @@ class BroadcastEphemeris:
         index = np.asarray(index, dtype=np.int64).reshape(-1)
         valid = index >= 0
         k = np.where(valid, index, 0)
-        rec = self.records
-
-        tk = (int(epoch_gps_s) - rec["toe_gps_s"][k]).astype(np.float64) + t
-        a = self._a[k]
-        e = rec["e"][k]
-        n = self._n0[k] + rec["delta_n"][k]
-        mk = rec["m0"][k] + n * tk
+        c = self._table[:, k]
+        col = self._columns
+        toe, toc = self._times[:, k]
+        tk = (int(epoch_gps_s) - toe).astype(np.float64) + t
+        a, e, n = c[col["a"]], c[col["e"]], c[col["n"]]
+        mk = c[col["m0"]] + n * tk
         ek = mk.copy()
         for _ in range(10):
             step = (ek - e * np.sin(ek) - mk) / (1.0 - e * np.cos(ek))
@@ -169,23 +179,24 @@ class BroadcastEphemeris:
         one_m_ecos = 1.0 - e * cos_e
         sq = np.sqrt(1.0 - e * e)
         vk = np.arctan2(sq * sin_e, cos_e - e)
-        phi = vk + rec["omega"][k]
+        phi = vk + c[col["omega"]]
         s2, c2 = np.sin(2.0 * phi), np.cos(2.0 * phi)
-        cus, cuc = rec["cus"][k], rec["cuc"][k]
-        crs, crc = rec["crs"][k], rec["crc"][k]
-        cis, cic = rec["cis"][k], rec["cic"][k]
+        cus, cuc = c[col["cus"]], c[col["cuc"]]
+        crs, crc = c[col["crs"]], c[col["crc"]]
+        cis, cic = c[col["cis"]], c[col["cic"]]
+        idot = c[col["idot"]]
         uk = phi + cus * s2 + cuc * c2
         rk = a * one_m_ecos + crs * s2 + crc * c2
-        ik = rec["i0"][k] + cis * s2 + cic * c2 + rec["idot"][k] * tk
-        omega_dot_k = rec["omega_dot"][k] - OMEGA_E_WGS84
-        big_omega = rec["omega0"][k] + omega_dot_k * tk - OMEGA_E_WGS84 * self._toe_sow[k]
+        ik = c[col["i0"]] + cis * s2 + cic * c2 + idot * tk
+        omega_dot_k = c[col["omega_dot_k"]]
+        big_omega = c[col["omega_toe"]] + omega_dot_k * tk
 
         # Rates: the derivatives of the expressions above with respect to tk.
         ek_dot = n / one_m_ecos
         vk_dot = ek_dot * sq / one_m_ecos
         uk_dot = vk_dot * (1.0 + 2.0 * (cus * c2 - cuc * s2))
         rk_dot = a * e * sin_e * ek_dot + 2.0 * vk_dot * (crs * c2 - crc * s2)
-        ik_dot = rec["idot"][k] + 2.0 * vk_dot * (cis * c2 - cic * s2)
+        ik_dot = idot + 2.0 * vk_dot * (cis * c2 - cic * s2)
 
         cu, su = np.cos(uk), np.sin(uk)
         xp, yp = rk * cu, rk * su
@@ -203,16 +214,16 @@ class BroadcastEphemeris:
         vel[:, 1] = xp_dot * so + yp_dot * ci * co - yp * si * ik_dot * co + pos[:, 0] * omega_dot_k
         vel[:, 2] = yp_dot * si + yp * ci * ik_dot
 
-        dtc = (int(epoch_gps_s) - rec["toc_gps_s"][k]).astype(np.float64) + t
-        af1, af2 = rec["af1"][k], rec["af2"][k]
-        clock = rec["af0"][k] + af1 * dtc + af2 * dtc * dtc
+        dtc = (int(epoch_gps_s) - toc).astype(np.float64) + t
+        af1, af2 = c[col["af1"]], c[col["af2"]]
+        clock = c[col["af0"]] + af1 * dtc + af2 * dtc * dtc
         clock_rate = af1 + 2.0 * af2 * dtc
         if relativity:
-            sqrt_a = rec["sqrt_a"][k]
-            clock = clock + F_RELATIVITY * e * sqrt_a * sin_e
-            clock_rate = clock_rate + F_RELATIVITY * e * sqrt_a * cos_e * ek_dot
+            rel = F_RELATIVITY * e * c[col["sqrt_a"]]
+            clock = clock + rel * sin_e
+            clock_rate = clock_rate + rel * cos_e * ek_dot
         if tgd:
-            clock = clock - rec["tgd"][k]
+            clock = clock - c[col["tgd"]]
 
         if not valid.all():
             pos[~valid] = np.nan
