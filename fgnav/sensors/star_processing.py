@@ -336,7 +336,7 @@ class StarProcessor:
                 ang[a, b] = math.acos(min(1.0, float(s[a] @ s[b])))
             if min(ang.values()) < 10.0 / f:
                 continue
-            tol = {key: 5.0 * math.hypot(sig[key[0]], sig[key[1]]) + 2.0 / f for key in ang}
+            tol = {key: 5.0 * math.hypot(sig[key[0]], sig[key[1]]) + 0.5 / f for key in ang}
             ij_a, ij_b = self._side_candidates(ang[i, j], tol[i, j])
             ik_a, ik_c = self._side_candidates(ang[i, k], tol[i, k])
             jk_b, jk_c = self._side_candidates(ang[j, k], tol[j, k])
