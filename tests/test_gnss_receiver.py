@@ -199,3 +199,12 @@ def test_measurements_between_truth_samples_are_interpolated(paper_orbit, contex
     np.testing.assert_array_equal(interp["prn"], exact["prn"])
     assert np.max(np.abs(interp["pseudorange"] - exact["pseudorange"])) < 1e-3
     assert np.max(np.abs(interp["pseudorange_rate"] - exact["pseudorange_rate"])) < 1e-4
+
+
+def test_bad_receiver_parameters_are_rejected():
+    from fgnav.errors import FgnavInputError
+
+    with pytest.raises(FgnavInputError, match="max_channels"):
+        GnssSpec(max_channels=0)
+    with pytest.raises(FgnavInputError, match="antenna_half_cone"):
+        GnssSpec(antenna_half_cone=4.0)

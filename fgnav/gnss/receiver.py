@@ -61,6 +61,19 @@ class GnssSpec:
     clock_drift0: float = 0.0
     antenna_boresight_b: np.ndarray | None = None
 
+    def __post_init__(self) -> None:
+        checks = {
+            "rate_hz": self.rate_hz > 0, "pseudorange_sigma": self.pseudorange_sigma >= 0,
+            "pseudorange_rate_sigma": self.pseudorange_rate_sigma >= 0,
+            "antenna_half_cone": 0 < self.antenna_half_cone <= np.pi, "mask_height": self.mask_height >= 0,
+            "max_channels": self.max_channels >= 1, "clock_h0": self.clock_h0 >= 0,
+            "clock_h_minus2": self.clock_h_minus2 >= 0, "clock_beta": self.clock_beta >= 0,
+        }  # fmt: skip
+        for name, ok in checks.items():
+            if not ok:
+                raise FgnavInputError(f"GnssSpec: field {name}: bad value {getattr(self, name)!r}")
+        self.lever_arm_b = np.asarray(self.lever_arm_b, dtype=np.float64).reshape(3)
+
     @property
     def clock_q_bias(self) -> float:
         """White-noise PSD on the clock bias, c^2 h0 / 2 (m^2/s)."""
