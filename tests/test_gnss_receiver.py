@@ -7,6 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
+from fgnav.errors import FgnavInputError
 from fgnav.frames import EarthOrientation
 from fgnav.gnss.constellation import builtin_constellation
 from fgnav.gnss.geometry import SPEED_OF_LIGHT
@@ -202,8 +203,6 @@ def test_measurements_between_truth_samples_are_interpolated(paper_orbit, contex
 
 
 def test_bad_receiver_parameters_are_rejected():
-    from fgnav.errors import FgnavInputError
-
     with pytest.raises(FgnavInputError, match="max_channels"):
         GnssSpec(max_channels=0)
     with pytest.raises(FgnavInputError, match="antenna_half_cone"):

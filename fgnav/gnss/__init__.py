@@ -1,1 +1,9 @@
-"""GPS: RINEX/SP3 readers, broadcast ephemeris, built-in constellation, spaceborne receiver model."""
+"""GPS: RINEX/SP3 readers, broadcast ephemeris, built-in constellation, spaceborne receiver model.
+
+- :func:`fgnav.gnss.rinex.read_rinex_nav` -> ``NavData``; :class:`fgnav.gnss.ephemeris.BroadcastEphemeris`
+  (IS-GPS-200 orbits and clocks, ``to_datasets``/``from_datasets`` for ``/gnss/ephemeris``).
+- :func:`fgnav.gnss.sp3.read_sp3` -> :class:`fgnav.gnss.sp3.PreciseEphemeris` (same ``sat_state_ecef``).
+- :func:`fgnav.gnss.constellation.builtin_constellation` (no file needed).
+- :mod:`fgnav.gnss.geometry`: ``transmit_states_eci`` and ``predict_pseudorange``, the one pseudorange model.
+- :func:`fgnav.gnss.receiver.simulate_gnss` with :class:`fgnav.gnss.receiver.GnssSpec`.
+"""
