@@ -50,7 +50,7 @@ _SCHEMA: dict[str, dict[str, _Key]] = {
         "r0_km": _Key("vec3", scale=1e3, si_name="r0_eci"),
         "v0_mps": _Key("vec3", si_name="v0_eci"),
         "gravity": _Key("str", default="egm2008", choices=("point_mass", "j2", "zonal", "egm2008")),
-        "gravity_degree": _Key("int", default=20, min=2, max=120),
+        "gravity_degree": _Key("int", default=20, min=2, max=20),
         "drag": _Key("bool", default=False),
         "ballistic_coefficient_kg_per_m2": _Key("float", default=100.0, positive=True,
                                                 si_name="ballistic_coefficient"),

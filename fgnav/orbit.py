@@ -260,13 +260,7 @@ def propagate_truth(
     if rotation is None:
         a_grav = field_model.accel(r_eci)
     else:
-        a_grav = np.empty_like(r_eci)
-        chunk = 65536
-        for start in range(0, t_eval.size, chunk):
-            sl = slice(start, start + chunk)
-            rot = rotation.many(t_eval[sl])
-            r_itrf = np.einsum("nji,nj->ni", rot, r_eci[sl])
-            a_grav[sl] = np.einsum("nij,nj->ni", rot, field_model.accel(r_itrf))
+        a_grav = _field_accel_at_outputs(field_model, rotation, t_eval, r_eci, gm, pole_eci)
     a_nongrav = np.zeros_like(r_eci) if drag is None else drag.accel(r_eci, v_eci, pole_eci)
     info = {
         "gravity": gravity,
@@ -280,3 +274,39 @@ def propagate_truth(
         "drag": None if drag is None else drag.__dict__.copy(),
     }
     return OrbitTruth(t_eval.copy(), r_eci, v_eci, a_grav + a_nongrav, a_nongrav, int(epoch_gps_s), info)
+
+
+def _field_accel_eci(field_model, rotation, t: np.ndarray, r_eci: np.ndarray) -> np.ndarray:
+    """The ITRF field at J2000 positions, rotated to J2000, in chunks."""
+    out = np.empty_like(r_eci)
+    chunk = 65536
+    for start in range(0, t.size, chunk):
+        sl = slice(start, start + chunk)
+        rot = rotation.many(t[sl])
+        r_itrf = np.einsum("nji,nj->ni", rot, r_eci[sl])
+        out[sl] = np.einsum("nij,nj->ni", rot, field_model.accel(r_itrf))
+    return out
+
+
+def _field_accel_at_outputs(field_model, rotation, t: np.ndarray, r_eci: np.ndarray, gm: float,
+                            pole_eci: np.ndarray, max_spacing_s: float = 1.0) -> np.ndarray:
+    """Full-field acceleration at dense outputs (e.g. 600,001 IMU times) without evaluating 20x20 everywhere.
+
+    a = a_J2(r) exactly at every output + the smooth remainder (a_field - a_J2) evaluated on a subset spaced
+    at most ``max_spacing_s`` apart and interpolated by a cubic spline along the trajectory. The remainder
+    (~1e-4 m/s^2) varies on time scales of minutes (degree 20 over a 96 min orbit), so the spline error at
+    1 s spacing is far below 1e-12 m/s^2.
+    """
+    n = t.size
+    if n < 4:
+        return _field_accel_eci(field_model, rotation, t, r_eci)
+    spacing = float(np.median(np.diff(t))) if n > 1 else 0.0
+    stride = int(max_spacing_s // spacing) if spacing > 0 else 1
+    if stride <= 1:
+        return _field_accel_eci(field_model, rotation, t, r_eci)
+    from scipy.interpolate import CubicSpline
+
+    coarse = np.unique(np.concatenate([np.arange(0, n, stride), [n - 1]]))
+    j2 = _gravity.ZonalGravity(2, gm, _gravity.RADIUS_EGM2008, pole=pole_eci)
+    remainder = _field_accel_eci(field_model, rotation, t[coarse], r_eci[coarse]) - j2.accel(r_eci[coarse])
+    return j2.accel(r_eci) + CubicSpline(t[coarse], remainder, axis=0)(t)

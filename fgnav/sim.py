@@ -1,0 +1,310 @@
+"""Scenario -> run log: the truth simulator.
+
+A run is a pure function of (scenario, seed): one ``numpy.random.SeedSequence`` per run, and every
+stochastic source draws from its own child stream (fixed slots below), so adding a sensor never changes
+another sensor's noise. Order of work: truth orbit (20x20 field), truth attitude (LVLH hold), IMU (eq. 9),
+star tracker, GNSS receiver (eqs. 1-2), outages (rows removed), the navigation system's initial estimate.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fgnav import attitude as att
+from fgnav.config import Scenario, load_scenario
+from fgnav.errors import FgnavInputError
+from fgnav.runlog import GnssLog, ImuLog, InitialState, RunLog, StarLog, Truth, write_runlog
+
+# Child-stream slots of the run's SeedSequence. Append new sources at the end; never reorder.
+_STREAM_INITIAL, _STREAM_IMU, _STREAM_STAR, _STREAM_GNSS, _STREAM_STAR_IMAGE = range(5)
+_N_STREAMS = 8
+
+
+@dataclass
+class SimulationSummary:
+    """What the simulator made, for the one-line summary."""
+
+    n_imu: int
+    n_gnss: int
+    n_star: int
+    sats_in_view: tuple[float, float, float]
+    wall_time_s: float
+    stage_times_s: dict
+
+
+def _in_windows(t: np.ndarray, windows: list[tuple[float, float]]) -> np.ndarray:
+    """True where t lies inside any [start, end) window."""
+    out = np.zeros(t.shape, dtype=bool)
+    for start, end in windows:
+        out |= (t >= start) & (t < end)
+    return out
+
+
+def _sample_times(duration_s: float, rate_hz: float, imu_rate_hz: float) -> np.ndarray:
+    """Sensor epochs on the IMU grid (the sensor rate must divide the IMU rate)."""
+    ratio = imu_rate_hz / rate_hz
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise FgnavInputError(f"sensor rate {rate_hz:g} Hz must divide the IMU rate {imu_rate_hz:g} Hz")
+    step = int(round(ratio))
+    n_imu = int(round(duration_s * imu_rate_hz))
+    return np.arange(0, n_imu + 1, step) / imu_rate_hz
+
+
+def _imu_spec(sc: Scenario):
+    from fgnav.sensors.imu import ImuSpec
+
+    v = sc.imu.values
+    return ImuSpec(
+        rate_hz=v["rate_hz"], gyro_noise_sigma=v["gyro_noise_sigma"], gyro_bias_sigma=v["gyro_bias_sigma"],
+        gyro_bias_tau_s=v["gyro_bias_tau_s"], gyro_range=v["gyro_range"], gyro_scale_sigma=v["gyro_scale_sigma"],
+        gyro_misalignment_sigma=v["gyro_misalignment_sigma"], gyro_resolution=v["gyro_resolution"],
+        accel_noise_sigma=v["accel_noise_sigma"], accel_bias_sigma=v["accel_bias_sigma"],
+        accel_bias_tau_s=v["accel_bias_tau_s"], accel_resolution=v["accel_resolution"],
+        accel_range=v["accel_range"], accel_scale_sigma=v["accel_scale_sigma"],
+        accel_misalignment_sigma=v["accel_misalignment_sigma"],
+    )
+
+
+def _star_spec(sc: Scenario):
+    from fgnav.sensors.startracker import StarTrackerSpec
+
+    s = sc.star_tracker
+    q_bs = att.rotmat_to_quat(att.euler_rpy_to_rotmat(np.asarray(s.mount_rpy)))
+    return StarTrackerSpec(
+        rate_hz=s.rate_hz, sigma_cross=s.sigma_cross, sigma_roll=s.sigma_roll, q_bs=q_bs,
+        sun_exclusion=s.sun_exclusion, earth_exclusion=s.earth_exclusion,
+    )
+
+
+def resolve_constellation(sc: Scenario, epoch_gps_s: int):
+    """The scenario's GPS satellite source: the built-in constellation, a RINEX nav file or an SP3 file."""
+    from fgnav.gnss.constellation import builtin_constellation
+
+    name = sc.gnss.constellation
+    if name == "builtin":
+        return builtin_constellation(epoch_gps_s), "builtin"
+    path = Path(name)
+    if not path.is_absolute():
+        path = (sc.path.parent / path).resolve()
+    if not path.is_file():
+        raise FgnavInputError(f"{sc.path}: [gnss].constellation = {name!r}: file not found ({path})")
+    lowered = path.name.lower()
+    if lowered.endswith((".sp3", ".sp3.gz", ".eph")):
+        from fgnav.gnss.sp3 import read_sp3
+
+        return read_sp3(path), f"sp3:{path.name}"
+    from fgnav.gnss.ephemeris import BroadcastEphemeris
+    from fgnav.gnss.rinex import read_rinex_nav
+
+    return BroadcastEphemeris(read_rinex_nav(path)), f"rinex:{path.name}"
+
+
+def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) -> tuple[RunLog, SimulationSummary]:
+    """Simulate the scenario (with ``seed`` overriding the scenario's) and return the run log in memory."""
+    from fgnav.frames import EarthOrientation
+    from fgnav.orbit import propagate_truth
+    from fgnav.sensors.imu import simulate_imu
+    from fgnav.sensors.startracker import simulate_star_tracker
+
+    seed = int(sc.run.seed if seed is None else seed)
+    streams = np.random.SeedSequence(seed).spawn(_N_STREAMS)
+    epoch = sc.epoch_gps_s
+    duration = sc.run.duration_s
+    imu_rate = sc.imu.rate_hz
+    stage = {}
+    t0 = time.perf_counter()
+    bar = _Progress(progress, ["orbit", "attitude", "imu", "star", "gnss", "write"])
+
+    n_imu = int(round(duration * imu_rate))
+    t_imu = np.arange(n_imu + 1) / imu_rate
+    earth = EarthOrientation(epoch, -1.0, duration + 1.0)
+    orbit = propagate_truth(epoch, np.asarray(sc.orbit.r0_eci), np.asarray(sc.orbit.v0_eci), t_imu,
+                            gravity=sc.orbit.gravity, degree=sc.orbit.gravity_degree,
+                            drag=({"ballistic_coefficient": sc.orbit.ballistic_coefficient}
+                                  if sc.orbit.drag else None), earth=earth)
+    stage["orbit"] = time.perf_counter() - t0
+    bar.step("attitude")
+
+    t1 = time.perf_counter()
+    q_ib, w_ib_b = att.lvlh_hold(orbit.r_eci, orbit.v_eci, orbit.a_eci, np.asarray(sc.attitude.offset_rpy))
+    stage["attitude"] = time.perf_counter() - t1
+    bar.step("imu")
+
+    t1 = time.perf_counter()
+    rot_bi = np.swapaxes(att.quat_to_rotmat(q_ib), 1, 2)
+    f_b = np.einsum("nij,nj->ni", rot_bi, orbit.a_nongrav_eci)
+    imu_spec = _imu_spec(sc)
+    imu = simulate_imu(t_imu, w_ib_b, f_b, imu_spec, np.random.default_rng(streams[_STREAM_IMU]))
+    stage["imu"] = time.perf_counter() - t1
+    bar.step("star")
+
+    t1 = time.perf_counter()
+    star_log = None
+    star_vectors = None
+    image_stats = {}
+    if sc.star_tracker.enabled:
+        t_star = _sample_times(duration, sc.star_tracker.rate_hz, imu_rate)
+        idx = np.rint(t_star * imu_rate).astype(np.int64)
+        star_spec = _star_spec(sc)
+        if sc.star_tracker.model == "image":
+            from fgnav.sensors.star_camera import simulate_star_images
+
+            keep = ~_in_windows(t_star, sc.outage_windows("star_tracker"))
+            images = simulate_star_images(
+                t_star[keep], q_ib[idx[keep]], orbit.r_eci[idx[keep]], sc.star_camera, star_spec,
+                np.random.default_rng(streams[_STREAM_STAR_IMAGE]), epoch)
+            t_meas, q_meas = images["t"], images["q_ib"]
+            star_vectors = images["star_vectors"]
+            image_stats = images.get("stats", {})
+        else:
+            t_meas, q_meas = simulate_star_tracker(
+                t_star, q_ib[idx], star_spec, np.random.default_rng(streams[_STREAM_STAR]),
+                r_eci=orbit.r_eci[idx], epoch_gps_s=epoch)
+            keep = ~_in_windows(t_meas, sc.outage_windows("star_tracker"))
+            t_meas, q_meas = t_meas[keep], q_meas[keep]
+        star_log = StarLog(t=t_meas, q_ib=q_meas, attrs={
+            "rate_hz": sc.star_tracker.rate_hz, "sigma_cross": sc.star_tracker.sigma_cross,
+            "sigma_roll": sc.star_tracker.sigma_roll, "q_bs": star_spec.q_bs, "model": sc.star_tracker.model,
+            **{f"image_{k}": v for k, v in image_stats.items()},
+        })
+    stage["star"] = time.perf_counter() - t1
+    bar.step("gnss")
+
+    t1 = time.perf_counter()
+    gnss_log, ephemeris, clock_bias, clock_drift, sats_in_view, eph_attrs, precise = _simulate_gnss(
+        sc, epoch, t_imu, orbit, q_ib, w_ib_b, earth, np.random.default_rng(streams[_STREAM_GNSS]))
+    stage["gnss"] = time.perf_counter() - t1
+    bar.step("write")
+
+    initial = _initial_estimate(sc, orbit, q_ib, imu, clock_bias, clock_drift,
+                                np.random.default_rng(streams[_STREAM_INITIAL]))
+    truth = Truth(t=t_imu, r_eci=orbit.r_eci, v_eci=orbit.v_eci, q_ib=q_ib, w_ib_b=w_ib_b,
+                  gyro_bias=imu.gyro_bias, accel_bias=imu.accel_bias, clock_bias=clock_bias,
+                  clock_drift=clock_drift)
+    imu_attrs = {
+        "rate_hz": imu_rate, "gyro_noise_sigma": sc.imu.gyro_noise_sigma,
+        "accel_noise_sigma": sc.imu.accel_noise_sigma, "gyro_bias_sigma": sc.imu.gyro_bias_sigma,
+        "gyro_bias_tau_s": sc.imu.gyro_bias_tau_s, "accel_bias_sigma": sc.imu.accel_bias_sigma,
+        "accel_bias_tau_s": sc.imu.accel_bias_tau_s, "gyro_range": sc.imu.gyro_range,
+        "accel_resolution": sc.imu.accel_resolution,
+    }
+    log = RunLog(
+        epoch_gps_s=epoch, initial=initial,
+        imu=ImuLog(t=t_imu, gyro=imu.gyro, accel=imu.accel, attrs=imu_attrs),
+        gnss=gnss_log, ephemeris=ephemeris, ephemeris_attrs=eph_attrs, precise_orbit=precise,
+        star=star_log, star_vectors=star_vectors, truth=truth,
+        attrs={"scenario": sc.text, "scenario_path": str(sc.path), "scenario_name": sc.run.name, "seed": seed,
+               "duration_s": duration, "simulator": "fgnav.sim"},
+    )
+    summary = SimulationSummary(
+        n_imu=len(t_imu), n_gnss=0 if gnss_log is None else len(gnss_log.t),
+        n_star=0 if star_log is None else len(star_log.t), sats_in_view=sats_in_view,
+        wall_time_s=time.perf_counter() - t0, stage_times_s=stage)
+    bar.close()
+    return log, summary
+
+
+def _simulate_gnss(sc, epoch, t_imu, orbit, q_ib, w_ib_b, earth, rng):
+    """Run the receiver model; returns the /gnss log, ephemeris datasets and the truth clock at IMU times."""
+    n = len(t_imu)
+    if not sc.gnss.enabled:
+        return None, None, np.zeros(n), np.zeros(n), (0.0, 0.0, 0.0), {}, None
+    from fgnav.gnss.receiver import GnssSpec, simulate_gnss
+
+    g = sc.gnss
+    source, source_name = resolve_constellation(sc, epoch)
+    spec = GnssSpec(
+        rate_hz=g.rate_hz, pseudorange_sigma=g.pseudorange_sigma, pseudorange_rate_sigma=g.pseudorange_rate_sigma,
+        antenna_half_cone=g.antenna_half_cone, mask_height=g.mask_height, max_channels=g.max_channels,
+        lever_arm_b=np.asarray(g.lever_arm_b), clock_h0=g.clock_h0, clock_h_minus2=g.clock_h_minus2,
+        clock_beta=g.clock_beta, clock_bias0=g.clock_bias0, clock_drift0=g.clock_drift0,
+    )
+    t_epochs = _sample_times(sc.run.duration_s, g.rate_hz, sc.imu.rate_hz)
+    keep = ~_in_windows(t_epochs, sc.outage_windows("gnss"))
+    out = simulate_gnss(epoch, t_imu, orbit.r_eci, orbit.v_eci, q_ib, t_epochs, spec, source, earth, rng,
+                        keep_mask=keep, w_ib_b=w_ib_b)
+    gnss = GnssLog(
+        t=out["t"], prn=out["prn"], pseudorange=out["pseudorange"], pseudorange_rate=out["pseudorange_rate"],
+        sat_pos_eci=out["sat_pos_eci"], sat_clock=out["sat_clock"],
+        attrs={
+            "rate_hz": g.rate_hz, "pseudorange_sigma": g.pseudorange_sigma,
+            "pseudorange_rate_sigma": g.pseudorange_rate_sigma, "lever_arm_b": np.asarray(g.lever_arm_b),
+            "clock_q_bias": out["clock_q_bias"], "clock_q_drift": out["clock_q_drift"],
+            "clock_beta": g.clock_beta, "ephemeris_source": source_name,
+            "antenna_half_cone": g.antenna_half_cone, "mask_height": g.mask_height,
+            "max_channels": g.max_channels,
+        },
+    )
+    ephemeris = precise = None
+    eph_attrs = {"source": source_name}
+    if hasattr(source, "to_datasets"):
+        datasets = source.to_datasets()
+        if source_name.startswith("sp3"):
+            precise = datasets
+        else:
+            ephemeris = datasets
+    n_view = out.get("n_visible_per_epoch")
+    if n_view is not None and len(n_view):
+        stats = (float(np.min(n_view)), float(np.mean(n_view)), float(np.max(n_view)))
+    else:
+        stats = (0.0, 0.0, 0.0)
+    return gnss, ephemeris, out["clock_bias"], out["clock_drift"], stats, eph_attrs, precise
+
+
+def _initial_estimate(sc, orbit, q_ib, imu, clock_bias, clock_drift, rng) -> InitialState:
+    """The navigation system's initial estimate: truth at t = 0 plus the scenario's initial errors."""
+    e = sc.initial_error
+    draw = (lambda sigma, size: rng.normal(0.0, sigma, size)) if e.random else (
+        lambda sigma, size: np.full(size, sigma, dtype=float))
+    sigma_bg = max(sc.imu.gyro_bias_sigma, 1e-12)
+    sigma_ba = max(sc.imu.accel_bias_sigma, 1e-12)
+    dtheta = draw(e.attitude_sigma, 3)
+    # R_true = R_est Exp(dtheta)  =>  q_est = q_true * Exp(-dtheta)
+    q_est = att.quat_multiply(q_ib[0], att.quat_from_rotvec(-dtheta))
+    return InitialState(
+        r_eci=orbit.r_eci[0] + draw(e.position_sigma, 3),
+        v_eci=orbit.v_eci[0] + draw(e.velocity_sigma, 3),
+        q_ib=att.quat_normalize(q_est),
+        gyro_bias=np.zeros(3), accel_bias=np.zeros(3),
+        clock_bias=float(clock_bias[0] + draw(e.clock_bias_sigma, 1)[0]),
+        clock_drift=float(clock_drift[0] + draw(e.clock_drift_sigma, 1)[0]),
+        sigma_r=np.full(3, e.position_sigma), sigma_v=np.full(3, e.velocity_sigma),
+        sigma_att=np.full(3, e.attitude_sigma), sigma_gyro_bias=np.full(3, sigma_bg),
+        sigma_accel_bias=np.full(3, sigma_ba), sigma_clock_bias=e.clock_bias_sigma,
+        sigma_clock_drift=e.clock_drift_sigma,
+    )
+
+
+class _Progress:
+    """A tqdm bar over the simulation stages (silent when disabled)."""
+
+    def __init__(self, enabled: bool, stages: list[str]) -> None:
+        self._bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=len(stages), desc="simulate: orbit", unit="stage", leave=False)
+
+    def step(self, name: str) -> None:
+        if self._bar is not None:
+            self._bar.update(1)
+            self._bar.set_description(f"simulate: {name}")
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.update(self._bar.total - self._bar.n)
+            self._bar.close()
+
+
+def simulate_to_file(scenario_path: str | os.PathLike, out_path: str | os.PathLike, seed: int | None = None,
+                     progress: bool = False) -> tuple[Path, SimulationSummary]:
+    """Load the scenario, simulate it and write the run log atomically; returns (path, summary)."""
+    sc = load_scenario(scenario_path)
+    log, summary = build_runlog(sc, seed=seed, progress=progress)
+    path = write_runlog(out_path, log)
+    return path, summary

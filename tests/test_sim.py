@@ -1,0 +1,91 @@
+"""The simulator: a short version of the paper's outage scenario, end to end through the run log."""
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from fgnav.cli import main
+from fgnav.runlog import read_runlog
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+
+
+def short_scenario(tmp_path: Path, duration: float = 120.0, extra: str = "", name: str = "short.toml") -> Path:
+    """The paper's outage scenario cut to ``duration`` s with one outage from 1/4 to 1/2 of the run."""
+    text = (SCENARIOS / "lu2011_outage.toml").read_text()
+    head, _, _ = text.partition("# Table 2")
+    head = head.replace("duration_s = 6000.0", f"duration_s = {duration}")
+    path = tmp_path / name
+    outage = f'\n[[outage]]\nstart_s = {duration / 4}\nend_s = {duration / 2}\nsensors = ["gnss", "star_tracker"]\n'
+    path.write_text(head + extra + outage)
+    return path
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("sim")
+    out = tmp / "run.h5"
+    assert main(["simulate", str(short_scenario(tmp)), "-o", str(out), "-q"]) == 0
+    return out
+
+
+def test_run_log_holds_every_group_with_units(short_run):
+    with h5py.File(short_run) as h5:
+        assert h5.attrs["format"] == "fgnav-runlog" and h5.attrs["version"] == 1
+        assert h5.attrs["epoch_gps_s"] == 1325037600
+        for name in ("imu/t", "imu/gyro", "imu/accel", "gnss/t", "gnss/prn", "gnss/pseudorange",
+                     "gnss/pseudorange_rate", "gnss/sat_pos_eci", "gnss/sat_clock", "star/t", "star/q_ib",
+                     "truth/r_eci", "truth/v_eci", "truth/q_ib", "truth/clock_bias", "initial/r_eci"):
+            assert "units" in h5[name].attrs, name
+        assert len(h5["gnss/ephemeris"]) > 10
+        assert "[orbit]" in h5.attrs["scenario"]
+
+
+def test_outage_rows_are_removed(short_run):
+    log = read_runlog(short_run)
+    for t in (log.gnss.t, log.star.t):
+        inside = (t >= 30.0) & (t < 60.0)
+        assert not inside.any(), f"{inside.sum()} measurements inside the 30-60 s outage"
+        assert (t < 30.0).any() and (t >= 60.0).any()
+    assert len(log.imu.t) == 120 * 100 + 1  # the IMU never stops
+
+
+def test_accelerometer_senses_no_gravity_in_free_fall(short_run):
+    log = read_runlog(short_run)
+    # specific force is zero without drag: the output is bias + noise, far below gravity (8.4 m/s^2 here)
+    mean = log.imu.accel.mean(axis=0)
+    err = mean - log.truth.accel_bias.mean(axis=0)
+    sigma_mean = log.imu.attrs["accel_noise_sigma"] / np.sqrt(len(log.imu.t))
+    assert np.all(np.abs(err) < 5 * sigma_mean + 3 * log.imu.attrs["accel_resolution"] / np.sqrt(12)), (err, sigma_mean)
+
+
+def test_same_seed_same_run_and_streams_are_independent(tmp_path):
+    a = tmp_path / "a.h5"
+    b = tmp_path / "b.h5"
+    c = tmp_path / "c.h5"
+    sc = short_scenario(tmp_path, duration=20.0)
+    no_star = short_scenario(tmp_path, duration=20.0, name="nostar.toml")
+    no_star.write_text(no_star.read_text().replace('[star_tracker]\n', '[star_tracker]\nenabled = false\n'))
+    for path, scen in ((a, sc), (b, sc), (c, no_star)):
+        assert main(["simulate", str(scen), "-o", str(path), "-q"]) == 0
+    la, lb, lc = read_runlog(a), read_runlog(b), read_runlog(c)
+    np.testing.assert_array_equal(la.imu.gyro, lb.imu.gyro)
+    np.testing.assert_array_equal(la.gnss.pseudorange, lb.gnss.pseudorange)
+    # removing a sensor changes no other sensor's noise
+    assert lc.star is None
+    np.testing.assert_array_equal(la.imu.gyro, lc.imu.gyro)
+    np.testing.assert_array_equal(la.gnss.pseudorange, lc.gnss.pseudorange)
+    assert main(["simulate", str(sc), "-o", str(c), "-q", "--seed", "7"]) == 0
+    assert not np.array_equal(read_runlog(c).imu.gyro, la.imu.gyro)
+
+
+def test_malformed_scenario_writes_nothing(tmp_path, capsys):
+    sc = short_scenario(tmp_path, duration=20.0)
+    sc.write_text(sc.read_text().replace("rate_hz = 100.0", "rate_hz = \"fast\""))
+    out = tmp_path / "run.h5"
+    assert main(["simulate", str(sc), "-o", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "short.toml" in err and "[imu].rate_hz = 'fast'" in err
+    assert not out.exists()
