@@ -6,8 +6,10 @@ Flow (the evaluation reads files only; estimators run in their own processes and
 2. Run each estimator once per run log (``fgnav.methods.run_producer``; ``isam2`` yields ``isam2`` and
    ``isam2-online``, ``ekf-rts`` yields ``ekf`` too), in up to ``jobs`` worker processes (at most 2: the
    machines this runs on have 2 cores), longest jobs first, each writing ``est_<method>.h5`` atomically.
-3. Metrics of every estimate (``fgnav.evaluate.metrics``), aggregated over seeds; subsystem evaluations of the
-   first run; ``metrics.json``, ``report.html`` and ``recording.rrd`` (all written atomically).
+3. Metrics of every estimate (``fgnav.evaluate.metrics``) as soon as its file is written, and the subsystem
+   evaluations of the first run as soon as it is simulated, in the main process while the workers are still
+   busy (so the evaluation uses the core an estimator leaves idle); aggregation over seeds;
+   ``metrics.json``, ``report.html`` and ``recording.rrd`` (all written atomically).
 
 Output layout: one seed -> ``OUT/runlog.h5`` (scenario input), ``OUT/est_<method>.h5``; several seeds ->
 ``OUT/seed_<s>/runlog.h5`` and ``OUT/seed_<s>/est_<method>.h5``; always ``OUT/metrics.json``,
@@ -177,6 +179,41 @@ def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, .
             yield seed, prod, (prod, str(runlogs[seed]), paths, options.get(prod, {}))
 
     say(f"compare {input_path.name}: methods {', '.join(methods)}; seeds {seed_list}; {workers} worker(s)")
+    first = seed_list[0]
+    per_method_seed: dict = {m: {} for m in methods}
+    first_results: list = []
+    logs: dict = {}
+    remaining = {s: set(methods) for s in seed_list}
+    timing["metrics_s"] = 0.0
+    sub = None
+
+    def runlog_of(seed):
+        if seed not in logs:
+            logs[seed] = read_runlog(runlogs[seed])
+        return logs[seed]
+
+    def evaluate(seed, method, path: Path) -> None:
+        # evaluated as soon as the file exists, while other estimators are still running
+        t0 = time.perf_counter()
+        log = runlog_of(seed)
+        est = read_estimate(path)
+        result, err, win = evaluate_estimate(log, est, str(runlogs[seed]), str(path))
+        result["estimate_file"] = str(path.relative_to(out)) if path.is_relative_to(out) else str(path)
+        per_method_seed[method][seed if seed is not None else 0] = result
+        if seed == first:
+            first_results.append(MethodResult(method, err, win, result, est.monitor))
+        remaining[seed].discard(method)
+        if not remaining[seed] and seed != first:
+            logs.pop(seed, None)
+        timing["metrics_s"] += time.perf_counter() - t0
+
+    def evaluate_first_subsystems() -> None:
+        nonlocal sub
+        t0 = time.perf_counter()
+        sub = evaluate_subsystems(runlog_of(first))
+        timing["subsystems_s"] = time.perf_counter() - t0
+        say(f"subsystems GPS / CNS / SINS alone ({timing['subsystems_s']:.1f} s)")
+
     executor = None
     if workers > 1:
         executor = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
@@ -194,10 +231,15 @@ def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, .
                 fut = executor.submit(fn, *args)
             pending[fut] = tag
 
+        def submit_estimators(seed) -> None:
+            for s2, p2, args in est_task(seed):
+                submit(run, args, ("est", s2, p2))
+            if seed == first:
+                evaluate_first_subsystems()
+
         if kind == "runlog":
             runlogs[None] = input_path
-            for seed, prod, args in est_task(None):
-                submit(run, args, ("est", seed, prod))
+            submit_estimators(None)
         else:
             for s in seed_list:
                 folders[s].mkdir(parents=True, exist_ok=True)
@@ -214,8 +256,7 @@ def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, .
                     runlogs[seed] = Path(res["path"])
                     timing["simulate_s"][str(seed)] = res["wall_time_s"]
                     say(f"simulated seed {seed}: {res['path']} ({res['wall_time_s']:.1f} s)")
-                    for s2, p2, args in est_task(seed):
-                        submit(run, args, ("est", s2, p2))
+                    submit_estimators(seed)
                 else:
                     key = f"{prod}" if not multi else f"{prod}/seed_{seed}"
                     if exc is not None:
@@ -226,45 +267,24 @@ def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, .
                         continue
                     res = fut.result()
                     timing["estimators_s"][key] = res.pop("_elapsed_s", None)
+                    say(f"{key} done: {', '.join(res)} ({timing['estimators_s'][key] or 0:.1f} s)")
                     for m, info in res.items():
                         est_paths[seed][m] = Path(info["path"])
-                    say(f"{key} done: {', '.join(res)} ({timing['estimators_s'][key] or 0:.1f} s)")
+                        evaluate(seed, m, Path(info["path"]))
     finally:
         if executor is not None:
             executor.shutdown(wait=True, cancel_futures=True)
-
-    # ------------------------------------------------------------------------- evaluation
-    t_eval = time.perf_counter()
-    per_method_seed: dict = {m: {} for m in methods}
-    first = seed_list[0]
-    first_results: list = []
-    first_log = None
-    for s in seed_list:
-        log = read_runlog(runlogs[s])
-        if s == first:
-            first_log = log
-        for m in methods:
-            if m not in est_paths[s]:
-                continue
-            est = read_estimate(est_paths[s][m])
-            result, err, win = evaluate_estimate(log, est, str(runlogs[s]), str(est_paths[s][m]))
-            result["estimate_file"] = str(est_paths[s][m].relative_to(out)) if est_paths[s][m].is_relative_to(
-                out) else str(est_paths[s][m])
-            per_method_seed[m][s if s is not None else 0] = result
-            if s == first:
-                first_results.append(MethodResult(m, err, win, result, est.monitor))
-    timing["metrics_s"] = time.perf_counter() - t_eval
-    t_sub = time.perf_counter()
-    sub = evaluate_subsystems(first_log)
-    timing["subsystems_s"] = time.perf_counter() - t_sub
-    say(f"metrics ({timing['metrics_s']:.1f} s) and subsystems ({timing['subsystems_s']:.1f} s)")
+    first_log = runlog_of(first)
+    order = {m: k for k, m in enumerate(methods)}
+    first_results.sort(key=lambda r: order[r.method])
+    say(f"metrics of {sum(len(v) for v in per_method_seed.values())} estimates ({timing['metrics_s']:.1f} s)")
 
     doc: dict = {
         "scenario": _scenario_info(input_path, kind, first_log),
         "run_log": str(runlogs[first]),
         "seeds": [s for s in seed_list if s is not None] or None,
         "methods": {m: aggregate_seeds(v) for m, v in per_method_seed.items() if v},
-        "subsystems": sub.summary(),
+        "subsystems": sub.summary() if sub is not None else None,
         "windows": {
             "outages_s": [list(o) for o in first_results[0].windows.outages] if first_results else [],
             "after_outage_s": first_results[0].windows.after_outage_s if first_results else None,
