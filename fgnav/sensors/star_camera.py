@@ -390,12 +390,14 @@ class StarCamera:
         signal = mean[inside]
         if rng is not None:
             signal = rng.poisson(signal).astype(np.float64)
-        img = np.bincount(flat, weights=signal, minlength=w * h).reshape(h, w).astype(np.float32)
-        img += np.float32(sp.background_e)
+        img = np.empty((h, w), dtype=np.float32)
         if rng is not None:
-            noise = rng.standard_normal((h, w), dtype=np.float32)
-            noise *= np.float32(math.sqrt(sp.background_e + sp.read_noise_e**2))
-            img += noise
+            rng.standard_normal(dtype=np.float32, out=img)
+            img *= np.float32(math.sqrt(sp.background_e + sp.read_noise_e**2))
+            img += np.float32(sp.background_e)
+        else:
+            img.fill(sp.background_e)
+        np.add.at(img.reshape(-1), flat, signal.astype(np.float32))
         np.minimum(img, np.float32(sp.full_well_e), out=img)
         img *= np.float32(1.0 / sp.gain_e_per_dn)
         np.rint(img, out=img)
