@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from fgnav.errors import FgnavInputError
 from fgnav.evaluate.compare import run_compare
 from fgnav.runlog import read_runlog
 
+ROOT = Path(__file__).resolve().parents[1]
 ERRORS_M = {"ekf": 2.0, "ekf-rts": 1.0, "batch": 0.5, "isam2": 0.6, "isam2-online": 1.5, "fixedlag": 0.8}
 
 
@@ -72,3 +74,34 @@ def test_compare_refuses_seeds_for_a_run_log_and_unknown_methods(runlog_path, tm
         run_compare(runlog_path, ["ekf"], tmp_path, seeds=[1, 2], progress=False, runner=stand_in_runner)
     with pytest.raises(FgnavInputError, match="valid methods"):
         run_compare(runlog_path, ["kalman"], tmp_path, progress=False, runner=stand_in_runner)
+
+
+def _short_scenario(tmp_path):
+    """The paper's outage scenario shortened to 300 s with outages 0-50 s and 150-200 s, IMU at 10 Hz."""
+    text = (ROOT / "scenarios" / "lu2011_outage.toml").read_text()
+    text = text.replace("duration_s = 6000.0", "duration_s = 300.0").replace("rate_hz = 100.0", "rate_hz = 10.0")
+    text = text.replace("end_s = 600.0", "end_s = 50.0").replace("start_s = 4000.0", "start_s = 150.0")
+    text = text.replace("end_s = 4800.0", "end_s = 200.0")
+    path = tmp_path / "short.toml"
+    path.write_text(text)
+    return path
+
+
+def test_compare_scenario_with_seeds_aggregates_and_finds_the_scenario_outages(tmp_path):
+    pytest.importorskip("fgnav.orbit")
+    scenario = _short_scenario(tmp_path)
+    doc = run_compare(scenario, ["ekf", "batch"], tmp_path / "out", seeds=[1, 2], jobs=1, progress=False,
+                      runner=stand_in_runner, write_rrd=False)
+    out = tmp_path / "out"
+    for s in (1, 2):
+        assert (out / f"seed_{s}" / "runlog.h5").exists() and (out / f"seed_{s}" / "est_ekf.h5").exists()
+    entry = doc["methods"]["ekf"]
+    assert set(entry["per_seed"]) == {"1", "2"} and entry["seeds"] == [1, 2]
+    np.testing.assert_allclose(entry["signal"]["pos_rms_m"], [2, 0, 0, 2], atol=1e-6)
+    np.testing.assert_allclose(entry["max_over_seeds"]["signal"]["pos_rms_m"], [2, 0, 0, 2], atol=1e-6)
+    # outages from the measurement times alone: nothing before 50 s, nothing after the last epoch before 150 s
+    outages = doc["windows"]["outages_s"]
+    assert len(outages) == 2, outages
+    assert outages[0][0] == 0.0 and 50.0 <= outages[0][1] <= 51.0, outages
+    assert 148.0 <= outages[1][0] < 150.0 and 200.0 <= outages[1][1] <= 201.0, outages
+    assert doc["scenario"]["name"] == "lu2011_outage" and (out / "report.html").exists()
