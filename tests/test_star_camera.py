@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from fgnav.attitude import quat_to_rotmat, rotmat_to_quat
 from fgnav.errors import FgnavInputError
 from fgnav.sensors.star_camera import (
     StarCamera,
@@ -12,7 +13,6 @@ from fgnav.sensors.star_camera import (
     quat_from_mount_rpy_deg,
     sun_moon_directions_j2000,
 )
-from fgnav.sensors.star_vectors import quat_from_rotmat, rotmat_from_quat
 from fgnav.timescales import gps_to_jd_tt
 
 EPOCH = 1325037600  # 2022-01-01T02:00:00 GPST
@@ -58,7 +58,7 @@ def test_unknown_scenario_key_is_an_error():
 def test_mount_rpy_gives_zenith_boresight():
     """Roll 180 deg about body x: sensor +z (boresight) = body -z (zenith in LVLH hold)."""
     spec = StarCameraSpec.from_mapping({"mount_rpy_deg": [180.0, 0.0, 0.0], "resolution_px": [512, 256]})
-    np.testing.assert_allclose(rotmat_from_quat(np.array(spec.q_bs))[:, 2], [0, 0, -1], atol=1e-15)
+    np.testing.assert_allclose(quat_to_rotmat(np.array(spec.q_bs))[:, 2], [0, 0, -1], atol=1e-15)
     assert spec.resolution_px == (512, 256)
 
 
@@ -129,7 +129,7 @@ def _q_pointing(cam: StarCamera, direction: np.ndarray) -> np.ndarray:
     x = np.cross([0.0, 0.0, 1.0], z)
     x /= np.linalg.norm(x)
     r_is = np.column_stack([x, np.cross(z, x), z])
-    return quat_from_rotmat(r_is @ cam.r_bs.T)
+    return rotmat_to_quat(r_is @ cam.r_bs.T)
 
 
 def test_exclusion_sun_moon_earth():
@@ -172,7 +172,7 @@ def test_render_places_stars_where_projected():
     q = quat_from_mount_rpy_deg((10.0, 20.0, 30.0))
     frame = cam.render(q, np.random.default_rng(0))
     assert frame.hip.size > 10
-    s = frame.u_eci @ (rotmat_from_quat(q) @ cam.r_bs)
+    s = frame.u_eci @ (quat_to_rotmat(q) @ cam.r_bs)
     np.testing.assert_allclose(cam.project_sensor(s), frame.uv_px)
     assert frame.image.shape == (1024, 1024) and frame.image.dtype == np.uint16
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
+from fgnav.attitude import quat_to_rotmat, rotmat_from_rotvec, rotmat_to_quat
 from fgnav.errors import FgnavInputError
 from fgnav.sensors.star_camera import StarCamera, StarCameraSpec, sun_moon_directions_j2000
 from fgnav.sensors.star_processing import (
@@ -16,7 +17,6 @@ from fgnav.sensors.star_processing import (
     star_processor,
     wahba_covariance,
 )
-from fgnav.sensors.star_vectors import quat_from_rotmat, rotmat_exp, rotmat_from_quat
 
 EPOCH = 1325037600  # 2022-01-01T02:00:00 GPST
 SPEC = StarCameraSpec()
@@ -102,7 +102,7 @@ def test_centroid_scatter_matches_predicted_sigma_and_respects_cramer_rao():
 @pytest.mark.parametrize("n", [2, 3, 25])
 def test_wahba_exact_for_noise_free_vectors(n):
     rng = np.random.default_rng(n)
-    r_true = rotmat_from_quat(_random_quats(rng, 1)[0])
+    r_true = quat_to_rotmat(_random_quats(rng, 1)[0])
     b = _units(rng, n)
     r = solve_wahba(b, b @ r_true.T, rng.uniform(0.5, 2.0, n))
     err = np.max(np.abs(r - r_true))
@@ -113,7 +113,7 @@ def test_wahba_exact_for_noise_free_vectors(n):
 def test_wahba_covariance_matches_monte_carlo():
     """Sample covariance of dtheta over 4000 noisy solutions vs Shuster's P (trace within 5 %, 4 sigma)."""
     rng = np.random.default_rng(20)
-    r_true = rotmat_from_quat(_random_quats(rng, 1)[0])
+    r_true = quat_to_rotmat(_random_quats(rng, 1)[0])
     b = np.array([[0.05, 0.02, 1.0], [-0.1, 0.08, 1.0], [0.12, -0.1, 1.0], [0.0, 0.15, 1.0], [-0.14, -0.05, 1.0]])
     b /= np.linalg.norm(b, axis=1, keepdims=True)
     sigma = np.array([1e-5, 2e-5, 1e-5, 3e-5, 1.5e-5])
@@ -124,7 +124,7 @@ def test_wahba_covariance_matches_monte_carlo():
         b_noisy = b + (rng.normal(size=b.shape) * sigma[:, None])
         b_noisy /= np.linalg.norm(b_noisy, axis=1, keepdims=True)
         r = solve_wahba(b_noisy, u, 1 / sigma**2)
-        d.append(attitude_error_sensor(quat_from_rotmat(r_true), quat_from_rotmat(r), np.array([1.0, 0, 0, 0])))
+        d.append(attitude_error_sensor(rotmat_to_quat(r_true), rotmat_to_quat(r), np.array([1.0, 0, 0, 0])))
     d = np.array(d)
     ratio = np.trace(np.cov(d.T)) / np.trace(p)
     assert abs(ratio - 1.0) < 0.05, f"Monte Carlo / Shuster covariance trace {ratio:.3f}, bound 1 +- 0.05"
@@ -147,8 +147,8 @@ def test_identification_with_prior_on_rendered_frames(processor):
     cam = processor.camera
     for q in _random_quats(rng, 12):
         frame = cam.render(q, rng)
-        tilt = rotmat_exp(_units(rng, 1)[0] * math.radians(0.03))
-        q_prior = quat_from_rotmat(rotmat_from_quat(q) @ tilt)
+        tilt = rotmat_from_rotvec(_units(rng, 1)[0] * math.radians(0.03))
+        q_prior = rotmat_to_quat(quat_to_rotmat(q) @ tilt)
         sol = processor.solve_with_prior(detect_centroids(frame.image, SPEC), q_prior)
         assert sol is not None and sol.method == "prior"
         assert sol.hip.size >= SPEC.min_matches
@@ -179,7 +179,7 @@ def test_wrong_prior_falls_back_to_lost_in_space(processor):
     rng = np.random.default_rng(32)
     q = _random_quats(rng, 1)[0]
     frame = processor.camera.render(q, rng)
-    q_far = quat_from_rotmat(rotmat_from_quat(q) @ rotmat_exp(np.array([0.0, 0.05, 0.0])))
+    q_far = rotmat_to_quat(quat_to_rotmat(q) @ rotmat_from_rotvec(np.array([0.0, 0.05, 0.0])))
     sol = processor.process(frame.image, q_far)
     assert sol is not None and sol.method == "lost-in-space"
     _check_identities(frame, sol)
@@ -205,9 +205,9 @@ def test_attitude_error_consistent_with_shuster_covariance(processor):
 def test_simulate_star_images_outputs_and_exclusion():
     rng = np.random.default_rng(40)
     t = np.arange(12, dtype=float)
-    q0 = rotmat_from_quat(_random_quats(rng, 1)[0])
+    q0 = quat_to_rotmat(_random_quats(rng, 1)[0])
     rate = np.array([0.0, 0.0011, 0.0003])  # orbital-rate rotation, rad/s
-    r_ib = q0 @ rotmat_exp(t[:, None] * rate)
+    r_ib = q0 @ rotmat_from_rotvec(t[:, None] * rate)
     cam = StarCamera(SPEC, EPOCH)
     bore = (r_ib @ cam.r_bs)[:, :, 2]
     r_eci = 6938e3 * bore  # boresight at zenith
@@ -219,7 +219,7 @@ def test_simulate_star_images_outputs_and_exclusion():
         x /= np.linalg.norm(x)
         r_ib[k] = np.column_stack([x, np.cross(z, x), z]) @ cam.r_bs.T
         r_eci[k] = 6938e3 * z
-    q_true = quat_from_rotmat(r_ib)
+    q_true = rotmat_to_quat(r_ib)
     out = simulate_star_images(t, q_true, r_eci, SPEC, rng, EPOCH)
     st = out["stats"]
     assert st["excluded_sun"] == 2 and st["attempted"] == 10 and st["solved"] == 10
@@ -263,7 +263,7 @@ def test_orbit_attitude_error_matches_theory_200_frames():
     y = np.broadcast_to(-h_hat, z.shape)
     x = np.cross(y, z)
     assert np.all(np.sum(x * v_dir, axis=1) > 0.99)
-    q_ib = quat_from_rotmat(np.stack([x, y, z], axis=-1))
+    q_ib = rotmat_to_quat(np.stack([x, y, z], axis=-1))
     out = simulate_star_images(t, q_ib, r_eci, SPEC, np.random.default_rng(50), EPOCH)
     st = out["stats"]
     assert st["identification_rate"] >= 0.99 and st["frames_with_misidentification"] == 0, st

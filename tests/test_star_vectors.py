@@ -3,16 +3,8 @@
 import numpy as np
 import pytest
 
-from fgnav.sensors.star_vectors import (
-    gtsam_star_factor,
-    predict_star_body,
-    quat_from_rotmat,
-    rotmat_exp,
-    rotmat_from_quat,
-    rotmat_log,
-    star_vector_residual,
-    tangent_basis,
-)
+from fgnav.attitude import quat_to_rotmat, rotmat_from_rotvec, rotmat_to_quat
+from fgnav.sensors.star_vectors import gtsam_star_factor, predict_star_body, star_vector_residual, tangent_basis
 
 
 def _random_quats(rng, n):
@@ -23,18 +15,6 @@ def _random_quats(rng, n):
 def _random_units(rng, n):
     u = rng.normal(size=(n, 3))
     return u / np.linalg.norm(u, axis=1, keepdims=True)
-
-
-def test_quaternion_rotation_round_trips():
-    rng = np.random.default_rng(0)
-    q = _random_quats(rng, 500)
-    q *= np.sign(q[:, :1])
-    np.testing.assert_allclose(quat_from_rotmat(rotmat_from_quat(q)), q, atol=1e-14)
-    v = _random_units(rng, 500) * rng.uniform(0, 3.1, (500, 1))  # angles below pi
-    np.testing.assert_allclose(rotmat_log(rotmat_exp(v)), v, atol=1e-12)
-    # Hamilton convention: 90 deg about z maps x to y
-    r = rotmat_from_quat(np.array([np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)]))
-    np.testing.assert_allclose(r @ [1.0, 0, 0], [0, 1.0, 0], atol=1e-15)
 
 
 def test_tangent_basis_orthonormal_right_handed():
@@ -60,7 +40,7 @@ def test_jacobian_matches_central_differences(seed):
     rng = np.random.default_rng(seed)
     q = _random_quats(rng, 1)[0]
     u = _random_units(rng, 10)
-    r = rotmat_from_quat(q)
+    r = quat_to_rotmat(q)
     b_meas = predict_star_body(q, u) + 1e-4 * rng.normal(size=(10, 3))  # off the prediction, like real data
     b_meas /= np.linalg.norm(b_meas, axis=1, keepdims=True)
     _, h = star_vector_residual(q, u, b_meas)
@@ -69,8 +49,8 @@ def test_jacobian_matches_central_differences(seed):
     for k in range(3):
         d = np.zeros(3)
         d[k] = step
-        zp, _ = star_vector_residual(quat_from_rotmat(r @ rotmat_exp(d)), u, b_meas)
-        zm, _ = star_vector_residual(quat_from_rotmat(r @ rotmat_exp(-d)), u, b_meas)
+        zp, _ = star_vector_residual(rotmat_to_quat(r @ rotmat_from_rotvec(d)), u, b_meas)
+        zm, _ = star_vector_residual(rotmat_to_quat(r @ rotmat_from_rotvec(-d)), u, b_meas)
         num[:, :, k] = -(zp - zm) / (2 * step)
     err = np.max(np.abs(num - h))
     assert err < 1e-9, f"Jacobian vs central differences: {err:.2e}, bound 1e-9"
@@ -83,10 +63,10 @@ def test_gtsam_attitude_factor_agrees_with_residual_model():
     sigma = 2e-5
     for q in _random_quats(rng, 5):
         u = _random_units(rng, 1)[0]
-        r_true = rotmat_from_quat(q)
+        r_true = quat_to_rotmat(q)
         b_meas = r_true.T @ u
-        r_est = r_true @ rotmat_exp(rng.normal(size=3) * 1e-4)
-        q_est = quat_from_rotmat(r_est)
+        r_est = r_true @ rotmat_from_rotvec(rng.normal(size=3) * 1e-4)
+        q_est = rotmat_to_quat(r_est)
         z, h = star_vector_residual(q_est, u[None], b_meas[None])
         factor = gtsam_star_factor(1, u, b_meas, sigma)
         values = gtsam.Values()

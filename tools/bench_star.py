@@ -23,6 +23,7 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from fgnav.attitude import quat_to_rotmat, rotmat_to_quat
 from fgnav.frames import rot_j2000_to_lvlh
 from fgnav.sensors.star_camera import StarCameraSpec
 from fgnav.sensors.star_processing import (
@@ -30,7 +31,6 @@ from fgnav.sensors.star_processing import (
     simulate_star_images,
     star_processor,
 )
-from fgnav.sensors.star_vectors import quat_from_rotmat, rotmat_from_quat
 
 EPOCH_GPS_S = 1325037600  # 2022-01-01T02:00:00 GPST
 GM = 3.986004418e14
@@ -52,7 +52,7 @@ def orbit_lvlh_attitude(t: np.ndarray, offset_rpy_deg: float = 1.0) -> tuple[np.
     ry = np.array([[ca, 0, sa], [0, 1, 0], [-sa, 0, ca]])
     rz = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1]])
     r_ib = np.swapaxes(c, 1, 2) @ (rz @ ry @ rx)
-    return r, quat_from_rotmat(r_ib)
+    return r, rotmat_to_quat(r_ib)
 
 
 def _accuracy(frames: int, frame_interval_s: float, spec: StarCameraSpec, seed: int) -> dict:
@@ -63,7 +63,7 @@ def _accuracy(frames: int, frame_interval_s: float, spec: StarCameraSpec, seed: 
     vec = out["star_vectors"]
     f = spec.focal_length_px
     # theory from the per-star sigmas and the star-field radius of each frame
-    r_bs = rotmat_from_quat(np.asarray(spec.q_bs))
+    r_bs = quat_to_rotmat(np.asarray(spec.q_bs))
     bore_b = r_bs[:, 2]
     th_cross, th_roll = [], []
     for row in range(out["star"]["t"].size):

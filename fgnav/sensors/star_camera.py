@@ -38,9 +38,9 @@ import numpy as np
 from scipy.special import erf
 
 from fgnav import frames, timescales
+from fgnav.attitude import quat_to_rotmat, rotmat_to_quat
 from fgnav.errors import FgnavInputError
 from fgnav.sensors.star_catalog import StarCatalog, star_catalog
-from fgnav.sensors.star_vectors import quat_from_rotmat, rotmat_from_quat
 
 _AU_M = 149597870700.0
 _EARTH_RADIUS_M = 6378137.0
@@ -53,7 +53,7 @@ def quat_from_mount_rpy_deg(rpy_deg: tuple[float, float, float]) -> np.ndarray:
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return quat_from_rotmat(rz @ ry @ rx)
+    return rotmat_to_quat(rz @ ry @ rx)
 
 
 @dataclass(frozen=True)
@@ -295,17 +295,17 @@ class StarCamera:
         self.epoch_gps_s = int(epoch_gps_s)
         self.render_catalog: StarCatalog = star_catalog(spec.render_limit, epoch_gps_s, catalog_path)
         self.id_catalog: StarCatalog = star_catalog(spec.magnitude_limit, epoch_gps_s, catalog_path)
-        self.r_bs = rotmat_from_quat(np.asarray(spec.q_bs))
+        self.r_bs = quat_to_rotmat(np.asarray(spec.q_bs))
         self._render_electrons = spec.electrons(self.render_catalog.magnitude)
 
     # ---- geometry -------------------------------------------------------------------------------
     def r_is(self, q_ib: np.ndarray) -> np.ndarray:
         """Rotation sensor -> J2000 (3,3): R_ib R_bs."""
-        return rotmat_from_quat(q_ib) @ self.r_bs
+        return quat_to_rotmat(q_ib) @ self.r_bs
 
     def boresight_eci(self, q_ib: np.ndarray) -> np.ndarray:
         """Boresight unit vectors in J2000 ((N,3) for q_ib (N,4), (3,) for (4,))."""
-        return (rotmat_from_quat(q_ib) @ self.r_bs)[..., :, 2]
+        return (quat_to_rotmat(q_ib) @ self.r_bs)[..., :, 2]
 
     def project_sensor(self, s: np.ndarray) -> np.ndarray:
         """Pixel coordinates (N,2) (u column, v row) of sensor-frame directions s (N,3) with s_z > 0."""

@@ -34,16 +34,11 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from fgnav.attitude import quat_to_rotmat, rotmat_from_rotvec, rotmat_to_quat, rotmat_to_rotvec
 from fgnav.errors import FgnavInputError
 from fgnav.sensors.star_camera import StarCamera, StarCameraSpec
 from fgnav.sensors.star_catalog import StarCatalog
-from fgnav.sensors.star_vectors import (
-    quat_from_rotmat,
-    rotmat_exp,
-    rotmat_from_quat,
-    rotmat_log,
-    star_vector_information,
-)
+from fgnav.sensors.star_vectors import star_vector_information
 
 
 @dataclass
@@ -288,7 +283,7 @@ class StarProcessor:
         u = self.catalog.u_eci[rows]
         sigma = cents.sigma_px[det] / f
         r = solve_wahba(b, u, 1.0 / sigma**2)
-        return StarSolution(q_ib=quat_from_rotmat(r), cov=wahba_covariance(b, sigma), b_body=b, u_eci=u,
+        return StarSolution(q_ib=rotmat_to_quat(r), cov=wahba_covariance(b, sigma), b_body=b, u_eci=u,
                             sigma=sigma, hip=self.catalog.hip[rows], uv_px=cents.uv_px[det], method=method,
                             n_detected=cents.uv_px.shape[0])
 
@@ -362,7 +357,7 @@ class StarProcessor:
             for a, b, c in zip(ta[good][:20], tb[good][:20], tc[good][:20], strict=True):
                 b_body = s[list(tri)] @ self.camera.r_bs.T
                 r = solve_wahba(b_body, u_cat[[a, b, c]])
-                q = quat_from_rotmat(r)
+                q = rotmat_to_quat(r)
                 sol = self._refine(cents, q, self.spec.match_gate_px, "lost-in-space")
                 if sol is None:
                     continue
@@ -387,8 +382,8 @@ def attitude_error_sensor(q_true: np.ndarray, q_est: np.ndarray, q_bs: np.ndarra
 
     Components 0, 1 are cross-boresight, 2 is roll about the boresight.
     """
-    r_err = np.swapaxes(rotmat_from_quat(q_est), -1, -2) @ rotmat_from_quat(q_true)
-    return rotmat_log(r_err) @ rotmat_from_quat(np.asarray(q_bs))
+    r_err = np.swapaxes(quat_to_rotmat(q_est), -1, -2) @ quat_to_rotmat(q_true)
+    return rotmat_to_rotvec(r_err) @ quat_to_rotmat(np.asarray(q_bs))
 
 
 @functools.lru_cache(maxsize=4)
@@ -399,9 +394,9 @@ def star_processor(spec: StarCameraSpec, epoch_gps_s: int) -> StarProcessor:
 
 def _extrapolate_prior(q_prev: np.ndarray, t_prev: float, q_last: np.ndarray, t_last: float, t: float) -> np.ndarray:
     """Attitude at t from the last two solutions at constant body rate (right perturbation)."""
-    r_prev, r_last = rotmat_from_quat(q_prev), rotmat_from_quat(q_last)
-    rate = rotmat_log(r_prev.T @ r_last) / (t_last - t_prev)
-    return quat_from_rotmat(r_last @ rotmat_exp(rate * (t - t_last)))
+    r_prev, r_last = quat_to_rotmat(q_prev), quat_to_rotmat(q_last)
+    rate = rotmat_to_rotvec(r_prev.T @ r_last) / (t_last - t_prev)
+    return rotmat_to_quat(r_last @ rotmat_from_rotvec(rate * (t - t_last)))
 
 
 def simulate_star_images(

@@ -26,58 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def rotmat_from_quat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of quaternions (..., 4) [w, x, y, z] (Hamilton, normalised here)."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    r = np.empty(q.shape[:-1] + (3, 3))
-    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    r[..., 0, 1] = 2 * (x * y - w * z)
-    r[..., 0, 2] = 2 * (x * z + w * y)
-    r[..., 1, 0] = 2 * (x * y + w * z)
-    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    r[..., 1, 2] = 2 * (y * z - w * x)
-    r[..., 2, 0] = 2 * (x * z - w * y)
-    r[..., 2, 1] = 2 * (y * z + w * x)
-    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return r
-
-
-def quat_from_rotmat(r: np.ndarray) -> np.ndarray:
-    """Quaternions (..., 4) [w, x, y, z] with w >= 0 of rotation matrices (..., 3, 3) (Shepperd's method)."""
-    r = np.asarray(r, dtype=np.float64)
-    shape = r.shape[:-2]
-    m = r.reshape(-1, 3, 3)
-    tr = np.trace(m, axis1=1, axis2=2)
-    cand = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)
-    k = np.argmax(cand, axis=1)
-    q = np.empty((m.shape[0], 4))
-    for case in range(4):
-        sel = k == case
-        if not np.any(sel):
-            continue
-        a = m[sel]
-        if case == 0:
-            s = 2.0 * np.sqrt(1.0 + tr[sel])
-            q[sel] = np.stack([0.25 * s, (a[:, 2, 1] - a[:, 1, 2]) / s, (a[:, 0, 2] - a[:, 2, 0]) / s,
-                               (a[:, 1, 0] - a[:, 0, 1]) / s], axis=1)
-        elif case == 1:
-            s = 2.0 * np.sqrt(1.0 + a[:, 0, 0] - a[:, 1, 1] - a[:, 2, 2])
-            q[sel] = np.stack([(a[:, 2, 1] - a[:, 1, 2]) / s, 0.25 * s, (a[:, 0, 1] + a[:, 1, 0]) / s,
-                               (a[:, 0, 2] + a[:, 2, 0]) / s], axis=1)
-        elif case == 2:
-            s = 2.0 * np.sqrt(1.0 + a[:, 1, 1] - a[:, 0, 0] - a[:, 2, 2])
-            q[sel] = np.stack([(a[:, 0, 2] - a[:, 2, 0]) / s, (a[:, 0, 1] + a[:, 1, 0]) / s, 0.25 * s,
-                               (a[:, 1, 2] + a[:, 2, 1]) / s], axis=1)
-        else:
-            s = 2.0 * np.sqrt(1.0 + a[:, 2, 2] - a[:, 0, 0] - a[:, 1, 1])
-            q[sel] = np.stack([(a[:, 1, 0] - a[:, 0, 1]) / s, (a[:, 0, 2] + a[:, 2, 0]) / s,
-                               (a[:, 1, 2] + a[:, 2, 1]) / s, 0.25 * s], axis=1)
-    q *= np.where(q[:, :1] < 0.0, -1.0, 1.0)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return q.reshape(shape + (4,))
+from fgnav.attitude import quat_to_rotmat
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -88,28 +37,6 @@ def skew(v: np.ndarray) -> np.ndarray:
     s[..., 1, 0], s[..., 1, 2] = v[..., 2], -v[..., 0]
     s[..., 2, 0], s[..., 2, 1] = -v[..., 1], v[..., 0]
     return s
-
-
-def rotmat_exp(dtheta: np.ndarray) -> np.ndarray:
-    """SO(3) exponential (..., 3, 3) of rotation vectors (..., 3) in rad (Rodrigues)."""
-    dtheta = np.asarray(dtheta, dtype=np.float64)
-    ang = np.linalg.norm(dtheta, axis=-1)[..., None, None]
-    k = skew(dtheta)
-    small = ang < 1e-8
-    a = np.where(small, 1.0 - ang**2 / 6.0, np.sin(ang) / np.where(small, 1.0, ang))
-    b = np.where(small, 0.5 - ang**2 / 24.0, (1.0 - np.cos(ang)) / np.where(small, 1.0, ang**2))
-    return np.eye(3) + a * k + b * (k @ k)
-
-
-def rotmat_log(r: np.ndarray) -> np.ndarray:
-    """Rotation vectors (..., 3) of rotation matrices (..., 3, 3), angle in [0, pi)."""
-    r = np.asarray(r, dtype=np.float64)
-    q = quat_from_rotmat(r)
-    vec = q[..., 1:]
-    s = np.linalg.norm(vec, axis=-1)
-    ang = 2.0 * np.arctan2(s, q[..., 0])
-    scale = np.where(s < 1e-12, 2.0, ang / np.where(s < 1e-12, 1.0, s))
-    return vec * scale[..., None]
 
 
 def tangent_basis(b: np.ndarray) -> np.ndarray:
@@ -130,7 +57,7 @@ def tangent_basis(b: np.ndarray) -> np.ndarray:
 
 def predict_star_body(q_ib: np.ndarray, u_eci: np.ndarray) -> np.ndarray:
     """Predicted body-frame unit vectors b = R(q_ib)^T u (N,3); q_ib (4,) or (N,4), u_eci (N,3)."""
-    r = rotmat_from_quat(q_ib)
+    r = quat_to_rotmat(q_ib)
     u = np.asarray(u_eci, dtype=np.float64)
     if r.ndim == 2:
         return u @ r
