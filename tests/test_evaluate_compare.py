@@ -105,3 +105,30 @@ def test_compare_scenario_with_seeds_aggregates_and_finds_the_scenario_outages(t
     assert outages[0][0] == 0.0 and 50.0 <= outages[0][1] <= 51.0, outages
     assert 148.0 <= outages[1][0] < 150.0 and 200.0 <= outages[1][1] <= 201.0, outages
     assert doc["scenario"]["name"] == "lu2011_outage" and (out / "report.html").exists()
+
+
+def test_metrics_json_of_real_ekf_agree_with_recomputation_from_the_files(tmp_path):
+    """Short simulated run, the real EKF; pos/vel RMS recomputed with h5py and numpy from the files."""
+    pytest.importorskip("baselines.ekf")
+    import h5py
+
+    scenario = _short_scenario(tmp_path)
+    doc = run_compare(scenario, ["ekf"], tmp_path / "out", jobs=1, progress=False, write_rrd=False)
+    out = tmp_path / "out"
+    with h5py.File(out / "runlog.h5") as f:
+        t_true, r_true, v_true = f["truth/t"][()], f["truth/r_eci"][()], f["truth/v_eci"][()]
+    with h5py.File(out / "est_ekf.h5") as f:
+        t_est, r_est, v_est = f["t"][()], f["r_eci"][()], f["v_eci"][()]
+    k = np.searchsorted(t_true, t_est - 1e-7)
+    ok = (k < t_true.size) & (np.abs(t_true[np.minimum(k, t_true.size - 1)] - t_est) < 1e-6)
+    dr, dv, t = r_est[ok] - r_true[k[ok]], v_est[ok] - v_true[k[ok]], t_est[ok]
+    # the scenario removes GNSS and star rows for 0 <= t < 50 and 150 <= t < 200 (1 Hz epochs)
+    signal = ((t >= 50) & (t <= 149)) | (t >= 200)
+    m = doc["methods"]["ekf"]
+    for window, sel in (("all", np.ones(t.size, bool)), ("signal", signal), ("outage", ~signal)):
+        w = m[window]
+        assert w["n_samples"] == int(sel.sum()), (window, w["n_samples"], int(sel.sum()))
+        np.testing.assert_allclose(w["pos_rms_m"][:3], np.sqrt(np.mean(dr[sel] ** 2, axis=0)), rtol=1e-9)
+        np.testing.assert_allclose(w["pos_rms_m"][3], np.sqrt(np.mean(np.sum(dr[sel] ** 2, axis=1))), rtol=1e-9)
+        np.testing.assert_allclose(w["vel_max_mps"][3], np.max(np.linalg.norm(dv[sel], axis=1)), rtol=1e-9)
+    assert m["signal"]["pos_rms_m"][3] < 10.0, "EKF with GNSS: 3-D position RMS below the paper's 10 m"

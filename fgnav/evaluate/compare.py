@@ -254,7 +254,7 @@ def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, .
                         raise exc
                     res = fut.result()
                     runlogs[seed] = Path(res["path"])
-                    timing["simulate_s"][str(seed)] = res["wall_time_s"]
+                    timing["simulate_s"][f"seed_{seed}" if seed is not None else "scenario_seed"] = res["wall_time_s"]
                     say(f"simulated seed {seed}: {res['path']} ({res['wall_time_s']:.1f} s)")
                     submit_estimators(seed)
                 else:
