@@ -11,7 +11,8 @@ Every time dataset ``t`` is float64 seconds since ``epoch_gps_s``. Groups, all o
   simulated logs also ``sat_pos_eci`` (M,3) and ``sat_clock`` (M) m; attributes pseudorange_sigma,
   pseudorange_rate_sigma, lever_arm_b (3,), clock_q_bias (m^2/s), clock_q_drift (m^2/s^3), clock_beta (1/s),
   ephemeris_source. ``/gnss/ephemeris``: one dataset per broadcast parameter.
-- ``/star``: ``t`` (S), ``q_ib`` (S,4); attributes rate_hz, sigma_cross, sigma_roll (rad), q_bs (4,) sensor->body.
+- ``/star``: ``t`` (S), ``q_ib`` (S,4), optional ``cov`` (S,3,3) rad^2 body frame; attributes rate_hz,
+  sigma_cross, sigma_roll (rad), q_bs (4,) sensor->body.
 - ``/star_vectors`` (star-image tracker): ``t``, ``frame``, ``body``, ``catalog``, ``sigma``.
 - ``/initial``: the navigation system's initial estimate at t = 0 and its 1-sigma uncertainty.
 - ``/truth``: ``t``, ``r_eci``, ``v_eci``, ``q_ib``, ``w_ib_b``, ``gyro_bias``, ``accel_bias``, ``clock_bias`` (m),
@@ -103,6 +104,7 @@ class StarLog:
 
     t: np.ndarray
     q_ib: np.ndarray
+    cov: np.ndarray | None = None  # (S,3,3) body-frame attitude covariance per frame (star-image tracker)
     attrs: dict = field(default_factory=dict)
 
 
@@ -210,6 +212,8 @@ def write_runlog(path: str | os.PathLike, log: RunLog) -> Path:
             write_attrs(g, log.star.attrs)
             write_dataset(g, "t", log.star.t, "s")
             write_dataset(g, "q_ib", log.star.q_ib, "1")
+            if log.star.cov is not None:
+                write_dataset(g, "cov", log.star.cov, "rad^2")
         if log.star_vectors is not None:
             g = h5.create_group("star_vectors")
             for name, value in log.star_vectors.items():
@@ -288,6 +292,7 @@ def read_runlog(path: str | os.PathLike, load_truth: bool = True) -> RunLog:
             log.star = StarLog(
                 t=t,
                 q_ib=read_array(path, g, "q_ib", lambda s: s == (len(t), 4), f"({len(t)}, 4)"),
+                cov=read_array(path, g, "cov", lambda s: s == (len(t), 3, 3), f"({len(t)}, 3, 3)", required=False),
                 attrs=read_attrs(g),
             )
             _check_times(path, "star", t)

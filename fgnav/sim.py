@@ -152,24 +152,30 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
         idx = np.rint(t_star * imu_rate).astype(np.int64)
         star_spec = _star_spec(sc)
         if sc.star_tracker.model == "image":
-            from fgnav.sensors.star_camera import simulate_star_images
+            from fgnav.sensors.star_camera import StarCameraSpec
+            from fgnav.sensors.star_processing import simulate_star_images
 
             keep = ~_in_windows(t_star, sc.outage_windows("star_tracker"))
-            images = simulate_star_images(
-                t_star[keep], q_ib[idx[keep]], orbit.r_eci[idx[keep]], sc.star_camera, star_spec,
-                np.random.default_rng(streams[_STREAM_STAR_IMAGE]), epoch)
-            t_meas, q_meas = images["t"], images["q_ib"]
-            star_vectors = images["star_vectors"]
-            image_stats = images.get("stats", {})
+            camera = StarCameraSpec.from_config(sc.star_camera, star_spec.q_bs)
+            images = simulate_star_images(t_star[keep], q_ib[idx[keep]], orbit.r_eci[idx[keep]], camera,
+                                          np.random.default_rng(streams[_STREAM_STAR_IMAGE]), epoch)
+            t_meas, q_meas = images["star"]["t"], images["star"]["q_ib"]
+            star_cov = images["star"].get("cov")
+            star_vectors = {k: v for k, v in images["star_vectors"].items()}
+            image_stats = {k: v for k, v in images.get("stats", {}).items() if np.isscalar(v)}
+            sigma_cross = float(images["attrs"]["sigma_cross"])
+            sigma_roll = float(images["attrs"]["sigma_roll"])
         else:
             t_meas, q_meas = simulate_star_tracker(
                 t_star, q_ib[idx], star_spec, np.random.default_rng(streams[_STREAM_STAR]),
                 r_eci=orbit.r_eci[idx], epoch_gps_s=epoch)
             keep = ~_in_windows(t_meas, sc.outage_windows("star_tracker"))
             t_meas, q_meas = t_meas[keep], q_meas[keep]
-        star_log = StarLog(t=t_meas, q_ib=q_meas, attrs={
-            "rate_hz": sc.star_tracker.rate_hz, "sigma_cross": sc.star_tracker.sigma_cross,
-            "sigma_roll": sc.star_tracker.sigma_roll, "q_bs": star_spec.q_bs, "model": sc.star_tracker.model,
+            star_cov = None
+            sigma_cross, sigma_roll = sc.star_tracker.sigma_cross, sc.star_tracker.sigma_roll
+        star_log = StarLog(t=t_meas, q_ib=q_meas, cov=star_cov, attrs={
+            "rate_hz": sc.star_tracker.rate_hz, "sigma_cross": sigma_cross,
+            "sigma_roll": sigma_roll, "q_bs": np.asarray(star_spec.q_bs), "model": sc.star_tracker.model,
             **{f"image_{k}": v for k, v in image_stats.items()},
         })
     stage["star"] = time.perf_counter() - t1

@@ -89,3 +89,24 @@ def test_malformed_scenario_writes_nothing(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "short.toml" in err and "[imu].rate_hz = 'fast'" in err
     assert not out.exists()
+
+
+def test_star_image_tracker_feeds_star_and_star_vectors(tmp_path):
+    text = (SCENARIOS / "lu2011_star_image.toml").read_text()
+    head, _, _ = text.partition("# Table 2")
+    sc = tmp_path / "img.toml"
+    sc.write_text(head.replace("duration_s = 6000.0", "duration_s = 20.0"))
+    out = tmp_path / "img.h5"
+    assert main(["simulate", str(sc), "-o", str(out), "-q"]) == 0
+    log = read_runlog(out)
+    assert log.star is not None and len(log.star.t) >= 15
+    assert log.star.cov is not None and log.star.cov.shape == (len(log.star.t), 3, 3)
+    vec = log.star_vectors
+    assert vec["body"].shape == vec["catalog"].shape and vec["body"].shape[0] > 10 * len(log.star.t)
+    # star directions measured in the body frame match the catalog directions seen at the true attitude
+    from fgnav.attitude import quat_to_rotmat
+
+    k = np.rint(vec["t"] * 100).astype(int)
+    predicted = np.einsum("nji,nj->ni", quat_to_rotmat(log.truth.q_ib[k]), vec["catalog"])
+    angle = np.arccos(np.clip(np.sum(predicted * vec["body"], axis=1), -1, 1))
+    assert np.sqrt(np.mean(angle**2)) < 3 * np.sqrt(np.mean(vec["sigma"] ** 2)), "star vectors off their sigma"
