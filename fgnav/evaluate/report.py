@@ -136,12 +136,25 @@ def figure_ground_track(log: RunLog, results: list[MethodResult], windows: Windo
     return _img(fig, "orbit projected on the equatorial plane")
 
 
+def _ric_sigma(e: NavErrors, s: np.ndarray) -> np.ndarray:
+    """1-sigma position in RIC axes: sqrt(diag(R P R^T)), P the position covariance block or diag(sigma_r^2)."""
+    from fgnav.frames import rot_j2000_to_ric
+
+    rot = rot_j2000_to_ric(e.r_true[s], e.v_true[s])
+    if e.cov_blocks is not None:
+        p = e.cov_blocks["pos"][s]
+        return np.sqrt(np.abs(np.einsum("nij,njk,nik->ni", rot, p, rot)))
+    return np.sqrt(np.einsum("nij,nj->ni", rot**2, e.sigma_r[s] ** 2))
+
+
 def figure_errors(results: list[MethodResult], kind: str, windows: Windows | None) -> str:
     """Per-axis errors of every estimator on shared axes with +-3 sigma (dashed), plus the 3-D norm (log)."""
     spec = {
         "pos": ("dr_eci", "sigma_r", 1.0, "m", ("x", "y", "z"), "Position error, J2000 (figs. 5, 7)"),
         "vel": ("dv_eci", "sigma_v", 1.0, "m/s", ("x", "y", "z"), "Velocity error, J2000 (figs. 4, 8)"),
         "att": ("datt", "sigma_att", 1.0, "rad", ("roll", "pitch", "yaw"), "Attitude error, body (figs. 6, 9)"),
+        "pos_ric": ("dr_ric", None, 1.0, "m", ("radial", "in-track", "cross-track"),
+                    "Position error, radial / in-track / cross-track"),
     }[kind]
     field, sig_field, scale, unit, axes_names, title = spec
     fig = Figure(figsize=(13.0, 8.4))
@@ -151,7 +164,7 @@ def figure_errors(results: list[MethodResult], kind: str, windows: Windows | Non
         s = np.arange(0, e.t.size, _step(e.t.size))
         t = e.t[s]
         err = getattr(e, field)[s] * scale
-        sig = getattr(e, sig_field)[s] * scale
+        sig = getattr(e, sig_field)[s] * scale if sig_field else _ric_sigma(e, s)
         c = _color(res.method, i)
         for a in range(3):
             axs[a].plot(t, err[:, a], color=c, lw=0.9, label=res.method)
@@ -171,7 +184,8 @@ def figure_errors(results: list[MethodResult], kind: str, windows: Windows | Non
         axs[a].set_ylabel(f"{axes_names[a]} [{unit}]")
         axs[a].grid(alpha=0.3)
         _shade(axs[a], windows)
-    bound = {"pos": PAPER_BOUNDS["pos_m"], "vel": PAPER_BOUNDS["vel_mps"], "att": PAPER_BOUNDS["att_rad"]}[kind]
+    bound = {"pos": PAPER_BOUNDS["pos_m"], "vel": PAPER_BOUNDS["vel_mps"], "att": PAPER_BOUNDS["att_rad"],
+             "pos_ric": PAPER_BOUNDS["pos_m"]}[kind]
     axs[3].axhline(bound, color="k", lw=0.8, ls=":", label="paper bound")
     axs[3].set_ylabel(f"|error| [{unit}]")
     axs[3].grid(alpha=0.3, which="both")
@@ -189,8 +203,8 @@ def figure_monitor(results: list[MethodResult], windows: Windows | None) -> str 
     with_mon = [(i, r) for i, r in enumerate(results) if r.monitor]
     if not with_mon:
         return None
-    fig = Figure(figsize=(13.0, 10.0))
-    axs = fig.subplots(5, 1, sharex=True)
+    fig = Figure(figsize=(13.0, 11.0))
+    axs = fig.subplots(6, 1, sharex=True, gridspec_kw={"height_ratios": [2, 2, 2, 2, 2, 1]})
     for i, res in with_mon:
         m = res.monitor
         c = _color(res.method, i)
@@ -200,6 +214,9 @@ def figure_monitor(results: list[MethodResult], windows: Windows | None) -> str 
             if "n_gnss_used" in m:
                 axs[0].plot(t, np.asarray(m["n_gnss_used"])[s], color=c, lw=0.9, drawstyle="steps-post",
                             label=f"{res.method} used")
+            if "star_used" in m:
+                axs[5].plot(t, np.asarray(m["star_used"], dtype=float)[s] * (1 - 0.04 * i), color=c, lw=0.9,
+                            drawstyle="steps-post", label=res.method)
             if "n_gnss_rejected" in m:
                 rej = np.asarray(m["n_gnss_rejected"])[s]
                 axs[0].plot(t, -rej, color=c, lw=0.9, ls=":", drawstyle="steps-post")
@@ -226,7 +243,8 @@ def figure_monitor(results: list[MethodResult], windows: Windows | None) -> str 
     axs[2].set_ylabel("cov min eigenvalue")
     axs[3].set_ylabel("cov condition number")
     axs[4].set_ylabel("cov asymmetry")
-    axs[4].set_xlabel("time since epoch [s]")
+    axs[5].set_ylabel("star used")
+    axs[5].set_xlabel("time since epoch [s]")
     for ax in axs:
         ax.grid(alpha=0.3)
         _shade(ax, windows)
@@ -440,7 +458,7 @@ def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, su
         parts.append(figure_ground_track(log, results, windows))
     if results:
         parts.append("<h2>Navigation errors of every estimator</h2>")
-        for kind in ("pos", "vel", "att"):
+        for kind in ("pos", "vel", "att", "pos_ric"):
             parts.append(figure_errors(results, kind, windows))
         parts.append("<h2>Metrics per window</h2>")
         parts.append(window_table(methods))
