@@ -132,3 +132,20 @@ def test_metrics_json_of_real_ekf_agree_with_recomputation_from_the_files(tmp_pa
         np.testing.assert_allclose(w["pos_rms_m"][3], np.sqrt(np.mean(np.sum(dr[sel] ** 2, axis=1))), rtol=1e-9)
         np.testing.assert_allclose(w["vel_max_mps"][3], np.max(np.linalg.norm(dv[sel], axis=1)), rtol=1e-9)
     assert m["signal"]["pos_rms_m"][3] < 10.0, "EKF with GNSS: 3-D position RMS below the paper's 10 m"
+
+
+def test_compare_on_a_log_without_truth_reports_monitors_only(runlog_path, tmp_path):
+    from fgnav.runlog import write_runlog
+
+    log = read_runlog(runlog_path)
+    log.truth = None
+    blind = write_runlog(tmp_path / "real.h5", log)
+
+    def runner(producer, path, out_paths, options):
+        return stand_in_runner(producer, str(runlog_path), out_paths, options)
+
+    doc = run_compare(blind, ["ekf"], tmp_path / "out", jobs=1, progress=False, runner=runner, write_rrd=True)
+    assert "no /truth" in doc["methods"]["ekf"]["note"] and "all" not in doc["methods"]["ekf"]
+    text = (tmp_path / "out" / "report.html").read_text()
+    assert "no truth" in text and 'id="summary-table"' in text
+    assert (tmp_path / "out" / "recording.rrd").stat().st_size > 0

@@ -141,7 +141,7 @@ def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, .
     outputs when an estimator failed (its error is in the document's ``errors``).
     """
     from fgnav.estimate import read_estimate
-    from fgnav.evaluate.metrics import aggregate_seeds, evaluate_estimate, write_json_atomic
+    from fgnav.evaluate.metrics import aggregate_seeds, evaluate_estimate, measurement_windows, write_json_atomic
     from fgnav.evaluate.report import MethodResult, write_report
     from fgnav.evaluate.subsystems import evaluate_subsystems
     from fgnav.runlog import read_runlog
@@ -197,7 +197,12 @@ def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, .
         t0 = time.perf_counter()
         log = runlog_of(seed)
         est = read_estimate(path)
-        result, err, win = evaluate_estimate(log, est, str(runlogs[seed]), str(path))
+        if log.truth is not None:
+            result, err, win = evaluate_estimate(log, est, str(runlogs[seed]), str(path))
+        else:  # a real log: no errors, the estimate's monitors and timing only
+            err, win = None, measurement_windows(log, est.t)
+            result = {"wall_time_s": est.wall_time_s, "n_epochs": int(est.t.size),
+                      "note": f"{runlogs[seed]} has no /truth: no error metrics"}
         result["estimate_file"] = str(path.relative_to(out)) if path.is_relative_to(out) else str(path)
         per_method_seed[method][seed if seed is not None else 0] = result
         if seed == first:

@@ -45,7 +45,7 @@ class MethodResult:
     """What the report needs of one estimator: its errors, windows, metrics and monitor arrays."""
 
     method: str
-    errors: NavErrors
+    errors: NavErrors | None
     windows: Windows
     metrics: dict
     monitor: dict | None = None
@@ -122,6 +122,8 @@ def figure_ground_track(log: RunLog, results: list[MethodResult], windows: Windo
             ax.plot(x[sel], y[sel], color="#d62728", lw=3, alpha=0.6, label="outage" if j == 0 else None)
     for i, res in enumerate(results):
         e = res.errors
+        if e is None:
+            continue
         s = np.arange(0, e.t.size, _step(e.t.size) * 4)
         r = e.r_true[s] + e.dr_eci[s]
         ax.plot(r[:, 0] / 1e3, r[:, 1] / 1e3, ".", ms=2, color=_color(res.method, i), label=res.method)
@@ -258,15 +260,19 @@ def figure_monitor(results: list[MethodResult], windows: Windows | None) -> str 
 def figure_gps(sub: Subsystems, windows: Windows | None) -> str | None:
     """GPS-alone point solution: position error per axis, PDOP/GDOP and satellites per epoch."""
     g = sub.gps
-    if g is None or g.pos_err is None:
+    if g is None:
         return None
     fig = Figure(figsize=(13.0, 6.0))
     axs = fig.subplots(3, 1, sharex=True)
     s = np.arange(0, g.t.size, _step(g.t.size))
-    for a, (name, c) in enumerate(zip("xyz", ("#1f77b4", "#2ca02c", "#d62728"), strict=True)):
-        axs[0].plot(g.t[s], g.pos_err[s, a], ".", ms=1.5, color=c, label=name)
-    axs[0].set_ylabel("position error [m]")
-    axs[0].legend(loc="upper right", fontsize=7, ncol=3)
+    if g.pos_err is not None:
+        for a, (name, c) in enumerate(zip("xyz", ("#1f77b4", "#2ca02c", "#d62728"), strict=True)):
+            axs[0].plot(g.t[s], g.pos_err[s, a], ".", ms=1.5, color=c, label=name)
+        axs[0].set_ylabel("position error [m]")
+        axs[0].legend(loc="upper right", fontsize=7, ncol=3)
+    else:
+        axs[0].plot(g.t[s], g.residual_rms_m[s], ".", ms=1.5)
+        axs[0].set_ylabel("residual RMS [m] (no truth)")
     axs[1].plot(g.t[s], g.pdop[s], ".", ms=1.5, label="PDOP")
     axs[1].plot(g.t[s], g.gdop[s], ".", ms=1.5, label="GDOP")
     axs[1].set_ylabel("DOP")
@@ -433,6 +439,7 @@ def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, su
                  title: str = "fgnav estimator comparison") -> str:
     """The report's HTML text (self-contained)."""
     windows = results[0].windows if results else None
+    with_errors = [r for r in results if r.errors is not None]
     methods = metrics_doc.get("methods", {})
     scen = metrics_doc.get("scenario") or {}
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
@@ -456,10 +463,12 @@ def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, su
     if log.truth is not None:
         parts.append("<h2>Orbit</h2>")
         parts.append(figure_ground_track(log, results, windows))
-    if results:
+    if results and not with_errors:
+        parts.append("<p class='note'>The run log has no truth: no navigation errors (estimator monitors only).</p>")
+    if with_errors:
         parts.append("<h2>Navigation errors of every estimator</h2>")
         for kind in ("pos", "vel", "att", "pos_ric"):
-            parts.append(figure_errors(results, kind, windows))
+            parts.append(figure_errors(with_errors, kind, windows))
         parts.append("<h2>Metrics per window</h2>")
         parts.append(window_table(methods))
         parts.append("<h2>Outages and re-convergence</h2>")
