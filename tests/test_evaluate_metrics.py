@@ -266,3 +266,11 @@ def test_seed_aggregation_mean_and_max(runlog, tmp_path):
     out = metrics.write_json_atomic(tmp_path / "m.json", {"scenario": None, "methods": {"ekf": agg}})
     doc = json.loads(out.read_text())
     assert doc["methods"]["ekf"]["per_seed"]["2"]["all"]["pos_rms_m"][0] == pytest.approx(3.0)
+
+
+def test_seed_aggregation_of_outages_elementwise():
+    a = {"all": {"pos_rms_m": [1.0, 0, 0, 1.0]}, "outages": [{"start_s": 0.0, "reconvergence_s": 10.0}]}
+    b = {"all": {"pos_rms_m": [3.0, 0, 0, 3.0]}, "outages": [{"start_s": 0.0, "reconvergence_s": 30.0}]}
+    agg = metrics.aggregate_seeds({1: a, 2: b})
+    assert agg["outages"][0]["reconvergence_s"] == 20.0
+    assert agg["max_over_seeds"]["outages"][0]["reconvergence_s"] == 30.0

@@ -511,23 +511,22 @@ def _combine(values: list, how) -> object:
         arr = arr[np.isfinite(arr)]
         return float(how(arr)) if arr.size else None
     if isinstance(first, list) and all(isinstance(v, list) and len(v) == len(first) for v in values if v):
-        if first and isinstance(first[0], dict):
-            return None
         return [_combine([v[i] if v else None for v in values], how) for i in range(len(first))]
     return None
 
 
 def aggregate_seeds(per_seed: dict[int, dict]) -> dict:
-    """Combine one method's metrics over seeds: the mean over seeds in the usual layout (windows, nees,
-    wall_time_s), plus ``"max_over_seeds"`` (same layout) and ``"per_seed"`` ``{seed: metrics}``."""
+    """Combine one method's metrics over seeds: the mean over seeds in the usual layout (windows, nees, outages
+    when every seed has the same number, wall_time_s), plus ``"max_over_seeds"`` (windows, outages) and
+    ``"per_seed"`` ``{seed: metrics}``. A NEES ``within`` flag survives only when all seeds agree."""
     seeds = sorted(per_seed)
     if len(seeds) == 1:
         return per_seed[seeds[0]]
     runs = [per_seed[s] for s in seeds]
     out: dict = {}
-    for key in list(WINDOWS) + ["nees", "wall_time_s", "n_epochs"]:
+    for key in list(WINDOWS) + ["nees", "outages", "wall_time_s", "n_epochs"]:
         out[key] = _combine([r.get(key) for r in runs], np.mean)
-    out["max_over_seeds"] = {key: _combine([r.get(key) for r in runs], np.max) for key in WINDOWS}
+    out["max_over_seeds"] = {key: _combine([r.get(key) for r in runs], np.max) for key in list(WINDOWS) + ["outages"]}
     out["seeds"] = seeds
     out["per_seed"] = {str(s): per_seed[s] for s in seeds}
     return out
