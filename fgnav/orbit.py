@@ -16,8 +16,17 @@ Gravity options:
   (``frames.pole_of_date_rotation``, held constant over the run), no Earth rotation needed.
 - ``"egm2008"``: the spherical-harmonic field to ``degree`` x ``order`` (default 20 x 20) in ITRF.
 
-Drag (optional, :class:`ExponentialDrag`): exponential atmosphere co-rotating with the Earth; it is the
-only non-gravitational (specific) force, returned as ``a_nongrav_eci``.
+Drag (optional, :class:`ExponentialDrag`): exponential atmosphere co-rotating with the Earth.
+
+Third bodies (optional, ``third_body=True``): the Sun (``erfa.epv00``) and the Moon (Montenbruck & Gill
+low-precision series), both geocentric J2000, with the indirect term,
+a = GM_b ((s - r)/|s - r|^3 - s/|s|^3) (``fgnav.ephemerides``); tabulated every 30 min and spline
+interpolated (``ephemerides.SunMoonTable``), so they cost microseconds per right-hand side. Gravitational:
+part of ``a_eci``, not of ``a_nongrav_eci``.
+
+Solar radiation pressure (optional, ``srp``: :class:`fgnav.ephemerides.CannonballSrp`): cannonball model
+with a cylindrical Earth shadow. Drag and SRP are the non-gravitational (specific) forces, returned as
+``a_nongrav_eci``.
 """
 
 from __future__ import annotations
@@ -30,6 +39,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 
+from fgnav import ephemerides as _eph
 from fgnav import gravity as _gravity
 from fgnav.errors import FgnavInputError
 
@@ -155,6 +165,25 @@ def _as_drag(drag) -> ExponentialDrag | None:
     raise FgnavInputError(f"propagate_truth: drag must be None, an ExponentialDrag or a mapping, got {drag!r}")
 
 
+def _as_srp(srp) -> _eph.CannonballSrp | None:
+    """None, a CannonballSrp, or a mapping of its fields (e.g. {"cr_area_over_mass": 0.02})."""
+    if srp is None or isinstance(srp, _eph.CannonballSrp):
+        return srp
+    if isinstance(srp, Mapping):
+        if set(srp) != {"cr_area_over_mass"}:
+            raise FgnavInputError(f"propagate_truth: srp keys must be exactly ['cr_area_over_mass'], got {dict(srp)!r}")
+        return _eph.CannonballSrp(float(srp["cr_area_over_mass"]))
+    raise FgnavInputError(f"propagate_truth: srp must be None, a CannonballSrp or a mapping, got {srp!r}")
+
+
+def _third_body_one(r: np.ndarray, s: np.ndarray, gm: float) -> np.ndarray:
+    """Scalar-position form of ``ephemerides.third_body_accel`` for the integrator (no array-norm overhead)."""
+    d = s - r
+    dn2 = float(d @ d)
+    sn2 = float(s @ s)
+    return gm * (d / (dn2 * math.sqrt(dn2)) - s / (sn2 * math.sqrt(sn2)))
+
+
 def _check_inputs(r0_eci, v0_eci, t_out) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r0 = np.asarray(r0_eci, dtype=float).reshape(-1)
     v0 = np.asarray(v0_eci, dtype=float).reshape(-1)
@@ -184,6 +213,9 @@ def propagate_truth(
     rtol: float = 1e-12,
     atol: float = 1e-6,
     earth=None,
+    third_body: bool = False,
+    srp: _eph.CannonballSrp | Mapping | None = None,
+    sun_moon: _eph.SunMoonTable | None = None,
 ) -> OrbitTruth:
     """Propagate the truth orbit from (r0_eci, v0_eci) at t = 0 (``epoch_gps_s``) to the times ``t_out``.
 
@@ -192,7 +224,10 @@ def propagate_truth(
     default = degree, for ``"egm2008"``; degree <= 20, the shipped coefficients); ``drag`` an
     :class:`ExponentialDrag`, a mapping of its fields, or None; ``rtol`` and
     ``atol`` (m for position; m/s scaled by 1e-3 for velocity) of DOP853; ``earth`` an existing
-    ``frames.EarthOrientation`` covering [0, max(t_out)] (built here when needed and not given).
+    ``frames.EarthOrientation`` covering [0, max(t_out)] (built here when needed and not given);
+    ``third_body`` adds the Sun and Moon attractions; ``srp`` a :class:`fgnav.ephemerides.CannonballSrp` or a
+    mapping {"cr_area_over_mass": C_R A/m in m^2/kg}, or None; ``sun_moon`` an existing
+    :class:`fgnav.ephemerides.SunMoonTable` covering [0, max(t_out)] (built here when needed and not given).
 
     Returns :class:`OrbitTruth` at ``t_out``.
     """
@@ -200,6 +235,7 @@ def propagate_truth(
     if gravity not in GRAVITY_MODELS:
         raise FgnavInputError(f"propagate_truth: gravity must be one of {GRAVITY_MODELS}, got {gravity!r}")
     drag = _as_drag(drag)
+    srp = _as_srp(srp)
     if not (0.0 < rtol < 1e-3 and atol > 0.0):
         raise FgnavInputError(f"propagate_truth: need 0 < rtol < 1e-3 and atol > 0, got rtol={rtol}, atol={atol}")
     t_end = float(t_eval[-1])
@@ -224,6 +260,14 @@ def propagate_truth(
             raise FgnavInputError(f"propagate_truth: zonal degree must be 2..6, got {degree!r}")
         field_model = _gravity.ZonalGravity(zonal_degree, gm, _gravity.RADIUS_EGM2008, pole=pole_eci)
 
+    if (third_body or srp is not None) and sun_moon is None:
+        sun_moon = _eph.SunMoonTable(epoch_gps_s, 0.0, max(t_end, 1.0))
+    if sun_moon is not None and (sun_moon.epoch_gps_s != int(epoch_gps_s) or sun_moon.t_min > 0.0
+                                 or sun_moon.t_max < t_end):
+        raise FgnavInputError(f"propagate_truth: sun_moon table for epoch {sun_moon.epoch_gps_s} "
+                              f"[{sun_moon.t_min}, {sun_moon.t_max}] s does not cover epoch {epoch_gps_s} "
+                              f"[0, {t_end}] s")
+
     n_rhs = 0
 
     def accel_one(t: float, r: np.ndarray) -> np.ndarray:
@@ -239,6 +283,12 @@ def propagate_truth(
         a = accel_one(t, r)
         if drag is not None:
             a = a + drag.accel(r[None], y[None, 3:], pole_eci)[0]
+        if sun_moon is not None:
+            sun, moon = sun_moon.one(t)
+            if third_body:
+                a = a + _third_body_one(r, sun, _eph.GM_SUN) + _third_body_one(r, moon, _eph.GM_MOON)
+            if srp is not None:
+                a = a + srp.accel(r, sun)
         return np.concatenate((y[3:], a))
 
     y0 = np.concatenate((r0, v0))
@@ -262,6 +312,12 @@ def propagate_truth(
     else:
         a_grav = _field_accel_at_outputs(field_model, rotation, t_eval, r_eci, gm, pole_eci)
     a_nongrav = np.zeros_like(r_eci) if drag is None else drag.accel(r_eci, v_eci, pole_eci)
+    if sun_moon is not None:
+        if third_body:
+            a_grav = a_grav + _smooth_at_outputs(t_eval, r_eci, lambda tc, rc: _third_body_many(sun_moon, tc, rc))
+        if srp is not None:
+            # Not smooth across shadow boundaries: evaluated at every output.
+            a_nongrav = a_nongrav + srp.accel(r_eci, sun_moon.many(t_eval)[0])
     info = {
         "gravity": gravity,
         "degree": {"point_mass": 0, "j2": 2}.get(gravity, degree),
@@ -272,6 +328,8 @@ def propagate_truth(
         "n_rhs": n_rhs,
         "n_steps": n_steps,
         "drag": None if drag is None else drag.__dict__.copy(),
+        "third_body": bool(third_body),
+        "srp": None if srp is None else srp.__dict__.copy(),
     }
     return OrbitTruth(t_eval.copy(), r_eci, v_eci, a_grav + a_nongrav, a_nongrav, int(epoch_gps_s), info)
 
@@ -310,3 +368,22 @@ def _field_accel_at_outputs(field_model, rotation, t: np.ndarray, r_eci: np.ndar
     j2 = _gravity.ZonalGravity(2, gm, _gravity.RADIUS_EGM2008, pole=pole_eci)
     remainder = _field_accel_eci(field_model, rotation, t[coarse], r_eci[coarse]) - j2.accel(r_eci[coarse])
     return j2.accel(r_eci) + CubicSpline(t[coarse], remainder, axis=0)(t)
+
+
+def _third_body_many(sun_moon: _eph.SunMoonTable, t: np.ndarray, r_eci: np.ndarray) -> np.ndarray:
+    """Sun + Moon perturbing acceleration (N,3) m/s^2 at J2000 positions r_eci and times t."""
+    sun, moon = sun_moon.many(t)
+    return _eph.third_body_accel(r_eci, sun, _eph.GM_SUN) + _eph.third_body_accel(r_eci, moon, _eph.GM_MOON)
+
+
+def _smooth_at_outputs(t: np.ndarray, r_eci: np.ndarray, accel, max_spacing_s: float = 1.0) -> np.ndarray:
+    """A smooth acceleration ``accel(t, r)`` at dense outputs: evaluated on outputs at most ``max_spacing_s``
+    apart and spline-interpolated along the trajectory (third-body terms vary over the orbit period, so the
+    cubic-spline error at 1 s spacing is ~1e-18 m/s^2)."""
+    n = t.size
+    spacing = float(np.median(np.diff(t))) if n > 1 else 0.0
+    stride = int(max_spacing_s // spacing) if spacing > 0 else 1
+    if n < 4 or stride <= 1:
+        return accel(t, r_eci)
+    coarse = np.unique(np.concatenate([np.arange(0, n, stride), [n - 1]]))
+    return CubicSpline(t[coarse], accel(t[coarse], r_eci[coarse]), axis=0)(t)
