@@ -355,7 +355,9 @@ def summary_table(methods: dict[str, dict]) -> str:
         rec = [o.get("reconvergence_s") for o in m.get("outages", [])]
         rec_txt = ", ".join(_fmt(r) for r in rec) if rec else "&ndash;"
         nees = m.get("nees", {})
-        nees_txt = " / ".join(_fmt((nees.get(k) or {}).get("mean")) for k in ("pos", "vel", "att"))
+        nees_txt = " / ".join(
+            f'<span class="{"ok" if (nees.get(k) or {}).get("within") else "off"}">'
+            f'{_fmt((nees.get(k) or {}).get("mean"))}</span>' for k in ("pos", "vel", "att"))
         rows.append(
             f"<tr><th>{html.escape(name)}</th><td>{win}</td>{_judge(pos, PAPER_BOUNDS['pos_m'])}"
             f"{_judge(vel, PAPER_BOUNDS['vel_mps'])}{_judge(att, PAPER_BOUNDS['att_rad'])}"
@@ -367,7 +369,8 @@ def summary_table(methods: dict[str, dict]) -> str:
     head = ("<tr><th>method</th><th>window</th><th>position max per axis [m] &lt; 10</th>"
             "<th>velocity max per axis [m/s] &lt; 0.2</th><th>attitude max per axis [rad] &lt; 4e-4</th>"
             "<th>pos RMS 3-D [m]</th><th>vel RMS 3-D [m/s]</th><th>att RMS total [rad]</th>"
-            "<th>pos error at outage end [m]</th><th>re-convergence [s]</th><th>NEES pos / vel / att (3 = ideal)</th>"
+            "<th>pos error at outage end [m]</th><th>re-convergence [s]</th>"
+            "<th>NEES pos / vel / att (3 = ideal; green inside the 95 % bounds)</th>"
             "<th>wall time [s]</th></tr>")
     return f'<table id="summary-table" class="summary">{head}{"".join(rows)}</table>'
 
@@ -430,6 +433,7 @@ table { border-collapse: collapse; font-size: 12px; margin: 8px 0; }
 th, td { border: 1px solid #bbb; padding: 3px 6px; text-align: right; }
 th { background: #f0f0f0; text-align: left; }
 td.pass { background: #d9f2d9; } td.fail { background: #f8d0d0; } td.na { color: #999; }
+span.ok { color: #1a7f1a; } span.off { color: #b03030; }
 img { max-width: 100%; display: block; margin: 6px 0; }
 p.note { font-size: 12px; color: #555; max-width: 1100px; }
 """
