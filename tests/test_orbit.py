@@ -1,12 +1,14 @@
-"""Truth orbit propagation: conservation laws, analytic secular rates, model and integrator consistency."""
+"""Truth orbit propagation: conservation laws, analytic secular rates, model and integrator consistency;
+Sun and Moon ephemerides against ERFA and published examples; third-body and radiation-pressure forces."""
 
+import erfa
 import numpy as np
 import pytest
 
-from fgnav import frames
+from fgnav import ephemerides, frames, timescales
 from fgnav.errors import FgnavInputError
-from fgnav.gravity import GM_EGM2008, RADIUS_EGM2008, egm2008_zonal_j
-from fgnav.orbit import ExponentialDrag, _EarthRotationInterpolator, propagate_truth
+from fgnav.gravity import GM_EGM2008, RADIUS_EGM2008, SphericalHarmonicGravity, egm2008_zonal_j
+from fgnav.orbit import ExponentialDrag, _EarthRotationInterpolator, _field_accel_eci, propagate_truth
 
 EPOCH = 1325037600  # 2022-01-01T02:00:00 GPST
 R0 = np.array([6938.0e3, -17.032e3, 119.9e3])  # the paper's Table 3, J2000
@@ -171,3 +173,165 @@ def test_zonal_degree_two_is_the_j2_model(truth_j2):
     diff = np.linalg.norm(six.r_eci - truth_j2.r_eci, axis=1).max()
     # J3..J6 (~1e-6 of the central field) move the orbit by tens to hundreds of metres in 6000 s.
     assert 5.0 < diff < 1000.0, f"J2..J6 vs J2 orbit: max difference {diff:.1f} m, expected 5..1000 m"
+
+
+# --- Sun and Moon ephemerides -------------------------------------------------------------------------
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    cos = np.sum(a * b, axis=-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def _tt_epoch(iso_tt: str) -> tuple[int, float]:
+    """(epoch_gps_s, t) of a TT calendar instant: GPST = TT - 51.184 s."""
+    return timescales.gps_seconds_from_iso(iso_tt), -timescales.TT_MINUS_GPS_S
+
+
+EPOCH_2000 = timescales.gps_seconds_from_iso("2000-01-01T12:00:00")
+T_30_YEARS = np.linspace(0.0, 30.0 * 365.25 * 86400.0, 20000)
+
+
+def test_analytic_sun_direction_matches_erfa_epv00():
+    # Montenbruck & Gill's Kepler series (with the perihelion motion) against ERFA's DE405 fit, 2000-2030.
+    exact = ephemerides.sun_position_j2000(EPOCH_2000, T_30_YEARS, model="epv00")
+    series = ephemerides.sun_position_j2000(EPOCH_2000, T_30_YEARS, model="analytic")
+    ang = _angle_deg(series, exact)
+    rel = np.abs(np.linalg.norm(series, axis=1) / np.linalg.norm(exact, axis=1) - 1.0)
+    assert ang.max() < 0.01, f"analytic Sun direction vs epv00: max {ang.max():.4f} deg > 0.01 deg (2000-2030)"
+    assert rel.max() < 2e-4, f"analytic Sun distance vs epv00: max rel error {rel.max():.1e} > 2e-4"
+
+
+def test_sun_distance_matches_meeus_example_25b():
+    # Meeus, Astronomical Algorithms (2nd ed.), Example 25.b: 1992 October 13.0 TD, R = 0.99760775 au (VSOP87).
+    epoch, t = _tt_epoch("1992-10-13T00:00:00")
+    r = np.linalg.norm(ephemerides.sun_position_j2000(epoch, [t])[0]) / ephemerides.AU_M
+    assert abs(r - 0.99760775) < 5e-6, f"Sun distance {r:.8f} au vs Meeus 0.99760775 au: off by > 5e-6 au"
+
+
+def _meeus_47a_moon_j2000() -> tuple[int, float, np.ndarray]:
+    # Meeus Example 47.a, 1992 April 12 0h TD: lambda = 133.162655 deg, beta = -3.229126 deg (geocentric,
+    # mean ecliptic and equinox of date; nutation, +0.0046 deg, not included), distance 368409.7 km.
+    # Ecliptic of date -> ICRS with IAU 2006 (erfa.ecm06), then the frame bias to J2000.
+    epoch, t = _tt_epoch("1992-04-12T00:00:00")
+    lam, beta, dist = np.radians(133.162655), np.radians(-3.229126), 368409.7e3
+    r_ecl = dist * np.array([np.cos(lam) * np.cos(beta), np.sin(lam) * np.cos(beta), np.sin(beta)])
+    jd1, jd2 = timescales.gps_to_jd_tt(epoch, np.array([t]))
+    r_icrs = erfa.ecm06(jd1[0], jd2[0]).T @ r_ecl
+    return epoch, t, frames.frame_bias_matrix() @ r_icrs
+
+
+def test_moon_matches_meeus_example_47a():
+    epoch, t, expected = _meeus_47a_moon_j2000()
+    moon = ephemerides.moon_position_j2000(epoch, [t])[0]
+    ang = _angle_deg(moon, expected)
+    d_km = (np.linalg.norm(moon) - np.linalg.norm(expected)) / 1e3
+    # Tolerances from the series' accuracy against Meeus' full series over 30 years (max 0.08 deg,
+    # rms 0.02 deg; distance rms 170 km): 0.05 deg and 400 km. Reading the example as J2000 coordinates
+    # (no precession from 1992.3 to 2000) would be 0.10 deg off.
+    assert ang < 0.05, f"Moon direction vs Meeus 47.a: {ang:.4f} deg > 0.05 deg"
+    assert abs(d_km) < 400.0, f"Moon distance vs Meeus 47.a: {d_km:+.1f} km, bound 400 km"
+    obl = ephemerides.OBLIQUITY_J2000_MG
+    lam, beta = np.radians(133.162655), np.radians(-3.229126)
+    as_j2000 = np.array([np.cos(lam) * np.cos(beta),
+                         np.cos(obl) * np.sin(lam) * np.cos(beta) - np.sin(obl) * np.sin(beta),
+                         np.sin(obl) * np.sin(lam) * np.cos(beta) + np.cos(obl) * np.sin(beta)])
+    assert _angle_deg(as_j2000, expected) > 0.09, "the precession check must be able to tell the equinoxes apart"
+
+
+def test_moon_series_matches_erfa_moon98_over_three_decades():
+    # erfa.moon98: Meeus' full lunar series (RMS 2.9 arcsec against ELP/MPP02), GCRS -> J2000 by the frame bias.
+    moon = ephemerides.moon_position_j2000(EPOCH_2000, T_30_YEARS)
+    jd1, jd2 = timescales.gps_to_jd_tt(EPOCH_2000, T_30_YEARS)
+    pv = erfa.moon98(jd1, jd2)
+    ref = (pv["p"] if pv.dtype.names else pv[..., 0, :]) * ephemerides.AU_M @ frames.frame_bias_matrix().T
+    ang = _angle_deg(moon, ref)
+    dist = np.linalg.norm(moon, axis=1)
+    d_err = dist - np.linalg.norm(ref, axis=1)
+    assert ang.max() < 0.1, f"Moon direction vs moon98: max {ang.max():.3f} deg > 0.1 deg"
+    assert np.sqrt(np.mean(ang**2)) < 0.03, f"Moon direction vs moon98: rms {np.sqrt(np.mean(ang**2)):.3f} deg > 0.03"
+    assert np.abs(d_err).max() < 600e3, f"Moon distance vs moon98: max {np.abs(d_err).max() / 1e3:.0f} km > 600 km"
+    assert 356.0e6 < dist.min() and dist.max() < 407.0e6, (
+        f"Moon distance range {dist.min() / 1e3:.0f}..{dist.max() / 1e3:.0f} km outside 356,000..407,000 km")
+
+
+def test_sun_moon_table_interpolates_the_series():
+    table = ephemerides.SunMoonTable(EPOCH, 0.0, 86400.0)
+    t = np.random.default_rng(7).uniform(0.0, 86400.0, 300)
+    sun, moon = table.many(t)
+    err_sun = np.linalg.norm(sun - ephemerides.sun_position_j2000(EPOCH, t), axis=1).max()
+    err_moon = np.linalg.norm(moon - ephemerides.moon_position_j2000(EPOCH, t), axis=1).max()
+    one_sun, one_moon = table.one(float(t[0]))
+    assert err_sun < 1.0 and err_moon < 0.01, f"table: Sun {err_sun:.2e} m (bound 1 m), Moon {err_moon:.2e} m (1 cm)"
+    assert np.allclose(one_sun, sun[0], rtol=0, atol=1e-3) and np.allclose(one_moon, moon[0], rtol=0, atol=1e-6)
+
+
+# --- third body and radiation pressure ------------------------------------------------------------------
+
+def test_third_body_accel_matches_tidal_approximation_at_leo(truth_egm):
+    # First-order tidal expansion: a ~ GM/d^3 (3 (r.u) u - r), u = s/|s|; relative error ~ 3 |r|/d
+    # (Moon 6 %, Sun 1e-4).
+    r = truth_egm.r_eci[::100]
+    sun, moon = ephemerides.SunMoonTable(EPOCH, 0.0, 6000.0).many(truth_egm.t[::100])
+    totals = np.zeros(len(r))
+    for s, gm, rel_tol in ((sun, ephemerides.GM_SUN, 1e-3), (moon, ephemerides.GM_MOON, 0.08)):
+        exact = ephemerides.third_body_accel(r, s, gm)
+        dn = np.linalg.norm(s, axis=1, keepdims=True)
+        u = s / dn
+        tidal = gm / dn**3 * (3.0 * np.sum(r * u, axis=1, keepdims=True) * u - r)
+        err = (np.linalg.norm(exact - tidal, axis=1) / np.linalg.norm(tidal, axis=1)).max()
+        assert err < rel_tol, f"third body vs tidal approximation: rel diff {err:.1e} > {rel_tol}"
+        totals += np.linalg.norm(exact, axis=1)
+    assert 3e-7 < totals.min() and totals.max() < 2e-6, (
+        f"|a_Sun| + |a_Moon| at 560 km: {totals.min():.2e}..{totals.max():.2e} m/s^2, expected 3e-7..2e-6")
+    assert np.all(ephemerides.third_body_accel(np.zeros(3), sun[0], ephemerides.GM_SUN) == 0.0)
+
+
+@pytest.fixture(scope="module")
+def truth_egm_third_body(earth):
+    return propagate_truth(EPOCH, R0, V0, T_RUN, gravity="egm2008", degree=20, earth=earth, third_body=True)
+
+
+def test_third_body_moves_the_paper_orbit_by_metres(truth_egm, truth_egm_third_body):
+    # Sun + Moon ~1e-6 m/s^2 over 6000 s: 1/2 a t^2 bounds the effect at ~20 m; measured ~9 m (2022-01-01).
+    diff = np.linalg.norm(truth_egm_third_body.r_eci - truth_egm.r_eci, axis=1)
+    assert 2.0 < diff.max() < 20.0, f"third-body effect on the paper orbit {diff.max():.2f} m, expected 2..20 m"
+    assert truth_egm_third_body.info["third_body"] and np.all(truth_egm_third_body.a_nongrav_eci == 0.0)
+
+
+def test_third_body_accel_output_is_the_force_model(truth_egm_third_body, earth):
+    # a_eci at the outputs against a direct evaluation of 20x20 field + Sun + Moon at the same states.
+    idx = np.array([0, 1234, 3001, 5999, 6000])
+    t, r = truth_egm_third_body.t[idx], truth_egm_third_body.r_eci[idx]
+    rotation = _EarthRotationInterpolator(earth, 6000.0)
+    sun, moon = ephemerides.SunMoonTable(EPOCH, 0.0, 6000.0).many(t)
+    direct = (_field_accel_eci(SphericalHarmonicGravity(20, 20), rotation, t, r)
+              + ephemerides.third_body_accel(r, sun, ephemerides.GM_SUN)
+              + ephemerides.third_body_accel(r, moon, ephemerides.GM_MOON))
+    err = np.abs(truth_egm_third_body.a_eci[idx] - direct).max()
+    assert err < 1e-11, f"a_eci vs direct force model: {err:.1e} m/s^2 > 1e-11"
+
+
+def test_cylindrical_shadow_and_srp_magnitude():
+    sun = np.array([[ephemerides.AU_M, 0.0, 0.0]] * 4)
+    r = np.array([[-7.0e6, 0.0, 0.0], [-7.0e6, 6.4e6, 0.0], [7.0e6, 0.0, 0.0], [0.0, 0.0, 7.0e6]])
+    assert ephemerides.in_cylindrical_shadow(r, sun).tolist() == [True, False, False, False]
+    srp = ephemerides.CannonballSrp(0.02)
+    a = srp.accel(r, sun)
+    # Lit at ~1 AU: |a| = P C_R A/m (AU/d)^2, directed away from the Sun.
+    d = np.linalg.norm(sun - r, axis=1)
+    expected = ephemerides.SOLAR_PRESSURE_1AU * 0.02 * (ephemerides.AU_M / d) ** 2
+    assert np.all(a[0] == 0.0)
+    assert np.allclose(np.linalg.norm(a[1:], axis=1), expected[1:], rtol=1e-12, atol=0.0)
+    assert np.all(np.sum(a[1:] * (sun[1:] - r[1:]), axis=1) < 0.0)
+    with pytest.raises(FgnavInputError, match="cr_area_over_mass"):
+        ephemerides.CannonballSrp(-1.0)
+
+
+def test_srp_is_a_specific_force_in_a_nongrav():
+    t = np.linspace(0.0, 600.0, 61)
+    truth = propagate_truth(EPOCH, R0, V0, t, gravity="j2", srp={"cr_area_over_mass": 0.02})
+    sun = ephemerides.sun_position_j2000(EPOCH, t)
+    expected = ephemerides.CannonballSrp(0.02).accel(truth.r_eci, sun)
+    assert np.allclose(truth.a_nongrav_eci, expected, rtol=1e-9, atol=1e-15)
+    with pytest.raises(FgnavInputError, match="srp keys"):
+        propagate_truth(EPOCH, R0, V0, t, gravity="j2", srp={"cr": 1.0})
