@@ -147,15 +147,18 @@ def _translate_block(r0, v0, f_i, dt, gravity, n_iter):
 
 def propagate(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: float,
               gravity: GravityModel | None = None, *, gyro_bias: np.ndarray | None = None,
-              accel_bias: np.ndarray | None = None, epoch_gps_s: int | None = None,
-              n_iter: int = 2, block: int = 200) -> InsTrajectory:
+              accel_bias: np.ndarray | None = None, extra_accel_eci: np.ndarray | None = None,
+              epoch_gps_s: int | None = None, n_iter: int = 2, block: int = 200) -> InsTrajectory:
     """Strapdown states at every sample of ``gyro``/``accel`` (n,3), the first being ``state``.
 
     ``state`` holds at the time of sample 0; row i of the result at sample i (n rows, n-1 intervals of
     ``dt`` s). The bias estimates ``gyro_bias`` (rad/s) and ``accel_bias`` (m/s^2), constant over the call,
-    are subtracted from the samples. ``gravity`` is any object with ``accel(r_eci)`` in J2000; by default
-    ``fgnav.gravity.EstimatorGravity(epoch_gps_s, degree=2)`` (J2, the estimators' model). Equations in
-    the module docstring; vectorised per block of ``block`` samples, ``n_iter`` Picard passes on gravity.
+    are subtracted from the samples; ``extra_accel_eci`` (m/s^2, J2000, constant over the call), e.g. an
+    estimated empirical acceleration, is added to the rotated specific force. ``gravity`` is any object
+    with ``accel(r_eci)`` in J2000; by default ``fgnav.gravity.EstimatorGravity(epoch_gps_s, degree=2)``
+    (J2, the estimators' model). Equations in the module docstring; vectorised per block of ``block``
+    samples, ``n_iter`` Picard passes on gravity (one suffices for blocks of 1 s: the constant-gravity
+    first guess is 1.5 mm off after 1 s, which changes gravity by 4e-9 m/s^2).
     """
     if gravity is None:
         if epoch_gps_s is None:
@@ -172,6 +175,8 @@ def propagate(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: float,
     n = len(gyro)
     q = integrate_attitude(np.asarray(state.q_ib, float), gyro, dt)
     f_i = _rotate_rows(q, accel)
+    if extra_accel_eci is not None:
+        f_i = f_i + np.asarray(extra_accel_eci, float)
     r = np.empty((n, 3))
     v = np.empty((n, 3))
     r[0] = state.r_eci

@@ -1,11 +1,13 @@
 """EKF error model: F and Qd against numerical truths, measurement Jacobians against finite differences."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.linalg import expm
 
 from baselines.ekf import model
-from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, N_STATE, R_IDX, TH_IDX, V_IDX
+from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, N_STATE, R_IDX, TH_IDX, V_IDX
 from fgnav import attitude as att
 from fgnav import ins
 from fgnav.gravity import EstimatorGravity
@@ -29,25 +31,34 @@ def _imu(n, dt):
     return gyro, accel
 
 
-def _propagate(x, gyro, accel, dt, grav):
-    """Nonlinear propagation of the full state x = (r, v, q, bg, ba, cb, cd) over the samples."""
-    r, v, q, bg, ba, cb, cd = x
+NOISE_EA = dataclasses.replace(NOISE, empirical_sigma=7e-5, empirical_tau_s=300.0)
+
+
+def _propagate(x, gyro, accel, dt, grav, noise=NOISE):
+    """Nonlinear propagation of the full state x = (r, v, q, bg, ba, cb, cd[, ea]) over the samples."""
+    r, v, q, bg, ba, cb, cd = x[:7]
+    ea = x[7] if len(x) > 7 else None
     span = (len(gyro) - 1) * dt
-    traj = ins.propagate(ins.InsState(r, v, q), gyro, accel, dt, grav, gyro_bias=bg, accel_bias=ba)
-    decay = np.exp(-NOISE.clock_beta * span)
-    return (traj.r_eci[-1], traj.v_eci[-1], traj.q_ib[-1], bg * np.exp(-span / NOISE.gyro_bias_tau_s),
-            ba * np.exp(-span / NOISE.accel_bias_tau_s), cb + cd * (1 - decay) / NOISE.clock_beta, cd * decay)
+    traj = ins.propagate(ins.InsState(r, v, q), gyro, accel, dt, grav, gyro_bias=bg, accel_bias=ba,
+                         extra_accel_eci=ea)
+    decay = np.exp(-noise.clock_beta * span)
+    out = (traj.r_eci[-1], traj.v_eci[-1], traj.q_ib[-1], bg * np.exp(-span / noise.gyro_bias_tau_s),
+           ba * np.exp(-span / noise.accel_bias_tau_s), cb + cd * (1 - decay) / noise.clock_beta, cd * decay)
+    return out if ea is None else out + (ea * np.exp(-span / noise.empirical_tau_s),)
 
 
 def _plus(x, d):
-    r, v, q, bg, ba, cb, cd = x
-    return (r + d[R_IDX], v + d[V_IDX], att.quat_multiply(q, att.quat_from_rotvec(d[TH_IDX])), bg + d[BG_IDX],
-            ba + d[BA_IDX], cb + d[CB_IDX], cd + d[CD_IDX])
+    r, v, q, bg, ba, cb, cd = x[:7]
+    out = (r + d[R_IDX], v + d[V_IDX], att.quat_multiply(q, att.quat_from_rotvec(d[TH_IDX])), bg + d[BG_IDX],
+           ba + d[BA_IDX], cb + d[CB_IDX], cd + d[CD_IDX])
+    return out if len(x) == 7 else out + (x[7] + d[EA_IDX],)
 
 
 def _minus(x, y):
     """Error state d with x = y (+) d."""
-    d = np.zeros(N_STATE)
+    d = np.zeros(N_STATE + 3 * (len(x) > 7))
+    if len(x) > 7:
+        d[EA_IDX] = x[7] - y[7]
     d[R_IDX] = x[0] - y[0]
     d[V_IDX] = x[1] - y[1]
     d[TH_IDX] = att.quat_to_rotvec(att.quat_multiply(y[2] * [1, -1, -1, -1], x[2]))
@@ -58,40 +69,49 @@ def _minus(x, y):
     return d
 
 
-def _phi_model(x0, gyro, accel, dt, grav):
+def _phi_model(x0, gyro, accel, dt, grav, noise=NOISE):
     n = len(gyro)
     traj = ins.propagate(ins.InsState(x0[0], x0[1], x0[2]), gyro, accel, dt, grav, gyro_bias=x0[3],
                          accel_bias=x0[4])
     m = (n - 1) // 2
     F = model.error_dynamics(att.quat_to_rotmat(traj.q_ib[m]), accel.mean(axis=0) - x0[4],
-                             gyro.mean(axis=0) - x0[3], grav.gradient(traj.r_eci[m]), NOISE)
-    return model.discretize(F, model.noise_covariance_rate(np.eye(3), NOISE), (n - 1) * dt)[0]
+                             gyro.mean(axis=0) - x0[3], grav.gradient(traj.r_eci[m]), noise)
+    return model.discretize(F, model.noise_covariance_rate(np.eye(3), noise), (n - 1) * dt)[0]
 
 
-@pytest.mark.parametrize("span_s", [0.5, 1.0])
-def test_transition_matches_numerical_differentiation_of_mechanization(span_s):
-    """Phi from F (eq. 13, body-frame attitude error) equals d(error after)/d(error before) of the nonlinear
-    strapdown propagation, by central differences, column by column (scaled by the perturbation sizes)."""
+@pytest.mark.parametrize(("span_s", "empirical"), [(0.5, False), (1.0, False), (1.0, True)])
+def test_transition_matches_numerical_differentiation_of_mechanization(span_s, empirical):
+    """Phi from F (eq. 13, body-frame attitude error; with the empirical accelerations) equals d(error
+    after)/d(error before) of the nonlinear strapdown propagation, by central differences, column by column
+    (scaled by the perturbation sizes)."""
     dt = 0.01
     n = round(span_s / dt) + 1
     gyro, accel = _imu(n, dt)
     grav = EstimatorGravity(EPOCH)
+    noise = NOISE_EA if empirical else NOISE
     x0 = (R0, V0, Q0, np.array([1e-6, -2e-6, 3e-6]), np.array([1e-4, 2e-4, -1e-4]), 100.0, 2.0)
-    ref = _propagate(x0, gyro, accel, dt, grav)
-    J = np.zeros((N_STATE, N_STATE))
-    for j in range(N_STATE):
-        d = np.zeros(N_STATE)
-        d[j] = STEPS[j]
-        up = _minus(_propagate(_plus(x0, d), gyro, accel, dt, grav), ref)
-        dn = _minus(_propagate(_plus(x0, -d), gyro, accel, dt, grav), ref)
-        J[:, j] = (up - dn) / (2 * STEPS[j])
-    phi = _phi_model(x0, gyro, accel, dt, grav)
-    scaled = (J - phi) * STEPS[None, :] / STEPS[:, None]
+    steps = STEPS
+    if empirical:
+        x0 = x0 + (np.array([3e-5, -5e-5, 2e-5]),)
+        steps = np.concatenate([STEPS, [1e-4] * 3])
+    ns = len(steps)
+    ref = _propagate(x0, gyro, accel, dt, grav, noise)
+    J = np.zeros((ns, ns))
+    for j in range(ns):
+        d = np.zeros(ns)
+        d[j] = steps[j]
+        up = _minus(_propagate(_plus(x0, d), gyro, accel, dt, grav, noise), ref)
+        dn = _minus(_propagate(_plus(x0, -d), gyro, accel, dt, grav, noise), ref)
+        J[:, j] = (up - dn) / (2 * steps[j])
+    phi = _phi_model(x0, gyro, accel, dt, grav, noise)
+    scaled = (J - phi) * steps[None, :] / steps[:, None]
     worst = np.unravel_index(np.argmax(np.abs(scaled)), scaled.shape)
     assert np.max(np.abs(scaled)) < 2e-4, (
         f"Phi differs from the numerical Jacobian by {scaled[worst]:.2e} (scaled) at {worst}; bound 2e-4")
     # the check has teeth: the attitude -> velocity block D dt is of order one in these units
     assert np.max(np.abs(phi[V_IDX, TH_IDX] * STEPS[6] / STEPS[3])) > 1e-3
+    if empirical:
+        assert np.max(np.abs(phi[V_IDX, EA_IDX] * steps[17] / steps[3])) > 1e-3
 
 
 def test_discrete_noise_matches_van_loan():

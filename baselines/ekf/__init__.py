@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from baselines.ekf.filter import EkfOptions, FilterHistory, covariance_health, run_filter
-from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, R_IDX, STATE_ORDER, TH_IDX, V_IDX
+from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, R_IDX, STATE_ORDER, STATE_ORDER_EMPIRICAL, TH_IDX, V_IDX
 from baselines.ekf.rts import rts_smooth
 from fgnav import attitude as att
 from fgnav.errors import FgnavInputError
@@ -41,7 +41,8 @@ def _estimate(method: str, hist: FilterHistory, sel: np.ndarray, states: dict, P
         r_eci=states["r"], v_eci=states["v"], q_ib=states["q"], gyro_bias=states["bg"],
         accel_bias=states["ba"], clock_bias=states["cb"], clock_drift=states["cd"],
         sigma_r=sig[:, R_IDX], sigma_v=sig[:, V_IDX], sigma_att=sig[:, TH_IDX],
-        cov=P if store_cov else None, state_order=STATE_ORDER if store_cov else None,
+        cov=P if store_cov else None,
+        state_order=(STATE_ORDER if P.shape[1] == 17 else STATE_ORDER_EMPIRICAL) if store_cov else None,
         run_log=path, wall_time_s=wall, attrs=attrs, monitor=monitor)
 
 
@@ -49,8 +50,10 @@ def run_ekf(runlog_path: str | os.PathLike, rts: bool = False, progress: bool = 
             **options) -> Estimate | tuple[Estimate, Estimate]:
     """Run the EKF (and with ``rts=True`` its RTS smoother) on a run log; outputs at integer seconds.
 
-    Options (:class:`EkfOptions`): ``gravity_degree`` (2 = J2), ``gravity_psd`` (m^2/s^3, white
-    acceleration for the gravity-model mismatch), ``gate_probability`` (chi-square gate, 0.99999),
+    Options (:class:`EkfOptions`): ``gravity_degree`` (2 = J2), ``empirical_accel_sigma`` (m/s^2, 7e-5;
+    0 gives the paper's 17-state filter) and ``empirical_accel_tau_s`` (300 s): Gauss-Markov empirical
+    accelerations for the field beyond J2; ``gravity_psd`` (m^2/s^3, 1e-8, white acceleration on dv),
+    ``light_time_block_s`` (10 s), ``gate_probability`` (chi-square gate, 0.99999),
     ``cov_step_s`` (longest covariance step, 1 s), ``output_step_s`` (1 s), ``use_pseudorange``,
     ``use_pseudorange_rate``, ``use_star``, ``pseudorange_sigma``/``pseudorange_rate_sigma`` (override
     the log's), ``store_cov`` (full covariance in the estimate). The estimate carries the covariance in
@@ -87,6 +90,8 @@ def run_ekf(runlog_path: str | os.PathLike, rts: bool = False, progress: bool = 
     attrs = {f"n_{k}": int(v) for k, v in hist.counts.items()}
     attrs.update({"gravity_degree": opts.gravity_degree, "gravity_psd": opts.gravity_psd,
                   "gate_probability": opts.gate_probability, "cov_step_s": opts.cov_step_s,
+                  "empirical_accel_sigma": opts.empirical_accel_sigma,
+                  "empirical_accel_tau_s": opts.empirical_accel_tau_s,
                   "attitude_error": "body-frame right perturbation R_true = R_est Exp(dtheta)"})
     states = {"r": hist.r[sel], "v": hist.v[sel], "q": hist.q[sel], "bg": hist.bg[sel], "ba": hist.ba[sel],
               "cb": hist.cb[sel], "cd": hist.cd[sel]}

@@ -2,7 +2,8 @@
 
 Nominal state: strapdown mechanization (:mod:`fgnav.ins`) at the IMU rate with the estimator gravity
 (:class:`fgnav.gravity.EstimatorGravity`, J2 by default), bias estimates, receiver clock bias/drift.
-Error state and its model: :mod:`baselines.ekf.model` (17 states, body-frame attitude error).
+Error state and its model: :mod:`baselines.ekf.model` (the paper's 17 states with a body-frame attitude
+error, plus by default three empirical accelerations in J2000 for the gravity field beyond J2).
 
 Epochs: the covariance is propagated from one filter epoch to the next, an epoch being every IMU sample
 that carries a measurement (GNSS at 1 Hz, star tracker) or an output time (integer seconds), with at most
@@ -28,19 +29,30 @@ import numpy as np
 from scipy.stats import chi2
 
 from baselines.ekf import model
-from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, N_STATE, R_IDX, TH_IDX, V_IDX
+from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, R_IDX, TH_IDX, V_IDX
 from fgnav import attitude as att
 from fgnav import ins
 from fgnav.errors import FgnavInputError
 from fgnav.gnss.geometry import predict_pseudorange
 
-DEFAULT_GRAVITY_PSD = 1.0e-7
-"""White acceleration PSD (m^2/s^3) standing for the J2-only estimator field against the real one.
+DEFAULT_EMPIRICAL_SIGMA = 7.0e-5
+"""Stationary sigma (m/s^2 per J2000 axis) of the empirical accelerations: the gravity field beyond J2.
 
-The EGM2008 20x20 field minus J2 along the paper's 561 km orbit has an RMS of about 3e-5 m/s^2 per axis,
-correlated over ~100 s of flight (the length of a degree-20 wave at 7.6 km/s is ~1000 km, 130 s); a white
-process matching the velocity error of such an acceleration over its correlation time T has
-q = sigma^2 T = (3e-5)^2 * 100 ~ 1e-7 m^2/s^3 (ten times the accelerometer white noise PSD, 9.6e-9).
+Measured along the paper's 561 km, 98 deg orbit over 6000 s: EGM2008 20x20 minus the estimators' J2 field
+has an RMS of (7.0, 8.5, 6.3)e-5 m/s^2 per J2000 axis (1.3e-4 in 3-D, max 1.7e-4), not "a few 1e-5": the
+degree-2 sectorial and degree-3/4 zonal terms alone give several 1e-5.
+"""
+DEFAULT_EMPIRICAL_TAU_S = 300.0
+"""Correlation time (s) of the empirical accelerations: the measured 1/e autocorrelation times of that
+difference are 230, 570 and 210 s per axis."""
+DEFAULT_GRAVITY_PSD = 1.0e-8
+"""White acceleration PSD (m^2/s^3) on dv beside the empirical accelerations: the faster part of the field
+mismatch that a single 300 s Markov process misses, of the order of the accelerometer white noise
+(9.6e-9 for 100 ug per 100 Hz sample).
+
+Without empirical accelerations (``empirical_accel_sigma=0``, the paper's 17 states) use about 1e-7: a white
+process matching the velocity error that the measured mismatch builds over 10-30 s (5e-8 to 1.6e-7); it
+then underestimates the error growth over an 800 s outage, where the equivalent white PSD is ~1e-6.
 """
 
 
@@ -60,6 +72,8 @@ class EkfOptions:
     pseudorange_rate_sigma: float | None = None
     store_cov: bool = True
     light_time_block_s: float = 10.0
+    empirical_accel_sigma: float = DEFAULT_EMPIRICAL_SIGMA
+    empirical_accel_tau_s: float = DEFAULT_EMPIRICAL_TAU_S
 
 
 @dataclass
@@ -79,6 +93,7 @@ class FilterHistory:
     P_post: np.ndarray
     phi: np.ndarray
     dx: np.ndarray
+    ea: np.ndarray
     monitor: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
 
@@ -167,7 +182,9 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
     n_imu = len(t_imu)
     gravity = EstimatorGravity(log.epoch_gps_s, degree=options.gravity_degree)
     noise = model.noise_psd(log.imu.attrs, log.gnss.attrs if log.gnss is not None else {}, dt,
-                            options.gravity_psd)
+                            options.gravity_psd, options.empirical_accel_sigma, options.empirical_accel_tau_s)
+    n_state = noise.n_state
+    empirical = n_state > model.N_STATE
     qc_template = model.noise_covariance_rate(np.eye(3), noise)
     decay_g = noise.gyro_bias_tau_s
     decay_a = noise.accel_bias_tau_s
@@ -229,18 +246,20 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
     ba = np.asarray(ini.accel_bias, float).copy()
     cb = float(ini.clock_bias)
     cd = float(ini.clock_drift)
+    ea = np.zeros(3)
     P = np.diag(np.concatenate([_as3(ini.sigma_r, "sigma_r") ** 2, _as3(ini.sigma_v, "sigma_v") ** 2,
                                 _as3(ini.sigma_att, "sigma_att") ** 2,
                                 _as3(ini.sigma_gyro_bias, "sigma_gyro_bias") ** 2,
                                 _as3(ini.sigma_accel_bias, "sigma_accel_bias") ** 2,
-                                [float(ini.sigma_clock_bias) ** 2, float(ini.sigma_clock_drift) ** 2]]))
+                                [float(ini.sigma_clock_bias) ** 2, float(ini.sigma_clock_drift) ** 2],
+                                np.full(n_state - model.N_STATE, options.empirical_accel_sigma**2)]))
 
     # --- storage ----------------------------------------------------------------------------------------
     H = FilterHistory(
         t=t_imu[ek].copy(), k=ek, r=np.empty((n_ep, 3)), v=np.empty((n_ep, 3)), q=np.empty((n_ep, 4)),
         bg=np.empty((n_ep, 3)), ba=np.empty((n_ep, 3)), cb=np.empty(n_ep), cd=np.empty(n_ep),
-        P_prior=np.empty((n_ep, N_STATE, N_STATE)), P_post=np.empty((n_ep, N_STATE, N_STATE)),
-        phi=np.empty((n_ep, N_STATE, N_STATE)), dx=np.zeros((n_ep, N_STATE)))
+        P_prior=np.empty((n_ep, n_state, n_state)), P_post=np.empty((n_ep, n_state, n_state)),
+        phi=np.empty((n_ep, n_state, n_state)), dx=np.zeros((n_ep, n_state)), ea=np.zeros((n_ep, 3)))
     n_meas = (2 * len(gnss.t) if gnss is not None else 0) + (len(star.t) if star is not None else 0)
     m_t = np.full(n_meas, np.nan)
     m_prn = np.zeros(n_meas, np.int32)
@@ -256,7 +275,7 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
               "pseudorange_rate_rejected": 0, "star_used": 0, "star_rejected": 0}
     mi = 0
 
-    eye = np.eye(N_STATE)
+    eye = np.eye(n_state)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -269,7 +288,8 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
         # --- propagation ------------------------------------------------------------------------------
         if k > k_prev:
             traj = ins.propagate(ins.InsState(r, v, q), gyro[k_prev:k + 1], accel[k_prev:k + 1], dt, gravity,
-                                 gyro_bias=bg, accel_bias=ba, n_iter=1)
+                                 gyro_bias=bg, accel_bias=ba, extra_accel_eci=ea if empirical else None,
+                                 n_iter=1)
             span = (k - k_prev) * dt
             m = (k - k_prev) // 2
             rot_mid = att.quat_to_rotmat(traj.q_ib[m])
@@ -284,6 +304,8 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
             q = traj.q_ib[-1].copy()
             bg = bg * np.exp(-span / decay_g)
             ba = ba * np.exp(-span / decay_a)
+            if empirical:
+                ea = ea * np.exp(-span / noise.empirical_tau_s)
             if noise.clock_beta > 0:
                 decay = np.exp(-noise.clock_beta * span)
                 cb += cd * (1.0 - decay) / noise.clock_beta
@@ -300,7 +322,7 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
         k_prev = k
 
         # --- updates ------------------------------------------------------------------------------------
-        dx = np.zeros(N_STATE)
+        dx = np.zeros(n_state)
         updated = False
         w_now = gyro[k] - bg
         gi = gnss_at.get(k)
@@ -318,7 +340,8 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
             rho, rho_rate, los = predict_pseudorange(np.broadcast_to(r_ant, (nsat, 3)),
                                                      np.broadcast_to(v_ant, (nsat, 3)), cb + cd * off, cd, sats)
             rng = np.linalg.norm(sats.sat_pos_eci - r_ant, axis=1)
-            H_rho, H_rate = model.pseudorange_jacobians(los, rng, sats.sat_vel_eci, v_ant, rot, w_now, gnss.lever)
+            H_rho, H_rate = model.pseudorange_jacobians(los, rng, sats.sat_vel_eci, v_ant, rot, w_now, gnss.lever,
+                                                        n_state)
             if off != 0.0:
                 H_rho[:, V_IDX] += H_rho[:, R_IDX] * off
                 H_rho[:, CD_IDX] += off
@@ -400,6 +423,8 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
             ba = ba + dx[BA_IDX]
             cb += dx[CB_IDX]
             cd += dx[CD_IDX]
+            if empirical:
+                ea = ea + dx[EA_IDX]
         H.dx[e] = dx
         H.P_post[e] = P
         H.r[e] = r
@@ -409,6 +434,7 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
         H.ba[e] = ba
         H.cb[e] = cb
         H.cd[e] = cd
+        H.ea[e] = ea
     if bar is not None:
         bar.close()
 

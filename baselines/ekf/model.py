@@ -19,6 +19,11 @@ replaces the paper's Omega(w) and Q(q) blocks by -[w x] and -I. Noise W = [n_g, 
 (eq. 15) with power spectral densities: white sensor noise sigma^2 dt (sigma per sample at the IMU interval
 dt), Markov drives 2 sigma_b^2 / tau, clock q_bias (m^2/s), q_drift (m^2/s^3); plus ``w_grav``, a white
 acceleration standing for the estimator's J2 field against the real one (see :func:`noise_psd`).
+
+Optionally (``empirical_sigma > 0``) three empirical accelerations ea (J2000, m/s^2) are appended, first-order
+Gauss-Markov with stationary sigma and correlation time tau, entering dv' = ... + ea: the usual model of
+unmodelled forces in spaceborne GPS navigation filters, here the gravity field beyond J2 (a correlated
+acceleration that a white process represents only over one time scale).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 N_STATE = 17
+"""Size of the paper's error state (eq. 12 with dtheta); empirical accelerations, when used, follow (3 more)."""
 R_IDX = slice(0, 3)
 V_IDX = slice(3, 6)
 TH_IDX = slice(6, 9)
@@ -35,9 +41,12 @@ BG_IDX = slice(9, 12)
 BA_IDX = slice(12, 15)
 CB_IDX = 15
 CD_IDX = 16
+EA_IDX = slice(17, 20)
 STATE_ORDER = ("dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z,bg_x,bg_y,bg_z,ba_x,ba_y,ba_z,"
                "clock_bias,clock_drift")
 """Covariance state order (SI: m, m/s, rad body-frame right perturbation, rad/s, m/s^2, m, m/s)."""
+STATE_ORDER_EMPIRICAL = STATE_ORDER + ",ea_x,ea_y,ea_z"
+"""State order with the empirical accelerations (J2000, m/s^2) appended."""
 
 C_LIGHT = 299792458.0
 
@@ -66,12 +75,21 @@ class NoiseModel:
     clock_q_drift: float
     clock_beta: float
     gravity_psd: float
+    empirical_sigma: float = 0.0
+    empirical_tau_s: float = 300.0
+
+    @property
+    def n_state(self) -> int:
+        """17, or 20 with empirical accelerations (empirical_sigma > 0)."""
+        return N_STATE + 3 if self.empirical_sigma > 0 else N_STATE
 
 
-def noise_psd(imu_attrs: dict, gnss_attrs: dict, dt: float, gravity_psd: float) -> NoiseModel:
+def noise_psd(imu_attrs: dict, gnss_attrs: dict, dt: float, gravity_psd: float, empirical_sigma: float = 0.0,
+              empirical_tau_s: float = 300.0) -> NoiseModel:
     """Process noise from the run log's sensor specs: per-sample sigmas -> PSD = sigma^2 dt (eq. 15).
 
-    A first-order Markov bias b' = -b/tau + w with stationary sigma_b has drive PSD 2 sigma_b^2 / tau.
+    A first-order Markov bias b' = -b/tau + w with stationary sigma_b has drive PSD 2 sigma_b^2 / tau; the
+    optional empirical acceleration (J2000, stationary sigma, correlation time tau) likewise.
     """
     gyro_tau = float(imu_attrs["gyro_bias_tau_s"])
     accel_tau = float(imu_attrs["accel_bias_tau_s"])
@@ -86,14 +104,18 @@ def noise_psd(imu_attrs: dict, gnss_attrs: dict, dt: float, gravity_psd: float) 
         clock_q_drift=float(gnss_attrs.get("clock_q_drift", 0.0)),
         clock_beta=float(gnss_attrs.get("clock_beta", 0.0)),
         gravity_psd=float(gravity_psd),
+        empirical_sigma=float(empirical_sigma),
+        empirical_tau_s=float(empirical_tau_s),
     )
 
 
 def error_dynamics(rot_ib: np.ndarray, f_b: np.ndarray, w_b: np.ndarray, grav_gradient: np.ndarray,
                    noise: NoiseModel) -> np.ndarray:
     """F (17,17) of eq. 13 for the body-frame attitude error, at attitude R(q_ib), specific force f_b,
-    body rate w_b (bias-corrected) and gravity gradient E = dg/dr (J2000, 1/s^2)."""
-    F = np.zeros((N_STATE, N_STATE))
+    body rate w_b (bias-corrected) and gravity gradient E = dg/dr (J2000, 1/s^2); (20,20) with the
+    empirical accelerations (dv' += ea, ea' = -ea / tau)."""
+    n = noise.n_state
+    F = np.zeros((n, n))
     F[R_IDX, V_IDX] = np.eye(3)
     F[V_IDX, R_IDX] = grav_gradient
     F[V_IDX, TH_IDX] = -rot_ib @ skew(f_b)
@@ -104,6 +126,9 @@ def error_dynamics(rot_ib: np.ndarray, f_b: np.ndarray, w_b: np.ndarray, grav_gr
     F[BA_IDX, BA_IDX] = -np.eye(3) / noise.accel_bias_tau_s
     F[CB_IDX, CD_IDX] = 1.0
     F[CD_IDX, CD_IDX] = -noise.clock_beta
+    if n > N_STATE:
+        F[V_IDX, EA_IDX] = np.eye(3)
+        F[EA_IDX, EA_IDX] = -np.eye(3) / noise.empirical_tau_s
     return F
 
 
@@ -113,13 +138,15 @@ def noise_covariance_rate(rot_ib: np.ndarray, noise: NoiseModel) -> np.ndarray:
     The accelerometer white noise enters dv through R(q) (isotropic PSD, so R q R^T = q I); the gyro noise
     enters dtheta directly in the body frame.
     """
-    Qc = np.zeros((N_STATE, N_STATE))
+    Qc = np.zeros((noise.n_state, noise.n_state))
     Qc[V_IDX, V_IDX] = np.eye(3) * (noise.accel_psd + noise.gravity_psd)
     Qc[TH_IDX, TH_IDX] = np.eye(3) * noise.gyro_psd
     Qc[BG_IDX, BG_IDX] = np.eye(3) * noise.gyro_bias_psd
     Qc[BA_IDX, BA_IDX] = np.eye(3) * noise.accel_bias_psd
     Qc[CB_IDX, CB_IDX] = noise.clock_q_bias
     Qc[CD_IDX, CD_IDX] = noise.clock_q_drift
+    if noise.n_state > N_STATE:
+        Qc[EA_IDX, EA_IDX] = np.eye(3) * 2.0 * noise.empirical_sigma**2 / noise.empirical_tau_s
     return Qc
 
 
@@ -151,7 +178,7 @@ def discretize(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np
     """
     Fdt = F * dt
     F2 = Fdt @ Fdt
-    phi = np.eye(N_STATE) + Fdt + F2 / 2.0 + (F2 @ Fdt) / 6.0
+    phi = np.eye(len(F)) + Fdt + F2 / 2.0 + (F2 @ Fdt) / 6.0
     FQ = F @ Qc
     FQFt = FQ @ F.T
     Qd = Qc * dt + (FQ + FQ.T) * (dt * dt / 2.0) + (F @ FQ + 2.0 * FQFt + (F @ FQ).T) * (dt**3 / 6.0)
@@ -170,7 +197,7 @@ def antenna_state(r_eci: np.ndarray, v_eci: np.ndarray, rot_ib: np.ndarray, w_b:
 
 def pseudorange_jacobians(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci: np.ndarray,
                           v_ant_eci: np.ndarray, rot_ib: np.ndarray, w_b: np.ndarray,
-                          lever_arm_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                          lever_arm_b: np.ndarray, n_state: int = N_STATE) -> tuple[np.ndarray, np.ndarray]:
     """Rows H (M,17) of the pseudorange (eq. 1) and pseudorange rate with respect to the error state.
 
     rho = |r_sat(t - tau) - r_ant| + cb - c dt_sat, tau = geometric range / c; with u the unit line of sight
@@ -186,13 +213,13 @@ def pseudorange_jacobians(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci
     wl = np.cross(w_b, lever_arm_b)
     k = 1.0 / (1.0 + np.einsum("ij,ij->i", u, sat_vel_eci) / C_LIGHT)
     d_rant_dtheta = -rot_ib @ lx  # (3,3)
-    H_rho = np.zeros((m, N_STATE))
+    H_rho = np.zeros((m, n_state))
     H_rho[:, R_IDX] = -u * k[:, None]
     H_rho[:, TH_IDX] = (-u * k[:, None]) @ d_rant_dtheta
     H_rho[:, CB_IDX] = 1.0
     v_rel = sat_vel_eci - v_ant_eci
     d_rate_dr = -(v_rel - u * np.einsum("ij,ij->i", u, v_rel)[:, None]) / np.asarray(range_m, float)[:, None]
-    H_rate = np.zeros((m, N_STATE))
+    H_rate = np.zeros((m, n_state))
     H_rate[:, R_IDX] = d_rate_dr
     H_rate[:, V_IDX] = -u
     H_rate[:, TH_IDX] = d_rate_dr @ d_rant_dtheta + u @ (rot_ib @ skew(wl))

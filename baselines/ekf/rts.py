@@ -20,13 +20,12 @@ from __future__ import annotations
 import numpy as np
 
 from baselines.ekf.filter import FilterHistory
-from baselines.ekf.model import N_STATE
 
 
 def rts_smooth(hist: FilterHistory) -> tuple[np.ndarray, np.ndarray]:
-    """Smoothed corrections s (E,17) to the posterior nominal states and smoothed covariances (E,17,17)."""
+    """Smoothed corrections s (E,n) to the posterior nominal states and smoothed covariances (E,n,n)."""
     n = len(hist.t)
-    s = np.zeros((n, N_STATE))
+    s = np.zeros_like(hist.dx)
     Ps = np.empty_like(hist.P_post)
     Ps[-1] = hist.P_post[-1]
     for e in range(n - 2, -1, -1):
