@@ -261,7 +261,7 @@ def test_sun_moon_table_interpolates_the_series():
     err_sun = np.linalg.norm(sun - ephemerides.sun_position_j2000(EPOCH, t), axis=1).max()
     err_moon = np.linalg.norm(moon - ephemerides.moon_position_j2000(EPOCH, t), axis=1).max()
     one_sun, one_moon = table.one(float(t[0]))
-    assert err_sun < 1.0 and err_moon < 0.01, f"table: Sun {err_sun:.2e} m (bound 1 m), Moon {err_moon:.2e} m (1 cm)"
+    assert err_sun < 0.05 and err_moon < 0.01, f"table: Sun {err_sun:.2e} m (bound 5 cm), Moon {err_moon:.2e} m (1 cm)"
     assert np.allclose(one_sun, sun[0], rtol=0, atol=1e-3) and np.allclose(one_moon, moon[0], rtol=0, atol=1e-6)
 
 
