@@ -2,7 +2,7 @@
 
 Equations of motion (J2000, inertial):
 
-    r'' = R(t) g_ITRF(R(t)^T r) + a_drag(r, r')
+    r'' = R(t) g_ITRF(R(t)^T r) [+ a_sun(r, t) + a_moon(r, t)] [+ a_drag(r, r')] [+ a_srp(r, t)]
 
 with R(t) the ITRF -> J2000 rotation of ``fgnav.frames.EarthOrientation`` and g the gravity field of
 ``fgnav.gravity``. Integrated by scipy's DOP853 (Dormand-Prince 8(5,3), Hairer, Norsett & Wanner,
@@ -90,8 +90,9 @@ class OrbitTruth:
 
     ``t`` (N,) s since ``epoch_gps_s``; ``r_eci``, ``v_eci`` (N,3) m, m/s; ``a_eci`` (N,3) total
     acceleration m/s^2; ``a_nongrav_eci`` (N,3) non-gravitational acceleration (the specific force an
-    accelerometer at the centre of mass senses; zero without drag). ``info`` holds the model and
-    integrator figures (gravity, degree, order, rtol, atol, n_rhs, n_steps).
+    accelerometer at the centre of mass senses: drag and solar radiation pressure; zero without them).
+    ``info`` holds the model and integrator figures (gravity, degree, order, rtol, atol, n_rhs, n_steps,
+    drag, third_body, srp).
     """
 
     t: np.ndarray

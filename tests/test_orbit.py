@@ -335,3 +335,11 @@ def test_srp_is_a_specific_force_in_a_nongrav():
     assert np.allclose(truth.a_nongrav_eci, expected, rtol=1e-9, atol=1e-15)
     with pytest.raises(FgnavInputError, match="srp keys"):
         propagate_truth(EPOCH, R0, V0, t, gravity="j2", srp={"cr": 1.0})
+
+
+def test_sun_moon_table_must_cover_the_run():
+    table = ephemerides.SunMoonTable(EPOCH, 0.0, 600.0)
+    with pytest.raises(FgnavInputError, match="sun_moon table"):
+        propagate_truth(EPOCH, R0, V0, T_RUN, gravity="j2", third_body=True, sun_moon=table)
+    with pytest.raises(FgnavInputError, match="Sun model"):
+        ephemerides.sun_position_j2000(EPOCH, [0.0], model="de440")
