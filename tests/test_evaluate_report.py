@@ -107,3 +107,19 @@ def test_render_tool_skips_cleanly_without_chromium(monkeypatch):
     monkeypatch.setattr(shutil, "which", lambda name: None)
     monkeypatch.setattr(render_report, "Path", lambda p: Path("/nonexistent/" + str(p).lstrip("/")))
     assert render_report.find_chromium() is None
+
+
+def test_recording_with_satellites_and_lines_of_sight(files, tmp_path):
+    from fgnav.runlog import read_runlog, write_runlog
+
+    d, log, paths = files
+    full = read_runlog(d / "run.h5")
+    g = full.gnss
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(g.t.size, 3))
+    g.sat_pos_eci = 26.56e6 * u / np.linalg.norm(u, axis=1, keepdims=True)
+    write_runlog(tmp_path / "run_sats.h5", full)
+    without = write_recording(d / "run.h5", paths, tmp_path / "a.rrd").stat().st_size
+    with_sats = write_recording(tmp_path / "run_sats.h5", paths, tmp_path / "b.rrd").stat().st_size
+    # ~900 epochs x 6 satellites at 1 Hz: positions, labels and two-point lines add well over 100 kB
+    assert with_sats - without > 100_000, (without, with_sats)
