@@ -51,6 +51,8 @@ _SCHEMA: dict[str, dict[str, _Key]] = {
         "v0_mps": _Key("vec3", si_name="v0_eci"),
         "gravity": _Key("str", default="egm2008", choices=("point_mass", "j2", "zonal", "egm2008")),
         "gravity_degree": _Key("int", default=20, min=2, max=20),
+        "third_body": _Key("bool", default=False),
+        "srp_cr_area_over_mass_m2_per_kg": _Key("float", default=0.0, min=0, si_name="srp_cr_area_over_mass"),
         "drag": _Key("bool", default=False),
         "ballistic_coefficient_kg_per_m2": _Key("float", default=100.0, positive=True,
                                                 si_name="ballistic_coefficient"),

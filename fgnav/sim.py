@@ -126,7 +126,10 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     orbit = propagate_truth(epoch, np.asarray(sc.orbit.r0_eci), np.asarray(sc.orbit.v0_eci), t_imu,
                             gravity=sc.orbit.gravity, degree=sc.orbit.gravity_degree,
                             drag=({"ballistic_coefficient": sc.orbit.ballistic_coefficient}
-                                  if sc.orbit.drag else None), earth=earth)
+                                  if sc.orbit.drag else None), earth=earth,
+                            third_body=sc.orbit.third_body,
+                            srp=({"cr_area_over_mass": sc.orbit.srp_cr_area_over_mass}
+                                 if sc.orbit.srp_cr_area_over_mass > 0 else None))
     stage["orbit"] = time.perf_counter() - t0
     bar.step("attitude")
 
