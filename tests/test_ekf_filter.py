@@ -21,12 +21,14 @@ UG = 9.80665e-6
 ARCSEC = np.pi / 180 / 3600
 
 
-def make_runlog(path, duration_s=300.0, seed=1, gnss_outages=(), pr_jump=None, truth_gravity="egm2008"):
+def make_runlog(path, duration_s=300.0, seed=1, gnss_outages=(), pr_jump=None, truth_gravity="egm2008",
+                gnss_time_offset=0.0, star_rate_hz=1.0):
     """A run log with the paper's sensors (Table 1) along a truth orbit in the EGM2008 20x20 field (or the
     estimators' J2 field with ``truth_gravity="j2"``), LVLH hold with 1 deg offsets.
 
     ``gnss_outages``: [(start, end)] windows without GNSS and star rows; ``pr_jump``: (t, prn_index, metres)
-    added to one pseudorange. Returns the path.
+    added to one pseudorange; ``gnss_time_offset`` (s) moves the receive times off the IMU grid;
+    ``star_rate_hz`` the star-tracker rate (on IMU samples). Returns the path.
     """
     rng = np.random.default_rng(seed)
     dt = 0.01
@@ -53,20 +55,23 @@ def make_runlog(path, duration_s=300.0, seed=1, gnss_outages=(), pr_jump=None, t
                        accel_bias_tau_s=5400.0, accel_resolution=10 * UG)
     imu = simulate_imu(t, w, np.zeros_like(w), imu_spec, rng)
     spec = GnssSpec(lever_arm_b=np.array([0.0, 0.0, -1.0]), clock_bias0=1500.0, clock_drift0=3.0)
-    t_ep = np.arange(0.0, duration_s + 0.5, 1.0)
+    t_ep = np.arange(0.0, duration_s - 0.5, 1.0) + gnss_time_offset
     keep = np.ones(len(t_ep), bool)
     for a, b in gnss_outages:
-        keep &= ~((t_ep >= a) & (t_ep < b))
+        keep &= ~((np.floor(t_ep) >= a) & (np.floor(t_ep) < b))
     source = builtin_constellation(EPOCH)
     g = simulate_gnss(EPOCH, t, r, v, q, t_ep, spec, source, earth, rng, keep_mask=keep, w_ib_b=w)
     rho = g["pseudorange"].copy()
     if pr_jump is not None:
-        rows = np.flatnonzero(np.isclose(g["t"], pr_jump[0]))
+        rows = np.flatnonzero(np.isclose(g["t"], pr_jump[0] + gnss_time_offset))
         rho[rows[pr_jump[1]]] += pr_jump[2]
     # star tracker, 1 Hz, boresight along body -z; noise in sensor axes (cross 20", roll 100")
     q_bs = att.rotmat_to_quat(att.euler_rpy_to_rotmat(np.radians([180.0, 0.0, 0.0])))
-    k_star = np.flatnonzero(np.isclose(t % 1.0, 0.0) | np.isclose(t % 1.0, 1.0))
-    k_star = k_star[keep[np.round(t[k_star]).astype(int)]]
+    k_star = np.arange(0, len(t), round(100 / star_rate_hz))
+    star_keep = np.ones(len(k_star), bool)
+    for a, b in gnss_outages:
+        star_keep &= ~((t[k_star] >= a) & (t[k_star] < b))
+    k_star = k_star[star_keep]
     n_s = rng.standard_normal((len(k_star), 3)) * np.array([20, 20, 100]) * ARCSEC
     q_is = att.quat_multiply(att.quat_multiply(q[k_star], q_bs), att.quat_from_rotvec(n_s))
     q_star = att.quat_multiply(q_is, att.quat_conjugate(q_bs))
@@ -188,3 +193,43 @@ def test_pseudorange_jump_is_gated(tmp_path, nominal_log, nominal_run):
     assert ekf.attrs["n_pseudorange_rejected"] == ekf_clean.attrs["n_pseudorange_rejected"] + 1
     diff = np.max(np.linalg.norm(ekf.r_eci - ekf_clean.r_eci, axis=1))
     assert diff < 0.5 * np.min(ekf.sigma_r[ekf.t >= 100]), f"solution moved by {diff:.2f} m"
+
+
+def test_off_grid_gnss_times_and_2hz_star(tmp_path):
+    """GNSS receive times 3.7 ms off the IMU samples (extrapolated within the filter) and a 2 Hz star tracker
+    between output times: the filter stays inside its 3 sigma and the per-output monitor folds the extra epochs."""
+    path = make_runlog(tmp_path / "offgrid.h5", duration_s=250.0, seed=4, gnss_time_offset=0.0037,
+                       star_rate_hz=2.0)
+    from fgnav.runlog import read_runlog
+
+    log = read_runlog(path)
+    ekf = run_ekf(path)
+    assert np.all(np.diff(ekf.t) == 1.0) and ekf.t[0] == 0.0, "outputs must be at integer seconds"
+    dr, dv, dth = errors(ekf, log)
+    late = ekf.t >= 100.0
+    for name, e, s in (("position", dr, ekf.sigma_r), ("velocity", dv, ekf.sigma_v),
+                       ("attitude", dth, ekf.sigma_att)):
+        frac = np.mean(np.abs(e[late]) < 3 * s[late])
+        assert frac >= 0.97, f"{name}: {frac:.3f} of errors within 3 sigma, bound 0.97"
+    assert int(np.sum(ekf.monitor["star_used"])) == ekf.attrs["n_star_used"] == len(log.star.t)
+    assert int(np.sum(ekf.monitor["n_gnss_used"])) == ekf.attrs["n_pseudorange_used"]
+
+
+def test_paper_state_without_empirical_accelerations(nominal_log, nominal_run):
+    """empirical_accel_sigma=0 gives the paper's 17-state filter (eq. 12 with dtheta), still consistent."""
+    from baselines.ekf.model import STATE_ORDER
+
+    log, _, _ = nominal_run
+    ekf = run_ekf(nominal_log, empirical_accel_sigma=0.0, gravity_psd=1e-7)
+    assert ekf.cov.shape[1:] == (17, 17) and ekf.state_order == STATE_ORDER
+    dr = errors(ekf, log)[0]
+    late = ekf.t >= 100.0
+    frac = np.mean(np.abs(dr[late]) < 3 * ekf.sigma_r[late])
+    assert frac >= 0.97, f"position: {frac:.3f} of errors within 3 sigma, bound 0.97"
+
+
+def test_unknown_option_is_an_input_error(nominal_log):
+    from fgnav.errors import FgnavInputError
+
+    with pytest.raises(FgnavInputError, match="gate_prob"):
+        run_ekf(nominal_log, gate_prob=0.99)
