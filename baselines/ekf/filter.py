@@ -223,7 +223,10 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
     epochs_k.append(np.array([n_imu - 1]))
     ek = np.unique(np.concatenate(epochs_k))
     n_ep = len(ek)
-    gnss_at = {int(k): i for i, k in enumerate(gnss_k) if k >= 0}
+    gnss_at: dict[int, list[int]] = {}
+    for i, k in enumerate(gnss_k):
+        if k >= 0:
+            gnss_at.setdefault(int(k), []).append(i)
     star_at: dict[int, list[int]] = {}
     for i, k in enumerate(star_k):
         if k >= 0:
@@ -325,8 +328,7 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
         dx = np.zeros(n_state)
         updated = False
         w_now = gyro[k] - bg
-        gi = gnss_at.get(k)
-        if gi is not None:
+        for gi in gnss_at.get(k, ()):
             a, b = gnss.bounds[gi], gnss.bounds[gi + 1]
             t_m = gnss.t_unique[gi]
             off = float(t_m - t_imu[k])
@@ -381,8 +383,8 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
                         P = A @ P @ A.T + var * np.outer(gain, gain)
                         updated = True
                     mi += 1
-            n_used_ep[e] = n_ok
-            n_rej_ep[e] = n_bad
+            n_used_ep[e] += n_ok
+            n_rej_ep[e] += n_bad
         for si in star_at.get(k, ()):
             off = float(star.t[si] - t_imu[k])
             q_m = att.quat_multiply(q, att.quat_from_rotvec(w_now * off)) if off != 0.0 else q
