@@ -22,7 +22,6 @@ satellites from the log's broadcast ephemeris; star tracker q_ib with sensor-fra
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,8 +38,8 @@ DEFAULT_EMPIRICAL_SIGMA = 7.0e-5
 """Stationary sigma (m/s^2 per J2000 axis) of the empirical accelerations: the gravity field beyond J2.
 
 Measured along the paper's 561 km, 98 deg orbit over 6000 s: EGM2008 20x20 minus the estimators' J2 field
-has an RMS of (7.0, 8.5, 6.3)e-5 m/s^2 per J2000 axis (1.3e-4 in 3-D, max 1.7e-4), not "a few 1e-5": the
-degree-2 sectorial and degree-3/4 zonal terms alone give several 1e-5.
+has an RMS of (7.0, 8.5, 6.3)e-5 m/s^2 per J2000 axis (1.3e-4 in 3-D, max 1.7e-4); the degree-2 sectorial
+and degree-3/4 zonal terms alone give several 1e-5 (checked in tests/test_ekf_model.py).
 """
 DEFAULT_EMPIRICAL_TAU_S = 300.0
 """Correlation time (s) of the empirical accelerations: the measured 1/e autocorrelation times of that
@@ -462,9 +461,3 @@ def covariance_health(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     cond = ev[:, -1] / np.clip(ev[:, 0], 1e-300, None)
     return min_eig, cond
 
-
-def timed(fn, *args, **kwargs):
-    """(result, wall seconds) of fn(*args, **kwargs)."""
-    start = time.perf_counter()
-    out = fn(*args, **kwargs)
-    return out, time.perf_counter() - start
