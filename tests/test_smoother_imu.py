@@ -126,7 +126,7 @@ def test_gravity_gradient_coupling_left_out_is_small_for_800_s_outages():
     (measured: see the failure message)."""
     duration = 800.0
     log = _imu_only_log(duration, 20.0)
-    problem = Problem(log, SmootherOptions(use_pseudorange_rate=False, accel_extra_psd=0.0), gravity=GRAVITY)
+    problem = Problem(log, SmootherOptions(use_pseudorange_rate=False, gravity_error_sigma=0.0), gravity=GRAVITY)
     state, graph, values, _ = solve_batch(problem)
     ks = [len(problem.t_key) - 1]
     cov_pose, cov_vel = qr_marginals(graph, values, ks)

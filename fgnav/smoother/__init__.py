@@ -6,5 +6,6 @@ Options: :class:`fgnav.smoother.graph.SmootherOptions`.
 """
 
 from fgnav.smoother.batch import run_batch
+from fgnav.smoother.incremental import run_fixedlag, run_isam2
 
-__all__ = ["run_batch"]
+__all__ = ["run_batch", "run_isam2", "run_fixedlag"]

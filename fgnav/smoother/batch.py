@@ -47,11 +47,12 @@ def solve_batch(
     opt = problem.options
     info = {"outer_steps": [], "time_build_s": 0.0, "time_solve_s": 0.0}
     state = problem.initial_state() if state is None else state
-    graph = values = None
+    graph = values = cache = None
     for it in range(max(opt.outer_iterations, 1)):
         t0 = time.perf_counter()
-        graph = problem.full_graph(state)
-        values = problem.values(state)
+        if values is None:
+            values = problem.values(state)
+        graph, cache = problem.full_graph(state, values=values, cache=cache)
         t1 = time.perf_counter()
         result = gtsam.LevenbergMarquardtOptimizer(graph, values, lm_params(opt.lm_max_iterations)).optimize()
         t2 = time.perf_counter()
@@ -64,7 +65,8 @@ def solve_batch(
         info["outer_steps"].append(step)
         if progress:
             print(f"batch outer {it}: max position change {step:.3f} m, error {graph.error(result):.1f}, "
-                  f"build {t1 - t0:.1f} s, solve {t2 - t1:.1f} s")
+                  f"build {t1 - t0:.1f} s ({cache.rebuilt_imu} IMU factors, {cache.rebuilt_gnss_epochs} GNSS "
+                  f"epochs), solve {t2 - t1:.1f} s")
         if step < opt.outer_tol_m:
             break
     return state, graph, values, info

@@ -33,6 +33,9 @@ __all__ = [
     "clock_discrete",
     "pseudorange_factor",
     "pseudorange_rate_factor",
+    "pseudorange_rate_factors",
+    "process_factor",
+    "zero_linpoint",
     "star_tracker_factor",
     "star_tracker_covariance_body",
 ]
@@ -145,6 +148,60 @@ def clock_factor(
     return _linear(gtsam.JacobianFactor(cond), lin)
 
 
+def process_factor(
+    k_i: int,
+    k_j: int,
+    dt: float,
+    bias_markov: tuple[float, float, float, float],
+    clock: tuple[float, float, float],
+    zero_linpoint: gtsam.Values,
+) -> gtsam.LinearContainerFactor:
+    """Bias Markov (6 rows) and receiver clock (2 rows) transitions k_i -> k_j in one linear factor.
+
+    The same relations as ``bias_markov_factor`` and ``clock_factor`` (block-diagonal noise), stacked so
+    the graph holds one process factor per interval. ``bias_markov`` = (gyro_sigma, gyro_tau, accel_sigma,
+    accel_tau), ``clock`` = (beta, q_bias m^2/s, q_drift m^2/s^3); ``zero_linpoint`` a Values holding zero
+    biases and clocks for at least these keys (the factor is linear about zero; only its keys are copied)."""
+    gyro_sigma, gyro_tau, accel_sigma, accel_tau = bias_markov
+    phi_a, var_a = bias_markov_discrete(dt, accel_sigma, accel_tau)
+    phi_g, var_g = bias_markov_discrete(dt, gyro_sigma, gyro_tau)
+    w_b = np.diag(1.0 / np.sqrt([var_a] * 3 + [var_g] * 3))
+    phi_b = np.diag([phi_a] * 3 + [phi_g] * 3)
+    beta, q_bias, q_drift = clock
+    phi_c, q_c = clock_discrete(float(dt), float(beta), q_bias / C_LIGHT**2, q_drift / C_LIGHT**2)
+    w_c = np.linalg.inv(np.linalg.cholesky(q_c + 1e-40 * np.eye(2)))
+
+    def rows(block_b=None, block_c=None):
+        out = np.zeros((8, 6 if block_b is not None else 1))
+        if block_b is not None:
+            out[:6] = block_b
+        else:
+            out[6:] = block_c
+        return out
+
+    terms = [
+        (B(k_j), rows(block_b=w_b)),
+        (B(k_i), rows(block_b=-w_b @ phi_b)),
+        (C(k_j), rows(block_c=w_c @ np.array([[1.0], [0.0]]))),
+        (D(k_j), rows(block_c=w_c @ np.array([[0.0], [1.0]]))),
+        (C(k_i), rows(block_c=w_c @ -phi_c[:, :1])),
+        (D(k_i), rows(block_c=w_c @ -phi_c[:, 1:])),
+    ]
+    cond = gtsam.GaussianConditional(terms, 1, np.zeros(8), gtsam.noiseModel.Unit.Create(8))
+    return _linear(gtsam.JacobianFactor(cond), zero_linpoint)
+
+
+def zero_linpoint(n_key: int) -> gtsam.Values:
+    """Values with zero biases, clock biases and drifts for keyframes 0..n_key-1 (process factors)."""
+    values = gtsam.Values()
+    zero = gtsam.imuBias.ConstantBias()
+    for k in range(n_key):
+        values.insert(B(k), zero)
+        values.insert(C(k), 0.0)
+        values.insert(D(k), 0.0)
+    return values
+
+
 def pseudorange_factor(
     k: int,
     pseudorange_m: float,
@@ -197,6 +254,23 @@ def pseudorange_rate_factor(
     lin.insert(V(k), np.asarray(v_lin, dtype=float))
     lin.insert(D(k), float(drift_lin_s_s))
     return _linear(jf, lin)
+
+
+def pseudorange_rate_factors(
+    k: int,
+    residual_mps: np.ndarray,
+    d_rate_d_v: np.ndarray,
+    sigma_mps: float,
+    linpoint: gtsam.Values,
+) -> gtsam.LinearContainerFactor:
+    """All pseudorange rates of keyframe k in one linear factor on (v_k, d_k) (rows as in
+    ``pseudorange_rate_factor``); ``linpoint`` holds the (v, d) the residuals were computed at."""
+    n = len(residual_mps)
+    a_v = np.asarray(d_rate_d_v, dtype=float).reshape(n, 3) / sigma_mps
+    a_d = np.full((n, 1), C_LIGHT / sigma_mps)
+    jf = gtsam.JacobianFactor(V(k), a_v, D(k), a_d, np.asarray(residual_mps, dtype=float) / sigma_mps,
+                              gtsam.noiseModel.Unit.Create(n))
+    return _linear(jf, linpoint)
 
 
 def star_tracker_covariance_body(rot_bs: np.ndarray, sigma_cross: float, sigma_roll: float) -> np.ndarray:

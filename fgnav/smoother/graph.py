@@ -35,9 +35,12 @@ class SmootherOptions:
     robust: None, "huber" or "cauchy" on pseudoranges and rates, with threshold ``robust_k`` sigmas.
     gravity_degree: zonal degree of the estimator gravity (fgnav.gravity.EstimatorGravity).
     gravity_mode: "variation" (default) | "midpoint" | "start" | "zero" (see preintegration).
-    accel_extra_psd: white acceleration density (m/s^2)^2/Hz added to the accelerometer noise to cover
-    the gravity-model error (J2..Jn against the real field). star_max_offset_s: star measurements farther
-    than this from a keyframe are not used.
+    accel_extra_psd: white acceleration density (m/s^2)^2/Hz added to the accelerometer noise.
+    gravity_error_sigma, gravity_error_tau_s: the estimator gravity's error against the real field, as a
+    first-order Markov acceleration folded into the accelerometer-bias process noise (the bias then
+    absorbs it): measured J2 against EGM2008 20x20 along the paper's orbit, 7e-5 m/s^2 rms per axis
+    with a 1/e correlation time of 230 s. star_max_offset_s: star measurements farther than this from a
+    keyframe are not used (default half an interval).
     """
 
     keyframe_interval_s: float = 1.0
@@ -48,9 +51,12 @@ class SmootherOptions:
     robust_k: float = 3.0
     gravity_degree: int = 2
     gravity_mode: str = "variation"
-    accel_extra_psd: float = 4e-9
+    accel_extra_psd: float = 0.0
+    gravity_error_sigma: float = 7e-5
+    gravity_error_tau_s: float = 230.0
     star_max_offset_s: float | None = None
     lm_max_iterations: int = 30
+    refresh_m: float = 3.0
     covariance: bool = True
 
     @classmethod
@@ -174,6 +180,7 @@ class Problem:
             self.gravity = EstimatorGravity(log.epoch_gps_s, degree=opt.gravity_degree)
         self._associate_gnss()
         self._associate_star()
+        self._zero = None
 
     # ---- measurement association ------------------------------------------------------------------
     def _nearest_key(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -247,14 +254,26 @@ class Problem:
 
     # ---- initial guess --------------------------------------------------------------------------
     def initial_state(self) -> State:
-        """Strapdown propagation from /initial through the whole run with the factors' own preintegration;
-        receiver clock from /initial, replaced at GNSS epochs by a single-epoch least-squares clock."""
+        """Strapdown propagation from /initial through the whole run (``fgnav.ins.propagate``, the shared
+        mechanization, vectorised) sampled at the keyframes; receiver clock from /initial, replaced at GNSS
+        epochs by a single-epoch least-squares clock. The outer iterations then rebuild everything on the
+        solved estimate, so this only has to be close enough for LM to converge."""
+        from fgnav import ins
+
         ini = self.runlog.initial
         n_key = len(self.t_key)
-        bias = np.tile(np.concatenate([np.ravel(ini.accel_bias), np.ravel(ini.gyro_bias)]), (n_key, 1))
-        path = P.propagate(
-            self.gyro, self.accel, self.seg, self.t_key, np.ravel(ini.r_eci), np.ravel(ini.v_eci),
-            _quat_to_rotmat(ini.q_ib)[0], bias, self.gravity, self.noise, mode=self.options.gravity_mode,
+        dt = float(np.median(np.diff(self.t_imu)))
+        traj = ins.propagate(ins.InsState(np.ravel(ini.r_eci), np.ravel(ini.v_eci), np.ravel(ini.q_ib)), self.gyro,
+                             self.accel, dt, self.gravity, gyro_bias=np.ravel(ini.gyro_bias),
+                             accel_bias=np.ravel(ini.accel_bias))
+        t_samples = self.t_imu[0] + dt * np.arange(len(traj))
+        r = np.stack([np.interp(self.t_key, t_samples, traj.r_eci[:, i]) for i in range(3)], axis=1)
+        v = np.stack([np.interp(self.t_key, t_samples, traj.v_eci[:, i]) for i in range(3)], axis=1)
+        near = np.clip(np.searchsorted(t_samples, self.t_key - 0.5 * dt), 0, len(traj) - 1)
+        path = P.KeyframePath(
+            t=self.t_key.copy(), r=r, v=v, rot=_quat_to_rotmat(traj.q_ib[near]),
+            gyro_bias=np.tile(np.ravel(ini.gyro_bias), (n_key, 1)),
+            accel_bias=np.tile(np.ravel(ini.accel_bias), (n_key, 1)),
         )
         clock_m = float(ini.clock_bias) + float(ini.clock_drift) * (self.t_key - self.t_key[0])
         drift = np.full(n_key, float(ini.clock_drift) / F.C_LIGHT)
@@ -282,9 +301,15 @@ class Problem:
 
     def imu_factors(self, state: State, intervals=None) -> list:
         """ImuFactor per keyframe interval with gravity along ``state`` (see preintegration)."""
-        g_nav, dg_body = P.gravity_inputs(state.path, self.seg, self.gravity, self.options.gravity_mode)
         if intervals is None:
             intervals = range(len(self.t_key) - 1)
+        elif len(intervals) < 0.2 * (len(self.t_key) - 1):
+            return [gtsam.ImuFactor(F.X(k), F.V(k), F.X(k + 1), F.V(k + 1), F.B(k),
+                                    P.preintegrate_interval(self.gyro, self.accel, self.seg, state.path, k,
+                                                            self.gravity, self.noise, state.bias[k],
+                                                            self.options.gravity_mode))
+                    for k in intervals]
+        g_nav, dg_body = P.gravity_inputs(state.path, self.seg, self.gravity, self.options.gravity_mode)
         pims = P.preintegrate(self.gyro, self.accel, self.seg, g_nav, dg_body, self.noise, state.bias, intervals)
         return [gtsam.ImuFactor(F.X(k), F.V(k), F.X(k + 1), F.V(k + 1), F.B(k), pim)
                 for k, pim in zip(intervals, pims, strict=True)]
@@ -302,40 +327,50 @@ class Problem:
             raise FgnavInputError(f"smoother option robust={kind!r}: use None, 'huber' or 'cauchy'")
         return gtsam.noiseModel.Robust.Create(m, base)
 
-    def gnss_factors(self, state: State, sats=None, select: np.ndarray | None = None) -> tuple[list, np.ndarray]:
+    def gnss_factors(self, state: State, sats=None, rows: np.ndarray | None = None,
+                     linpoint: gtsam.Values | None = None) -> tuple[list, np.ndarray]:
         """Pseudorange (and rate) factors of the used measurements; returns (factors, keyframe of each).
 
-        ``select`` (bool over the used measurements) restricts to a subset (incremental smoothers)."""
+        ``rows`` (indices into the used measurements) restricts to a subset (incremental smoothers);
+        ``sats`` are then the transmit states of those rows only."""
         ok_idx = np.flatnonzero(self.gnss_ok)
+        if rows is not None:
+            ok_idx = ok_idx[rows]
         if len(ok_idx) == 0:
             return [], np.zeros(0, dtype=int)
-        if sats is None:
-            sats = self.sat_states(state)
-        if select is None:
-            select = np.ones(len(ok_idx), dtype=bool)
         k_all = self.gnss_k[ok_idx]
+        if sats is None:
+            r_ant = state.path.r[k_all] + np.einsum("nij,j->ni", state.path.rot[k_all], self.lever_arm)
+            sats = self.gnss_model.states(self.gnss_t[ok_idx], self.gnss_prn[ok_idx], r_ant)
         rho_noise = self._robust(gtsam.noiseModel.Isotropic.Sigma(1, self.rho_sigma))
         out, keys = [], []
         pos_ecef = np.asarray(sats.sat_pos_ecef_tx)
         clk = np.asarray(sats.sat_clock_m)
-        for j in np.flatnonzero(select):
+        for j in range(len(ok_idx)):
             k = int(k_all[j])
             out.append(F.pseudorange_factor(k, self.gnss_rho[ok_idx[j]], pos_ecef[j], clk[j],
                                             self.rot_itrf_j2000_key[k], self.lever_arm, rho_noise))
             keys.append(k)
         if self.options.use_pseudorange_rate:
             rates = self.gnss_rate[ok_idx]
-            finite = np.isfinite(rates) & select
+            finite = np.isfinite(rates)
             if finite.any():
-                resid, h_v = self._rate_linearisation(state, sats, k_all)
-                for j in np.flatnonzero(finite):
-                    k = int(k_all[j])
-                    out.append(F.pseudorange_rate_factor(k, resid[j], h_v[j], state.path.v[k],
-                                                         state.clock_drift[k], self.rate_sigma))
-                    keys.append(k)
+                resid, h_v = self._rate_linearisation(state, sats, k_all, rates)
+                if linpoint is None:
+                    linpoint = gtsam.Values()
+                    for k in np.unique(k_all[finite]):
+                        linpoint.insert(F.V(int(k)), state.path.v[k])
+                        linpoint.insert(F.D(int(k)), float(state.clock_drift[k]))
+                idx = np.flatnonzero(finite)
+                kf = k_all[idx]
+                starts = np.flatnonzero(np.r_[True, kf[1:] != kf[:-1]])
+                for a, b in zip(starts, np.r_[starts[1:], len(idx)], strict=True):
+                    sl = idx[a:b]
+                    out.append(F.pseudorange_rate_factors(int(kf[a]), resid[sl], h_v[sl], self.rate_sigma, linpoint))
+                    keys.append(int(kf[a]))
         return out, np.asarray(keys, dtype=int)
 
-    def _rate_linearisation(self, state: State, sats, k_all: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _rate_linearisation(self, state: State, sats, k_all: np.ndarray, rates: np.ndarray):
         r = state.path.r[k_all]
         v = state.path.v[k_all]
         clk_m = state.clock_bias_s[k_all] * F.C_LIGHT
@@ -347,7 +382,7 @@ class Problem:
             dv[i] = 1.0
             _, rate_i = self.gnss_model.predict(r, v + dv, clk_m, drift_mps, sats)
             h_v[:, i] = rate_i - rate0
-        return self.gnss_rate[self.gnss_ok] - rate0, h_v
+        return rates - rate0, h_v
 
     def star_factors(self, select: np.ndarray | None = None) -> tuple[list, np.ndarray]:
         """Star-tracker rotation priors (transported to their keyframes)."""
@@ -356,13 +391,21 @@ class Problem:
             self.star_k[idx]
 
     def process_factors(self, k: int) -> list:
-        """Bias Markov and clock transitions from keyframe k to k+1 (linear, exact)."""
+        """Bias Markov and clock transitions from keyframe k to k+1 (one linear, exact factor)."""
+        if self._zero is None:
+            self._zero = F.zero_linpoint(len(self.t_key))
         dt = float(self.t_key[k + 1] - self.t_key[k])
-        return [
-            F.bias_markov_factor(k, k + 1, dt, self.gyro_bias_sigma, self.gyro_bias_tau,
-                                 self.accel_bias_sigma, self.accel_bias_tau),
-            F.clock_factor(k, k + 1, dt, self.clock_beta, self.clock_q_bias, self.clock_q_drift),
-        ]
+        # accelerometer-bias Markov with the gravity-model error's variance added to its per-step noise:
+        # sigma_eff^2 (1 - phi^2) = sigma_a^2 (1 - phi^2) + sigma_g^2 (1 - exp(-2 dt / tau_g))
+        phi2 = np.exp(-2.0 * dt / self.accel_bias_tau) if np.isfinite(self.accel_bias_tau) else 1.0
+        q_a = self.accel_bias_sigma**2 * (1.0 - phi2)
+        opt = self.options
+        if opt.gravity_error_sigma > 0:
+            q_a += opt.gravity_error_sigma**2 * -np.expm1(-2.0 * dt / opt.gravity_error_tau_s)
+        sigma_a_eff = np.sqrt(q_a / (1.0 - phi2)) if phi2 < 1.0 else np.sqrt(q_a)
+        return [F.process_factor(k, k + 1, dt, (self.gyro_bias_sigma, self.gyro_bias_tau, sigma_a_eff,
+                                                self.accel_bias_tau),
+                                 (self.clock_beta, self.clock_q_bias, self.clock_q_drift), self._zero)]
 
     def prior_factors(self) -> list:
         """Priors at keyframe 0 from /initial (sigmas floored: an outage at the start must still solve)."""
@@ -429,29 +472,79 @@ class Problem:
             state.clock_bias_s[k] = values.atDouble(F.C(k))
             state.clock_drift[k] = values.atDouble(F.D(k))
 
-    def full_graph(self, state: State, sats=None) -> gtsam.NonlinearFactorGraph:
-        """Every factor of the run for the batch solve, with estimate-dependent parts built on ``state``."""
+    def full_graph(self, state: State, sats=None, values: gtsam.Values | None = None,
+                   cache: GraphCache | None = None) -> tuple[gtsam.NonlinearFactorGraph, GraphCache]:
+        """Every factor of the run for the batch solve, with estimate-dependent parts built on ``state``
+        (``values``: the same state as gtsam Values, the linearisation point of the rate factors).
+
+        With a ``cache`` from the previous outer iteration only the factors whose keyframes moved are
+        rebuilt: IMU factors when an end point moved more than ``refresh_m`` (gravity error < 2.4e-6
+        m/s^2 per metre), GNSS factors when the receiver moved more than 20 m (light time 7e-8 s, i.e.
+        < 0.3 mm of satellite motion; line of sight 1e-6 rad, < 4 mm/s of rate)."""
+        n_key = len(self.t_key)
+        if cache is None:
+            cache = GraphCache(
+                imu=[None] * (n_key - 1), imu_r=np.full((n_key, 3), np.inf),
+                gnss=[[] for _ in range(n_key)], gnss_r=np.full((n_key, 3), np.inf),
+                fixed=list(self.prior_factors())
+                + [f for k in range(n_key - 1) for f in self.process_factors(k)]
+                + self.star_factors()[0],
+            )
+        moved = np.linalg.norm(state.path.r - cache.imu_r, axis=1)
+        redo = np.flatnonzero(np.maximum(moved[:-1], moved[1:]) > self.options.refresh_m)
+        if len(redo):
+            for k, f in zip(redo, self.imu_factors(state, redo), strict=True):
+                cache.imu[k] = f
+            cache.imu_r[redo] = state.path.r[redo]
+            cache.imu_r[redo + 1] = state.path.r[redo + 1]
+        moved_g = np.linalg.norm(state.path.r - cache.gnss_r, axis=1) > 20.0
+        ok_k = self.gnss_k[self.gnss_ok]
+        rows = np.flatnonzero(moved_g[ok_k])
+        if len(rows):
+            factors, keys = self.gnss_factors(state, None, rows, linpoint=values)
+            for k in np.unique(ok_k[rows]):
+                cache.gnss[k] = []
+            for f, k in zip(factors, keys, strict=True):
+                cache.gnss[k].append(f)
+            cache.gnss_r[moved_g] = state.path.r[moved_g]
+        cache.rebuilt_imu, cache.rebuilt_gnss_epochs = len(redo), int(len(np.unique(ok_k[rows])))
         graph = gtsam.NonlinearFactorGraph()
-        for f in self.prior_factors():
+        for f in cache.fixed:
             graph.add(f)
-        for f in self.imu_factors(state):
+        for f in cache.imu:
             graph.add(f)
-        for k in range(len(self.t_key) - 1):
-            for f in self.process_factors(k):
+        for fs in cache.gnss:
+            for f in fs:
                 graph.add(f)
-        for f in self.gnss_factors(state, sats)[0]:
-            graph.add(f)
-        for f in self.star_factors()[0]:
-            graph.add(f)
-        return graph
+        return graph, cache
+
+
+@dataclass
+class GraphCache:
+    """Factors of the previous outer iteration and the positions they were built at."""
+
+    imu: list
+    imu_r: np.ndarray
+    gnss: list
+    gnss_r: np.ndarray
+    fixed: list
+    rebuilt_imu: int = 0
+    rebuilt_gnss_epochs: int = 0
 
 
 def threshold_map() -> gtsam.ISAM2ThresholdMap:
-    """ISAM2 relinearisation thresholds for every key letter (rotation rad, translation m, m/s, bias, s)."""
+    """ISAM2 relinearisation thresholds for every key letter (tangent-space units).
+
+    Pseudoranges are linear in position to (dr)^2 / (2 * 2e7 m): 0.5 m of translation change leaves 6e-9 m
+    of linearisation error; the IMU factors are nonlinear mainly in rotation (1e-5 rad = 2 arcsec, a tenth
+    of the star-tracker noise) and linear in velocity and (through the first-order bias correction about
+    the preintegration's bias) in the biases, so those thresholds are loose: velocity 0.02 m/s, bias
+    5e-5 m/s^2 / 5e-7 rad/s. Clock 1e-9 s (0.3 m, so robust weights follow the residuals), drift 1e-10
+    (3 cm/s). Letters without an entry would never relinearise."""
     tm = gtsam.ISAM2ThresholdMap()
-    tm.insert(ord("x"), np.array([2e-6, 2e-6, 2e-6, 0.02, 0.02, 0.02]))
-    tm.insert(ord("v"), np.full(3, 2e-4))
-    tm.insert(ord("b"), np.array([2e-7, 2e-7, 2e-7, 2e-9, 2e-9, 2e-9]))
-    tm.insert(ord("c"), np.array([3e-11]))
-    tm.insert(ord("d"), np.array([3e-13]))
+    tm.insert(("x", np.array([1e-5, 1e-5, 1e-5, 0.5, 0.5, 0.5])))
+    tm.insert(("v", np.full(3, 0.02)))
+    tm.insert(("b", np.array([5e-5, 5e-5, 5e-5, 5e-7, 5e-7, 5e-7])))
+    tm.insert(("c", np.array([1e-9])))
+    tm.insert(("d", np.array([1e-10])))
     return tm

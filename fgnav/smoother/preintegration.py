@@ -187,12 +187,14 @@ def gravity_inputs(
     t_eval = seg.t_start + 0.5 * seg.dt
     r_eval = hermite_positions(path, seg.interval, t_eval)
     dg = np.asarray(gravity.accel(r_eval), dtype=float) - g_mid[seg.interval]
-    # attitude along the interval: geodesic from R_k to R_k+1
+    # attitude along the interval: geodesic R(t) = R_k Exp(f w_k), w_k = Log(R_k^T R_k+1), so
+    # R(t)^T dg = Exp(-f w_k) R_k^T dg = u - (f w_k) x u to first order (|f w_k| < 1.2e-3 rad here:
+    # the second-order term is < 4e-9 m/s^2)
     rel = np.einsum("kji,kjl->kil", path.rot[:-1], path.rot[1:])
     w_rel = rotmat_to_rotvec(rel)
     frac = (t_eval - path.t[seg.interval]) / (path.t[seg.interval + 1] - path.t[seg.interval])
-    rot_t = np.einsum("sij,sjk->sik", path.rot[seg.interval], rotvec_to_rotmat(w_rel[seg.interval] * frac[:, None]))
-    dg_body = np.einsum("sji,sj->si", rot_t, dg)
+    u = np.einsum("sji,sj->si", path.rot[seg.interval], dg)
+    dg_body = u - np.cross(w_rel[seg.interval] * frac[:, None], u)
     return g_mid, dg_body
 
 
@@ -223,17 +225,47 @@ def preintegrate(
     """
     if intervals is None:
         intervals = range(len(g_nav))
-    acc_in = accel[seg.sample] + dg_body
-    gyr_in = gyro[seg.sample]
+    acc_in = list(accel[seg.sample] + dg_body)
+    gyr_in = list(gyro[seg.sample])
+    dts = seg.dt.tolist()
     out = []
     for k in intervals:
         params = make_params(g_nav[k], noise)
         bias = gtsam.imuBias.ConstantBias(bias_hat[k, :3], bias_hat[k, 3:])
         pim = gtsam.PreintegratedImuMeasurements(params, bias)
+        integrate = pim.integrateMeasurement
         for j in range(seg.first[k], seg.first[k + 1]):
-            pim.integrateMeasurement(acc_in[j], gyr_in[j], seg.dt[j])
+            integrate(acc_in[j], gyr_in[j], dts[j])
         out.append(pim)
     return out
+
+
+def interval_view(path: KeyframePath, seg: ImuSegments, k: int) -> tuple[KeyframePath, ImuSegments]:
+    """The two-keyframe path and the IMU segments of interval k alone (for one-interval work)."""
+    js = slice(seg.first[k], seg.first[k + 1])
+    local = KeyframePath(path.t[k : k + 2], path.r[k : k + 2], path.v[k : k + 2], path.rot[k : k + 2],
+                         path.gyro_bias[k : k + 2], path.accel_bias[k : k + 2])
+    n = js.stop - js.start
+    local_seg = ImuSegments(t_start=seg.t_start[js], dt=seg.dt[js], sample=seg.sample[js],
+                            interval=np.zeros(n, dtype=int), first=np.array([0, n]))
+    return local, local_seg
+
+
+def preintegrate_interval(
+    gyro: np.ndarray,
+    accel: np.ndarray,
+    seg: ImuSegments,
+    path: KeyframePath,
+    k: int,
+    gravity,
+    noise: ImuNoise,
+    bias_hat: np.ndarray,
+    mode: str = "variation",
+) -> gtsam.PreintegratedImuMeasurements:
+    """Preintegration of interval k alone, with gravity along keyframes k and k+1 of ``path``."""
+    local, local_seg = interval_view(path, seg, k)
+    g_nav, dg_body = gravity_inputs(local, local_seg, gravity, mode)
+    return preintegrate(gyro, accel, local_seg, g_nav, dg_body, noise, np.atleast_2d(bias_hat))[0]
 
 
 def propagate(
@@ -276,23 +308,10 @@ def propagate(
         g0 = np.asarray(gravity.accel(path.r[k][None, :]), dtype=float)[0]
         js = slice(seg.first[k], seg.first[k + 1])
         w = (gyro[seg.sample[js]] - bias[k, 3:]) * seg.dt[js, None]
-        local = KeyframePath(
-            t=np.array([t_key[k], t_key[k + 1]]),
-            r=np.stack([path.r[k], path.r[k] + path.v[k] * h + 0.5 * g0 * h * h]),
-            v=np.stack([path.v[k], path.v[k] + g0 * h]),
-            rot=np.stack([path.rot[k], path.rot[k] @ rotvec_to_rotmat(w.sum(axis=0))[0]]),
-            gyro_bias=bias[k : k + 2, 3:],
-            accel_bias=bias[k : k + 2, :3],
-        )
-        local_seg = ImuSegments(
-            t_start=seg.t_start[js],
-            dt=seg.dt[js],
-            sample=seg.sample[js],
-            interval=np.zeros(js.stop - js.start, dtype=int),
-            first=np.array([0, js.stop - js.start]),
-        )
-        g_nav, dg_body = gravity_inputs(local, local_seg, gravity, mode)
-        pim = preintegrate(gyro, accel, local_seg, g_nav, dg_body, noise, bias[k : k + 1])[0]
+        path.r[k + 1] = path.r[k] + path.v[k] * h + 0.5 * g0 * h * h
+        path.v[k + 1] = path.v[k] + g0 * h
+        path.rot[k + 1] = path.rot[k] @ rotvec_to_rotmat(w.sum(axis=0))[0]
+        pim = preintegrate_interval(gyro, accel, seg, path, k, gravity, noise, bias[k], mode)
         state = gtsam.NavState(gtsam.Rot3(path.rot[k]), path.r[k], path.v[k])
         nxt = pim.predict(state, gtsam.imuBias.ConstantBias(bias[k, :3], bias[k, 3:]))
         path.r[k + 1] = nxt.position()

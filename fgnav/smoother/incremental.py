@@ -1,0 +1,331 @@
+"""Incremental smoothers: iSAM2 (one update per keyframe) and GTSAM's incremental fixed-lag smoother.
+
+Each keyframe k: predict its state from the latest estimate of k-1 with the interval's preintegration
+(gravity along the predicted path), add the IMU factor k-1 -> k, the bias Markov and clock transitions,
+the pseudoranges (and rates) and star-tracker attitudes of keyframe k, and update. The online estimate
+(``isam2-online``) is the estimate of keyframe k right after its update, with its marginal covariance:
+what a flight computer would have had at t_k.
+
+Gravity refresh: an IMU factor holds the gravity of the path it was built on. Every ``refresh_every``
+keyframes (and at the end) the current estimate is compared with those paths; intervals whose end
+points moved by more than ``refresh_m`` (1 m: gravity error 2.4e-6 m/s^2) get their IMU factor rebuilt
+on the new estimate (removed and re-added in the same update). This matters after an outage, when the
+re-acquired GPS moves the dead-reckoned arc by tens of metres. ISAM2 uses QR factorisation and a
+relinearisation threshold for every key letter (``graph.threshold_map``).
+"""
+
+from __future__ import annotations
+
+import time
+
+import gtsam
+import numpy as np
+
+from fgnav.estimate import Estimate
+from fgnav.smoother import factors as F
+from fgnav.smoother import preintegration as P
+from fgnav.smoother.batch import (
+    covariance_health,
+    load_problem,
+    make_estimate,
+    measurement_monitor,
+    qr_marginals,
+    sigmas_j2000,
+)
+from fgnav.smoother.graph import Problem, State, threshold_map
+
+__all__ = ["run_isam2", "run_fixedlag", "isam2_params"]
+
+
+def isam2_params(relinearize_skip: int = 10) -> gtsam.ISAM2Params:
+    """ISAM2 parameters: QR factorisation, per-letter relinearisation thresholds."""
+    params = gtsam.ISAM2Params()
+    params.setFactorization("QR")
+    params.setRelinearizeThreshold(threshold_map())
+    params.relinearizeSkip = relinearize_skip
+    return params
+
+
+class _Backend:
+    """Uniform calls over ISAM2 and IncrementalFixedLagSmoother."""
+
+    def __init__(self, lag_s: float | None, params: gtsam.ISAM2Params) -> None:
+        self.lag_s = lag_s
+        self.params = params
+        if lag_s is None:
+            self.isam = gtsam.ISAM2(params)
+            self.smoother = None
+        else:
+            self.smoother = gtsam.IncrementalFixedLagSmoother(float(lag_s), params)
+            self.isam = None
+
+    def update(self, graph, values, stamps: dict, remove: list[int]) -> list[int]:
+        if self.isam is not None:
+            result = self.isam.update(graph, values, remove)
+            return list(result.getNewFactorsIndices())
+        self.smoother.update(graph, values, stamps, remove)
+        return list(self.smoother.getISAM2Result().getNewFactorsIndices())
+
+    def restart(self, refresh_graph, rebuilt, remove, step_graph, current, step_values, imu_index) -> np.ndarray:
+        """Replace the ISAM2 by a fresh one holding every factor (the IMU factors of ``rebuilt`` intervals
+        swapped for ``refresh_graph``) plus this step's factors, linearised at ``current``; returns the new
+        factor index of every interval's IMU factor."""
+        old = self.isam.getFactorsUnsafe()
+        removed = set(remove)
+        remap = np.full(old.size(), -1, dtype=int)
+        graph = gtsam.NonlinearFactorGraph()
+        for i in range(old.size()):
+            if i not in removed and old.exists(i):
+                remap[i] = graph.size()
+                graph.add(old.at(i))
+        new_index = np.where(imu_index >= 0, remap[np.maximum(imu_index, 0)], -1)
+        for j, i in enumerate(rebuilt):
+            new_index[i] = graph.size()
+            graph.add(refresh_graph.at(j))
+        first_step = graph.size()
+        for i in range(step_graph.size()):
+            graph.add(step_graph.at(i))
+        values = gtsam.Values(current)
+        values.insert(step_values)
+        self.isam = gtsam.ISAM2(self.params)
+        self.isam.update(graph, values)
+        self.restart_step_index = first_step
+        return new_index
+
+    def extra_iteration(self) -> None:
+        if self.isam is not None:
+            self.isam.update()
+        else:
+            self.smoother.update()
+
+    def estimate(self) -> gtsam.Values:
+        return self.isam.calculateEstimate() if self.isam is not None else self.smoother.calculateEstimate()
+
+    def marginal(self, key: int) -> np.ndarray:
+        return (self.isam if self.isam is not None else self.smoother).marginalCovariance(key)
+
+
+def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: int, refresh_m: float,
+         online_covariance: bool, refresh_window: int = 1000, refresh_min_gap: int = 20):
+    """The keyframe loop shared by iSAM2 (lag_s None) and the fixed-lag smoother."""
+    opt = problem.options
+    n_key = len(problem.t_key)
+    backend = _Backend(lag_s, isam2_params())
+    guess = problem.initial_state()  # keyframe 0 and the single-epoch GNSS clocks are used from it
+    online = guess.copy()
+    online_sig = [np.full((n_key, 3), np.nan) for _ in range(3)]
+    online_cov_pose = np.full((n_key, 6, 6), np.nan)
+    imu_index = np.full(n_key - 1, -1, dtype=int)
+    imu_r_used = np.zeros((n_key - 1, 2, 3))
+    ok_k = problem.gnss_k[problem.gnss_ok]
+    rows_by_key = np.split(np.arange(len(ok_k)), np.searchsorted(ok_k, np.arange(1, n_key)))
+    lag_rows: dict[int, tuple] = {}  # keyframe -> (values, cov_pose, cov_vel) when it leaves the window
+    lag_keys = None if lag_s is None else int(round(lag_s / opt.keyframe_interval_s))
+    latency = np.zeros(n_key)
+    n_refreshed = n_restarts = 0
+    refresh_due = False
+    last_refresh = 0
+
+    for k in range(n_key):
+        t0 = time.perf_counter()
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        if k == 0:
+            for f in problem.prior_factors():
+                graph.add(f)
+        else:
+            # predict keyframe k from the latest estimate of k-1 (same preintegration as the factor)
+            P.propagate(problem.gyro, problem.accel, problem.seg, problem.t_key, online.path.r[k - 1],
+                        online.path.v[k - 1], online.path.rot[k - 1], online.bias, problem.gravity, problem.noise,
+                        mode=opt.gravity_mode, start=k - 1, path=online.path, stop=k)
+            online.path.gyro_bias[k] = online.path.gyro_bias[k - 1]
+            online.path.accel_bias[k] = online.path.accel_bias[k - 1]
+            online.clock_drift[k] = online.clock_drift[k - 1]
+            dt = problem.t_key[k] - problem.t_key[k - 1]
+            online.clock_bias_s[k] = online.clock_bias_s[k - 1] + online.clock_drift[k - 1] * dt
+            if len(rows_by_key[k]):
+                online.clock_bias_s[k] = guess.clock_bias_s[k]  # single-epoch least-squares clock
+            pim = P.preintegrate_interval(problem.gyro, problem.accel, problem.seg, online.path, k - 1,
+                                          problem.gravity, problem.noise, online.bias[k - 1], opt.gravity_mode)
+            graph.add(gtsam.ImuFactor(F.X(k - 1), F.V(k - 1), F.X(k), F.V(k), F.B(k - 1), pim))
+            imu_r_used[k - 1] = online.path.r[k - 1 : k + 1]
+            for f in problem.process_factors(k - 1):
+                graph.add(f)
+        if len(rows_by_key[k]):
+            for f in problem.gnss_factors(online, None, rows_by_key[k])[0]:
+                graph.add(f)
+        for f in problem.star_factors(problem.star_k == k)[0]:
+            graph.add(f)
+        Problem.insert_values(values, online, [k])
+        stamps = {key: float(problem.t_key[k]) for key in (F.X(k), F.V(k), F.B(k), F.C(k), F.D(k))}
+
+        # gravity refresh of IMU factors whose path moved (after a large correction, periodically, at the end)
+        remove: list[int] = []
+        rebuilt: list[int] = []
+        restarted = False
+        due = refresh_due and k - last_refresh >= refresh_min_gap
+        if k > 1 and (due or k % refresh_every == 0 or k == n_key - 1):
+            refresh_due = False
+            last_refresh = k
+            current = backend.estimate()
+            lo = 0 if k == n_key - 1 else max(0, k - refresh_window)
+            cur = _state_from(current, online, lo, k)
+            m0 = np.linalg.norm(cur.path.r[lo : k - 1] - imu_r_used[lo : k - 1, 0], axis=1)
+            m1 = np.linalg.norm(cur.path.r[lo + 1 : k] - imu_r_used[lo : k - 1, 1], axis=1)
+            cand = lo + np.flatnonzero(np.maximum(m0, m1) > refresh_m)
+            cand = cand[imu_index[cand] >= 0]
+            if lag_s is not None:
+                cand = np.array([i for i in cand if current.exists(F.X(i)) and current.exists(F.X(i + 1))], dtype=int)
+            refresh_graph = gtsam.NonlinearFactorGraph()
+            for i in cand:
+                pim_i = P.preintegrate_interval(problem.gyro, problem.accel, problem.seg, cur.path, i,
+                                                problem.gravity, problem.noise, cur.bias[i], opt.gravity_mode)
+                refresh_graph.add(gtsam.ImuFactor(F.X(i), F.V(i), F.X(i + 1), F.V(i + 1), F.B(i), pim_i))
+                imu_r_used[i] = cur.path.r[i : i + 2]
+            rebuilt = [int(i) for i in cand]
+            remove = [int(imu_index[i]) for i in cand]
+            n_refreshed += len(rebuilt)
+            if rebuilt and lag_s is None:
+                # ISAM2: re-eliminating from scratch (balanced tree, 0.05 s per 1000 keyframes) is two orders of
+                # magnitude faster than removing hundreds of factors from a chain's path-shaped Bayes tree
+                imu_index[:] = backend.restart(refresh_graph, rebuilt, remove, graph, current, values, imu_index)
+                imu_index[k - 1] = backend.restart_step_index
+                n_restarts += 1
+                restarted = True
+            else:
+                for i in range(refresh_graph.size()):
+                    graph.add(refresh_graph.at(i))
+        if not restarted:
+            new_idx = backend.update(graph, values, stamps, remove)
+            if k > 0:
+                imu_index[k - 1] = new_idx[0]
+            for j, i in enumerate(rebuilt):
+                imu_index[i] = new_idx[len(new_idx) - len(rebuilt) + j]
+
+        r_predicted = online.path.r[k].copy()
+        Problem.read_values(_latest(backend, k), online, [k])
+        if np.linalg.norm(online.path.r[k] - r_predicted) > refresh_m:
+            refresh_due = True  # a large correction (GPS back after an outage): re-check gravity soon
+        if lag_keys is not None and k >= lag_keys:
+            k_old = k - lag_keys
+            lag_rows[k_old] = (_latest(backend, k_old), backend.marginal(F.X(k_old)), backend.marginal(F.V(k_old)))
+        latency[k] = time.perf_counter() - t0
+        if online_covariance:
+            cp = backend.marginal(F.X(k))
+            cv = backend.marginal(F.V(k))
+            online_cov_pose[k] = cp
+            sig = sigmas_j2000(online, [k], cp[None], cv[None])
+            for a in range(3):
+                online_sig[a][k] = sig[a][0]
+        if progress and k % 500 == 0:
+            print(f"{'fixedlag' if lag_s else 'isam2'} keyframe {k}/{n_key}: update {latency[k] * 1e3:.1f} ms, "
+                  f"{n_refreshed} IMU factors refreshed, {n_restarts} restarts")
+    for _ in range(2):
+        backend.extra_iteration()
+    return backend, online, online_sig, online_cov_pose, lag_rows, latency, (n_refreshed, n_restarts)
+
+
+def _state_from(values: gtsam.Values, template: State, lo: int, k: int) -> State:
+    """A State equal to ``template`` with keyframes lo..k-1 (those present) read from ``values``."""
+    st = State(P.KeyframePath(template.path.t, template.path.r.copy(), template.path.v.copy(),
+                              template.path.rot.copy(), template.path.gyro_bias.copy(),
+                              template.path.accel_bias.copy()),
+               template.clock_bias_s.copy(), template.clock_drift.copy())
+    Problem.read_values(values, st, [i for i in range(lo, k) if values.exists(F.X(i))])
+    return st
+
+
+def _latest(backend: _Backend, k: int) -> gtsam.Values:
+    """Estimate of keyframe k's variables (without computing the whole solution)."""
+    values = gtsam.Values()
+    src = backend.isam if backend.isam is not None else backend.smoother
+    values.insert(F.X(k), src.calculateEstimatePose3(F.X(k)))
+    values.insert(F.V(k), src.calculateEstimateVector(F.V(k)))
+    values.insert(F.B(k), src.calculateEstimateConstantBias(F.B(k)))
+    values.insert(F.C(k), src.calculateEstimateDouble(F.C(k)))
+    values.insert(F.D(k), src.calculateEstimateDouble(F.D(k)))
+    return values
+
+
+def _live_factors(graph: gtsam.NonlinearFactorGraph) -> gtsam.NonlinearFactorGraph:
+    out = gtsam.NonlinearFactorGraph()
+    for i in range(graph.size()):
+        if graph.exists(i):
+            out.add(graph.at(i))
+    return out
+
+
+def _latency_attrs(latency: np.ndarray) -> dict:
+    ms = latency * 1e3
+    return {"latency_median_ms": float(np.median(ms)), "latency_p99_ms": float(np.percentile(ms, 99)),
+            "latency_max_ms": float(np.max(ms)), "latency_total_s": float(np.sum(latency))}
+
+
+def run_isam2(runlog_path, keyframe_interval_s: float = 1.0, progress: bool = False, refresh_every: int = 100,
+              refresh_m: float = 3.0, online_covariance: bool = True, **opts) -> tuple[Estimate, Estimate]:
+    """iSAM2 over a run log: returns (final smoothed ``isam2``, online ``isam2-online``) estimates.
+
+    One ISAM2 update per keyframe (QR, threshold map); per-update latency median/p99/max in the attrs."""
+    t_start = time.perf_counter()
+    problem = runlog_path if isinstance(runlog_path, Problem) else load_problem(
+        runlog_path, keyframe_interval_s, **opts)
+    backend, online, online_sig, online_cov, _, latency, (n_ref, n_restart) = _run(
+        problem, None, progress, refresh_every, refresh_m, online_covariance)
+    t_loop = time.perf_counter()
+    final = online.copy()
+    values = backend.estimate()
+    ks = np.arange(len(problem.t_key))
+    Problem.read_values(values, final, ks)
+    monitor = measurement_monitor(problem, final)
+    sig = None
+    if problem.options.covariance:
+        # marginals from a fresh QR elimination of the final factors: the incremental tree of a chain is a
+        # path, where each old marginal costs O(N)
+        cov_pose, cov_vel = qr_marginals(_live_factors(backend.isam.getFactorsUnsafe()), values, ks)
+        sig = sigmas_j2000(final, ks, cov_pose, cov_vel)
+        monitor.update(covariance_health(cov_pose))
+    t_end = time.perf_counter()
+    attrs = dict(_latency_attrs(latency), keyframe_interval_s=problem.options.keyframe_interval_s,
+                 imu_factors_refreshed=n_ref, isam2_restarts=n_restart, time_updates_s=t_loop - t_start,
+                 time_marginals_s=t_end - t_loop,
+                 factorization="QR")
+    final_est = make_estimate(problem, final, "isam2", sig, t_end - t_start, attrs, monitor)
+    mon_online = measurement_monitor(problem, online)
+    if online_covariance:
+        mon_online.update(covariance_health(np.nan_to_num(online_cov, nan=0.0)))
+    online_est = make_estimate(problem, online, "isam2-online", tuple(online_sig), t_end - t_start,
+                               dict(attrs), mon_online)
+    return final_est, online_est
+
+
+def run_fixedlag(runlog_path, lag_s: float = 60.0, keyframe_interval_s: float = 1.0, progress: bool = False,
+                 refresh_every: int = 100, refresh_m: float = 3.0, **opts) -> Estimate:
+    """GTSAM IncrementalFixedLagSmoother over a run log (method ``fixedlag``).
+
+    Each keyframe's estimate is the one it had when it reached the end of the lag window (smoothed by
+    ``lag_s`` seconds of later data); the last window comes from the final solution."""
+    t_start = time.perf_counter()
+    problem = runlog_path if isinstance(runlog_path, Problem) else load_problem(
+        runlog_path, keyframe_interval_s, **opts)
+    backend, online, _, _, lag_rows, latency, (n_ref, _) = _run(problem, lag_s, progress, refresh_every, refresh_m,
+                                                           online_covariance=False)
+    n_key = len(problem.t_key)
+    out = online.copy()
+    cov_pose = np.full((n_key, 6, 6), np.nan)
+    cov_vel = np.full((n_key, 3, 3), np.nan)
+    values = backend.estimate()
+    for k in range(n_key):
+        if k in lag_rows:
+            row_values, cp, cv = lag_rows.pop(k)
+            Problem.read_values(row_values, out, [k])
+        else:
+            Problem.read_values(values, out, [k])
+            cp, cv = backend.marginal(F.X(k)), backend.marginal(F.V(k))
+        cov_pose[k], cov_vel[k] = cp, cv
+    sig = sigmas_j2000(out, np.arange(n_key), cov_pose, cov_vel)
+    monitor = measurement_monitor(problem, out)
+    monitor.update(covariance_health(cov_pose))
+    t_end = time.perf_counter()
+    attrs = dict(_latency_attrs(latency), lag_s=float(lag_s),
+                 keyframe_interval_s=problem.options.keyframe_interval_s, imu_factors_refreshed=n_ref)
+    return make_estimate(problem, out, "fixedlag", sig, t_end - t_start, attrs, monitor)
