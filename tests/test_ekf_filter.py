@@ -233,3 +233,26 @@ def test_unknown_option_is_an_input_error(nominal_log):
 
     with pytest.raises(FgnavInputError, match="gate_prob"):
         run_ekf(nominal_log, gate_prob=0.99)
+
+
+def test_live_logger_receives_every_epoch(nominal_log):
+    """A live logger gets one state and one monitor call per epoch, then close()."""
+
+    class Recorder:
+        def __init__(self):
+            self.states, self.monitors, self.closed = [], [], False
+
+        def log_state(self, t, r_eci, v_eci=None, q_ib=None, **kw):
+            self.states.append((t, kw["sigma_r"]))
+
+        def log_monitor(self, t, **kw):
+            self.monitors.append(kw)
+
+        def close(self):
+            self.closed = True
+
+    rec = Recorder()
+    ekf = run_ekf(nominal_log, live=rec)
+    assert rec.closed and len(rec.states) == len(ekf.t) == len(rec.monitors)
+    assert np.allclose(rec.states[-1][1], ekf.sigma_r[-1])
+    assert all(m["cov_min_eig"] > 0 for m in rec.monitors)

@@ -46,7 +46,7 @@ def _estimate(method: str, hist: FilterHistory, sel: np.ndarray, states: dict, P
         run_log=path, wall_time_s=wall, attrs=attrs, monitor=monitor)
 
 
-def run_ekf(runlog_path: str | os.PathLike, rts: bool = False, progress: bool = False,
+def run_ekf(runlog_path: str | os.PathLike, rts: bool = False, progress: bool = False, live=None,
             **options) -> Estimate | tuple[Estimate, Estimate]:
     """Run the EKF (and with ``rts=True`` its RTS smoother) on a run log; outputs at integer seconds.
 
@@ -58,14 +58,15 @@ def run_ekf(runlog_path: str | os.PathLike, rts: bool = False, progress: bool = 
     ``use_pseudorange_rate``, ``use_star``, ``pseudorange_sigma``/``pseudorange_rate_sigma`` (override
     the log's), ``store_cov`` (full covariance in the estimate). The estimate carries the covariance in
     :data:`baselines.ekf.model.STATE_ORDER`, the gating counts as attributes and the monitor arrays.
-    Works without ``/truth``.
+    Works without ``/truth``. ``live``: optional live logger (``fgnav.evaluate.view.LiveLogger``) that
+    receives the state, sigmas and monitors at every filter epoch.
     """
     from fgnav.runlog import read_runlog
 
     opts = _options(options)
     start = time.perf_counter()
     log = read_runlog(runlog_path, load_truth=False)
-    hist = run_filter(log, opts, progress=progress)
+    hist = run_filter(log, opts, progress=progress, live=live)
     t_filter = time.perf_counter() - start
 
     step = opts.output_step_s

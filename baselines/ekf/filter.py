@@ -164,8 +164,20 @@ class _Gnss:
         return sats.subset(rows)
 
 
-def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistory:
-    """Run the EKF over a read run log (:class:`fgnav.runlog.RunLog`); returns the epoch history."""
+def _log_live(live, t, r, v, q, P, n_used, n_rej, star_used, nis) -> None:
+    """Stream one epoch to a live viewer (``fgnav.evaluate.view.LiveLogger`` interface)."""
+    sig = np.sqrt(np.diag(P))
+    live.log_state(float(t), r, v, q, sigma_r=sig[R_IDX], sigma_v=sig[V_IDX], sigma_att=sig[TH_IDX])
+    d = 1.0 / sig
+    ev = np.linalg.eigvalsh(P * d[:, None] * d[None, :])
+    live.log_monitor(float(t), n_gnss_used=int(n_used), n_gnss_rejected=int(n_rej), star_used=int(star_used),
+                     nis=nis, cov_min_eig=float(np.linalg.eigvalsh(P)[0]), cov_condition=float(ev[-1] / ev[0]))
+
+
+def run_filter(log, options: EkfOptions, progress: bool = False, live=None) -> FilterHistory:
+    """Run the EKF over a read run log (:class:`fgnav.runlog.RunLog`); returns the epoch history.
+
+    ``live``: optional live logger (``log_state``, ``log_monitor``, ``close``) fed at every epoch."""
     from fgnav.gravity import EstimatorGravity
 
     if log.imu is None or len(log.imu.t) < 2:
@@ -326,6 +338,7 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
         # --- updates ------------------------------------------------------------------------------------
         dx = np.zeros(n_state)
         updated = False
+        mi0 = mi
         w_now = gyro[k] - bg
         for gi in gnss_at.get(k, ()):
             a, b = gnss.bounds[gi], gnss.bounds[gi + 1]
@@ -436,8 +449,12 @@ def run_filter(log, options: EkfOptions, progress: bool = False) -> FilterHistor
         H.cb[e] = cb
         H.cd[e] = cd
         H.ea[e] = ea
+        if live is not None:
+            _log_live(live, t_imu[k], r, v, q, P, n_used_ep[e], n_rej_ep[e], star_used_ep[e], m_nis[mi0:mi])
     if bar is not None:
         bar.close()
+    if live is not None:
+        live.close()
 
     H.counts = counts
     H.monitor = {
