@@ -31,7 +31,6 @@ OMEGA_E_WGS84 = 7.2921151467e-5
 """Earth rotation rate of IS-GPS-200 (rad/s)."""
 F_RELATIVITY = -4.442807633e-10
 """Relativistic clock constant F = -2 sqrt(GM)/c^2 of IS-GPS-200 20.3.3.3.3.1 (s/m^0.5)."""
-SPEED_OF_LIGHT = 299792458.0
 
 _INT_FIELDS = ("prn", "toc_gps_s", "toe_gps_s")
 DATASET_FIELDS: tuple[str, ...] = _INT_FIELDS + RECORD_FIELDS

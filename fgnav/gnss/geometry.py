@@ -30,7 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-SPEED_OF_LIGHT = 299792458.0
+from fgnav.constants import SPEED_OF_LIGHT
+
 OMEGA_EARTH = 7.2921151467e-5
 _TAU_INITIAL_S = 0.075
 _TAU_TOLERANCE_S = 1e-12

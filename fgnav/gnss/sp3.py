@@ -27,11 +27,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
+from fgnav.constants import SPEED_OF_LIGHT
 from fgnav.errors import FgnavInputError
 
 log = logging.getLogger(__name__)
 
-SPEED_OF_LIGHT = 299792458.0
 _GPS_ORIGIN = _dt.datetime(1980, 1, 6)
 _TIME_SYSTEM_OFFSET_TO_GPS = {"GPS": 0, "TAI": -19, "CCC": 0, "": 0}
 _MAX_PRN = 64
