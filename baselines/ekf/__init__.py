@@ -55,7 +55,11 @@ def run_ekf(runlog_path: str | os.PathLike, rts: bool = False, progress: bool = 
     accelerations for the field beyond J2; ``gravity_psd`` (m^2/s^3, 1e-8, white acceleration on dv),
     ``light_time_block_s`` (10 s), ``gate_probability`` (chi-square gate, 0.99999),
     ``cov_step_s`` (longest covariance step, 1 s), ``output_step_s`` (1 s), ``use_pseudorange``,
-    ``use_pseudorange_rate``, ``use_star``, ``pseudorange_sigma``/``pseudorange_rate_sigma`` (override
+    ``use_pseudorange_rate``, ``use_star``, ``use_star_vectors`` (one 2-dof direction update per star from
+    ``/star_vectors`` instead of the ``/star`` quaternion, when the log has them; monitor rows with
+    ``meas_kind`` 3 and ``meas_prn`` the star's catalog number, attrs ``n_star_vector_used``/``_rejected``),
+    ``use_star_cov`` (quaternion updates with the per-frame ``/star/cov`` when present, default True; attr
+    ``star_coupling`` says which model ran), ``pseudorange_sigma``/``pseudorange_rate_sigma`` (override
     the log's), ``store_cov`` (full covariance in the estimate). The estimate carries the covariance in
     :data:`baselines.ekf.model.STATE_ORDER`, the gating counts as attributes and the monitor arrays.
     Works without ``/truth``. ``live``: optional live logger (``fgnav.evaluate.view.LiveLogger``) that
@@ -92,7 +96,7 @@ def run_ekf(runlog_path: str | os.PathLike, rts: bool = False, progress: bool = 
     attrs.update({"gravity_degree": opts.gravity_degree, "gravity_psd": opts.gravity_psd,
                   "gate_probability": opts.gate_probability, "cov_step_s": opts.cov_step_s,
                   "empirical_accel_sigma": opts.empirical_accel_sigma,
-                  "empirical_accel_tau_s": opts.empirical_accel_tau_s,
+                  "empirical_accel_tau_s": opts.empirical_accel_tau_s, "star_coupling": hist.star_coupling,
                   "attitude_error": "body-frame right perturbation R_true = R_est Exp(dtheta)"})
     states = {"r": hist.r[sel], "v": hist.v[sel], "q": hist.q[sel], "bg": hist.bg[sel], "ba": hist.ba[sel],
               "cb": hist.cb[sel], "cd": hist.cd[sel]}

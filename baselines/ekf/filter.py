@@ -17,7 +17,15 @@ diagonal), then the star tracker as one 3-vector (its noise is correlated in bod
 chi-square innovation gate on the normalised innovation squared (NIS) against the covariance of the moment,
 Joseph form, and the accumulated error state fed back into the nominal state at the end of the epoch.
 Measurement models: :mod:`fgnav.gnss.geometry` (the simulator's own light-time pseudorange model),
-satellites from the log's broadcast ephemeris; star tracker q_ib with sensor-frame noise.
+satellites from the log's broadcast ephemeris; star tracker q_ib with sensor-frame noise, or with the
+per-frame body-frame covariance ``/star/cov`` when the log has one (star-image tracker).
+
+With ``use_star_vectors`` and a ``/star_vectors`` group in the log, the quaternion update is replaced by one
+2-dof update per identified star (sequential, Joseph form, chi-square gate with 2 degrees of freedom): the
+tangent-plane direction residual z = E^T (b_meas - R(q)^T u) with H = E^T [b_pred x] on dtheta and noise
+sigma^2 I_2 (:mod:`fgnav.sensors.star_vectors`, the model the smoother's direction factors use too). The
+stars of one frame carry the same information as the frame's Wahba solution with its covariance, but a
+single misidentified star is gated on its own instead of biasing the whole quaternion.
 """
 
 from __future__ import annotations
@@ -33,6 +41,7 @@ from fgnav import attitude as att
 from fgnav import ins
 from fgnav.errors import FgnavInputError
 from fgnav.gnss.geometry import predict_pseudorange
+from fgnav.sensors.star_vectors import star_vector_residual
 
 DEFAULT_EMPIRICAL_SIGMA = 7.0e-5
 """Stationary sigma (m/s^2 per J2000 axis) of the empirical accelerations: the gravity field beyond J2.
@@ -57,7 +66,12 @@ then underestimates the error growth over an 800 s outage, where the equivalent 
 
 @dataclass
 class EkfOptions:
-    """Filter options (SI). ``gate_probability``: chi-square acceptance probability of the innovation gate."""
+    """Filter options (SI). ``gate_probability``: chi-square acceptance probability of the innovation gate.
+
+    ``use_star_vectors``: star-direction updates from ``/star_vectors`` instead of the ``/star`` quaternions
+    (when the log has them; else the quaternions). ``use_star_cov``: in quaternion mode, the per-frame
+    covariance ``/star/cov`` when present instead of the ``/star`` attrs sigmas.
+    """
 
     gravity_degree: int = 2
     gravity_psd: float = DEFAULT_GRAVITY_PSD
@@ -67,6 +81,8 @@ class EkfOptions:
     use_pseudorange: bool = True
     use_pseudorange_rate: bool = True
     use_star: bool = True
+    use_star_vectors: bool = False
+    use_star_cov: bool = True
     pseudorange_sigma: float | None = None
     pseudorange_rate_sigma: float | None = None
     store_cov: bool = True
@@ -95,6 +111,7 @@ class FilterHistory:
     ea: np.ndarray
     monitor: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
+    star_coupling: str = "none"
 
 
 def _as3(value, name: str) -> np.ndarray:
@@ -164,6 +181,53 @@ class _Gnss:
         return sats.subset(rows)
 
 
+class _StarVectors:
+    """Star directions of ``/star_vectors`` grouped by frame time (rows sorted by time, as written).
+
+    body (K,3) measured body-frame unit vectors, catalog (K,3) J2000 unit vectors, var (K,) sigma^2 rad^2
+    per tangent axis, hip (K,) catalog numbers (0 when absent).
+    """
+
+    def __init__(self, log):
+        vec = log.star_vectors
+        for name in ("t", "body", "catalog", "sigma"):
+            if name not in vec:
+                raise FgnavInputError(f"{log.path}: '/star_vectors/{name}' is missing")
+        t = np.asarray(vec["t"], float).reshape(-1)
+        n = len(t)
+        body = np.asarray(vec["body"], float)
+        catalog = np.asarray(vec["catalog"], float)
+        sigma = np.asarray(vec["sigma"], float).reshape(-1)
+        for name, arr, shape in (("body", body, (n, 3)), ("catalog", catalog, (n, 3)), ("sigma", sigma, (n,))):
+            if arr.shape != shape:
+                raise FgnavInputError(f"{log.path}: '/star_vectors/{name}' has shape {arr.shape}, expected {shape}")
+        if n and not (np.all(np.isfinite(sigma)) and np.all(sigma > 0)):
+            j = int(np.flatnonzero(~(np.isfinite(sigma) & (sigma > 0)))[0])
+            raise FgnavInputError(f"{log.path}: '/star_vectors/sigma' row {j} is {sigma[j]!r}; needs > 0 rad")
+        if np.any(np.diff(t) < 0):
+            raise FgnavInputError(f"{log.path}: '/star_vectors/t' is not sorted in time")
+        self.t = t
+        self.body = body / np.linalg.norm(body, axis=1, keepdims=True) if n else body
+        self.catalog = catalog / np.linalg.norm(catalog, axis=1, keepdims=True) if n else catalog
+        self.var = sigma**2
+        self.hip = np.asarray(vec.get("hip", np.zeros(n)), np.int64).reshape(-1)
+        t_unique, start = np.unique(t, return_index=True)
+        self.t_unique = t_unique
+        self.bounds = np.append(start, n)
+
+
+def _checked_star_cov(path, cov: np.ndarray) -> np.ndarray:
+    """``/star/cov`` (S,3,3) symmetrised, each frame checked positive definite."""
+    c = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    bad = ~np.all(np.isfinite(c), axis=(1, 2))
+    if not bad.any():
+        bad = np.linalg.eigvalsh(c)[:, 0] <= 0
+    if bad.any():
+        j = int(np.flatnonzero(bad)[0])
+        raise FgnavInputError(f"{path}: '/star/cov' row {j} is not a positive-definite covariance: {cov[j].tolist()}")
+    return c
+
+
 def _log_live(live, t, r, v, q, P, n_used, n_rej, star_used, nis) -> None:
     """Stream one epoch to a live viewer (``fgnav.evaluate.view.LiveLogger`` interface)."""
     sig = np.sqrt(np.diag(P))
@@ -210,7 +274,14 @@ def run_filter(log, options: EkfOptions, progress: bool = False, live=None) -> F
         gnss = _Gnss(log, earth,
                      options.pseudorange_sigma or float(ga["pseudorange_sigma"]),
                      options.pseudorange_rate_sigma or float(ga["pseudorange_rate_sigma"]))
-    star = log.star if (options.use_star and log.star is not None and len(log.star.t)) else None
+    vectors = None
+    if options.use_star and options.use_star_vectors and log.star_vectors is not None:
+        vectors = _StarVectors(log)
+    if vectors is not None and not len(vectors.t):
+        vectors = None
+    star = None
+    if vectors is None and options.use_star and log.star is not None and len(log.star.t):
+        star = log.star
 
     epochs_k = [np.array([0])]
     gnss_k = np.zeros(0, int)
@@ -225,6 +296,12 @@ def run_filter(log, options: EkfOptions, progress: bool = False, live=None) -> F
         keep = (star_k >= 0) & (star_k < n_imu) & (star_off < dt)
         star_k = np.where(keep, star_k, -1)
         epochs_k.append(star_k[keep])
+    vec_k = np.zeros(0, int)
+    if vectors is not None:
+        vec_k, vec_off = _epoch_index(t_imu, vectors.t_unique, dt)
+        keep = (vec_k >= 0) & (vec_k < n_imu) & (vec_off < dt)
+        vec_k = np.where(keep, vec_k, -1)
+        epochs_k.append(vec_k[keep])
     t_out = np.arange(np.ceil(t_imu[0] / options.output_step_s), np.floor(t_imu[-1] / options.output_step_s) + 1)
     t_out = t_out * options.output_step_s
     k_out, off_out = _epoch_index(t_imu, t_out, dt)
@@ -242,13 +319,21 @@ def run_filter(log, options: EkfOptions, progress: bool = False, live=None) -> F
     for i, k in enumerate(star_k):
         if k >= 0:
             star_at.setdefault(int(k), []).append(i)
+    vec_at: dict[int, list[int]] = {}
+    for i, k in enumerate(vec_k):
+        if k >= 0:
+            vec_at.setdefault(int(k), []).append(i)
+    star_cov = None
     if star is not None:
         sa = star.attrs
         r_star = model.star_tracker_noise_body(np.asarray(sa.get("q_bs", [1.0, 0, 0, 0]), float),
                                                float(sa["sigma_cross"]), float(sa["sigma_roll"]),
                                                att.quat_to_rotmat)
+        if options.use_star_cov and star.cov is not None:
+            star_cov = _checked_star_cov(log.path, star.cov)
 
     gate1 = float(chi2.ppf(options.gate_probability, 1))
+    gate2 = float(chi2.ppf(options.gate_probability, 2))
     gate3 = float(chi2.ppf(options.gate_probability, 3))
 
     # --- initial state ----------------------------------------------------------------------------------
@@ -274,7 +359,8 @@ def run_filter(log, options: EkfOptions, progress: bool = False, live=None) -> F
         bg=np.empty((n_ep, 3)), ba=np.empty((n_ep, 3)), cb=np.empty(n_ep), cd=np.empty(n_ep),
         P_prior=np.empty((n_ep, n_state, n_state)), P_post=np.empty((n_ep, n_state, n_state)),
         phi=np.empty((n_ep, n_state, n_state)), dx=np.zeros((n_ep, n_state)), ea=np.zeros((n_ep, 3)))
-    n_meas = (2 * len(gnss.t) if gnss is not None else 0) + (len(star.t) if star is not None else 0)
+    n_meas = ((2 * len(gnss.t) if gnss is not None else 0) + (len(star.t) if star is not None else 0)
+              + (len(vectors.t) if vectors is not None else 0))
     m_t = np.full(n_meas, np.nan)
     m_prn = np.zeros(n_meas, np.int32)
     m_kind = np.zeros(n_meas, np.int8)
@@ -287,6 +373,8 @@ def run_filter(log, options: EkfOptions, progress: bool = False, live=None) -> F
     asym_ep = np.zeros(n_ep)
     counts = {"pseudorange_used": 0, "pseudorange_rejected": 0, "pseudorange_rate_used": 0,
               "pseudorange_rate_rejected": 0, "star_used": 0, "star_rejected": 0}
+    if vectors is not None:
+        counts.update({"star_vector_used": 0, "star_vector_rejected": 0})
     mi = 0
 
     eye = np.eye(n_state)
@@ -402,7 +490,8 @@ def run_filter(log, options: EkfOptions, progress: bool = False, live=None) -> F
             q_m = att.quat_multiply(q, att.quat_from_rotvec(w_now * off)) if off != 0.0 else q
             z = att.quat_to_rotvec(att.quat_multiply(_quat_conj(q_m), star.q_ib[si]))
             nu = z - dx[TH_IDX]
-            S = P[TH_IDX, TH_IDX] + r_star
+            r_si = r_star if star_cov is None else star_cov[si]
+            S = P[TH_IDX, TH_IDX] + r_si
             S_inv = np.linalg.inv(S)
             nis = float(nu @ S_inv @ nu)
             m_t[mi] = star.t[si]
@@ -421,9 +510,44 @@ def run_filter(log, options: EkfOptions, progress: bool = False, live=None) -> F
                 dx += gain @ nu
                 A = eye.copy()
                 A[:, TH_IDX] -= gain
-                P = A @ P @ A.T + gain @ r_star @ gain.T
+                P = A @ P @ A.T + gain @ r_si @ gain.T
                 updated = True
             mi += 1
+        for vi in vec_at.get(k, ()):
+            a, b = vectors.bounds[vi], vectors.bounds[vi + 1]
+            off = float(vectors.t_unique[vi] - t_imu[k])
+            q_m = att.quat_multiply(q, att.quat_from_rotvec(w_now * off)) if off != 0.0 else q
+            z_all, h_all = star_vector_residual(q_m, vectors.catalog[a:b], vectors.body[a:b])
+            used_any = False
+            for j in range(b - a):
+                var = vectors.var[a + j]
+                h = h_all[j]
+                ph = P[:, TH_IDX] @ h.T
+                S = h @ ph[TH_IDX] + var * np.eye(2)
+                S_inv = np.linalg.inv(S)
+                nu = z_all[j] - h @ dx[TH_IDX]
+                nis = float(nu @ S_inv @ nu)
+                m_t[mi] = vectors.t_unique[vi]
+                m_prn[mi] = vectors.hip[a + j]
+                m_kind[mi] = 3
+                m_nis[mi] = nis
+                m_res[mi] = float(np.linalg.norm(nu))
+                if not np.isfinite(nis) or nis > gate2:
+                    m_status[mi] = 1
+                    counts["star_vector_rejected"] += 1
+                else:
+                    m_status[mi] = 0
+                    counts["star_vector_used"] += 1
+                    used_any = True
+                    gain = ph @ S_inv
+                    dx += gain @ nu
+                    A = eye.copy()
+                    A[:, TH_IDX] -= gain @ h
+                    P = A @ P @ A.T + var * (gain @ gain.T)
+                    updated = True
+                mi += 1
+            if used_any:
+                star_used_ep[e] = 1
 
         # --- closed-loop feedback -------------------------------------------------------------------
         asym_ep[e] = np.max(np.abs(P - P.T)) / np.max(np.abs(P))
@@ -457,6 +581,10 @@ def run_filter(log, options: EkfOptions, progress: bool = False, live=None) -> F
         live.close()
 
     H.counts = counts
+    if vectors is not None:
+        H.star_coupling = "star_vectors"
+    elif star is not None:
+        H.star_coupling = "quaternion_cov" if star_cov is not None else "quaternion"
     H.monitor = {
         "n_gnss_used": n_used_ep, "n_gnss_rejected": n_rej_ep, "star_used": star_used_ep,
         "cov_asymmetry": asym_ep,

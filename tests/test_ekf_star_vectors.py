@@ -1,0 +1,175 @@
+"""The EKF fed with star directions (``use_star_vectors``) on a short star-image run log (fgnav.sim, image model).
+
+Truths: the filter's attitude errors against the simulator's truth stay inside its own sigmas (3-sigma
+fraction, time-averaged NEES against chi-square bounds from the effective sample size); the stars of a frame
+carry the same information as the frame's Wahba solution with its covariance (Shuster 1981), so the vector
+coupling matches the quaternion coupling with ``/star/cov`` and is at least as accurate as the quaternion
+coupling with the attrs sigmas; a misidentified star (the catalog direction of another star) is gated alone.
+"""
+
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from baselines.ekf import run_ekf
+from fgnav import attitude as att
+from fgnav.runlog import read_runlog
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+DURATION_S = 200.0
+SETTLED_S = 30.0  # the 0.1 deg initial attitude error is gone after the first frames; the gyro bias settles later
+
+
+def _image_scenario(tmp_path: Path) -> Path:
+    text = (SCENARIOS / "lu2011_star_image.toml").read_text()
+    head, _, _ = text.partition("# Table 2")  # no outage: star frames every second
+    path = tmp_path / "img.toml"
+    path.write_text(head.replace("duration_s = 6000.0", f"duration_s = {DURATION_S}"))
+    return path
+
+
+def _attitude_errors(est, log) -> np.ndarray:
+    k = np.searchsorted(log.truth.t, est.t - 1e-9)
+    return att.attitude_error_body(log.truth.q_ib[k], est.q_ib)
+
+
+def _effective_samples(x: np.ndarray) -> float:
+    """N / (1 + 2 sum rho_k): effective number of independent samples of a correlated series (the sum of the
+    sample autocorrelation up to its first negative value, the initial-positive-sequence estimate)."""
+    y = x - x.mean()
+    rho = np.correlate(y, y, "full")[len(y) - 1:] / (y @ y)
+    stop = int(np.argmax(rho < 0)) if np.any(rho < 0) else len(rho)
+    return len(y) / max(1.0, 1.0 + 2.0 * rho[1:stop].sum())
+
+
+@pytest.fixture(scope="module")
+def image_run(tmp_path_factory):
+    from fgnav.sim import simulate_to_file
+
+    tmp = tmp_path_factory.mktemp("ekf_star_vectors")
+    path, _ = simulate_to_file(_image_scenario(tmp), tmp / "run.h5")
+    log = read_runlog(path)
+    assert log.star_vectors is not None and log.star.cov is not None
+    vec = run_ekf(path, use_star_vectors=True)
+    quat_cov = run_ekf(path)
+    quat_attrs = run_ekf(path, use_star_cov=False)
+    return path, log, vec, quat_cov, quat_attrs
+
+
+def test_vector_coupled_attitude_errors_within_own_sigmas(image_run):
+    """>= 97 % of attitude errors per axis inside 3 sigma; mean NEES (3 dof) inside the 99.8 % chi-square
+    interval for the effective number of independent samples."""
+    _, log, vec, _, _ = image_run
+    assert vec.attrs["star_coupling"] == "star_vectors"
+    sel = vec.t >= SETTLED_S
+    x = _attitude_errors(vec, log)[sel] / vec.sigma_att[sel]
+    frac = np.mean(np.abs(x) < 3.0, axis=0)
+    assert np.all(frac >= 0.97), f"fraction of attitude errors within 3 sigma per axis {frac}, bound 0.97"
+    dof = sum(_effective_samples(x[:, i]) for i in range(3))
+    nees = float(np.mean(np.sum(x**2, axis=1)))
+    lo, hi = 3.0 * chi2.ppf(0.001, dof) / dof, 3.0 * chi2.ppf(0.999, dof) / dof
+    assert lo < nees < hi, f"attitude NEES {nees:.2f} outside [{lo:.2f}, {hi:.2f}] ({dof:.0f} effective dof)"
+    mon = vec.monitor
+    kind = mon["meas_kind"]
+    assert not np.any(kind == 2), "quaternion updates ran in vector mode"
+    n_vec = int(np.sum(kind == 3))
+    assert n_vec == len(log.star_vectors["t"]), f"{n_vec} star-vector monitor rows for {len(log.star_vectors['t'])}"
+    assert vec.attrs["n_star_vector_used"] + vec.attrs["n_star_vector_rejected"] == n_vec
+    nis = mon["meas_nis"][kind == 3]
+    assert 1.5 < np.mean(nis) < 2.5, f"mean star-vector NIS {np.mean(nis):.2f}, expected about 2 (2 dof)"
+
+
+def test_vector_coupling_at_least_as_accurate_as_quaternion(image_run):
+    """Attitude RMS per axis with vectors <= quaternion RMS plus two standard errors of an RMS
+    (rms / sqrt(2 N_eff)); against the quaternion with its per-frame covariance the estimates agree to
+    0.05 sigma once settled (same information, linearised at the same prior)."""
+    _, log, vec, quat_cov, quat_attrs = image_run
+    sel = vec.t >= SETTLED_S
+    e_vec = _attitude_errors(vec, log)[sel]
+    for name, est in (("quaternion with /star/cov", quat_cov), ("quaternion with attrs sigmas", quat_attrs)):
+        e_q = _attitude_errors(est, log)[sel]
+        rms_v = np.sqrt(np.mean(e_vec**2, axis=0))
+        rms_q = np.sqrt(np.mean(e_q**2, axis=0))
+        n_eff = np.array([_effective_samples(e_q[:, i] / est.sigma_att[sel, i]) for i in range(3)])
+        bound = rms_q * (1.0 + 2.0 / np.sqrt(2.0 * n_eff))
+        assert np.all(rms_v <= bound), (f"attitude RMS with vectors {rms_v * 206264.8} arcsec vs {name} "
+                                        f"{rms_q * 206264.8}, bound {bound * 206264.8}")
+    diff = att.attitude_error_body(quat_cov.q_ib[sel], vec.q_ib[sel]) / quat_cov.sigma_att[sel]
+    assert np.max(np.abs(diff)) < 0.05, f"vector vs quaternion+cov attitude differ by {np.max(np.abs(diff)):.3f} sigma"
+    ratio = vec.sigma_att[sel] / quat_cov.sigma_att[sel]
+    assert np.all(np.abs(ratio - 1.0) < 0.01), f"sigma ratio vector / quaternion+cov in [{ratio.min()}, {ratio.max()}]"
+
+
+def test_misidentified_star_is_gated(tmp_path, image_run):
+    """One star of the frame at t = 150 s given the catalog direction of another star of that frame (degrees
+    away): its 2-dof NIS exceeds the gate and it alone is rejected, so the estimate is that of the log without
+    this star (to 1e-12 rad). Without the gate (probability 1) the same star pulls the attitude by more than
+    10 sigma."""
+    path, log, vec, _, _ = image_run
+    assert vec.attrs["n_star_vector_rejected"] == 0, "clean log already has rejected star vectors"
+    sv = log.star_vectors
+    rows = np.flatnonzero(sv["t"] == 150.0)
+    assert rows.size >= 5, f"{rows.size} stars at t = 150 s"
+    bad, other = int(rows[0]), int(rows[1])
+    sep = np.degrees(np.arccos(np.clip(sv["catalog"][bad] @ sv["catalog"][other], -1, 1)))
+    corrupt = tmp_path / "corrupt.h5"
+    shutil.copyfile(path, corrupt)
+    with h5py.File(corrupt, "r+") as h5:
+        cat = h5["star_vectors/catalog"][()]
+        cat[bad] = cat[other]
+        h5["star_vectors/catalog"][...] = cat
+    est = run_ekf(corrupt, use_star_vectors=True)
+    mon = est.monitor
+    at = np.flatnonzero((mon["meas_t"] == 150.0) & (mon["meas_kind"] == 3))
+    j = at[mon["meas_prn"][at] == sv["hip"][bad]]
+    assert j.size == 1 and mon["meas_status"][j[0]] == 1, f"misidentified star ({sep:.2f} deg off) not gated"
+    assert est.attrs["n_star_vector_rejected"] == 1, f"{est.attrs['n_star_vector_rejected']} rejected, expected 1"
+    assert np.all(mon["meas_status"][np.setdiff1d(at, j)] == 0), "good stars of the corrupted frame rejected"
+    dropped = tmp_path / "dropped.h5"
+    shutil.copyfile(path, dropped)
+    with h5py.File(dropped, "r+") as h5:
+        for name in list(h5["star_vectors"]):
+            arr = np.delete(h5["star_vectors"][name][()], bad, axis=0)
+            del h5["star_vectors"][name]
+            h5["star_vectors"][name] = arr
+    ref = run_ekf(dropped, use_star_vectors=True)
+    diff = np.max(np.abs(att.attitude_error_body(ref.q_ib, est.q_ib)))
+    assert diff < 1e-12, f"gated star changed the attitude by {diff:.2e} rad against the log without it"
+    ungated = run_ekf(corrupt, use_star_vectors=True, gate_probability=1.0)
+    k = int(np.flatnonzero(ungated.t == 150.0)[0])
+    pull = np.max(np.abs(att.attitude_error_body(vec.q_ib[k], ungated.q_ib[k]) / vec.sigma_att[k]))
+    assert pull > 10.0, f"ungated misidentified star pulled the attitude by only {pull:.1f} sigma"
+
+
+def test_without_star_vectors_falls_back_to_quaternion(tmp_path, image_run):
+    """``use_star_vectors`` on a log without ``/star_vectors`` is the quaternion filter, bit for bit."""
+    path, _, _, quat_cov, _ = image_run
+    bare = tmp_path / "bare.h5"
+    shutil.copyfile(path, bare)
+    with h5py.File(bare, "r+") as h5:
+        del h5["star_vectors"]
+    est = run_ekf(bare, use_star_vectors=True)
+    assert est.attrs["star_coupling"] == "quaternion_cov" and quat_cov.attrs["star_coupling"] == "quaternion_cov"
+    np.testing.assert_array_equal(est.q_ib, quat_cov.q_ib)
+    np.testing.assert_array_equal(est.r_eci, quat_cov.r_eci)
+
+
+def test_quaternion_update_uses_per_frame_covariance(tmp_path, image_run):
+    """With ``/star/cov`` scaled by 100 the quaternion filter's settled attitude sigma grows (by up to 10x,
+    less where the gyro carries the attitude between frames); with ``use_star_cov=False`` it does not move."""
+    path, _, _, quat_cov, quat_attrs = image_run
+    scaled = tmp_path / "scaled.h5"
+    shutil.copyfile(path, scaled)
+    with h5py.File(scaled, "r+") as h5:
+        h5["star/cov"][...] = 100.0 * h5["star/cov"][()]
+    big = run_ekf(scaled)
+    sel = big.t >= SETTLED_S
+    growth = np.median(big.sigma_att[sel] / quat_cov.sigma_att[sel], axis=0)
+    assert np.all(growth > 2.0), f"attitude sigma grew only {growth} with a 100x star covariance"
+    same = run_ekf(scaled, use_star_cov=False)
+    np.testing.assert_array_equal(same.sigma_att, quat_attrs.sigma_att)
+    assert quat_attrs.attrs["star_coupling"] == "quaternion"
