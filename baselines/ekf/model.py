@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fgnav.constants import SPEED_OF_LIGHT
+
 N_STATE = 17
 """Size of the paper's error state (eq. 12 with dtheta); empirical accelerations, when used, follow (3 more)."""
 R_IDX = slice(0, 3)
@@ -48,7 +50,6 @@ STATE_ORDER = ("dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z,bg_x,bg
 STATE_ORDER_EMPIRICAL = STATE_ORDER + ",ea_x,ea_y,ea_z"
 """State order with the empirical accelerations (J2000, m/s^2) appended."""
 
-C_LIGHT = 299792458.0
 
 
 def skew(a: np.ndarray) -> np.ndarray:
@@ -211,7 +212,7 @@ def pseudorange_jacobians(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci
     m = len(u)
     lx = skew(lever_arm_b)
     wl = np.cross(w_b, lever_arm_b)
-    k = 1.0 / (1.0 + np.einsum("ij,ij->i", u, sat_vel_eci) / C_LIGHT)
+    k = 1.0 / (1.0 + np.einsum("ij,ij->i", u, sat_vel_eci) / SPEED_OF_LIGHT)
     d_rant_dtheta = -rot_ib @ lx  # (3,3)
     H_rho = np.zeros((m, n_state))
     H_rho[:, R_IDX] = -u * k[:, None]
