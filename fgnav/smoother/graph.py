@@ -535,16 +535,17 @@ class GraphCache:
 def threshold_map() -> gtsam.ISAM2ThresholdMap:
     """ISAM2 relinearisation thresholds for every key letter (tangent-space units).
 
-    Pseudoranges are linear in position to (dr)^2 / (2 * 2e7 m): 0.5 m of translation change leaves 6e-9 m
-    of linearisation error; the IMU factors are nonlinear mainly in rotation (1e-5 rad = 2 arcsec, a tenth
-    of the star-tracker noise) and linear in velocity and (through the first-order bias correction about
-    the preintegration's bias) in the biases, so those thresholds are loose: velocity 0.02 m/s, bias
-    5e-5 m/s^2 / 5e-7 rad/s. Clock 1e-9 s (0.3 m, so robust weights follow the residuals), drift 1e-10
-    (3 cm/s). Letters without an entry would never relinearise."""
+    Only rotation is strongly nonlinear here: pseudoranges are linear in position to (dr)^2 / (2 * 2e7 m)
+    (5 m of change leaves 6e-7 m of linearisation error), the IMU factors are linear in the nav-frame
+    velocity and position and (through the first-order bias correction about the preintegration's bias)
+    in the biases, and the clock, rate and process factors are linear. So: rotation 1e-5 rad (2 arcsec, a
+    tenth of the star-tracker noise), translation 5 m, velocity 0.1 m/s, bias 1e-4 m/s^2 / 1e-6 rad/s,
+    clock 1e-8 s (3 m, a fifth of the pseudorange sigma, so that robust weights follow the residuals) and
+    drift 1e-9 (0.3 m/s). A letter without an entry would never relinearise."""
     tm = gtsam.ISAM2ThresholdMap()
-    tm.insert(("x", np.array([1e-5, 1e-5, 1e-5, 0.5, 0.5, 0.5])))
-    tm.insert(("v", np.full(3, 0.02)))
-    tm.insert(("b", np.array([5e-5, 5e-5, 5e-5, 5e-7, 5e-7, 5e-7])))
-    tm.insert(("c", np.array([1e-9])))
-    tm.insert(("d", np.array([1e-10])))
+    tm.insert(("x", np.array([1e-5, 1e-5, 1e-5, 5.0, 5.0, 5.0])))
+    tm.insert(("v", np.full(3, 0.1)))
+    tm.insert(("b", np.array([1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6])))
+    tm.insert(("c", np.array([1e-8])))
+    tm.insert(("d", np.array([1e-9])))
     return tm

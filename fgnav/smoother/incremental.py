@@ -37,12 +37,17 @@ from fgnav.smoother.graph import Problem, State, threshold_map
 __all__ = ["run_isam2", "run_fixedlag", "isam2_params"]
 
 
-def isam2_params(relinearize_skip: int = 10) -> gtsam.ISAM2Params:
-    """ISAM2 parameters: QR factorisation, per-letter relinearisation thresholds."""
+def isam2_params(relinearize_skip: int = 10, wildfire: float = 0.05, relinearize: bool = True) -> gtsam.ISAM2Params:
+    """ISAM2 parameters: QR factorisation, per-letter relinearisation thresholds, relinearisation checked
+    every ``relinearize_skip`` updates, and a wildfire threshold of 0.05 (tangent units: m, m/s, rad):
+    the back-substitution stops descending the tree where the solution changes less than that, which
+    keeps calculateEstimate of the latest keyframe from walking the whole chain every update."""
     params = gtsam.ISAM2Params()
     params.setFactorization("QR")
     params.setRelinearizeThreshold(threshold_map())
     params.relinearizeSkip = relinearize_skip
+    params.enableRelinearization = relinearize
+    params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(wildfire))
     return params
 
 
@@ -88,7 +93,12 @@ class _Backend:
         values = gtsam.Values(current)
         values.insert(step_values)
         self.isam = gtsam.ISAM2(self.params)
-        self.isam.update(graph, values)
+        # the latest keyframe's variables at the root (eliminated last), the rest ordered by COLAMD below
+        # them, so that the next incremental updates touch only the top of the tree
+        groups = gtsam.KeyGroupMap()
+        for key in step_values.keys():
+            groups.insert2(key, 1)
+        self.isam.update(graph, values, [], groups)
         self.restart_step_index = first_step
         return new_index
 
@@ -106,11 +116,14 @@ class _Backend:
 
 
 def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: int, refresh_m: float,
-         online_covariance: bool, refresh_window: int = 1000, refresh_min_gap: int = 20):
+         online_covariance: bool, refresh_window: int = 1000, refresh_min_gap: int = 60, final_passes: int = 2):
     """The keyframe loop shared by iSAM2 (lag_s None) and the fixed-lag smoother."""
     opt = problem.options
     n_key = len(problem.t_key)
-    backend = _Backend(lag_s, isam2_params())
+    # relinearisation only for robust losses (reweighting); otherwise the factors are linear but for
+    # rotation (errors < 5e-4 rad even after an outage: second-order effects < 1e-7) and gravity, which the
+    # refresh restarts handle by relinearising everything at the current estimate
+    backend = _Backend(lag_s, isam2_params(relinearize=opt.robust is not None))
     guess = problem.initial_state()  # keyframe 0 and the single-epoch GNSS clocks are used from it
     online = guess.copy()
     online_sig = [np.full((n_key, 3), np.nan) for _ in range(3)]
@@ -135,9 +148,10 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
                 graph.add(f)
         else:
             # predict keyframe k from the latest estimate of k-1 (same preintegration as the factor)
+            pims: list = []
             P.propagate(problem.gyro, problem.accel, problem.seg, problem.t_key, online.path.r[k - 1],
                         online.path.v[k - 1], online.path.rot[k - 1], online.bias, problem.gravity, problem.noise,
-                        mode=opt.gravity_mode, start=k - 1, path=online.path, stop=k)
+                        mode=opt.gravity_mode, start=k - 1, path=online.path, stop=k, pims=pims)
             online.path.gyro_bias[k] = online.path.gyro_bias[k - 1]
             online.path.accel_bias[k] = online.path.accel_bias[k - 1]
             online.clock_drift[k] = online.clock_drift[k - 1]
@@ -145,9 +159,7 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
             online.clock_bias_s[k] = online.clock_bias_s[k - 1] + online.clock_drift[k - 1] * dt
             if len(rows_by_key[k]):
                 online.clock_bias_s[k] = guess.clock_bias_s[k]  # single-epoch least-squares clock
-            pim = P.preintegrate_interval(problem.gyro, problem.accel, problem.seg, online.path, k - 1,
-                                          problem.gravity, problem.noise, online.bias[k - 1], opt.gravity_mode)
-            graph.add(gtsam.ImuFactor(F.X(k - 1), F.V(k - 1), F.X(k), F.V(k), F.B(k - 1), pim))
+            graph.add(gtsam.ImuFactor(F.X(k - 1), F.V(k - 1), F.X(k), F.V(k), F.B(k - 1), pims[0]))
             imu_r_used[k - 1] = online.path.r[k - 1 : k + 1]
             for f in problem.process_factors(k - 1):
                 graph.add(f)
@@ -220,7 +232,26 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
         if progress and k % 500 == 0:
             print(f"{'fixedlag' if lag_s else 'isam2'} keyframe {k}/{n_key}: update {latency[k] * 1e3:.1f} ms, "
                   f"{n_refreshed} IMU factors refreshed, {n_restarts} restarts")
-    for _ in range(2):
+    if lag_s is None:
+        # final passes (the batch solver's outer iterations): refresh gravity where the path moved by more
+        # than a metre and relinearise everything at the current estimate
+        for _ in range(final_passes):
+            current = backend.estimate()
+            cur = _state_from(current, online, 0, n_key)
+            m0 = np.linalg.norm(cur.path.r[:-1] - imu_r_used[:, 0], axis=1)
+            m1 = np.linalg.norm(cur.path.r[1:] - imu_r_used[:, 1], axis=1)
+            cand = np.flatnonzero(np.maximum(m0, m1) > 1.0)
+            refresh_graph = gtsam.NonlinearFactorGraph()
+            for i in cand:
+                pim_i = P.preintegrate_interval(problem.gyro, problem.accel, problem.seg, cur.path, i,
+                                                problem.gravity, problem.noise, cur.bias[i], opt.gravity_mode)
+                refresh_graph.add(gtsam.ImuFactor(F.X(i), F.V(i), F.X(i + 1), F.V(i + 1), F.B(i), pim_i))
+                imu_r_used[i] = cur.path.r[i : i + 2]
+            imu_index[:] = backend.restart(refresh_graph, [int(i) for i in cand], [int(imu_index[i]) for i in cand],
+                                           gtsam.NonlinearFactorGraph(), current, gtsam.Values(), imu_index)
+            n_refreshed += len(cand)
+            n_restarts += 1
+    else:
         backend.extra_iteration()
     return backend, online, online_sig, online_cov_pose, lag_rows, latency, (n_refreshed, n_restarts)
 
@@ -261,8 +292,8 @@ def _latency_attrs(latency: np.ndarray) -> dict:
             "latency_max_ms": float(np.max(ms)), "latency_total_s": float(np.sum(latency))}
 
 
-def run_isam2(runlog_path, keyframe_interval_s: float = 1.0, progress: bool = False, refresh_every: int = 100,
-              refresh_m: float = 3.0, online_covariance: bool = True, **opts) -> tuple[Estimate, Estimate]:
+def run_isam2(runlog_path, keyframe_interval_s: float = 1.0, progress: bool = False, refresh_every: int = 500,
+              refresh_m: float = 10.0, online_covariance: bool = True, **opts) -> tuple[Estimate, Estimate]:
     """iSAM2 over a run log: returns (final smoothed ``isam2``, online ``isam2-online``) estimates.
 
     One ISAM2 update per keyframe (QR, threshold map); per-update latency median/p99/max in the attrs."""
@@ -299,7 +330,7 @@ def run_isam2(runlog_path, keyframe_interval_s: float = 1.0, progress: bool = Fa
 
 
 def run_fixedlag(runlog_path, lag_s: float = 60.0, keyframe_interval_s: float = 1.0, progress: bool = False,
-                 refresh_every: int = 100, refresh_m: float = 3.0, **opts) -> Estimate:
+                 refresh_every: int = 500, refresh_m: float = 10.0, **opts) -> Estimate:
     """GTSAM IncrementalFixedLagSmoother over a run log (method ``fixedlag``).
 
     Each keyframe's estimate is the one it had when it reached the end of the lag window (smoothed by

@@ -283,13 +283,15 @@ def propagate(
     start: int = 0,
     path: KeyframePath | None = None,
     stop: int | None = None,
+    pims: list | None = None,
 ) -> KeyframePath:
     """Strapdown propagation keyframe to keyframe with the same preintegration as the factors.
 
     Starts from (r0, v0, rot0) at keyframe ``start`` with the bias estimates ``bias`` (K,6) [accel, gyro].
     For each interval the path used for gravity is the free-fall guess r_k + v_k tau + g(r_k) tau^2/2
     (error ~1e-3 m over 1 s, 4e-9 m/s^2 in gravity). Fills ``path`` (or a new one) in place from
-    ``start`` to ``stop`` (default: the last keyframe) and returns it.
+    ``start`` to ``stop`` (default: the last keyframe) and returns it; the preintegrations are appended
+    to ``pims`` if given (for factors: their path differs from the final one by < 1e-3 m).
     """
     n_key = len(t_key)
     stop = n_key - 1 if stop is None else stop
@@ -312,6 +314,8 @@ def propagate(
         path.v[k + 1] = path.v[k] + g0 * h
         path.rot[k + 1] = path.rot[k] @ rotvec_to_rotmat(w.sum(axis=0))[0]
         pim = preintegrate_interval(gyro, accel, seg, path, k, gravity, noise, bias[k], mode)
+        if pims is not None:
+            pims.append(pim)
         state = gtsam.NavState(gtsam.Rot3(path.rot[k]), path.r[k], path.v[k])
         nxt = pim.predict(state, gtsam.imuBias.ConstantBias(bias[k, :3], bias[k, 3:]))
         path.r[k + 1] = nxt.position()
