@@ -218,7 +218,8 @@ def test_nees_of_errors_drawn_from_stated_sigmas_within_chi2_bounds(runlog, tmp_
     assert bad["mean"] > hi and bad["within"] is False, bad
 
 
-@pytest.mark.parametrize("state_order", ["r_eci,v_eci,att", "dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z"])
+@pytest.mark.parametrize("state_order", ["r_eci,v_eci,att", "dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z",
+                                         "dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z,ea_x,ea_y,ea_z"])
 def test_nees_uses_full_covariance_when_present(runlog, tmp_path, state_order):
     path, log = runlog
     rng = np.random.default_rng(5)
@@ -226,10 +227,12 @@ def test_nees_uses_full_covariance_when_present(runlog, tmp_path, state_order):
     a = rng.normal(size=(3, 3))
     p_pos = a @ a.T + np.eye(3)
     dr = rng.multivariate_normal(np.zeros(3), p_pos, n)
-    cov = np.zeros((n, 9, 9))
+    size = 12 if "ea_x" in state_order else 9
+    cov = np.zeros((n, size, size))
     cov[:, 0:3, 0:3] = p_pos
     cov[:, 3:6, 3:6] = np.eye(3) * 1e-4
     cov[:, 6:9, 6:9] = np.eye(3) * 1e-8
+    cov[:, 9:, 9:] = np.eye(size - 9) * 1e-10
     make_estimate(tmp_path / "e.h5", log, dr=dr, dv=0.0, dtheta=0.0, cov=cov, state_order=state_order)
     nees = metrics.evaluate_files(path, tmp_path / "e.h5")["nees"]
     assert nees["source"] == "cov"

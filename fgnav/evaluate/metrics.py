@@ -241,7 +241,7 @@ def covariance_blocks(cov: np.ndarray | None, state_order: str | None) -> dict[s
         # one component per token ("dr_x", "bg_2") or one block per token ("r_eci:3", "gyro_bias[3]", "v")
         comp = re.fullmatch(r"([A-Za-z_]+?)_([xyz]|[0-9])", token)
         m = re.fullmatch(r"([A-Za-z_]+)(?:[:\[(](\d+)[\])]?)?", token)
-        if comp and comp.group(1).lower() in _STATE_SIZES:
+        if comp:  # unknown component names (e.g. extra empirical states "ea_x") just take their place
             name, size = comp.group(1).lower(), 1
         elif m:
             name = m.group(1).lower()
