@@ -277,3 +277,11 @@ def test_seed_aggregation_of_outages_elementwise():
     agg = metrics.aggregate_seeds({1: a, 2: b})
     assert agg["outages"][0]["reconvergence_s"] == 20.0
     assert agg["max_over_seeds"]["outages"][0]["reconvergence_s"] == 30.0
+
+
+def test_steady_window_skips_the_initial_convergence_of_a_continuous_run(tmp_path):
+    log = make_runlog(tmp_path / "cont.h5", t_end=600.0, truth_dt=1.0, gaps=(), star_only_gaps=())
+    t = np.arange(0.0, 600.5, 1.0)
+    win = metrics.measurement_windows(log, t)
+    assert win.outages == [] and win.masks["signal"].all() and not win.masks["after_outage"].any()
+    np.testing.assert_array_equal(win.masks["signal_steady"], t >= 300.0)

@@ -23,8 +23,9 @@ Windows (from the run log's measurement times, never from a scenario file):
   when that margin exceeds 1.5 spacings; a single missing sample is not an outage;
 - ``signal``: GNSS and star tracker both available; ``outage``: both out (intervals shorter than
   ``min_outage_s`` are ignored); ``after_outage``: the first ``after_outage_s`` (300 s) after each outage
-  ends (clipped at the next outage); ``signal_steady``: ``signal`` minus ``after_outage`` (the converged
-  continuous-signal performance the paper's bounds are about); ``all``: every matched epoch.
+  ends (clipped at the next outage); ``signal_steady``: ``signal`` minus ``after_outage`` and minus the first
+  ``after_outage_s`` of the run (the convergence from the initial estimate): the converged continuous-signal
+  performance the paper's bounds are about; ``all``: every matched epoch.
 
 Re-convergence after an outage ending at ``t_end``: the threshold is ``reconvergence_factor`` (2) times the
 3-D position RMS of the ``signal_steady`` window (``signal`` if that is empty); the re-convergence time is the
@@ -198,7 +199,7 @@ def measurement_windows(
     masks = {
         "all": np.ones(t.shape, dtype=bool),
         "signal": signal,
-        "signal_steady": signal & ~after,
+        "signal_steady": signal & ~after & (t >= t0 + after_outage_s),
         "outage": outage,
         "after_outage": after,
     }

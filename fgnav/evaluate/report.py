@@ -460,7 +460,7 @@ def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, su
     parts.append(
         "<p class='note'>Pass/fail: the largest per-axis error in the converged continuous-signal window "
         "(<i>signal_steady</i>: GNSS and star tracker available, excluding the first "
-        f"{_fmt(windows.after_outage_s if windows else 300.0)} s after each outage) against the paper's "
+        f"{_fmt(windows.after_outage_s if windows else 300.0)} s of the run and after each outage) against the paper's "
         "figs. 4-6 (position 10 m, velocity 0.2 m/s, attitude 4e-4 rad). Re-convergence: time after each outage "
         "until the 3-D position error stays below twice its steady RMS for 60 s. NEES is time-averaged; 3 is "
         "ideal for a consistent estimator (bounds in metrics.json).</p>")
