@@ -114,6 +114,12 @@ class _Backend:
     def marginal(self, key: int) -> np.ndarray:
         return (self.isam if self.isam is not None else self.smoother).marginalCovariance(key)
 
+    def pose_velocity_marginals(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Marginal covariances of X(k) and V(k) from one joint query (one walk up the Bayes tree)."""
+        isam = self.isam if self.isam is not None else self.smoother.getISAM2()
+        joint = isam.jointMarginalCovariance([F.X(k), F.V(k)])
+        return joint.at(F.X(k), F.X(k)), joint.at(F.V(k), F.V(k))
+
 
 def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: int, refresh_m: float,
          online_covariance: bool, refresh_window: int = 1000, refresh_min_gap: int = 60, final_passes: int = 2):
@@ -220,11 +226,10 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
             refresh_due = True  # a large correction (GPS back after an outage): re-check gravity soon
         if lag_keys is not None and k >= lag_keys:
             k_old = k - lag_keys
-            lag_rows[k_old] = (_latest(backend, k_old), backend.marginal(F.X(k_old)), backend.marginal(F.V(k_old)))
+            lag_rows[k_old] = (_latest(backend, k_old), *backend.pose_velocity_marginals(k_old))
         latency[k] = time.perf_counter() - t0
         if online_covariance:
-            cp = backend.marginal(F.X(k))
-            cv = backend.marginal(F.V(k))
+            cp, cv = backend.pose_velocity_marginals(k)
             online_cov_pose[k] = cp
             sig = sigmas_j2000(online, [k], cp[None], cv[None])
             for a in range(3):
