@@ -452,6 +452,10 @@ def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, su
             "run log": str(metrics_doc.get("run_log", log.path or "")),
             "epoch (GPS s)": log.epoch_gps_s, "duration [s]": log.duration_s,
             "seeds": metrics_doc.get("seeds"), "methods": ", ".join(methods)}
+    seeds = metrics_doc.get("seeds") or []
+    if len(seeds) > 1:
+        info["figures / tables"] = (f"figures: seed {seeds[0]}; tables: mean over {len(seeds)} seeds "
+                                    "(max over seeds and each seed in metrics.json)")
     if windows is not None:
         info["outages (GNSS and star) [s]"] = "; ".join(f"{a:.1f} - {b:.1f}" for a, b in windows.outages) or "none"
     parts.append(_kv_table({k: v for k, v in info.items() if v is not None}))
