@@ -118,25 +118,31 @@ def _linear_position_sigma(t_end, with_gradient, q_accel, p0_r, p0_v, sigma_ba, 
     return sig
 
 
-def test_gravity_gradient_coupling_left_out_is_small_for_800_s_outages():
-    """The IMU factors hold gravity constant (refreshed on the estimate), so their covariance lacks the
-    dg/dr coupling. Over an 800 s unaided arc from 5 m / 0.1 m/s with the paper's accelerometer (noise
-    100 ug at 20 Hz, bias 20 ug Markov 1.5 h): the smoother's 3-D position sigma matches a linear
-    covariance without the gradient (to 3 %) and differs from the one with it by less than 10 %
-    (measured: see the failure message)."""
-    duration = 800.0
+def _smoother_sigma_after(duration, **opts):
     log = _imu_only_log(duration, 20.0)
-    problem = Problem(log, SmootherOptions(use_pseudorange_rate=False, gravity_error_sigma=0.0), gravity=GRAVITY)
+    problem = Problem(log, SmootherOptions(use_pseudorange_rate=False, **opts), gravity=GRAVITY)
     state, graph, values, _ = solve_batch(problem)
     ks = [len(problem.t_key) - 1]
     cov_pose, cov_vel = qr_marginals(graph, values, ks)
     sig_r, _, _ = sigmas_j2000(state, ks, cov_pose, cov_vel)
-    smoother = float(np.linalg.norm(sig_r[0]))
+    return float(np.linalg.norm(sig_r[0]))
+
+
+def test_gravity_gradient_coupling_is_in_the_graph():
+    """Over an 800 s unaided arc from 5 m / 0.1 m/s with the paper's accelerometer (noise 100 ug at 20 Hz,
+    bias 20 ug Markov 1.5 h), the smoother's 3-D position sigma against a linear covariance analysis
+    (paper eq. 4 in free fall): with gravity variables tied to the model by the gradient (model error
+    switched off) it matches the analysis *with* E = dg/dr; with gravity a constant of each IMU factor it
+    matches the analysis without E (the coupling those factors leave out: 1.8 %, measured)."""
+    duration = 800.0
     q_accel = 9.8e-4**2 / 20.0
     lin_no = _linear_position_sigma(duration, False, q_accel, 5.0, 0.1, 1.96e-4, 5400.0)[-1]
     lin_e = _linear_position_sigma(duration, True, q_accel, 5.0, 0.1, 1.96e-4, 5400.0)[-1]
-    msg = (f"3-D position sigma after {duration:.0f} s: smoother {smoother:.2f} m, linear without gradient "
-           f"{lin_no:.2f} m, with gradient {lin_e:.2f} m")
+    with_vars = _smoother_sigma_after(duration, gravity_variables=True, gravity_error_sigma=1e-9)
+    without = _smoother_sigma_after(duration, gravity_variables=False, gravity_error_sigma=0.0)
+    msg = (f"3-D position sigma after {duration:.0f} s: smoother with gravity variables {with_vars:.2f} m, "
+           f"without {without:.2f} m; linear analysis with gradient {lin_e:.2f} m, without {lin_no:.2f} m")
     print(msg)
-    assert smoother == pytest.approx(lin_no, rel=0.03), msg
-    assert abs(lin_e / lin_no - 1.0) < 0.10, msg
+    assert with_vars == pytest.approx(lin_e, rel=0.005), msg
+    assert without == pytest.approx(lin_no, rel=0.005), msg
+    assert abs(lin_e / lin_no - 1.0) > 0.01, msg

@@ -27,6 +27,8 @@ __all__ = [
     "B",
     "C",
     "D",
+    "G",
+    "gravity_tie_factor",
     "bias_markov_factor",
     "bias_markov_discrete",
     "clock_factor",
@@ -64,6 +66,58 @@ def C(k: int) -> int:  # noqa: N802
 def D(k: int) -> int:  # noqa: N802
     """Key of the receiver clock drift (s/s) at keyframe k."""
     return gtsam.symbol("d", k)
+
+
+def G(k: int) -> int:  # noqa: N802
+    """Key of the gravity vector (J2000, m/s^2) of keyframe interval k -> k+1."""
+    return gtsam.symbol("g", k)
+
+
+def gravity_tie_factor(
+    k: int,
+    g_now: np.ndarray,
+    g_model: np.ndarray,
+    grad: np.ndarray,
+    rot: np.ndarray,
+    sigma: float,
+    phi: float,
+    linpoint: gtsam.Values,
+) -> gtsam.LinearContainerFactor:
+    """The gravity variable of interval k tied to the gravity model along the path (3 rows, linear).
+
+    e_k = g_k - g_model(m_k) - E_k dm_k is the model error at the interval's midpoint m_k = (r_k + r_k+1)/2,
+    with E = dg/dr the gravity gradient (so the factor carries the gradient coupling the IMU factors lack)
+    and dm_k = (R_k dt_k + R_k+1 dt_k+1)/2 from the Pose3 tangents. The error is a first-order Gauss-Markov
+    acceleration: e_0 ~ N(0, sigma^2 I), e_k - phi e_k-1 ~ N(0, sigma^2 (1 - phi^2) I).
+    Arrays are indexed by interval/keyframe around k: ``g_now`` (2,3) = gravity variables at the
+    linearisation point for intervals k-1, k (row 0 unused for k = 0), ``g_model`` (2,3), ``grad`` (2,3,3)
+    the model and its gradient at those midpoints, ``rot`` (3,3,3) the rotations of keyframes k-1, k, k+1.
+    ``linpoint`` holds the variables these were computed at (only this factor's keys are copied)."""
+    def pose_block(mat):
+        out = np.zeros((3, 6))
+        out[:, 3:] = mat
+        return out
+
+    if k == 0:
+        s = 1.0 / sigma
+        terms = [
+            (G(0), s * np.eye(3)),
+            (X(0), s * pose_block(-0.5 * grad[1] @ rot[1])),
+            (X(1), s * pose_block(-0.5 * grad[1] @ rot[2])),
+        ]
+        r0 = g_now[1] - g_model[1]
+    else:
+        s = 1.0 / (sigma * np.sqrt(-np.expm1(2.0 * np.log(phi))))
+        terms = [
+            (G(k), s * np.eye(3)),
+            (G(k - 1), -phi * s * np.eye(3)),
+            (X(k + 1), s * pose_block(-0.5 * grad[1] @ rot[2])),
+            (X(k), s * pose_block((-0.5 * grad[1] + 0.5 * phi * grad[0]) @ rot[1])),
+            (X(k - 1), s * pose_block(0.5 * phi * grad[0] @ rot[0])),
+        ]
+        r0 = (g_now[1] - g_model[1]) - phi * (g_now[0] - g_model[0])
+    cond = gtsam.GaussianConditional(terms, 1, -s * r0, gtsam.noiseModel.Unit.Create(3))
+    return _linear(gtsam.JacobianFactor(cond), linpoint)
 
 
 def _linear(factor: gtsam.GaussianFactor, linpoint: gtsam.Values) -> gtsam.LinearContainerFactor:

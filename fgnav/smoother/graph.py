@@ -36,11 +36,15 @@ class SmootherOptions:
     gravity_degree: zonal degree of the estimator gravity (fgnav.gravity.EstimatorGravity).
     gravity_mode: "variation" (default) | "midpoint" | "start" | "zero" (see preintegration).
     accel_extra_psd: white acceleration density (m/s^2)^2/Hz added to the accelerometer noise.
-    gravity_error_sigma, gravity_error_tau_s: the estimator gravity's error against the real field, as a
-    first-order Markov acceleration folded into the accelerometer-bias process noise (the bias then
-    absorbs it): measured J2 against EGM2008 20x20 along the paper's orbit, 7e-5 m/s^2 rms per axis
-    with a 1/e correlation time of 230 s. star_max_offset_s: star measurements farther than this from a
-    keyframe are not used (default half an interval).
+    gravity_variables: one gravity vector variable per interval (``ImuFactorWithGravityVector``) tied to
+    the model by a linear factor with the gravity gradient (``factors.gravity_tie_factor``): the gradient
+    coupling is in the graph and the model error is a Gauss-Markov acceleration in J2000. If False, gravity
+    is a constant of each IMU factor, refreshed by outer iterations, and the model error is folded into
+    the accelerometer-bias process noise.
+    gravity_error_sigma, gravity_error_tau_s: the estimator gravity's error against the real field:
+    measured J2 against EGM2008 20x20 along the paper's orbit, 7e-5 m/s^2 rms per axis with a 1/e
+    correlation time of 230 s. star_max_offset_s: star measurements farther than this from a keyframe are
+    not used (default half an interval). refresh_m: rebuild an IMU factor when its path moved this far.
     """
 
     keyframe_interval_s: float = 1.0
@@ -54,10 +58,17 @@ class SmootherOptions:
     accel_extra_psd: float = 0.0
     gravity_error_sigma: float = 7e-5
     gravity_error_tau_s: float = 230.0
+    gravity_variables: bool = True
     star_max_offset_s: float | None = None
     lm_max_iterations: int = 30
-    refresh_m: float = 3.0
+    refresh_m: float | None = None
     covariance: bool = True
+
+    def __post_init__(self) -> None:
+        if self.refresh_m is None:
+            # with gravity variables an IMU factor depends on the path only through the gravity variation
+            # inside its interval (second order: < 2e-7 m/s^2 for 50 m); without, through gravity itself
+            self.refresh_m = 50.0 if self.gravity_variables else 3.0
 
     @classmethod
     def from_kwargs(cls, **opts) -> SmootherOptions:
@@ -76,6 +87,7 @@ class State:
     path: P.KeyframePath
     clock_bias_s: np.ndarray
     clock_drift: np.ndarray
+    gravity: np.ndarray | None = None  # (K-1,3) gravity variables of the intervals (J2000, m/s^2)
 
     def copy(self) -> State:
         p = self.path
@@ -84,6 +96,7 @@ class State:
                            p.accel_bias.copy()),
             self.clock_bias_s.copy(),
             self.clock_drift.copy(),
+            None if self.gravity is None else self.gravity.copy(),
         )
 
     @property
@@ -278,6 +291,8 @@ class Problem:
         clock_m = float(ini.clock_bias) + float(ini.clock_drift) * (self.t_key - self.t_key[0])
         drift = np.full(n_key, float(ini.clock_drift) / F.C_LIGHT)
         state = State(path, clock_m / F.C_LIGHT, drift)
+        if self.options.gravity_variables:
+            state.gravity = self.gravity_model(state)[0]
         ok = self.gnss_ok
         if ok.any():
             sats = self.sat_states(state)
@@ -299,20 +314,56 @@ class Problem:
         r_ant = state.path.r[k] + np.einsum("nij,j->ni", state.path.rot[k], self.lever_arm)
         return self.gnss_model.states(self.gnss_t[ok], self.gnss_prn[ok], r_ant)
 
+    def imu_factor(self, k: int, pim: gtsam.PreintegratedImuMeasurements):
+        """The IMU factor of interval k (with the interval's gravity variable if enabled)."""
+        if self.options.gravity_variables:
+            return gtsam.ImuFactorWithGravityVector(F.X(k), F.V(k), F.X(k + 1), F.V(k + 1), F.B(k), F.G(k), pim)
+        return gtsam.ImuFactor(F.X(k), F.V(k), F.X(k + 1), F.V(k + 1), F.B(k), pim)
+
     def imu_factors(self, state: State, intervals=None) -> list:
-        """ImuFactor per keyframe interval with gravity along ``state`` (see preintegration)."""
+        """IMU factor per keyframe interval with gravity along ``state`` (see preintegration)."""
         if intervals is None:
             intervals = range(len(self.t_key) - 1)
         elif len(intervals) < 0.2 * (len(self.t_key) - 1):
-            return [gtsam.ImuFactor(F.X(k), F.V(k), F.X(k + 1), F.V(k + 1), F.B(k),
-                                    P.preintegrate_interval(self.gyro, self.accel, self.seg, state.path, k,
-                                                            self.gravity, self.noise, state.bias[k],
-                                                            self.options.gravity_mode))
+            return [self.imu_factor(k, P.preintegrate_interval(self.gyro, self.accel, self.seg, state.path, k,
+                                                               self.gravity, self.noise, state.bias[k],
+                                                               self.options.gravity_mode))
                     for k in intervals]
         g_nav, dg_body = P.gravity_inputs(state.path, self.seg, self.gravity, self.options.gravity_mode)
         pims = P.preintegrate(self.gyro, self.accel, self.seg, g_nav, dg_body, self.noise, state.bias, intervals)
-        return [gtsam.ImuFactor(F.X(k), F.V(k), F.X(k + 1), F.V(k + 1), F.B(k), pim)
-                for k, pim in zip(intervals, pims, strict=True)]
+        return [self.imu_factor(k, pim) for k, pim in zip(intervals, pims, strict=True)]
+
+    def gravity_model(self, state: State, intervals=None) -> tuple[np.ndarray, np.ndarray]:
+        """Model gravity (n,3) and gradient (n,3,3) at the Hermite midpoints of the intervals of ``state``."""
+        ks = np.arange(len(self.t_key) - 1) if intervals is None else np.asarray(intervals)
+        t_mid = 0.5 * (state.path.t[ks] + state.path.t[ks + 1])
+        g, grad = self.gravity.accel_and_gradient(P.hermite_positions(state.path, ks, t_mid))
+        return np.asarray(g).reshape(-1, 3), np.asarray(grad).reshape(-1, 3, 3)
+
+    def gravity_factors(self, state: State, linpoint: gtsam.Values, intervals=None,
+                        model: tuple[np.ndarray, np.ndarray] | None = None) -> list:
+        """Gravity tie factors (``factors.gravity_tie_factor``) of the intervals, linearised at ``state``
+        (``linpoint`` the same state as Values; ``model`` the model gravity/gradient of all intervals)."""
+        n_int = len(self.t_key) - 1
+        ks = np.arange(n_int) if intervals is None else np.asarray(intervals, dtype=int)
+        if model is None:
+            need = np.unique(np.concatenate([np.maximum(ks - 1, 0), ks]))
+            g_need, grad_need = self.gravity_model(state, need)
+            g_model = np.zeros((n_int, 3))
+            grad = np.zeros((n_int, 3, 3))
+            g_model[need], grad[need] = g_need, grad_need
+        else:
+            g_model, grad = model
+        opt = self.options
+        phi = float(np.exp(-opt.keyframe_interval_s / opt.gravity_error_tau_s))
+        out = []
+        for k in ks:
+            lo = max(k - 1, 0)
+            g_now = state.gravity[[lo, k]]
+            rot = state.path.rot[[lo, k, k + 1]]
+            out.append(F.gravity_tie_factor(int(k), g_now, g_model[[lo, k]], grad[[lo, k]], rot,
+                                            opt.gravity_error_sigma, phi, linpoint))
+        return out
 
     def _robust(self, base: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
         kind = self.options.robust
@@ -400,7 +451,7 @@ class Problem:
         phi2 = np.exp(-2.0 * dt / self.accel_bias_tau) if np.isfinite(self.accel_bias_tau) else 1.0
         q_a = self.accel_bias_sigma**2 * (1.0 - phi2)
         opt = self.options
-        if opt.gravity_error_sigma > 0:
+        if opt.gravity_error_sigma > 0 and not opt.gravity_variables:
             q_a += opt.gravity_error_sigma**2 * -np.expm1(-2.0 * dt / opt.gravity_error_tau_s)
         sigma_a_eff = np.sqrt(q_a / (1.0 - phi2)) if phi2 < 1.0 else np.sqrt(q_a)
         return [F.process_factor(k, k + 1, dt, (self.gyro_bias_sigma, self.gyro_bias_tau, sigma_a_eff,
@@ -455,6 +506,9 @@ class Problem:
     def values(self, state: State) -> gtsam.Values:
         values = gtsam.Values()
         self.insert_values(values, state, range(len(self.t_key)))
+        if state.gravity is not None:
+            for k in range(len(self.t_key) - 1):
+                values.insertPoint3(F.G(k), state.gravity[k])
         return values
 
     @staticmethod
@@ -471,6 +525,8 @@ class Problem:
             p.gyro_bias[k] = b.gyroscope()
             state.clock_bias_s[k] = values.atDouble(F.C(k))
             state.clock_drift[k] = values.atDouble(F.D(k))
+            if state.gravity is not None and k < len(state.gravity) and values.exists(F.G(k)):
+                state.gravity[k] = values.atPoint3(F.G(k))
 
     def full_graph(self, state: State, sats=None, values: gtsam.Values | None = None,
                    cache: GraphCache | None = None) -> tuple[gtsam.NonlinearFactorGraph, GraphCache]:
@@ -515,6 +571,9 @@ class Problem:
             graph.add(f)
         for fs in cache.gnss:
             for f in fs:
+                graph.add(f)
+        if self.options.gravity_variables:
+            for f in self.gravity_factors(state, values):
                 graph.add(f)
         return graph, cache
 

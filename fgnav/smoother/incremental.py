@@ -121,17 +121,22 @@ class _Backend:
         return joint.at(F.X(k), F.X(k)), joint.at(F.V(k), F.V(k))
 
 
-def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: int, refresh_m: float,
-         online_covariance: bool, refresh_window: int = 1000, refresh_min_gap: int = 60, final_passes: int = 2):
+def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: int, refresh_m: float | None,
+         online_covariance: bool, refresh_window: int = 1000, refresh_min_gap: int = 60, final_passes: int = 1):
     """The keyframe loop shared by iSAM2 (lag_s None) and the fixed-lag smoother."""
     opt = problem.options
     n_key = len(problem.t_key)
+    if refresh_m is None:
+        # with gravity variables the IMU factors hardly depend on the path (see SmootherOptions.refresh_m):
+        # no refresh while running; without them, refresh when the path moved 10 m (2.4e-5 m/s^2)
+        refresh_m = np.inf if opt.gravity_variables else 10.0
     # relinearisation only for robust losses (reweighting); otherwise the factors are linear but for
     # rotation (errors < 5e-4 rad even after an outage: second-order effects < 1e-7) and gravity, which the
     # refresh restarts handle by relinearising everything at the current estimate
     backend = _Backend(lag_s, isam2_params(relinearize=opt.robust is not None))
     guess = problem.initial_state()  # keyframe 0 and the single-epoch GNSS clocks are used from it
     online = guess.copy()
+    gravity_vars = opt.gravity_variables
     online_sig = [np.full((n_key, 3), np.nan) for _ in range(3)]
     online_cov_pose = np.full((n_key, 6, 6), np.nan)
     imu_index = np.full(n_key - 1, -1, dtype=int)
@@ -165,10 +170,21 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
             online.clock_bias_s[k] = online.clock_bias_s[k - 1] + online.clock_drift[k - 1] * dt
             if len(rows_by_key[k]):
                 online.clock_bias_s[k] = guess.clock_bias_s[k]  # single-epoch least-squares clock
-            graph.add(gtsam.ImuFactor(F.X(k - 1), F.V(k - 1), F.X(k), F.V(k), F.B(k - 1), pims[0]))
+            graph.add(problem.imu_factor(k - 1, pims[0]))
             imu_r_used[k - 1] = online.path.r[k - 1 : k + 1]
             for f in problem.process_factors(k - 1):
                 graph.add(f)
+            if gravity_vars:
+                # the interval's gravity variable, initialised at the model, tied to it with the gradient
+                online.gravity[k - 1] = problem.gravity_model(online, [k - 1])[0][0]
+                values.insertPoint3(F.G(k - 1), online.gravity[k - 1])
+                lin = gtsam.Values()
+                for j in range(max(k - 2, 0), k + 1):
+                    lin.insert(F.X(j), gtsam.Pose3(gtsam.Rot3(online.path.rot[j]), online.path.r[j]))
+                for j in range(max(k - 2, 0), k):
+                    lin.insertPoint3(F.G(j), online.gravity[j])
+                for f in problem.gravity_factors(online, lin, [k - 1]):
+                    graph.add(f)
         if len(rows_by_key[k]):
             for f in problem.gnss_factors(online, None, rows_by_key[k])[0]:
                 graph.add(f)
@@ -176,6 +192,8 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
             graph.add(f)
         Problem.insert_values(values, online, [k])
         stamps = {key: float(problem.t_key[k]) for key in (F.X(k), F.V(k), F.B(k), F.C(k), F.D(k))}
+        if gravity_vars and k > 0:
+            stamps[F.G(k - 1)] = float(problem.t_key[k - 1])
 
         # gravity refresh of IMU factors whose path moved (after a large correction, periodically, at the end)
         remove: list[int] = []
@@ -198,7 +216,7 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
             for i in cand:
                 pim_i = P.preintegrate_interval(problem.gyro, problem.accel, problem.seg, cur.path, i,
                                                 problem.gravity, problem.noise, cur.bias[i], opt.gravity_mode)
-                refresh_graph.add(gtsam.ImuFactor(F.X(i), F.V(i), F.X(i + 1), F.V(i + 1), F.B(i), pim_i))
+                refresh_graph.add(problem.imu_factor(int(i), pim_i))
                 imu_r_used[i] = cur.path.r[i : i + 2]
             rebuilt = [int(i) for i in cand]
             remove = [int(imu_index[i]) for i in cand]
@@ -221,12 +239,13 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
                 imu_index[i] = new_idx[len(new_idx) - len(rebuilt) + j]
 
         r_predicted = online.path.r[k].copy()
-        Problem.read_values(_latest(backend, k), online, [k])
+        window = backend.estimate() if lag_keys is not None else None  # the fixed-lag window is small
+        Problem.read_values(window if window is not None else _latest(backend, k), online, [k])
         if np.linalg.norm(online.path.r[k] - r_predicted) > refresh_m:
             refresh_due = True  # a large correction (GPS back after an outage): re-check gravity soon
         if lag_keys is not None and k >= lag_keys:
             k_old = k - lag_keys
-            lag_rows[k_old] = (_latest(backend, k_old), *backend.pose_velocity_marginals(k_old))
+            lag_rows[k_old] = (_row_values(window, k_old), *backend.pose_velocity_marginals(k_old))
         latency[k] = time.perf_counter() - t0
         if online_covariance:
             cp, cv = backend.pose_velocity_marginals(k)
@@ -237,6 +256,7 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
         if progress and k % 500 == 0:
             print(f"{'fixedlag' if lag_s else 'isam2'} keyframe {k}/{n_key}: update {latency[k] * 1e3:.1f} ms, "
                   f"{n_refreshed} IMU factors refreshed, {n_restarts} restarts")
+    final_refresh_m = opt.refresh_m if gravity_vars else 1.0
     if lag_s is None:
         # final passes (the batch solver's outer iterations): refresh gravity where the path moved by more
         # than a metre and relinearise everything at the current estimate
@@ -245,12 +265,12 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
             cur = _state_from(current, online, 0, n_key)
             m0 = np.linalg.norm(cur.path.r[:-1] - imu_r_used[:, 0], axis=1)
             m1 = np.linalg.norm(cur.path.r[1:] - imu_r_used[:, 1], axis=1)
-            cand = np.flatnonzero(np.maximum(m0, m1) > 1.0)
+            cand = np.flatnonzero(np.maximum(m0, m1) > final_refresh_m)
             refresh_graph = gtsam.NonlinearFactorGraph()
             for i in cand:
                 pim_i = P.preintegrate_interval(problem.gyro, problem.accel, problem.seg, cur.path, i,
                                                 problem.gravity, problem.noise, cur.bias[i], opt.gravity_mode)
-                refresh_graph.add(gtsam.ImuFactor(F.X(i), F.V(i), F.X(i + 1), F.V(i + 1), F.B(i), pim_i))
+                refresh_graph.add(problem.imu_factor(int(i), pim_i))
                 imu_r_used[i] = cur.path.r[i : i + 2]
             imu_index[:] = backend.restart(refresh_graph, [int(i) for i in cand], [int(imu_index[i]) for i in cand],
                                            gtsam.NonlinearFactorGraph(), current, gtsam.Values(), imu_index)
@@ -269,6 +289,14 @@ def _state_from(values: gtsam.Values, template: State, lo: int, k: int) -> State
                template.clock_bias_s.copy(), template.clock_drift.copy())
     Problem.read_values(values, st, [i for i in range(lo, k) if values.exists(F.X(i))])
     return st
+
+
+def _row_values(values: gtsam.Values, k: int) -> tuple:
+    """Keyframe k's estimate from ``values`` as arrays (rotation, position, velocity, bias, clock, drift)."""
+    pose = values.atPose3(F.X(k))
+    bias = values.atConstantBias(F.B(k))
+    return (pose.rotation().matrix(), pose.translation(), values.atVector(F.V(k)), bias.accelerometer(),
+            bias.gyroscope(), values.atDouble(F.C(k)), values.atDouble(F.D(k)))
 
 
 def _latest(backend: _Backend, k: int) -> gtsam.Values:
@@ -298,7 +326,7 @@ def _latency_attrs(latency: np.ndarray) -> dict:
 
 
 def run_isam2(runlog_path, keyframe_interval_s: float = 1.0, progress: bool = False, refresh_every: int = 500,
-              refresh_m: float = 10.0, online_covariance: bool = True, **opts) -> tuple[Estimate, Estimate]:
+              refresh_m: float | None = None, online_covariance: bool = True, **opts) -> tuple[Estimate, Estimate]:
     """iSAM2 over a run log: returns (final smoothed ``isam2``, online ``isam2-online``) estimates.
 
     One ISAM2 update per keyframe (QR, threshold map); per-update latency median/p99/max in the attrs."""
@@ -335,7 +363,7 @@ def run_isam2(runlog_path, keyframe_interval_s: float = 1.0, progress: bool = Fa
 
 
 def run_fixedlag(runlog_path, lag_s: float = 60.0, keyframe_interval_s: float = 1.0, progress: bool = False,
-                 refresh_every: int = 500, refresh_m: float = 10.0, **opts) -> Estimate:
+                 refresh_every: int = 500, refresh_m: float | None = None, **opts) -> Estimate:
     """GTSAM IncrementalFixedLagSmoother over a run log (method ``fixedlag``).
 
     Each keyframe's estimate is the one it had when it reached the end of the lag window (smoothed by
@@ -352,8 +380,9 @@ def run_fixedlag(runlog_path, lag_s: float = 60.0, keyframe_interval_s: float = 
     values = backend.estimate()
     for k in range(n_key):
         if k in lag_rows:
-            row_values, cp, cv = lag_rows.pop(k)
-            Problem.read_values(row_values, out, [k])
+            row, cp, cv = lag_rows.pop(k)
+            (out.path.rot[k], out.path.r[k], out.path.v[k], out.path.accel_bias[k], out.path.gyro_bias[k],
+             out.clock_bias_s[k], out.clock_drift[k]) = row
         else:
             Problem.read_values(values, out, [k])
             cp, cv = backend.marginal(F.X(k)), backend.marginal(F.V(k))
