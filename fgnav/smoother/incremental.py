@@ -36,6 +36,8 @@ from fgnav.smoother.graph import Problem, State, threshold_map
 
 __all__ = ["run_isam2", "run_fixedlag", "isam2_params"]
 
+LAG_BLOCK = 10
+
 
 def isam2_params(relinearize_skip: int = 10, wildfire: float = 0.05, relinearize: bool = True) -> gtsam.ISAM2Params:
     """ISAM2 parameters: QR factorisation, per-letter relinearisation thresholds, relinearisation checked
@@ -114,6 +116,13 @@ class _Backend:
     def marginal(self, key: int) -> np.ndarray:
         return (self.isam if self.isam is not None else self.smoother).marginalCovariance(key)
 
+    def block_marginals(self, ks: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Pose and velocity marginals of keyframes ``ks`` from one joint query."""
+        isam = self.isam if self.isam is not None else self.smoother.getISAM2()
+        keys = [F.X(k) for k in ks] + [F.V(k) for k in ks]
+        joint = isam.jointMarginalCovariance(keys)
+        return [(joint.at(F.X(k), F.X(k)), joint.at(F.V(k), F.V(k))) for k in ks]
+
     def pose_velocity_marginals(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Marginal covariances of X(k) and V(k) from one joint query (one walk up the Bayes tree)."""
         isam = self.isam if self.isam is not None else self.smoother.getISAM2()
@@ -133,7 +142,12 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
     # relinearisation only for robust losses (reweighting); otherwise the factors are linear but for
     # rotation (errors < 5e-4 rad even after an outage: second-order effects < 1e-7) and gravity, which the
     # refresh restarts handle by relinearising everything at the current estimate
-    backend = _Backend(lag_s, isam2_params(relinearize=opt.robust is not None))
+    # fixed lag: keyframes are read out in blocks of LAG_BLOCK with one joint marginal query (the walk up the
+    # Bayes tree from the window's old end is what costs); the smoother keeps LAG_BLOCK more keyframes so
+    # every keyframe is still read with at least lag_s of later data
+    lag_keys = None if lag_s is None else int(round(lag_s / opt.keyframe_interval_s))
+    internal_lag = None if lag_s is None else lag_s + LAG_BLOCK * opt.keyframe_interval_s
+    backend = _Backend(internal_lag, isam2_params(relinearize=opt.robust is not None))
     guess = problem.initial_state()  # keyframe 0 and the single-epoch GNSS clocks are used from it
     online = guess.copy()
     gravity_vars = opt.gravity_variables
@@ -144,7 +158,6 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
     ok_k = problem.gnss_k[problem.gnss_ok]
     rows_by_key = np.split(np.arange(len(ok_k)), np.searchsorted(ok_k, np.arange(1, n_key)))
     lag_rows: dict[int, tuple] = {}  # keyframe -> (values, cov_pose, cov_vel) when it leaves the window
-    lag_keys = None if lag_s is None else int(round(lag_s / opt.keyframe_interval_s))
     latency = np.zeros(n_key)
     n_refreshed = n_restarts = 0
     refresh_due = False
@@ -243,9 +256,11 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
         Problem.read_values(window if window is not None else _latest(backend, k), online, [k])
         if np.linalg.norm(online.path.r[k] - r_predicted) > refresh_m:
             refresh_due = True  # a large correction (GPS back after an outage): re-check gravity soon
-        if lag_keys is not None and k >= lag_keys:
-            k_old = k - lag_keys
-            lag_rows[k_old] = (_row_values(window, k_old), *backend.pose_velocity_marginals(k_old))
+        if lag_keys is not None and k >= lag_keys and (k - lag_keys) % LAG_BLOCK == LAG_BLOCK - 1:
+            block = list(range(k - lag_keys - LAG_BLOCK + 1, k - lag_keys + 1))
+            covs = backend.block_marginals(block)
+            for j, (cp, cv) in zip(block, covs, strict=True):
+                lag_rows[j] = (_row_values(window, j), cp, cv)
         latency[k] = time.perf_counter() - t0
         if online_covariance:
             cp, cv = backend.pose_velocity_marginals(k)
