@@ -57,3 +57,23 @@ def test_batch_monitor_counts_measurements(solved):
     used = mon["meas_status"] == 0
     nis = mon["meas_nis"][used & (mon["meas_kind"] == 0)]
     assert 0.7 < nis.mean() < 1.1, f"post-fit pseudorange NIS mean {nis.mean():.2f} (expected just below 1)"
+
+
+def test_huber_loss_downweights_a_pseudorange_fault():
+    """A 2 km fault on every pseudorange of one satellite over 20 s: with a Huber loss the smoother's
+    position stays within 4 m there (2 m without the fault) and the monitor marks the faulty rows
+    down-weighted (status 2); with plain least squares the error is larger (measured 128 m)."""
+    log, truth, model = make_run(duration_s=120.0, gps_outage=None, seed=2)
+    bad = (log.gnss.prn == 3) & (log.gnss.t >= 50) & (log.gnss.t < 70)
+    log.gnss.pseudorange = log.gnss.pseudorange + np.where(bad, 2000.0, 0.0)
+    window = (truth.t >= 50) & (truth.t < 70)
+    errs = {}
+    for robust in (None, "huber"):
+        est = run_batch(Problem(log, SmootherOptions(robust=robust), gravity=GRAVITY, gnss_model=model))
+        errs[robust] = np.linalg.norm(est.r_eci - truth.r, axis=1)[window].max()
+        if robust:
+            mon = est.monitor
+            rows = (mon["meas_kind"] == 0) & (mon["meas_prn"] == 3) & (mon["meas_t"] >= 50) & (mon["meas_t"] < 70)
+            assert np.all(mon["meas_status"][rows] == 2), "faulty pseudoranges not marked down-weighted"
+    assert errs["huber"] < 4.0, f"Huber: max position error {errs['huber']:.2f} m in the fault window (bound 4 m)"
+    assert errs[None] > errs["huber"], f"least squares {errs[None]:.2f} m not worse than Huber {errs['huber']:.2f} m"

@@ -1,7 +1,8 @@
 """Batch smoother: Levenberg-Marquardt over the whole run, with outer gravity/light-time refreshes.
 
 Outer iteration i: build every factor on the current estimate (gravity along the path for the IMU
-factors, satellite transmit states for the receiver positions, pseudorange-rate line of sight), solve
+factors and the gravity tie factors, satellite transmit states for the receiver positions,
+pseudorange-rate line of sight; only what moved is rebuilt, see ``Problem.full_graph``), solve
 with LM (multifrontal QR: the Hessian of a tactical-grade IMU chain in these units spans ~1e19 and
 Cholesky declares it indeterminate), take the solution as the new estimate; stop when the largest
 position change is below ``outer_tol_m`` or after ``outer_iterations``. Marginal covariances come from

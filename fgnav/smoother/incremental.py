@@ -6,12 +6,18 @@ the pseudoranges (and rates) and star-tracker attitudes of keyframe k, and updat
 (``isam2-online``) is the estimate of keyframe k right after its update, with its marginal covariance:
 what a flight computer would have had at t_k.
 
-Gravity refresh: an IMU factor holds the gravity of the path it was built on. Every ``refresh_every``
-keyframes (and at the end) the current estimate is compared with those paths; intervals whose end
-points moved by more than ``refresh_m`` (1 m: gravity error 2.4e-6 m/s^2) get their IMU factor rebuilt
-on the new estimate (removed and re-added in the same update). This matters after an outage, when the
-re-acquired GPS moves the dead-reckoned arc by tens of metres. ISAM2 uses QR factorisation and a
-relinearisation threshold for every key letter (``graph.threshold_map``).
+With gravity variables (the default) each interval's gravity is a variable tied to the model by the
+gradient, so the factors stay valid when the estimate moves (second-order error 5e-9 m/s^2 for 100 m)
+and nothing is rebuilt while running; at the end the IMU factors whose path moved by more than
+``refresh_m`` (50 m) are rebuilt and everything is relinearised once by a restart. Without gravity
+variables, IMU factors whose end points moved by more than 10 m are rebuilt after large corrections
+(GPS back after an outage) and every ``refresh_every`` keyframes. iSAM2 rebuilds by restarting: a
+fresh ISAM2 on all factors with the latest keyframe at the root (0.05 s per 1000 keyframes, against
+seconds for removing hundreds of factors from a chain's path-shaped Bayes tree).
+
+ISAM2 runs with QR factorisation, a relinearisation threshold for every key letter
+(``graph.threshold_map``), relinearisation only with robust losses (the factors are linear but for
+rotation, whose errors stay < 5e-4 rad), and a wildfire threshold of 0.05.
 """
 
 from __future__ import annotations

@@ -18,10 +18,13 @@ through a_in would couple attitude errors into velocity with a 8 m/s^2 lever; th
 the cubic Hermite interpolant of the keyframe positions and velocities (error ~dt^4 w^4 r / 384 = 3e-8 m
 at w = 1.1e-3 rad/s) and the attitude the geodesic between the keyframe rotations.
 
-Gravity enters as a constant of each factor: its dependence on position (the gradient dg/dr) is not in
-the factor Jacobians. The estimate is made consistent by re-evaluating gravity on the new estimate and
-re-preintegrating (outer iterations, see ``fgnav.smoother.batch``); the covariance misses the
-gradient coupling (measured in ``tests/test_smoother_imu.py``).
+With params' n_gravity, gravity is a constant of each factor and its dependence on position (the
+gradient dg/dr) is not in the Jacobians: outer iterations re-evaluate it on the new estimate, and the
+covariance misses the coupling (1.8 % of the position sigma after 800 s unaided, measured in
+``tests/test_smoother_imu.py``). The smoother's default instead makes n_gravity a variable per interval
+(``ImuFactorWithGravityVector``; the params' value is then unused) tied to the model with the gradient
+(``fgnav.smoother.factors.gravity_tie_factor``); the variation fed through the accelerometer input stays
+as described above.
 """
 
 from __future__ import annotations
