@@ -157,6 +157,7 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
     guess = problem.initial_state()  # keyframe 0 and the single-epoch GNSS clocks are used from it
     online = guess.copy()
     gravity_vars = opt.gravity_variables
+    bias_rows = np.zeros((n_key, 6))
     online_sig = [np.full((n_key, 3), np.nan) for _ in range(3)]
     online_cov_pose = np.full((n_key, 6, 6), np.nan)
     imu_index = np.full(n_key - 1, -1, dtype=int)
@@ -179,8 +180,10 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
         else:
             # predict keyframe k from the latest estimate of k-1 (same preintegration as the factor)
             pims: list = []
+            bias_rows[k - 1, :3] = online.path.accel_bias[k - 1]  # [accel, gyro] rows kept up to date
+            bias_rows[k - 1, 3:] = online.path.gyro_bias[k - 1]
             P.propagate(problem.gyro, problem.accel, problem.seg, problem.t_key, online.path.r[k - 1],
-                        online.path.v[k - 1], online.path.rot[k - 1], online.bias, problem.gravity, problem.noise,
+                        online.path.v[k - 1], online.path.rot[k - 1], bias_rows, problem.gravity, problem.noise,
                         mode=opt.gravity_mode, start=k - 1, path=online.path, stop=k, pims=pims)
             online.path.gyro_bias[k] = online.path.gyro_bias[k - 1]
             online.path.accel_bias[k] = online.path.accel_bias[k - 1]
