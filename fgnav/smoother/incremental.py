@@ -164,6 +164,8 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
     imu_r_used = np.zeros((n_key - 1, 2, 3))
     ok_k = problem.gnss_k[problem.gnss_ok]
     rows_by_key = np.split(np.arange(len(ok_k)), np.searchsorted(ok_k, np.arange(1, n_key)))
+    star_order = np.argsort(problem.star_k, kind="stable")
+    star_by_key = np.split(star_order, np.searchsorted(problem.star_k[star_order], np.arange(1, n_key)))
     lag_rows: dict[int, tuple] = {}  # keyframe -> (values, cov_pose, cov_vel) when it leaves the window
     latency = np.zeros(n_key)
     n_refreshed = n_restarts = 0
@@ -210,7 +212,9 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
         if len(rows_by_key[k]):
             for f in problem.gnss_factors(online, None, rows_by_key[k])[0]:
                 graph.add(f)
-        for f in problem.star_factors(problem.star_k == k)[0]:
+        star_sel = np.zeros(len(problem.star_k), dtype=bool)
+        star_sel[star_by_key[k]] = True
+        for f in problem.star_factors(star_sel)[0]:
             graph.add(f)
         Problem.insert_values(values, online, [k])
         stamps = {key: float(problem.t_key[k]) for key in (F.X(k), F.V(k), F.B(k), F.C(k), F.D(k))}
@@ -261,11 +265,12 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
                 imu_index[i] = new_idx[len(new_idx) - len(rebuilt) + j]
 
         r_predicted = online.path.r[k].copy()
-        window = backend.estimate() if lag_keys is not None else None  # the fixed-lag window is small
+        read_out = lag_keys is not None and k >= lag_keys and (k - lag_keys) % LAG_BLOCK == LAG_BLOCK - 1
+        window = backend.estimate() if read_out else None  # the fixed-lag window is small
         Problem.read_values(window if window is not None else _latest(backend, k), online, [k])
         if np.linalg.norm(online.path.r[k] - r_predicted) > refresh_m:
             refresh_due = True  # a large correction (GPS back after an outage): re-check gravity soon
-        if lag_keys is not None and k >= lag_keys and (k - lag_keys) % LAG_BLOCK == LAG_BLOCK - 1:
+        if read_out:
             block = list(range(k - lag_keys - LAG_BLOCK + 1, k - lag_keys + 1))
             covs = backend.block_marginals(block)
             for j, (cp, cv) in zip(block, covs, strict=True):
