@@ -110,3 +110,36 @@ def test_star_image_tracker_feeds_star_and_star_vectors(tmp_path):
     predicted = np.einsum("nji,nj->ni", quat_to_rotmat(log.truth.q_ib[k]), vec["catalog"])
     angle = np.arccos(np.clip(np.sum(predicted * vec["body"], axis=1), -1, 1))
     assert np.sqrt(np.mean(angle**2)) < 3 * np.sqrt(np.mean(vec["sigma"] ** 2)), "star vectors off their sigma"
+
+
+def test_real_broadcast_file_scenario_has_no_rows_in_outages(tmp_path, shared_data):
+    nav = shared_data / "gnss" / "broadcast" / "brdc0010.22n"
+    text = (SCENARIOS / "lu2011_outage_brdc.toml").read_text()
+    head, _, _ = text.partition("# Table 2")
+    head = head.replace("duration_s = 6000.0", "duration_s = 200.0")
+    head = head.replace('constellation = "../../shared/data/gnss/broadcast/brdc0010.22n"', f'constellation = "{nav}"')
+    sc = tmp_path / "brdc.toml"
+    sc.write_text(head + '\n[[outage]]\nstart_s = 50.0\nend_s = 120.0\nsensors = ["gnss", "star_tracker"]\n')
+    out = tmp_path / "brdc.h5"
+    assert main(["simulate", str(sc), "-o", str(out), "-q"]) == 0
+    log = read_runlog(out)
+    assert log.gnss.attrs["ephemeris_source"] == "rinex:brdc0010.22n"
+    inside = (log.gnss.t >= 50.0) & (log.gnss.t < 120.0)
+    assert not inside.any()
+    per_epoch = np.unique(log.gnss.t, return_counts=True)[1]
+    assert per_epoch.min() >= 4, f"only {per_epoch.min()} satellites at some epoch with the real 2022-01-01 file"
+    # the log's ephemeris datasets reproduce the satellite positions the simulator used
+    from fgnav.attitude import quat_to_rotmat
+    from fgnav.frames import EarthOrientation
+    from fgnav.gnss.ephemeris import BroadcastEphemeris
+    from fgnav.gnss.geometry import transmit_states_eci
+
+    eph = BroadcastEphemeris.from_datasets(log.ephemeris)
+    k = np.rint(log.gnss.t * 100).astype(int)
+    earth = EarthOrientation(log.epoch_gps_s, -1.0, 201.0)
+    sats = transmit_states_eci(eph, earth, log.epoch_gps_s, log.gnss.t, log.gnss.prn, log.truth.r_eci[k])
+    lever = np.einsum("nij,j->ni", quat_to_rotmat(log.truth.q_ib[k]), log.gnss.attrs["lever_arm_b"])
+    sats_lever = transmit_states_eci(eph, earth, log.epoch_gps_s, log.gnss.t, log.gnss.prn, log.truth.r_eci[k] + lever)
+    err = np.linalg.norm(sats_lever.sat_pos_eci - log.gnss.sat_pos_eci, axis=1)
+    assert err.max() < 1e-3, f"satellite positions from the logged ephemeris differ by {err.max():.2e} m"
+    assert np.linalg.norm(sats.sat_pos_eci - log.gnss.sat_pos_eci, axis=1).max() < 1.0
