@@ -75,11 +75,24 @@ def _cmd_compare(args) -> int:
     from fgnav.evaluate.compare import run_compare
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    result = run_compare(args.input, methods, args.output, seeds=_parse_seeds(args.seeds), jobs=args.jobs,
-                         progress=not args.quiet)
+    seeds = _parse_seeds(args.seeds)
     out = Path(args.output)
-    print(f"{out / 'report.html'}, {out / 'metrics.json'}: {', '.join(methods)}"
-          + (f" ({result.get('wall_time_s', 0):.0f} s)" if isinstance(result, dict) else ""))
+    start = time.perf_counter()
+    if len(args.input) == 1:
+        run_compare(args.input[0], methods, out, seeds=seeds, jobs=args.jobs, progress=not args.quiet)
+        print(f"{out / 'report.html'}, {out / 'metrics.json'}: {', '.join(methods)} "
+              f"({time.perf_counter() - start:.0f} s)")
+        return 0
+    from fgnav.evaluate.index import write_index
+
+    names = [Path(p).stem for p in args.input]
+    if len(set(names)) != len(names):
+        raise FgnavInputError(f"compare: inputs must have distinct file names, got {', '.join(args.input)}")
+    for path, name in zip(args.input, names, strict=True):
+        run_compare(path, methods, out / name, seeds=seeds, jobs=args.jobs, progress=not args.quiet)
+    index = write_index(out, names)
+    print(f"{index}, {out / 'metrics.json'}: {len(names)} inputs x {', '.join(methods)} "
+          f"({time.perf_counter() - start:.0f} s)")
     return 0
 
 
@@ -124,8 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("-q", "--quiet", action="store_true")
     e.set_defaults(func=_cmd_estimate)
 
-    c = sub.add_parser("compare", help="scenario or run log -> estimates, metrics.json, report.html, recording")
-    c.add_argument("input")
+    c = sub.add_parser("compare", help="scenario(s) or run log(s) -> estimates, metrics.json, report.html, recording")
+    c.add_argument("input", nargs="+", help="scenario TOML or run log; several: OUT/<name>/ each + OUT/index.html")
     c.add_argument("--methods", default="ekf,ekf-rts,batch,isam2,isam2-online,fixedlag")
     c.add_argument("-o", "--output", required=True)
     c.add_argument("--seeds", default=None, help="e.g. 1-5: simulate and aggregate several seeds")
