@@ -21,7 +21,7 @@ from fgnav.estimate import Estimate
 from fgnav.smoother import factors as F
 from fgnav.smoother.graph import Problem, SmootherOptions, State, rotmat_to_quat
 
-__all__ = ["run_batch", "solve_batch", "qr_marginals", "make_estimate", "load_problem"]
+__all__ = ["run_batch", "solve_batch", "qr_marginals", "make_estimate", "load_problem", "star_attrs"]
 
 
 def load_problem(runlog_path, keyframe_interval_s: float = 1.0, **opts) -> Problem:
@@ -157,15 +157,41 @@ def measurement_monitor(problem: Problem, state: State) -> dict[str, np.ndarray]
         prn_list.append(np.zeros(len(k), dtype=int))
         kind.append(np.full(len(k), 2))
         status.append(np.where(problem.star_ok, 0, 3))
-        nis.append(np.einsum("ni,ij,nj->n", e, info, e))
+        if info.ndim == 3:  # per-frame covariance
+            nis.append(np.einsum("ni,nij,nj->n", e, info, e))
+        else:
+            nis.append(np.einsum("ni,ij,nj->n", e, info, e))
         resid.append(np.linalg.norm(e, axis=1))
         np.add.at(star_used, k[problem.star_ok], 1)
+    if len(problem.vec_t):
+        from fgnav.sensors.star_vectors import star_vector_residual
+
+        k = problem.vec_k
+        z, _ = star_vector_residual(rotmat_to_quat(state.path.rot[k]), problem.vec_catalog, problem.vec_body)
+        t_list.append(problem.vec_t)
+        prn_list.append(problem.vec_hip)
+        kind.append(np.full(len(k), 3))
+        status.append(np.where(problem.vec_ok, 0, np.where(problem.vec_gated, 1, 3)))
+        nis.append(np.sum(z**2, axis=1) / problem.vec_sigma**2)
+        resid.append(np.linalg.norm(z, axis=1))
+        used_k = np.unique(k[problem.vec_ok])
+        star_used[used_k] = np.maximum(star_used[used_k], 1)
     out = {"t": problem.t_key.copy(), "n_gnss_used": n_used, "n_gnss_rejected": n_rej, "star_used": star_used}
     if t_list:
         out.update(meas_t=np.concatenate(t_list), meas_prn=np.concatenate(prn_list).astype(int),
                    meas_kind=np.concatenate(kind).astype(int), meas_status=np.concatenate(status).astype(int),
                    meas_nis=np.concatenate(nis), meas_residual=np.concatenate(resid))
     return out
+
+
+def star_attrs(problem: Problem) -> dict:
+    """Which star model ran and, for star directions, the counts of used and screened-out stars."""
+    if len(problem.vec_t):
+        return {"star_coupling": "star_vectors", "n_star_vector_used": int(problem.vec_ok.sum()),
+                "n_star_vector_rejected": int(problem.vec_gated.sum())}
+    if len(problem.star_t):
+        return {"star_coupling": "quaternion_cov" if isinstance(problem.star_noise, list) else "quaternion"}
+    return {"star_coupling": "none"}
 
 
 def make_estimate(problem: Problem, state: State, method: str, sig=None, wall_time_s: float = float("nan"),
@@ -228,4 +254,5 @@ def run_batch(runlog_path, keyframe_interval_s: float = 1.0, progress: bool = Fa
         "use_pseudorange_rate": int(problem.options.use_pseudorange_rate),
         "final_error": float(graph.error(values)),
     }
+    attrs.update(star_attrs(problem))
     return make_estimate(problem, state, "batch", sig, t_end - t_start, attrs, monitor)

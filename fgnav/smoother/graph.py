@@ -5,7 +5,18 @@ measurements are used at the keyframe they coincide with (|t - t_k| < 1 ms; the 
 GPS at integer seconds and keyframes at integer seconds); others are recorded as not used (status 3).
 Star-tracker attitudes at any time are transported to the nearest keyframe with the gyro-integrated
 rotation over at most half an interval (R_ib(t_k) = R_meas(t) Exp(int_t^t_k (w - b_g) dt), coning
-neglected: < 1e-10 rad at the orbit's body rates, against 1e-4 rad star noise).
+neglected: < 1e-10 rad at the orbit's body rates, against 1e-4 rad star noise), with the per-frame
+body-frame covariance ``/star/cov`` when the log has one (star-image tracker), else the attrs sigmas.
+
+With ``use_star_vectors`` and a ``/star_vectors`` group, each identified star instead gives one 2-dof
+direction factor (``gtsam.AttitudeFactorPose3`` via :func:`fgnav.sensors.star_vectors.gtsam_star_factor`:
+catalog direction u in J2000, measured body direction b, isotropic sigma) on the pose of its keyframe.
+Star frames at keyframe times (the default: 1 Hz frames and keyframes at integer seconds) are used as
+they are; others within half an interval are transported with the same gyro integral, b(t_k) =
+Exp(dtheta)^T b(t). Each frame is screened first (:func:`screen_star_frame`): the star with the largest
+normalised residual against the frame's own Wahba solution is removed while that residual fails the
+2-dof chi-square gate, so a misidentified star is dropped alone (a smoother has no innovation gate of
+its own: one such star pulls a frame by arcminutes).
 
 The state of a solve is a :class:`State`: the keyframe path (``preintegration.KeyframePath``) plus the
 receiver clock bias (s) and drift (s/s); everything that depends on the estimate (gravity along the
@@ -18,6 +29,7 @@ from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
+from scipy.stats import chi2
 
 from fgnav.errors import FgnavInputError
 from fgnav.smoother import factors as F
@@ -45,6 +57,9 @@ class SmootherOptions:
     measured J2 against EGM2008 20x20 along the paper's orbit, 7e-5 m/s^2 rms per axis with a 1/e
     correlation time of 230 s. star_max_offset_s: star measurements farther than this from a keyframe are
     not used (default half an interval). refresh_m: rebuild an IMU factor when its path moved this far.
+    use_star_vectors: one direction factor per star from /star_vectors instead of the /star attitudes
+    (when the log has them). use_star_cov: star attitudes with the per-frame /star/cov when present.
+    star_gate_probability: chi-square (2 dof) acceptance probability of the star screening.
     """
 
     keyframe_interval_s: float = 1.0
@@ -60,6 +75,9 @@ class SmootherOptions:
     gravity_error_tau_s: float = 230.0
     gravity_variables: bool = True
     star_max_offset_s: float | None = None
+    use_star_vectors: bool = False
+    use_star_cov: bool = True
+    star_gate_probability: float = 0.99999
     lm_max_iterations: int = 30
     refresh_m: float | None = None
     covariance: bool = True
@@ -192,6 +210,7 @@ class Problem:
 
             self.gravity = EstimatorGravity(log.epoch_gps_s, degree=opt.gravity_degree)
         self._associate_gnss()
+        self._associate_star_vectors()
         self._associate_star()
         self._zero = None
 
@@ -236,9 +255,23 @@ class Problem:
         if len(self.gnss_t):
             self.rot_itrf_j2000_key = np.asarray(self.gnss_model.earth.r_itrf_to_j2000(self.t_key))
 
+    def _star_max_offset(self) -> float:
+        max_off = self.options.star_max_offset_s
+        return 0.5 * self.options.keyframe_interval_s + 1e-9 if max_off is None else max_off
+
+    def _gyro_transport(self, t: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """Rotation vectors (N,3) int_t^t_k (w - b_g) dt from measurement times t to keyframes k (body frame;
+        cumulative sum of the gyro over the IMU segments, the bias from /initial)."""
+        cum = np.concatenate([np.zeros((1, 3)), np.cumsum(self.gyro[self.seg.sample] * self.seg.dt[:, None], axis=0)])
+        t_nodes = np.concatenate([self.seg.t_start, [self.seg.t_start[-1] + self.seg.dt[-1]]])
+        integ = np.stack([np.interp(t, t_nodes, cum[:, i]) for i in range(3)], axis=1)
+        integ_k = np.stack([np.interp(self.t_key[k], t_nodes, cum[:, i]) for i in range(3)], axis=1)
+        b_g = np.asarray(self.runlog.initial.gyro_bias, dtype=float).reshape(3)
+        return integ_k - integ - b_g * (self.t_key[k] - t)[:, None]
+
     def _associate_star(self) -> None:
         s = self.runlog.star
-        if s is None or len(s.t) == 0:
+        if s is None or len(s.t) == 0 or len(self.vec_t):
             self.star_t = np.zeros(0)
             self.star_k = np.zeros(0, dtype=int)
             self.star_rot = np.zeros((0, 3, 3))
@@ -248,22 +281,78 @@ class Problem:
         a = s.attrs
         self.star_t = np.asarray(s.t, dtype=float)
         self.star_k, offset = self._nearest_key(self.star_t)
-        max_off = self.options.star_max_offset_s
-        max_off = 0.5 * self.options.keyframe_interval_s + 1e-9 if max_off is None else max_off
-        self.star_ok = np.abs(offset) <= max_off
-        # transport: integral of the gyro from t to t_k (cumulative sum over the IMU segments)
-        cum = np.concatenate([np.zeros((1, 3)), np.cumsum(self.gyro[self.seg.sample] * self.seg.dt[:, None], axis=0)])
-        t_nodes = np.concatenate([self.seg.t_start, [self.seg.t_start[-1] + self.seg.dt[-1]]])
-        integ = np.stack([np.interp(self.star_t, t_nodes, cum[:, i]) for i in range(3)], axis=1)
-        integ_k = np.stack([np.interp(self.t_key[self.star_k], t_nodes, cum[:, i]) for i in range(3)], axis=1)
-        b_g = np.asarray(self.runlog.initial.gyro_bias, dtype=float).reshape(3)
-        dtheta = integ_k - integ - b_g * (self.t_key[self.star_k] - self.star_t)[:, None]
+        self.star_ok = np.abs(offset) <= self._star_max_offset()
+        dtheta = self._gyro_transport(self.star_t, self.star_k)
         self.star_rot = np.einsum("nij,njk->nik", _quat_to_rotmat(s.q_ib), P.rotvec_to_rotmat(dtheta))
+        cov = getattr(s, "cov", None)
+        if self.options.use_star_cov and cov is not None:
+            # per-frame covariance of the star-image tracker (body frame, rad^2)
+            cov = 0.5 * (np.asarray(cov, dtype=float) + np.swapaxes(cov, 1, 2))
+            bad = ~np.all(np.isfinite(cov), axis=(1, 2))
+            bad[~bad] = np.linalg.eigvalsh(cov[~bad])[:, 0] <= 0
+            if bad.any():
+                j = int(np.flatnonzero(bad)[0])
+                raise FgnavInputError(f"{self.runlog.path}: '/star/cov' row {j} is not a positive-definite "
+                                      f"covariance: {cov[j].tolist()}")
+            self.star_cov_body = cov
+            self.star_noise = [gtsam.noiseModel.Gaussian.Covariance(c, False) for c in cov]
+            return
         q_bs = np.asarray(a.get("q_bs", [1.0, 0.0, 0.0, 0.0]), dtype=float)
         cov_b = F.star_tracker_covariance_body(_quat_to_rotmat(q_bs)[0], float(a["sigma_cross"]),
                                                float(a["sigma_roll"]))
         self.star_cov_body = cov_b
-        self.star_noise = gtsam.noiseModel.Gaussian.Covariance(cov_b)
+        # smart=False: GTSAM's default takes off-diagonals below 1e-9 (absolute) for zero, i.e. every
+        # correlation of a star-tracker covariance (1e-12..1e-8 rad^2)
+        self.star_noise = gtsam.noiseModel.Gaussian.Covariance(cov_b, False)
+
+    def _associate_star_vectors(self) -> None:
+        """Star directions of /star_vectors: keyframe, transported body vector, frame screening."""
+        vec = getattr(self.runlog, "star_vectors", None) if self.options.use_star_vectors else None
+        n = 0 if vec is None or "t" not in vec else len(vec["t"])
+        if n == 0:
+            self.vec_t = np.zeros(0)
+            self.vec_k = np.zeros(0, dtype=int)
+            self.vec_ok = self.vec_gated = np.zeros(0, dtype=bool)
+            return
+        for name in ("body", "catalog", "sigma"):
+            if name not in vec:
+                raise FgnavInputError(f"{self.runlog.path}: '/star_vectors/{name}' is missing")
+        t = np.asarray(vec["t"], dtype=float).reshape(-1)
+        body = np.asarray(vec["body"], dtype=float)
+        catalog = np.asarray(vec["catalog"], dtype=float)
+        sigma = np.asarray(vec["sigma"], dtype=float).reshape(-1)
+        for name, arr, shape in (("body", body, (n, 3)), ("catalog", catalog, (n, 3)), ("sigma", sigma, (n,))):
+            if arr.shape != shape:
+                raise FgnavInputError(f"{self.runlog.path}: '/star_vectors/{name}' has shape {arr.shape}, "
+                                      f"expected {shape}")
+        if not np.all(np.isfinite(sigma) & (sigma > 0)):
+            j = int(np.flatnonzero(~(np.isfinite(sigma) & (sigma > 0)))[0])
+            raise FgnavInputError(f"{self.runlog.path}: '/star_vectors/sigma' row {j} is {sigma[j]!r}; needs > 0 rad")
+        body = body / np.linalg.norm(body, axis=1, keepdims=True)
+        catalog = catalog / np.linalg.norm(catalog, axis=1, keepdims=True)
+        self.vec_t = t
+        self.vec_k, offset = self._nearest_key(t)
+        near = np.abs(offset) <= self._star_max_offset()
+        self.vec_catalog = catalog
+        self.vec_sigma = sigma
+        self.vec_hip = np.asarray(vec.get("hip", np.zeros(n)), dtype=np.int64).reshape(-1)
+        # transport to the keyframe: R_ib(t_k) = R_ib(t) Exp(dtheta), so b(t_k) = Exp(dtheta)^T b(t)
+        moved = np.flatnonzero(near & (offset != 0.0))
+        if len(moved):
+            dtheta = self._gyro_transport(t[moved], self.vec_k[moved])
+            body = body.copy()
+            body[moved] = np.einsum("nji,nj->ni", P.rotvec_to_rotmat(dtheta), body[moved])
+        self.vec_body = body
+        gate = float(chi2.ppf(self.options.star_gate_probability, 2))
+        frame = np.asarray(vec["frame"], dtype=np.int64).reshape(-1) if "frame" in vec else \
+            np.unique(t, return_inverse=True)[1]
+        self.vec_gated = np.zeros(n, dtype=bool)
+        order = np.argsort(frame, kind="stable")
+        starts = np.flatnonzero(np.r_[True, frame[order][1:] != frame[order][:-1]])
+        for a, b in zip(starts, np.r_[starts[1:], n], strict=True):
+            rows = order[a:b]
+            self.vec_gated[rows] = ~screen_star_frame(body[rows], catalog[rows], sigma[rows], gate)
+        self.vec_ok = near & ~self.vec_gated
 
     # ---- initial guess --------------------------------------------------------------------------
     def initial_state(self) -> State:
@@ -438,8 +527,20 @@ class Problem:
     def star_factors(self, select: np.ndarray | None = None) -> tuple[list, np.ndarray]:
         """Star-tracker rotation priors (transported to their keyframes)."""
         idx = np.flatnonzero(self.star_ok if select is None else (self.star_ok & select))
-        return [F.star_tracker_factor(int(self.star_k[i]), self.star_rot[i], self.star_noise) for i in idx], \
+        noise = self.star_noise
+        if isinstance(noise, list):
+            return [F.star_tracker_factor(int(self.star_k[i]), self.star_rot[i], noise[i]) for i in idx], \
+                self.star_k[idx]
+        return [F.star_tracker_factor(int(self.star_k[i]), self.star_rot[i], noise) for i in idx], \
             self.star_k[idx]
+
+    def star_vector_factors(self, select: np.ndarray | None = None) -> tuple[list, np.ndarray]:
+        """One ``AttitudeFactorPose3`` per used star direction (on the pose of its keyframe)."""
+        from fgnav.sensors.star_vectors import gtsam_star_factor
+
+        idx = np.flatnonzero(self.vec_ok if select is None else (self.vec_ok & select))
+        return [gtsam_star_factor(F.X(int(self.vec_k[i])), self.vec_catalog[i], self.vec_body[i],
+                                  float(self.vec_sigma[i])) for i in idx], self.vec_k[idx]
 
     def process_factors(self, k: int) -> list:
         """Bias Markov and clock transitions from keyframe k to k+1 (one linear, exact factor)."""
@@ -544,7 +645,7 @@ class Problem:
                 gnss=[[] for _ in range(n_key)], gnss_r=np.full((n_key, 3), np.inf),
                 fixed=list(self.prior_factors())
                 + [f for k in range(n_key - 1) for f in self.process_factors(k)]
-                + self.star_factors()[0],
+                + self.star_factors()[0] + self.star_vector_factors()[0],
             )
         moved = np.linalg.norm(state.path.r - cache.imu_r, axis=1)
         redo = np.flatnonzero(np.maximum(moved[:-1], moved[1:]) > self.options.refresh_m)
@@ -576,6 +677,38 @@ class Problem:
             for f in self.gravity_factors(state, values):
                 graph.add(f)
         return graph, cache
+
+
+def screen_star_frame(b_body: np.ndarray, u_eci: np.ndarray, sigma: np.ndarray, gate: float) -> np.ndarray:
+    """Keep-mask (n,) of the stars of one frame after data snooping against the frame's own attitude.
+
+    With the weighted Wahba solution R of the kept stars (SVD method) and its covariance
+    P = (sum_j (I - b_j b_j^T) / sigma_j^2)^-1, the residual z_i = E_i^T (b_i - R^T u_i) of a kept star has
+    covariance C_i = sigma_i^2 I_2 - H_i P H_i^T (the solution contains the star), so z_i^T C_i^-1 z_i is
+    chi-square with 2 dof (Baarda's normalised residual). The star with the largest value is removed
+    while that value exceeds ``gate``; a frame left with fewer than 3 stars cannot check itself and is
+    dropped whole if anything was removed. Frames of 2 stars are kept as they are.
+    """
+    from fgnav.attitude import rotmat_to_quat as _to_quat
+    from fgnav.sensors.star_processing import solve_wahba
+    from fgnav.sensors.star_vectors import star_vector_information, star_vector_residual
+
+    keep = np.ones(len(b_body), dtype=bool)
+    while keep.sum() >= 3:
+        rows = np.flatnonzero(keep)
+        w = 1.0 / sigma[rows] ** 2
+        q = _to_quat(solve_wahba(b_body[rows], u_eci[rows], w))
+        z, h = star_vector_residual(q, u_eci[rows], b_body[rows])
+        cov = np.linalg.inv(star_vector_information(b_body[rows], sigma[rows]))
+        c = sigma[rows, None, None] ** 2 * np.eye(2) - np.einsum("nij,jk,nlk->nil", h, cov, h)
+        nis = np.einsum("ni,ni->n", z, np.linalg.solve(c, z[..., None])[..., 0])
+        worst = int(np.argmax(nis))
+        if not nis[worst] > gate:
+            return keep
+        keep[rows[worst]] = False
+    if not keep.all():
+        keep[:] = False
+    return keep
 
 
 @dataclass

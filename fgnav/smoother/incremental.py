@@ -2,9 +2,9 @@
 
 Each keyframe k: predict its state from the latest estimate of k-1 with the interval's preintegration
 (gravity along the predicted path), add the IMU factor k-1 -> k, the bias Markov and clock transitions,
-the pseudoranges (and rates) and star-tracker attitudes of keyframe k, and update. The online estimate
-(``isam2-online``) is the estimate of keyframe k right after its update, with its marginal covariance:
-what a flight computer would have had at t_k.
+the pseudoranges (and rates) and star-tracker attitudes (or star directions) of keyframe k, and update.
+The online estimate (``isam2-online``) is the estimate of keyframe k right after its update, with its
+marginal covariance: what a flight computer would have had at t_k.
 
 With gravity variables (the default) each interval's gravity is a variable tied to the model by the
 gradient, so the factors stay valid when the estimate moves (second-order error 5e-9 m/s^2 for 100 m)
@@ -37,6 +37,7 @@ from fgnav.smoother.batch import (
     measurement_monitor,
     qr_marginals,
     sigmas_j2000,
+    star_attrs,
 )
 from fgnav.smoother.graph import Problem, State, threshold_map
 
@@ -166,6 +167,8 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
     rows_by_key = np.split(np.arange(len(ok_k)), np.searchsorted(ok_k, np.arange(1, n_key)))
     star_order = np.argsort(problem.star_k, kind="stable")
     star_by_key = np.split(star_order, np.searchsorted(problem.star_k[star_order], np.arange(1, n_key)))
+    vec_order = np.argsort(problem.vec_k, kind="stable")
+    vec_by_key = np.split(vec_order, np.searchsorted(problem.vec_k[vec_order], np.arange(1, n_key)))
     lag_rows: dict[int, tuple] = {}  # keyframe -> (values, cov_pose, cov_vel) when it leaves the window
     latency = np.zeros(n_key)
     n_refreshed = n_restarts = 0
@@ -216,6 +219,11 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
         star_sel[star_by_key[k]] = True
         for f in problem.star_factors(star_sel)[0]:
             graph.add(f)
+        if len(vec_by_key[k]):
+            vec_sel = np.zeros(len(problem.vec_k), dtype=bool)
+            vec_sel[vec_by_key[k]] = True
+            for f in problem.star_vector_factors(vec_sel)[0]:
+                graph.add(f)
         Problem.insert_values(values, online, [k])
         stamps = {key: float(problem.t_key[k]) for key in (F.X(k), F.V(k), F.B(k), F.C(k), F.D(k))}
         if gravity_vars and k > 0:
@@ -381,7 +389,7 @@ def run_isam2(runlog_path, keyframe_interval_s: float = 1.0, progress: bool = Fa
     attrs = dict(_latency_attrs(latency), keyframe_interval_s=problem.options.keyframe_interval_s,
                  imu_factors_refreshed=n_ref, isam2_restarts=n_restart, time_updates_s=t_loop - t_start,
                  time_marginals_s=t_end - t_loop,
-                 factorization="QR")
+                 factorization="QR", **star_attrs(problem))
     final_est = make_estimate(problem, final, "isam2", sig, t_end - t_start, attrs, monitor)
     mon_online = measurement_monitor(problem, online)
     if online_covariance:
@@ -421,5 +429,6 @@ def run_fixedlag(runlog_path, lag_s: float = 60.0, keyframe_interval_s: float = 
     monitor.update(covariance_health(cov_pose))
     t_end = time.perf_counter()
     attrs = dict(_latency_attrs(latency), lag_s=float(lag_s),
-                 keyframe_interval_s=problem.options.keyframe_interval_s, imu_factors_refreshed=n_ref)
+                 keyframe_interval_s=problem.options.keyframe_interval_s, imu_factors_refreshed=n_ref,
+                 **star_attrs(problem))
     return make_estimate(problem, out, "fixedlag", sig, t_end - t_start, attrs, monitor)

@@ -1,0 +1,158 @@
+"""The batch smoother with one direction factor per star (``use_star_vectors``) on a short star-image run log.
+
+Truths: the smoothed attitude errors against the simulator's truth stay inside the smoother's own sigmas
+(3-sigma fraction, time-averaged NEES against chi-square bounds from the effective sample size); the stars
+of a frame carry the information of the frame's Wahba solution with its covariance (Shuster 1981), so the
+direction factors are at least as accurate as the rotation priors; a misidentified star (the catalog
+direction of another star) fails the frame's own chi-square screening and is dropped alone.
+"""
+
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from fgnav import attitude as att
+from fgnav.runlog import read_runlog
+from fgnav.sensors.star_vectors import star_vector_information
+from fgnav.smoother import graph as G
+from fgnav.smoother.batch import run_batch
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+DURATION_S = 120.0
+
+
+def _image_scenario(tmp_path: Path) -> Path:
+    text = (SCENARIOS / "lu2011_star_image.toml").read_text()
+    head, _, _ = text.partition("# Table 2")  # no outage: star frames every second, at the keyframes
+    path = tmp_path / "img.toml"
+    path.write_text(head.replace("duration_s = 6000.0", f"duration_s = {DURATION_S}"))
+    return path
+
+
+def _attitude_errors(est, log) -> np.ndarray:
+    k = np.searchsorted(log.truth.t, est.t - 1e-9)
+    return att.attitude_error_body(log.truth.q_ib[k], est.q_ib)
+
+
+def _effective_samples(x: np.ndarray) -> float:
+    """N / (1 + 2 sum rho_k), the autocorrelation summed up to its first negative value."""
+    y = x - x.mean()
+    rho = np.correlate(y, y, "full")[len(y) - 1:] / (y @ y)
+    stop = int(np.argmax(rho < 0)) if np.any(rho < 0) else len(rho)
+    return len(y) / max(1.0, 1.0 + 2.0 * rho[1:stop].sum())
+
+
+@pytest.fixture(scope="module")
+def image_run(tmp_path_factory):
+    from fgnav.sim import simulate_to_file
+
+    tmp = tmp_path_factory.mktemp("batch_star_vectors")
+    path, _ = simulate_to_file(_image_scenario(tmp), tmp / "run.h5")
+    log = read_runlog(path)
+    assert log.star_vectors is not None and log.star.cov is not None
+    return path, log, run_batch(path, use_star_vectors=True), run_batch(path)
+
+
+def test_vector_factors_attitude_errors_within_own_sigmas(image_run):
+    """>= 97 % of attitude errors per axis inside 3 sigma; mean NEES (3 dof) inside the 99.8 % chi-square
+    interval for the effective number of independent samples."""
+    _, log, vec, _ = image_run
+    assert vec.attrs["star_coupling"] == "star_vectors"
+    x = _attitude_errors(vec, log) / vec.sigma_att
+    frac = np.mean(np.abs(x) < 3.0, axis=0)
+    assert np.all(frac >= 0.97), f"fraction of attitude errors within 3 sigma per axis {frac}, bound 0.97"
+    dof = sum(_effective_samples(x[:, i]) for i in range(3))
+    nees = float(np.mean(np.sum(x**2, axis=1)))
+    lo, hi = 3.0 * chi2.ppf(0.001, dof) / dof, 3.0 * chi2.ppf(0.999, dof) / dof
+    assert lo < nees < hi, f"attitude NEES {nees:.2f} outside [{lo:.2f}, {hi:.2f}] ({dof:.0f} effective dof)"
+    kind = vec.monitor["meas_kind"]
+    assert not np.any(kind == 2), "rotation priors in the graph in vector mode"
+    assert np.sum(kind == 3) == len(log.star_vectors["t"])
+    assert vec.attrs["n_star_vector_used"] == len(log.star_vectors["t"]), "stars screened out of a clean log"
+
+
+def test_vector_factors_at_least_as_accurate_as_rotation_priors(image_run):
+    """Attitude RMS per axis with direction factors <= rotation-prior RMS plus two standard errors of an RMS
+    (rms / sqrt(2 N_eff)); with the per-frame covariance in the rotation priors the two smoothed trajectories
+    agree to 1e-3 sigma and their sigmas to 1e-4 (the same information; this also fails if a correlated
+    covariance loses its off-diagonal terms, 0.45 sigma here)."""
+    _, log, vec, quat = image_run
+    assert quat.attrs["star_coupling"] == "quaternion_cov"
+    e_v, e_q = _attitude_errors(vec, log), _attitude_errors(quat, log)
+    rms_v, rms_q = np.sqrt(np.mean(e_v**2, axis=0)), np.sqrt(np.mean(e_q**2, axis=0))
+    n_eff = np.array([_effective_samples(e_q[:, i] / quat.sigma_att[:, i]) for i in range(3)])
+    bound = rms_q * (1.0 + 2.0 / np.sqrt(2.0 * n_eff))
+    assert np.all(rms_v <= bound), (f"attitude RMS with direction factors {rms_v * 206264.8} arcsec vs rotation "
+                                    f"priors {rms_q * 206264.8}, bound {bound * 206264.8}")
+    diff = np.max(np.abs(att.attitude_error_body(quat.q_ib, vec.q_ib) / quat.sigma_att))
+    assert diff < 1e-3, f"direction factors vs rotation priors differ by {diff:.2e} sigma, bound 1e-3"
+    ratio = vec.sigma_att / quat.sigma_att
+    assert np.all(np.abs(ratio - 1.0) < 1e-4), f"sigma ratio in [{ratio.min():.6f}, {ratio.max():.6f}]"
+
+
+def test_misidentified_star_is_screened_out(tmp_path, image_run):
+    """One star of the frame at t = 60 s given the catalog direction of another star of that frame: the frame
+    screening drops it alone (monitor status 1) and the solution equals that of the log without it; with the
+    screening off (probability 1) the same star pulls the attitude by more than 10 sigma."""
+    path, log, vec, _ = image_run
+    sv = log.star_vectors
+    rows = np.flatnonzero(sv["t"] == 60.0)
+    assert rows.size >= 5, f"{rows.size} stars at t = 60 s"
+    bad, other = int(rows[0]), int(rows[1])
+    corrupt = tmp_path / "corrupt.h5"
+    shutil.copyfile(path, corrupt)
+    with h5py.File(corrupt, "r+") as h5:
+        cat = h5["star_vectors/catalog"][()]
+        cat[bad] = cat[other]
+        h5["star_vectors/catalog"][...] = cat
+    est = run_batch(corrupt, use_star_vectors=True)
+    assert est.attrs["n_star_vector_rejected"] == 1, f"{est.attrs['n_star_vector_rejected']} stars screened out"
+    mon = est.monitor
+    s3 = np.flatnonzero(mon["meas_kind"] == 3)
+    assert np.array_equal(s3[mon["meas_status"][s3] == 1] - s3[0], [bad]), "wrong star screened out"
+    dropped = tmp_path / "dropped.h5"
+    shutil.copyfile(path, dropped)
+    with h5py.File(dropped, "r+") as h5:
+        for name in list(h5["star_vectors"]):
+            arr = np.delete(h5["star_vectors"][name][()], bad, axis=0)
+            del h5["star_vectors"][name]
+            h5["star_vectors"][name] = arr
+    ref = run_batch(dropped, use_star_vectors=True)
+    diff = np.max(np.abs(att.attitude_error_body(ref.q_ib, est.q_ib) / ref.sigma_att))
+    assert diff < 1e-3, f"screened star changed the solution by {diff:.2e} sigma against the log without it"
+    unscreened = run_batch(corrupt, use_star_vectors=True, star_gate_probability=1.0)
+    k = int(np.flatnonzero(unscreened.t == 60.0)[0])
+    pull = np.max(np.abs(att.attitude_error_body(vec.q_ib[k], unscreened.q_ib[k]) / vec.sigma_att[k]))
+    assert pull > 10.0, f"unscreened misidentified star pulled the attitude by only {pull:.1f} sigma"
+
+
+def test_frame_screening_statistic_is_chi_square_2():
+    """Synthetic frames of 20 stars with 2 arcsec noise: with a p = 0.99 gate per star the screening keeps a
+    noise-only frame whole at the rate the gate promises (0.99^20 = 0.82; bound 0.70 for 200 frames, std
+    0.027); with the default p = 0.99999 it removes a star displaced by 0.1 deg, and only that star, in every
+    frame."""
+    rng = np.random.default_rng(3)
+    sigma = np.full(20, 1e-5)
+    gate = float(chi2.ppf(0.99, 2))
+    gate_default = float(chi2.ppf(G.SmootherOptions().star_gate_probability, 2))
+    kept_whole, caught = 0, 0
+    for _ in range(200):
+        u = rng.normal(size=(20, 3)) * [0.1, 0.1, 1.0]
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        q = att.quat_normalize(rng.normal(size=4))
+        b = np.einsum("ji,nj->ni", att.quat_to_rotmat(q), u)
+        b += rng.normal(size=b.shape) * sigma[:, None]
+        b /= np.linalg.norm(b, axis=1, keepdims=True)
+        kept_whole += bool(G.screen_star_frame(b, u, sigma, gate).all())
+        b_bad = b.copy()
+        axis = np.cross(b[0], rng.normal(size=3))
+        b_bad[0] = att.quat_to_rotmat(att.quat_from_rotvec(1.7e-3 * axis / np.linalg.norm(axis))) @ b[0]
+        keep = G.screen_star_frame(b_bad, u, sigma, gate_default)
+        caught += bool(not keep[0] and keep[1:].all())
+    assert kept_whole / 200 > 0.70, f"{kept_whole} of 200 noise-only frames kept whole, expected ~164"
+    assert caught == 200, f"displaced star removed in {caught} of 200 frames"
+    assert np.linalg.cond(star_vector_information(b, sigma)) < 1e3, "synthetic frame geometry degenerate"
