@@ -57,6 +57,27 @@ def test_body_frame_covariance_is_rotated_sensor_covariance():
     assert (np.abs(sample - unrotated) / sd).max() > 10 * Z
 
 
+def test_sensor_frame_errors_are_white_and_zero_mean():
+    """Autocorrelation at lags 1..20 inside Z/sqrt(n); 100-sample window means zero-mean with variance
+    sigma^2/100 (chi-square over the windows): the tracker adds no slowly varying error of its own."""
+    spec, _, e_b = _run()
+    e_s = e_b @ att.quat_to_rotmat(np.array(spec.q_bs))
+    sig = np.array([spec.sigma_cross, spec.sigma_cross, spec.sigma_roll])
+    x = e_s / sig
+    n = x.shape[0]
+    acf = np.array([np.mean(x[lag:] * x[:-lag], axis=0) for lag in range(1, 21)])
+    bound = Z / np.sqrt(n)
+    assert np.abs(acf).max() < bound, f"max |autocorrelation| {np.abs(acf).max():.4f}, bound {bound:.4f}"
+    m = 100
+    means = x[: n // m * m].reshape(-1, m, 3).mean(axis=1) * np.sqrt(m)  # N(0, 1) for white noise
+    k = means.shape[0]
+    lo, hi = stats.chi2.ppf(ALPHA / 2, k) / k, stats.chi2.ppf(1 - ALPHA / 2, k) / k
+    ratio = np.mean(means**2, axis=0)
+    assert np.all((ratio > lo) & (ratio < hi)), \
+        f"window-mean power / (sigma^2/{m}) = {ratio}, bounds [{lo:.3f}, {hi:.3f}]"
+    assert np.all(np.abs(x.mean(axis=0)) < Z / np.sqrt(n)), f"mean / sigma = {x.mean(axis=0)}"
+
+
 def test_rate_decimation_from_imu_rate():
     t = np.arange(0, 10.0, 0.01)
     q = np.tile([1.0, 0, 0, 0], (t.size, 1))
