@@ -117,18 +117,21 @@ class _Backend:
         else:
             self.smoother.update()
 
-    def estimate(self) -> gtsam.Values:
+    def estimate(self, exact: bool = False) -> gtsam.Values:
+        """Current estimate; ``exact`` back-substitutes through the whole tree (no wildfire cut-off, whose
+        stale deltas reach centimetres at the old end of a fixed-lag window)."""
+        if exact:
+            return (self.isam if self.isam is not None else self.smoother.getISAM2()).calculateBestEstimate()
         return self.isam.calculateEstimate() if self.isam is not None else self.smoother.calculateEstimate()
 
     def marginal(self, key: int) -> np.ndarray:
         return (self.isam if self.isam is not None else self.smoother).marginalCovariance(key)
 
     def block_marginals(self, ks: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Pose and velocity marginals of keyframes ``ks`` from one joint query."""
+        """Pose and velocity marginals of keyframes ``ks``, one query per variable (measured on the paper run:
+        3.4 ms for a block of 10 keyframes, against 14 ms for one joint query over the block's variables)."""
         isam = self.isam if self.isam is not None else self.smoother.getISAM2()
-        keys = [F.X(k) for k in ks] + [F.V(k) for k in ks]
-        joint = isam.jointMarginalCovariance(keys)
-        return [(joint.at(F.X(k), F.X(k)), joint.at(F.V(k), F.V(k))) for k in ks]
+        return [(isam.marginalCovariance(F.X(k)), isam.marginalCovariance(F.V(k))) for k in ks]
 
     def pose_velocity_marginals(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Marginal covariances of X(k) and V(k) from one joint query (one walk up the Bayes tree)."""
@@ -149,11 +152,15 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
     # relinearisation only for robust losses (reweighting); otherwise the factors are linear but for
     # rotation (errors < 5e-4 rad even after an outage: second-order effects < 1e-7) and gravity, which the
     # refresh restarts handle by relinearising everything at the current estimate
-    # fixed lag: keyframes are read out in blocks of LAG_BLOCK with one joint marginal query (the walk up the
-    # Bayes tree from the window's old end is what costs); the smoother keeps LAG_BLOCK more keyframes so
-    # every keyframe is still read with at least lag_s of later data
+    # fixed lag: keyframes are read out in blocks of LAG_BLOCK, each block when its newest keyframe has lag_s
+    # of later data, and marginalised together right after (all variables of a block carry the timestamp of
+    # the block's first keyframe, and the window is as long as the read-out needs). Marginalising re-eliminates
+    # the whole window; doing it once per block instead of at every keyframe divides that cost by LAG_BLOCK.
+    # Without relinearisation the marginal factors are exact, so the estimates do not depend on when a
+    # keyframe leaves the window.
     lag_keys = None if lag_s is None else int(round(lag_s / opt.keyframe_interval_s))
-    internal_lag = None if lag_s is None else lag_s + LAG_BLOCK * opt.keyframe_interval_s
+    internal_lag = None if lag_s is None else opt.keyframe_interval_s * (
+        LAG_BLOCK * ((LAG_BLOCK - 1 + lag_keys) // LAG_BLOCK) + 0.5)
     backend = _Backend(internal_lag, isam2_params(relinearize=opt.robust is not None))
     guess = problem.initial_state()  # keyframe 0 and the single-epoch GNSS clocks are used from it
     online = guess.copy()
@@ -225,9 +232,9 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
             for f in problem.star_vector_factors(vec_sel)[0]:
                 graph.add(f)
         Problem.insert_values(values, online, [k])
-        stamps = {key: float(problem.t_key[k]) for key in (F.X(k), F.V(k), F.B(k), F.C(k), F.D(k))}
+        stamps = {key: _block_stamp(problem, k) for key in (F.X(k), F.V(k), F.B(k), F.C(k), F.D(k))}
         if gravity_vars and k > 0:
-            stamps[F.G(k - 1)] = float(problem.t_key[k - 1])
+            stamps[F.G(k - 1)] = _block_stamp(problem, k - 1)
 
         # gravity refresh of IMU factors whose path moved (after a large correction, periodically, at the end)
         remove: list[int] = []
@@ -274,7 +281,7 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
 
         r_predicted = online.path.r[k].copy()
         read_out = lag_keys is not None and k >= lag_keys and (k - lag_keys) % LAG_BLOCK == LAG_BLOCK - 1
-        window = backend.estimate() if read_out else None  # the fixed-lag window is small
+        window = backend.estimate(exact=True) if read_out else None  # the fixed-lag window is small
         Problem.read_values(window if window is not None else _latest(backend, k), online, [k])
         if np.linalg.norm(online.path.r[k] - r_predicted) > refresh_m:
             refresh_due = True  # a large correction (GPS back after an outage): re-check gravity soon
@@ -316,6 +323,11 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
     else:
         backend.extra_iteration()
     return backend, online, online_sig, online_cov_pose, lag_rows, latency, (n_refreshed, n_restarts)
+
+
+def _block_stamp(problem: Problem, k: int) -> float:
+    """Fixed-lag timestamp of keyframe k's variables: the time of the first keyframe of its read-out block."""
+    return float(problem.t_key[0] + problem.options.keyframe_interval_s * (LAG_BLOCK * (k // LAG_BLOCK)))
 
 
 def _state_from(values: gtsam.Values, template: State, lo: int, k: int) -> State:
