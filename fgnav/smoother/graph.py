@@ -426,7 +426,14 @@ class Problem:
         """Model gravity (n,3) and gradient (n,3,3) at the Hermite midpoints of the intervals of ``state``."""
         ks = np.arange(len(self.t_key) - 1) if intervals is None else np.asarray(intervals)
         t_mid = 0.5 * (state.path.t[ks] + state.path.t[ks + 1])
-        g, grad = self.gravity.accel_and_gradient(P.hermite_positions(state.path, ks, t_mid))
+        r_mid = P.hermite_positions(state.path, ks, t_mid)
+        if len(r_mid) <= 4:
+            # the incremental smoothers ask for one or two intervals per keyframe: the gravity model's
+            # single-point path is ~15x faster than its vectorised one there
+            parts = [self.gravity.accel_and_gradient(r) for r in r_mid]
+            return (np.array([p[0] for p in parts], dtype=float).reshape(-1, 3),
+                    np.array([p[1] for p in parts], dtype=float).reshape(-1, 3, 3))
+        g, grad = self.gravity.accel_and_gradient(r_mid)
         return np.asarray(g).reshape(-1, 3), np.asarray(grad).reshape(-1, 3, 3)
 
     def gravity_factors(self, state: State, linpoint: gtsam.Values, intervals=None,

@@ -177,6 +177,9 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
     vec_order = np.argsort(problem.vec_k, kind="stable")
     vec_by_key = np.split(vec_order, np.searchsorted(problem.vec_k[vec_order], np.arange(1, n_key)))
     lag_rows: dict[int, tuple] = {}  # keyframe -> (values, cov_pose, cov_vel) when it leaves the window
+    g_model = np.zeros((n_key - 1, 3))  # model gravity and gradient of the intervals (tie factors)
+    grad_model = np.zeros((n_key - 1, 3, 3))
+    transmit = _TransmitStates(problem, rows_by_key)
     latency = np.zeros(n_key)
     n_refreshed = n_restarts = 0
     refresh_due = False
@@ -210,17 +213,20 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
                 graph.add(f)
             if gravity_vars:
                 # the interval's gravity variable, initialised at the model, tied to it with the gradient
-                online.gravity[k - 1] = problem.gravity_model(online, [k - 1])[0][0]
+                need = [max(k - 2, 0), k - 1] if k > 1 else [0]
+                g_need, grad_need = problem.gravity_model(online, need)
+                g_model[need], grad_model[need] = g_need, grad_need
+                online.gravity[k - 1] = g_need[-1]
                 values.insertPoint3(F.G(k - 1), online.gravity[k - 1])
                 lin = gtsam.Values()
                 for j in range(max(k - 2, 0), k + 1):
                     lin.insert(F.X(j), gtsam.Pose3(gtsam.Rot3(online.path.rot[j]), online.path.r[j]))
                 for j in range(max(k - 2, 0), k):
                     lin.insertPoint3(F.G(j), online.gravity[j])
-                for f in problem.gravity_factors(online, lin, [k - 1]):
+                for f in problem.gravity_factors(online, lin, [k - 1], model=(g_model, grad_model)):
                     graph.add(f)
         if len(rows_by_key[k]):
-            for f in problem.gnss_factors(online, None, rows_by_key[k])[0]:
+            for f in problem.gnss_factors(online, transmit.states(k, online), rows_by_key[k])[0]:
                 graph.add(f)
         star_sel = np.zeros(len(problem.star_k), dtype=bool)
         star_sel[star_by_key[k]] = True
@@ -323,6 +329,63 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
     else:
         backend.extra_iteration()
     return backend, online, online_sig, online_cov_pose, lag_rows, latency, (n_refreshed, n_restarts)
+
+
+class _TransmitStates:
+    """Satellite transmit states of the incremental smoothers' GNSS rows, solved for blocks of upcoming
+    keyframes in one vectorised call (``fgnav.gnss.geometry.transmit_states_eci`` costs ~1 ms a call, little
+    more for 20 epochs than for one).
+
+    The receiver positions of a block are extrapolated from keyframe k's prediction by the Taylor series
+    r + v s + g s^2/2 + (G v) s^3/6 (gravity g and gradient G of the estimator model; neglected snap
+    ~w^4 r s^4/24 < 0.1 m for s < 20 s). A keyframe's cached rows are used while its own predicted antenna
+    position is within ``tol_m`` of the one they were solved for (the light time then moves the satellite
+    by at most |v_sat| tol_m / c = 3e-5 m for 2 m); otherwise the block is solved again from that keyframe
+    (after every large correction, e.g. GPS back after an outage)."""
+
+    def __init__(self, problem: Problem, rows_by_key: list[np.ndarray], block: int = 20, tol_m: float = 2.0):
+        self.problem = problem
+        self.rows_by_key = rows_by_key
+        self.block = block
+        self.tol_m = tol_m
+        self.cached: dict[int, tuple[np.ndarray, object]] = {}  # keyframe -> (antenna position used, states)
+        self.ok_idx = np.flatnonzero(problem.gnss_ok)
+
+    def _antenna(self, rot: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return r + rot @ self.problem.lever_arm
+
+    def states(self, k: int, state: State):
+        """TransmitStates of the rows of keyframe k for ``state``'s predicted antenna position."""
+        r_ant = self._antenna(state.path.rot[k], state.path.r[k])
+        hit = self.cached.get(k)
+        if hit is not None and np.linalg.norm(hit[0] - r_ant) <= self.tol_m:
+            return hit[1]
+        pb = self.problem
+        t_key = pb.t_key
+        ks = [j for j in range(k, min(k + self.block, len(t_key))) if len(self.rows_by_key[j])]
+        s = (t_key[ks] - t_key[k])[:, None]
+        r, v = state.path.r[k], state.path.v[k]
+        g, grad = pb.gravity.accel_and_gradient(r)
+        r_blk = r + v * s + 0.5 * np.asarray(g) * s**2 + (np.asarray(grad) @ v) * s**3 / 6.0
+        r_ant_blk = r_blk + state.path.rot[k] @ pb.lever_arm
+        r_ant_blk[0] = r_ant
+        counts = [len(self.rows_by_key[j]) for j in ks]
+        rows = np.concatenate([self.rows_by_key[j] for j in ks])
+        idx = self.ok_idx[rows]
+        sats = pb.gnss_model.states(pb.gnss_t[idx], pb.gnss_prn[idx], np.repeat(r_ant_blk, counts, axis=0))
+        self.cached = {}
+        start = 0
+        for j, r_j, n in zip(ks, r_ant_blk, counts, strict=True):
+            self.cached[j] = (r_j, _rows_of(sats, slice(start, start + n)))
+            start += n
+        return self.cached[k][1]
+
+
+def _rows_of(sats, rows: slice):
+    """The transmit states of a slice of rows (``TransmitStates.subset``, or any namespace of row arrays)."""
+    if hasattr(sats, "subset"):
+        return sats.subset(rows)
+    return type(sats)(**{name: np.asarray(val)[rows] for name, val in vars(sats).items()})
 
 
 def _block_stamp(problem: Problem, k: int) -> float:

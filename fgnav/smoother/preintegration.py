@@ -182,14 +182,17 @@ def gravity_inputs(
         return np.zeros((n_int, 3)), np.zeros((len(seg.dt), 3))
     if mode == "start":
         return np.asarray(gravity.accel(path.r[:-1]), dtype=float), np.zeros((len(seg.dt), 3))
-    g_mid = np.asarray(gravity.accel(hermite_positions(path, intervals, t_mid)), dtype=float)
+    r_mid = hermite_positions(path, intervals, t_mid)
     if mode == "midpoint":
-        return g_mid, np.zeros((len(seg.dt), 3))
+        return np.asarray(gravity.accel(r_mid), dtype=float).reshape(-1, 3), np.zeros((len(seg.dt), 3))
     if mode != "variation":
         raise ValueError(f"unknown gravity mode {mode!r}")
     t_eval = seg.t_start + 0.5 * seg.dt
     r_eval = hermite_positions(path, seg.interval, t_eval)
-    dg = np.asarray(gravity.accel(r_eval), dtype=float) - g_mid[seg.interval]
+    # one model call for the midpoints and the segment points (the call overhead dominates one interval)
+    g_all = np.asarray(gravity.accel(np.concatenate([r_mid, r_eval])), dtype=float).reshape(-1, 3)
+    g_mid = g_all[:n_int]
+    dg = g_all[n_int:] - g_mid[seg.interval]
     # attitude along the interval: geodesic R(t) = R_k Exp(f w_k), w_k = Log(R_k^T R_k+1), so
     # R(t)^T dg = Exp(-f w_k) R_k^T dg = u - (f w_k) x u to first order (|f w_k| < 1.2e-3 rad here:
     # the second-order term is < 4e-9 m/s^2)
@@ -310,7 +313,7 @@ def propagate(
     path.r[start], path.v[start], path.rot[start] = r0, v0, rot0
     for k in range(start, stop):
         h = t_key[k + 1] - t_key[k]
-        g0 = np.asarray(gravity.accel(path.r[k][None, :]), dtype=float)[0]
+        g0 = np.asarray(gravity.accel(path.r[k]), dtype=float).reshape(3)  # single-point call: ~1 us
         js = slice(seg.first[k], seg.first[k + 1])
         w = (gyro[seg.sample[js]] - bias[k, 3:]) * seg.dt[js, None]
         path.r[k + 1] = path.r[k] + path.v[k] * h + 0.5 * g0 * h * h
