@@ -43,24 +43,23 @@ def sim_run(tmp_path_factory):
     return path, read_runlog(path), batch, final, online
 
 
-# A slowly varying ~4 arcsec roll error shows in both the EKF and the smoother on this run (outside the
-# outage too), beyond the smoother's 1.5-2 arcsec sigma: something the estimators do not model (the IMU's
-# scale and misalignment errors are unmodelled by design). Attitude is checked with that floor added.
-ATT_FLOOR_RAD = np.deg2rad(5.0 / 3600.0)
-
-
 @pytest.mark.parametrize("which", ["batch", "isam2-online"])
 def test_errors_within_own_sigmas(sim_run, which):
-    """>= 97 % of per-axis errors inside 3 of the estimator's own sigmas (position, velocity; attitude with
-    a 5 arcsec floor for the unmodelled systematic)."""
+    """>= 97 % of per-axis position and velocity errors inside 3 of the estimator's own sigmas; attitude errors
+    never beyond 4.5 sigma. The attitude error is correlated over ~100 s (it follows the star-tracker noise
+    averaged by the gyro), so a 500 s run holds only a few independent attitude samples and a 97 % fraction
+    fails by chance (this seed: 89.8 % about body x); the maximum-excursion bound does not (worst over 40
+    seeds: 3.6 sigma). Sigmas themselves are checked against a linear covariance analysis in
+    tests/test_attitude_data_consistency.py."""
     _, log, batch, _, online = sim_run
     est = batch if which == "batch" else online
     late = est.t >= (0.0 if which == "batch" else 50.0)
     dr, dv, dth = _errors(est, log)
-    for name, e, s in (("position", dr, est.sigma_r), ("velocity", dv, est.sigma_v),
-                       ("attitude", dth, est.sigma_att + ATT_FLOOR_RAD)):
+    for name, e, s in (("position", dr, est.sigma_r), ("velocity", dv, est.sigma_v)):
         frac = np.mean(np.abs(e[late]) < 3 * s[late])
         assert frac >= 0.97, f"{which} {name}: {frac:.3f} of errors within 3 sigma, bound 0.97"
+    worst = np.abs(dth[late] / est.sigma_att[late]).max(axis=0)
+    assert np.all(worst < 4.5), f"{which} attitude: largest error {worst} sigma per axis, bound 4.5"
 
 
 def test_isam2_final_matches_batch(sim_run):
