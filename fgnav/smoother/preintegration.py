@@ -182,15 +182,16 @@ def gravity_inputs(
         return np.zeros((n_int, 3)), np.zeros((len(seg.dt), 3))
     if mode == "start":
         return np.asarray(gravity.accel(path.r[:-1]), dtype=float), np.zeros((len(seg.dt), 3))
-    r_mid = hermite_positions(path, intervals, t_mid)
     if mode == "midpoint":
+        r_mid = hermite_positions(path, intervals, t_mid)
         return np.asarray(gravity.accel(r_mid), dtype=float).reshape(-1, 3), np.zeros((len(seg.dt), 3))
     if mode != "variation":
         raise ValueError(f"unknown gravity mode {mode!r}")
     t_eval = seg.t_start + 0.5 * seg.dt
-    r_eval = hermite_positions(path, seg.interval, t_eval)
-    # one model call for the midpoints and the segment points (the call overhead dominates one interval)
-    g_all = np.asarray(gravity.accel(np.concatenate([r_mid, r_eval])), dtype=float).reshape(-1, 3)
+    # midpoints and segment points in one interpolation and one model call (for one interval, as in the
+    # incremental smoothers, the per-call overhead is most of the cost)
+    r_all = hermite_positions(path, np.concatenate([intervals, seg.interval]), np.concatenate([t_mid, t_eval]))
+    g_all = np.asarray(gravity.accel(r_all), dtype=float).reshape(-1, 3)
     g_mid = g_all[:n_int]
     dg = g_all[n_int:] - g_mid[seg.interval]
     # attitude along the interval: geodesic R(t) = R_k Exp(f w_k), w_k = Log(R_k^T R_k+1), so
@@ -200,7 +201,9 @@ def gravity_inputs(
     w_rel = rotmat_to_rotvec(rel)
     frac = (t_eval - path.t[seg.interval]) / (path.t[seg.interval + 1] - path.t[seg.interval])
     u = np.einsum("sji,sj->si", path.rot[seg.interval], dg)
-    dg_body = u - np.cross(w_rel[seg.interval] * frac[:, None], u)
+    a = w_rel[seg.interval] * frac[:, None]
+    dg_body = u - np.stack([a[:, 1] * u[:, 2] - a[:, 2] * u[:, 1], a[:, 2] * u[:, 0] - a[:, 0] * u[:, 2],
+                            a[:, 0] * u[:, 1] - a[:, 1] * u[:, 0]], axis=1)  # u - a x u
     return g_mid, dg_body
 
 
