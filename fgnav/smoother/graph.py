@@ -757,11 +757,13 @@ def threshold_map() -> gtsam.ISAM2ThresholdMap:
     in the biases, and the clock, rate and process factors are linear. So: rotation 1e-5 rad (2 arcsec, a
     tenth of the star-tracker noise), translation 5 m, velocity 0.1 m/s, bias 1e-4 m/s^2 / 1e-6 rad/s,
     clock 1e-8 s (3 m, a fifth of the pseudorange sigma, so that robust weights follow the residuals) and
-    drift 1e-9 (0.3 m/s). A letter without an entry would never relinearise."""
+    drift 1e-9 (0.3 m/s), gravity variables 1e-4 m/s^2. ISAM2 refuses a letter without an entry once
+    relinearisation is enabled (robust losses)."""
     tm = gtsam.ISAM2ThresholdMap()
     tm.insert(("x", np.array([1e-5, 1e-5, 1e-5, 5.0, 5.0, 5.0])))
     tm.insert(("v", np.full(3, 0.1)))
     tm.insert(("b", np.array([1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6])))
     tm.insert(("c", np.array([1e-8])))
     tm.insert(("d", np.array([1e-9])))
+    tm.insert(("g", np.full(3, 1e-4)))  # gravity variables enter the IMU factor and the tie linearly
     return tm

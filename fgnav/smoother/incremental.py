@@ -141,7 +141,8 @@ class _Backend:
 
 
 def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: int, refresh_m: float | None,
-         online_covariance: bool, refresh_window: int = 1000, refresh_min_gap: int = 60, final_passes: int = 1):
+         online_covariance: bool, refresh_window: int = 1000, refresh_min_gap: int = 60, final_passes: int = 1,
+         marginalise: bool = True):
     """The keyframe loop shared by iSAM2 (lag_s None) and the fixed-lag smoother."""
     opt = problem.options
     n_key = len(problem.t_key)
@@ -161,6 +162,8 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
     lag_keys = None if lag_s is None else int(round(lag_s / opt.keyframe_interval_s))
     internal_lag = None if lag_s is None else opt.keyframe_interval_s * (
         LAG_BLOCK * ((LAG_BLOCK - 1 + lag_keys) // LAG_BLOCK) + 0.5)
+    if lag_s is not None and not marginalise:
+        internal_lag = 1e12  # the same read-out from a window that keeps every keyframe (reference)
     backend = _Backend(internal_lag, isam2_params(relinearize=opt.robust is not None))
     guess = problem.initial_state()  # keyframe 0 and the single-epoch GNSS clocks are used from it
     online = guess.copy()
@@ -475,16 +478,20 @@ def run_isam2(runlog_path, keyframe_interval_s: float = 1.0, progress: bool = Fa
 
 
 def run_fixedlag(runlog_path, lag_s: float = 60.0, keyframe_interval_s: float = 1.0, progress: bool = False,
-                 refresh_every: int = 500, refresh_m: float | None = None, **opts) -> Estimate:
+                 refresh_every: int = 500, refresh_m: float | None = None, marginalise: bool = True,
+                 **opts) -> Estimate:
     """GTSAM IncrementalFixedLagSmoother over a run log (method ``fixedlag``).
 
-    Each keyframe's estimate is the one it had when it reached the end of the lag window (smoothed by
-    ``lag_s`` seconds of later data); the last window comes from the final solution."""
+    Keyframes are read out (estimate and marginal covariance) in blocks of ``LAG_BLOCK``, when the block's
+    newest keyframe has ``lag_s`` seconds of later data, so each has lag_s to lag_s + (LAG_BLOCK - 1)
+    intervals of later data; the last window comes from the final solution. Per-update latency is that of
+    one keyframe step (factors, update, read-out); every LAG_BLOCK-th step also marginalises a block.
+    ``marginalise=False`` keeps every keyframe in the window (the exact reference of the same read-out)."""
     t_start = time.perf_counter()
     problem = runlog_path if isinstance(runlog_path, Problem) else load_problem(
         runlog_path, keyframe_interval_s, **opts)
     backend, online, _, _, lag_rows, latency, (n_ref, _) = _run(problem, lag_s, progress, refresh_every, refresh_m,
-                                                           online_covariance=False)
+                                                           online_covariance=False, marginalise=marginalise)
     n_key = len(problem.t_key)
     out = online.copy()
     cov_pose = np.full((n_key, 6, 6), np.nan)
