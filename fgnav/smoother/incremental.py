@@ -17,7 +17,9 @@ seconds for removing hundreds of factors from a chain's path-shaped Bayes tree).
 
 ISAM2 runs with QR factorisation, a relinearisation threshold for every key letter
 (``graph.threshold_map``), relinearisation only with robust losses (the factors are linear but for
-rotation, whose errors stay < 5e-4 rad), and a wildfire threshold of 0.05.
+rotation, whose errors stay < 5e-4 rad), and a wildfire threshold of 0.05. The fixed-lag smoother
+marginalises its old end once per read-out block of ``LAG_BLOCK`` keyframes and reads each block with a
+full back-substitution of the window (the wildfire cut-off leaves centimetre-stale deltas there).
 """
 
 from __future__ import annotations
