@@ -51,6 +51,10 @@ def _estimator_options(args) -> dict:
     if args.live:
         from fgnav.evaluate.view import live_logger
 
+        if args.method == "batch":
+            raise FgnavInputError("--live streams an online estimate: use --method ekf, ekf-rts, isam2, "
+                                  "isam2-online or fixedlag (batch solves once at the end)")
+
         opts["live"] = live_logger(args.run_log, method=args.method)
     return opts
 

@@ -29,6 +29,7 @@ import time
 import gtsam
 import numpy as np
 
+from fgnav.attitude import rotmat_to_quat
 from fgnav.estimate import Estimate
 from fgnav.smoother import factors as F
 from fgnav.smoother import preintegration as P
@@ -144,8 +145,10 @@ class _Backend:
 
 def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: int, refresh_m: float | None,
          online_covariance: bool, refresh_window: int = 1000, refresh_min_gap: int = 60, final_passes: int = 1,
-         marginalise: bool = True):
-    """The keyframe loop shared by iSAM2 (lag_s None) and the fixed-lag smoother."""
+         marginalise: bool = True, live=None):
+    """The keyframe loop shared by iSAM2 (lag_s None) and the fixed-lag smoother.
+
+    ``live``: an optional ``fgnav.evaluate.view.LiveLogger`` fed with the latest keyframe's estimate."""
     opt = problem.options
     n_key = len(problem.t_key)
     if refresh_m is None:
@@ -296,6 +299,9 @@ def _run(problem: Problem, lag_s: float | None, progress: bool, refresh_every: i
         Problem.read_values(window if window is not None else _latest(backend, k), online, [k])
         if np.linalg.norm(online.path.r[k] - r_predicted) > refresh_m:
             refresh_due = True  # a large correction (GPS back after an outage): re-check gravity soon
+        if live is not None:
+            live.log_state(float(problem.t_key[k]), online.path.r[k], online.path.v[k],
+                           rotmat_to_quat(online.path.rot[k]), n_gnss_used=len(rows_by_key[k]))
         if read_out:
             block = list(range(k - lag_keys - LAG_BLOCK + 1, k - lag_keys + 1))
             covs = backend.block_marginals(block)
@@ -443,7 +449,8 @@ def _latency_attrs(latency: np.ndarray) -> dict:
 
 
 def run_isam2(runlog_path, keyframe_interval_s: float = 1.0, progress: bool = False, refresh_every: int = 500,
-              refresh_m: float | None = None, online_covariance: bool = True, **opts) -> tuple[Estimate, Estimate]:
+              refresh_m: float | None = None, online_covariance: bool = True, live=None,
+              **opts) -> tuple[Estimate, Estimate]:
     """iSAM2 over a run log: returns (final smoothed ``isam2``, online ``isam2-online``) estimates.
 
     One ISAM2 update per keyframe (QR, threshold map); per-update latency median/p99/max in the attrs."""
@@ -451,7 +458,7 @@ def run_isam2(runlog_path, keyframe_interval_s: float = 1.0, progress: bool = Fa
     problem = runlog_path if isinstance(runlog_path, Problem) else load_problem(
         runlog_path, keyframe_interval_s, **opts)
     backend, online, online_sig, online_cov, _, latency, (n_ref, n_restart) = _run(
-        problem, None, progress, refresh_every, refresh_m, online_covariance)
+        problem, None, progress, refresh_every, refresh_m, online_covariance, live=live)
     t_loop = time.perf_counter()
     final = online.copy()
     values = backend.estimate()
@@ -481,7 +488,7 @@ def run_isam2(runlog_path, keyframe_interval_s: float = 1.0, progress: bool = Fa
 
 def run_fixedlag(runlog_path, lag_s: float = 60.0, keyframe_interval_s: float = 1.0, progress: bool = False,
                  refresh_every: int = 500, refresh_m: float | None = None, marginalise: bool = True,
-                 **opts) -> Estimate:
+                 live=None, **opts) -> Estimate:
     """GTSAM IncrementalFixedLagSmoother over a run log (method ``fixedlag``).
 
     Keyframes are read out (estimate and marginal covariance) in blocks of ``LAG_BLOCK``, when the block's
@@ -493,7 +500,8 @@ def run_fixedlag(runlog_path, lag_s: float = 60.0, keyframe_interval_s: float = 
     problem = runlog_path if isinstance(runlog_path, Problem) else load_problem(
         runlog_path, keyframe_interval_s, **opts)
     backend, online, _, _, lag_rows, latency, (n_ref, _) = _run(problem, lag_s, progress, refresh_every, refresh_m,
-                                                           online_covariance=False, marginalise=marginalise)
+                                                           online_covariance=False, marginalise=marginalise,
+                                                           live=live)
     n_key = len(problem.t_key)
     out = online.copy()
     cov_pose = np.full((n_key, 6, 6), np.nan)
