@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from fgnav.errors import FgnavInputError
+from fgnav.methods import METHODS
 
 
 def _parse_seeds(text: str | None) -> list[int] | None:
@@ -42,7 +43,7 @@ def _cmd_simulate(args) -> int:
 
 def _estimator_options(args) -> dict:
     opts: dict = {}
-    if args.method in ("batch", "isam2", "isam2-online", "fixedlag") and args.keyframe_interval is not None:
+    if args.method in ("batch", "batch-starvec", "isam2", "isam2-online", "fixedlag") and args.keyframe_interval:
         opts["keyframe_interval_s"] = args.keyframe_interval
     if args.method == "fixedlag" and args.lag is not None:
         opts["lag_s"] = args.lag
@@ -51,7 +52,7 @@ def _estimator_options(args) -> dict:
     if args.live:
         from fgnav.evaluate.view import live_logger
 
-        if args.method == "batch":
+        if args.method in ("batch", "batch-starvec"):
             raise FgnavInputError("--live streams an online estimate: use --method ekf, ekf-rts, isam2, "
                                   "isam2-online or fixedlag (batch solves once at the end)")
 
@@ -131,8 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("estimate", help="run log -> estimate file")
     e.add_argument("run_log")
-    e.add_argument("--method", required=True,
-                   choices=["ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag"])
+    e.add_argument("--method", required=True, choices=list(METHODS))
     e.add_argument("-o", "--output", required=True)
     e.add_argument("--keyframe-interval", type=float, default=None, help="smoother keyframe interval, s")
     e.add_argument("--lag", type=float, default=None, help="fixed-lag smoother lag, s")

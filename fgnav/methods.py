@@ -15,11 +15,15 @@ from pathlib import Path
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate, write_estimate
 
-METHODS = ("ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag")
+METHODS = ("ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag", "ekf-starvec", "batch-starvec")
 
 #: Which single run produces each method's estimate (methods sharing a run are computed once).
 PRODUCER = {"ekf": "ekf", "ekf-rts": "ekf-rts", "batch": "batch", "isam2": "isam2", "isam2-online": "isam2",
-            "fixedlag": "fixedlag"}
+            "fixedlag": "fixedlag", "ekf-starvec": "ekf-starvec", "batch-starvec": "batch-starvec"}
+
+#: Variants coupling the star tracker by its star directions (/star_vectors, one update or factor per star)
+#: instead of its quaternion: the same estimator with ``use_star_vectors=True``, under its own method name.
+STAR_VECTOR_VARIANTS = {"ekf-starvec": "ekf", "batch-starvec": "batch"}
 
 
 def _as_list(result) -> list[Estimate]:
@@ -32,6 +36,12 @@ def run_producer(producer: str, runlog_path: str | os.PathLike, progress: bool =
     """Run one estimator; returns every estimate it yields (e.g. isam2 -> [isam2, isam2-online])."""
     path = str(runlog_path)
     start = time.perf_counter()
+    if producer in STAR_VECTOR_VARIANTS:
+        ests = run_producer(STAR_VECTOR_VARIANTS[producer], path, progress=progress,
+                            **{**options, "use_star_vectors": True})
+        for est in ests:
+            est.method = producer
+        return ests
     if producer in ("ekf", "ekf-rts"):
         from baselines.ekf import run_ekf
 

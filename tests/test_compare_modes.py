@@ -35,3 +35,20 @@ def test_compare_both_modes_writes_index_and_combined_metrics(tmp_path):
     page = (out / "index.html").read_text()
     assert "lu2011_continuous/report.html" in page and "lu2011_outage/report.html" in page
     assert "<table>" in page and ">ekf<" in page
+
+
+def test_star_vector_coupling_compared_with_quaternion_coupling_in_one_report(tmp_path):
+    head, _, _ = (SCENARIOS / "lu2011_star_image.toml").read_text().partition("# Table 2")
+    sc = tmp_path / "img.toml"
+    sc.write_text(head.replace("duration_s = 6000.0", "duration_s = 60.0"))
+    out = tmp_path / "out"
+    methods = "ekf,ekf-starvec,batch,batch-starvec"
+    assert main(["compare", str(sc), "--methods", methods, "-o", str(out), "-q"]) == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert set(doc["methods"]) == set(methods.split(","))
+    att = {m: doc["methods"][m]["all"]["att_rms_rad"][3] for m in doc["methods"]}
+    # a frame's stars carry the information of its solved quaternion with its covariance: same accuracy
+    assert abs(att["batch-starvec"] - att["batch"]) < 0.2 * att["batch"], att
+    assert abs(att["ekf-starvec"] - att["ekf"]) < 0.2 * att["ekf"], att
+    page = (out / "report.html").read_text()
+    assert "batch-starvec" in page and "ekf-starvec" in page

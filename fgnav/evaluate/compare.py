@@ -28,10 +28,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fgnav.errors import FgnavInputError
+from fgnav.methods import METHODS as ALL_METHODS
 
-ALL_METHODS = ("ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag")
 #: Rough relative cost, to start the longest estimator first.
-_COST = {"isam2": 5, "fixedlag": 4, "batch": 3, "ekf-rts": 2, "ekf": 1}
+_COST = {"isam2": 5, "fixedlag": 4, "batch": 3, "batch-starvec": 3, "ekf-rts": 2, "ekf": 1, "ekf-starvec": 1}
 MAX_WORKERS = 2
 
 
