@@ -1,33 +1,12 @@
 """The EKF on short run logs from the simulator (fgnav.sim): the paper's sensors, a 20x20 truth field."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
+from scenario_cuts import cut_scenario, state_errors
 
 from baselines.ekf import run_ekf
-from fgnav import attitude as att
 from fgnav.runlog import read_runlog
-
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
-
-
-def _short_scenario(tmp_path: Path, duration_s: float, outage: tuple[float, float] | None, seed: int) -> Path:
-    text = (SCENARIOS / "lu2011_continuous.toml").read_text()
-    text = text.replace("duration_s = 6000.0", f"duration_s = {duration_s}").replace("seed = 1", f"seed = {seed}")
-    if outage is not None:
-        text += (f'\n[[outage]]\nstart_s = {outage[0]}\nend_s = {outage[1]}\n'
-                 'sensors = ["gnss", "star_tracker"]\n')
-    path = tmp_path / "short.toml"
-    path.write_text(text)
-    return path
-
-
-def _errors(est, log):
-    tr = log.truth
-    k = np.searchsorted(tr.t, est.t - 1e-9)
-    dth = att.quat_to_rotvec(att.quat_multiply(att.quat_conjugate(est.q_ib), tr.q_ib[k]))
-    return est.r_eci - tr.r_eci[k], est.v_eci - tr.v_eci[k], dth
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +14,7 @@ def outage_run(tmp_path_factory):
     from fgnav.sim import simulate_to_file
 
     tmp = tmp_path_factory.mktemp("ekf_sim")
-    path, _ = simulate_to_file(_short_scenario(tmp, 500.0, (200.0, 350.0), seed=5), tmp / "run.h5")
+    path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_continuous", 500.0, [(200.0, 350.0)], seed=5), tmp / "run.h5")
     ekf, rts = run_ekf(path, rts=True)
     return read_runlog(path), ekf, rts
 
@@ -44,7 +23,7 @@ def test_consistent_through_outage(outage_run):
     """With a 150 s GNSS + star outage, >= 97 % of errors per axis stay inside the filter's 3 sigma (outside
     the first 100 s of convergence), and the position sigma grows during the outage then recovers."""
     log, ekf, _ = outage_run
-    dr, dv, dth = _errors(ekf, log)
+    dr, dv, dth = state_errors(ekf, log)
     late = ekf.t >= 100.0
     for name, e, s in (("position", dr, ekf.sigma_r), ("velocity", dv, ekf.sigma_v),
                        ("attitude", dth, ekf.sigma_att)):
@@ -63,7 +42,7 @@ def test_consistent_through_outage(outage_run):
 def test_reconverges_after_outage(outage_run):
     """50 s after the outage the 3-D position error is back below 10 m and the velocity below 0.2 m/s."""
     log, ekf, _ = outage_run
-    dr, dv, _ = _errors(ekf, log)
+    dr, dv, _ = state_errors(ekf, log)
     after = ekf.t >= 400.0
     pos = np.max(np.linalg.norm(dr[after], axis=1))
     vel = np.max(np.linalg.norm(dv[after], axis=1))
@@ -75,8 +54,8 @@ def test_rts_bridges_outage(outage_run):
     """The smoother's position error inside the outage is well below the filter's."""
     log, ekf, rts = outage_run
     inside = (ekf.t >= 200.0) & (ekf.t < 350.0)
-    f = np.sqrt(np.mean(np.sum(_errors(ekf, log)[0][inside] ** 2, axis=1)))
-    s = np.sqrt(np.mean(np.sum(_errors(rts, log)[0][inside] ** 2, axis=1)))
+    f = np.sqrt(np.mean(np.sum(state_errors(ekf, log)[0][inside] ** 2, axis=1)))
+    s = np.sqrt(np.mean(np.sum(state_errors(rts, log)[0][inside] ** 2, axis=1)))
     assert s < 0.7 * f, f"RTS position RMS in the outage {s:.2f} m vs filter {f:.2f} m, bound 0.7x"
 
 

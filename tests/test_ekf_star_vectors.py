@@ -8,42 +8,19 @@ coupling with the attrs sigmas; a misidentified star (the catalog direction of a
 """
 
 import shutil
-from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+from scenario_cuts import cut_scenario, effective_samples, state_errors
 from scipy.stats import chi2
 
 from baselines.ekf import run_ekf
 from fgnav import attitude as att
 from fgnav.runlog import read_runlog
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 DURATION_S = 200.0
 SETTLED_S = 30.0  # the 0.1 deg initial attitude error is gone after the first frames; the gyro bias settles later
-
-
-def _image_scenario(tmp_path: Path) -> Path:
-    text = (SCENARIOS / "lu2011_star_image.toml").read_text()
-    head, _, _ = text.partition("# Table 2")  # no outage: star frames every second
-    path = tmp_path / "img.toml"
-    path.write_text(head.replace("duration_s = 6000.0", f"duration_s = {DURATION_S}"))
-    return path
-
-
-def _attitude_errors(est, log) -> np.ndarray:
-    k = np.searchsorted(log.truth.t, est.t - 1e-9)
-    return att.attitude_error_body(log.truth.q_ib[k], est.q_ib)
-
-
-def _effective_samples(x: np.ndarray) -> float:
-    """N / (1 + 2 sum rho_k): effective number of independent samples of a correlated series (the sum of the
-    sample autocorrelation up to its first negative value, the initial-positive-sequence estimate)."""
-    y = x - x.mean()
-    rho = np.correlate(y, y, "full")[len(y) - 1:] / (y @ y)
-    stop = int(np.argmax(rho < 0)) if np.any(rho < 0) else len(rho)
-    return len(y) / max(1.0, 1.0 + 2.0 * rho[1:stop].sum())
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +28,7 @@ def image_run(tmp_path_factory):
     from fgnav.sim import simulate_to_file
 
     tmp = tmp_path_factory.mktemp("ekf_star_vectors")
-    path, _ = simulate_to_file(_image_scenario(tmp), tmp / "run.h5")
+    path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_star_image", DURATION_S, file_name="img.toml"), tmp / "run.h5")
     log = read_runlog(path)
     assert log.star_vectors is not None and log.star.cov is not None
     vec = run_ekf(path, use_star_vectors=True)
@@ -66,10 +43,10 @@ def test_vector_coupled_attitude_errors_within_own_sigmas(image_run):
     _, log, vec, _, _ = image_run
     assert vec.attrs["star_coupling"] == "star_vectors"
     sel = vec.t >= SETTLED_S
-    x = _attitude_errors(vec, log)[sel] / vec.sigma_att[sel]
+    x = state_errors(vec, log)[2][sel] / vec.sigma_att[sel]
     frac = np.mean(np.abs(x) < 3.0, axis=0)
     assert np.all(frac >= 0.97), f"fraction of attitude errors within 3 sigma per axis {frac}, bound 0.97"
-    dof = sum(_effective_samples(x[:, i]) for i in range(3))
+    dof = sum(effective_samples(x[:, i]) for i in range(3))
     nees = float(np.mean(np.sum(x**2, axis=1)))
     lo, hi = 3.0 * chi2.ppf(0.001, dof) / dof, 3.0 * chi2.ppf(0.999, dof) / dof
     assert lo < nees < hi, f"attitude NEES {nees:.2f} outside [{lo:.2f}, {hi:.2f}] ({dof:.0f} effective dof)"
@@ -89,12 +66,12 @@ def test_vector_coupling_at_least_as_accurate_as_quaternion(image_run):
     0.05 sigma once settled (same information, linearised at the same prior)."""
     _, log, vec, quat_cov, quat_attrs = image_run
     sel = vec.t >= SETTLED_S
-    e_vec = _attitude_errors(vec, log)[sel]
+    e_vec = state_errors(vec, log)[2][sel]
     for name, est in (("quaternion with /star/cov", quat_cov), ("quaternion with attrs sigmas", quat_attrs)):
-        e_q = _attitude_errors(est, log)[sel]
+        e_q = state_errors(est, log)[2][sel]
         rms_v = np.sqrt(np.mean(e_vec**2, axis=0))
         rms_q = np.sqrt(np.mean(e_q**2, axis=0))
-        n_eff = np.array([_effective_samples(e_q[:, i] / est.sigma_att[sel, i]) for i in range(3)])
+        n_eff = np.array([effective_samples(e_q[:, i] / est.sigma_att[sel, i]) for i in range(3)])
         bound = rms_q * (1.0 + 2.0 / np.sqrt(2.0 * n_eff))
         assert np.all(rms_v <= bound), (f"attitude RMS with vectors {rms_v * 206264.8} arcsec vs {name} "
                                         f"{rms_q * 206264.8}, bound {bound * 206264.8}")

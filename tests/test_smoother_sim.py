@@ -2,33 +2,14 @@
 sensors): errors within their own sigmas, and the smoother bridging a GPS + star outage better than the
 EKF that saw the same data."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
+from scenario_cuts import cut_scenario, state_errors
 
-from fgnav import attitude as att
 from fgnav.runlog import read_runlog
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 OUTAGE = (200.0, 350.0)
-
-
-def _short_scenario(tmp_path: Path, duration_s: float, seed: int) -> Path:
-    text = (SCENARIOS / "lu2011_continuous.toml").read_text()
-    text = text.replace("duration_s = 6000.0", f"duration_s = {duration_s}").replace("seed = 1", f"seed = {seed}")
-    text += (f'\n[[outage]]\nstart_s = {OUTAGE[0]}\nend_s = {OUTAGE[1]}\n'
-             'sensors = ["gnss", "star_tracker"]\n')
-    path = tmp_path / "short.toml"
-    path.write_text(text)
-    return path
-
-
-def _errors(est, log):
-    tr = log.truth
-    k = np.searchsorted(tr.t, est.t - 1e-9)
-    dth = att.quat_to_rotvec(att.quat_multiply(att.quat_conjugate(est.q_ib), tr.q_ib[k]))
-    return est.r_eci - tr.r_eci[k], est.v_eci - tr.v_eci[k], dth
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +18,7 @@ def sim_run(tmp_path_factory):
     from fgnav.smoother import run_batch, run_isam2
 
     tmp = tmp_path_factory.mktemp("smoother_sim")
-    path, _ = simulate_to_file(_short_scenario(tmp, 500.0, seed=7), tmp / "run.h5")
+    path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_continuous", 500.0, [OUTAGE], seed=7), tmp / "run.h5")
     batch = run_batch(path)
     final, online = run_isam2(path)
     return path, read_runlog(path), batch, final, online
@@ -54,7 +35,7 @@ def test_errors_within_own_sigmas(sim_run, which):
     _, log, batch, _, online = sim_run
     est = batch if which == "batch" else online
     late = est.t >= (0.0 if which == "batch" else 50.0)
-    dr, dv, dth = _errors(est, log)
+    dr, dv, dth = state_errors(est, log)
     for name, e, s in (("position", dr, est.sigma_r), ("velocity", dv, est.sigma_v)):
         frac = np.mean(np.abs(e[late]) < 3 * s[late])
         assert frac >= 0.97, f"{which} {name}: {frac:.3f} of errors within 3 sigma, bound 0.97"
@@ -77,13 +58,13 @@ def test_smoother_bridges_outage_better_than_ekf(sim_run):
     path, log, batch, _, online = sim_run
     ekf = run_ekf(path)
     inside = (batch.t >= OUTAGE[0]) & (batch.t < OUTAGE[1])
-    e_b = np.linalg.norm(_errors(batch, log)[0], axis=1)
+    e_b = np.linalg.norm(state_errors(batch, log)[0], axis=1)
     k = np.searchsorted(ekf.t, batch.t[inside] - 1e-9)
-    e_e = np.linalg.norm(_errors(ekf, log)[0], axis=1)
+    e_e = np.linalg.norm(state_errors(ekf, log)[0], axis=1)
     assert e_b[inside].max() < e_e[k].max(), \
         f"outage max position error: batch {e_b[inside].max():.2f} m, ekf {e_e[k].max():.2f} m"
     sig = (online.t >= 50.0) & ~inside
     ko = np.searchsorted(ekf.t, online.t[sig] - 1e-9)
-    rms_o = np.sqrt(np.mean(np.linalg.norm(_errors(online, log)[0], axis=1)[sig] ** 2))
+    rms_o = np.sqrt(np.mean(np.linalg.norm(state_errors(online, log)[0], axis=1)[sig] ** 2))
     rms_e = np.sqrt(np.mean(e_e[ko] ** 2))
     assert rms_o < 1.3 * rms_e, f"signal-window RMS: isam2-online {rms_o:.2f} m, ekf {rms_e:.2f} m"

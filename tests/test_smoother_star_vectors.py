@@ -8,11 +8,11 @@ direction of another star) fails the frame's own chi-square screening and is dro
 """
 
 import shutil
-from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+from scenario_cuts import cut_scenario, effective_samples, state_errors
 from scipy.stats import chi2
 
 from fgnav import attitude as att
@@ -21,29 +21,7 @@ from fgnav.sensors.star_vectors import star_vector_information
 from fgnav.smoother import graph as G
 from fgnav.smoother.batch import run_batch
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 DURATION_S = 120.0
-
-
-def _image_scenario(tmp_path: Path) -> Path:
-    text = (SCENARIOS / "lu2011_star_image.toml").read_text()
-    head, _, _ = text.partition("# Table 2")  # no outage: star frames every second, at the keyframes
-    path = tmp_path / "img.toml"
-    path.write_text(head.replace("duration_s = 6000.0", f"duration_s = {DURATION_S}"))
-    return path
-
-
-def _attitude_errors(est, log) -> np.ndarray:
-    k = np.searchsorted(log.truth.t, est.t - 1e-9)
-    return att.attitude_error_body(log.truth.q_ib[k], est.q_ib)
-
-
-def _effective_samples(x: np.ndarray) -> float:
-    """N / (1 + 2 sum rho_k), the autocorrelation summed up to its first negative value."""
-    y = x - x.mean()
-    rho = np.correlate(y, y, "full")[len(y) - 1:] / (y @ y)
-    stop = int(np.argmax(rho < 0)) if np.any(rho < 0) else len(rho)
-    return len(y) / max(1.0, 1.0 + 2.0 * rho[1:stop].sum())
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +29,7 @@ def image_run(tmp_path_factory):
     from fgnav.sim import simulate_to_file
 
     tmp = tmp_path_factory.mktemp("batch_star_vectors")
-    path, _ = simulate_to_file(_image_scenario(tmp), tmp / "run.h5")
+    path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_star_image", DURATION_S, file_name="img.toml"), tmp / "run.h5")
     log = read_runlog(path)
     assert log.star_vectors is not None and log.star.cov is not None
     return path, log, run_batch(path, use_star_vectors=True), run_batch(path)
@@ -62,10 +40,10 @@ def test_vector_factors_attitude_errors_within_own_sigmas(image_run):
     interval for the effective number of independent samples."""
     _, log, vec, _ = image_run
     assert vec.attrs["star_coupling"] == "star_vectors"
-    x = _attitude_errors(vec, log) / vec.sigma_att
+    x = state_errors(vec, log)[2] / vec.sigma_att
     frac = np.mean(np.abs(x) < 3.0, axis=0)
     assert np.all(frac >= 0.97), f"fraction of attitude errors within 3 sigma per axis {frac}, bound 0.97"
-    dof = sum(_effective_samples(x[:, i]) for i in range(3))
+    dof = sum(effective_samples(x[:, i]) for i in range(3))
     nees = float(np.mean(np.sum(x**2, axis=1)))
     lo, hi = 3.0 * chi2.ppf(0.001, dof) / dof, 3.0 * chi2.ppf(0.999, dof) / dof
     assert lo < nees < hi, f"attitude NEES {nees:.2f} outside [{lo:.2f}, {hi:.2f}] ({dof:.0f} effective dof)"
@@ -82,9 +60,9 @@ def test_vector_factors_at_least_as_accurate_as_rotation_priors(image_run):
     covariance loses its off-diagonal terms, 0.45 sigma here)."""
     _, log, vec, quat = image_run
     assert quat.attrs["star_coupling"] == "quaternion_cov"
-    e_v, e_q = _attitude_errors(vec, log), _attitude_errors(quat, log)
+    e_v, e_q = state_errors(vec, log)[2], state_errors(quat, log)[2]
     rms_v, rms_q = np.sqrt(np.mean(e_v**2, axis=0)), np.sqrt(np.mean(e_q**2, axis=0))
-    n_eff = np.array([_effective_samples(e_q[:, i] / quat.sigma_att[:, i]) for i in range(3)])
+    n_eff = np.array([effective_samples(e_q[:, i] / quat.sigma_att[:, i]) for i in range(3)])
     bound = rms_q * (1.0 + 2.0 / np.sqrt(2.0 * n_eff))
     assert np.all(rms_v <= bound), (f"attitude RMS with direction factors {rms_v * 206264.8} arcsec vs rotation "
                                     f"priors {rms_q * 206264.8}, bound {bound * 206264.8}")
