@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -11,6 +10,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from fgnav.atomic import replacing
 from fgnav.errors import FgnavInputError
 
 
@@ -20,21 +20,8 @@ def atomic_h5(path: str | os.PathLike) -> Iterator[h5py.File]:
 
     A crash or exception leaves ``path`` as it was (absent or the previous complete file).
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the result the permissions of a normal file
-    try:
-        with h5py.File(tmp, "w") as h5:
-            yield h5
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with replacing(path) as tmp, h5py.File(tmp, "w") as h5:
+        yield h5
 
 
 def write_dataset(group: h5py.Group, name: str, value, units: str) -> None:

@@ -12,10 +12,11 @@ import json
 import os
 from pathlib import Path
 
-from fgnav.evaluate.report import write_text_atomic
+from fgnav.atomic import write_text_atomic
+from fgnav.evaluate.metrics import PAPER_BOUNDS as _PAPER
 
-#: The paper's continuous-mode results (Lu, Yang, Zhou 2011, sect. 3): position, velocity, attitude per axis.
-PAPER_BOUNDS = {"pos_max_m": 10.0, "vel_max_mps": 0.2, "att_max_rad": 4e-4}
+#: The paper's bounds (metrics.PAPER_BOUNDS) keyed by the per-axis maxima they judge.
+PAPER_BOUNDS = {"pos_max_m": _PAPER["pos_m"], "vel_max_mps": _PAPER["vel_mps"], "att_max_rad": _PAPER["att_rad"]}
 
 
 def _cell(value, digits: int = 3) -> str:

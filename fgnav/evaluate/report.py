@@ -20,7 +20,6 @@ import html
 import io
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +27,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from fgnav.atomic import write_text_atomic
 from fgnav.evaluate.metrics import PAPER_BOUNDS, NavErrors, Windows
 from fgnav.evaluate.subsystems import Subsystems
 from fgnav.runlog import RunLog
@@ -518,23 +518,6 @@ def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, su
         parts.append(_kv_table(timing))
     parts.append("</body></html>")
     return "".join(parts)
-
-
-def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to a temporary name beside ``path``, then ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return path
 
 
 def write_report(path: str | os.PathLike, log: RunLog, results: list[MethodResult], metrics_doc: dict,
