@@ -279,3 +279,13 @@ def lvlh_hold(
     r_ib = np.swapaxes(c_li, -1, -2) @ r_lb
     w_ib_b = np.einsum("nji,nj->ni", r_lb, omega_l) + w_slew
     return quat_sign_continuous(rotmat_to_quat(r_ib)), w_ib_b
+
+
+def skew(v: ArrayLike) -> np.ndarray:
+    """Cross-product matrices (..., 3, 3): skew(a) @ b = a x b."""
+    v = np.asarray(v, dtype=np.float64)
+    s = np.zeros(v.shape[:-1] + (3, 3))
+    s[..., 0, 1], s[..., 0, 2] = -v[..., 2], v[..., 1]
+    s[..., 1, 0], s[..., 1, 2] = v[..., 2], -v[..., 0]
+    s[..., 2, 0], s[..., 2, 1] = -v[..., 1], v[..., 0]
+    return s

@@ -16,6 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from fgnav.atomic import write_text_atomic
+
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "lu2011_outage.toml"
 PARTS = ("simulate", "ekf", "ekf-rts", "batch", "isam2", "fixedlag", "star")
 
@@ -69,10 +71,7 @@ def run_benchmarks(parts: list[str] | None = None, output: str | os.PathLike | N
                 continue
             result["parts"][part] = json.loads(proc.stdout.strip().splitlines()[-1])
     if output:
-        out = Path(output)
-        tmp_out = out.with_name(f".{out.name}.tmp")
-        tmp_out.write_text(json.dumps(result, indent=2))
-        os.replace(tmp_out, out)
+        write_text_atomic(output, json.dumps(result, indent=2))
     return result
 
 

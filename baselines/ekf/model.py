@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fgnav.attitude import skew
 from fgnav.constants import SPEED_OF_LIGHT
 
 N_STATE = 17
@@ -50,11 +51,6 @@ STATE_ORDER = ("dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z,bg_x,bg
 STATE_ORDER_EMPIRICAL = STATE_ORDER + ",ea_x,ea_y,ea_z"
 """State order with the empirical accelerations (J2000, m/s^2) appended."""
 
-
-
-def skew(a: np.ndarray) -> np.ndarray:
-    """Cross-product matrix [a x] (3,3) with [a x] b = a x b."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
 @dataclass(frozen=True)

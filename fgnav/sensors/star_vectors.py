@@ -26,17 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fgnav.attitude import quat_to_rotmat
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices (..., 3, 3): skew(a) @ b = a x b."""
-    v = np.asarray(v, dtype=np.float64)
-    s = np.zeros(v.shape[:-1] + (3, 3))
-    s[..., 0, 1], s[..., 0, 2] = -v[..., 2], v[..., 1]
-    s[..., 1, 0], s[..., 1, 2] = v[..., 2], -v[..., 0]
-    s[..., 2, 0], s[..., 2, 1] = -v[..., 1], v[..., 0]
-    return s
+from fgnav.attitude import quat_to_rotmat, skew
 
 
 def tangent_basis(b: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ import gtsam
 import numpy as np
 from scipy.linalg import expm
 
-C_LIGHT = 299792458.0
+from fgnav.constants import SPEED_OF_LIGHT as C_LIGHT
 
 __all__ = [
     "C_LIGHT",
