@@ -457,7 +457,9 @@ def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, su
         info["figures / tables"] = (f"figures: seed {seeds[0]}; tables: mean over {len(seeds)} seeds "
                                     "(max over seeds and each seed in metrics.json)")
     if windows is not None:
-        info["outages (GNSS and star) [s]"] = "; ".join(f"{a:.1f} - {b:.1f}" for a, b in windows.outages) or "none"
+        spans = "; ".join(f"{a:.1f} - {b:.1f}" for a, b in windows.outages)
+        info["outages (GNSS and star) [s]"] = (
+            f"{spans} (from the last measurement before each gap to the first after it)" if spans else "none")
     parts.append(_kv_table({k: v for k, v in info.items() if v is not None}))
     parts.append("<h2>Summary against the paper's figures</h2>")
     parts.append(summary_table(methods))
