@@ -25,7 +25,6 @@ week-number ambiguity of the file.
 from __future__ import annotations
 
 import datetime as _dt
-import gzip
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from fgnav.errors import FgnavInputError
+from fgnav.gnss.textfile import read_text_lines
 
 log = logging.getLogger(__name__)
 
@@ -80,17 +80,7 @@ class NavData:
 
 
 def _open_text(path: Path) -> list[str]:
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise FgnavInputError(f"{path}: cannot read RINEX navigation file ({exc})") from exc
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            raw = gzip.decompress(raw)
-        except (OSError, EOFError) as exc:
-            raise FgnavInputError(f"{path}: corrupt or truncated gzip stream ({exc})") from exc
-    text = raw.decode("ascii", errors="replace")
-    return text.splitlines()
+    return read_text_lines(path, "RINEX navigation file")
 
 
 def _to_float(field_text: str) -> float:

@@ -19,7 +19,6 @@ broadcast convention the returned clock adds the periodic relativistic term -2 r
 from __future__ import annotations
 
 import datetime as _dt
-import gzip
 import logging
 from collections.abc import Mapping
 from pathlib import Path
@@ -29,6 +28,7 @@ from numpy.typing import ArrayLike
 
 from fgnav.constants import SPEED_OF_LIGHT
 from fgnav.errors import FgnavInputError
+from fgnav.gnss.textfile import read_text_lines
 
 log = logging.getLogger(__name__)
 
@@ -56,16 +56,7 @@ def read_sp3(path: str | Path, order: int = 10, clock_order: int = 3) -> Precise
     Raises :class:`FgnavInputError` naming file and line for an empty, truncated or non-SP3 file.
     """
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise FgnavInputError(f"{path}: cannot read SP3 file ({exc})") from exc
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            raw = gzip.decompress(raw)
-        except (OSError, EOFError) as exc:
-            raise FgnavInputError(f"{path}: corrupt or truncated gzip stream ({exc})") from exc
-    lines = raw.decode("ascii", errors="replace").splitlines()
+    lines = read_text_lines(path, "SP3 file")
     if not lines or not lines[0].strip():
         raise FgnavInputError(f"{path}: line 1: file is empty, expected an SP3 header ('#cP' or '#dP')")
     first = lines[0]

@@ -1,0 +1,23 @@
+"""Reading GNSS text products (RINEX, SP3) that may be gzip-compressed."""
+
+from __future__ import annotations
+
+import gzip
+from pathlib import Path
+
+from fgnav.errors import FgnavInputError
+
+
+def read_text_lines(path: Path, kind: str) -> list[str]:
+    """The lines of a plain or gzip-compressed ASCII file; unreadable or corrupt files raise FgnavInputError
+    naming the file (``kind`` says what it should be, e.g. "RINEX navigation file")."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise FgnavInputError(f"{path}: cannot read {kind} ({exc})") from exc
+    if raw[:2] == b"\x1f\x8b":
+        try:
+            raw = gzip.decompress(raw)
+        except (OSError, EOFError) as exc:
+            raise FgnavInputError(f"{path}: corrupt or truncated gzip stream ({exc})") from exc
+    return raw.decode("ascii", errors="replace").splitlines()
