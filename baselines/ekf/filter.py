@@ -284,24 +284,17 @@ def run_filter(log, options: EkfOptions, progress: bool = False, live=None) -> F
         star = log.star
 
     epochs_k = [np.array([0])]
-    gnss_k = np.zeros(0, int)
-    if gnss is not None:
-        gnss_k, gnss_off = _epoch_index(t_imu, gnss.t_unique, dt)
-        keep = (gnss_k >= 0) & (gnss_k < n_imu) & (gnss_off < dt)
-        gnss_k = np.where(keep, gnss_k, -1)
-        epochs_k.append(gnss_k[keep])
-    star_k = np.zeros(0, int)
-    if star is not None:
-        star_k, star_off = _epoch_index(t_imu, star.t, dt)
-        keep = (star_k >= 0) & (star_k < n_imu) & (star_off < dt)
-        star_k = np.where(keep, star_k, -1)
-        epochs_k.append(star_k[keep])
-    vec_k = np.zeros(0, int)
-    if vectors is not None:
-        vec_k, vec_off = _epoch_index(t_imu, vectors.t_unique, dt)
-        keep = (vec_k >= 0) & (vec_k < n_imu) & (vec_off < dt)
-        vec_k = np.where(keep, vec_k, -1)
-        epochs_k.append(vec_k[keep])
+
+    def on_imu_grid(t: np.ndarray) -> np.ndarray:
+        """IMU sample index of each time (-1 when off the IMU span or grid); kept ones join the epochs."""
+        k, off = _epoch_index(t_imu, t, dt)
+        keep = (k >= 0) & (k < n_imu) & (off < dt)
+        epochs_k.append(k[keep])
+        return np.where(keep, k, -1)
+
+    gnss_k = on_imu_grid(gnss.t_unique) if gnss is not None else np.zeros(0, int)
+    star_k = on_imu_grid(star.t) if star is not None else np.zeros(0, int)
+    vec_k = on_imu_grid(vectors.t_unique) if vectors is not None else np.zeros(0, int)
     t_out = np.arange(np.ceil(t_imu[0] / options.output_step_s), np.floor(t_imu[-1] / options.output_step_s) + 1)
     t_out = t_out * options.output_step_s
     k_out, off_out = _epoch_index(t_imu, t_out, dt)
