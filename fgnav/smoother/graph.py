@@ -34,68 +34,9 @@ from scipy.stats import chi2
 from fgnav.errors import FgnavInputError
 from fgnav.smoother import factors as F
 from fgnav.smoother import preintegration as P
+from fgnav.smoother.options import SmootherOptions
 
 __all__ = ["SmootherOptions", "State", "Problem"]
-
-
-@dataclass
-class SmootherOptions:
-    """Options shared by the batch, iSAM2 and fixed-lag smoothers (SI units).
-
-    keyframe_interval_s: keyframe spacing. outer_iterations: gravity/light-time refresh passes (batch).
-    use_pseudorange_rate: add the (linearised, inertial) pseudorange-rate factors.
-    robust: None, "huber" or "cauchy" on pseudoranges and rates, with threshold ``robust_k`` sigmas.
-    gravity_degree: zonal degree of the estimator gravity (fgnav.gravity.EstimatorGravity).
-    gravity_mode: "variation" (default) | "midpoint" | "start" | "zero" (see preintegration).
-    accel_extra_psd: white acceleration density (m/s^2)^2/Hz added to the accelerometer noise.
-    gravity_variables: one gravity vector variable per interval (``ImuFactorWithGravityVector``) tied to
-    the model by a linear factor with the gravity gradient (``factors.gravity_tie_factor``): the gradient
-    coupling is in the graph and the model error is a Gauss-Markov acceleration in J2000. If False, gravity
-    is a constant of each IMU factor, refreshed by outer iterations, and the model error is folded into
-    the accelerometer-bias process noise.
-    gravity_error_sigma, gravity_error_tau_s: the estimator gravity's error against the real field:
-    measured J2 against EGM2008 20x20 along the paper's orbit, 7e-5 m/s^2 rms per axis with a 1/e
-    correlation time of 230 s. star_max_offset_s: star measurements farther than this from a keyframe are
-    not used (default half an interval). refresh_m: rebuild an IMU factor when its path moved this far.
-    use_star_vectors: one direction factor per star from /star_vectors instead of the /star attitudes
-    (when the log has them). use_star_cov: star attitudes with the per-frame /star/cov when present.
-    star_gate_probability: chi-square (2 dof) acceptance probability of the star screening.
-    """
-
-    keyframe_interval_s: float = 1.0
-    outer_iterations: int = 3
-    outer_tol_m: float = 0.02
-    use_pseudorange_rate: bool = True
-    robust: str | None = None
-    robust_k: float = 3.0
-    gravity_degree: int = 2
-    gravity_mode: str = "variation"
-    accel_extra_psd: float = 0.0
-    gravity_error_sigma: float = 7e-5
-    gravity_error_tau_s: float = 230.0
-    gravity_variables: bool = True
-    star_max_offset_s: float | None = None
-    use_star_vectors: bool = False
-    use_star_cov: bool = True
-    star_gate_probability: float = 0.99999
-    lm_max_iterations: int = 30
-    refresh_m: float | None = None
-    covariance: bool = True
-
-    def __post_init__(self) -> None:
-        if self.refresh_m is None:
-            # with gravity variables an IMU factor depends on the path only through the gravity variation
-            # inside its interval (second order: < 2e-7 m/s^2 for 50 m); without, through gravity itself
-            self.refresh_m = 50.0 if self.gravity_variables else 3.0
-
-    @classmethod
-    def from_kwargs(cls, **opts) -> SmootherOptions:
-        """Build from keyword options; unknown names are input errors."""
-        names = set(cls.__dataclass_fields__)
-        bad = [k for k in opts if k not in names]
-        if bad:
-            raise FgnavInputError(f"smoother options: unknown {bad}; valid: {sorted(names)}")
-        return cls(**opts)
 
 
 @dataclass
