@@ -43,9 +43,11 @@ def run_producer(producer: str, runlog_path: str | os.PathLike, progress: bool =
             est.method = producer
         return ests
     if producer in ("ekf", "ekf-rts"):
-        from baselines.ekf import run_ekf
+        from baselines.ekf import EkfOptions, run_ekf
 
-        result = _as_list(run_ekf(path, rts=producer == "ekf-rts", progress=progress, **options))
+        live = options.pop("live", None)
+        result = list(run_ekf(path, EkfOptions(**options), rts=producer == "ekf-rts", progress=progress,
+                              live=live).values())
     elif producer == "batch":
         from fgnav.smoother import run_batch
 

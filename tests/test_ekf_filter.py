@@ -2,9 +2,11 @@
 
 import numpy as np
 import pytest
+from scenario_cuts import effective_samples
 from scipy.integrate import solve_ivp
+from scipy.stats import chi2
 
-from baselines.ekf import run_ekf
+from baselines.ekf import EkfOptions, run_ekf
 from fgnav import attitude as att
 from fgnav.frames import EarthOrientation
 from fgnav.gnss.constellation import builtin_constellation
@@ -124,13 +126,16 @@ def nominal_log(tmp_path_factory):
 def nominal_run(nominal_log):
     from fgnav.runlog import read_runlog
 
-    ekf, rts = run_ekf(nominal_log, rts=True)
-    return read_runlog(nominal_log), ekf, rts
+    out = run_ekf(nominal_log, rts=True)
+    return read_runlog(nominal_log), out["ekf"], out["ekf-rts"]
 
 
 def test_errors_within_own_three_sigma(nominal_run):
     """After 100 s of convergence, >= 97 % of position/velocity/attitude errors lie inside the filter's 3 sigma
-    (a consistent Gaussian filter: 99.7 %), and the time-averaged NEES per block is below 2x its dimension."""
+    (a consistent Gaussian filter: 99.7 %), and the time-averaged NEES per 3x3 block lies in the two-sided 95 %
+    chi-square interval for its effective number of independent samples N_eff (from the autocorrelation of the
+    NEES series): chi2(0.025 / 0.975, 3 N_eff) / N_eff. On this 300 s window (N_eff 9-15) a covariance 2x too
+    large fails every block, 2x too small fails velocity and attitude."""
     log, ekf, _ = nominal_run
     dr, dv, dth = errors(ekf, log)
     late = ekf.t >= 100.0
@@ -138,10 +143,15 @@ def test_errors_within_own_three_sigma(nominal_run):
                        ("attitude", dth, ekf.sigma_att)):
         frac = np.mean(np.abs(e[late]) < 3 * s[late])
         assert frac >= 0.97, f"{name}: {frac:.3f} of errors within 3 sigma, bound 0.97"
-    P = ekf.cov[late]
-    for name, e, sl in (("position", dr, slice(0, 3)), ("velocity", dv, slice(3, 6)), ("attitude", dth, slice(6, 9))):
-        nees = np.mean(np.einsum("ni,nij,nj->n", e[late], np.linalg.inv(P[:, sl, sl]), e[late]))
-        assert 0.3 < nees < 6.0, f"{name} time-averaged NEES {nees:.2f}, expected near 3 (bounds 0.3-6)"
+    blocks = {name: ekf.cov[:, sl, sl] for name, sl in (("position", slice(0, 3)), ("velocity", slice(3, 6)),
+                                                        ("attitude", slice(6, 9)))}
+    for name, e, cov in (("position", dr, blocks["position"]), ("velocity", dv, blocks["velocity"]),
+                         ("attitude", dth, blocks["attitude"])):
+        series = np.einsum("ni,nij,nj->n", e[late], np.linalg.inv(cov[late]), e[late])
+        n_eff = effective_samples(series)
+        lo, hi = chi2.ppf(0.025, 3 * n_eff) / n_eff, chi2.ppf(0.975, 3 * n_eff) / n_eff
+        nees = float(np.mean(series))
+        assert lo < nees < hi, f"{name} time-averaged NEES {nees:.2f} outside [{lo:.2f}, {hi:.2f}] (N_eff {n_eff:.1f})"
 
 
 def test_accuracy_beats_paper_bounds(nominal_run):
@@ -185,7 +195,7 @@ def test_pseudorange_jump_is_gated(tmp_path, nominal_log, nominal_run):
     it equals the clean one to well within its sigma."""
     _, ekf_clean, _ = nominal_run
     bad = make_runlog(tmp_path / "jump.h5", duration_s=400.0, seed=11, pr_jump=(200.0, 2, 1000.0))
-    ekf = run_ekf(bad)
+    ekf = run_ekf(bad)["ekf"]
     mon = ekf.monitor
     hit = (mon["meas_kind"] == 0) & np.isclose(mon["meas_t"], 200.0) & (mon["meas_status"] == 1)
     assert hit.sum() == 1, f"{hit.sum()} pseudoranges gated at 200 s, expected 1"
@@ -203,7 +213,7 @@ def test_off_grid_gnss_times_and_2hz_star(tmp_path):
     from fgnav.runlog import read_runlog
 
     log = read_runlog(path)
-    ekf = run_ekf(path)
+    ekf = run_ekf(path)["ekf"]
     assert np.all(np.diff(ekf.t) == 1.0) and ekf.t[0] == 0.0, "outputs must be at integer seconds"
     dr, dv, dth = errors(ekf, log)
     late = ekf.t >= 100.0
@@ -220,7 +230,7 @@ def test_paper_state_without_empirical_accelerations(nominal_log, nominal_run):
     from baselines.ekf.model import STATE_ORDER
 
     log, _, _ = nominal_run
-    ekf = run_ekf(nominal_log, empirical_accel_sigma=0.0, gravity_psd=1e-7)
+    ekf = run_ekf(nominal_log, EkfOptions(empirical_accel_sigma=0.0, gravity_psd=1e-7))["ekf"]
     assert ekf.cov.shape[1:] == (17, 17) and ekf.state_order == STATE_ORDER
     dr = errors(ekf, log)[0]
     late = ekf.t >= 100.0
@@ -228,11 +238,32 @@ def test_paper_state_without_empirical_accelerations(nominal_log, nominal_run):
     assert frac >= 0.97, f"position: {frac:.3f} of errors within 3 sigma, bound 0.97"
 
 
-def test_unknown_option_is_an_input_error(nominal_log):
+def test_live_logger_closed_when_the_run_fails(tmp_path):
+    """A run log the filter cannot use (no /imu) raises a one-line input error naming the file, and the live
+    logger it was given is closed all the same."""
+    import h5py
+
     from fgnav.errors import FgnavInputError
 
-    with pytest.raises(FgnavInputError, match="gate_prob"):
-        run_ekf(nominal_log, gate_prob=0.99)
+    src = make_runlog(tmp_path / "full.h5", duration_s=20.0, seed=3)
+    dst = tmp_path / "no_imu.h5"
+    with h5py.File(src, "r") as a, h5py.File(dst, "w") as b:
+        for key, value in a.attrs.items():
+            b.attrs[key] = value
+        for name in a:
+            if name != "imu":
+                a.copy(name, b)
+
+    class Recorder:
+        closed = False
+
+        def close(self):
+            self.closed = True
+
+    rec = Recorder()
+    with pytest.raises(FgnavInputError, match="no_imu.h5.*'/imu'"):
+        run_ekf(dst, live=rec)
+    assert rec.closed, "live logger left open after a failed run"
 
 
 def test_live_logger_receives_every_epoch(nominal_log):
@@ -252,7 +283,7 @@ def test_live_logger_receives_every_epoch(nominal_log):
             self.closed = True
 
     rec = Recorder()
-    ekf = run_ekf(nominal_log, live=rec)
+    ekf = run_ekf(nominal_log, live=rec)["ekf"]
     assert rec.closed and len(rec.states) == len(ekf.t) == len(rec.monitors)
     assert np.allclose(rec.states[-1][1], ekf.sigma_r[-1])
     assert all(m["cov_min_eig"] > 0 for m in rec.monitors)

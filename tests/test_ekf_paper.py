@@ -26,7 +26,8 @@ def _run(tmp_path_factory, name):
 
     path = tmp_path_factory.mktemp(name) / "run.h5"
     simulate_to_file(SCENARIOS / f"{name}.toml", path)
-    ekf, rts = run_ekf(path, rts=True)
+    result = run_ekf(path, rts=True)
+    ekf, rts = result["ekf"], result["ekf-rts"]
     log = read_runlog(path)
     out = {}
     for est in (ekf, rts):

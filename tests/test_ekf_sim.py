@@ -15,8 +15,8 @@ def outage_run(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("ekf_sim")
     path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_continuous", 500.0, [(200.0, 350.0)], seed=5), tmp / "run.h5")
-    ekf, rts = run_ekf(path, rts=True)
-    return read_runlog(path), ekf, rts
+    out = run_ekf(path, rts=True)
+    return read_runlog(path), out["ekf"], out["ekf-rts"]
 
 
 def test_consistent_through_outage(outage_run):
@@ -72,5 +72,5 @@ def test_runs_without_truth(tmp_path, outage_run):
         for name in a:
             if name != "truth":
                 a.copy(name, b)
-    est = run_ekf(dst)
+    est = run_ekf(dst)["ekf"]
     assert np.array_equal(est.r_eci, ekf.r_eci)

@@ -15,7 +15,7 @@ import pytest
 from scenario_cuts import cut_scenario, effective_samples, state_errors
 from scipy.stats import chi2
 
-from baselines.ekf import run_ekf
+from baselines.ekf import EkfOptions, run_ekf
 from fgnav import attitude as att
 from fgnav.runlog import read_runlog
 
@@ -31,9 +31,9 @@ def image_run(tmp_path_factory):
     path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_star_image", DURATION_S, file_name="img.toml"), tmp / "run.h5")
     log = read_runlog(path)
     assert log.star_vectors is not None and log.star.cov is not None
-    vec = run_ekf(path, use_star_vectors=True)
-    quat_cov = run_ekf(path)
-    quat_attrs = run_ekf(path, use_star_cov=False)
+    vec = run_ekf(path, EkfOptions(use_star_vectors=True))["ekf"]
+    quat_cov = run_ekf(path)["ekf"]
+    quat_attrs = run_ekf(path, EkfOptions(use_star_cov=False))["ekf"]
     return path, log, vec, quat_cov, quat_attrs
 
 
@@ -99,7 +99,7 @@ def test_misidentified_star_is_gated(tmp_path, image_run):
         cat = h5["star_vectors/catalog"][()]
         cat[bad] = cat[other]
         h5["star_vectors/catalog"][...] = cat
-    est = run_ekf(corrupt, use_star_vectors=True)
+    est = run_ekf(corrupt, EkfOptions(use_star_vectors=True))["ekf"]
     mon = est.monitor
     at = np.flatnonzero((mon["meas_t"] == 150.0) & (mon["meas_kind"] == 3))
     j = at[mon["meas_prn"][at] == sv["hip"][bad]]
@@ -113,10 +113,10 @@ def test_misidentified_star_is_gated(tmp_path, image_run):
             arr = np.delete(h5["star_vectors"][name][()], bad, axis=0)
             del h5["star_vectors"][name]
             h5["star_vectors"][name] = arr
-    ref = run_ekf(dropped, use_star_vectors=True)
+    ref = run_ekf(dropped, EkfOptions(use_star_vectors=True))["ekf"]
     diff = np.max(np.abs(att.attitude_error_body(ref.q_ib, est.q_ib)))
     assert diff < 1e-12, f"gated star changed the attitude by {diff:.2e} rad against the log without it"
-    ungated = run_ekf(corrupt, use_star_vectors=True, gate_probability=1.0)
+    ungated = run_ekf(corrupt, EkfOptions(use_star_vectors=True, gate_probability=1.0))["ekf"]
     k = int(np.flatnonzero(ungated.t == 150.0)[0])
     pull = np.max(np.abs(att.attitude_error_body(vec.q_ib[k], ungated.q_ib[k]) / vec.sigma_att[k]))
     assert pull > 10.0, f"ungated misidentified star pulled the attitude by only {pull:.1f} sigma"
@@ -129,7 +129,7 @@ def test_without_star_vectors_falls_back_to_quaternion(tmp_path, image_run):
     shutil.copyfile(path, bare)
     with h5py.File(bare, "r+") as h5:
         del h5["star_vectors"]
-    est = run_ekf(bare, use_star_vectors=True)
+    est = run_ekf(bare, EkfOptions(use_star_vectors=True))["ekf"]
     assert est.attrs["star_coupling"] == "quaternion_cov" and quat_cov.attrs["star_coupling"] == "quaternion_cov"
     np.testing.assert_array_equal(est.q_ib, quat_cov.q_ib)
     np.testing.assert_array_equal(est.r_eci, quat_cov.r_eci)
@@ -143,10 +143,10 @@ def test_quaternion_update_uses_per_frame_covariance(tmp_path, image_run):
     shutil.copyfile(path, scaled)
     with h5py.File(scaled, "r+") as h5:
         h5["star/cov"][...] = 100.0 * h5["star/cov"][()]
-    big = run_ekf(scaled)
+    big = run_ekf(scaled)["ekf"]
     sel = big.t >= SETTLED_S
     growth = np.median(big.sigma_att[sel] / quat_cov.sigma_att[sel], axis=0)
     assert np.all(growth > 2.0), f"attitude sigma grew only {growth} with a 100x star covariance"
-    same = run_ekf(scaled, use_star_cov=False)
+    same = run_ekf(scaled, EkfOptions(use_star_cov=False))["ekf"]
     np.testing.assert_array_equal(same.sigma_att, quat_attrs.sigma_att)
     assert quat_attrs.attrs["star_coupling"] == "quaternion"

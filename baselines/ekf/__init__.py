@@ -1,35 +1,29 @@
 """The reference error-state EKF in J2000 (Lu, Yang, Zhou 2011, eqs. 3-16) and its RTS smoother.
 
-``run_ekf(runlog_path)`` returns the filter's :class:`fgnav.estimate.Estimate` (method ``ekf``);
-``run_ekf(runlog_path, rts=True)`` returns ``(ekf, ekf_rts)``, the filter and the Rauch-Tung-Striebel
-smoothed estimates from one filter pass. Model: :mod:`baselines.ekf.model`; filter loop:
-:mod:`baselines.ekf.filter`; smoother: :mod:`baselines.ekf.rts`.
+``run_ekf(log_or_path)`` returns ``{"ekf": Estimate}``; ``run_ekf(log_or_path, rts=True)`` also the
+Rauch-Tung-Striebel smoothed estimate ``"ekf-rts"`` from the same filter pass. Options as data:
+:class:`EkfOptions`. The filter object: :mod:`baselines.ekf.engine`; its measurement models:
+:mod:`baselines.ekf.measurements`; epochs: :mod:`baselines.ekf.schedule`; the loop: :mod:`baselines.ekf.filter`;
+monitors and live view: :mod:`baselines.ekf.observers`; error-state model: :mod:`baselines.ekf.model`;
+smoother: :mod:`baselines.ekf.rts`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 
 import numpy as np
 
-from baselines.ekf.filter import EkfOptions, FilterHistory, covariance_health, run_filter
+from baselines.ekf.filter import EkfOptions, FilterHistory, run_filter
 from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, R_IDX, STATE_ORDER, STATE_ORDER_EMPIRICAL, TH_IDX, V_IDX
+from baselines.ekf.observers import LiveView, covariance_health
 from baselines.ekf.rts import rts_smooth
 from fgnav import attitude as att
-from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate
+from fgnav.runlog import RunLog, read_runlog
 
 __all__ = ["EkfOptions", "run_ekf"]
-
-
-def _options(options: dict) -> EkfOptions:
-    names = {f.name for f in dataclasses.fields(EkfOptions)}
-    unknown = sorted(set(options) - names)
-    if unknown:
-        raise FgnavInputError(f"run_ekf: unknown options {unknown}; valid: {sorted(names)}")
-    return EkfOptions(**options)
 
 
 def _estimate(method: str, hist: FilterHistory, sel: np.ndarray, states: dict, P: np.ndarray,
@@ -46,31 +40,36 @@ def _estimate(method: str, hist: FilterHistory, sel: np.ndarray, states: dict, P
         run_log=path, wall_time_s=wall, attrs=attrs, monitor=monitor)
 
 
-def run_ekf(runlog_path: str | os.PathLike, rts: bool = False, progress: bool = False, live=None,
-            **options) -> Estimate | tuple[Estimate, Estimate]:
-    """Run the EKF (and with ``rts=True`` its RTS smoother) on a run log; outputs at integer seconds.
+def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None = None, *, rts: bool = False,
+            progress: bool = False, live=None) -> dict[str, Estimate]:
+    """Run the EKF (and with ``rts=True`` its RTS smoother) on a run log; outputs every ``output_step_s``.
 
-    Options (:class:`EkfOptions`): ``gravity_degree`` (2 = J2), ``empirical_accel_sigma`` (m/s^2, 7e-5;
-    0 gives the paper's 17-state filter) and ``empirical_accel_tau_s`` (300 s): Gauss-Markov empirical
-    accelerations for the field beyond J2; ``gravity_psd`` (m^2/s^3, 1e-8, white acceleration on dv),
-    ``light_time_block_s`` (10 s), ``gate_probability`` (chi-square gate, 0.99999),
-    ``cov_step_s`` (longest covariance step, 1 s), ``output_step_s`` (1 s), ``use_pseudorange``,
+    Returns ``{"ekf": ...}`` or ``{"ekf": ..., "ekf-rts": ...}``. ``log_or_path``: a :class:`fgnav.runlog.RunLog`
+    already read, or its path. Options (:class:`EkfOptions`, defaults when None): ``gravity_degree`` (2 = J2),
+    ``empirical_accel_sigma`` (m/s^2, 7e-5; 0 gives the paper's 17-state filter) and ``empirical_accel_tau_s``
+    (300 s): Gauss-Markov empirical accelerations for the field beyond J2; ``gravity_psd`` (m^2/s^3, 1e-8,
+    white acceleration on dv), ``light_time_block_s`` (10 s), ``gate_probability`` (chi-square gate,
+    0.99999), ``cov_step_s`` (longest covariance step, 1 s), ``output_step_s`` (1 s), ``use_pseudorange``,
     ``use_pseudorange_rate``, ``use_star``, ``use_star_vectors`` (one 2-dof direction update per star from
     ``/star_vectors`` instead of the ``/star`` quaternion, when the log has them; monitor rows with
     ``meas_kind`` 3 and ``meas_prn`` the star's catalog number, attrs ``n_star_vector_used``/``_rejected``),
     ``use_star_cov`` (quaternion updates with the per-frame ``/star/cov`` when present, default True; attr
     ``star_coupling`` says which model ran), ``pseudorange_sigma``/``pseudorange_rate_sigma`` (override
-    the log's), ``store_cov`` (full covariance in the estimate). The estimate carries the covariance in
-    :data:`baselines.ekf.model.STATE_ORDER`, the gating counts as attributes and the monitor arrays.
-    Works without ``/truth``. ``live``: optional live logger (``fgnav.evaluate.view.LiveLogger``) that
-    receives the state, sigmas and monitors at every filter epoch.
+    the log's), ``store_cov`` (full covariance in the estimate). Every estimate carries the position,
+    velocity and attitude covariance blocks, the full covariance in :data:`baselines.ekf.model.STATE_ORDER`
+    (``store_cov``), the gating counts as attributes and the monitor arrays. Works without ``/truth``.
+    ``live``: optional live logger (``fgnav.evaluate.view.LiveLogger``) that receives the state, sigmas and
+    monitors at every filter epoch; closed when the run ends, also on error.
     """
-    from fgnav.runlog import read_runlog
-
-    opts = _options(options)
+    opts = options if options is not None else EkfOptions()
+    view = LiveView(live) if live is not None else None
     start = time.perf_counter()
-    log = read_runlog(runlog_path, load_truth=False)
-    hist = run_filter(log, opts, progress=progress, live=live)
+    try:
+        log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
+        hist = run_filter(log, opts, progress=progress, observers=(view,) if view is not None else ())
+    finally:
+        if view is not None:
+            view.close()
     t_filter = time.perf_counter() - start
 
     step = opts.output_step_s
@@ -90,7 +89,7 @@ def run_ekf(runlog_path: str | os.PathLike, rts: bool = False, progress: bool = 
             acc = np.zeros(len(sel), np.int64)
             np.add.at(acc, slot[ok], mon[name][ok])
             monitor[name] = acc.astype(mon[name].dtype)
-    for name in ("meas_t", "meas_prn", "meas_kind", "meas_status", "meas_nis", "meas_residual"):
+    for name in ("meas_t", "meas_prn", "meas_kind", "meas_status", "meas_nis", "meas_residual", "meas_weight"):
         monitor[name] = mon[name]
     attrs = {f"n_{k}": int(v) for k, v in hist.counts.items()}
     attrs.update({"gravity_degree": opts.gravity_degree, "gravity_psd": opts.gravity_psd,
@@ -100,11 +99,11 @@ def run_ekf(runlog_path: str | os.PathLike, rts: bool = False, progress: bool = 
                   "attitude_error": "body-frame right perturbation R_true = R_est Exp(dtheta)"})
     states = {"r": hist.r[sel], "v": hist.v[sel], "q": hist.q[sel], "bg": hist.bg[sel], "ba": hist.ba[sel],
               "cb": hist.cb[sel], "cd": hist.cd[sel]}
-    path = str(runlog_path)
+    path = str(log_or_path if not isinstance(log_or_path, RunLog) else log_or_path.path)
     ekf = _estimate("ekf", hist, sel, states, P_out, log.epoch_gps_s, path, t_filter, opts.store_cov,
                     dict(attrs), monitor)
     if not rts:
-        return ekf
+        return {"ekf": ekf}
 
     s, Ps = rts_smooth(hist)
     s_out = s[sel]
@@ -120,4 +119,4 @@ def run_ekf(runlog_path: str | os.PathLike, rts: bool = False, progress: bool = 
                       "cov_asymmetry": np.zeros(len(sel))})
     smoothed = _estimate("ekf-rts", hist, sel, states_s, Ps_out, log.epoch_gps_s, path,
                          time.perf_counter() - start, opts.store_cov, dict(attrs), monitor_s)
-    return ekf, smoothed
+    return {"ekf": ekf, "ekf-rts": smoothed}

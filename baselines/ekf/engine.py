@@ -1,0 +1,193 @@
+"""The closed-loop error-state EKF of Lu, Yang, Zhou (2011) as one object: predict, update, feedback.
+
+Nominal state x = (r, v, q_ib, b_g, b_a, clock bias, clock drift[, empirical acceleration]) propagated by the
+strapdown mechanization (:mod:`fgnav.ins`) at the IMU rate; error state dx (:mod:`baselines.ekf.model`) with
+covariance P. One epoch is ``predict(k)`` (mechanization and covariance over the IMU samples up to k),
+any number of ``update`` calls (each measurement against the error state accumulated so far, P of the
+moment) and ``feedback()`` (dx injected into the nominal state and reset to zero).
+
+Over an epoch span (<= ``cov_step_s``, 1 s) F is nearly constant (|F dt| <= 2.4e-6 for the gravity gradient,
+1e-3 for the body rate), so F at the mid-span state with the third-order Van Loan expansion
+(:func:`model.discretize`) is exact to ~1e-9; propagating P at the 100 Hz IMU rate would buy nothing.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from baselines.ekf import model
+from baselines.ekf.measurements import ALL_STATES, MeasStatus
+from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, R_IDX, TH_IDX, V_IDX
+from fgnav import attitude as att
+from fgnav import ins
+from fgnav.errors import FgnavInputError
+
+
+class UpdateResult(NamedTuple):
+    """What :meth:`ErrorStateEkf.update` did: status (USED or GATED), the NIS nu^T S^-1 nu and the
+    innovation nu = y - H dx (scalar or (m,))."""
+
+    status: MeasStatus
+    nis: float
+    innovation: float | np.ndarray
+
+
+def _as3(value, name: str) -> np.ndarray:
+    arr = np.asarray(value, float).reshape(-1)
+    if arr.size == 1:
+        arr = np.repeat(arr, 3)
+    if arr.size != 3:
+        raise FgnavInputError(f"run log '/initial/{name}': expected 3 values, got {value!r}")
+    return arr
+
+
+def initial_covariance(ini, n_state: int, empirical_sigma: float) -> np.ndarray:
+    """Diagonal P0 from the run log's initial sigmas (``/initial``), empirical accelerations at their
+    stationary sigma."""
+    return np.diag(np.concatenate([_as3(ini.sigma_r, "sigma_r") ** 2, _as3(ini.sigma_v, "sigma_v") ** 2,
+                                   _as3(ini.sigma_att, "sigma_att") ** 2,
+                                   _as3(ini.sigma_gyro_bias, "sigma_gyro_bias") ** 2,
+                                   _as3(ini.sigma_accel_bias, "sigma_accel_bias") ** 2,
+                                   [float(ini.sigma_clock_bias) ** 2, float(ini.sigma_clock_drift) ** 2],
+                                   np.full(n_state - model.N_STATE, empirical_sigma**2)]))
+
+
+class ErrorStateEkf:
+    """Closed-loop error-state EKF on an IMU sample grid (t_imu (N,), uniform step dt; gyro, accel (N,3)).
+
+    Public state after each call: ``t`` (s) and ``k`` (IMU index) of the epoch, nominal ``r``, ``v`` (J2000),
+    ``q`` (q_ib), ``bg``, ``ba``, ``cb``, ``cd``, ``ea``; ``P`` and the accumulated ``dx``; from the last
+    ``predict`` ``phi`` and ``P_prior``; from the last ``feedback`` ``correction`` (the injected dx) and
+    ``asymmetry`` (max|P - P^T| / max|P| before symmetrising).
+    """
+
+    def __init__(self, initial, t_imu: np.ndarray, gyro: np.ndarray, accel: np.ndarray, dt: float, gravity,
+                 noise: model.NoiseModel):
+        self.t_imu, self.gyro, self.accel, self.dt = t_imu, gyro, accel, dt
+        self.gravity = gravity
+        self.noise = noise
+        self.n_state = noise.n_state
+        self.empirical = self.n_state > model.N_STATE
+        self._qc = model.noise_covariance_rate(np.eye(3), noise)
+        self._eye = np.eye(self.n_state)
+        self.k = 0
+        self.t = t_imu[0]
+        self.r = np.asarray(initial.r_eci, float).copy()
+        self.v = np.asarray(initial.v_eci, float).copy()
+        self.q = np.asarray(initial.q_ib, float) / np.linalg.norm(initial.q_ib)
+        self.bg = np.asarray(initial.gyro_bias, float).copy()
+        self.ba = np.asarray(initial.accel_bias, float).copy()
+        self.cb = float(initial.clock_bias)
+        self.cd = float(initial.clock_drift)
+        self.ea = np.zeros(3)
+        self.P = initial_covariance(initial, self.n_state, noise.empirical_sigma)
+        self.P_prior = self.P
+        self.phi = self._eye
+        self.dx = np.zeros(self.n_state)
+        self.correction = self.dx
+        self.asymmetry = 0.0
+        self._corrected = False
+
+    @property
+    def w_now(self) -> np.ndarray:
+        """Bias-corrected body rate at the epoch (rad/s)."""
+        return self.gyro[self.k] - self.bg
+
+    def predict(self, k: int) -> None:
+        """Mechanize from the current IMU sample to sample k and propagate P over the span (eqs. 11-15):
+        P <- Phi P Phi^T + Qd with F at the mid-span attitude, position, mean rate and specific force."""
+        k0 = self.k
+        if k <= k0:
+            self.phi = self._eye
+            self.P_prior = self.P
+            return
+        gyro, accel, noise = self.gyro[k0:k + 1], self.accel[k0:k + 1], self.noise
+        traj = ins.propagate(ins.InsState(self.r, self.v, self.q), gyro, accel, self.dt, self.gravity,
+                             gyro_bias=self.bg, accel_bias=self.ba,
+                             extra_accel_eci=self.ea if self.empirical else None, n_iter=1)
+        span = (k - k0) * self.dt
+        m = (k - k0) // 2
+        F = model.error_dynamics(att.quat_to_rotmat(traj.q_ib[m]), accel.mean(axis=0) - self.ba,
+                                 gyro.mean(axis=0) - self.bg, self.gravity.gradient(traj.r_eci[m]), noise)
+        self.phi, Qd = model.discretize(F, self._qc, span)
+        self.P = self.phi @ self.P @ self.phi.T + Qd
+        self.P_prior = self.P
+        self.r = traj.r_eci[-1].copy()
+        self.v = traj.v_eci[-1].copy()
+        self.q = traj.q_ib[-1].copy()
+        self.bg = self.bg * np.exp(-span / noise.gyro_bias_tau_s)
+        self.ba = self.ba * np.exp(-span / noise.accel_bias_tau_s)
+        if self.empirical:
+            self.ea = self.ea * np.exp(-span / noise.empirical_tau_s)
+        if noise.clock_beta > 0:
+            decay = np.exp(-noise.clock_beta * span)
+            self.cb += self.cd * (1.0 - decay) / noise.clock_beta
+            self.cd *= decay
+        else:
+            self.cb += self.cd * span
+        self.k = k
+        self.t = self.t_imu[k]
+
+    def update(self, y, H: np.ndarray, R, gate: float, cols: slice = ALL_STATES) -> UpdateResult:
+        """One measurement update, Joseph form, with a chi-square gate on the NIS (every measurement type).
+
+        Innovation nu = y - H dx against the error state accumulated in this epoch, S = H P H^T + R,
+        NIS = nu^T S^-1 nu; if NIS > ``gate`` (or is not finite) the measurement is GATED and nothing changes;
+        else K = P H^T S^-1, dx += K nu, P = (I - K H) P (I - K H)^T + K R K^T (Joseph: symmetric and
+        positive whatever the rounding). H (m, c) acts on the error-state columns ``cols`` (the others are
+        zero); a scalar y takes a row H (c,) and a variance R, divided instead of inverted; a scalar R with a
+        vector y stands for R I_m.
+        """
+        P, dx = self.P, self.dx
+        if np.ndim(y) == 0:
+            ph = P[:, cols] @ H
+            s = float(H @ ph[cols]) + R
+            nu = float(y - H @ dx[cols])
+            nis = nu * nu / s
+            if not nis <= gate:
+                return UpdateResult(MeasStatus.GATED, nis, nu)
+            gain = ph / s
+            dx += gain * nu
+            A = self._eye.copy()
+            A[:, cols] -= np.outer(gain, H)
+            self.P = A @ P @ A.T + R * np.outer(gain, gain)
+        else:
+            isotropic = np.ndim(R) == 0
+            pht = P[:, cols] @ H.T
+            S = H @ pht[cols] + (R * np.eye(len(y)) if isotropic else R)
+            S_inv = np.linalg.inv(S)
+            nu = y - H @ dx[cols]
+            nis = float(nu @ S_inv @ nu)
+            if not nis <= gate:
+                return UpdateResult(MeasStatus.GATED, nis, nu)
+            gain = pht @ S_inv
+            dx += gain @ nu
+            A = self._eye.copy()
+            A[:, cols] -= gain @ H
+            self.P = A @ P @ A.T + (R * (gain @ gain.T) if isotropic else gain @ R @ gain.T)
+        self._corrected = True
+        return UpdateResult(MeasStatus.USED, nis, nu)
+
+    def feedback(self) -> None:
+        """Symmetrise P, inject the accumulated error state into the nominal state (r += dr, v += dv,
+        q <- q (x) Exp(dtheta), biases, clock, empirical accelerations) and reset it to zero."""
+        P = self.P
+        self.asymmetry = np.max(np.abs(P - P.T)) / np.max(np.abs(P))
+        self.P = 0.5 * (P + P.T)
+        dx = self.dx
+        if self._corrected:
+            self.r = self.r + dx[R_IDX]
+            self.v = self.v + dx[V_IDX]
+            q = att.quat_multiply(self.q, att.quat_from_rotvec(dx[TH_IDX]))
+            self.q = q / np.linalg.norm(q)
+            self.bg = self.bg + dx[BG_IDX]
+            self.ba = self.ba + dx[BA_IDX]
+            self.cb += dx[CB_IDX]
+            self.cd += dx[CD_IDX]
+            if self.empirical:
+                self.ea = self.ea + dx[EA_IDX]
+        self.correction = dx
+        self.dx = np.zeros(self.n_state)
+        self._corrected = False

@@ -1,0 +1,170 @@
+"""What watches the filter run: one observer interface for the monitors, the history, the live viewer and
+the progress bar.
+
+The filter loop calls ``on_measurement(record)`` after every measurement (applied, gated or unused) and
+``on_epoch(e, ekf)`` after every epoch's feedback; whoever creates an observer closes it (``close()``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from baselines.ekf.measurements import MeasKind, MeasMeta, MeasStatus
+from baselines.ekf.model import R_IDX, TH_IDX, V_IDX
+
+KIND_NAMES = {MeasKind.PSEUDORANGE: "pseudorange", MeasKind.PSEUDORANGE_RATE: "pseudorange_rate",
+              MeasKind.STAR: "star", MeasKind.STAR_VECTOR: "star_vector"}
+"""Attribute stem of each kind's counts (``n_<stem>_used``, ``n_<stem>_rejected``)."""
+
+
+class MeasurementRecord(NamedTuple):
+    """One monitor row: identity, status, NIS, residual (the innovation for a scalar, its norm otherwise;
+    NaN when unused) and the weight the filter applied (1 used, 0 gated or unused)."""
+
+    meta: MeasMeta
+    status: MeasStatus
+    nis: float
+    residual: float
+    weight: float
+
+
+class FilterObserver:
+    """Base observer: every hook does nothing."""
+
+    def on_measurement(self, record: MeasurementRecord) -> None:
+        """After each measurement of the epoch, in the order the filter took them."""
+
+    def on_epoch(self, e: int, ekf) -> None:
+        """After the feedback of epoch ``e`` (``ekf``: :class:`baselines.ekf.engine.ErrorStateEkf`)."""
+
+    def close(self) -> None:
+        """When the run ends (also on error)."""
+
+
+class EpochTally:
+    """Per-epoch counts: pseudoranges used, GNSS measurements (pseudoranges and rates) gated, whether any
+    star measurement (quaternion or direction) was used, and the NIS of every measurement of the epoch."""
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self) -> None:
+        self.n_gnss_used = 0
+        self.n_gnss_rejected = 0
+        self.star_used = 0
+        self.nis: list[float] = []
+
+    def add(self, rec: MeasurementRecord) -> None:
+        self.nis.append(rec.nis)
+        kind = rec.meta.kind
+        gnss = kind in (MeasKind.PSEUDORANGE, MeasKind.PSEUDORANGE_RATE)
+        if rec.status == MeasStatus.GATED and gnss:
+            self.n_gnss_rejected += 1
+        elif rec.status == MeasStatus.USED:
+            if kind == MeasKind.PSEUDORANGE:
+                self.n_gnss_used += 1
+            elif not gnss:
+                self.star_used = 1
+
+
+class MonitorArrays(FilterObserver):
+    """The estimate's monitor arrays (per epoch and per measurement) and the used/rejected counts per kind."""
+
+    def __init__(self, kinds: tuple[MeasKind, ...]):
+        self.counts = {f"{KIND_NAMES[k]}_{s}": 0 for k in kinds for s in ("used", "rejected")}
+        self.rows: list[MeasurementRecord] = []
+        self.epochs: list[tuple[int, int, int, float]] = []
+        self._tally = EpochTally()
+
+    def on_measurement(self, record: MeasurementRecord) -> None:
+        self.rows.append(record)
+        self._tally.add(record)
+        if record.status == MeasStatus.USED:
+            self.counts[KIND_NAMES[record.meta.kind] + "_used"] += 1
+        elif record.status == MeasStatus.GATED:
+            self.counts[KIND_NAMES[record.meta.kind] + "_rejected"] += 1
+
+    def on_epoch(self, e: int, ekf) -> None:
+        tally = self._tally
+        self.epochs.append((tally.n_gnss_used, tally.n_gnss_rejected, tally.star_used, ekf.asymmetry))
+        tally.reset()
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Per epoch ``n_gnss_used``, ``n_gnss_rejected``, ``star_used``, ``cov_asymmetry``; per measurement
+        ``meas_t``, ``meas_prn``, ``meas_kind``, ``meas_status``, ``meas_nis``, ``meas_residual``, ``meas_weight``."""
+        ep = self.epochs
+        rows = self.rows
+        return {
+            "n_gnss_used": np.array([x[0] for x in ep], np.int16),
+            "n_gnss_rejected": np.array([x[1] for x in ep], np.int16),
+            "star_used": np.array([x[2] for x in ep], np.int8),
+            "cov_asymmetry": np.array([x[3] for x in ep], float),
+            "meas_t": np.array([r.meta.t for r in rows], float),
+            "meas_prn": np.array([r.meta.prn for r in rows], np.int32),
+            "meas_kind": np.array([r.meta.kind for r in rows], np.int8),
+            "meas_status": np.array([r.status for r in rows], np.int8),
+            "meas_nis": np.array([r.nis for r in rows], float),
+            "meas_residual": np.array([r.residual for r in rows], float),
+            "meas_weight": np.array([r.weight for r in rows], float),
+        }
+
+
+class LiveView(FilterObserver):
+    """Streams every epoch to a live viewer (``fgnav.evaluate.view.LiveLogger``: ``log_state``,
+    ``log_monitor``, ``close``): state, sigmas, the epoch's counts and NIS, covariance health."""
+
+    def __init__(self, live):
+        self.live = live
+        self._tally = EpochTally()
+
+    def on_measurement(self, record: MeasurementRecord) -> None:
+        self._tally.add(record)
+
+    def on_epoch(self, e: int, ekf) -> None:
+        P, tally = ekf.P, self._tally
+        sig = np.sqrt(np.diag(P))
+        t = float(ekf.t)
+        self.live.log_state(t, ekf.r, ekf.v, ekf.q, sigma_r=sig[R_IDX], sigma_v=sig[V_IDX], sigma_att=sig[TH_IDX])
+        d = 1.0 / sig
+        ev = np.linalg.eigvalsh(P * d[:, None] * d[None, :])
+        self.live.log_monitor(t, n_gnss_used=tally.n_gnss_used, n_gnss_rejected=tally.n_gnss_rejected,
+                              star_used=tally.star_used, nis=np.array(tally.nis, float),
+                              cov_min_eig=float(np.linalg.eigvalsh(P)[0]), cov_condition=float(ev[-1] / ev[0]))
+        tally.reset()
+
+    def close(self) -> None:
+        self.live.close()
+
+
+class ProgressBar(FilterObserver):
+    """A tqdm bar over the run's time span, refreshed every 50 epochs."""
+
+    def __init__(self, t0: float, t1: float, n_epochs: int):
+        from tqdm import tqdm
+
+        self.t0 = t0
+        self.last = n_epochs - 1
+        self.bar = tqdm(total=float(t1 - t0), unit="s", desc="ekf", leave=False)
+
+    def on_epoch(self, e: int, ekf) -> None:
+        if e % 50 == 0 or e == self.last:
+            self.bar.n = float(ekf.t - self.t0)
+            self.bar.refresh()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def covariance_health(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per covariance (N,n,n): smallest eigenvalue (SI, mixed units) and the condition number of the
+    correlation matrix D^-1/2 P D^-1/2 (the raw condition number mixes units from 1e-14 rad^2/s^2 to 1e6 m^2
+    and says nothing). The asymmetry max|P - P^T| / max|P| is measured in the filter before symmetrising."""
+    Ps = 0.5 * (P + np.swapaxes(P, 1, 2))
+    min_eig = np.linalg.eigvalsh(Ps)[:, 0]
+    d = 1.0 / np.sqrt(np.clip(np.einsum("nii->ni", Ps), 1e-300, None))
+    corr = Ps * d[:, :, None] * d[:, None, :]
+    ev = np.linalg.eigvalsh(corr)
+    cond = ev[:, -1] / np.clip(ev[:, 0], 1e-300, None)
+    return min_eig, cond
