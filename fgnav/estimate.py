@@ -4,7 +4,9 @@ Root attributes ``format = "fgnav-estimate"``, ``version = 1``, ``epoch_gps_s``,
 ``wall_time_s`` and any estimator-specific extras (gating counts, per-update latency, ...). Datasets ``t``,
 ``r_eci``, ``v_eci``, ``q_ib``, ``gyro_bias``, ``accel_bias``, ``clock_bias`` (m), ``clock_drift`` (m/s),
 1-sigma ``sigma_r`` (N,3) m, ``sigma_v`` (N,3) m/s, ``sigma_att`` (N,3) rad (body-frame dtheta, right
-perturbation R_true = R_est Exp(dtheta)), optionally ``cov`` (N,n,n) with attribute ``state_order``.
+perturbation R_true = R_est Exp(dtheta)); the 3x3 covariance blocks ``cov_r`` (N,3,3) m^2, ``cov_v`` (N,3,3)
+(m/s)^2 and ``cov_att`` (N,3,3) rad^2 (the same body-frame dtheta), written by every method so that every
+estimate is judged by the same NEES; optionally the full ``cov`` (N,n,n) with attribute ``state_order``.
 Group ``/monitor`` (optional): per-epoch and per-measurement status arrays (see ``MONITOR_FIELDS``).
 """
 
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from enum import IntEnum
 from pathlib import Path
 
 import numpy as np
@@ -36,15 +39,42 @@ _FIELDS = {
     "sigma_v": (3, "m/s"),
     "sigma_att": (3, "rad"),
 }
+_BLOCKS = {"cov_r": "m^2", "cov_v": "(m/s)^2", "cov_att": "rad^2"}
 
 #: Monitor arrays: per epoch (``t``, ``n_gnss_used``, ``n_gnss_rejected``, ``star_used``, ``cov_min_eig``,
 #: ``cov_asymmetry``, ``cov_condition``) and per measurement (``meas_t``, ``meas_prn``, ``meas_kind``
-#: 0 pseudorange / 1 rate / 2 star, ``meas_status`` 0 used / 1 gated / 2 down-weighted / 3 other,
-#: ``meas_nis``, ``meas_residual``).
+#: (:class:`MeasKind`), ``meas_status`` (:class:`MeasStatus`), ``meas_nis``, ``meas_residual``, ``meas_weight``).
 MONITOR_FIELDS = ("t", "n_gnss_used", "n_gnss_rejected", "star_used", "cov_min_eig", "cov_asymmetry",
-                  "cov_condition", "meas_t", "meas_prn", "meas_kind", "meas_status", "meas_nis", "meas_residual")
-MEAS_KIND = {"pseudorange": 0, "pseudorange_rate": 1, "star": 2, "star_vector": 3}
-MEAS_STATUS = {"used": 0, "gated": 1, "downweighted": 2, "other": 3}
+                  "cov_condition", "meas_t", "meas_prn", "meas_kind", "meas_status", "meas_nis", "meas_residual",
+                  "meas_weight")
+
+
+class MeasKind(IntEnum):
+    """What a per-measurement monitor row is (``meas_kind``); ``meas_prn`` holds the PRN or the star's number."""
+
+    PSEUDORANGE = 0
+    PSEUDORANGE_RATE = 1
+    STAR = 2
+    STAR_VECTOR = 3
+
+
+class MeasStatus(IntEnum):
+    """What the estimator did with a measurement (``meas_status``), the same for every method.
+
+    USED: in the solution with its full weight, or a robust weight of at least :data:`REJECT_WEIGHT`;
+    GATED: refused by a test (innovation gate, screening, fault exclusion); DOWNWEIGHTED: a robust loss
+    applied a weight below :data:`REJECT_WEIGHT`; UNUSED: not processed (option off, no state at its time,
+    not finite). ``n_gnss_rejected`` counts GATED and DOWNWEIGHTED pseudoranges: those the estimator did not use.
+    """
+
+    USED = 0
+    GATED = 1
+    DOWNWEIGHTED = 2
+    UNUSED = 3
+
+
+#: A measurement down-weighted by a robust loss below this weight (1 = full weight) counts as rejected.
+REJECT_WEIGHT = 0.1
 
 
 @dataclass
@@ -64,6 +94,9 @@ class Estimate:
     sigma_r: np.ndarray
     sigma_v: np.ndarray
     sigma_att: np.ndarray
+    cov_r: np.ndarray | None = None
+    cov_v: np.ndarray | None = None
+    cov_att: np.ndarray | None = None
     cov: np.ndarray | None = None
     state_order: str | None = None
     run_log: str = ""
@@ -79,6 +112,13 @@ class Estimate:
             if arr.shape != expected:
                 raise ValueError(f"Estimate.{name} has shape {arr.shape}, expected {expected}")
             setattr(self, name, arr)
+        for name in _BLOCKS:
+            block = getattr(self, name)
+            if block is not None:
+                block = np.asarray(block, dtype=float)
+                if block.shape != (n, 3, 3):
+                    raise ValueError(f"Estimate.{name} has shape {block.shape}, expected {(n, 3, 3)}")
+                setattr(self, name, block)
         self.t = np.asarray(self.t, dtype=float)
 
 
@@ -96,6 +136,9 @@ def write_estimate(path: str | os.PathLike, est: Estimate) -> Path:
         write_dataset(h5, "t", est.t, "s")
         for name, (_, units) in _FIELDS.items():
             write_dataset(h5, name, getattr(est, name), units)
+        for name, units in _BLOCKS.items():
+            if getattr(est, name) is not None:
+                write_dataset(h5, name, getattr(est, name), units)
         if est.cov is not None:
             write_dataset(h5, "cov", est.cov, "SI (see state_order)")
             h5["cov"].attrs["state_order"] = est.state_order or ""
@@ -118,6 +161,9 @@ def read_estimate(path: str | os.PathLike, load_cov: bool = True) -> Estimate:
         for name, (width, _) in _FIELDS.items():
             shape = (len(t),) if width == 0 else (len(t), width)
             values[name] = read_array(path, h5, name, lambda s, shape=shape: s == shape, str(shape))
+        for name in _BLOCKS:
+            values[name] = read_array(path, h5, name, lambda s: s == (len(t), 3, 3), f"({len(t)}, 3, 3)",
+                                      required=False)
         cov = state_order = None
         if load_cov and "cov" in h5:
             cov = h5["cov"][()]

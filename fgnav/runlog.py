@@ -4,27 +4,31 @@ Schema (DESIGN.md "Files"), root attributes ``format = "fgnav-runlog"``, ``versi
 (int GPS seconds of the run start), optional ``scenario`` (TOML text), ``seed``, ``duration_s``.
 Every time dataset ``t`` is float64 seconds since ``epoch_gps_s``. Groups, all optional except ``/initial``:
 
-- ``/imu``: ``t`` (N), ``gyro`` (N,3) rad/s, ``accel`` (N,3) m/s^2 specific force, body frame;
-  attributes: rate_hz, gyro_noise_sigma, accel_noise_sigma (per sample), gyro_bias_sigma, gyro_bias_tau_s,
-  accel_bias_sigma, accel_bias_tau_s, gyro_range, accel_resolution.
+- ``/imu``: ``t`` (N), ``gyro`` (N,3) rad/s, ``accel`` (N,3) m/s^2 specific force, body frame; attributes
+  :class:`ImuSpec`.
 - ``/gnss``: ``t`` (M) receive time (GPST), ``prn`` (M), ``pseudorange`` (M) m, ``pseudorange_rate`` (M) m/s,
-  simulated logs also ``sat_pos_eci`` (M,3) and ``sat_clock`` (M) m; attributes pseudorange_sigma,
-  pseudorange_rate_sigma, lever_arm_b (3,), clock_q_bias (m^2/s), clock_q_drift (m^2/s^3), clock_beta (1/s),
-  ephemeris_source. ``/gnss/ephemeris``: one dataset per broadcast parameter.
-- ``/star``: ``t`` (S), ``q_ib`` (S,4), optional ``cov`` (S,3,3) rad^2 body frame; attributes rate_hz,
-  sigma_cross, sigma_roll (rad), q_bs (4,) sensor->body.
-- ``/star_vectors`` (star-image tracker): ``t``, ``frame``, ``body``, ``catalog``, ``sigma``.
+  simulated logs also ``sat_pos_eci`` (M,3) and ``sat_clock`` (M) m; attributes :class:`GnssSpec`.
+  ``/gnss/ephemeris``: one dataset per broadcast parameter; ``/gnss/precise``: SP3 orbit and clock tables.
+- ``/star``: ``t`` (S), ``q_ib`` (S,4), optional ``cov`` (S,3,3) rad^2 body frame; attributes :class:`StarSpec`.
+- ``/star_vectors`` (star-image tracker, :class:`StarVectorLog`): ``t``, ``frame``, ``body``, ``catalog``,
+  ``sigma``, ``hip``.
 - ``/initial``: the navigation system's initial estimate at t = 0 and its 1-sigma uncertainty.
 - ``/truth``: ``t``, ``r_eci``, ``v_eci``, ``q_ib``, ``w_ib_b``, ``gyro_bias``, ``accel_bias``, ``clock_bias`` (m),
   ``clock_drift`` (m/s).
 
 Measurements are absent where a sensor is out; nothing marks an outage but the missing rows.
+
+Each group is a typed record (:class:`ImuLog`, :class:`GnssLog`, :class:`StarLog`, :class:`StarVectorLog`)
+whose ``read`` checks it once (shapes, units, sorted time, complete and bounded sensor specification,
+positive-definite covariances), with the file, group and field in the error; estimators trust the records
+and never re-check them. Attributes beyond the specification (simulator settings, image statistics) are kept
+as the record's ``info``.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import h5py
@@ -67,45 +71,292 @@ UNITS = {
 }
 
 
-def _vec(n: int):
-    return lambda shape: len(shape) == 2 and shape[1] == n
-
-
 def _col(shape) -> bool:
     return len(shape) == 1
 
 
+def _where(path: Path | None, group: str, name: str) -> str:
+    return f"{path}: '/{group}' attribute '{name}'"
+
+
+def _spec_from_attrs(cls, path: Path | None, group: str, attrs: dict):
+    """Build a frozen spec dataclass from a group's attributes: every field present, finite and within the
+    bound its metadata states (``positive``, ``nonnegative``, ``shape``), else an error naming file, group,
+    attribute and value."""
+    values = {}
+    for f in fields(cls):
+        if f.name not in attrs:
+            raise FgnavInputError(f"{_where(path, group, f.name)} is missing ({f.metadata.get('doc', f.name)})")
+        raw = attrs[f.name]
+        kind = f.metadata.get("kind", "float")
+        if kind == "str":
+            values[f.name] = str(raw)
+            continue
+        arr = np.asarray(raw, dtype=float) if not isinstance(raw, str) else None
+        shape = f.metadata.get("shape", ())
+        if arr is None or arr.shape != shape or not np.all(np.isfinite(arr)):
+            raise FgnavInputError(f"{_where(path, group, f.name)} is {raw!r}; expected finite values of shape {shape}")
+        bound = f.metadata.get("bound")
+        raw = raw.tolist() if isinstance(raw, np.ndarray) else raw
+        if bound == "positive" and not np.all(arr > 0):
+            raise FgnavInputError(f"{_where(path, group, f.name)} is {raw!r}; must be > 0")
+        if bound == "nonnegative" and not np.all(arr >= 0):
+            raise FgnavInputError(f"{_where(path, group, f.name)} is {raw!r}; must be >= 0")
+        if bound == "unit" and abs(float(np.linalg.norm(arr)) - 1.0) > 1e-6:
+            raise FgnavInputError(f"{_where(path, group, f.name)} is {raw!r}; must be a unit quaternion")
+        values[f.name] = float(arr) if shape == () else arr
+    return cls(**values)
+
+
+def _spec_attrs(spec) -> dict:
+    return {f.name: getattr(spec, f.name) for f in fields(spec)}
+
+
+def _meta(doc: str, bound: str | None = None, shape: tuple = (), kind: str = "float") -> dict:
+    return {"doc": doc, "bound": bound, "shape": shape, "kind": kind}
+
+
+@dataclass(frozen=True)
+class ImuSpec:
+    """What the navigation system knows of its IMU (SI; white-noise sigmas are per sample)."""
+
+    rate_hz: float = field(metadata=_meta("sample rate, Hz", "positive"))
+    gyro_noise_sigma: float = field(metadata=_meta("gyro white noise per sample, rad/s", "positive"))
+    accel_noise_sigma: float = field(metadata=_meta("accelerometer white noise per sample, m/s^2", "positive"))
+    gyro_bias_sigma: float = field(metadata=_meta("gyro Markov bias stationary sigma, rad/s", "nonnegative"))
+    gyro_bias_tau_s: float = field(metadata=_meta("gyro bias correlation time, s", "positive"))
+    accel_bias_sigma: float = field(metadata=_meta("accelerometer Markov bias sigma, m/s^2", "nonnegative"))
+    accel_bias_tau_s: float = field(metadata=_meta("accelerometer bias correlation time, s", "positive"))
+    gyro_range: float = field(metadata=_meta("gyro measurement range, rad/s", "positive"))
+    accel_resolution: float = field(metadata=_meta("accelerometer quantisation step, m/s^2 (0: none)",
+                                                   "nonnegative"))
+
+
+@dataclass(frozen=True)
+class GnssSpec:
+    """What the navigation system knows of its GNSS receiver (SI)."""
+
+    rate_hz: float = field(metadata=_meta("measurement epoch rate, Hz", "positive"))
+    pseudorange_sigma: float = field(metadata=_meta("pseudorange noise, m", "positive"))
+    pseudorange_rate_sigma: float = field(metadata=_meta("pseudorange-rate noise, m/s", "positive"))
+    lever_arm_b: np.ndarray = field(metadata=_meta("antenna phase centre in the body frame, m", shape=(3,)))
+    clock_q_bias: float = field(metadata=_meta("clock bias white PSD, m^2/s", "nonnegative"))
+    clock_q_drift: float = field(metadata=_meta("clock drift white PSD, m^2/s^3", "nonnegative"))
+    clock_beta: float = field(metadata=_meta("clock drift Markov rate (0: random walk), 1/s", "nonnegative"))
+    ephemeris_source: str = field(metadata=_meta("where the satellite orbits come from", kind="str"))
+
+
+@dataclass(frozen=True)
+class StarSpec:
+    """What the navigation system knows of its star tracker: sensor-frame noise and mount (SI)."""
+
+    rate_hz: float = field(metadata=_meta("output rate, Hz", "positive"))
+    sigma_cross: float = field(metadata=_meta("cross-boresight noise, rad", "positive"))
+    sigma_roll: float = field(metadata=_meta("noise about the boresight, rad", "positive"))
+    q_bs: np.ndarray = field(metadata=_meta("sensor -> body quaternion [w, x, y, z]", "unit", (4,)))
+
+
 @dataclass
 class ImuLog:
-    """Strapdown IMU samples in the body frame."""
+    """Strapdown IMU samples in the body frame: ``t`` (N) s, ``gyro`` (N,3) rad/s, ``accel`` (N,3) m/s^2."""
 
     t: np.ndarray
     gyro: np.ndarray
     accel: np.ndarray
-    attrs: dict = field(default_factory=dict)
+    spec: ImuSpec
+    info: dict = field(default_factory=dict)
+
+    @property
+    def attrs(self) -> dict:
+        """Spec and info as one flat dict, the file's attribute layout."""
+        return {**_spec_attrs(self.spec), **self.info}
+
+    @classmethod
+    def read(cls, path: Path, g: h5py.Group) -> ImuLog:
+        """Read and check ``/imu``: shapes, time sorted, the spec complete."""
+        t = read_array(path, g, "t", _col, "(N,)")
+        n = (len(t), 3)
+        _check_times(path, "imu", t)
+        attrs = read_attrs(g)
+        spec = _spec_from_attrs(ImuSpec, path, "imu", attrs)
+        return cls(t=t, gyro=read_array(path, g, "gyro", lambda s: s == n, str(n)),
+                   accel=read_array(path, g, "accel", lambda s: s == n, str(n)), spec=spec,
+                   info=_info(attrs, ImuSpec))
+
+    def write(self, g: h5py.Group) -> None:
+        write_attrs(g, self.attrs)
+        for name in ("t", "gyro", "accel"):
+            write_dataset(g, name, getattr(self, name), UNITS[name])
 
 
 @dataclass
 class GnssLog:
-    """GPS pseudorange and pseudorange-rate measurements, one row per satellite per epoch."""
+    """GPS pseudorange and pseudorange-rate measurements, one row per satellite per epoch, sorted by time."""
 
     t: np.ndarray
     prn: np.ndarray
     pseudorange: np.ndarray
     pseudorange_rate: np.ndarray
+    spec: GnssSpec
     sat_pos_eci: np.ndarray | None = None
     sat_clock: np.ndarray | None = None
-    attrs: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def attrs(self) -> dict:
+        """Spec and info as one flat dict, the file's attribute layout."""
+        return {**_spec_attrs(self.spec), **self.info}
+
+    @classmethod
+    def read(cls, path: Path, g: h5py.Group) -> GnssLog:
+        """Read and check ``/gnss``: one length for every column, time sorted, the spec complete."""
+        t = read_array(path, g, "t", _col, "(M,)")
+        _check_times(path, "gnss", t)
+        m1 = lambda s: s == (len(t),)  # noqa: E731
+        attrs = read_attrs(g)
+        return cls(
+            t=t,
+            prn=read_array(path, g, "prn", m1, f"({len(t)},)").astype(np.int64),
+            pseudorange=read_array(path, g, "pseudorange", m1, f"({len(t)},)"),
+            pseudorange_rate=read_array(path, g, "pseudorange_rate", m1, f"({len(t)},)"),
+            spec=_spec_from_attrs(GnssSpec, path, "gnss", attrs),
+            sat_pos_eci=read_array(path, g, "sat_pos_eci", lambda s: s == (len(t), 3), f"({len(t)}, 3)",
+                                   required=False),
+            sat_clock=read_array(path, g, "sat_clock", m1, f"({len(t)},)", required=False),
+            info=_info(attrs, GnssSpec),
+        )
+
+    def write(self, g: h5py.Group) -> None:
+        write_attrs(g, self.attrs)
+        for name in ("t", "prn", "pseudorange", "pseudorange_rate", "sat_pos_eci", "sat_clock"):
+            value = getattr(self, name)
+            if value is not None:
+                write_dataset(g, name, value, UNITS[name])
+
+
+def _checked_covariances(path: Path | None, where: str, cov: np.ndarray) -> np.ndarray:
+    """(S,3,3) covariances symmetrised; each finite and positive definite, else an error naming the row."""
+    c = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    bad = ~np.all(np.isfinite(c), axis=(1, 2))
+    bad[~bad] = np.linalg.eigvalsh(c[~bad])[:, 0] <= 0
+    if bad.any():
+        j = int(np.flatnonzero(bad)[0])
+        raise FgnavInputError(f"{path}: '{where}' row {j} is not a positive-definite covariance: {cov[j].tolist()}")
+    return c
 
 
 @dataclass
 class StarLog:
-    """Star-tracker attitude measurements q_ib (body -> J2000)."""
+    """Star-tracker attitudes q_ib (body -> J2000), optional per-frame body-frame covariance ``cov`` (S,3,3)
+    rad^2 (star-image tracker; symmetric positive definite, checked at read)."""
 
     t: np.ndarray
     q_ib: np.ndarray
-    cov: np.ndarray | None = None  # (S,3,3) body-frame attitude covariance per frame (star-image tracker)
-    attrs: dict = field(default_factory=dict)
+    spec: StarSpec
+    cov: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+
+    @property
+    def attrs(self) -> dict:
+        """Spec and info as one flat dict, the file's attribute layout."""
+        return {**_spec_attrs(self.spec), **self.info}
+
+    @classmethod
+    def read(cls, path: Path, g: h5py.Group) -> StarLog:
+        """Read and check ``/star``: shapes, time sorted, covariances positive definite, the spec complete."""
+        t = read_array(path, g, "t", _col, "(S,)")
+        _check_times(path, "star", t)
+        cov = read_array(path, g, "cov", lambda s: s == (len(t), 3, 3), f"({len(t)}, 3, 3)", required=False)
+        if cov is not None:
+            cov = _checked_covariances(path, "/star/cov", cov)
+        attrs = read_attrs(g)
+        return cls(t=t, q_ib=read_array(path, g, "q_ib", lambda s: s == (len(t), 4), f"({len(t)}, 4)"),
+                   spec=_spec_from_attrs(StarSpec, path, "star", attrs), cov=cov, info=_info(attrs, StarSpec))
+
+    def write(self, g: h5py.Group) -> None:
+        write_attrs(g, self.attrs)
+        write_dataset(g, "t", self.t, "s")
+        write_dataset(g, "q_ib", self.q_ib, "1")
+        if self.cov is not None:
+            write_dataset(g, "cov", self.cov, "rad^2")
+
+
+@dataclass
+class StarVectorLog:
+    """Identified star directions of a star-image tracker, one row per star, sorted by frame time.
+
+    ``t`` (K,) frame time s, ``frame`` (K,) frame index, ``body`` (K,3) measured body-frame unit vectors,
+    ``catalog`` (K,3) J2000 catalog unit vectors, ``sigma`` (K,) rad per tangent axis (> 0), ``hip`` (K,)
+    catalog numbers (0 when unknown). Body and catalog vectors are normalised at read.
+    """
+
+    t: np.ndarray
+    frame: np.ndarray
+    body: np.ndarray
+    catalog: np.ndarray
+    sigma: np.ndarray
+    hip: np.ndarray
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return getattr(self, name)
+
+    def __contains__(self, name: str) -> bool:
+        return name in ("t", "frame", "body", "catalog", "sigma", "hip")
+
+    def get(self, name: str, default=None):
+        return getattr(self, name) if name in self else default
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def frame_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Distinct frame times and row bounds: the rows of frame i are ``bounds[i]:bounds[i + 1]``."""
+        t_unique, start = np.unique(self.t, return_index=True)
+        return t_unique, np.append(start, len(self.t))
+
+    @classmethod
+    def from_arrays(cls, path: Path | None, arrays: dict[str, np.ndarray]) -> StarVectorLog:
+        """Check and normalise the columns (``frame`` and ``hip`` optional); errors name the file and dataset."""
+        for name in ("t", "body", "catalog", "sigma"):
+            if name not in arrays:
+                raise FgnavInputError(f"{path}: dataset '/star_vectors/{name}' is missing")
+        t = np.asarray(arrays["t"], float)
+        n = len(t)
+        cols = {"t": t}
+        for name, shape, dtype in (("body", (n, 3), float), ("catalog", (n, 3), float), ("sigma", (n,), float),
+                                   ("frame", (n,), np.int64), ("hip", (n,), np.int64)):
+            if name not in arrays:
+                cols[name] = (np.unique(t, return_inverse=True)[1] if name == "frame" else np.zeros(n)).astype(dtype)
+                continue
+            arr = np.asarray(arrays[name])
+            if arr.shape != shape:
+                raise FgnavInputError(f"{path}: dataset '/star_vectors/{name}' has shape {arr.shape}, expected {shape}")
+            cols[name] = arr.astype(dtype)
+        if t.ndim != 1:
+            raise FgnavInputError(f"{path}: dataset '/star_vectors/t' has shape {t.shape}, expected (K,)")
+        _check_times(path, "star_vectors", t)
+        sigma = cols["sigma"]
+        if n and not np.all(np.isfinite(sigma) & (sigma > 0)):
+            j = int(np.flatnonzero(~(np.isfinite(sigma) & (sigma > 0)))[0])
+            raise FgnavInputError(f"{path}: dataset '/star_vectors/sigma' row {j} is {float(sigma[j])!r}; "
+                                  "needs > 0 rad")
+        for name in ("body", "catalog"):
+            norm = np.linalg.norm(cols[name], axis=1, keepdims=True)
+            if n and not np.all(np.isfinite(norm) & (norm > 0)):
+                j = int(np.flatnonzero(~(np.isfinite(norm[:, 0]) & (norm[:, 0] > 0)))[0])
+                raise FgnavInputError(f"{path}: dataset '/star_vectors/{name}' row {j} is not a direction")
+            cols[name] = cols[name] / norm if n else cols[name]
+        return cls(**cols)
+
+    def write(self, g: h5py.Group) -> None:
+        for name in ("t", "frame", "body", "catalog", "sigma", "hip"):
+            write_dataset(g, name, getattr(self, name), UNITS.get(name, "1"))
+
+
+def _info(attrs: dict, spec_cls) -> dict:
+    """Descriptive attributes of a group beyond its spec (simulator settings, image statistics)."""
+    names = {f.name for f in fields(spec_cls)}
+    return {k: v for k, v in attrs.items() if k not in names}
 
 
 @dataclass
@@ -155,7 +406,7 @@ class RunLog:
     ephemeris_attrs: dict = field(default_factory=dict)
     precise_orbit: dict[str, np.ndarray] | None = None
     star: StarLog | None = None
-    star_vectors: dict[str, np.ndarray] | None = None
+    star_vectors: StarVectorLog | None = None
     truth: Truth | None = None
     attrs: dict = field(default_factory=dict)
     path: Path | None = None
@@ -187,17 +438,10 @@ def write_runlog(path: str | os.PathLike, log: RunLog) -> Path:
         for name in _INITIAL_VECTORS + ("q_ib",) + _INITIAL_SCALARS:
             write_dataset(init, name, getattr(log.initial, name), UNITS.get(name, "1"))
         if log.imu is not None:
-            g = h5.create_group("imu")
-            write_attrs(g, log.imu.attrs)
-            for name in ("t", "gyro", "accel"):
-                write_dataset(g, name, getattr(log.imu, name), UNITS[name])
+            log.imu.write(h5.create_group("imu"))
         if log.gnss is not None:
             g = h5.create_group("gnss")
-            write_attrs(g, log.gnss.attrs)
-            for name in ("t", "prn", "pseudorange", "pseudorange_rate", "sat_pos_eci", "sat_clock"):
-                value = getattr(log.gnss, name)
-                if value is not None:
-                    write_dataset(g, name, value, UNITS[name])
+            log.gnss.write(g)
             if log.ephemeris is not None:
                 e = g.create_group("ephemeris")
                 write_attrs(e, log.ephemeris_attrs)
@@ -208,16 +452,9 @@ def write_runlog(path: str | os.PathLike, log: RunLog) -> Path:
                 for name, value in log.precise_orbit.items():
                     write_dataset(p, name, value, "SP3")
         if log.star is not None:
-            g = h5.create_group("star")
-            write_attrs(g, log.star.attrs)
-            write_dataset(g, "t", log.star.t, "s")
-            write_dataset(g, "q_ib", log.star.q_ib, "1")
-            if log.star.cov is not None:
-                write_dataset(g, "cov", log.star.cov, "rad^2")
+            log.star.write(h5.create_group("star"))
         if log.star_vectors is not None:
-            g = h5.create_group("star_vectors")
-            for name, value in log.star_vectors.items():
-                write_dataset(g, name, value, UNITS.get(name, "1"))
+            log.star_vectors.write(h5.create_group("star_vectors"))
         if log.truth is not None:
             g = h5.create_group("truth")
             write_dataset(g, "t", log.truth.t, "s")
@@ -256,48 +493,19 @@ def read_runlog(path: str | os.PathLike, load_truth: bool = True) -> RunLog:
         log = RunLog(epoch_gps_s=epoch, initial=InitialState(**values), attrs=attrs, path=path)
 
         if "imu" in h5:
-            g = h5["imu"]
-            t = read_array(path, g, "t", _col, "(N,)")
-            n = (len(t), 3)
-            log.imu = ImuLog(
-                t=t,
-                gyro=read_array(path, g, "gyro", lambda s: s == n, str(n)),
-                accel=read_array(path, g, "accel", lambda s: s == n, str(n)),
-                attrs=read_attrs(g),
-            )
-            _check_times(path, "imu", t)
+            log.imu = ImuLog.read(path, h5["imu"])
         if "gnss" in h5:
             g = h5["gnss"]
-            t = read_array(path, g, "t", _col, "(M,)")
-            m1 = lambda s: s == (len(t),)  # noqa: E731
-            log.gnss = GnssLog(
-                t=t,
-                prn=read_array(path, g, "prn", m1, f"({len(t)},)").astype(np.int64),
-                pseudorange=read_array(path, g, "pseudorange", m1, f"({len(t)},)"),
-                pseudorange_rate=read_array(path, g, "pseudorange_rate", m1, f"({len(t)},)"),
-                sat_pos_eci=read_array(path, g, "sat_pos_eci", lambda s: s == (len(t), 3), f"({len(t)}, 3)",
-                                       required=False),
-                sat_clock=read_array(path, g, "sat_clock", m1, f"({len(t)},)", required=False),
-                attrs=read_attrs(g),
-            )
-            _check_times(path, "gnss", t)
+            log.gnss = GnssLog.read(path, g)
             if "ephemeris" in g:
                 log.ephemeris = {k: v[()] for k, v in g["ephemeris"].items()}
                 log.ephemeris_attrs = read_attrs(g["ephemeris"])
             if "precise" in g:
                 log.precise_orbit = {k: v[()] for k, v in g["precise"].items()}
         if "star" in h5:
-            g = h5["star"]
-            t = read_array(path, g, "t", _col, "(S,)")
-            log.star = StarLog(
-                t=t,
-                q_ib=read_array(path, g, "q_ib", lambda s: s == (len(t), 4), f"({len(t)}, 4)"),
-                cov=read_array(path, g, "cov", lambda s: s == (len(t), 3, 3), f"({len(t)}, 3, 3)", required=False),
-                attrs=read_attrs(g),
-            )
-            _check_times(path, "star", t)
+            log.star = StarLog.read(path, h5["star"])
         if "star_vectors" in h5:
-            log.star_vectors = {k: v[()] for k, v in h5["star_vectors"].items()}
+            log.star_vectors = StarVectorLog.from_arrays(path, {k: v[()] for k, v in h5["star_vectors"].items()})
         if load_truth and "truth" in h5:
             g = h5["truth"]
             t = read_array(path, g, "t", _col, "(N,)")

@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from fgnav import attitude as att
+from fgnav import runlog
 from fgnav.config import Scenario, load_scenario
 from fgnav.errors import FgnavInputError
-from fgnav.runlog import GnssLog, ImuLog, InitialState, RunLog, StarLog, Truth, write_runlog
+from fgnav.runlog import GnssLog, ImuLog, InitialState, RunLog, StarLog, StarVectorLog, Truth, write_runlog
 
 # Child-stream slots of the run's SeedSequence. Append new sources at the end; never reorder.
 _STREAM_INITIAL, _STREAM_IMU, _STREAM_STAR, _STREAM_GNSS, _STREAM_STAR_IMAGE = range(5)
@@ -164,7 +165,7 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
                                           np.random.default_rng(streams[_STREAM_STAR_IMAGE]), epoch)
             t_meas, q_meas = images["star"]["t"], images["star"]["q_ib"]
             star_cov = images["star"].get("cov")
-            star_vectors = {k: v for k, v in images["star_vectors"].items()}
+            star_vectors = StarVectorLog.from_arrays(None, images["star_vectors"])
             image_stats = {k: v for k, v in images.get("stats", {}).items() if np.isscalar(v)}
             sigma_cross = float(images["attrs"]["sigma_cross"])
             sigma_roll = float(images["attrs"]["sigma_roll"])
@@ -176,11 +177,11 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
             t_meas, q_meas = t_meas[keep], q_meas[keep]
             star_cov = None
             sigma_cross, sigma_roll = sc.star_tracker.sigma_cross, sc.star_tracker.sigma_roll
-        star_log = StarLog(t=t_meas, q_ib=q_meas, cov=star_cov, attrs={
-            "rate_hz": sc.star_tracker.rate_hz, "sigma_cross": sigma_cross,
-            "sigma_roll": sigma_roll, "q_bs": np.asarray(star_spec.q_bs), "model": sc.star_tracker.model,
-            **{f"image_{k}": v for k, v in image_stats.items()},
-        })
+        star_log = StarLog(
+            t=t_meas, q_ib=q_meas, cov=star_cov,
+            spec=runlog.StarSpec(rate_hz=sc.star_tracker.rate_hz, sigma_cross=sigma_cross, sigma_roll=sigma_roll,
+                                 q_bs=np.asarray(star_spec.q_bs)),
+            info={"model": sc.star_tracker.model, **{f"image_{k}": v for k, v in image_stats.items()}})
     stage["star"] = time.perf_counter() - t1
     bar.step("gnss")
 
@@ -195,16 +196,14 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     truth = Truth(t=t_imu, r_eci=orbit.r_eci, v_eci=orbit.v_eci, q_ib=q_ib, w_ib_b=w_ib_b,
                   gyro_bias=imu.gyro_bias, accel_bias=imu.accel_bias, clock_bias=clock_bias,
                   clock_drift=clock_drift)
-    imu_attrs = {
-        "rate_hz": imu_rate, "gyro_noise_sigma": sc.imu.gyro_noise_sigma,
-        "accel_noise_sigma": sc.imu.accel_noise_sigma, "gyro_bias_sigma": sc.imu.gyro_bias_sigma,
-        "gyro_bias_tau_s": sc.imu.gyro_bias_tau_s, "accel_bias_sigma": sc.imu.accel_bias_sigma,
-        "accel_bias_tau_s": sc.imu.accel_bias_tau_s, "gyro_range": sc.imu.gyro_range,
-        "accel_resolution": sc.imu.accel_resolution,
-    }
+    imu_spec_log = runlog.ImuSpec(
+        rate_hz=imu_rate, gyro_noise_sigma=sc.imu.gyro_noise_sigma, accel_noise_sigma=sc.imu.accel_noise_sigma,
+        gyro_bias_sigma=sc.imu.gyro_bias_sigma, gyro_bias_tau_s=sc.imu.gyro_bias_tau_s,
+        accel_bias_sigma=sc.imu.accel_bias_sigma, accel_bias_tau_s=sc.imu.accel_bias_tau_s,
+        gyro_range=sc.imu.gyro_range, accel_resolution=sc.imu.accel_resolution)
     log = RunLog(
         epoch_gps_s=epoch, initial=initial,
-        imu=ImuLog(t=t_imu, gyro=imu.gyro, accel=imu.accel, attrs=imu_attrs),
+        imu=ImuLog(t=t_imu, gyro=imu.gyro, accel=imu.accel, spec=imu_spec_log),
         gnss=gnss_log, ephemeris=ephemeris, ephemeris_attrs=eph_attrs, precise_orbit=precise,
         star=star_log, star_vectors=star_vectors, truth=truth,
         attrs={"scenario": sc.text, "scenario_path": str(sc.path), "scenario_name": sc.run.name, "seed": seed,
@@ -240,14 +239,11 @@ def _simulate_gnss(sc, epoch, t_imu, orbit, q_ib, w_ib_b, earth, rng):
     gnss = GnssLog(
         t=out["t"], prn=out["prn"], pseudorange=out["pseudorange"], pseudorange_rate=out["pseudorange_rate"],
         sat_pos_eci=out["sat_pos_eci"], sat_clock=out["sat_clock"],
-        attrs={
-            "rate_hz": g.rate_hz, "pseudorange_sigma": g.pseudorange_sigma,
-            "pseudorange_rate_sigma": g.pseudorange_rate_sigma, "lever_arm_b": np.asarray(g.lever_arm_b),
-            "clock_q_bias": out["clock_q_bias"], "clock_q_drift": out["clock_q_drift"],
-            "clock_beta": g.clock_beta, "ephemeris_source": source_name,
-            "antenna_half_cone": g.antenna_half_cone, "mask_height": g.mask_height,
-            "max_channels": g.max_channels,
-        },
+        spec=runlog.GnssSpec(
+            rate_hz=g.rate_hz, pseudorange_sigma=g.pseudorange_sigma, pseudorange_rate_sigma=g.pseudorange_rate_sigma,
+            lever_arm_b=np.asarray(g.lever_arm_b, float), clock_q_bias=out["clock_q_bias"],
+            clock_q_drift=out["clock_q_drift"], clock_beta=g.clock_beta, ephemeris_source=source_name),
+        info={"antenna_half_cone": g.antenna_half_cone, "mask_height": g.mask_height, "max_channels": g.max_channels},
     )
     ephemeris = precise = None
     eph_attrs = {"source": source_name}

@@ -6,6 +6,7 @@ from scipy.integrate import solve_ivp
 
 from baselines.ekf import run_ekf
 from fgnav import attitude as att
+from fgnav import runlog
 from fgnav.frames import EarthOrientation
 from fgnav.gnss.constellation import builtin_constellation
 from fgnav.gnss.receiver import GnssSpec, simulate_gnss
@@ -83,21 +84,21 @@ def make_runlog(path, duration_s=300.0, seed=1, gnss_outages=(), pr_jump=None, t
         clock_drift=float(g["clock_drift"][0] + rng.normal(0, 5.0)), sigma_r=np.full(3, 5.0),
         sigma_v=np.full(3, 0.1), sigma_att=np.full(3, np.radians(0.1)), sigma_gyro_bias=np.full(3, 0.1 * DEG_H),
         sigma_accel_bias=np.full(3, 20 * UG), sigma_clock_bias=1000.0, sigma_clock_drift=5.0)
-    imu_attrs = {"rate_hz": 100.0, "gyro_noise_sigma": imu_spec.gyro_noise_sigma,
-                 "accel_noise_sigma": imu_spec.accel_noise_sigma, "gyro_bias_sigma": imu_spec.gyro_bias_sigma,
-                 "gyro_bias_tau_s": 5400.0, "accel_bias_sigma": imu_spec.accel_bias_sigma,
-                 "accel_bias_tau_s": 5400.0, "gyro_range": np.radians(2.0), "accel_resolution": 10 * UG}
-    gnss_attrs = {"pseudorange_sigma": 15.0, "pseudorange_rate_sigma": 0.2, "lever_arm_b": spec.lever_arm_b,
-                  "clock_q_bias": g["clock_q_bias"], "clock_q_drift": g["clock_q_drift"], "clock_beta": 0.0,
-                  "ephemeris_source": "builtin"}
+    imu_log_spec = runlog.ImuSpec(rate_hz=100.0, gyro_noise_sigma=imu_spec.gyro_noise_sigma,
+                           accel_noise_sigma=imu_spec.accel_noise_sigma, gyro_bias_sigma=imu_spec.gyro_bias_sigma,
+                           gyro_bias_tau_s=5400.0, accel_bias_sigma=imu_spec.accel_bias_sigma,
+                           accel_bias_tau_s=5400.0, gyro_range=np.radians(2.0), accel_resolution=10 * UG)
+    gnss_log_spec = runlog.GnssSpec(rate_hz=1.0, pseudorange_sigma=15.0, pseudorange_rate_sigma=0.2,
+                             lever_arm_b=np.asarray(spec.lever_arm_b, float), clock_q_bias=g["clock_q_bias"],
+                             clock_q_drift=g["clock_q_drift"], clock_beta=0.0, ephemeris_source="builtin")
     log = RunLog(
         epoch_gps_s=EPOCH, initial=initial,
-        imu=ImuLog(t=t, gyro=imu.gyro, accel=imu.accel, attrs=imu_attrs),
+        imu=ImuLog(t=t, gyro=imu.gyro, accel=imu.accel, spec=imu_log_spec),
         gnss=GnssLog(t=g["t"], prn=g["prn"], pseudorange=rho, pseudorange_rate=g["pseudorange_rate"],
-                     attrs=gnss_attrs),
+                     spec=gnss_log_spec),
         ephemeris=source.to_datasets(),
-        star=StarLog(t=t[k_star], q_ib=q_star, attrs={"rate_hz": 1.0, "sigma_cross": 20 * ARCSEC,
-                                                       "sigma_roll": 100 * ARCSEC, "q_bs": q_bs}),
+        star=StarLog(t=t[k_star], q_ib=q_star, spec=runlog.StarSpec(rate_hz=1.0, sigma_cross=20 * ARCSEC,
+                                                             sigma_roll=100 * ARCSEC, q_bs=np.asarray(q_bs, float))),
         truth=Truth(t=t, r_eci=r, v_eci=v, q_ib=q, w_ib_b=w, gyro_bias=imu.gyro_bias, accel_bias=imu.accel_bias,
                     clock_bias=g["clock_bias"], clock_drift=g["clock_drift"]),
         attrs={"duration_s": duration_s})

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.stats import chi2
+from sensor_specs import GNSS_SPEC, STAR_SPEC, imu_spec
 
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate, read_estimate, write_estimate
@@ -72,10 +73,11 @@ def make_runlog(path: Path, t_end=1200.0, truth_dt=0.1, gaps=((0.0, 200.0), (700
         epoch_gps_s=EPOCH,
         initial=InitialState(r[0] + 5.0, v[0] + 0.1, q[0], zeros3, zeros3, 0.0, 0.0, np.full(3, 5.0),
                              np.full(3, 0.1), np.full(3, 1.7e-3), np.full(3, 1e-6), np.full(3, 2e-4), 100.0, 1.0),
-        imu=ImuLog(t=t, gyro=np.tile(w, (t.size, 1)), accel=np.zeros((t.size, 3)), attrs={"rate_hz": 1 / truth_dt}),
+        imu=ImuLog(t=t, gyro=np.tile(w, (t.size, 1)), accel=np.zeros((t.size, 3)),
+                   spec=imu_spec(rate_hz=1 / truth_dt)),
         gnss=GnssLog(t=rows, prn=np.tile(np.arange(1, n_sats + 1), t_gnss.size), pseudorange=np.zeros(rows.size),
-                     pseudorange_rate=np.zeros(rows.size)),
-        star=StarLog(t=t_star, q_ib=quat_exp(t_star[:, None] * w)),
+                     pseudorange_rate=np.zeros(rows.size), spec=GNSS_SPEC),
+        star=StarLog(t=t_star, q_ib=quat_exp(t_star[:, None] * w), spec=STAR_SPEC),
         truth=Truth(t=t, r_eci=r, v_eci=v, q_ib=q, w_ib_b=np.tile(w, (t.size, 1)), gyro_bias=np.zeros((t.size, 3)),
                     accel_bias=np.zeros((t.size, 3)), clock_bias=np.zeros(t.size), clock_drift=np.zeros(t.size)),
         attrs={"duration_s": t_end},

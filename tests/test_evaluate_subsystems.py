@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sensor_specs import GNSS_SPEC, star_spec
 from test_evaluate_metrics import EPOCH, circular_orbit, make_runlog, quat_exp, quat_mul
 
 from fgnav.evaluate import subsystems
@@ -29,7 +30,7 @@ def _visible_pseudoranges(log, t_epochs, clock_bias=150.0, clock_drift=0.3, sigm
     rng = np.random.default_rng(seed)
     noise = rng.normal(0, sigma, keep.sum()) if sigma else 0.0
     gnss = GnssLog(t=t_rows[keep], prn=prn_rows[keep], pseudorange=rho[keep] + noise,
-                   pseudorange_rate=rate[keep], attrs={"lever_arm_b": np.zeros(3)})
+                   pseudorange_rate=rate[keep], spec=GNSS_SPEC)
     return gnss, eph.to_datasets(), los[keep]
 
 
@@ -83,7 +84,7 @@ def test_star_tracker_errors_in_body_and_sensor_axes(gps_log, tmp_path):
     q_true = log.truth.q_ib[::4]
     log.star.t = log.truth.t[::4]
     log.star.q_ib = quat_mul(q_true, quat_exp(-np.tile(d_b, (q_true.shape[0], 1))))
-    log.star.attrs = {"q_bs": q_bs, "sigma_cross": 5e-5, "sigma_roll": 3e-4}
+    log.star.spec = star_spec(q_bs=q_bs, sigma_cross=5e-5, sigma_roll=3e-4)
     err = subsystems.star_tracker_errors(log)
     np.testing.assert_allclose(err.datt_body, np.tile(d_b, (err.t.size, 1)), atol=1e-10)
     np.testing.assert_allclose(err.datt_sensor, np.tile(d_s, (err.t.size, 1)), atol=1e-10)

@@ -3,6 +3,7 @@
 import h5py
 import numpy as np
 import pytest
+from sensor_specs import IMU_SPEC, STAR_SPEC, gnss_spec
 
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate, read_estimate, write_estimate
@@ -26,12 +27,12 @@ def _log() -> RunLog:
     return RunLog(
         epoch_gps_s=1325037600,
         initial=_initial(),
-        imu=ImuLog(t=t, gyro=rng.normal(size=(len(t), 3)), accel=rng.normal(size=(len(t), 3)),
-                   attrs={"rate_hz": 100.0}),
+        imu=ImuLog(t=t, gyro=rng.normal(size=(len(t), 3)), accel=rng.normal(size=(len(t), 3)), spec=IMU_SPEC),
         gnss=GnssLog(t=tg, prn=np.tile([1, 5, 9], 2), pseudorange=rng.normal(2e7, 1e6, len(tg)),
-                     pseudorange_rate=rng.normal(0, 1e3, len(tg)), attrs={"pseudorange_sigma": 15.0}),
+                     pseudorange_rate=rng.normal(0, 1e3, len(tg)),
+                     spec=gnss_spec(lever_arm_b=np.array([0.0, 0.0, -1.0]))),
         ephemeris={"prn": np.array([1, 5, 9]), "sqrta": np.full(3, 5153.7)},
-        star=StarLog(t=np.array([0.0, 1.0]), q_ib=np.tile([1.0, 0, 0, 0], (2, 1)), attrs={"sigma_cross": 1e-4}),
+        star=StarLog(t=np.array([0.0, 1.0]), q_ib=np.tile([1.0, 0, 0, 0], (2, 1)), spec=STAR_SPEC),
         attrs={"seed": 3},
     )
 
@@ -44,7 +45,9 @@ def test_runlog_round_trip_keeps_every_value(tmp_path):
     np.testing.assert_array_equal(back.imu.gyro, ref.imu.gyro)
     np.testing.assert_array_equal(back.gnss.prn, ref.gnss.prn)
     np.testing.assert_array_equal(back.ephemeris["sqrta"], ref.ephemeris["sqrta"])
-    assert back.imu.attrs["rate_hz"] == 100.0
+    assert back.imu.spec == ref.imu.spec
+    assert back.star.spec.sigma_roll == ref.star.spec.sigma_roll
+    np.testing.assert_array_equal(back.gnss.spec.lever_arm_b, ref.gnss.spec.lever_arm_b)
     assert back.attrs["seed"] == 3
     assert back.truth is None
     with h5py.File(path) as h5:

@@ -319,7 +319,10 @@ def navigation_errors(log: RunLog, est: Estimate, runlog_name: str = "", estimat
     dv = est.v_eci[i_e] - v_true
     ric = rot_j2000_to_ric(r_true, v_true)
     datt = attitude_error_body(tr.q_ib[i_t], est.q_ib[i_e])
-    blocks = covariance_blocks(est.cov, est.state_order)
+    if est.cov_r is not None and est.cov_v is not None and est.cov_att is not None:
+        blocks = {"pos": est.cov_r, "vel": est.cov_v, "att": est.cov_att}
+    else:
+        blocks = covariance_blocks(est.cov, est.state_order)
     if blocks is not None:
         blocks = {k: v[i_e] for k, v in blocks.items()}
     return NavErrors(
