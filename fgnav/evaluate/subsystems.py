@@ -187,7 +187,7 @@ def gps_point_solution(log: RunLog, max_iter: int = 10, tol_m: float = 1e-3) -> 
                            pdop=np.where(good, pdop, np.nan), residual_rms_m=np.where(good, res_rms, np.nan))
     if log.truth is not None:
         r_t, v_t, q_t = _truth_index_or_interp(log, t_epochs)
-        lever = np.asarray(g.attrs.get("lever_arm_b", np.zeros(3)), dtype=float).reshape(3)
+        lever = g.spec.lever_arm_b
         rot = quat_to_rotmat(q_t)
         w_b = _truth_rate_at(log, t_epochs)
         r_ant = r_t + rot @ lever
@@ -239,7 +239,7 @@ class StarTrackerErrors:
 def star_tracker_errors(log: RunLog) -> StarTrackerErrors:
     """Errors of the run log's star-tracker quaternions against truth (slerp where off the truth grid).
 
-    Sensor axes: ``dtheta_s = R_bs^T dtheta_b`` with ``q_bs`` (sensor -> body) from the ``/star`` attributes,
+    Sensor axes: ``dtheta_s = R_bs^T dtheta_b`` with ``q_bs`` (sensor -> body) from the ``/star`` specification,
     so x, y are cross-boresight and z is about the boresight.
     """
     _require_truth(log, "star tracker")
@@ -248,11 +248,9 @@ def star_tracker_errors(log: RunLog) -> StarTrackerErrors:
         raise FgnavInputError(f"{log.path}: no '/star' measurements")
     _, _, q_t = _truth_index_or_interp(log, st.t)
     d_b = np.asarray(attitude_error_body(q_t, st.q_ib), dtype=float)
-    q_bs = np.asarray(st.attrs.get("q_bs", [1.0, 0.0, 0.0, 0.0]), dtype=float).reshape(4)
-    r_bs = quat_to_rotmat(q_bs[None])[0]
+    r_bs = quat_to_rotmat(st.spec.q_bs[None])[0]
     d_s = d_b @ r_bs  # rows: R_bs^T d_b
-    sc, sr = st.attrs.get("sigma_cross"), st.attrs.get("sigma_roll")
-    return StarTrackerErrors(st.t, d_b, d_s, None if sc is None else float(sc), None if sr is None else float(sr))
+    return StarTrackerErrors(st.t, d_b, d_s, st.spec.sigma_cross, st.spec.sigma_roll)
 
 
 # ----------------------------------------------------------------------------------------------- SINS alone
