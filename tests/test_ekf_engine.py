@@ -6,8 +6,8 @@ import pytest
 from scipy.stats import chi2
 
 from baselines.ekf.engine import ErrorStateEkf
-from baselines.ekf.measurements import MeasStatus
 from baselines.ekf.model import N_STATE, TH_IDX, NoiseModel
+from fgnav.estimate import MeasStatus
 from fgnav.gravity import EstimatorGravity
 from fgnav.runlog import InitialState
 

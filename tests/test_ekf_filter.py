@@ -144,10 +144,7 @@ def test_errors_within_own_three_sigma(nominal_run):
                        ("attitude", dth, ekf.sigma_att)):
         frac = np.mean(np.abs(e[late]) < 3 * s[late])
         assert frac >= 0.97, f"{name}: {frac:.3f} of errors within 3 sigma, bound 0.97"
-    blocks = {name: ekf.cov[:, sl, sl] for name, sl in (("position", slice(0, 3)), ("velocity", slice(3, 6)),
-                                                        ("attitude", slice(6, 9)))}
-    for name, e, cov in (("position", dr, blocks["position"]), ("velocity", dv, blocks["velocity"]),
-                         ("attitude", dth, blocks["attitude"])):
+    for name, e, cov in (("position", dr, ekf.cov_r), ("velocity", dv, ekf.cov_v), ("attitude", dth, ekf.cov_att)):
         series = np.einsum("ni,nij,nj->n", e[late], np.linalg.inv(cov[late]), e[late])
         n_eff = effective_samples(series)
         lo, hi = chi2.ppf(0.025, 3 * n_eff) / n_eff, chi2.ppf(0.975, 3 * n_eff) / n_eff
@@ -239,21 +236,14 @@ def test_paper_state_without_empirical_accelerations(nominal_log, nominal_run):
     assert frac >= 0.97, f"position: {frac:.3f} of errors within 3 sigma, bound 0.97"
 
 
-def test_live_logger_closed_when_the_run_fails(tmp_path):
+def test_live_logger_closed_when_the_run_fails(nominal_log):
     """A run log the filter cannot use (no /imu) raises a one-line input error naming the file, and the live
     logger it was given is closed all the same."""
-    import h5py
-
     from fgnav.errors import FgnavInputError
+    from fgnav.runlog import read_runlog
 
-    src = make_runlog(tmp_path / "full.h5", duration_s=20.0, seed=3)
-    dst = tmp_path / "no_imu.h5"
-    with h5py.File(src, "r") as a, h5py.File(dst, "w") as b:
-        for key, value in a.attrs.items():
-            b.attrs[key] = value
-        for name in a:
-            if name != "imu":
-                a.copy(name, b)
+    log = read_runlog(nominal_log, load_truth=False)
+    log.imu = None
 
     class Recorder:
         closed = False
@@ -262,8 +252,8 @@ def test_live_logger_closed_when_the_run_fails(tmp_path):
             self.closed = True
 
     rec = Recorder()
-    with pytest.raises(FgnavInputError, match="no_imu.h5.*'/imu'"):
-        run_ekf(dst, live=rec)
+    with pytest.raises(FgnavInputError, match="nominal.h5: the EKF needs '/imu'"):
+        run_ekf(log, live=rec)
     assert rec.closed, "live logger left open after a failed run"
 
 

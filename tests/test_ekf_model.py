@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 from scipy.linalg import expm
+from sensor_specs import gnss_spec, imu_spec
 
 from baselines.ekf import model
 from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, N_STATE, R_IDX, TH_IDX, V_IDX
@@ -137,15 +138,15 @@ def test_discrete_noise_matches_van_loan():
 
 def test_markov_drive_gives_stationary_sigma():
     """With drive PSD 2 sigma^2 / tau, the bias variance propagated for 10 tau stays at sigma^2."""
-    attrs = {"gyro_noise_sigma": 4.8e-6, "accel_noise_sigma": 1e-3, "gyro_bias_sigma": 4.8e-7,
-             "gyro_bias_tau_s": 5400.0, "accel_bias_sigma": 2e-4, "accel_bias_tau_s": 5400.0}
-    noise = model.noise_psd(attrs, {"clock_q_bias": 1e-2, "clock_q_drift": 1e-2, "clock_beta": 0.0}, 0.01, 0.0)
+    imu = imu_spec(gyro_noise_sigma=4.8e-6, accel_noise_sigma=1e-3, gyro_bias_sigma=4.8e-7, gyro_bias_tau_s=5400.0,
+                   accel_bias_sigma=2e-4, accel_bias_tau_s=5400.0)
+    noise = model.noise_psd(imu, gnss_spec(clock_q_bias=1e-2, clock_q_drift=1e-2, clock_beta=0.0), 0.01, 0.0)
     F = model.error_dynamics(np.eye(3), np.zeros(3), np.zeros(3), np.zeros((3, 3)), noise)
     phi, qd = model.discretize(F, model.noise_covariance_rate(np.eye(3), noise), 10.0)
-    p = attrs["gyro_bias_sigma"] ** 2
+    p = imu.gyro_bias_sigma ** 2
     for _ in range(5400):
         p = phi[9, 9] ** 2 * p + qd[9, 9]
-    assert abs(np.sqrt(p) / attrs["gyro_bias_sigma"] - 1) < 1e-3, f"sigma ratio {np.sqrt(p) / 4.8e-7}"
+    assert abs(np.sqrt(p) / imu.gyro_bias_sigma - 1) < 1e-3, f"sigma ratio {np.sqrt(p) / 4.8e-7}"
     assert noise.accel_psd == pytest.approx(1e-8), "white-noise PSD must be sigma^2 dt"
 
 

@@ -35,6 +35,7 @@ def _estimate(method: str, hist: FilterHistory, sel: np.ndarray, states: dict, P
         r_eci=states["r"], v_eci=states["v"], q_ib=states["q"], gyro_bias=states["bg"],
         accel_bias=states["ba"], clock_bias=states["cb"], clock_drift=states["cd"],
         sigma_r=sig[:, R_IDX], sigma_v=sig[:, V_IDX], sigma_att=sig[:, TH_IDX],
+        cov_r=P[:, R_IDX, R_IDX], cov_v=P[:, V_IDX, V_IDX], cov_att=P[:, TH_IDX, TH_IDX],
         cov=P if store_cov else None,
         state_order=(STATE_ORDER if P.shape[1] == 17 else STATE_ORDER_EMPIRICAL) if store_cov else None,
         run_log=path, wall_time_s=wall, attrs=attrs, monitor=monitor)

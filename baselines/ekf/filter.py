@@ -20,19 +20,12 @@ from scipy.stats import chi2
 
 from baselines.ekf import model
 from baselines.ekf.engine import ErrorStateEkf
-from baselines.ekf.measurements import (
-    GnssMeasurements,
-    MeasKind,
-    MeasStatus,
-    Measurement,
-    gnss_epoch,
-    star_directions,
-    star_quaternion,
-)
+from baselines.ekf.measurements import GnssMeasurements, Measurement, gnss_epoch, star_directions, star_quaternion
 from baselines.ekf.observers import FilterObserver, MeasurementRecord, MonitorArrays, ProgressBar
 from baselines.ekf.schedule import EpochSchedule, schedule_epochs
 from fgnav import attitude as att
 from fgnav.errors import FgnavInputError
+from fgnav.estimate import MeasKind, MeasStatus
 
 DEFAULT_EMPIRICAL_SIGMA = 7.0e-5
 """Stationary sigma (m/s^2 per J2000 axis) of the empirical accelerations: the gravity field beyond J2.
@@ -105,53 +98,6 @@ class FilterHistory:
     star_coupling: str = "none"
 
 
-class _StarVectors:
-    """Star directions of ``/star_vectors`` grouped by frame time (rows sorted by time, as written).
-
-    body (K,3) measured body-frame unit vectors, catalog (K,3) J2000 unit vectors, var (K,) sigma^2 rad^2
-    per tangent axis, hip (K,) catalog numbers (0 when absent).
-    """
-
-    def __init__(self, log):
-        vec = log.star_vectors
-        for name in ("t", "body", "catalog", "sigma"):
-            if name not in vec:
-                raise FgnavInputError(f"{log.path}: '/star_vectors/{name}' is missing")
-        t = np.asarray(vec["t"], float).reshape(-1)
-        n = len(t)
-        body = np.asarray(vec["body"], float)
-        catalog = np.asarray(vec["catalog"], float)
-        sigma = np.asarray(vec["sigma"], float).reshape(-1)
-        for name, arr, shape in (("body", body, (n, 3)), ("catalog", catalog, (n, 3)), ("sigma", sigma, (n,))):
-            if arr.shape != shape:
-                raise FgnavInputError(f"{log.path}: '/star_vectors/{name}' has shape {arr.shape}, expected {shape}")
-        if n and not (np.all(np.isfinite(sigma)) and np.all(sigma > 0)):
-            j = int(np.flatnonzero(~(np.isfinite(sigma) & (sigma > 0)))[0])
-            raise FgnavInputError(f"{log.path}: '/star_vectors/sigma' row {j} is {sigma[j]!r}; needs > 0 rad")
-        if np.any(np.diff(t) < 0):
-            raise FgnavInputError(f"{log.path}: '/star_vectors/t' is not sorted in time")
-        self.t = t
-        self.body = body / np.linalg.norm(body, axis=1, keepdims=True) if n else body
-        self.catalog = catalog / np.linalg.norm(catalog, axis=1, keepdims=True) if n else catalog
-        self.var = sigma**2
-        self.hip = np.asarray(vec.get("hip", np.zeros(n)), np.int64).reshape(-1)
-        t_unique, start = np.unique(t, return_index=True)
-        self.t_unique = t_unique
-        self.bounds = np.append(start, n)
-
-
-def _checked_star_cov(path, cov: np.ndarray) -> np.ndarray:
-    """``/star/cov`` (S,3,3) symmetrised, each frame checked positive definite."""
-    c = 0.5 * (cov + np.swapaxes(cov, 1, 2))
-    bad = ~np.all(np.isfinite(c), axis=(1, 2))
-    if not bad.any():
-        bad = np.linalg.eigvalsh(c)[:, 0] <= 0
-    if bad.any():
-        j = int(np.flatnonzero(bad)[0])
-        raise FgnavInputError(f"{path}: '/star/cov' row {j} is not a positive-definite covariance: {cov[j].tolist()}")
-    return c
-
-
 class HistoryRecorder(FilterObserver):
     """Stores every epoch's nominal state, covariances, transition and correction (:class:`FilterHistory`)."""
 
@@ -180,24 +126,22 @@ class _RunMeasurements:
         self.gnss = None
         if log.gnss is not None and len(log.gnss.t) and (options.use_pseudorange or options.use_pseudorange_rate):
             earth = EarthOrientation(log.epoch_gps_s, float(t_imu[0]) - 60.0, float(t_imu[-1]) + 60.0)
-            ga = log.gnss.attrs
-            self.gnss = GnssMeasurements(log, earth, options.pseudorange_sigma or float(ga["pseudorange_sigma"]),
-                                         options.pseudorange_rate_sigma or float(ga["pseudorange_rate_sigma"]),
-                                         np.asarray(ga.get("lever_arm_b", np.zeros(3)), float).reshape(3))
+            spec = log.gnss.spec
+            self.gnss = GnssMeasurements(log, earth, options.pseudorange_sigma or spec.pseudorange_sigma,
+                                         options.pseudorange_rate_sigma or spec.pseudorange_rate_sigma,
+                                         spec.lever_arm_b)
         self.vectors = None
-        if options.use_star and options.use_star_vectors and log.star_vectors is not None:
-            vec = _StarVectors(log)
-            self.vectors = vec if len(vec.t) else None
+        if options.use_star and options.use_star_vectors and log.star_vectors is not None and len(log.star_vectors):
+            self.vectors = log.star_vectors
+            self.vector_t, self.vector_bounds = log.star_vectors.frame_bounds()
+            self.vector_var = log.star_vectors.sigma**2
         self.star = None
         if self.vectors is None and options.use_star and log.star is not None and len(log.star.t):
             self.star = log.star
-            sa = self.star.attrs
-            self.star_noise = model.star_tracker_noise_body(np.asarray(sa.get("q_bs", [1.0, 0, 0, 0]), float),
-                                                            float(sa["sigma_cross"]), float(sa["sigma_roll"]),
+            spec = log.star.spec
+            self.star_noise = model.star_tracker_noise_body(spec.q_bs, spec.sigma_cross, spec.sigma_roll,
                                                             att.quat_to_rotmat)
-            self.star_cov = None
-            if options.use_star_cov and self.star.cov is not None:
-                self.star_cov = _checked_star_cov(log.path, self.star.cov)
+            self.star_cov = log.star.cov if options.use_star_cov else None
 
     @property
     def kinds(self) -> tuple[MeasKind, ...]:
@@ -218,7 +162,7 @@ class _RunMeasurements:
         none = np.zeros(0)
         return schedule_epochs(t_imu, dt, self.gnss.t_unique if self.gnss is not None else none,
                                self.star.t if self.star is not None else none,
-                               self.vectors.t_unique if self.vectors is not None else none,
+                               self.vector_t if self.vectors is not None else none,
                                self.options.output_step_s, self.options.cov_step_s)
 
     def at(self, ekf: ErrorStateEkf, schedule: EpochSchedule):
@@ -234,9 +178,9 @@ class _RunMeasurements:
             yield star_quaternion(ekf, self.star.t[si], self.star.q_ib[si], noise), True
         vec = self.vectors
         for vi in schedule.vectors_at.get(k, ()):
-            rows = slice(vec.bounds[vi], vec.bounds[vi + 1])
-            for m in star_directions(ekf, vec.t_unique[vi], vec.catalog[rows], vec.body[rows], vec.var[rows],
-                                     vec.hip[rows]):
+            rows = slice(self.vector_bounds[vi], self.vector_bounds[vi + 1])
+            for m in star_directions(ekf, self.vector_t[vi], vec.catalog[rows], vec.body[rows],
+                                     self.vector_var[rows], vec.hip[rows]):
                 yield m, True
 
 
@@ -272,8 +216,8 @@ def run_filter(log, options: EkfOptions, progress: bool = False,
 
     dt = _imu_grid(log)
     imu = log.imu
-    noise = model.noise_psd(imu.attrs, log.gnss.attrs if log.gnss is not None else {}, dt,
-                            options.gravity_psd, options.empirical_accel_sigma, options.empirical_accel_tau_s)
+    noise = model.noise_psd(imu.spec, log.gnss.spec if log.gnss is not None else None, dt, options.gravity_psd,
+                            options.empirical_accel_sigma, options.empirical_accel_tau_s)
     ekf = ErrorStateEkf(log.initial, imu.t, imu.gyro, imu.accel, dt,
                         EstimatorGravity(log.epoch_gps_s, degree=options.gravity_degree), noise)
     meas = _RunMeasurements(log, options, imu.t)

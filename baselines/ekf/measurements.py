@@ -17,7 +17,6 @@ extrapolated over off: r + v off + g off^2 / 2, v + g off, q Exp(w off), clock b
 
 from __future__ import annotations
 
-from enum import IntEnum
 from typing import NamedTuple
 
 import numpy as np
@@ -26,26 +25,9 @@ from baselines.ekf import model
 from baselines.ekf.model import CD_IDX, R_IDX, TH_IDX, V_IDX
 from fgnav import attitude as att
 from fgnav.errors import FgnavInputError
+from fgnav.estimate import MeasKind
 from fgnav.gnss.geometry import predict_pseudorange
 from fgnav.sensors.star_vectors import star_vector_residual
-
-
-class MeasKind(IntEnum):
-    """Measurement kind of a monitor row (``meas_kind``)."""
-
-    PSEUDORANGE = 0
-    PSEUDORANGE_RATE = 1
-    STAR = 2
-    STAR_VECTOR = 3
-
-
-class MeasStatus(IntEnum):
-    """What the filter did with a measurement (``meas_status``)."""
-
-    USED = 0
-    GATED = 1
-    DOWNWEIGHTED = 2
-    UNUSED = 3
 
 
 class MeasMeta(NamedTuple):

@@ -34,6 +34,7 @@ import numpy as np
 
 from fgnav.attitude import skew
 from fgnav.constants import SPEED_OF_LIGHT
+from fgnav.runlog import GnssSpec, ImuSpec
 
 N_STATE = 17
 """Size of the paper's error state (eq. 12 with dtheta); empirical accelerations, when used, follow (3 more)."""
@@ -81,25 +82,27 @@ class NoiseModel:
         return N_STATE + 3 if self.empirical_sigma > 0 else N_STATE
 
 
-def noise_psd(imu_attrs: dict, gnss_attrs: dict, dt: float, gravity_psd: float, empirical_sigma: float = 0.0,
+def noise_psd(imu: ImuSpec, gnss: GnssSpec | None, dt: float, gravity_psd: float, empirical_sigma: float = 0.0,
               empirical_tau_s: float = 300.0) -> NoiseModel:
     """Process noise from the run log's sensor specs: per-sample sigmas -> PSD = sigma^2 dt (eq. 15).
 
     A first-order Markov bias b' = -b/tau + w with stationary sigma_b has drive PSD 2 sigma_b^2 / tau; the
-    optional empirical acceleration (J2000, stationary sigma, correlation time tau) likewise.
+    optional empirical acceleration (J2000, stationary sigma, correlation time tau) likewise. The receiver
+    clock (eq. 2) is driven by the GNSS spec's q_bias, q_drift and beta; a log without GNSS has no receiver,
+    and its clock states stay at their initial values and sigmas (no drive).
     """
-    gyro_tau = float(imu_attrs["gyro_bias_tau_s"])
-    accel_tau = float(imu_attrs["accel_bias_tau_s"])
+    gyro_tau = imu.gyro_bias_tau_s
+    accel_tau = imu.accel_bias_tau_s
     return NoiseModel(
-        gyro_psd=float(imu_attrs["gyro_noise_sigma"]) ** 2 * dt,
-        accel_psd=float(imu_attrs["accel_noise_sigma"]) ** 2 * dt,
-        gyro_bias_psd=2.0 * float(imu_attrs["gyro_bias_sigma"]) ** 2 / gyro_tau,
-        accel_bias_psd=2.0 * float(imu_attrs["accel_bias_sigma"]) ** 2 / accel_tau,
+        gyro_psd=imu.gyro_noise_sigma ** 2 * dt,
+        accel_psd=imu.accel_noise_sigma ** 2 * dt,
+        gyro_bias_psd=2.0 * imu.gyro_bias_sigma ** 2 / gyro_tau,
+        accel_bias_psd=2.0 * imu.accel_bias_sigma ** 2 / accel_tau,
         gyro_bias_tau_s=gyro_tau,
         accel_bias_tau_s=accel_tau,
-        clock_q_bias=float(gnss_attrs.get("clock_q_bias", 0.0)),
-        clock_q_drift=float(gnss_attrs.get("clock_q_drift", 0.0)),
-        clock_beta=float(gnss_attrs.get("clock_beta", 0.0)),
+        clock_q_bias=gnss.clock_q_bias if gnss is not None else 0.0,
+        clock_q_drift=gnss.clock_q_drift if gnss is not None else 0.0,
+        clock_beta=gnss.clock_beta if gnss is not None else 0.0,
         gravity_psd=float(gravity_psd),
         empirical_sigma=float(empirical_sigma),
         empirical_tau_s=float(empirical_tau_s),

@@ -11,8 +11,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from baselines.ekf.measurements import MeasKind, MeasMeta, MeasStatus
+from baselines.ekf.measurements import MeasMeta
 from baselines.ekf.model import R_IDX, TH_IDX, V_IDX
+from fgnav.estimate import MeasKind, MeasStatus
 
 KIND_NAMES = {MeasKind.PSEUDORANGE: "pseudorange", MeasKind.PSEUDORANGE_RATE: "pseudorange_rate",
               MeasKind.STAR: "star", MeasKind.STAR_VECTOR: "star_vector"}
@@ -44,8 +45,9 @@ class FilterObserver:
 
 
 class EpochTally:
-    """Per-epoch counts: pseudoranges used, GNSS measurements (pseudoranges and rates) gated, whether any
-    star measurement (quaternion or direction) was used, and the NIS of every measurement of the epoch."""
+    """Per-epoch counts: pseudoranges used and gated (``n_gnss_rejected``: the filter did not use them; it
+    never down-weights), whether any star measurement (quaternion or direction) was used, and the NIS of
+    every measurement of the epoch."""
 
     def __init__(self):
         self.reset()
@@ -58,15 +60,12 @@ class EpochTally:
 
     def add(self, rec: MeasurementRecord) -> None:
         self.nis.append(rec.nis)
-        kind = rec.meta.kind
-        gnss = kind in (MeasKind.PSEUDORANGE, MeasKind.PSEUDORANGE_RATE)
-        if rec.status == MeasStatus.GATED and gnss:
-            self.n_gnss_rejected += 1
-        elif rec.status == MeasStatus.USED:
-            if kind == MeasKind.PSEUDORANGE:
-                self.n_gnss_used += 1
-            elif not gnss:
-                self.star_used = 1
+        kind, status = rec.meta.kind, rec.status
+        if kind == MeasKind.PSEUDORANGE:
+            self.n_gnss_used += int(status == MeasStatus.USED)
+            self.n_gnss_rejected += int(status == MeasStatus.GATED)
+        elif kind in (MeasKind.STAR, MeasKind.STAR_VECTOR) and status == MeasStatus.USED:
+            self.star_used = 1
 
 
 class MonitorArrays(FilterObserver):
