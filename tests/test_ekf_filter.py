@@ -9,6 +9,7 @@ from scipy.stats import chi2
 from baselines.ekf import EkfOptions, run_ekf
 from fgnav import attitude as att
 from fgnav import runlog
+from fgnav.estimate import MeasKind, MeasStatus
 from fgnav.frames import EarthOrientation
 from fgnav.gnss.constellation import builtin_constellation
 from fgnav.gnss.receiver import GnssSpec, simulate_gnss
@@ -181,7 +182,7 @@ def test_monitor_and_counts(nominal_run):
     _, ekf, _ = nominal_run
     mon = ekf.monitor
     assert len(mon["t"]) == len(ekf.t)
-    n_pr = int(np.sum(mon["meas_kind"] == 0))
+    n_pr = int(np.sum(mon["meas_kind"] == MeasKind.PSEUDORANGE))
     assert ekf.attrs["n_pseudorange_used"] + ekf.attrs["n_pseudorange_rejected"] == n_pr
     assert ekf.attrs["n_pseudorange_rejected"] <= 2, "clean log: pseudoranges rejected"
     assert np.all(mon["cov_min_eig"] > 0), "covariance lost positive definiteness"
@@ -195,8 +196,12 @@ def test_pseudorange_jump_is_gated(tmp_path, nominal_log, nominal_run):
     bad = make_runlog(tmp_path / "jump.h5", duration_s=400.0, seed=11, pr_jump=(200.0, 2, 1000.0))
     ekf = run_ekf(bad)["ekf"]
     mon = ekf.monitor
-    hit = (mon["meas_kind"] == 0) & np.isclose(mon["meas_t"], 200.0) & (mon["meas_status"] == 1)
+    at_200 = (mon["meas_kind"] == MeasKind.PSEUDORANGE) & np.isclose(mon["meas_t"], 200.0)
+    hit = at_200 & (mon["meas_status"] == MeasStatus.GATED)
     assert hit.sum() == 1, f"{hit.sum()} pseudoranges gated at 200 s, expected 1"
+    assert mon["meas_weight"][hit][0] == 0.0 and np.all(mon["meas_weight"][at_200 & ~hit] == 1.0)
+    k = int(np.flatnonzero(mon["t"] == 200.0)[0])
+    assert mon["n_gnss_rejected"][k] == 1 and mon["n_gnss_used"][k] == at_200.sum() - 1
     assert mon["meas_nis"][hit][0] > 1000.0
     assert ekf.attrs["n_pseudorange_rejected"] == ekf_clean.attrs["n_pseudorange_rejected"] + 1
     diff = np.max(np.linalg.norm(ekf.r_eci - ekf_clean.r_eci, axis=1))
