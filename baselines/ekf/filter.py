@@ -54,7 +54,7 @@ class EkfOptions:
 
     ``use_star_vectors``: star-direction updates from ``/star_vectors`` instead of the ``/star`` quaternions
     (when the log has them; else the quaternions). ``use_star_cov``: in quaternion mode, the per-frame
-    covariance ``/star/cov`` when present instead of the ``/star`` attrs sigmas.
+    covariance ``/star/cov`` when present instead of the ``/star`` spec sigmas (``sigma_cross``, ``sigma_roll``).
     """
 
     gravity_degree: int = 2
@@ -135,7 +135,7 @@ class _RunMeasurements:
             self.vectors = log.star_vectors
             self.vector_t, self.vector_bounds = log.star_vectors.frame_bounds()
             self.vector_var = log.star_vectors.sigma**2
-        self.star = None
+        self.star = self.star_noise = self.star_cov = None
         if self.vectors is None and options.use_star and log.star is not None and len(log.star.t):
             self.star = log.star
             spec = log.star.spec

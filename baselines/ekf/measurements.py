@@ -17,7 +17,7 @@ extrapolated over off: r + v off + g off^2 / 2, v + g off, q Exp(w off), clock b
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -28,6 +28,9 @@ from fgnav.errors import FgnavInputError
 from fgnav.estimate import MeasKind
 from fgnav.gnss.geometry import predict_pseudorange
 from fgnav.sensors.star_vectors import star_vector_residual
+
+if TYPE_CHECKING:
+    from baselines.ekf.engine import ErrorStateEkf
 
 
 class MeasMeta(NamedTuple):
@@ -100,7 +103,8 @@ class GnssMeasurements:
         return sats.subset(rows)
 
 
-def gnss_epoch(ekf, gnss: GnssMeasurements, gi: int, block_s: float) -> tuple[list[Measurement], list[Measurement]]:
+def gnss_epoch(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int,
+               block_s: float) -> tuple[list[Measurement], list[Measurement]]:
     """Pseudoranges and pseudorange rates of receive epoch ``gi`` (one scalar measurement per satellite),
     predicted from the filter's nominal state at its current epoch (``ekf``: r, v, q, cb, cd, w_now, t)."""
     a, b = gnss.bounds[gi], gnss.bounds[gi + 1]
@@ -132,7 +136,7 @@ def gnss_epoch(ekf, gnss: GnssMeasurements, gi: int, block_s: float) -> tuple[li
     return pseudoranges, rates
 
 
-def _attitude_at(ekf, t_meas: float) -> np.ndarray:
+def _attitude_at(ekf: ErrorStateEkf, t_meas: float) -> np.ndarray:
     """Nominal q_ib carried from the epoch to t_meas with the current body rate: q Exp(w off)."""
     off = float(t_meas - ekf.t)
     return att.quat_multiply(ekf.q, att.quat_from_rotvec(ekf.w_now * off)) if off != 0.0 else ekf.q
@@ -141,14 +145,14 @@ def _attitude_at(ekf, t_meas: float) -> np.ndarray:
 _EYE3 = np.eye(3)
 
 
-def star_quaternion(ekf, t_meas: float, q_meas: np.ndarray, noise_body: np.ndarray) -> Measurement:
+def star_quaternion(ekf: ErrorStateEkf, t_meas: float, q_meas: np.ndarray, noise_body: np.ndarray) -> Measurement:
     """Star-tracker attitude q_ib at t_meas with its body-frame noise covariance (3,3), rad^2:
     y = Log(q_pred^-1 q_meas), H = I on dtheta (R_true = R_est Exp(dtheta))."""
     z = att.quat_to_rotvec(att.quat_multiply(att.quat_conjugate(_attitude_at(ekf, t_meas)), q_meas))
     return Measurement(z, _EYE3, noise_body, MeasMeta(t_meas, MeasKind.STAR, 0), TH_IDX)
 
 
-def star_directions(ekf, t_meas: float, catalog: np.ndarray, body: np.ndarray, var: np.ndarray,
+def star_directions(ekf: ErrorStateEkf, t_meas: float, catalog: np.ndarray, body: np.ndarray, var: np.ndarray,
                     hip: np.ndarray) -> list[Measurement]:
     """One 2-dof measurement per star of a frame at t_meas: catalog (K,3) J2000 and measured body (K,3) unit
     vectors, var (K,) sigma^2 per tangent axis (rad^2), hip (K,) catalog numbers."""

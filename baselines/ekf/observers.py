@@ -7,13 +7,16 @@ The filter loop calls ``on_measurement(record)`` after every measurement (applie
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from baselines.ekf.measurements import MeasMeta
 from baselines.ekf.model import R_IDX, TH_IDX, V_IDX
 from fgnav.estimate import MeasKind, MeasStatus
+
+if TYPE_CHECKING:
+    from baselines.ekf.engine import ErrorStateEkf
 
 KIND_NAMES = {MeasKind.PSEUDORANGE: "pseudorange", MeasKind.PSEUDORANGE_RATE: "pseudorange_rate",
               MeasKind.STAR: "star", MeasKind.STAR_VECTOR: "star_vector"}
@@ -37,7 +40,7 @@ class FilterObserver:
     def on_measurement(self, record: MeasurementRecord) -> None:
         """After each measurement of the epoch, in the order the filter took them."""
 
-    def on_epoch(self, e: int, ekf) -> None:
+    def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
         """After the feedback of epoch ``e`` (``ekf``: :class:`baselines.ekf.engine.ErrorStateEkf`)."""
 
     def close(self) -> None:
@@ -85,7 +88,7 @@ class MonitorArrays(FilterObserver):
         elif record.status == MeasStatus.GATED:
             self.counts[KIND_NAMES[record.meta.kind] + "_rejected"] += 1
 
-    def on_epoch(self, e: int, ekf) -> None:
+    def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
         tally = self._tally
         self.epochs.append((tally.n_gnss_used, tally.n_gnss_rejected, tally.star_used, ekf.asymmetry))
         tally.reset()
@@ -121,7 +124,7 @@ class LiveView(FilterObserver):
     def on_measurement(self, record: MeasurementRecord) -> None:
         self._tally.add(record)
 
-    def on_epoch(self, e: int, ekf) -> None:
+    def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
         P, tally = ekf.P, self._tally
         sig = np.sqrt(np.diag(P))
         t = float(ekf.t)
@@ -147,7 +150,7 @@ class ProgressBar(FilterObserver):
         self.last = n_epochs - 1
         self.bar = tqdm(total=float(t1 - t0), unit="s", desc="ekf", leave=False)
 
-    def on_epoch(self, e: int, ekf) -> None:
+    def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
         if e % 50 == 0 or e == self.last:
             self.bar.n = float(ekf.t - self.t0)
             self.bar.refresh()
