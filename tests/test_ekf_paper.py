@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scenario_cuts import effective_samples
+from scipy.stats import chi2
 
 from baselines.ekf import run_ekf
 from fgnav import attitude as att
@@ -37,8 +39,12 @@ def _run(tmp_path_factory, name):
     return out
 
 
-def _nees(e, cov):
-    return float(np.mean(np.einsum("ni,nij,nj->n", e, np.linalg.inv(cov), e)))
+def _nees(e, cov) -> tuple[float, float, float]:
+    """Time-averaged NEES (3 dof) and its two-sided 95 % chi-square interval chi2(0.025 / 0.975, 3 N_eff) / N_eff,
+    N_eff from the autocorrelation of the NEES series."""
+    series = np.einsum("ni,nij,nj->n", e, np.linalg.inv(cov), e)
+    n_eff = effective_samples(series)
+    return float(np.mean(series)), chi2.ppf(0.025, 3 * n_eff) / n_eff, chi2.ppf(0.975, 3 * n_eff) / n_eff
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +58,8 @@ def outage(tmp_path_factory):
 
 
 def test_continuous_mode_figures(continuous):
-    """After 600 s: RMS within 1.5x DESIGN's analysis, maxima within the paper's bounds, NEES near 3."""
+    """After 600 s: RMS within 1.5x DESIGN's analysis, maxima within the paper's bounds, NEES (3x3 blocks) inside
+    its 95 % chi-square interval for the effective sample size."""
     est, dr, dv, dth = continuous["ekf"]
     m = est.t >= 600.0
     pos = np.sqrt(np.mean(np.sum(dr[m] ** 2, axis=1)))
@@ -67,10 +74,10 @@ def test_continuous_mode_figures(continuous):
     assert np.max(np.linalg.norm(dr[m], axis=1)) < 10.0
     assert np.max(np.linalg.norm(dv[m], axis=1)) < 0.2
     assert np.max(np.abs(dth[m])) < 4e-4
-    for name, e, sl in (("position", dr, slice(0, 3)), ("velocity", dv, slice(3, 6)), ("attitude", dth, slice(6, 9))):
-        nees = _nees(e[m], est.cov[m][:, sl, sl])
+    for name, e, cov in (("position", dr, est.cov_r), ("velocity", dv, est.cov_v), ("attitude", dth, est.cov_att)):
+        nees, lo, hi = _nees(e[m], cov[m])
         print(f"  NEES {name} {nees:.2f}")
-        assert 1.5 < nees < 5.0, f"{name} NEES {nees:.2f}, expected near 3 (bounds 1.5-5)"
+        assert lo < nees < hi, f"{name} NEES {nees:.2f} outside its 95 % chi-square interval [{lo:.2f}, {hi:.2f}]"
 
 
 def test_outage_mode_growth_and_recovery(outage):

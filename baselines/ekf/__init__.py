@@ -41,6 +41,37 @@ def _estimate(method: str, hist: FilterHistory, sel: np.ndarray, states: dict, P
         run_log=path, wall_time_s=wall, attrs=attrs, monitor=monitor)
 
 
+def _output_monitor(hist: FilterHistory, sel: np.ndarray, P_out: np.ndarray) -> dict[str, np.ndarray]:
+    """Monitor arrays at the output epochs ``sel``: per-epoch counts with those of the epochs between two
+    outputs (measurements between integer seconds) folded into the next output, covariance health, and
+    every measurement row."""
+    min_eig, cond = covariance_health(P_out)
+    mon = hist.monitor
+    monitor = {"t": hist.t[sel], "n_gnss_used": mon["n_gnss_used"][sel],
+               "n_gnss_rejected": mon["n_gnss_rejected"][sel], "star_used": mon["star_used"][sel],
+               "cov_min_eig": min_eig, "cov_asymmetry": mon["cov_asymmetry"][sel], "cov_condition": cond}
+    if len(sel) and len(sel) < len(hist.t):
+        slot = np.searchsorted(sel, np.arange(len(hist.t)))
+        ok = slot < len(sel)
+        for name in ("n_gnss_used", "n_gnss_rejected", "star_used"):
+            acc = np.zeros(len(sel), np.int64)
+            np.add.at(acc, slot[ok], mon[name][ok])
+            monitor[name] = acc.astype(mon[name].dtype)
+    for name in ("meas_t", "meas_prn", "meas_kind", "meas_status", "meas_nis", "meas_residual", "meas_weight"):
+        monitor[name] = mon[name]
+    return monitor
+
+
+def _smoothed_states(states: dict, s_out: np.ndarray) -> dict:
+    """Filter states corrected by the RTS corrections s (additive; attitude q (x) Exp(s_theta))."""
+    states_s = {"r": states["r"] + s_out[:, R_IDX], "v": states["v"] + s_out[:, V_IDX],
+                "q": att.quat_multiply(states["q"], att.quat_from_rotvec(s_out[:, TH_IDX])),
+                "bg": states["bg"] + s_out[:, BG_IDX], "ba": states["ba"] + s_out[:, BA_IDX],
+                "cb": states["cb"] + s_out[:, CB_IDX], "cd": states["cd"] + s_out[:, CD_IDX]}
+    states_s["q"] /= np.linalg.norm(states_s["q"], axis=1, keepdims=True)
+    return states_s
+
+
 def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None = None, *, rts: bool = False,
             progress: bool = False, live=None) -> dict[str, Estimate]:
     """Run the EKF (and with ``rts=True`` its RTS smoother) on a run log; outputs every ``output_step_s``.
@@ -77,21 +108,7 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     ratio = hist.t / step
     sel = np.flatnonzero(np.abs(ratio - np.round(ratio)) < 1e-6)
     P_out = hist.P_post[sel]
-    min_eig, cond = covariance_health(P_out)
-    mon = hist.monitor
-    monitor = {"t": hist.t[sel], "n_gnss_used": mon["n_gnss_used"][sel],
-               "n_gnss_rejected": mon["n_gnss_rejected"][sel], "star_used": mon["star_used"][sel],
-               "cov_min_eig": min_eig, "cov_asymmetry": mon["cov_asymmetry"][sel], "cov_condition": cond}
-    # epochs that are not output times (measurements between integer seconds) fold into the next output
-    if len(sel) and len(sel) < len(hist.t):
-        slot = np.searchsorted(sel, np.arange(len(hist.t)))
-        ok = slot < len(sel)
-        for name in ("n_gnss_used", "n_gnss_rejected", "star_used"):
-            acc = np.zeros(len(sel), np.int64)
-            np.add.at(acc, slot[ok], mon[name][ok])
-            monitor[name] = acc.astype(mon[name].dtype)
-    for name in ("meas_t", "meas_prn", "meas_kind", "meas_status", "meas_nis", "meas_residual", "meas_weight"):
-        monitor[name] = mon[name]
+    monitor = _output_monitor(hist, sel, P_out)
     attrs = {f"n_{k}": int(v) for k, v in hist.counts.items()}
     attrs.update({"gravity_degree": opts.gravity_degree, "gravity_psd": opts.gravity_psd,
                   "gate_probability": opts.gate_probability, "cov_step_s": opts.cov_step_s,
@@ -107,12 +124,7 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
         return {"ekf": ekf}
 
     s, Ps = rts_smooth(hist)
-    s_out = s[sel]
-    states_s = {"r": states["r"] + s_out[:, R_IDX], "v": states["v"] + s_out[:, V_IDX],
-                "q": att.quat_multiply(states["q"], att.quat_from_rotvec(s_out[:, TH_IDX])),
-                "bg": states["bg"] + s_out[:, BG_IDX], "ba": states["ba"] + s_out[:, BA_IDX],
-                "cb": states["cb"] + s_out[:, CB_IDX], "cd": states["cd"] + s_out[:, CD_IDX]}
-    states_s["q"] /= np.linalg.norm(states_s["q"], axis=1, keepdims=True)
+    states_s = _smoothed_states(states, s[sel])
     Ps_out = Ps[sel]
     min_eig_s, cond_s = covariance_health(Ps_out)
     monitor_s = dict(monitor)
