@@ -35,10 +35,8 @@ from numpy.typing import ArrayLike
 from scipy.interpolate import CubicSpline
 
 from fgnav import timescales
+from fgnav.constants import ERA_RATE_NOMINAL
 from fgnav.errors import FgnavInputError
-
-ERA_RATE_NOMINAL = 2.0 * np.pi * 1.00273781191135448 / 86400.0
-"""Nominal Earth rotation angle rate dERA/dUT1 (rad/s), IERS Conventions 2010 eq. 5.15."""
 
 
 @functools.lru_cache(maxsize=1)

@@ -24,16 +24,8 @@ from importlib import resources
 import numpy as np
 from numpy.polynomial import legendre as _legendre
 
+from fgnav.constants import GM_EGM2008, GM_WGS84, RADIUS_EGM2008, RADIUS_WGS84
 from fgnav.errors import FgnavInputError
-
-GM_EGM2008 = 3.986004415e14
-"""EGM2008 geocentric gravitational constant, m^3/s^2."""
-RADIUS_EGM2008 = 6378136.3
-"""EGM2008 reference radius, m."""
-GM_WGS84 = 3.986004418e14
-"""WGS84 geocentric gravitational constant, m^3/s^2 (the estimators' default)."""
-RADIUS_WGS84 = 6378137.0
-"""WGS84 semi-major axis, m (the estimators' default reference radius)."""
 
 _COEFFICIENT_FILE = "egm2008_tide_free_20.txt"
 _MAX_ZONAL_DEGREE = 6

@@ -41,13 +41,16 @@ from scipy.interpolate import CubicSpline
 
 from fgnav import ephemerides as _eph
 from fgnav import gravity as _gravity
+from fgnav.constants import (
+    ERA_RATE_NOMINAL,
+    FLATTENING_WGS84,
+    GM_EGM2008,
+    GM_MOON,
+    GM_SUN,
+    RADIUS_EGM2008,
+    RADIUS_WGS84,
+)
 from fgnav.errors import FgnavInputError
-
-EARTH_ROTATION_RATE = 7.292115e-5
-"""Nominal Earth rotation rate, rad/s (WGS84); used for the co-rotating atmosphere."""
-_ERA_RATE = 2.0 * math.pi * 1.00273781191135448 / 86400.0
-"""Rate of the Earth rotation angle (IERS Conventions 2010 eq. 5.15), rad per UT1 second."""
-_FLATTENING_WGS84 = 1.0 / 298.257223563
 
 GRAVITY_MODELS = ("point_mass", "j2", "zonal", "egm2008")
 
@@ -57,6 +60,8 @@ class ExponentialDrag:
     """Atmospheric drag with an exponential density profile, atmosphere co-rotating with the Earth.
 
     a_drag = -1/2 rho(h) B |v_rel| v_rel,  v_rel = v - omega_E x r,  rho(h) = rho0 exp(-(h - h0)/H),
+    omega_E the rate of the Earth rotation angle (``constants.ERA_RATE_NOMINAL``, the rotation of the truth
+    field) about the pole of date.
     B = C_D A / m (m^2/kg). Defaults: the 500-600 km band of Vallado, Fundamentals of Astrodynamics
     (4th ed., 2013), Table 8-4 (rho0 = 6.967e-13 kg/m^3 at 500 km, H = 63.822 km). Height above an
     ellipsoid approximated at the geocentric latitude, h = |r| - a (1 - f sin^2 phi).
@@ -77,9 +82,9 @@ class ExponentialDrag:
         """Drag acceleration (N,3) m/s^2 for positions (N,3) m and velocities (N,3) m/s in J2000."""
         rn = np.linalg.norm(r_eci, axis=1)
         sin_phi = (r_eci @ pole_eci) / rn
-        h = rn - _gravity.RADIUS_WGS84 * (1.0 - _FLATTENING_WGS84 * sin_phi**2)
+        h = rn - RADIUS_WGS84 * (1.0 - FLATTENING_WGS84 * sin_phi**2)
         rho = self.rho0 * np.exp(-(h - self.h0) / self.scale_height)
-        v_rel = v_eci - np.cross(EARTH_ROTATION_RATE * pole_eci, r_eci)
+        v_rel = v_eci - np.cross(ERA_RATE_NOMINAL * pole_eci, r_eci)
         speed = np.linalg.norm(v_rel, axis=1)
         return (-0.5 * self.ballistic_coefficient * rho * speed)[:, None] * v_rel
 
@@ -125,7 +130,7 @@ class _EarthRotationInterpolator:
 
     @staticmethod
     def _rz(t: np.ndarray) -> np.ndarray:
-        c, s = np.cos(_ERA_RATE * t), np.sin(_ERA_RATE * t)
+        c, s = np.cos(ERA_RATE_NOMINAL * t), np.sin(ERA_RATE_NOMINAL * t)
         out = np.zeros((t.size, 3, 3))
         out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1], out[:, 2, 2] = c, -s, s, c, 1.0
         return out
@@ -136,7 +141,7 @@ class _EarthRotationInterpolator:
         dt = t - (self._t0 + i * self._step)
         c0, c1, c2, c3 = self._coef
         s = (((c0[i] * dt + c1[i]) * dt + c2[i]) * dt + c3[i]).reshape(3, 3)
-        th = _ERA_RATE * t
+        th = ERA_RATE_NOMINAL * t
         c, sn = math.cos(th), math.sin(th)
         out = np.empty((3, 3))
         out[:, 0] = c * s[:, 0] + sn * s[:, 1]
@@ -240,7 +245,7 @@ def propagate_truth(
     if not (0.0 < rtol < 1e-3 and atol > 0.0):
         raise FgnavInputError(f"propagate_truth: need 0 < rtol < 1e-3 and atol > 0, got rtol={rtol}, atol={atol}")
     t_end = float(t_eval[-1])
-    gm = _gravity.GM_EGM2008
+    gm = GM_EGM2008
 
     rotation = None
     if gravity == "egm2008":
@@ -259,7 +264,7 @@ def propagate_truth(
         zonal_degree = {"point_mass": 0, "j2": 2}.get(gravity, degree)
         if gravity == "zonal" and zonal_degree not in (2, 3, 4, 5, 6):
             raise FgnavInputError(f"propagate_truth: zonal degree must be 2..6, got {degree!r}")
-        field_model = _gravity.ZonalGravity(zonal_degree, gm, _gravity.RADIUS_EGM2008, pole=pole_eci)
+        field_model = _gravity.ZonalGravity(zonal_degree, gm, RADIUS_EGM2008, pole=pole_eci)
 
     if (third_body or srp is not None) and sun_moon is None:
         sun_moon = _eph.SunMoonTable(epoch_gps_s, 0.0, max(t_end, 1.0))
@@ -287,7 +292,7 @@ def propagate_truth(
         if sun_moon is not None:
             sun, moon = sun_moon.one(t)
             if third_body:
-                a = a + _third_body_one(r, sun, _eph.GM_SUN) + _third_body_one(r, moon, _eph.GM_MOON)
+                a = a + _third_body_one(r, sun, GM_SUN) + _third_body_one(r, moon, GM_MOON)
             if srp is not None:
                 a = a + srp.accel(r, sun)
         return np.concatenate((y[3:], a))
@@ -366,7 +371,7 @@ def _field_accel_at_outputs(field_model, rotation, t: np.ndarray, r_eci: np.ndar
     from scipy.interpolate import CubicSpline
 
     coarse = np.unique(np.concatenate([np.arange(0, n, stride), [n - 1]]))
-    j2 = _gravity.ZonalGravity(2, gm, _gravity.RADIUS_EGM2008, pole=pole_eci)
+    j2 = _gravity.ZonalGravity(2, gm, RADIUS_EGM2008, pole=pole_eci)
     remainder = _field_accel_eci(field_model, rotation, t[coarse], r_eci[coarse]) - j2.accel(r_eci[coarse])
     return j2.accel(r_eci) + CubicSpline(t[coarse], remainder, axis=0)(t)
 
@@ -374,7 +379,7 @@ def _field_accel_at_outputs(field_model, rotation, t: np.ndarray, r_eci: np.ndar
 def _third_body_many(sun_moon: _eph.SunMoonTable, t: np.ndarray, r_eci: np.ndarray) -> np.ndarray:
     """Sun + Moon perturbing acceleration (N,3) m/s^2 at J2000 positions r_eci and times t."""
     sun, moon = sun_moon.many(t)
-    return _eph.third_body_accel(r_eci, sun, _eph.GM_SUN) + _eph.third_body_accel(r_eci, moon, _eph.GM_MOON)
+    return _eph.third_body_accel(r_eci, sun, GM_SUN) + _eph.third_body_accel(r_eci, moon, GM_MOON)
 
 
 def _smooth_at_outputs(t: np.ndarray, r_eci: np.ndarray, accel, max_spacing_s: float = 1.0) -> np.ndarray:

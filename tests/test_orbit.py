@@ -137,7 +137,8 @@ def test_default_drag_magnitude_at_560_km():
     drag = ExponentialDrag(ballistic_coefficient=0.02)
     pole = np.array([0.0, 0.0, 1.0])
     a = drag.accel(np.array([[6939.137e3, 0.0, 0.0]]), np.array([[0.0, 7578.0, 0.0]]), pole)[0]
-    v_rel = 7578.0 - 7.292115e-5 * 6939.137e3
+    # the atmosphere turns with the Earth rotation angle (IERS Conventions 2010 eq. 5.15)
+    v_rel = 7578.0 - 2.0 * np.pi * 1.00273781191135448 / 86400.0 * 6939.137e3
     rho = 6.967e-13 * np.exp(-(6939.137e3 - 6378137.0 - 500e3) / 63.822e3)
     expected = 0.5 * 0.02 * rho * v_rel**2
     assert a[1] < 0.0 and abs(a[0]) == 0.0

@@ -26,7 +26,8 @@ import datetime as _dt
 
 import numpy as np
 
-from fgnav.gnss.ephemeris import OMEGA_E_WGS84, BroadcastEphemeris
+from fgnav.constants import GM_GPS, OMEGA_EARTH_WGS84, RADIUS_WGS84
+from fgnav.gnss.ephemeris import BroadcastEphemeris
 from fgnav.gnss.rinex import SECONDS_PER_WEEK
 
 # (slot, RAAN deg, argument of latitude deg) at the defined epoch, SPS PS Table 3.1-1.
@@ -53,8 +54,6 @@ GREENWICH_HOUR_ANGLE_REF_RAD = np.deg2rad((18.0 + 36.0 / 60.0 + 14.4 / 3600.0) *
 # 1993-07-01T00:00:00 UTC in GPS seconds: GPS - UTC was 9 s from 1993-07-01 (leap second of 1993-06-30).
 REFERENCE_EPOCH_GPS_S = (_dt.date(1993, 7, 1) - _dt.date(1980, 1, 6)).days * 86400 + 9
 _J2 = 1.08262668e-3
-_R_EARTH = 6378137.0
-_GM = 3.986005e14
 FIT_INTERVAL_H = 50.0
 """Curve-fit interval of the built-in records: Toe is at the epoch, so the records serve epoch +- 25 h."""
 _CLOCK_SEED = 19930701
@@ -77,17 +76,17 @@ def builtin_constellation(epoch_gps_s: int, n_satellites: int = 31) -> Broadcast
     if not 24 <= n_satellites <= 36:
         raise ValueError(f"builtin_constellation: n_satellites must be in 24..36, got {n_satellites}")
     raan_ref, u_ref = _slot_table(n_satellites)
-    n0 = np.sqrt(_GM / SEMI_MAJOR_AXIS_M**3)
-    omega_dot = -1.5 * n0 * _J2 * (_R_EARTH / SEMI_MAJOR_AXIS_M) ** 2 * np.cos(INCLINATION_RAD)
-    nodal_day = 2 * np.pi / (OMEGA_E_WGS84 - omega_dot)
-    n_repeat = 2.0 * (OMEGA_E_WGS84 - omega_dot)
+    n0 = np.sqrt(GM_GPS / SEMI_MAJOR_AXIS_M**3)
+    omega_dot = -1.5 * n0 * _J2 * (RADIUS_WGS84 / SEMI_MAJOR_AXIS_M) ** 2 * np.cos(INCLINATION_RAD)
+    nodal_day = 2 * np.pi / (OMEGA_EARTH_WGS84 - omega_dot)
+    n_repeat = 2.0 * (OMEGA_EARTH_WGS84 - omega_dot)
 
     toe = (int(epoch_gps_s) // 16) * 16
     toe_sow = toe % SECONDS_PER_WEEK
     # Elapsed time since the reference epoch, folded to one nodal day (the geometry repeats).
     elapsed = np.fmod(float(toe - REFERENCE_EPOCH_GPS_S), nodal_day)
     u_toe = np.mod(u_ref + n_repeat * elapsed, 2 * np.pi)
-    node_longitude = raan_ref - GREENWICH_HOUR_ANGLE_REF_RAD + (omega_dot - OMEGA_E_WGS84) * elapsed
+    node_longitude = raan_ref - GREENWICH_HOUR_ANGLE_REF_RAD + (omega_dot - OMEGA_EARTH_WGS84) * elapsed
 
     n = raan_ref.size
     clock_rng = np.random.default_rng(_CLOCK_SEED)
@@ -105,7 +104,7 @@ def builtin_constellation(epoch_gps_s: int, n_satellites: int = 31) -> Broadcast
         "cuc": zeros.copy(), "e": zeros.copy(), "cus": zeros.copy(),
         "sqrt_a": np.full(n, np.sqrt(SEMI_MAJOR_AXIS_M)),
         "toe_sow": np.full(n, float(toe_sow)), "cic": zeros.copy(),
-        "omega0": np.mod(node_longitude + OMEGA_E_WGS84 * toe_sow, 2 * np.pi), "cis": zeros.copy(),
+        "omega0": np.mod(node_longitude + OMEGA_EARTH_WGS84 * toe_sow, 2 * np.pi), "cis": zeros.copy(),
         "i0": np.full(n, INCLINATION_RAD), "crc": zeros.copy(), "omega": zeros.copy(),
         "omega_dot": np.full(n, omega_dot),
         "idot": zeros.copy(), "l2_codes": np.ones(n), "week": np.full(n, float(toe // SECONDS_PER_WEEK)),

@@ -22,13 +22,10 @@ from collections.abc import Mapping
 import numpy as np
 from numpy.typing import ArrayLike
 
+from fgnav.constants import GM_GPS, OMEGA_EARTH_WGS84
 from fgnav.errors import FgnavInputError
 from fgnav.gnss.rinex import RECORD_FIELDS, SECONDS_PER_WEEK, NavData
 
-GM_WGS84 = 3.986005e14
-"""Earth gravitational constant of IS-GPS-200 (m^3/s^2)."""
-OMEGA_E_WGS84 = 7.2921151467e-5
-"""Earth rotation rate of IS-GPS-200 (rad/s)."""
 F_RELATIVITY = -4.442807633e-10
 """Relativistic clock constant F = -2 sqrt(GM)/c^2 of IS-GPS-200 20.3.3.3.3.1 (s/m^0.5)."""
 
@@ -92,11 +89,11 @@ class BroadcastEphemeris:
         a = rec["sqrt_a"] ** 2
         toe_sow = np.mod(rec["toe_gps_s"], SECONDS_PER_WEEK).astype(np.float64)
         columns = {
-            "a": a, "n": np.sqrt(GM_WGS84 / a**3) + rec["delta_n"], "e": rec["e"], "m0": rec["m0"],
+            "a": a, "n": np.sqrt(GM_GPS / a**3) + rec["delta_n"], "e": rec["e"], "m0": rec["m0"],
             "omega": rec["omega"], "cus": rec["cus"], "cuc": rec["cuc"], "crs": rec["crs"], "crc": rec["crc"],
             "cis": rec["cis"], "cic": rec["cic"], "i0": rec["i0"], "idot": rec["idot"],
-            "omega_dot_k": rec["omega_dot"] - OMEGA_E_WGS84,
-            "omega_toe": rec["omega0"] - OMEGA_E_WGS84 * toe_sow,
+            "omega_dot_k": rec["omega_dot"] - OMEGA_EARTH_WGS84,
+            "omega_toe": rec["omega0"] - OMEGA_EARTH_WGS84 * toe_sow,
             "af0": rec["af0"], "af1": rec["af1"], "af2": rec["af2"], "sqrt_a": rec["sqrt_a"], "tgd": rec["tgd"],
         }  # fmt: skip
         self._columns = {name: i for i, name in enumerate(columns)}

@@ -30,9 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from fgnav.constants import SPEED_OF_LIGHT
+from fgnav.constants import GM_WGS84, OMEGA_EARTH_WGS84, SPEED_OF_LIGHT
 
-OMEGA_EARTH = 7.2921151467e-5
 _TAU_INITIAL_S = 0.075
 _TAU_TOLERANCE_S = 1e-12
 _MAX_ITERATIONS = 6
@@ -117,7 +116,7 @@ def transmit_states_eci(
             # pole gives it to 1e-6 relative.
             rot = earth.r_itrf_to_j2000(t_tx)
             r_sat = _rotate(rot, pos)
-            spin = OMEGA_EARTH * np.stack([-pos[:, 1], pos[:, 0], np.zeros(len(pos))], 1)
+            spin = OMEGA_EARTH_WGS84 * np.stack([-pos[:, 1], pos[:, 0], np.zeros(len(pos))], 1)
             v_sat = _rotate(rot, vel + spin)
         else:
             r_sat, v_sat = earth.itrf_to_j2000(t_tx, pos, vel)
@@ -140,15 +139,13 @@ def transmit_states_eci(
     )
 
 
-_GM = 3.986004418e14
-
 
 def _transmit_taylor(source, earth, epoch_gps_s, t_rx, prn, r_rx, kwargs) -> TransmitStates:
     """Light time with one ephemeris evaluation at t0 = t_rx - 75 ms and an inertial Taylor expansion."""
     t0 = t_rx - _TAU_INITIAL_S
     pos0, vel0, clock0, rate0 = source.sat_state_ecef(prn, epoch_gps_s, t0, **kwargs)
     r0, v0 = earth.itrf_to_j2000(t0, pos0, vel0)
-    a0 = -_GM * r0 / np.linalg.norm(r0, axis=1, keepdims=True) ** 3
+    a0 = -GM_WGS84 * r0 / np.linalg.norm(r0, axis=1, keepdims=True) ** 3
     s = np.linalg.norm(r0 - r_rx, axis=1) / SPEED_OF_LIGHT - _TAU_INITIAL_S
     for _ in range(_MAX_ITERATIONS + 2):
         r_s = r0 + s[:, None] * (-v0 + 0.5 * s[:, None] * a0)
@@ -162,8 +159,8 @@ def _transmit_taylor(source, earth, epoch_gps_s, t_rx, prn, r_rx, kwargs) -> Tra
     r_sat = r0 + s[:, None] * (-v0 + 0.5 * s[:, None] * a0)
     v_sat = v0 - s[:, None] * a0
     # ECEF acceleration: two-body - Coriolis - centrifugal about the ITRF pole (only its s^2 term is used).
-    w = OMEGA_EARTH
-    a_ecef = -_GM * pos0 / np.linalg.norm(pos0, axis=1, keepdims=True) ** 3
+    w = OMEGA_EARTH_WGS84
+    a_ecef = -GM_WGS84 * pos0 / np.linalg.norm(pos0, axis=1, keepdims=True) ** 3
     a_ecef[:, 0] += 2.0 * w * vel0[:, 1] + w * w * pos0[:, 0]
     a_ecef[:, 1] += -2.0 * w * vel0[:, 0] + w * w * pos0[:, 1]
     pos_tx = pos0 + s[:, None] * (-vel0 + 0.5 * s[:, None] * a_ecef)

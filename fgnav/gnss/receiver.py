@@ -36,11 +36,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from fgnav.attitude import quat_to_rotmat
+from fgnav.constants import POLAR_RADIUS_WGS84, RADIUS_WGS84
 from fgnav.errors import FgnavInputError
 from fgnav.gnss.geometry import SPEED_OF_LIGHT, predict_pseudorange, transmit_states_eci
-
-WGS84_A = 6378137.0
-WGS84_B = 6356752.314245
 
 
 @dataclass
@@ -177,12 +175,12 @@ def _interpolate_truth(t_truth, r, v, q, w, t):
 
 def line_of_sight_clears_earth(r_from_ecef: np.ndarray, r_to_ecef: np.ndarray, height: float) -> np.ndarray:
     """True where the segment r_from -> r_to (ITRF, m) stays above the WGS 84 ellipsoid inflated by height."""
-    scale = np.array([1.0, 1.0, (WGS84_A + height) / (WGS84_B + height)])
+    scale = np.array([1.0, 1.0, (RADIUS_WGS84 + height) / (POLAR_RADIUS_WGS84 + height)])
     p0 = r_from_ecef * scale
     d = r_to_ecef * scale - p0
     s = np.clip(-np.einsum("ni,ni->n", p0, d) / np.einsum("ni,ni->n", d, d), 0.0, 1.0)
     closest = p0 + s[:, None] * d
-    return np.linalg.norm(closest, axis=1) > WGS84_A + height
+    return np.linalg.norm(closest, axis=1) > RADIUS_WGS84 + height
 
 
 def simulate_gnss(
