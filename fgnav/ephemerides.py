@@ -1,4 +1,7 @@
-"""Geocentric Sun and Moon positions in J2000, third-body and solar-radiation-pressure accelerations.
+"""Geocentric Sun and Moon positions and directions in J2000, third-body and solar-radiation-pressure accelerations.
+
+The one source of Sun and Moon positions in fgnav: the truth orbit's third-body forces, the star
+trackers' exclusion angles and the radiation pressure all call this module.
 
 Frames. Every position returned here is geocentric, in J2000 (EME2000: mean equator and equinox of
 J2000.0), metres, geometric (no light time, no aberration: a gravitational or radiation-pressure force
@@ -52,17 +55,17 @@ from numpy.typing import ArrayLike
 from scipy.interpolate import CubicSpline
 
 from fgnav import timescales
+from fgnav.constants import AU_M, GM_MOON, GM_SUN, RADIUS_WGS84
 from fgnav.errors import FgnavInputError
 
-GM_SUN = 1.32712440041e20
-"""Sun's gravitational parameter, m^3/s^2 (JPL DE421/DE430, TDB-compatible)."""
-GM_MOON = 4.902800066e12
-"""Moon's gravitational parameter, m^3/s^2 (JPL DE421)."""
-AU_M = 149597870700.0
-"""Astronomical unit, m (IAU 2012 Resolution B2)."""
+__all__ = [
+    "AU_M", "GM_MOON", "GM_SUN", "SUN_MODELS", "CannonballSrp", "SunMoonTable", "in_cylindrical_shadow",
+    "moon_direction_j2000", "moon_position_j2000", "sun_direction_j2000", "sun_position_j2000", "third_body_accel",
+]
+
 SOLAR_PRESSURE_1AU = 4.56e-6
 """Solar radiation pressure at 1 AU, N/m^2 (solar constant ~1367 W/m^2 over c; M&G sect. 3.4)."""
-EARTH_RADIUS_SHADOW = 6378137.0
+EARTH_RADIUS_SHADOW = RADIUS_WGS84
 """Earth radius of the cylindrical shadow, m (WGS84 equatorial)."""
 OBLIQUITY_J2000_MG = math.radians(23.43929111)
 """Mean obliquity of the ecliptic at J2000.0 used with the M&G series (IAU 1976 value 84381.448"), rad."""
@@ -135,6 +138,24 @@ def moon_position_j2000(epoch_gps_s: int, t: ArrayLike) -> np.ndarray:
             - 570.0 * np.cos(2 * l) + 246.0 * np.cos(2 * l - 2 * d) - 205.0 * np.cos(lp - 2 * d)
             - 171.0 * np.cos(l + 2 * d) - 152.0 * np.cos(l + lp - 2 * d)) * 1e3
     return _ecliptic_j2000_to_equator(lon, lat, dist)
+
+
+def sun_direction_j2000(epoch_gps_s: int, t: ArrayLike) -> np.ndarray:
+    """Geocentric unit vectors (N,3) to the Sun in J2000 (``sun_position_j2000``, model ``"epv00"``).
+
+    Geometric direction: the aberration (about 20 arcsec) is neglected.
+    """
+    sun = sun_position_j2000(epoch_gps_s, t)
+    return sun / np.linalg.norm(sun, axis=-1, keepdims=True)
+
+
+def moon_direction_j2000(epoch_gps_s: int, t: ArrayLike, r_eci: ArrayLike | None = None) -> np.ndarray:
+    """Unit vectors (N,3) to the Moon in J2000 (``moon_position_j2000``): from the spacecraft at r_eci (N,3) m
+    when given (the parallax reaches 1 deg in LEO), else geocentric."""
+    moon = moon_position_j2000(epoch_gps_s, t)
+    if r_eci is not None:
+        moon = moon - np.asarray(r_eci, dtype=np.float64).reshape(-1, 3)
+    return moon / np.linalg.norm(moon, axis=-1, keepdims=True)
 
 
 def third_body_accel(r_eci: ArrayLike, s_eci: ArrayLike, gm: float) -> np.ndarray:

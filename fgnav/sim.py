@@ -155,8 +155,8 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
         idx = np.rint(t_star * imu_rate).astype(np.int64)
         star_spec = _star_spec(sc)
         if sc.star_tracker.model == "image":
-            from fgnav.sensors.star_camera import StarCameraSpec
-            from fgnav.sensors.star_processing import simulate_star_images
+            from fgnav.starimage.spec import StarCameraSpec
+            from fgnav.starimage.tracker import simulate_star_images
 
             keep = ~_in_windows(t_star, sc.outage_windows("star_tracker"))
             camera = StarCameraSpec.from_config(sc.star_camera, star_spec.q_bs)

@@ -1,6 +1,8 @@
 """Truth orbit propagation: conservation laws, analytic secular rates, model and integrator consistency;
 Sun and Moon ephemerides against ERFA and published examples; third-body and radiation-pressure forces."""
 
+import math
+
 import erfa
 import numpy as np
 import pytest
@@ -190,6 +192,39 @@ def _tt_epoch(iso_tt: str) -> tuple[int, float]:
 
 EPOCH_2000 = timescales.gps_seconds_from_iso("2000-01-01T12:00:00")
 T_30_YEARS = np.linspace(0.0, 30.0 * 365.25 * 86400.0, 20000)
+
+
+def test_sun_direction_against_almanac_low_precision_formula():
+    """Sun vs the Astronomical Almanac's low-precision formula (0.01 deg, section C), precessed to J2000."""
+    t = np.array([0.0, 86400.0 * 100.0, 86400.0 * 200.0])
+    sun = ephemerides.sun_direction_j2000(EPOCH, t)
+    for k, tk in enumerate(t):
+        jd1, jd2 = timescales.gps_to_jd_tt(EPOCH, tk)
+        n = float(jd1) + float(jd2) - 2451545.0
+        g = math.radians(357.528 + 0.9856003 * n)
+        lam = 280.460 + 0.9856474 * n + 1.915 * math.sin(g) + 0.020 * math.sin(2 * g)
+        lam = math.radians(lam - 50.29 / 3600.0 * n / 365.25)  # general precession back to J2000
+        eps = math.radians(23.4393)
+        expected = np.array([math.cos(lam), math.cos(eps) * math.sin(lam), math.sin(eps) * math.sin(lam)])
+        err = math.degrees(math.acos(min(1.0, float(sun[k] @ expected))))
+        assert err < 0.03, f"Sun direction at t={tk:.0f} s off the almanac formula by {err:.4f} deg, bound 0.03"
+
+
+def _declination_of_date(epoch, t):
+    s = ephemerides.sun_direction_j2000(epoch, np.array([t]))[0]
+    return np.degrees(np.arcsin((frames.pole_of_date_rotation(epoch) @ s)[2]))
+
+
+def test_sun_direction_equinox_and_solstice_2022():
+    # USNO: March equinox 2022-03-20 15:33 UTC (declination of date 0); June solstice 2022-06-21 09:14 UTC
+    # (declination = obliquity of date, 23.4364 deg incl. nutation, +-3"). Aberration shifts the geometric
+    # Sun by < 20" (8" in declination at the equinox).
+    epoch, _ = timescales.gps_from_utc_iso("2022-03-20T15:33:00")
+    dec = _declination_of_date(epoch, 0.0) * 3600.0
+    assert abs(dec) < 15.0, f"declination at equinox {dec:.1f} arcsec"
+    epoch, _ = timescales.gps_from_utc_iso("2022-06-21T09:14:00")
+    dec = _declination_of_date(epoch, 0.0)
+    assert abs(dec - 23.4364) * 3600.0 < 20.0, f"declination at solstice {dec:.5f} deg"
 
 
 def test_analytic_sun_direction_matches_erfa_epv00():

@@ -16,8 +16,8 @@ from scenario_cuts import cut_scenario, effective_samples, state_errors
 from scipy.stats import chi2
 
 from fgnav import attitude as att
+from fgnav.attitude_determination import star_vector_information
 from fgnav.runlog import read_runlog
-from fgnav.sensors.star_vectors import star_vector_information
 from fgnav.smoother import graph as G
 from fgnav.smoother.batch import run_batch
 

@@ -6,14 +6,10 @@ import numpy as np
 import pytest
 
 from fgnav.attitude import quat_to_rotmat, rotmat_to_quat
+from fgnav.ephemerides import moon_direction_j2000, sun_direction_j2000
 from fgnav.errors import FgnavInputError
-from fgnav.sensors.star_camera import (
-    StarCamera,
-    StarCameraSpec,
-    quat_from_mount_rpy_deg,
-    sun_moon_directions_j2000,
-)
-from fgnav.timescales import gps_to_jd_tt
+from fgnav.starimage.camera import StarCamera
+from fgnav.starimage.spec import StarCameraSpec, quat_from_mount_rpy_deg
 
 EPOCH = 1325037600  # 2022-01-01T02:00:00 GPST
 
@@ -136,7 +132,7 @@ def test_exclusion_sun_moon_earth():
     """Boresight on the Sun -> 1, on the Moon (Sun exclusion off) -> 2, on nadir -> 3, zenith -> 0."""
     r_eci = np.array([[6938e3, -17.0e3, 119.9e3]])
     t = np.array([0.0])
-    sun, moon = sun_moon_directions_j2000(EPOCH, t, r_eci)
+    sun, moon = sun_direction_j2000(EPOCH, t), moon_direction_j2000(EPOCH, t, r_eci)
     cam = StarCamera(StarCameraSpec(), EPOCH)
     assert cam.exclusion(t, _q_pointing(cam, sun[0])[None], r_eci)[0] == 1
     cam_no_sun = StarCamera(StarCameraSpec(sun_exclusion_deg=0.0), EPOCH)
@@ -148,22 +144,6 @@ def test_exclusion_sun_moon_earth():
     d = -math.cos(tilt) * r_eci[0] / np.linalg.norm(r_eci[0]) + math.sin(tilt) * away / np.linalg.norm(away)
     assert cam.exclusion(t, _q_pointing(cam, d)[None], r_eci)[0] == 3
     assert cam.exclusion(t, _q_pointing(cam, r_eci[0])[None], r_eci)[0] == 0  # zenith, 80 deg from the Sun
-
-
-def test_sun_direction_against_almanac_low_precision_formula():
-    """Sun vs the Astronomical Almanac's low-precision formula (0.01 deg, section C), precessed to J2000."""
-    t = np.array([0.0, 86400.0 * 100.0, 86400.0 * 200.0])
-    sun, _ = sun_moon_directions_j2000(EPOCH, t)
-    for k, tk in enumerate(t):
-        jd1, jd2 = gps_to_jd_tt(EPOCH, tk)
-        n = float(jd1) + float(jd2) - 2451545.0
-        g = math.radians(357.528 + 0.9856003 * n)
-        lam = 280.460 + 0.9856474 * n + 1.915 * math.sin(g) + 0.020 * math.sin(2 * g)
-        lam = math.radians(lam - 50.29 / 3600.0 * n / 365.25)  # general precession back to J2000
-        eps = math.radians(23.4393)
-        expected = np.array([math.cos(lam), math.cos(eps) * math.sin(lam), math.sin(eps) * math.sin(lam)])
-        err = math.degrees(math.acos(min(1.0, float(sun[k] @ expected))))
-        assert err < 0.03, f"Sun direction at t={tk:.0f} s off the almanac formula by {err:.4f} deg, bound 0.03"
 
 
 def test_render_places_stars_where_projected():

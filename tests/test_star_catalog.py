@@ -8,7 +8,7 @@ import pytest
 
 from fgnav import frames
 from fgnav.errors import FgnavInputError
-from fgnav.sensors.star_catalog import (
+from fgnav.starimage.catalog import (
     load_hipparcos2,
     radec_to_unit,
     star_catalog,

@@ -1,4 +1,4 @@
-"""Star-image processing: centroid accuracy, Wahba solver, identification on rendered frames, simulator output."""
+"""Star-image processing: centroid accuracy, identification on rendered frames, simulator output."""
 
 import math
 
@@ -7,16 +7,12 @@ import pytest
 from scipy.special import erf
 
 from fgnav.attitude import quat_to_rotmat, rotmat_from_rotvec, rotmat_to_quat
+from fgnav.ephemerides import sun_direction_j2000
 from fgnav.errors import FgnavInputError
-from fgnav.sensors.star_camera import StarCamera, StarCameraSpec, sun_moon_directions_j2000
-from fgnav.sensors.star_processing import (
-    attitude_error_sensor,
-    detect_centroids,
-    simulate_star_images,
-    solve_wahba,
-    star_processor,
-    wahba_covariance,
-)
+from fgnav.starimage.camera import StarCamera
+from fgnav.starimage.centroids import detect_centroids
+from fgnav.starimage.spec import StarCameraSpec
+from fgnav.starimage.tracker import attitude_error_sensor, simulate_star_images, star_processor
 
 EPOCH = 1325037600  # 2022-01-01T02:00:00 GPST
 SPEC = StarCameraSpec()
@@ -95,41 +91,6 @@ def test_centroid_scatter_matches_predicted_sigma_and_respects_cramer_rao():
     assert np.all(np.abs(errors.mean(axis=0)) < 4 * scatter / math.sqrt(300)), f"mean error {errors.mean(axis=0)}"
     assert scatter > 0.9 * crlb, f"scatter {scatter:.4f} px below the Cramer-Rao bound {crlb:.4f} px"
     assert scatter < 3.0 * crlb, f"scatter {scatter:.4f} px more than 3x the Cramer-Rao bound {crlb:.4f} px"
-
-
-# ---- Wahba ---------------------------------------------------------------------------------------------
-
-@pytest.mark.parametrize("n", [2, 3, 25])
-def test_wahba_exact_for_noise_free_vectors(n):
-    rng = np.random.default_rng(n)
-    r_true = quat_to_rotmat(_random_quats(rng, 1)[0])
-    b = _units(rng, n)
-    r = solve_wahba(b, b @ r_true.T, rng.uniform(0.5, 2.0, n))
-    err = np.max(np.abs(r - r_true))
-    assert err < 1e-12, f"Wahba rotation error {err:.2e}, bound 1e-12"
-    assert abs(np.linalg.det(r) - 1.0) < 1e-12
-
-
-def test_wahba_covariance_matches_monte_carlo():
-    """Sample covariance of dtheta over 4000 noisy solutions vs Shuster's P (trace within 5 %, 4 sigma)."""
-    rng = np.random.default_rng(20)
-    r_true = quat_to_rotmat(_random_quats(rng, 1)[0])
-    b = np.array([[0.05, 0.02, 1.0], [-0.1, 0.08, 1.0], [0.12, -0.1, 1.0], [0.0, 0.15, 1.0], [-0.14, -0.05, 1.0]])
-    b /= np.linalg.norm(b, axis=1, keepdims=True)
-    sigma = np.array([1e-5, 2e-5, 1e-5, 3e-5, 1.5e-5])
-    u = b @ r_true.T
-    p = wahba_covariance(b, sigma)
-    d = []
-    for _ in range(4000):
-        b_noisy = b + (rng.normal(size=b.shape) * sigma[:, None])
-        b_noisy /= np.linalg.norm(b_noisy, axis=1, keepdims=True)
-        r = solve_wahba(b_noisy, u, 1 / sigma**2)
-        d.append(attitude_error_sensor(rotmat_to_quat(r_true), rotmat_to_quat(r), np.array([1.0, 0, 0, 0])))
-    d = np.array(d)
-    ratio = np.trace(np.cov(d.T)) / np.trace(p)
-    assert abs(ratio - 1.0) < 0.05, f"Monte Carlo / Shuster covariance trace {ratio:.3f}, bound 1 +- 0.05"
-    # roll (about the mean direction, ~ z) is the weak axis: rho ~ 0.1 rad -> ~ 10x the cross-boresight sigma
-    assert p[2, 2] > 30 * p[0, 0]
 
 
 # ---- identification on rendered frames ----------------------------------------------------------------
@@ -211,7 +172,7 @@ def test_simulate_star_images_outputs_and_exclusion():
     cam = StarCamera(SPEC, EPOCH)
     bore = (r_ib @ cam.r_bs)[:, :, 2]
     r_eci = 6938e3 * bore  # boresight at zenith
-    sun, _ = sun_moon_directions_j2000(EPOCH, t)
+    sun = sun_direction_j2000(EPOCH, t)
     # frames 5 and 6 look at the Sun
     for k in (5, 6):
         z = sun[k]

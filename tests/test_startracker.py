@@ -5,14 +5,14 @@ import pytest
 from scipy import stats
 
 from fgnav import attitude as att
-from fgnav import frames
-from fgnav import timescales as ts
+from fgnav.ephemerides import sun_direction_j2000
 from fgnav.errors import FgnavInputError
 from fgnav.sensors.startracker import (
     ARCSEC,
     StarTrackerSpec,
+    angle_above_earth_limb,
     simulate_star_tracker,
-    sun_direction_j2000,
+    star_tracker_covariance_body,
 )
 
 ALPHA = 1e-6
@@ -45,8 +45,7 @@ def test_sensor_frame_errors_match_sigmas_chi_square():
 def test_body_frame_covariance_is_rotated_sensor_covariance():
     spec, _, e_b = _run()
     n = e_b.shape[0]
-    r_bs = att.quat_to_rotmat(np.array(spec.q_bs))
-    cov = r_bs @ np.diag([spec.sigma_cross, spec.sigma_cross, spec.sigma_roll]) ** 2 @ r_bs.T
+    cov = star_tracker_covariance_body(spec.q_bs, spec.sigma_cross, spec.sigma_roll)
     sample = e_b.T @ e_b / n
     # sampling sd of a Gaussian second moment: sqrt((S_ii S_jj + S_ij^2) / n)
     sd = np.sqrt((np.outer(np.diag(cov), np.diag(cov)) + cov**2) / n)
@@ -55,6 +54,32 @@ def test_body_frame_covariance_is_rotated_sensor_covariance():
     # the mounting matters: the unrotated sensor covariance is rejected by the same statistic
     unrotated = np.diag([spec.sigma_cross, spec.sigma_cross, spec.sigma_roll]) ** 2
     assert (np.abs(sample - unrotated) / sd).max() > 10 * Z
+
+
+def test_body_covariance_from_the_boresight_alone():
+    """Axially symmetric noise: Sigma_b = sc^2 I + (sr^2 - sc^2) z z^T with z the boresight in body axes,
+    built from the mount's boresight vector only (no rotation matrix)."""
+    sc, sr = 20.0 * ARCSEC, 100.0 * ARCSEC
+    for q_bs in (Q_BS, (0.0, 1.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)):
+        z = att.quat_rotate(np.asarray(q_bs), np.array([0.0, 0.0, 1.0]))
+        expected = sc**2 * np.eye(3) + (sr**2 - sc**2) * np.outer(z, z)
+        got = star_tracker_covariance_body(q_bs, sc, sr)
+        err = np.max(np.abs(got - expected)) / sr**2
+        assert err < 1e-14, f"body covariance for q_bs {q_bs} off by {err:.1e} of sigma_roll^2"
+
+
+def test_angle_above_limb_zero_along_the_tangent_line():
+    """The line from the spacecraft to a tangent point of the sphere grazes the limb (angle 0); nadir is
+    -asin(R/r) and zenith pi - asin(R/r)."""
+    radius, r = 6378137.0, np.array([[7.0e6, 0.0, 0.0]])
+    theta = np.arccos(radius / 7.0e6)  # tangent point seen from the centre
+    tangent = radius * np.array([np.cos(theta), np.sin(theta), 0.0])
+    line = (tangent - r[0]) / np.linalg.norm(tangent - r[0])
+    assert abs(angle_above_earth_limb(line[None], r, radius)[0]) < 1e-12
+    half = np.arcsin(radius / 7.0e6)
+    nadir, zenith = np.array([[-1.0, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]])
+    assert abs(angle_above_earth_limb(nadir, r, radius)[0] + half) < 1e-12
+    assert abs(angle_above_earth_limb(zenith, r, radius)[0] - (np.pi - half)) < 1e-12
 
 
 def test_sensor_frame_errors_are_white_and_zero_mean():
@@ -146,20 +171,3 @@ def test_exclusion_needs_geometry():
     spec = StarTrackerSpec(rate_hz=1.0, sun_exclusion=0.5)
     with pytest.raises(FgnavInputError, match="sun_dir_eci"):
         simulate_star_tracker(np.arange(3.0), np.tile([1.0, 0, 0, 0], (3, 1)), spec, np.random.default_rng(0))
-
-
-def _declination_of_date(epoch, t):
-    s = sun_direction_j2000(epoch, np.array([t]))[0]
-    return np.degrees(np.arcsin((frames.pole_of_date_rotation(epoch) @ s)[2]))
-
-
-def test_sun_direction_equinox_and_solstice_2022():
-    # USNO: March equinox 2022-03-20 15:33 UTC (declination of date 0); June solstice 2022-06-21 09:14 UTC
-    # (declination = obliquity of date, 23.4364 deg incl. nutation, +-3"). Aberration shifts the geometric
-    # Sun by < 20" (8" in declination at the equinox).
-    epoch, _ = ts.gps_from_utc_iso("2022-03-20T15:33:00")
-    dec = _declination_of_date(epoch, 0.0) * 3600.0
-    assert abs(dec) < 15.0, f"declination at equinox {dec:.1f} arcsec"
-    epoch, _ = ts.gps_from_utc_iso("2022-06-21T09:14:00")
-    dec = _declination_of_date(epoch, 0.0)
-    assert abs(dec - 23.4364) * 3600.0 < 20.0, f"declination at solstice {dec:.5f} deg"

@@ -23,17 +23,14 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from fgnav.attitude import quat_to_rotmat, rotmat_to_quat
+from fgnav.attitude import euler_rpy_to_rotmat, quat_to_rotmat, rotmat_to_quat
+from fgnav.constants import GM_WGS84
 from fgnav.frames import rot_j2000_to_lvlh
-from fgnav.sensors.star_camera import StarCameraSpec
-from fgnav.sensors.star_processing import (
-    detect_centroids,
-    simulate_star_images,
-    star_processor,
-)
+from fgnav.starimage.centroids import detect_centroids
+from fgnav.starimage.spec import StarCameraSpec
+from fgnav.starimage.tracker import simulate_star_images, star_processor
 
 EPOCH_GPS_S = 1325037600  # 2022-01-01T02:00:00 GPST
-GM = 3.986004418e14
 R0 = np.array([6938.0e3, -17.032e3, 119.9e3])
 V0 = np.array([-132.0, -1066.0, 7506.5])
 
@@ -41,17 +38,12 @@ V0 = np.array([-132.0, -1066.0, 7506.5])
 def orbit_lvlh_attitude(t: np.ndarray, offset_rpy_deg: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Two-body r_eci (N,3) m and LVLH-hold q_ib (N,4) with a fixed roll/pitch/yaw offset (deg)."""
     sol = solve_ivp(
-        lambda _, y: np.concatenate([y[3:], -GM * y[:3] / np.linalg.norm(y[:3]) ** 3]),
+        lambda _, y: np.concatenate([y[3:], -GM_WGS84 * y[:3] / np.linalg.norm(y[:3]) ** 3]),
         (0.0, float(t[-1])), np.concatenate([R0, V0]), t_eval=t, rtol=1e-10, atol=1e-6, method="DOP853",
     )
     r, v = sol.y[:3].T, sol.y[3:].T
     c = rot_j2000_to_lvlh(r, v)
-    a = math.radians(offset_rpy_deg)
-    ca, sa = math.cos(a), math.sin(a)
-    rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
-    ry = np.array([[ca, 0, sa], [0, 1, 0], [-sa, 0, ca]])
-    rz = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1]])
-    r_ib = np.swapaxes(c, 1, 2) @ (rz @ ry @ rx)
+    r_ib = np.swapaxes(c, 1, 2) @ euler_rpy_to_rotmat(np.radians([offset_rpy_deg] * 3))
     return r, rotmat_to_quat(r_ib)
 
 

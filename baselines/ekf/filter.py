@@ -39,9 +39,9 @@ from baselines.ekf import model
 from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, R_IDX, TH_IDX, V_IDX
 from fgnav import attitude as att
 from fgnav import ins
+from fgnav.attitude_determination import star_vector_residual
 from fgnav.errors import FgnavInputError
 from fgnav.gnss.geometry import predict_pseudorange
-from fgnav.sensors.star_vectors import star_vector_residual
 
 DEFAULT_EMPIRICAL_SIGMA = 7.0e-5
 """Stationary sigma (m/s^2 per J2000 axis) of the empirical accelerations: the gravity field beyond J2.

@@ -7,15 +7,17 @@ right (sensor-frame) error and reports the body attitude through the known mount
     q_is,meas = q_ib (x) q_bs (x) Exp(e_s),   e_s ~ N(0, diag(sigma_cross^2, sigma_cross^2, sigma_roll^2))
     q_ib,meas = q_is,meas (x) q_bs^*  =  q_ib (x) Exp(R_bs e_s)
 
-so the body-frame error R_true^T R_meas = Exp(e_b) has e_b = R_bs e_s, covariance R_bs diag(...) R_bs^T.
+so the body-frame error R_true^T R_meas = Exp(e_b) has e_b = R_bs e_s, covariance R_bs diag(...) R_bs^T
+(``star_tracker_covariance_body``, the noise model every estimator uses).
 Roll about the boresight is several times noisier than cross-boresight (DESIGN.md).
 
 Rate: measurements are taken at the input epochs nearest to multiples of 1/rate_hz (seconds since the
 run epoch). Exclusion (optional; an angle of 0 or None switches it off): an epoch is dropped when the
 boresight is within ``sun_exclusion`` (rad) of the Sun direction, or within ``earth_exclusion`` (rad) of the
 Earth's limb (or points at the Earth), the limb being the edge of a sphere of radius
-``earth_radius_m + limb_height_m`` seen from r_eci. The Sun direction is given, or computed from the run
-epoch (``sun_direction_j2000``).
+``earth_radius_m + limb_height_m`` seen from r_eci (``angle_above_earth_limb``, also used by the
+star-image camera). The Sun direction is given, or computed from the run epoch
+(``fgnav.ephemerides.sun_direction_j2000``).
 
 Random numbers: one child stream of the given generator's seed sequence (child 0: attitude noise);
 noise is drawn for every decimated epoch before exclusion, so exclusion settings never change the noise
@@ -26,17 +28,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import erfa
 import numpy as np
 from numpy.typing import ArrayLike
 
-from fgnav import timescales
-from fgnav.attitude import quat_conjugate, quat_from_rotvec, quat_multiply, quat_normalize, quat_rotate
+from fgnav.attitude import quat_conjugate, quat_from_rotvec, quat_multiply, quat_normalize, quat_rotate, quat_to_rotmat
+from fgnav.constants import RADIUS_WGS84
+from fgnav.ephemerides import sun_direction_j2000
 from fgnav.errors import FgnavInputError
-from fgnav.frames import frame_bias_matrix
 
 ARCSEC = np.pi / (180.0 * 3600.0)
-AU_M = 149597870700.0
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ class StarTrackerSpec:
     q_bs: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # sensor -> body
     sun_exclusion: float | None = None  # rad from the Sun direction; 0 or None: off
     earth_exclusion: float | None = None  # rad above the Earth's limb; 0 or None: off
-    earth_radius_m: float = 6378137.0
+    earth_radius_m: float = RADIUS_WGS84
     limb_height_m: float = 0.0  # e.g. 50e3 to keep the bright atmosphere out
 
     def __post_init__(self) -> None:
@@ -68,6 +68,34 @@ class StarTrackerSpec:
         q = np.asarray(self.q_bs, dtype=np.float64)
         if q.shape != (4,) or abs(np.linalg.norm(q) - 1.0) > 1e-6:
             raise FgnavInputError(f"StarTrackerSpec: field q_bs must be a unit quaternion [w,x,y,z], got {self.q_bs!r}")
+
+
+def star_tracker_covariance_body(q_bs: ArrayLike, sigma_cross: float, sigma_roll: float) -> np.ndarray:
+    """Covariance (3,3) rad^2 of the body-frame attitude error of a star tracker mounted by q_bs (sensor -> body).
+
+    The error is diagonal in the sensor frame (sigma_cross about sensor x and y, sigma_roll about the
+    boresight z), e_b = R_bs e_s (module docstring): Sigma_b = R_bs diag(sigma_cross^2, sigma_cross^2,
+    sigma_roll^2) R_bs^T.
+    """
+    r_bs = quat_to_rotmat(np.asarray(q_bs, dtype=np.float64))
+    return r_bs @ np.diag([sigma_cross**2, sigma_cross**2, sigma_roll**2]) @ r_bs.T
+
+
+def angle_from_boresight(boresight: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Angles (N,) rad between boresight unit vectors (N,3) and unit directions (N,3) or (3,)."""
+    return np.arccos(np.clip(np.sum(boresight * direction, axis=-1), -1.0, 1.0))
+
+
+def angle_above_earth_limb(boresight: np.ndarray, r_eci: np.ndarray, limb_radius_m: float) -> np.ndarray:
+    """Angle (N,) rad of the boresight above the limb of a sphere of radius limb_radius_m seen from r_eci (m).
+
+    angle = acos(-b . r / |r|) - asin(R / |r|): the boresight's angle from nadir minus the sphere's angular
+    radius; negative when the boresight points at the Earth's disc. Inputs (N,3) in the same frame.
+    """
+    r_norm = np.linalg.norm(r_eci, axis=-1)
+    half_angle = np.arcsin(np.clip(limb_radius_m / r_norm, 0.0, 1.0))
+    nadir_angle = np.arccos(np.clip(-np.sum(boresight * r_eci, axis=-1) / r_norm, -1.0, 1.0))
+    return nadir_angle - half_angle
 
 
 def decimate_to_rate(t: ArrayLike, rate_hz: float) -> np.ndarray:
@@ -101,17 +129,13 @@ def exclusion_mask(
             raise FgnavInputError("startracker: sun_exclusion is set but neither sun_dir_eci nor epoch_gps_s given")
         sun = np.asarray(sun_dir_eci, dtype=np.float64)
         sun = np.broadcast_to(sun / np.linalg.norm(sun, axis=-1, keepdims=True), boresight.shape)
-        sun_angle = np.arccos(np.clip(np.sum(boresight * sun, axis=-1), -1.0, 1.0))
-        keep &= sun_angle >= spec.sun_exclusion
+        keep &= angle_from_boresight(boresight, sun) >= spec.sun_exclusion
     if spec.earth_exclusion:
         if r_eci is None:
             raise FgnavInputError("startracker: earth_exclusion is set but no r_eci was given")
         r = np.broadcast_to(np.asarray(r_eci, dtype=np.float64), boresight.shape)
-        r_norm = np.linalg.norm(r, axis=-1)
         limb_radius = spec.earth_radius_m + spec.limb_height_m
-        half_angle = np.arcsin(np.clip(limb_radius / r_norm, 0.0, 1.0))
-        nadir_angle = np.arccos(np.clip(-np.sum(boresight * r, axis=-1) / r_norm, -1.0, 1.0))
-        keep &= nadir_angle - half_angle >= spec.earth_exclusion
+        keep &= angle_above_earth_limb(boresight, r, limb_radius) >= spec.earth_exclusion
     return keep
 
 
@@ -156,12 +180,3 @@ def simulate_star_tracker(
     keep = exclusion_mask(boresight_eci(q_true, q_bs), spec, r_sel, sun)
     return t[idx][keep], q_meas[keep]
 
-
-def sun_direction_j2000(epoch_gps_s: int, t: ArrayLike) -> np.ndarray:
-    """Geocentric unit vectors (N,3) to the Sun in J2000 (erfa.epv00 Earth ephemeris, BCRS ~ ICRS axes,
-    rotated by the frame bias; aberration, ~20 arcsec, neglected)."""
-    tt1, tt2 = timescales.gps_to_jd_tt(epoch_gps_s, t)
-    pvh, _ = erfa.epv00(tt1, tt2)  # heliocentric Earth position (au), ICRS axes; TDB ~ TT here
-    sun = -np.asarray(pvh["p"] if pvh.dtype.names else pvh[..., 0, :])
-    sun = sun @ frame_bias_matrix().T
-    return sun / np.linalg.norm(sun, axis=-1, keepdims=True)

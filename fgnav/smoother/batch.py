@@ -164,7 +164,7 @@ def measurement_monitor(problem: Problem, state: State) -> dict[str, np.ndarray]
         resid.append(np.linalg.norm(e, axis=1))
         np.add.at(star_used, k[problem.star_ok], 1)
     if len(problem.vec_t):
-        from fgnav.sensors.star_vectors import star_vector_residual
+        from fgnav.attitude_determination import star_vector_residual
 
         k = problem.vec_k
         z, _ = star_vector_residual(rotmat_to_quat(state.path.rot[k]), problem.vec_catalog, problem.vec_body)

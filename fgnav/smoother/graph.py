@@ -31,6 +31,7 @@ import gtsam
 import numpy as np
 from scipy.stats import chi2
 
+from fgnav.attitude_determination import screen_star_frame
 from fgnav.errors import FgnavInputError
 from fgnav.smoother import factors as F
 from fgnav.smoother import preintegration as P
@@ -485,7 +486,7 @@ class Problem:
 
     def star_vector_factors(self, select: np.ndarray | None = None) -> tuple[list, np.ndarray]:
         """One ``AttitudeFactorPose3`` per used star direction (on the pose of its keyframe)."""
-        from fgnav.sensors.star_vectors import gtsam_star_factor
+        from fgnav.smoother.factors import gtsam_star_factor
 
         idx = np.flatnonzero(self.vec_ok if select is None else (self.vec_ok & select))
         return [gtsam_star_factor(F.X(int(self.vec_k[i])), self.vec_catalog[i], self.vec_body[i],
@@ -642,38 +643,6 @@ class Problem:
             for f in self.gravity_factors(state, values):
                 graph.add(f)
         return graph, cache
-
-
-def screen_star_frame(b_body: np.ndarray, u_eci: np.ndarray, sigma: np.ndarray, gate: float) -> np.ndarray:
-    """Keep-mask (n,) of the stars of one frame after data snooping against the frame's own attitude.
-
-    With the weighted Wahba solution R of the kept stars (SVD method) and its covariance
-    P = (sum_j (I - b_j b_j^T) / sigma_j^2)^-1, the residual z_i = E_i^T (b_i - R^T u_i) of a kept star has
-    covariance C_i = sigma_i^2 I_2 - H_i P H_i^T (the solution contains the star), so z_i^T C_i^-1 z_i is
-    chi-square with 2 dof (Baarda's normalised residual). The star with the largest value is removed
-    while that value exceeds ``gate``; a frame left with fewer than 3 stars cannot check itself and is
-    dropped whole if anything was removed. Frames of 2 stars are kept as they are.
-    """
-    from fgnav.attitude import rotmat_to_quat as _to_quat
-    from fgnav.sensors.star_processing import solve_wahba
-    from fgnav.sensors.star_vectors import star_vector_information, star_vector_residual
-
-    keep = np.ones(len(b_body), dtype=bool)
-    while keep.sum() >= 3:
-        rows = np.flatnonzero(keep)
-        w = 1.0 / sigma[rows] ** 2
-        q = _to_quat(solve_wahba(b_body[rows], u_eci[rows], w))
-        z, h = star_vector_residual(q, u_eci[rows], b_body[rows])
-        cov = np.linalg.inv(star_vector_information(b_body[rows], sigma[rows]))
-        c = sigma[rows, None, None] ** 2 * np.eye(2) - np.einsum("nij,jk,nlk->nil", h, cov, h)
-        nis = np.einsum("ni,ni->n", z, np.linalg.solve(c, z[..., None])[..., 0])
-        worst = int(np.argmax(nis))
-        if not nis[worst] > gate:
-            return keep
-        keep[rows[worst]] = False
-    if not keep.all():
-        keep[:] = False
-    return keep
 
 
 @dataclass
