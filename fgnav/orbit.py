@@ -18,8 +18,8 @@ Gravity options:
 
 Drag (optional, :class:`ExponentialDrag`): exponential atmosphere co-rotating with the Earth.
 
-Third bodies (optional, ``third_body=True``): the Sun (``erfa.epv00``) and the Moon (Montenbruck & Gill
-low-precision series), both geocentric J2000, with the indirect term,
+Third bodies (optional, ``third_body=True``): the Sun (ERFA's Earth ephemeris) and the Moon (Montenbruck &
+Gill low-precision series) of ``fgnav.ephemerides``, both geocentric J2000, with the indirect term,
 a = GM_b ((s - r)/|s - r|^3 - s/|s|^3) (``fgnav.ephemerides``); tabulated every 30 min and spline
 interpolated (``ephemerides.SunMoonTable``), so they cost microseconds per right-hand side. Gravitational:
 part of ``a_eci``, not of ``a_nongrav_eci``.

@@ -18,19 +18,15 @@ from fgnav.attitude_determination import (
 from fgnav.smoother.factors import gtsam_star_factor
 
 
-def _random_quats(rng, n):
-    q = rng.normal(size=(n, 4))
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
-def _random_units(rng, n):
-    u = rng.normal(size=(n, 3))
-    return u / np.linalg.norm(u, axis=1, keepdims=True)
+def _random_unit_vectors(rng, n, dim=3):
+    """n directions uniform on the unit sphere of R^dim (dim 4: uniformly random rotations as quaternions)."""
+    x = rng.normal(size=(n, dim))
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
 
 
 def test_tangent_basis_orthonormal_right_handed():
     rng = np.random.default_rng(1)
-    b = _random_units(rng, 300)
+    b = _random_unit_vectors(rng, 300)
     e = tangent_basis(b)
     np.testing.assert_allclose(np.einsum("nki,nkj->nij", e, e), np.broadcast_to(np.eye(2), (300, 2, 2)), atol=1e-14)
     np.testing.assert_allclose(np.einsum("nk,nki->ni", b, e), 0.0, atol=1e-14)
@@ -39,8 +35,8 @@ def test_tangent_basis_orthonormal_right_handed():
 
 def test_residual_zero_at_truth():
     rng = np.random.default_rng(2)
-    q = _random_quats(rng, 1)[0]
-    u = _random_units(rng, 20)
+    q = _random_unit_vectors(rng, 1, 4)[0]
+    u = _random_unit_vectors(rng, 20)
     z, _ = star_vector_residual(q, u, predict_star_body(q, u))
     assert np.max(np.abs(z)) < 1e-15
 
@@ -49,8 +45,8 @@ def test_residual_zero_at_truth():
 def test_jacobian_matches_central_differences(seed):
     """d z / d dtheta = -H, dtheta the right perturbation R -> R Exp(dtheta): central differences, step 1e-6."""
     rng = np.random.default_rng(seed)
-    q = _random_quats(rng, 1)[0]
-    u = _random_units(rng, 10)
+    q = _random_unit_vectors(rng, 1, 4)[0]
+    u = _random_unit_vectors(rng, 10)
     r = quat_to_rotmat(q)
     b_meas = predict_star_body(q, u) + 1e-4 * rng.normal(size=(10, 3))  # off the prediction, like real data
     b_meas /= np.linalg.norm(b_meas, axis=1, keepdims=True)
@@ -71,8 +67,8 @@ def test_gtsam_attitude_factor_agrees_with_residual_model():
     """AttitudeFactorPose3 error norm = |z| to second order, and its chi-square 0.5 |z|^2 / sigma^2, at 5 poses."""
     rng = np.random.default_rng(6)
     sigma = 2e-5
-    for q in _random_quats(rng, 5):
-        u = _random_units(rng, 1)[0]
+    for q in _random_unit_vectors(rng, 5, 4):
+        u = _random_unit_vectors(rng, 1)[0]
         r_true = quat_to_rotmat(q)
         b_meas = r_true.T @ u
         r_est = r_true @ rotmat_from_rotvec(rng.normal(size=3) * 1e-4)
@@ -97,8 +93,8 @@ def test_gtsam_attitude_factor_agrees_with_residual_model():
 @pytest.mark.parametrize("n", [2, 3, 25])
 def test_wahba_exact_for_noise_free_vectors(n):
     rng = np.random.default_rng(n)
-    r_true = quat_to_rotmat(_random_quats(rng, 1)[0])
-    b = _random_units(rng, n)
+    r_true = quat_to_rotmat(_random_unit_vectors(rng, 1, 4)[0])
+    b = _random_unit_vectors(rng, n)
     r = solve_wahba(b, b @ r_true.T, rng.uniform(0.5, 2.0, n))
     err = np.max(np.abs(r - r_true))
     assert err < 1e-12, f"Wahba rotation error {err:.2e}, bound 1e-12"
@@ -108,7 +104,7 @@ def test_wahba_exact_for_noise_free_vectors(n):
 def test_wahba_covariance_matches_monte_carlo():
     """Sample covariance of dtheta over 4000 noisy solutions vs Shuster's P (trace within 5 %, 4 sigma)."""
     rng = np.random.default_rng(20)
-    r_true = quat_to_rotmat(_random_quats(rng, 1)[0])
+    r_true = quat_to_rotmat(_random_unit_vectors(rng, 1, 4)[0])
     b = np.array([[0.05, 0.02, 1.0], [-0.1, 0.08, 1.0], [0.12, -0.1, 1.0], [0.0, 0.15, 1.0], [-0.14, -0.05, 1.0]])
     b /= np.linalg.norm(b, axis=1, keepdims=True)
     sigma = np.array([1e-5, 2e-5, 1e-5, 3e-5, 1.5e-5])
@@ -131,7 +127,7 @@ def test_screening_drops_a_misidentified_star_alone():
     """A frame of 12 stars with one catalog direction 0.05 deg off (a misidentification): the screen removes
     that star and keeps the other 11; the same frame without the fault keeps every star."""
     rng = np.random.default_rng(31)
-    r_true = quat_to_rotmat(_random_quats(rng, 1)[0])
+    r_true = quat_to_rotmat(_random_unit_vectors(rng, 1, 4)[0])
     b = np.column_stack([rng.uniform(-0.15, 0.15, (12, 2)), np.ones(12)])
     b /= np.linalg.norm(b, axis=1, keepdims=True)
     sigma = np.full(12, 2e-5)
