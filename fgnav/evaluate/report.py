@@ -28,13 +28,13 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from fgnav.atomic import write_text_atomic
+from fgnav.constants import RADIUS_WGS84
 from fgnav.evaluate.metrics import PAPER_BOUNDS, NavErrors, Windows
 from fgnav.evaluate.subsystems import Subsystems
 from fgnav.runlog import RunLog
 
 MAX_POINTS = 1500
 DPI = 100
-EARTH_RADIUS_M = 6378137.0
 _COLORS = {"ekf": "#1f77b4", "ekf-rts": "#17becf", "batch": "#d62728", "isam2": "#2ca02c",
            "isam2-online": "#9467bd", "fixedlag": "#ff7f0e"}
 _EXTRA_COLORS = ("#8c564b", "#e377c2", "#7f7f7f", "#bcbd22")
@@ -114,7 +114,7 @@ def figure_ground_track(log: RunLog, results: list[MethodResult], windows: Windo
     k = np.arange(0, tr.t.size, _step(tr.t.size))
     x, y = tr.r_eci[k, 0] / 1e3, tr.r_eci[k, 1] / 1e3
     th = np.linspace(0, 2 * np.pi, 361)
-    ax.fill(EARTH_RADIUS_M / 1e3 * np.cos(th), EARTH_RADIUS_M / 1e3 * np.sin(th), color="#d8e6f3", zorder=0)
+    ax.fill(RADIUS_WGS84 / 1e3 * np.cos(th), RADIUS_WGS84 / 1e3 * np.sin(th), color="#d8e6f3", zorder=0)
     ax.plot(x, y, color="k", lw=1.2, label="truth")
     if windows is not None:
         for j, (a, b) in enumerate(windows.outages):

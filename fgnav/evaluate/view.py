@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from fgnav.constants import POLAR_RADIUS_WGS84, RADIUS_WGS84
 from fgnav.estimate import Estimate, read_estimate
 from fgnav.runlog import RunLog, read_runlog
 
@@ -35,8 +36,8 @@ KM = 1e-3
 TIMELINE = "time"
 _RGB = {"ekf": (31, 119, 180), "ekf-rts": (23, 190, 207), "batch": (214, 39, 40), "isam2": (44, 160, 44),
         "isam2-online": (148, 103, 189), "fixedlag": (255, 127, 14)}
-_WGS84_A_KM = 6378.137
-_WGS84_B_KM = 6356.7523142
+_WGS84_A_KM = RADIUS_WGS84 / 1e3
+_WGS84_B_KM = POLAR_RADIUS_WGS84 / 1e3
 BODY_AXIS_KM = 1200.0
 
 
