@@ -8,7 +8,7 @@ zero), R its noise covariance (a scalar r standing for r I). The filter's one up
 - pseudorange and pseudorange rate (Lu et al. 2011 eq. 1; the simulator's own light-time model
   :mod:`fgnav.gnss.geometry`, satellites from the log's broadcast ephemeris), one scalar per satellite;
 - star-tracker quaternion q_ib: y = Log(q_pred^-1 q_meas) on the body-frame attitude error, H = I (3 dof);
-- star direction (:mod:`fgnav.sensors.star_vectors`): y = E^T (b_meas - R(q)^T u), H = E^T [b_pred x] on
+- star direction (:mod:`fgnav.attitude_determination`): y = E^T (b_meas - R(q)^T u), H = E^T [b_pred x] on
   dtheta, R = sigma^2 I_2, one update per star.
 
 A measurement at t_meas = t_imu[k] + off (0 <= off < one IMU interval) is predicted from the epoch state
@@ -24,10 +24,10 @@ import numpy as np
 from baselines.ekf import model
 from baselines.ekf.model import CD_IDX, R_IDX, TH_IDX, V_IDX
 from fgnav import attitude as att
+from fgnav.attitude_determination import star_vector_residual
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import MeasKind
 from fgnav.gnss.geometry import predict_pseudorange
-from fgnav.sensors.star_vectors import star_vector_residual
 
 if TYPE_CHECKING:
     from baselines.ekf.engine import ErrorStateEkf
