@@ -47,17 +47,23 @@ def run_producer(producer: str, runlog_path: str | os.PathLike, progress: bool =
 
         result = _as_list(run_ekf(path, rts=producer == "ekf-rts", progress=progress, **options))
     elif producer == "batch":
-        from fgnav.smoother import run_batch
+        from fgnav.smoother import SmootherOptions, options_from_kwargs, run_batch
 
-        result = _as_list(run_batch(path, progress=progress, **options))
+        live = options.pop("live", None)
+        result = list(run_batch(path, *options_from_kwargs(options, SmootherOptions), progress=progress,
+                                live=live).values())
     elif producer == "isam2":
-        from fgnav.smoother import run_isam2
+        from fgnav.smoother import Isam2Options, SmootherOptions, options_from_kwargs, run_isam2
 
-        result = _as_list(run_isam2(path, progress=progress, **options))
+        live = options.pop("live", None)
+        result = list(run_isam2(path, *options_from_kwargs(options, SmootherOptions, Isam2Options),
+                                progress=progress, live=live).values())
     elif producer == "fixedlag":
-        from fgnav.smoother import run_fixedlag
+        from fgnav.smoother import FixedLagOptions, SmootherOptions, options_from_kwargs, run_fixedlag
 
-        result = _as_list(run_fixedlag(path, progress=progress, **options))
+        live = options.pop("live", None)
+        result = list(run_fixedlag(path, *options_from_kwargs(options, SmootherOptions, FixedLagOptions),
+                                   progress=progress, live=live).values())
     else:
         raise FgnavInputError(f"unknown method {producer!r}; valid: {', '.join(METHODS)}")
     wall = time.perf_counter() - start

@@ -207,20 +207,25 @@ def process_factor(
     k_j: int,
     dt: float,
     bias_markov: tuple[float, float, float, float],
-    clock: tuple[float, float, float],
+    clock: tuple[float, float, float] | None,
     zero_linpoint: gtsam.Values,
 ) -> gtsam.LinearContainerFactor:
     """Bias Markov (6 rows) and receiver clock (2 rows) transitions k_i -> k_j in one linear factor.
 
     The same relations as ``bias_markov_factor`` and ``clock_factor`` (block-diagonal noise), stacked so
     the graph holds one process factor per interval. ``bias_markov`` = (gyro_sigma, gyro_tau, accel_sigma,
-    accel_tau), ``clock`` = (beta, q_bias m^2/s, q_drift m^2/s^3); ``zero_linpoint`` a Values holding zero
-    biases and clocks for at least these keys (the factor is linear about zero; only its keys are copied)."""
+    accel_tau), ``clock`` = (beta, q_bias m^2/s, q_drift m^2/s^3), or None for a graph without receiver
+    clock (bias rows only); ``zero_linpoint`` a Values holding zero biases and clocks for at least these
+    keys (the factor is linear about zero; only its keys are copied)."""
     gyro_sigma, gyro_tau, accel_sigma, accel_tau = bias_markov
     phi_a, var_a = bias_markov_discrete(dt, accel_sigma, accel_tau)
     phi_g, var_g = bias_markov_discrete(dt, gyro_sigma, gyro_tau)
     w_b = np.diag(1.0 / np.sqrt([var_a] * 3 + [var_g] * 3))
     phi_b = np.diag([phi_a] * 3 + [phi_g] * 3)
+    if clock is None:
+        cond = gtsam.GaussianConditional([(B(k_j), w_b), (B(k_i), -w_b @ phi_b)], 1, np.zeros(6),
+                                         gtsam.noiseModel.Unit.Create(6))
+        return _linear(gtsam.JacobianFactor(cond), zero_linpoint)
     beta, q_bias, q_drift = clock
     phi_c, q_c = clock_discrete(float(dt), float(beta), q_bias / C_LIGHT**2, q_drift / C_LIGHT**2)
     w_c = np.linalg.inv(np.linalg.cholesky(q_c + 1e-40 * np.eye(2)))

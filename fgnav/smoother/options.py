@@ -29,7 +29,9 @@ class SmootherOptions:
     gravity_error_sigma, gravity_error_tau_s: the estimator gravity's error against the real field:
     measured J2 against EGM2008 20x20 along the paper's orbit, 7e-5 m/s^2 rms per axis with a 1/e
     correlation time of 230 s. star_max_offset_s: star measurements farther than this from a keyframe are
-    not used (default half an interval). refresh_m: rebuild an IMU factor when its path moved this far.
+    not used (default half an interval). imu_rebuild_m: between outer iterations (and in the incremental
+    smoothers' final pass, with gravity variables) rebuild an IMU factor when an end point of its interval
+    moved this far (default 50 m with gravity variables, 3 m without).
     use_star_vectors: one direction factor per star from /star_vectors instead of the /star attitudes
     (when the log has them). use_star_cov: star attitudes with the per-frame /star/cov when present.
     star_gate_probability: chi-square (2 dof) acceptance probability of the star screening.
@@ -52,42 +54,50 @@ class SmootherOptions:
     use_star_cov: bool = True
     star_gate_probability: float = 0.99999
     lm_max_iterations: int = 30
-    refresh_m: float | None = None
+    imu_rebuild_m: float | None = None
     covariance: bool = True
 
     def __post_init__(self) -> None:
-        if self.refresh_m is None:
+        if self.imu_rebuild_m is None:
             # with gravity variables an IMU factor depends on the path only through the gravity variation
             # inside its interval (second order: < 2e-7 m/s^2 for 50 m); without, through gravity itself
-            self.refresh_m = 50.0 if self.gravity_variables else 3.0
-
-    @classmethod
-    def from_kwargs(cls, **opts) -> SmootherOptions:
-        """Build from keyword options; unknown names are input errors."""
-        names = set(cls.__dataclass_fields__)
-        bad = [k for k in opts if k not in names]
-        if bad:
-            raise FgnavInputError(f"smoother options: unknown {bad}; valid: {sorted(names)}")
-        return cls(**opts)
+            self.imu_rebuild_m = 50.0 if self.gravity_variables else 3.0
 
 
 @dataclass
 class Isam2Options:
-    """iSAM2 only. refresh_every: keyframes between gravity/light-time refresh checks; refresh_m: rebuild an
-    IMU factor when its path moved this far (None: the smoother default); online_covariance: marginal
-    covariance of the newest keyframe at every update (the ``isam2-online`` sigmas)."""
+    """iSAM2 only. refresh_every: keyframes between gravity/light-time refresh checks while running;
+    running_rebuild_m: at a check, rebuild an IMU factor when an end point of its interval moved this far
+    since it was built; correction_check_m: an update that moves the newest keyframe this far from its
+    prediction (GPS back after an outage) brings the next check forward. Both None: the default for the
+    gravity model, inf with gravity variables (the factors hardly depend on the path: nothing is rebuilt
+    while running), else 10 m (2.4e-5 m/s^2 of gravity). online_covariance: marginal covariance of the
+    newest keyframe at every update (the ``isam2-online`` sigmas)."""
 
     refresh_every: int = 500
-    refresh_m: float | None = None
+    running_rebuild_m: float | None = None
+    correction_check_m: float | None = None
     online_covariance: bool = True
 
 
 @dataclass
 class FixedLagOptions:
-    """Fixed lag only. lag_s: smoother window (s); refresh_every, refresh_m: as :class:`Isam2Options`;
-    marginalise: False keeps every keyframe in the window (the exact reference of the same read-out)."""
+    """Fixed lag only. lag_s: smoother window (s); refresh_every, running_rebuild_m, correction_check_m: as
+    :class:`Isam2Options`; marginalise: False keeps every keyframe in the window (the exact reference of the
+    same read-out)."""
 
     lag_s: float = 60.0
     refresh_every: int = 500
-    refresh_m: float | None = None
+    running_rebuild_m: float | None = None
+    correction_check_m: float | None = None
     marginalise: bool = True
+
+
+def options_from_kwargs(opts: dict, *classes: type) -> tuple:
+    """One instance of each options dataclass in ``classes`` from keyword options, each name going to the
+    class that has the field; a name no class has is an input error naming the valid ones."""
+    known = {name: cls for cls in reversed(classes) for name in cls.__dataclass_fields__}
+    bad = sorted(k for k in opts if k not in known)
+    if bad:
+        raise FgnavInputError(f"options {bad} do not apply here; valid: {sorted(known)}")
+    return tuple(cls(**{k: v for k, v in opts.items() if known[k] is cls}) for cls in classes)

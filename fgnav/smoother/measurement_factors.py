@@ -1,0 +1,103 @@
+"""Measurement factors from the associated arrays (``fgnav.smoother.association``): pseudoranges, linearised
+pseudorange rates, star-tracker rotation priors and star directions. Each builder takes arrays and noise
+parameters and returns GTSAM factors (and the keyframe of each)."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from fgnav.errors import FgnavInputError
+from fgnav.smoother.association import StarRows, StarVectorRows
+from fgnav.smoother.factors import (
+    C_LIGHT,
+    X,
+    pseudorange_factor,
+    pseudorange_rate_factors,
+    star_tracker_factor,
+)
+
+__all__ = ["robust_noise", "pseudorange_factors", "rate_linearisation", "pseudorange_rate_factor_blocks",
+           "star_attitude_factors", "star_direction_factors", "ROBUST_LOSSES"]
+
+ROBUST_LOSSES = (None, "huber", "cauchy")
+
+
+def robust_loss(kind: str | None, k: float):
+    """GTSAM m-estimator of ``kind`` (None, "huber", "cauchy") with threshold k (whitened units), or None."""
+    if kind is None:
+        return None
+    if kind == "huber":
+        return gtsam.noiseModel.mEstimator.Huber.Create(k)
+    if kind == "cauchy":
+        return gtsam.noiseModel.mEstimator.Cauchy.Create(k)
+    raise FgnavInputError(f"smoother option robust={kind!r}: use None, 'huber' or 'cauchy'")
+
+
+def robust_noise(base: gtsam.noiseModel.Base, kind: str | None, k: float) -> gtsam.noiseModel.Base:
+    """``base`` wrapped in the robust loss ``kind`` with threshold ``k`` sigmas (``base`` itself for None)."""
+    loss = robust_loss(kind, k)
+    return base if loss is None else gtsam.noiseModel.Robust.Create(loss, base)
+
+
+def pseudorange_factors(k: np.ndarray, pseudorange: np.ndarray, sats, rot_itrf_j2000_key: np.ndarray,
+                        lever_arm_b: np.ndarray, noise: gtsam.noiseModel.Base) -> list:
+    """One ``PseudorangeFactorArm`` per row (keyframe k[j], measured pseudorange[j] m, transmit state j of
+    ``sats``; ``rot_itrf_j2000_key`` (K,3,3) the Earth rotation at every keyframe; see
+    ``factors.pseudorange_factor``)."""
+    pos_ecef = np.asarray(sats.sat_pos_ecef_tx)
+    clk = np.asarray(sats.sat_clock_m)
+    return [pseudorange_factor(int(k[j]), pseudorange[j], pos_ecef[j], clk[j], rot_itrf_j2000_key[int(k[j])],
+                               lever_arm_b, noise) for j in range(len(k))]
+
+
+def rate_linearisation(predict, r: np.ndarray, v: np.ndarray, clock_m: np.ndarray, drift_mps: np.ndarray, sats,
+                       rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Residual (measured - predicted) m/s and H_v = d rate / d v (n,3) of pseudorange rates at (r, v, clock),
+    by unit steps in velocity (the rate is linear in v for a fixed line of sight). ``predict``: the GNSS
+    model's ``predict(r, v, clock_m, drift_mps, sats) -> (rho, rate)``."""
+    _, rate0 = predict(r, v, clock_m, drift_mps, sats)
+    h_v = np.zeros((len(r), 3))
+    for i in range(3):
+        dv = np.zeros(3)
+        dv[i] = 1.0
+        _, rate_i = predict(r, v + dv, clock_m, drift_mps, sats)
+        h_v[:, i] = rate_i - rate0
+    return rates - rate0, h_v
+
+
+def pseudorange_rate_factor_blocks(k: np.ndarray, residual: np.ndarray, h_v: np.ndarray, sigma_mps: float,
+                                   linpoint: gtsam.Values) -> tuple[list, list[int]]:
+    """One linear rate factor per run of equal keyframes in ``k`` (``factors.pseudorange_rate_factors``)."""
+    out, keys = [], []
+    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    for a, b in zip(starts, np.r_[starts[1:], len(k)], strict=True):
+        out.append(pseudorange_rate_factors(int(k[a]), residual[a:b], h_v[a:b], sigma_mps, linpoint))
+        keys.append(int(k[a]))
+    return out, keys
+
+
+def clock_seconds(clock_bias_s: np.ndarray, clock_drift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Receiver clock bias and drift of the state (s, s/s) in metres and m/s."""
+    return clock_bias_s * C_LIGHT, clock_drift * C_LIGHT
+
+
+def star_noise_models(rows: StarRows, idx: np.ndarray) -> list:
+    """Gaussian noise model of each star row ``idx``; smart=False because GTSAM's default takes off-diagonals
+    below 1e-9 (absolute) for zero, i.e. every correlation of a star-tracker covariance (1e-12..1e-8 rad^2)."""
+    if rows.per_frame_cov:
+        return [gtsam.noiseModel.Gaussian.Covariance(rows.cov_body[i], False) for i in idx]
+    return [gtsam.noiseModel.Gaussian.Covariance(rows.cov_body, False)] * len(idx)
+
+
+def star_attitude_factors(rows: StarRows, idx: np.ndarray) -> list:
+    """Star-tracker rotation priors of rows ``idx`` on the poses of their keyframes."""
+    return [star_tracker_factor(int(rows.k[i]), rows.rot[i], noise)
+            for i, noise in zip(idx, star_noise_models(rows, idx), strict=True)]
+
+
+def star_direction_factors(rows: StarVectorRows, idx: np.ndarray) -> list:
+    """One 2-dof ``AttitudeFactorPose3`` per star direction ``idx`` on the pose of its keyframe."""
+    from fgnav.sensors.star_vectors import gtsam_star_factor
+
+    return [gtsam_star_factor(X(int(rows.k[i])), rows.catalog[i], rows.body[i], float(rows.sigma[i])) for i in idx]
