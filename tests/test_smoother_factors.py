@@ -7,7 +7,22 @@ import gtsam
 import numpy as np
 import pytest
 
-from fgnav.smoother import factors as F
+from fgnav.smoother.factors import (
+    C_LIGHT,
+    B,
+    C,
+    D,
+    V,
+    X,
+    bias_markov_discrete,
+    bias_markov_factor,
+    clock_discrete,
+    clock_factor,
+    pseudorange_factor,
+    pseudorange_rate_factor,
+    star_tracker_covariance_body,
+    star_tracker_factor,
+)
 from fgnav.smoother.preintegration import rotvec_to_rotmat
 
 EPOCH = 1325037600  # 2022-01-01T02:00:00 GPST, the paper's default epoch
@@ -39,8 +54,8 @@ def broadcast_geometry():
 
 def _pose_error(factor, pose, clock):
     v = gtsam.Values()
-    v.insert(F.X(0), pose)
-    v.insert(F.C(0), clock)
+    v.insert(X(0), pose)
+    v.insert(C(0), clock)
     return factor.unwhitenedError(v)[0]
 
 
@@ -59,9 +74,9 @@ def test_pseudorange_factor_matches_exact_inertial_light_time(broadcast_geometry
     rot_ie = earth.r_itrf_to_j2000(np.array([10.0]))[0]
     worst = 0.0
     for j in range(len(rho)):
-        f = F.pseudorange_factor(0, rho[j], sats.sat_pos_ecef_tx[j], sats.sat_clock_m[j], rot_ie, lever,
+        f = pseudorange_factor(0, rho[j], sats.sat_pos_ecef_tx[j], sats.sat_clock_m[j], rot_ie, lever,
                                  gtsam.noiseModel.Isotropic.Sigma(1, 15.0))
-        worst = max(worst, abs(_pose_error(f, gtsam.Pose3(gtsam.Rot3(rot_ib), r), clock_m / F.C_LIGHT)))
+        worst = max(worst, abs(_pose_error(f, gtsam.Pose3(gtsam.Rot3(rot_ib), r), clock_m / C_LIGHT)))
     assert len(rho) >= 4
     print(f"native pseudorange factor vs inertial light time: worst {worst:.2e} m")
     assert worst < 1e-3, f"native pseudorange factor differs from the inertial light-time model by {worst} m > 1 mm"
@@ -75,7 +90,7 @@ def test_sagnac_is_what_the_ecef_mapping_fixes(broadcast_geometry):
     rho, _, _ = geometry.predict_pseudorange(r, v, 0.0, 0.0, sats)
     worst = 0.0
     for j in np.flatnonzero(ok):
-        f = F.pseudorange_factor(0, rho[j], sats.sat_pos_eci[j], sats.sat_clock_m[j], np.eye(3), np.zeros(3),
+        f = pseudorange_factor(0, rho[j], sats.sat_pos_eci[j], sats.sat_clock_m[j], np.eye(3), np.zeros(3),
                                  gtsam.noiseModel.Isotropic.Sigma(1, 15.0))
         worst = max(worst, abs(_pose_error(f, gtsam.Pose3(gtsam.Rot3(), r), 0.0)))
     assert worst > 1.0, f"J2000 positions in an ECEF factor should show the Sagnac term, got {worst} m"
@@ -102,11 +117,11 @@ def test_pseudorange_factor_jacobian_matches_finite_differences(broadcast_geomet
     clock = 1e-4 * (1 + point)
     lever = np.array([0.5, -1.0, 2.0])
     rot_ie = earth.r_itrf_to_j2000(np.array([10.0]))[0]
-    f = F.pseudorange_factor(0, 2.2e7, sats.sat_pos_ecef_tx[j], sats.sat_clock_m[j], rot_ie, lever,
+    f = pseudorange_factor(0, 2.2e7, sats.sat_pos_ecef_tx[j], sats.sat_clock_m[j], rot_ie, lever,
                              gtsam.noiseModel.Isotropic.Sigma(1, 1.0))
     v = gtsam.Values()
-    v.insert(F.X(0), pose)
-    v.insert(F.C(0), clock)
+    v.insert(X(0), pose)
+    v.insert(C(0), clock)
     lin = f.linearize(v)
     a_full = gtsam.JacobianFactor(lin).jacobian()[0]
     a_pose, a_clk = a_full[:, :6], a_full[:, 6:]
@@ -133,24 +148,24 @@ def test_pseudorange_rate_factor_matches_inertial_model(broadcast_geometry, dv):
     _, rate0, _ = geometry.predict_pseudorange(r[None], v0[None], 0.0, d0, sub)
     h_v = np.array([(geometry.predict_pseudorange(r[None], (v0 + e)[None], 0.0, d0, sub)[1] - rate0)[0]
                     for e in np.eye(3)])
-    f = F.pseudorange_rate_factor(0, meas - rate0[0], h_v, v0, d0 / F.C_LIGHT, 0.2)
+    f = pseudorange_rate_factor(0, meas - rate0[0], h_v, v0, d0 / C_LIGHT, 0.2)
     v1, d1 = v0 + dv, d0 + 0.3
     vals = gtsam.Values()
-    vals.insert(F.V(0), v1)
-    vals.insert(F.D(0), d1 / F.C_LIGHT)
+    vals.insert(V(0), v1)
+    vals.insert(D(0), d1 / C_LIGHT)
     _, rate1, _ = geometry.predict_pseudorange(r[None], v1[None], 0.0, d1, sub)
     expected = 0.5 * ((meas - rate1[0]) / 0.2) ** 2
     assert f.error(vals) == pytest.approx(expected, rel=1e-6, abs=1e-9)
     a = gtsam.JacobianFactor(f.linearize(vals)).jacobian()[0][0] * 0.2
     np.testing.assert_allclose(a[:3], h_v, rtol=1e-6)
-    np.testing.assert_allclose(a[3], F.C_LIGHT, rtol=1e-9)
+    np.testing.assert_allclose(a[3], C_LIGHT, rtol=1e-9)
 
 
 def test_clock_discretisation_matches_closed_form_without_decay():
     """Van Loan discretisation of eq. 2 with beta = 0 equals the closed form
     Q = [[qb dt + qd dt^3/3, qd dt^2/2], [qd dt^2/2, qd dt]], Phi = [[1, dt], [0, 1]]."""
     qb, qd, dt = 0.3, 0.02, 2.5
-    phi, q = F.clock_discrete(dt, 0.0, qb, qd)
+    phi, q = clock_discrete(dt, 0.0, qb, qd)
     np.testing.assert_allclose(phi, [[1, dt], [0, 1]], atol=1e-12)
     np.testing.assert_allclose(q, [[qb * dt + qd * dt**3 / 3, qd * dt**2 / 2], [qd * dt**2 / 2, qd * dt]], rtol=1e-10)
 
@@ -159,7 +174,7 @@ def test_clock_discretisation_with_decay_matches_monte_carlo():
     """With beta > 0, the transition's drift decay is exp(-beta dt) and Q matches a finely integrated
     Monte Carlo of eq. 2 (20,000 paths; 4-sigma sample tolerance)."""
     qb, qd, dt, beta = 0.5, 0.2, 3.0, 0.4
-    phi, q = F.clock_discrete(dt, beta, qb, qd)
+    phi, q = clock_discrete(dt, beta, qb, qd)
     assert phi[1, 1] == pytest.approx(np.exp(-beta * dt))
     assert phi[0, 1] == pytest.approx((1 - np.exp(-beta * dt)) / beta)
     rng = np.random.default_rng(5)
@@ -176,14 +191,14 @@ def test_clock_discretisation_with_decay_matches_monte_carlo():
 
 def test_clock_factor_error_is_the_eq2_mahalanobis_distance():
     qb, qd, dt, beta = 0.1, 0.01, 1.0, 1e-3
-    f = F.clock_factor(0, 1, dt, beta, qb, qd)
-    phi, q = F.clock_discrete(dt, beta, qb, qd)
+    f = clock_factor(0, 1, dt, beta, qb, qd)
+    phi, q = clock_discrete(dt, beta, qb, qd)
     x0 = np.array([1.5e4, 2.0])
     e = np.array([0.4, -0.07])
     x1 = phi @ x0 + e
     vals = gtsam.Values()
-    for key, val in ((F.C(0), x0[0]), (F.D(0), x0[1]), (F.C(1), x1[0]), (F.D(1), x1[1])):
-        vals.insert(key, val / F.C_LIGHT)
+    for key, val in ((C(0), x0[0]), (D(0), x0[1]), (C(1), x1[0]), (D(1), x1[1])):
+        vals.insert(key, val / C_LIGHT)
     assert 2 * f.error(vals) == pytest.approx(e @ np.linalg.solve(q, e), rel=1e-6)
 
 
@@ -191,7 +206,7 @@ def test_bias_markov_keeps_the_stationary_variance():
     """phi^2 sigma^2 + Q = sigma^2 (first-order Gauss-Markov, exact discretisation), and a random walk
     (tau -> inf) would not: the factor is not a random walk."""
     sigma, tau, dt = 2e-4, 5400.0, 1.0
-    phi, var = F.bias_markov_discrete(dt, sigma, tau)
+    phi, var = bias_markov_discrete(dt, sigma, tau)
     assert phi**2 * sigma**2 + var == pytest.approx(sigma**2, rel=1e-12)
     assert phi < 1.0
     # after 10 tau a bias has forgotten its start: 1000 steps of the factor's transition
@@ -200,15 +215,15 @@ def test_bias_markov_keeps_the_stationary_variance():
 
 
 def test_bias_markov_factor_residual():
-    f = F.bias_markov_factor(0, 1, 1.0, 4.85e-7, 5400.0, 1.96e-4, 5400.0)
+    f = bias_markov_factor(0, 1, 1.0, 4.85e-7, 5400.0, 1.96e-4, 5400.0)
     b0 = gtsam.imuBias.ConstantBias(np.array([1e-4, -5e-5, 2e-5]), np.array([3e-7, 0.0, -1e-7]))
-    phi_a, var_a = F.bias_markov_discrete(1.0, 1.96e-4, 5400.0)
-    phi_g, var_g = F.bias_markov_discrete(1.0, 4.85e-7, 5400.0)
+    phi_a, var_a = bias_markov_discrete(1.0, 1.96e-4, 5400.0)
+    phi_g, var_g = bias_markov_discrete(1.0, 4.85e-7, 5400.0)
     w = np.array([1e-6, 0, 0, 0, 2e-9, 0])
     b1v = np.concatenate([phi_a * b0.accelerometer(), phi_g * b0.gyroscope()]) + w
     vals = gtsam.Values()
-    vals.insert(F.B(0), b0)
-    vals.insert(F.B(1), gtsam.imuBias.ConstantBias(b1v[:3], b1v[3:]))
+    vals.insert(B(0), b0)
+    vals.insert(B(1), gtsam.imuBias.ConstantBias(b1v[:3], b1v[3:]))
     expected = 0.5 * (w[0] ** 2 / var_a + w[4] ** 2 / var_g)
     assert f.error(vals) == pytest.approx(expected, rel=1e-6)
 
@@ -218,13 +233,13 @@ def test_star_tracker_noise_is_rotated_into_body_frame():
     sigma_roll/sigma_cross), whatever the mount."""
     rot_bs = rotvec_to_rotmat(np.array([[0.0, np.pi / 2, 0.0]]))[0]
     sx, sr = 1e-4, 6e-4
-    cov_b = F.star_tracker_covariance_body(rot_bs, sx, sr)
+    cov_b = star_tracker_covariance_body(rot_bs, sx, sr)
     rot_ib = rotvec_to_rotmat(np.array([[0.1, 0.2, -0.3]]))[0]
-    f = F.star_tracker_factor(0, rot_ib, gtsam.noiseModel.Gaussian.Covariance(cov_b))
+    f = star_tracker_factor(0, rot_ib, gtsam.noiseModel.Gaussian.Covariance(cov_b))
     for axis, s in ((2, sr), (0, sx)):
         n_s = np.zeros(3)
         n_s[axis] = s
         rot_true = rot_ib @ rotvec_to_rotmat((rot_bs @ n_s)[None])[0]
         vals = gtsam.Values()
-        vals.insert(F.X(0), gtsam.Pose3(gtsam.Rot3(rot_true), np.zeros(3)))
+        vals.insert(X(0), gtsam.Pose3(gtsam.Rot3(rot_true), np.zeros(3)))
         assert 2 * f.error(vals) == pytest.approx(1.0, rel=1e-4)

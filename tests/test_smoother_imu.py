@@ -9,11 +9,16 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
+from sensor_specs import imu_spec
 
+from fgnav.attitude import rotmat_to_quat
 from fgnav.gravity import EstimatorGravity
-from fgnav.smoother import preintegration as P
-from fgnav.smoother.batch import qr_marginals, sigmas_j2000, solve_batch
-from fgnav.smoother.graph import Problem, SmootherOptions, rotmat_to_quat
+from fgnav.runlog import ImuLog
+from fgnav.smoother.batch import qr_marginals, solve_batch
+from fgnav.smoother.graph import Problem
+from fgnav.smoother.options import SmootherOptions
+from fgnav.smoother.output import covariance_blocks
+from fgnav.smoother.preintegration import ImuNoise, propagate, rotvec_to_rotmat, segment_imu
 
 GRAVITY = EstimatorGravity(1325037600, degree=2, rotation=np.eye(3))
 R0 = np.array([6938e3, -17.032e3, 119.9e3])  # the paper's Table 3
@@ -40,19 +45,19 @@ def _imu_only_log(duration, rate_hz, sigma_r=5.0, sigma_v=0.1):
         clock_bias=0.0, clock_drift=0.0, sigma_r=np.full(3, sigma_r), sigma_v=np.full(3, sigma_v),
         sigma_att=np.full(3, 1.7e-3), sigma_gyro_bias=np.full(3, 4.85e-7), sigma_accel_bias=np.full(3, 1.96e-4),
         sigma_clock_bias=100.0, sigma_clock_drift=1.0)
-    imu = SimpleNamespace(t=t_imu, gyro=gyro, accel=accel, attrs=dict(
+    imu = ImuLog(t=t_imu, gyro=gyro, accel=accel, spec=imu_spec(
         rate_hz=rate_hz, gyro_noise_sigma=4.85e-6, accel_noise_sigma=9.8e-4, gyro_bias_sigma=4.85e-7,
-        gyro_bias_tau_s=5400.0, accel_bias_sigma=1.96e-4, accel_bias_tau_s=5400.0))
+        gyro_bias_tau_s=5400.0, accel_bias_sigma=1.96e-4, accel_bias_tau_s=5400.0, accel_resolution=0.0))
     return SimpleNamespace(path=None, epoch_gps_s=1325037600, initial=initial, imu=imu, gnss=None, star=None,
-                           ephemeris=None)
+                           star_vectors=None, ephemeris=None)
 
 
 def _propagate(mode, duration=600.0, rate_hz=100.0):
     t_imu, gyro, accel = _error_free_imu(duration, rate_hz)
     t_key = np.arange(0, duration + 0.5, 1.0)
-    seg = P.segment_imu(t_imu, t_key)
-    noise = P.ImuNoise.from_sample_sigmas(4.85e-6, 9.8e-4, rate_hz)
-    path = P.propagate(gyro, accel, seg, t_key, R0, V0, np.eye(3), np.zeros((len(t_key), 6)), GRAVITY, noise,
+    seg = segment_imu(t_imu, t_key)
+    noise = ImuNoise.from_sample_sigmas(4.85e-6, 9.8e-4, rate_hz)
+    path = propagate(gyro, accel, seg, t_key, R0, V0, np.eye(3), np.zeros((len(t_key), 6)), GRAVITY, noise,
                        mode=mode)
     r_true, _ = _truth(duration, t_key)
     return np.linalg.norm(path.r - r_true, axis=1)
@@ -99,7 +104,7 @@ def _linear_position_sigma(t_end, with_gradient, q_accel, p0_r, p0_v, sigma_ba, 
     sig = np.zeros(n + 1)
     sig[0] = np.sqrt(np.trace(p[:3, :3]))
     for k in range(n):
-        rot = P.rotvec_to_rotmat((W_B * (k + 0.5))[None])[0]
+        rot = rotvec_to_rotmat((W_B * (k + 0.5))[None])[0]
         f = np.zeros((9, 9))
         f[:3, 3:6] = np.eye(3)
         if with_gradient:
@@ -124,7 +129,7 @@ def _smoother_sigma_after(duration, **opts):
     state, graph, values, _ = solve_batch(problem)
     ks = [len(problem.t_key) - 1]
     cov_pose, cov_vel = qr_marginals(graph, values, ks)
-    sig_r, _, _ = sigmas_j2000(state, ks, cov_pose, cov_vel)
+    sig_r, _, _ = covariance_blocks(state.path.rot[ks], cov_pose, cov_vel).sigmas()
     return float(np.linalg.norm(sig_r[0]))
 
 

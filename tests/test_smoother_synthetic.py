@@ -14,8 +14,11 @@ from types import SimpleNamespace
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from sensor_specs import gnss_spec, imu_spec, star_spec
 
+from fgnav.attitude import rotmat_to_quat
 from fgnav.gravity import EstimatorGravity
+from fgnav.runlog import GnssLog, ImuLog, StarLog
 
 C_LIGHT = 299792458.0
 OMEGA_E = 7.2921151467e-5
@@ -146,8 +149,6 @@ def make_run(duration_s: float = 300.0, imu_hz: float = 20.0, seed: int = 1, gps
     noise_s = rng.standard_normal((len(ks), 3)) * np.array([sig_cross, sig_cross, sig_roll])
     rot_bs = rotvec_to_rotmat(np.array([[0.0, np.pi / 2, 0.0]]))[0]  # boresight along body -x
     rot_meas = np.einsum("nij,njk->nik", rot_key[ks], rotvec_to_rotmat(noise_s @ rot_bs.T))
-    from fgnav.smoother.graph import rotmat_to_quat
-
     q_meas = rotmat_to_quat(rot_meas)
     q_bs = rotmat_to_quat(rot_bs[None])[0]
     e_r = 5.0 * rng.standard_normal(3)
@@ -163,14 +164,29 @@ def make_run(duration_s: float = 300.0, imu_hz: float = 20.0, seed: int = 1, gps
     )
     log = SimpleNamespace(
         path=None, epoch_gps_s=1325037600, initial=initial, ephemeris=None,
-        imu=SimpleNamespace(t=t_imu, gyro=gyro, accel=accel, attrs=dict(
-            rate_hz=imu_hz, gyro_noise_sigma=gyro_sigma, accel_noise_sigma=accel_sigma,
-            gyro_bias_sigma=4.85e-7, gyro_bias_tau_s=5400.0, accel_bias_sigma=1.96e-4, accel_bias_tau_s=5400.0,
-            accel_resolution=0.0)),
-        gnss=SimpleNamespace(t=t_g, prn=prn, pseudorange=rho, pseudorange_rate=rate, attrs=dict(
-            pseudorange_sigma=15.0, pseudorange_rate_sigma=0.2, lever_arm_b=lever,
-            clock_q_bias=q_bias, clock_q_drift=q_drift, clock_beta=0.0)),
-        star=SimpleNamespace(t=star_t, q_ib=q_meas, attrs=dict(sigma_cross=sig_cross, sigma_roll=sig_roll, q_bs=q_bs)),
+        imu=ImuLog(t=t_imu, gyro=gyro, accel=accel, spec=imu_spec(
+            rate_hz=imu_hz, gyro_noise_sigma=gyro_sigma, accel_noise_sigma=accel_sigma, gyro_bias_sigma=4.85e-7,
+            gyro_bias_tau_s=5400.0, accel_bias_sigma=1.96e-4, accel_bias_tau_s=5400.0, accel_resolution=0.0)),
+        gnss=GnssLog(t=t_g, prn=prn, pseudorange=rho, pseudorange_rate=rate, spec=gnss_spec(
+            pseudorange_sigma=15.0, pseudorange_rate_sigma=0.2, lever_arm_b=lever, clock_q_bias=q_bias,
+            clock_q_drift=q_drift, clock_beta=0.0)),
+        star=StarLog(t=star_t, q_ib=q_meas, spec=star_spec(sigma_cross=sig_cross, sigma_roll=sig_roll, q_bs=q_bs)),
+        star_vectors=None,
     )
     truth = SimpleNamespace(t=t_key, r=r_key, v=v_key, rot=rot_key, clock_m=clk, drift_mps=drift, b_g=b_g, b_a=b_a)
     return log, truth, model
+
+
+def nees_with_bounds(e: np.ndarray, cov: np.ndarray, probability: float = 0.998) -> tuple[float, float, float, float]:
+    """Time-averaged NEES of errors e (N,3) against covariance blocks (N,3,3), and its two-sided chi-square
+    interval at ``probability``: the whitened errors z = L^-1 e (cov = L L^T) are correlated in time, so the
+    degrees of freedom are the sum of their effective sample sizes (``scenario_cuts.effective_samples``);
+    mean NEES ~ 3 chi2(dof) / dof. Returns (nees, low, high, dof)."""
+    from scenario_cuts import effective_samples
+    from scipy.stats import chi2
+
+    z = np.linalg.solve(np.linalg.cholesky(cov), e[..., None])[..., 0]
+    dof = sum(effective_samples(z[:, i]) for i in range(3))
+    tail = 0.5 * (1.0 - probability)
+    nees = float(np.mean(np.sum(z**2, axis=1)))
+    return nees, 3.0 * chi2.ppf(tail, dof) / dof, 3.0 * chi2.ppf(1.0 - tail, dof) / dof, dof

@@ -25,6 +25,7 @@ from scipy.stats import chi2
 
 from fgnav.attitude import quat_to_rotmat
 from fgnav.errors import FgnavInputError
+from fgnav.runlog import GnssLog, StarLog, StarVectorLog
 from fgnav.smoother.factors import star_tracker_covariance_body
 from fgnav.smoother.preintegration import ImuSegments, rotvec_to_rotmat
 
@@ -149,10 +150,11 @@ def gyro_transport(gyro: np.ndarray, seg: ImuSegments, t_key: np.ndarray, gyro_b
     return integ_k - integ - np.asarray(gyro_bias, dtype=float).reshape(3) * (t_key[k] - t)[:, None]
 
 
-def associate_gnss(gnss, spec, grid: KeyframeGrid) -> GnssRows | None:
+def associate_gnss(gnss: GnssLog | None, grid: KeyframeGrid) -> GnssRows | None:
     """GNSS rows of a run log at their keyframes; None when the log has no GNSS rows."""
     if gnss is None or len(gnss.t) == 0:
         return None
+    spec = gnss.spec
     t = np.asarray(gnss.t, dtype=float)
     rho = np.asarray(gnss.pseudorange, dtype=float)
     k, offset = grid.nearest(t)
@@ -168,7 +170,8 @@ def associate_gnss(gnss, spec, grid: KeyframeGrid) -> GnssRows | None:
     return rows
 
 
-def associate_star(star, spec, grid: KeyframeGrid, max_offset_s: float, transport, use_cov: bool) -> StarRows | None:
+def associate_star(star: StarLog | None, grid: KeyframeGrid, max_offset_s: float, transport,
+                   use_cov: bool) -> StarRows | None:
     """Star-tracker attitudes at their keyframes; None without /star rows. ``transport(t, k)``: the gyro
     rotation vectors of :func:`gyro_transport`; ``use_cov``: the per-frame /star/cov when the log has one."""
     if star is None or len(star.t) == 0:
@@ -182,6 +185,7 @@ def associate_star(star, spec, grid: KeyframeGrid, max_offset_s: float, transpor
     if use_cov and cov is not None:
         cov_body = np.asarray(cov, dtype=float)  # per-frame covariance of the star-image tracker (body, rad^2)
     else:
+        spec = star.spec
         rot_bs = quat_to_rotmat(np.asarray(spec.q_bs, dtype=float))
         cov_body = star_tracker_covariance_body(rot_bs, float(spec.sigma_cross), float(spec.sigma_roll))
     rows = StarRows(t=t, k=k, used=used, rot=rot, cov_body=cov_body)
@@ -189,7 +193,7 @@ def associate_star(star, spec, grid: KeyframeGrid, max_offset_s: float, transpor
     return rows
 
 
-def associate_star_vectors(vec, grid: KeyframeGrid, max_offset_s: float, transport,
+def associate_star_vectors(vec: StarVectorLog | None, grid: KeyframeGrid, max_offset_s: float, transport,
                            gate_probability: float) -> StarVectorRows | None:
     """Star directions of /star_vectors at their keyframes after frame screening; None without rows."""
     if vec is None or len(vec.t) == 0:

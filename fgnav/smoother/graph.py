@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 
 import gtsam
 import numpy as np
@@ -60,11 +59,6 @@ from fgnav.smoother.state import State
 __all__ = ["SmootherOptions", "State", "Problem", "GnssModel"]
 
 
-def _spec(record, **defaults):
-    spec = getattr(record, "spec", None)
-    return spec if spec is not None else SimpleNamespace(**{**defaults, **record.attrs})
-
-
 class GnssModel:
     """The shared inertial pseudorange model (fgnav.gnss.geometry) bound to one run's ephemeris."""
 
@@ -111,7 +105,7 @@ class Problem:
         self.grid = KeyframeGrid.over(self.t_imu, opt.keyframe_interval_s, str(log.path))
         self.t_key = self.grid.t
         self.seg = segment_imu(self.t_imu, self.t_key)
-        spec = _spec(imu, rate_hz=1.0 / np.median(np.diff(self.t_imu)), accel_resolution=0.0)
+        spec = imu.spec
         self.noise = ImuNoise.from_sample_sigmas(
             float(spec.gyro_noise_sigma), float(spec.accel_noise_sigma), float(spec.rate_hz),
             float(spec.accel_resolution), opt.accel_extra_psd,
@@ -124,8 +118,7 @@ class Problem:
             from fgnav.gravity import EstimatorGravity
 
             self.gravity = EstimatorGravity(log.epoch_gps_s, degree=opt.gravity_degree)
-        self.gnss = None if log.gnss is None else associate_gnss(
-            log.gnss, _spec(log.gnss, lever_arm_b=np.zeros(3), clock_beta=0.0), self.grid)
+        self.gnss = associate_gnss(log.gnss, self.grid)
         if self.gnss is not None:
             if self.gnss_model is None:
                 if self.earth is None:
@@ -140,10 +133,10 @@ class Problem:
         transport = functools.partial(gyro_transport, self.gyro, self.seg, self.t_key,
                                       np.asarray(log.initial.gyro_bias, dtype=float))
         self.star_vectors = associate_star_vectors(
-            getattr(log, "star_vectors", None), self.grid, max_off, transport, opt.star_gate_probability,
+            log.star_vectors, self.grid, max_off, transport, opt.star_gate_probability,
         ) if opt.use_star_vectors else None
-        self.star = None if self.star_vectors is not None or log.star is None else associate_star(
-            log.star, _spec(log.star, q_bs=[1.0, 0.0, 0.0, 0.0]), self.grid, max_off, transport, opt.use_star_cov)
+        self.star = None if self.star_vectors is not None else associate_star(
+            log.star, self.grid, max_off, transport, opt.use_star_cov)
         self._zero = None
         self._process: dict[float, tuple] = {}  # interval length -> (keys, blocks) of the 0 -> 1 factor
 

@@ -4,8 +4,8 @@ and the status of every measurement, and per-keyframe counts.
 A pseudorange in the graph under a robust loss gets the loss's weight at its final whitened residual
 e = (measured - predicted) / sigma: Huber w = min(1, k / |e|), Cauchy w = 1 / (1 + (e / k)^2) (GTSAM's
 ``mEstimator.weight``); without a loss w = 1. A weight below ``REJECT_WEIGHT`` marks it DOWNWEIGHTED and
-counts it as rejected, as are rows the smoother did not put in the graph (off the keyframes, not finite):
-``n_gnss_rejected`` counts the pseudoranges of a keyframe the estimator did not use.
+counts it in ``n_gnss_rejected`` (the smoother has no gate of its own for GNSS); rows it did not put in
+the graph (off the keyframes, not finite) are UNUSED, with weight 0.
 """
 
 from __future__ import annotations
@@ -13,29 +13,11 @@ from __future__ import annotations
 import numpy as np
 
 from fgnav.attitude import rotmat_to_quat, rotmat_to_rotvec
+from fgnav.estimate import REJECT_WEIGHT, MeasKind, MeasStatus
 from fgnav.smoother.factors import C_LIGHT
 from fgnav.smoother.graph import Problem
 from fgnav.smoother.measurement_factors import robust_loss
 from fgnav.smoother.state import State
-
-try:  # the shared enums of fgnav.estimate
-    from fgnav.estimate import REJECT_WEIGHT, MeasKind, MeasStatus
-except ImportError:  # pragma: no cover
-    from enum import IntEnum
-
-    REJECT_WEIGHT = 0.1
-
-    class MeasKind(IntEnum):
-        PSEUDORANGE = 0
-        PSEUDORANGE_RATE = 1
-        STAR = 2
-        STAR_VECTOR = 3
-
-    class MeasStatus(IntEnum):
-        USED = 0
-        GATED = 1
-        DOWNWEIGHTED = 2
-        UNUSED = 3
 
 __all__ = ["measurement_monitor", "robust_weights"]
 
@@ -86,9 +68,8 @@ def _gnss_rows(problem: Problem, state: State, rows: _Rows, n_used: np.ndarray, 
         res_rate[used] = g.pseudorange_rate[used] - rate
         weight[used] = robust_weights(res_rho[used] / g.pseudorange_sigma, opt.robust, opt.robust_k)
         status[used] = np.where(weight[used] < REJECT_WEIGHT, int(MeasStatus.DOWNWEIGHTED), int(MeasStatus.USED))
-    accepted = status == int(MeasStatus.USED)
-    np.add.at(n_used, g.k[accepted], 1)
-    np.add.at(n_rej, g.k[~accepted], 1)
+    np.add.at(n_used, g.k[status == int(MeasStatus.USED)], 1)
+    np.add.at(n_rej, g.k[status == int(MeasStatus.DOWNWEIGHTED)], 1)
     rows.add(g.t, g.prn, MeasKind.PSEUDORANGE, status, (res_rho / g.pseudorange_sigma) ** 2, res_rho, weight)
     rate_used = used & np.isfinite(g.pseudorange_rate) & opt.use_pseudorange_rate
     rows.add(g.t, g.prn, MeasKind.PSEUDORANGE_RATE,

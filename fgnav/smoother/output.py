@@ -3,8 +3,6 @@ and the :class:`fgnav.estimate.Estimate` of a state."""
 
 from __future__ import annotations
 
-from dataclasses import fields
-
 import numpy as np
 
 from fgnav.attitude import rotmat_to_quat
@@ -60,9 +58,6 @@ def star_attrs(problem: Problem) -> dict:
     return {"star_coupling": "none"}
 
 
-_HAS_BLOCKS = "cov_r" in {f.name for f in fields(Estimate)}
-
-
 def make_estimate(problem: Problem, state: State, method: str, cov: CovarianceBlocks | None = None,
                   wall_time_s: float = float("nan"), attrs: dict | None = None, monitor: dict | None = None,
                   ks=None) -> Estimate:
@@ -74,7 +69,6 @@ def make_estimate(problem: Problem, state: State, method: str, cov: CovarianceBl
     sig_r, sig_v, sig_att = cov.sigmas()
     p = state.path
     nan = np.full(n, np.nan)
-    blocks = {"cov_r": cov.cov_r, "cov_v": cov.cov_v, "cov_att": cov.cov_att} if _HAS_BLOCKS else {}
     return Estimate(
         method=method,
         epoch_gps_s=int(problem.runlog.epoch_gps_s),
@@ -93,5 +87,7 @@ def make_estimate(problem: Problem, state: State, method: str, cov: CovarianceBl
         wall_time_s=wall_time_s,
         attrs=dict(attrs or {}),
         monitor=monitor,
-        **blocks,
+        cov_r=cov.cov_r,
+        cov_v=cov.cov_v,
+        cov_att=cov.cov_att,
     )
