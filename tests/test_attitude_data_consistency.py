@@ -129,7 +129,7 @@ def test_estimator_attitude_sigmas_equal_gyro_star_linear_covariance(short_run, 
     else:
         from fgnav.smoother import run_batch
 
-        est = run_batch(path)
+        est = run_batch(path)["batch"]
     t, s_filt, s_smooth = attitude_covariance(log)
     k = np.searchsorted(t, est.t - 1e-9)
     ratio = est.sigma_att / (s_filt if method == "ekf" else s_smooth)[k]

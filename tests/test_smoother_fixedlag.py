@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from test_smoother_synthetic import GRAVITY, make_run
 
-from fgnav.smoother.graph import Problem, SmootherOptions
+from fgnav.smoother.graph import Problem
 from fgnav.smoother.incremental import run_fixedlag
+from fgnav.smoother.options import FixedLagOptions, SmootherOptions
 
 OUTAGE = (120.0, 180.0)
 
@@ -24,7 +25,8 @@ def runs():
     def problem():
         return Problem(log, SmootherOptions(), gravity=GRAVITY, gnss_model=model)
 
-    return run_fixedlag(problem(), lag_s=20.0), run_fixedlag(problem(), lag_s=20.0, marginalise=False)
+    return (run_fixedlag(problem(), fixedlag=FixedLagOptions(lag_s=20.0))["fixedlag"],
+            run_fixedlag(problem(), fixedlag=FixedLagOptions(lag_s=20.0, marginalise=False))["fixedlag"])
 
 
 def test_marginalised_window_equals_full_window(runs):

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_smoother_synthetic import GRAVITY, make_run
+from test_smoother_synthetic import GRAVITY, make_run, nees_with_bounds
 
 from fgnav.smoother.batch import run_batch
-from fgnav.smoother.graph import Problem, SmootherOptions
+from fgnav.smoother.graph import Problem
 from fgnav.smoother.incremental import run_fixedlag, run_isam2
+from fgnav.smoother.options import FixedLagOptions, SmootherOptions
 
 OUTAGE = (120.0, 200.0)
 
@@ -21,9 +22,10 @@ def run():
     def problem():
         return Problem(log, SmootherOptions(), gravity=GRAVITY, gnss_model=model)
 
-    batch = run_batch(problem())
-    final, online = run_isam2(problem())
-    lag = run_fixedlag(problem(), lag_s=30.0)
+    batch = run_batch(problem())["batch"]
+    isam2 = run_isam2(problem())
+    lag = run_fixedlag(problem(), fixedlag=FixedLagOptions(lag_s=30.0))["fixedlag"]
+    final, online = isam2["isam2"], isam2["isam2-online"]
     return truth, batch, final, online, lag
 
 
@@ -37,13 +39,15 @@ def test_isam2_final_equals_batch(run):
 
 @pytest.mark.parametrize("which", ["online", "fixedlag"])
 def test_incremental_errors_within_own_sigmas(run, which):
+    """Position errors per axis inside 4 sigma at > 99 % of keyframes; the time-averaged position NEES with
+    the full 3x3 blocks inside the two-sided 99.8 % chi-square interval of the effective sample size."""
     truth, _, _, online, lag = run
     est = online if which == "online" else lag
     e = est.r_eci - truth.r
     frac = np.mean(np.all(np.abs(e) < 4 * est.sigma_r, axis=1))
     assert frac > 0.99, f"{which}: {frac:.3f} of keyframes inside 4 sigma (bound 0.99)"
-    nees = np.mean(np.sum((e / est.sigma_r) ** 2, axis=1))
-    assert 0.5 < nees < 6.0, f"{which}: position NEES {nees:.2f} outside [0.5, 6] for 3 dof"
+    nees, lo, hi, dof = nees_with_bounds(e, est.cov_r)
+    assert lo < nees < hi, f"{which}: position NEES {nees:.2f} outside [{lo:.2f}, {hi:.2f}] ({dof:.0f} effective dof)"
 
 
 def test_smoothed_sigma_never_exceeds_online_sigma(run):

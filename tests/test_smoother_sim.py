@@ -19,8 +19,9 @@ def sim_run(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("smoother_sim")
     path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_continuous", 500.0, [OUTAGE], seed=7), tmp / "run.h5")
-    batch = run_batch(path)
-    final, online = run_isam2(path)
+    batch = run_batch(path)["batch"]
+    isam2 = run_isam2(path)
+    final, online = isam2["isam2"], isam2["isam2-online"]
     return path, read_runlog(path), batch, final, online
 
 

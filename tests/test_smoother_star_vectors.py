@@ -18,8 +18,9 @@ from scipy.stats import chi2
 from fgnav import attitude as att
 from fgnav.runlog import read_runlog
 from fgnav.sensors.star_vectors import star_vector_information
-from fgnav.smoother import graph as G
 from fgnav.smoother.batch import run_batch
+from fgnav.smoother.graph import screen_star_frame
+from fgnav.smoother.options import SmootherOptions
 
 DURATION_S = 120.0
 
@@ -32,7 +33,8 @@ def image_run(tmp_path_factory):
     path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_star_image", DURATION_S, file_name="img.toml"), tmp / "run.h5")
     log = read_runlog(path)
     assert log.star_vectors is not None and log.star.cov is not None
-    return path, log, run_batch(path, use_star_vectors=True), run_batch(path)
+    return path, log, (run_batch(path, SmootherOptions(use_star_vectors=True))["batch"],
+                       run_batch(path)["batch"])
 
 
 def test_vector_factors_attitude_errors_within_own_sigmas(image_run):
@@ -87,7 +89,7 @@ def test_misidentified_star_is_screened_out(tmp_path, image_run):
         cat = h5["star_vectors/catalog"][()]
         cat[bad] = cat[other]
         h5["star_vectors/catalog"][...] = cat
-    est = run_batch(corrupt, use_star_vectors=True)
+    est = run_batch(corrupt, SmootherOptions(use_star_vectors=True))["batch"]
     assert est.attrs["n_star_vector_rejected"] == 1, f"{est.attrs['n_star_vector_rejected']} stars screened out"
     mon = est.monitor
     s3 = np.flatnonzero(mon["meas_kind"] == 3)
@@ -99,10 +101,10 @@ def test_misidentified_star_is_screened_out(tmp_path, image_run):
             arr = np.delete(h5["star_vectors"][name][()], bad, axis=0)
             del h5["star_vectors"][name]
             h5["star_vectors"][name] = arr
-    ref = run_batch(dropped, use_star_vectors=True)
+    ref = run_batch(dropped, SmootherOptions(use_star_vectors=True))["batch"]
     diff = np.max(np.abs(att.attitude_error_body(ref.q_ib, est.q_ib) / ref.sigma_att))
     assert diff < 1e-3, f"screened star changed the solution by {diff:.2e} sigma against the log without it"
-    unscreened = run_batch(corrupt, use_star_vectors=True, star_gate_probability=1.0)
+    unscreened = run_batch(corrupt, SmootherOptions(use_star_vectors=True, star_gate_probability=1.0))["batch"]
     k = int(np.flatnonzero(unscreened.t == 60.0)[0])
     pull = np.max(np.abs(att.attitude_error_body(vec.q_ib[k], unscreened.q_ib[k]) / vec.sigma_att[k]))
     assert pull > 10.0, f"unscreened misidentified star pulled the attitude by only {pull:.1f} sigma"
@@ -116,7 +118,7 @@ def test_frame_screening_statistic_is_chi_square_2():
     rng = np.random.default_rng(3)
     sigma = np.full(20, 1e-5)
     gate = float(chi2.ppf(0.99, 2))
-    gate_default = float(chi2.ppf(G.SmootherOptions().star_gate_probability, 2))
+    gate_default = float(chi2.ppf(SmootherOptions().star_gate_probability, 2))
     kept_whole, caught = 0, 0
     for _ in range(200):
         u = rng.normal(size=(20, 3)) * [0.1, 0.1, 1.0]
@@ -125,11 +127,11 @@ def test_frame_screening_statistic_is_chi_square_2():
         b = np.einsum("ji,nj->ni", att.quat_to_rotmat(q), u)
         b += rng.normal(size=b.shape) * sigma[:, None]
         b /= np.linalg.norm(b, axis=1, keepdims=True)
-        kept_whole += bool(G.screen_star_frame(b, u, sigma, gate).all())
+        kept_whole += bool(screen_star_frame(b, u, sigma, gate).all())
         b_bad = b.copy()
         axis = np.cross(b[0], rng.normal(size=3))
         b_bad[0] = att.quat_to_rotmat(att.quat_from_rotvec(1.7e-3 * axis / np.linalg.norm(axis))) @ b[0]
-        keep = G.screen_star_frame(b_bad, u, sigma, gate_default)
+        keep = screen_star_frame(b_bad, u, sigma, gate_default)
         caught += bool(not keep[0] and keep[1:].all())
     assert kept_whole / 200 > 0.70, f"{kept_whole} of 200 noise-only frames kept whole, expected ~164"
     assert caught == 200, f"displaced star removed in {caught} of 200 frames"
