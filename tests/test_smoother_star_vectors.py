@@ -33,8 +33,7 @@ def image_run(tmp_path_factory):
     path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_star_image", DURATION_S, file_name="img.toml"), tmp / "run.h5")
     log = read_runlog(path)
     assert log.star_vectors is not None and log.star.cov is not None
-    return path, log, (run_batch(path, SmootherOptions(use_star_vectors=True))["batch"],
-                       run_batch(path)["batch"])
+    return path, log, run_batch(path, SmootherOptions(use_star_vectors=True))["batch"], run_batch(path)["batch"]
 
 
 def test_vector_factors_attitude_errors_within_own_sigmas(image_run):
