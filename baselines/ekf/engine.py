@@ -151,8 +151,7 @@ class ErrorStateEkf:
                 return UpdateResult(MeasStatus.GATED, nis, nu)
             gain = ph / s
             dx += gain * nu
-            A = self._eye.copy()
-            A[:, cols] -= np.outer(gain, H)
+            A = self._identity_minus(np.outer(gain, H), cols)
             self.P = A @ P @ A.T + R * np.outer(gain, gain)
         else:
             isotropic = np.ndim(R) == 0
@@ -165,11 +164,18 @@ class ErrorStateEkf:
                 return UpdateResult(MeasStatus.GATED, nis, nu)
             gain = pht @ S_inv
             dx += gain @ nu
-            A = self._eye.copy()
-            A[:, cols] -= gain @ H
+            A = self._identity_minus(gain @ H, cols)
             self.P = A @ P @ A.T + (R * (gain @ gain.T) if isotropic else gain @ R @ gain.T)
         self._corrected = True
         return UpdateResult(MeasStatus.USED, nis, nu)
+
+    def _identity_minus(self, KH: np.ndarray, cols: slice) -> np.ndarray:
+        """I - K H for K H given on the columns ``cols`` (the other columns of K H are zero)."""
+        if cols == ALL_STATES:
+            return self._eye - KH
+        A = self._eye.copy()
+        A[:, cols] -= KH
+        return A
 
     def feedback(self) -> None:
         """Symmetrise P, inject the accumulated error state into the nominal state (r += dr, v += dv,
