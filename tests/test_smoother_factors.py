@@ -7,6 +7,8 @@ import gtsam
 import numpy as np
 import pytest
 
+from fgnav.attitude import rotmat_to_quat
+from fgnav.sensors.startracker import star_tracker_covariance_body
 from fgnav.smoother.factors import (
     C_LIGHT,
     B,
@@ -20,7 +22,6 @@ from fgnav.smoother.factors import (
     clock_factor,
     pseudorange_factor,
     pseudorange_rate_factor,
-    star_tracker_covariance_body,
     star_tracker_factor,
 )
 from fgnav.smoother.preintegration import rotvec_to_rotmat
@@ -233,7 +234,7 @@ def test_star_tracker_noise_is_rotated_into_body_frame():
     sigma_roll/sigma_cross), whatever the mount."""
     rot_bs = rotvec_to_rotmat(np.array([[0.0, np.pi / 2, 0.0]]))[0]
     sx, sr = 1e-4, 6e-4
-    cov_b = star_tracker_covariance_body(rot_bs, sx, sr)
+    cov_b = star_tracker_covariance_body(rotmat_to_quat(rot_bs), sx, sr)
     rot_ib = rotvec_to_rotmat(np.array([[0.1, 0.2, -0.3]]))[0]
     f = star_tracker_factor(0, rot_ib, gtsam.noiseModel.Gaussian.Covariance(cov_b))
     for axis, s in ((2, sr), (0, sx)):

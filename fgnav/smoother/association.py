@@ -26,7 +26,7 @@ from scipy.stats import chi2
 from fgnav.attitude import quat_to_rotmat
 from fgnav.errors import FgnavInputError
 from fgnav.runlog import GnssLog, StarLog, StarVectorLog
-from fgnav.smoother.factors import star_tracker_covariance_body
+from fgnav.sensors.startracker import star_tracker_covariance_body
 from fgnav.smoother.preintegration import ImuSegments, rotvec_to_rotmat
 
 __all__ = ["KeyframeGrid", "ClockModel", "GnssRows", "StarRows", "StarVectorRows", "gyro_transport",
@@ -186,8 +186,7 @@ def associate_star(star: StarLog | None, grid: KeyframeGrid, max_offset_s: float
         cov_body = np.asarray(cov, dtype=float)  # per-frame covariance of the star-image tracker (body, rad^2)
     else:
         spec = star.spec
-        rot_bs = quat_to_rotmat(np.asarray(spec.q_bs, dtype=float))
-        cov_body = star_tracker_covariance_body(rot_bs, float(spec.sigma_cross), float(spec.sigma_roll))
+        cov_body = star_tracker_covariance_body(spec.q_bs, spec.sigma_cross, spec.sigma_roll)
     rows = StarRows(t=t, k=k, used=used, rot=rot, cov_body=cov_body)
     _frozen(rows.t, rows.k, rows.used, rows.rot, rows.cov_body)
     return rows

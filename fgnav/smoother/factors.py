@@ -39,7 +39,6 @@ __all__ = [
     "process_factor",
     "zero_linpoint",
     "star_tracker_factor",
-    "star_tracker_covariance_body",
 ]
 
 
@@ -332,18 +331,9 @@ def pseudorange_rate_factors(
     return _linear(jf, linpoint)
 
 
-def star_tracker_covariance_body(rot_bs: np.ndarray, sigma_cross: float, sigma_roll: float) -> np.ndarray:
-    """Star-tracker attitude noise covariance (3,3) rad^2 in the body frame.
-
-    The noise is diagonal in the sensor frame (cross-boresight sigma about sensor x, y; roll sigma about
-    the boresight z): Sigma_b = R_bs diag(sx^2, sx^2, sr^2) R_bs^T."""
-    rot_bs = np.asarray(rot_bs, dtype=float)
-    return rot_bs @ np.diag([sigma_cross**2, sigma_cross**2, sigma_roll**2]) @ rot_bs.T
-
-
 def star_tracker_factor(k: int, rot_ib_meas: np.ndarray, noise: gtsam.noiseModel.Base) -> gtsam.PoseRotationPrior3D:
     """Star-tracker attitude at keyframe k: ``PoseRotationPrior3D``, residual Logmap(R_meas^T R_ib) (body
-    frame), with the full body-frame covariance of ``star_tracker_covariance_body``."""
+    frame), with the full body-frame covariance of ``fgnav.sensors.startracker.star_tracker_covariance_body``."""
     return gtsam.PoseRotationPrior3D(X(k), gtsam.Rot3(np.asarray(rot_ib_meas, dtype=float)), noise)
 
 
