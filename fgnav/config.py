@@ -26,7 +26,9 @@ PPM = 1e-6
 
 
 @dataclass(frozen=True)
-class _Key:
+class Key:
+    """How one TOML key is checked and converted: its kind, default, unit scale and bounds."""
+
     kind: str  # "float", "int", "str", "bool", "vec3", "windows", "strlist"
     default: object = None  # None: required
     scale: float = 1.0  # multiply the TOML value by this to get SI
@@ -39,109 +41,109 @@ class _Key:
 
 _REQ = None
 
-_SCHEMA: dict[str, dict[str, _Key]] = {
+_SCHEMA: dict[str, dict[str, Key]] = {
     "run": {
-        "name": _Key("str"),
-        "start_gps": _Key("str"),
-        "duration_s": _Key("float", positive=True, si_name="duration_s"),
-        "seed": _Key("int", default=1, min=0),
+        "name": Key("str"),
+        "start_gps": Key("str"),
+        "duration_s": Key("float", positive=True, si_name="duration_s"),
+        "seed": Key("int", default=1, min=0),
     },
     "orbit": {
-        "r0_km": _Key("vec3", scale=1e3, si_name="r0_eci"),
-        "v0_mps": _Key("vec3", si_name="v0_eci"),
-        "gravity": _Key("str", default="egm2008", choices=("point_mass", "j2", "zonal", "egm2008")),
-        "gravity_degree": _Key("int", default=20, min=2, max=20),
-        "third_body": _Key("bool", default=False),
-        "srp_cr_area_over_mass_m2_per_kg": _Key("float", default=0.0, min=0, si_name="srp_cr_area_over_mass"),
-        "drag": _Key("bool", default=False),
-        "ballistic_coefficient_kg_per_m2": _Key("float", default=100.0, positive=True,
+        "r0_km": Key("vec3", scale=1e3, si_name="r0_eci"),
+        "v0_mps": Key("vec3", si_name="v0_eci"),
+        "gravity": Key("str", default="egm2008", choices=("point_mass", "j2", "zonal", "egm2008")),
+        "gravity_degree": Key("int", default=20, min=2, max=20),
+        "third_body": Key("bool", default=False),
+        "srp_cr_area_over_mass_m2_per_kg": Key("float", default=0.0, min=0, si_name="srp_cr_area_over_mass"),
+        "drag": Key("bool", default=False),
+        "ballistic_coefficient_kg_per_m2": Key("float", default=100.0, positive=True,
                                                 si_name="ballistic_coefficient"),
     },
     "attitude": {
-        "mode": _Key("str", default="lvlh", choices=("lvlh",)),
-        "offset_rpy_deg": _Key("vec3", default=(0.0, 0.0, 0.0), scale=DEG, si_name="offset_rpy"),
+        "mode": Key("str", default="lvlh", choices=("lvlh",)),
+        "offset_rpy_deg": Key("vec3", default=(0.0, 0.0, 0.0), scale=DEG, si_name="offset_rpy"),
     },
     "imu": {
-        "rate_hz": _Key("float", positive=True),
-        "gyro_range_deg_per_s": _Key("float", positive=True, scale=DEG, si_name="gyro_range"),
-        "gyro_noise_sigma_deg_per_h": _Key("float", min=0, scale=DEG_PER_H, si_name="gyro_noise_sigma"),
-        "gyro_bias_sigma_deg_per_h": _Key("float", min=0, scale=DEG_PER_H, si_name="gyro_bias_sigma"),
-        "gyro_bias_tau_h": _Key("float", positive=True, scale=3600.0, si_name="gyro_bias_tau_s"),
-        "gyro_scale_sigma_ppm": _Key("float", default=0.0, min=0, scale=PPM, si_name="gyro_scale_sigma"),
-        "gyro_misalignment_sigma_arcsec": _Key("float", default=0.0, min=0, scale=ARCSEC,
+        "rate_hz": Key("float", positive=True),
+        "gyro_range_deg_per_s": Key("float", positive=True, scale=DEG, si_name="gyro_range"),
+        "gyro_noise_sigma_deg_per_h": Key("float", min=0, scale=DEG_PER_H, si_name="gyro_noise_sigma"),
+        "gyro_bias_sigma_deg_per_h": Key("float", min=0, scale=DEG_PER_H, si_name="gyro_bias_sigma"),
+        "gyro_bias_tau_h": Key("float", positive=True, scale=3600.0, si_name="gyro_bias_tau_s"),
+        "gyro_scale_sigma_ppm": Key("float", default=0.0, min=0, scale=PPM, si_name="gyro_scale_sigma"),
+        "gyro_misalignment_sigma_arcsec": Key("float", default=0.0, min=0, scale=ARCSEC,
                                                si_name="gyro_misalignment_sigma"),
-        "gyro_resolution_deg_per_h": _Key("float", default=0.0, min=0, scale=DEG_PER_H,
+        "gyro_resolution_deg_per_h": Key("float", default=0.0, min=0, scale=DEG_PER_H,
                                           si_name="gyro_resolution"),
-        "accel_range_g": _Key("float", default=10.0, positive=True, scale=9.80665, si_name="accel_range"),
-        "accel_noise_sigma_ug": _Key("float", min=0, scale=MICRO_G, si_name="accel_noise_sigma"),
-        "accel_bias_sigma_ug": _Key("float", min=0, scale=MICRO_G, si_name="accel_bias_sigma"),
-        "accel_bias_tau_h": _Key("float", positive=True, scale=3600.0, si_name="accel_bias_tau_s"),
-        "accel_resolution_ug": _Key("float", default=0.0, min=0, scale=MICRO_G, si_name="accel_resolution"),
-        "accel_scale_sigma_ppm": _Key("float", default=0.0, min=0, scale=PPM, si_name="accel_scale_sigma"),
-        "accel_misalignment_sigma_arcsec": _Key("float", default=0.0, min=0, scale=ARCSEC,
+        "accel_range_g": Key("float", default=10.0, positive=True, scale=9.80665, si_name="accel_range"),
+        "accel_noise_sigma_ug": Key("float", min=0, scale=MICRO_G, si_name="accel_noise_sigma"),
+        "accel_bias_sigma_ug": Key("float", min=0, scale=MICRO_G, si_name="accel_bias_sigma"),
+        "accel_bias_tau_h": Key("float", positive=True, scale=3600.0, si_name="accel_bias_tau_s"),
+        "accel_resolution_ug": Key("float", default=0.0, min=0, scale=MICRO_G, si_name="accel_resolution"),
+        "accel_scale_sigma_ppm": Key("float", default=0.0, min=0, scale=PPM, si_name="accel_scale_sigma"),
+        "accel_misalignment_sigma_arcsec": Key("float", default=0.0, min=0, scale=ARCSEC,
                                                 si_name="accel_misalignment_sigma"),
     },
     "gnss": {
-        "enabled": _Key("bool", default=True),
-        "rate_hz": _Key("float", default=1.0, positive=True),
-        "constellation": _Key("str", default="builtin"),
-        "pseudorange_sigma_m": _Key("float", positive=True, si_name="pseudorange_sigma"),
-        "pseudorange_rate_sigma_mps": _Key("float", positive=True, si_name="pseudorange_rate_sigma"),
-        "antenna_half_cone_deg": _Key("float", default=90.0, positive=True, max=180.0, scale=DEG,
+        "enabled": Key("bool", default=True),
+        "rate_hz": Key("float", default=1.0, positive=True),
+        "constellation": Key("str", default="builtin"),
+        "pseudorange_sigma_m": Key("float", positive=True, si_name="pseudorange_sigma"),
+        "pseudorange_rate_sigma_mps": Key("float", positive=True, si_name="pseudorange_rate_sigma"),
+        "antenna_half_cone_deg": Key("float", default=90.0, positive=True, max=180.0, scale=DEG,
                                       si_name="antenna_half_cone"),
-        "mask_height_km": _Key("float", default=50.0, min=0, scale=1e3, si_name="mask_height"),
-        "max_channels": _Key("int", default=12, min=1),
-        "lever_arm_m": _Key("vec3", default=(0.0, 0.0, 0.0), si_name="lever_arm_b"),
-        "clock_h0": _Key("float", default=2e-19, min=0),
-        "clock_h_minus2": _Key("float", default=2e-20, min=0),
-        "clock_beta_per_s": _Key("float", default=0.0, min=0, si_name="clock_beta"),
-        "clock_bias0_m": _Key("float", default=0.0, si_name="clock_bias0"),
-        "clock_drift0_mps": _Key("float", default=0.0, si_name="clock_drift0"),
+        "mask_height_km": Key("float", default=50.0, min=0, scale=1e3, si_name="mask_height"),
+        "max_channels": Key("int", default=12, min=1),
+        "lever_arm_m": Key("vec3", default=(0.0, 0.0, 0.0), si_name="lever_arm_b"),
+        "clock_h0": Key("float", default=2e-19, min=0),
+        "clock_h_minus2": Key("float", default=2e-20, min=0),
+        "clock_beta_per_s": Key("float", default=0.0, min=0, si_name="clock_beta"),
+        "clock_bias0_m": Key("float", default=0.0, si_name="clock_bias0"),
+        "clock_drift0_mps": Key("float", default=0.0, si_name="clock_drift0"),
     },
     "star_tracker": {
-        "enabled": _Key("bool", default=True),
-        "model": _Key("str", default="quaternion", choices=("quaternion", "image")),
-        "rate_hz": _Key("float", positive=True),
-        "noise_cross_arcsec": _Key("float", positive=True, scale=ARCSEC, si_name="sigma_cross"),
-        "noise_roll_arcsec": _Key("float", positive=True, scale=ARCSEC, si_name="sigma_roll"),
-        "mount_rpy_deg": _Key("vec3", default=(0.0, 0.0, 0.0), scale=DEG, si_name="mount_rpy"),
-        "sun_exclusion_deg": _Key("float", default=0.0, min=0, max=180.0, scale=DEG, si_name="sun_exclusion"),
-        "earth_exclusion_deg": _Key("float", default=0.0, min=0, max=180.0, scale=DEG,
+        "enabled": Key("bool", default=True),
+        "model": Key("str", default="quaternion", choices=("quaternion", "image")),
+        "rate_hz": Key("float", positive=True),
+        "noise_cross_arcsec": Key("float", positive=True, scale=ARCSEC, si_name="sigma_cross"),
+        "noise_roll_arcsec": Key("float", positive=True, scale=ARCSEC, si_name="sigma_roll"),
+        "mount_rpy_deg": Key("vec3", default=(0.0, 0.0, 0.0), scale=DEG, si_name="mount_rpy"),
+        "sun_exclusion_deg": Key("float", default=0.0, min=0, max=180.0, scale=DEG, si_name="sun_exclusion"),
+        "earth_exclusion_deg": Key("float", default=0.0, min=0, max=180.0, scale=DEG,
                                     si_name="earth_exclusion"),
     },
     "initial_error": {
-        "position_sigma_m": _Key("float", positive=True, si_name="position_sigma"),
-        "velocity_sigma_mps": _Key("float", positive=True, si_name="velocity_sigma"),
-        "attitude_sigma_deg": _Key("float", positive=True, scale=DEG, si_name="attitude_sigma"),
-        "clock_bias_sigma_m": _Key("float", default=1000.0, positive=True, si_name="clock_bias_sigma"),
-        "clock_drift_sigma_mps": _Key("float", default=1.0, positive=True, si_name="clock_drift_sigma"),
-        "random": _Key("bool", default=True),
+        "position_sigma_m": Key("float", positive=True, si_name="position_sigma"),
+        "velocity_sigma_mps": Key("float", positive=True, si_name="velocity_sigma"),
+        "attitude_sigma_deg": Key("float", positive=True, scale=DEG, si_name="attitude_sigma"),
+        "clock_bias_sigma_m": Key("float", default=1000.0, positive=True, si_name="clock_bias_sigma"),
+        "clock_drift_sigma_mps": Key("float", default=1.0, positive=True, si_name="clock_drift_sigma"),
+        "random": Key("bool", default=True),
     },
     "star_camera": {
-        "fov_deg": _Key("float", default=20.0, scale=DEG, si_name="fov"),
-        "resolution_px": _Key("int", default=1024),
-        "magnitude_limit": _Key("float", default=6.0),
-        "exposure_s": _Key("float", default=0.1, positive=True),
-        "psf_sigma_px": _Key("float", default=1.0, positive=True),
-        "read_noise_e": _Key("float", default=10.0, min=0),
-        "aperture_mm": _Key("float", default=25.0, positive=True, scale=1e-3, si_name="aperture"),
-        "background_e": _Key("float", default=20.0, min=0),
-        "full_well_e": _Key("float", default=60000.0, positive=True),
-        "quantum_efficiency": _Key("float", default=0.6, positive=True, max=1.0),
-        "sun_exclusion_deg": _Key("float", default=30.0, min=0, max=180.0, scale=DEG, si_name="sun_exclusion"),
-        "earth_exclusion_deg": _Key("float", default=20.0, min=0, max=180.0, scale=DEG,
+        "fov_deg": Key("float", default=20.0, scale=DEG, si_name="fov"),
+        "resolution_px": Key("int", default=1024),
+        "magnitude_limit": Key("float", default=6.0),
+        "exposure_s": Key("float", default=0.1, positive=True),
+        "psf_sigma_px": Key("float", default=1.0, positive=True),
+        "read_noise_e": Key("float", default=10.0, min=0),
+        "aperture_mm": Key("float", default=25.0, positive=True, scale=1e-3, si_name="aperture"),
+        "background_e": Key("float", default=20.0, min=0),
+        "full_well_e": Key("float", default=60000.0, positive=True),
+        "quantum_efficiency": Key("float", default=0.6, positive=True, max=1.0),
+        "sun_exclusion_deg": Key("float", default=30.0, min=0, max=180.0, scale=DEG, si_name="sun_exclusion"),
+        "earth_exclusion_deg": Key("float", default=20.0, min=0, max=180.0, scale=DEG,
                                     si_name="earth_exclusion"),
-        "moon_exclusion_deg": _Key("float", default=10.0, min=0, max=180.0, scale=DEG,
+        "moon_exclusion_deg": Key("float", default=10.0, min=0, max=180.0, scale=DEG,
                                    si_name="moon_exclusion"),
     },
 }
 _OPTIONAL_SECTIONS = {"star_camera", "gnss", "star_tracker"}
-_OUTAGE_KEYS = {"start_s": _Key("float", min=0), "end_s": _Key("float", min=0),
-                "sensors": _Key("strlist", default=("gnss", "star_tracker"))}
+_OUTAGE_KEYS = {"start_s": Key("float", min=0), "end_s": Key("float", min=0),
+                "sensors": Key("strlist", default=("gnss", "star_tracker"))}
 _OUTAGE_SENSORS = ("gnss", "star_tracker")
 
 
-def _si_name(key: str, spec: _Key) -> str:
+def _si_name(key: str, spec: Key) -> str:
     return spec.si_name or key
 
 
@@ -199,7 +201,8 @@ def _fail(path: Path, where: str, value, message: str):
     raise FgnavInputError(f"{path}: {where} = {value!r}: {message}")
 
 
-def _convert(path: Path, where: str, spec: _Key, value):
+def convert_value(path: Path, where: str, spec: Key, value):
+    """``value`` of the key ``where`` in ``path`` checked against ``spec`` and scaled to SI; else FgnavInputError."""
     kind = spec.kind
     if kind == "float":
         if isinstance(value, bool) or not isinstance(value, int | float):
@@ -242,7 +245,8 @@ def _convert(path: Path, where: str, spec: _Key, value):
     return x
 
 
-def _unknown(path: Path, where: str, value, valid) -> None:
+def refuse_unknown_key(path: Path, where: str, value, valid) -> None:
+    """Raise FgnavInputError for the unknown key ``where``, suggesting the closest of ``valid``."""
     name = where.rsplit(".", 1)[-1].strip("[]")
     close = difflib.get_close_matches(name, list(valid), n=1, cutoff=0.5)
     hint = f"; did you mean '{close[0]}'?" if close else f"; valid keys: {', '.join(sorted(valid))}"
@@ -256,16 +260,16 @@ def _section(path: Path, name: str, raw: dict) -> Section:
         _fail(path, f"[{name}]", raw, "expected a table")
     for key, value in raw.items():
         if key not in schema:
-            _unknown(path, f"[{name}].{key}", value, schema)
+            refuse_unknown_key(path, f"[{name}].{key}", value, schema)
     values = {}
     for key, spec in schema.items():
         where = f"[{name}].{key}"
         if key in raw:
-            values[_si_name(key, spec)] = _convert(path, where, spec, raw[key])
+            values[_si_name(key, spec)] = convert_value(path, where, spec, raw[key])
         elif spec.default is None:
             raise FgnavInputError(f"{path}: missing key {where}")
         else:
-            values[_si_name(key, spec)] = _convert(path, where, spec, spec.default)
+            values[_si_name(key, spec)] = convert_value(path, where, spec, spec.default)
     return Section(name, values)
 
 
@@ -276,23 +280,28 @@ def _check_camera(path: Path, cam: Section) -> None:
         _fail(path, "[star_camera].resolution_px", cam.resolution_px, "must be at least 8 pixels")
 
 
+def read_toml(path: Path, what: str) -> tuple[str, dict]:
+    """The text of the TOML file ``path`` and its parsed tables; ``what`` names the file's role in errors."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise FgnavInputError(f"{path}: cannot read {what} ({exc.strerror})") from None
+    try:
+        return text, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise FgnavInputError(f"{path}: not valid TOML ({exc})") from None
+
+
 def load_scenario(path: str | os.PathLike) -> Scenario:
     """Load and validate a scenario TOML file. Raises FgnavInputError naming file, key and value."""
     from fgnav.timescales import gps_seconds_from_iso
 
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise FgnavInputError(f"{path}: cannot read scenario ({exc.strerror})") from None
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise FgnavInputError(f"{path}: not valid TOML ({exc})") from None
+    text, raw = read_toml(path, "scenario")
     valid_top = set(_SCHEMA) | {"outage"}
     for key, value in raw.items():
         if key not in valid_top:
-            _unknown(path, f"[{key}]", value, valid_top)
+            refuse_unknown_key(path, f"[{key}]", value, valid_top)
     sections = {}
     for name in _SCHEMA:
         if name not in raw and name not in _OPTIONAL_SECTIONS:
@@ -317,11 +326,11 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
             _fail(path, where, item, "expected a table")
         for key, value in item.items():
             if key not in _OUTAGE_KEYS:
-                _unknown(path, f"{where}.{key}", value, _OUTAGE_KEYS)
+                refuse_unknown_key(path, f"{where}.{key}", value, _OUTAGE_KEYS)
         vals = {}
         for key, spec in _OUTAGE_KEYS.items():
             if key in item:
-                vals[key] = _convert(path, f"{where}.{key}", spec, item[key])
+                vals[key] = convert_value(path, f"{where}.{key}", spec, item[key])
             elif spec.default is None:
                 raise FgnavInputError(f"{path}: missing key {where}.{key}")
             else:
