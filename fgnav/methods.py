@@ -1,100 +1,201 @@
-"""The estimator registry: method name -> the function that runs it on a run log.
+"""The estimator registry: one :class:`MethodSpec` per method name, and the functions that run them.
 
-Every estimator takes a run-log path and returns :class:`fgnav.estimate.Estimate` objects, so the CLI, the
-comparison and future Monte Carlo campaigns call them the same way. ``isam2`` yields both the final smoothed
-trajectory (``isam2``) and the estimate available at each time (``isam2-online``) from one run; ``ekf-rts``
-yields the filter (``ekf``) on the way.
+A method is what the evaluation compares (one estimate file). Some methods come out of the same run: the
+``isam2`` run yields the final smoothed trajectory (``isam2``) and the estimate available at each time
+(``isam2-online``); the ``ekf-rts`` run yields the filter (``ekf``) on the way. Every run returns
+``{method: Estimate}``. Options come from a navigation configuration (:mod:`fgnav.navconfig`): a method
+reads the sections listed in its spec, and the resolved options are written into every estimate's
+attribute ``options`` (JSON, per section).
+
+Each estimator family is called from one small adapter below; nothing else in fgnav calls the estimators.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate, write_estimate
+from fgnav.navconfig import NavConfig, as_nav_config, section_keys
 
-METHODS = ("ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag", "ekf-starvec", "batch-starvec")
-
-#: Which single run produces each method's estimate (methods sharing a run are computed once).
-PRODUCER = {"ekf": "ekf", "ekf-rts": "ekf-rts", "batch": "batch", "isam2": "isam2", "isam2-online": "isam2",
-            "fixedlag": "fixedlag", "ekf-starvec": "ekf-starvec", "batch-starvec": "batch-starvec"}
-
-#: Variants coupling the star tracker by its star directions (/star_vectors, one update or factor per star)
-#: instead of its quaternion: the same estimator with ``use_star_vectors=True``, under its own method name.
-STAR_VECTOR_VARIANTS = {"ekf-starvec": "ekf", "batch-starvec": "batch"}
+#: An adapter: (spec, run-log path, configuration, progress, live logger) -> {method: Estimate}.
+Runner = Callable[["MethodSpec", str, NavConfig, bool, object], dict[str, Estimate]]
 
 
-def _as_list(result) -> list[Estimate]:
-    if isinstance(result, Estimate):
-        return [result]
-    return [e for e in result if e is not None]
+@dataclass(frozen=True)
+class MethodSpec:
+    """One estimation method.
+
+    name: the method (estimate file ``est_<name>.h5``). runner: the adapter of its estimator family.
+    sections: the configuration sections it reads (their dataclasses: :func:`fgnav.navconfig.section_class`).
+    online: its run produces an estimate at each step while it runs, so it can feed a live viewer.
+    cost: relative run time (the longest runs start first). produced_by: the method whose run yields it.
+    yields: the methods one run of it produces (runs only). use_star_vectors: the star tracker coupled by its
+    star directions (/star_vectors) instead of its quaternion.
+    """
+
+    name: str
+    runner: Runner
+    sections: tuple[str, ...]
+    online: bool
+    cost: int
+    produced_by: str
+    yields: tuple[str, ...] = ()
+    use_star_vectors: bool = False
+
+    def options(self, config: NavConfig) -> dict[str, object]:
+        """The options dataclass of every section this method reads, as configured."""
+        return {section: config.options(section) for section in self.sections}
 
 
-def run_producer(producer: str, runlog_path: str | os.PathLike, progress: bool = False, **options) -> list[Estimate]:
-    """Run one estimator; returns every estimate it yields (e.g. isam2 -> [isam2, isam2-online])."""
+def _as_dict(result) -> dict[str, Estimate]:
+    """Today's estimator returns (one Estimate or a tuple) as {method: Estimate}."""
+    ests = [result] if isinstance(result, Estimate) else [e for e in result if e is not None]
+    return {est.method: est for est in ests}
+
+
+def _run_ekf(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool, live) -> dict[str, Estimate]:
+    from baselines.ekf import run_ekf
+
+    opts = config.options("ekf")
+    return _as_dict(run_ekf(runlog_path, rts="ekf-rts" in spec.yields, progress=progress, live=live,
+                            **dataclasses.asdict(opts)))
+
+
+def _run_batch(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool, live) -> dict[str, Estimate]:
+    from fgnav.smoother import run_batch
+
+    return _as_dict(run_batch(runlog_path, progress=progress, **dataclasses.asdict(config.options("smoother"))))
+
+
+def _run_incremental(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool,
+                     live) -> dict[str, Estimate]:
+    from fgnav.smoother import run_fixedlag, run_isam2
+    from fgnav.smoother.batch import load_problem
+
+    start = time.perf_counter()
+    # the problem is bound to [smoother] here: the solvers' own refresh_m would shadow the smoother's
+    problem = load_problem(runlog_path, **dataclasses.asdict(config.options("smoother")))
+    solver, section = (run_isam2, "isam2") if "isam2" in spec.sections else (run_fixedlag, "fixedlag")
+    ests = _as_dict(solver(problem, progress=progress, live=live, **dataclasses.asdict(config.options(section))))
+    for est in ests.values():
+        est.wall_time_s = time.perf_counter() - start
+    return ests
+
+
+_EKF = ("ekf",)
+_ISAM2 = ("smoother", "isam2")
+
+#: Every method, by name.
+REGISTRY: dict[str, MethodSpec] = {spec.name: spec for spec in (
+    MethodSpec("ekf", _run_ekf, _EKF, online=True, cost=1, produced_by="ekf", yields=("ekf",)),
+    MethodSpec("ekf-rts", _run_ekf, _EKF, online=True, cost=2, produced_by="ekf-rts", yields=("ekf", "ekf-rts")),
+    MethodSpec("batch", _run_batch, ("smoother",), online=False, cost=3, produced_by="batch", yields=("batch",)),
+    MethodSpec("isam2", _run_incremental, _ISAM2, online=True, cost=5, produced_by="isam2",
+               yields=("isam2", "isam2-online")),
+    MethodSpec("isam2-online", _run_incremental, _ISAM2, online=True, cost=5, produced_by="isam2"),
+    MethodSpec("fixedlag", _run_incremental, ("smoother", "fixedlag"), online=True, cost=4, produced_by="fixedlag",
+               yields=("fixedlag",)),
+    MethodSpec("ekf-starvec", _run_ekf, _EKF, online=True, cost=1, produced_by="ekf-starvec",
+               yields=("ekf-starvec",), use_star_vectors=True),
+    MethodSpec("batch-starvec", _run_batch, ("smoother",), online=False, cost=3, produced_by="batch-starvec",
+               yields=("batch-starvec",), use_star_vectors=True),
+)}
+
+#: The methods of ``fgnav compare`` by default (the paper's comparison).
+DEFAULT_METHODS = ("ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag")
+
+
+def method_spec(name: str) -> MethodSpec:
+    """The spec of a method; FgnavInputError listing the valid names otherwise."""
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise FgnavInputError(f"unknown method {name!r}; valid: {', '.join(REGISTRY)}") from None
+
+
+def plan_runs(methods: list[str] | tuple[str, ...]) -> dict[str, list[str]]:
+    """The fewest runs that produce ``methods``: {run: [requested methods it yields]}, longest run first.
+
+    A method comes from the largest requested run that yields it (``ekf`` with ``ekf-rts`` requested comes
+    from the ``ekf-rts`` run), else from its own producer."""
+    specs = [method_spec(m) for m in methods]
+    producers = list(dict.fromkeys(spec.produced_by for spec in specs))
+    runs: dict[str, list[str]] = {}
+    for spec in specs:
+        candidates = [p for p in producers if spec.name in REGISTRY[p].yields]
+        run = max(candidates, key=lambda p: len(REGISTRY[p].yields))
+        runs.setdefault(run, []).append(spec.name)
+    return dict(sorted(runs.items(), key=lambda kv: -REGISTRY[kv[0]].cost))
+
+
+def with_option(name: str, config: NavConfig, option: str, value, label: str | None = None) -> NavConfig:
+    """``config`` with ``option`` set for method ``name``, in the one section of the method that has the field.
+
+    An option that no section of the method has is refused (``--lag`` for ``batch``), naming ``label`` (what
+    the user called the option, default its field name), the method and the sections that do have it."""
+    from fgnav.navconfig import SECTION_CLASSES
+
+    spec = method_spec(name)
+    label = label or option
+    owners = [s for s in spec.sections if option in section_keys(s)]
+    if not owners:
+        elsewhere = [f"[{s}]" for s in SECTION_CLASSES if option in section_keys(s)]
+        where = f"; {option} is an option of {', '.join(elsewhere)}" if elsewhere else ""
+        raise FgnavInputError(f"{label} does not apply to method {name} (it reads "
+                              f"{', '.join(f'[{s}]' for s in spec.sections)}){where}")
+    if len(owners) > 1:
+        raise FgnavInputError(f"{label}: {option} is in {' and '.join(f'[{s}]' for s in owners)} of method "
+                              f"{name}; set it in a configuration file")
+    return config.with_values(owners[0], {option: value}, label)
+
+
+def _method_config(spec: MethodSpec, config: NavConfig) -> NavConfig:
+    if not spec.use_star_vectors:
+        return config
+    return with_option(spec.name, config, "use_star_vectors", True, f"method {spec.name}")
+
+
+def run_estimates(name: str, runlog_path: str | os.PathLike, config: NavConfig | str | os.PathLike | None = None,
+                  *, progress: bool = False, live=None) -> dict[str, Estimate]:
+    """Run the run that produces method ``name`` on a run log; returns every estimate it yields.
+
+    ``config``: a loaded :class:`NavConfig`, a navigation TOML path, or None (every default). Each estimate
+    gets the attributes ``options`` (JSON of the resolved options of the sections the method read) and
+    ``nav_config`` (where they came from)."""
+    spec = method_spec(method_spec(name).produced_by)
+    cfg = _method_config(spec, as_nav_config(config))
     path = str(runlog_path)
     start = time.perf_counter()
-    if producer in STAR_VECTOR_VARIANTS:
-        ests = run_producer(STAR_VECTOR_VARIANTS[producer], path, progress=progress,
-                            **{**options, "use_star_vectors": True})
-        for est in ests:
-            est.method = producer
-        return ests
-    if producer in ("ekf", "ekf-rts"):
-        from baselines.ekf import run_ekf
-
-        result = _as_list(run_ekf(path, rts=producer == "ekf-rts", progress=progress, **options))
-    elif producer == "batch":
-        from fgnav.smoother import run_batch
-
-        result = _as_list(run_batch(path, progress=progress, **options))
-    elif producer == "isam2":
-        from fgnav.smoother import run_isam2
-
-        result = _as_list(run_isam2(path, progress=progress, **options))
-    elif producer == "fixedlag":
-        from fgnav.smoother import run_fixedlag
-
-        result = _as_list(run_fixedlag(path, progress=progress, **options))
-    else:
-        raise FgnavInputError(f"unknown method {producer!r}; valid: {', '.join(METHODS)}")
+    ests = spec.runner(spec, path, cfg, progress, live)
+    if spec.use_star_vectors:
+        (est,) = ests.values()
+        est.method = spec.name
+        ests = {spec.name: est}
     wall = time.perf_counter() - start
-    for est in result:
-        if not est.run_log:
-            est.run_log = path
+    for est in ests.values():
+        est.run_log = est.run_log or path
         if est.wall_time_s != est.wall_time_s:  # NaN: the estimator did not time itself
             est.wall_time_s = wall
-    return result
+        est.attrs["options"] = cfg.resolved_json(spec.sections)
+        est.attrs["nav_config"] = cfg.source
+    return ests
 
 
-def run_methods(methods: list[str], runlog_path: str | os.PathLike, progress: bool = False,
-                **options) -> dict[str, Estimate]:
-    """Run the requested methods, each producer once; returns {method: Estimate} for the requested ones."""
-    for m in methods:
-        if m not in METHODS:
-            raise FgnavInputError(f"unknown method {m!r}; valid: {', '.join(METHODS)}")
-    producers = []
-    for m in methods:
-        p = PRODUCER[m]
-        if p == "ekf" and "ekf-rts" in methods:
-            p = "ekf-rts"
-        if p not in producers:
-            producers.append(p)
-    out: dict[str, Estimate] = {}
-    for p in producers:
-        for est in run_producer(p, runlog_path, progress=progress, **options.get(p, {})):
-            if est.method in methods:
-                out[est.method] = est
-    missing = [m for m in methods if m not in out]
-    if missing:
-        raise RuntimeError(f"estimators did not produce {missing}")
-    return out
+def run_method(name: str, runlog_path: str | os.PathLike, out_path: str | os.PathLike,
+               config: NavConfig | str | os.PathLike | None = None, *, progress: bool = False, live=None,
+               **overrides) -> Path:
+    """Run one method on a run log and write its estimate file atomically; returns the path.
 
-
-def run_method(name: str, runlog_path: str | os.PathLike, out_path: str | os.PathLike, progress: bool = False,
-               **options) -> Path:
-    """Run one method on a run log and write its estimate file atomically; returns the path."""
-    est = run_methods([name], runlog_path, progress=progress, **{PRODUCER[name]: options})[name]
+    ``overrides``: option values by field name (``lag_s=30.0``) on top of ``config``, refused where the
+    method has no such option."""
+    cfg = as_nav_config(config)
+    for option, value in overrides.items():
+        cfg = with_option(name, cfg, option, value)
+    est = run_estimates(name, runlog_path, cfg, progress=progress, live=live)[name]
     return write_estimate(out_path, est)

@@ -33,10 +33,10 @@ def short_log(tmp_path_factory):
 
 @pytest.mark.parametrize("method", ["ekf", "isam2", "fixedlag"])
 def test_online_estimators_stream_every_keyframe_in_time_order(short_log, method):
-    from fgnav.methods import run_producer
+    from fgnav.methods import run_estimates
 
     live = RecordingLogger()
-    run_producer(method, short_log, live=live)
+    run_estimates(method, short_log, live=live)
     times = [t for t, _ in live.states]
     assert len(times) >= 40, f"{method} sent {len(times)} states for a 40 s run"
     assert times == sorted(times)
