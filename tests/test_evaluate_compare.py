@@ -10,7 +10,7 @@ import pytest
 from test_evaluate_metrics import make_estimate, make_runlog
 
 from fgnav.errors import FgnavInputError
-from fgnav.evaluate.compare import run_compare
+from fgnav.pipeline import run_compare
 from fgnav.runlog import read_runlog
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,0 +1,315 @@
+"""``fgnav compare``: scenario or run log -> every estimator -> metrics.json, report.html, recording.rrd.
+
+Flow (the estimators run in worker processes and write estimate files; the evaluation reads the files):
+
+1. INPUT a scenario TOML: simulate a run log per seed (:func:`fgnav.sim.simulate_to_file`); INPUT a run
+   log: use it.
+2. The fewest estimator runs that give the requested methods (:func:`fgnav.methods.plan_runs`; ``isam2``
+   yields ``isam2`` and ``isam2-online``, ``ekf-rts`` yields ``ekf`` too), longest first, in ``jobs`` worker
+   processes (default: the cores this process may use), each writing ``est_<method>.h5`` atomically, with
+   the options of one navigation configuration (:mod:`fgnav.navconfig`).
+3. Metrics of every estimate as soon as its file exists, and the subsystem evaluations of the first run as
+   soon as it is simulated, in the main process while the workers are busy; aggregation over seeds;
+   ``metrics.json``, ``report.html`` and ``recording.rrd`` (:mod:`fgnav.evaluate.compare`).
+
+Output layout: one seed -> ``OUT/runlog.h5`` (scenario input), ``OUT/est_<method>.h5``; several seeds ->
+``OUT/seed_<s>/runlog.h5`` and ``OUT/seed_<s>/est_<method>.h5``; always ``OUT/metrics.json``,
+``OUT/report.html``, ``OUT/recording.rrd`` (the report and the recording show the first seed).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from fgnav.errors import FgnavInputError
+from fgnav.navconfig import NavConfig, as_nav_config
+
+#: A worker that runs one estimator run: (run, run-log path, {method: estimate path}, config) -> results.
+EstimateRunner = Callable[[str, str, dict, NavConfig], dict]
+
+
+def default_jobs() -> int:
+    """The number of cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - macOS, Windows
+        return os.cpu_count() or 1
+
+
+def estimate_to_files(run: str, runlog_path: str, out_paths: dict[str, str], config: NavConfig) -> dict:
+    """Worker: do one estimator run on a run log and write the estimates asked for; returns
+    ``{method: {"path", "wall_time_s"}, "_elapsed_s": s}`` (top-level so that worker processes import it)."""
+    from fgnav.estimate import write_estimate
+    from fgnav.methods import run_estimates
+
+    start = time.perf_counter()
+    ests = run_estimates(run, runlog_path, config)
+    elapsed = time.perf_counter() - start
+    done: dict = {}
+    for method, path in out_paths.items():
+        if method not in ests:
+            raise RuntimeError(f"{run} did not produce {method} for {runlog_path}")
+        write_estimate(path, ests[method])
+        done[method] = {"path": path, "wall_time_s": float(ests[method].wall_time_s)}
+    done["_elapsed_s"] = elapsed
+    return done
+
+
+def simulate_task(scenario_path: str, out_path: str, seed: int | None) -> dict:
+    """Worker: simulate one seed of a scenario into ``out_path``; returns ``{"path", "wall_time_s"}``."""
+    from fgnav.sim import simulate_to_file
+
+    start = time.perf_counter()
+    path, _ = simulate_to_file(scenario_path, out_path, seed=seed)
+    return {"path": str(path), "wall_time_s": time.perf_counter() - start}
+
+
+def input_kind(path: Path) -> str:
+    """``"scenario"`` for a TOML file, ``"runlog"`` for an fgnav run log; FgnavInputError otherwise."""
+    if not path.is_file():
+        raise FgnavInputError(f"{path}: input file not found (expected a scenario .toml or a run log .h5)")
+    if path.suffix.lower() == ".toml":
+        return "scenario"
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as h5:
+            fmt = h5.attrs.get("format")
+    except OSError:
+        raise FgnavInputError(f"{path}: neither a scenario TOML nor an HDF5 run log") from None
+    fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+    if fmt != "fgnav-runlog":
+        raise FgnavInputError(f"{path}: root attribute 'format' is {fmt!r}, expected 'fgnav-runlog'")
+    return "runlog"
+
+
+class StageLog:
+    """One line per stage on stderr, stamped with the time since the start (silent when disabled)."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.start = time.perf_counter()
+
+    def __call__(self, text: str) -> None:
+        if self.enabled:
+            print(f"[{time.perf_counter() - self.start:7.1f} s] {text}", file=sys.stderr, flush=True)
+
+
+class _Tasks:
+    """Tasks in worker processes (or inline with one worker), collected as they finish."""
+
+    def __init__(self, workers: int) -> None:
+        self.pool = None
+        if workers > 1:
+            self.pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        self.pending: dict[cf.Future, tuple] = {}
+
+    def submit(self, fn, args: tuple, tag: tuple) -> None:
+        if self.pool is not None:
+            fut = self.pool.submit(fn, *args)
+        else:
+            fut = cf.Future()
+            try:
+                fut.set_result(fn(*args))
+            except Exception as exc:  # noqa: BLE001 - reported per task by the caller
+                fut.set_exception(exc)
+        self.pending[fut] = tag
+
+    def finished(self):
+        """Yield (tag, future) for every task, as each finishes (also those submitted meanwhile)."""
+        while self.pending:
+            done, _ = cf.wait(list(self.pending), return_when=cf.FIRST_COMPLETED)
+            for fut in done:
+                yield self.pending.pop(fut), fut
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class Comparison:
+    """The state of one comparison: the run logs, estimate files and metrics as they arrive."""
+
+    def __init__(self, input_path: Path, kind: str, methods: list[str], out: Path, seeds: list[int | None],
+                 config: NavConfig, say: StageLog) -> None:
+        from fgnav.methods import plan_runs
+
+        self.input_path, self.kind, self.methods, self.out, self.seeds = input_path, kind, methods, out, seeds
+        self.config, self.say = config, say
+        self.runs = plan_runs(methods)
+        self.multi = len(seeds) > 1
+        self.folders = {s: (out / f"seed_{s}" if self.multi else out) for s in seeds}
+        self.runlogs: dict = {}
+        self.logs: dict = {}
+        self.est_paths: dict = {s: {} for s in seeds}
+        self.per_method_seed: dict = {m: {} for m in methods}
+        self.first_results: list = []
+        self.remaining = {s: set(methods) for s in seeds}
+        self.errors: dict = {}
+        self.subsystems = None
+        self.timing: dict = {"simulate_s": {}, "estimators_s": {}, "metrics_s": 0.0}
+
+    def runlog_of(self, seed):
+        from fgnav.runlog import read_runlog
+
+        if seed not in self.logs:
+            self.logs[seed] = read_runlog(self.runlogs[seed])
+        return self.logs[seed]
+
+    def estimator_tasks(self, seed, runner: EstimateRunner):
+        """(function, arguments, tag) of every estimator run on the run log of ``seed``."""
+        folder = self.folders[seed]
+        folder.mkdir(parents=True, exist_ok=True)
+        for run, ms in self.runs.items():
+            paths = {m: str(folder / f"est_{m}.h5") for m in ms}
+            yield runner, (run, str(self.runlogs[seed]), paths, self.config), ("est", seed, run)
+
+    def evaluate_subsystems(self) -> None:
+        from fgnav.evaluate.subsystems import evaluate_subsystems
+
+        t0 = time.perf_counter()
+        self.subsystems = evaluate_subsystems(self.runlog_of(self.seeds[0]))
+        self.timing["subsystems_s"] = time.perf_counter() - t0
+        self.say(f"subsystems GPS / CNS / SINS alone ({self.timing['subsystems_s']:.1f} s)")
+
+    def simulated(self, seed, res: dict) -> None:
+        self.runlogs[seed] = Path(res["path"])
+        self.timing["simulate_s"][f"seed_{seed}" if seed is not None else "scenario_seed"] = res["wall_time_s"]
+        self.say(f"simulated seed {seed}: {res['path']} ({res['wall_time_s']:.1f} s)")
+
+    def estimated(self, seed, run: str, fut: cf.Future) -> None:
+        """Record one finished estimator run and evaluate its files (while other runs go on)."""
+        from fgnav.evaluate.compare import evaluate_estimate_file
+
+        key = run if not self.multi else f"{run}/seed_{seed}"
+        exc = fut.exception()
+        if exc is not None:
+            if isinstance(exc, FgnavInputError):
+                raise exc
+            self.errors[key] = f"{type(exc).__name__}: {exc}"
+            self.say(f"FAILED {key}: {self.errors[key]}")
+            return
+        res = fut.result()
+        self.timing["estimators_s"][key] = res.pop("_elapsed_s", None)
+        self.say(f"{key} done: {', '.join(res)} ({self.timing['estimators_s'][key] or 0:.1f} s)")
+        for method, info in res.items():
+            t0 = time.perf_counter()
+            path = Path(info["path"])
+            self.est_paths[seed][method] = path
+            result = evaluate_estimate_file(self.runlog_of(seed), self.runlogs[seed], path, self.out)
+            self.per_method_seed[method][seed if seed is not None else 0] = result.metrics
+            if seed == self.seeds[0]:
+                self.first_results.append(result)
+            self.remaining[seed].discard(method)
+            if not self.remaining[seed] and seed != self.seeds[0]:
+                self.logs.pop(seed, None)
+            self.timing["metrics_s"] += time.perf_counter() - t0
+
+    def document(self) -> dict:
+        """The metrics document of everything evaluated (see :mod:`fgnav.evaluate.compare`)."""
+        from fgnav.evaluate.compare import scenario_info, windows_entry
+        from fgnav.evaluate.metrics import aggregate_seeds
+
+        order = {m: k for k, m in enumerate(self.methods)}
+        self.first_results.sort(key=lambda r: order[r.method])
+        first = self.seeds[0]
+        return {
+            "scenario": scenario_info(self.input_path, self.kind, self.runlog_of(first)),
+            "run_log": str(self.runlogs[first]),
+            "seeds": [s for s in self.seeds if s is not None] or None,
+            "methods": {m: aggregate_seeds(v) for m, v in self.per_method_seed.items() if v},
+            "subsystems": self.subsystems.summary() if self.subsystems is not None else None,
+            "windows": windows_entry(self.first_results),
+            "errors": self.errors or None,
+            "timing_s": self.timing,
+        }
+
+
+def _checked_methods(methods) -> list[str]:
+    from fgnav.methods import REGISTRY
+
+    methods = list(dict.fromkeys(m.strip() for m in methods if m.strip()))
+    bad = [m for m in methods if m not in REGISTRY]
+    if bad or not methods:
+        raise FgnavInputError(f"methods {bad or methods!r}: valid methods are {', '.join(REGISTRY)}")
+    return methods
+
+
+def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, ...], out_dir: str | os.PathLike,
+                seeds: list[int] | None = None, jobs: int | None = None, progress: bool = True,
+                config: NavConfig | str | os.PathLike | None = None, runner: EstimateRunner | None = None,
+                write_rrd: bool = True) -> dict:
+    """Simulate (scenario input) or take a run log, run the estimators, evaluate, and write the outputs.
+
+    ``methods``: names of :data:`fgnav.methods.REGISTRY`. ``seeds``: scenario input only; None uses the
+    scenario's own seed. ``jobs``: worker processes (None: :func:`default_jobs`; never more than tasks).
+    ``config``: the navigation configuration of every estimator (NavConfig, TOML path or None for the
+    defaults). ``runner``: replaces :func:`estimate_to_files` (same signature; for tests). Returns the
+    metrics document (also written to ``OUT/metrics.json``), with ``wall_time_s`` of the whole job. Raises
+    RuntimeError after writing the outputs when an estimator failed (its error is in ``errors``)."""
+    from fgnav.evaluate.compare import write_comparison
+    from fgnav.evaluate.metrics import write_json_atomic
+
+    say, t_start = StageLog(progress), time.perf_counter()
+    input_path, out = Path(input_path), Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    methods = _checked_methods(methods)
+    kind = input_kind(input_path)
+    if kind == "runlog" and seeds:
+        raise FgnavInputError(f"{input_path}: seeds {seeds} given, but a run log is one realisation (give a scenario)")
+    comp = Comparison(input_path, kind, methods, out, list(seeds) if seeds else [None], as_nav_config(config), say)
+    runner = runner or estimate_to_files
+    workers = max(1, min(int(jobs or default_jobs()), len(comp.seeds) * len(comp.runs)))
+    say(f"compare {input_path.name}: methods {', '.join(methods)}; seeds {comp.seeds}; {workers} worker(s)")
+    tasks = _Tasks(workers)
+    try:
+        _run_tasks(comp, tasks, runner)
+    finally:
+        tasks.close()
+    say(f"metrics of {sum(len(v) for v in comp.per_method_seed.values())} estimates ({comp.timing['metrics_s']:.1f} s)")
+    doc = comp.document()
+    first = comp.seeds[0]
+    recording = None
+    if write_rrd:
+        recording = (comp.runlogs[first], [comp.est_paths[first][m] for m in methods if m in comp.est_paths[first]])
+    comp.timing.update(write_comparison(out, doc, comp.runlog_of(first), comp.first_results, comp.subsystems,
+                                        recording, say))
+    doc["wall_time_s"] = time.perf_counter() - t_start
+    write_json_atomic(out / "metrics.json", doc)
+    say(f"metrics {out / 'metrics.json'}; total {doc['wall_time_s']:.1f} s")
+    if comp.errors:
+        raise RuntimeError(f"estimators failed (outputs written without them): {comp.errors}")
+    return doc
+
+
+def _run_tasks(comp: Comparison, tasks: _Tasks, runner: EstimateRunner) -> None:
+    """Simulate (or take the run log), start the estimator runs of each run log as it exists, evaluate each
+    estimate as it is written, and the subsystems of the first run log while the workers are busy."""
+
+    def start_estimators(seed) -> None:
+        for fn, args, tag in comp.estimator_tasks(seed, runner):
+            tasks.submit(fn, args, tag)
+        if seed == comp.seeds[0]:
+            comp.evaluate_subsystems()
+
+    if comp.kind == "runlog":
+        comp.runlogs[None] = comp.input_path
+        start_estimators(None)
+    else:
+        for s in comp.seeds:
+            comp.folders[s].mkdir(parents=True, exist_ok=True)
+            tasks.submit(simulate_task, (str(comp.input_path), str(comp.folders[s] / "runlog.h5"), s), ("sim", s, None))
+    for (what, seed, run), fut in tasks.finished():
+        if what == "est":
+            comp.estimated(seed, run, fut)
+            continue
+        if fut.exception() is not None:
+            raise fut.exception()
+        comp.simulated(seed, fut.result())
+        start_estimators(seed)
