@@ -1,4 +1,8 @@
-"""Command line: ``fgnav simulate | estimate | compare | view | bench``. Thin: parses, calls the library."""
+"""Command line: ``fgnav simulate | estimate | compare | evaluate | regress | info | export | view | bench``.
+
+Thin: parses, calls the library. Progress bars only when stderr is a terminal; otherwise one line per stage.
+Exit codes: 0 done, 1 ``regress`` found a figure worse than its baseline, 2 bad input (one-line error).
+"""
 
 from __future__ import annotations
 
@@ -8,8 +12,12 @@ import sys
 import time
 from pathlib import Path
 
+from fgnav import __version__
 from fgnav.errors import FgnavInputError
-from fgnav.methods import METHODS
+from fgnav.methods import DEFAULT_METHODS, REGISTRY
+
+#: CLI flags that override one estimator option: flag -> (option field, argparse destination).
+OPTION_FLAGS = {"--keyframe-interval": "keyframe_interval_s", "--lag": "lag_s", "--star-vectors": "use_star_vectors"}
 
 
 def _parse_seeds(text: str | None) -> list[int] | None:
@@ -31,43 +39,70 @@ def _parse_seeds(text: str | None) -> list[int] | None:
     return seeds
 
 
+def _bars(args) -> bool:
+    """Progress bars: asked for (not --quiet) and stderr is a terminal (a log file gets stage lines)."""
+    return not args.quiet and sys.stderr.isatty()
+
+
+def _stage(args, text: str) -> None:
+    """One line on stderr for a stage when no progress bar shows it."""
+    if not args.quiet and not sys.stderr.isatty():
+        print(f"fgnav: {text}", file=sys.stderr, flush=True)
+
+
 def _cmd_simulate(args) -> int:
     from fgnav.sim import simulate_to_file
 
-    path, s = simulate_to_file(args.scenario, args.output, seed=args.seed, progress=not args.quiet)
+    _stage(args, f"simulate {args.scenario} -> {args.output}")
+    path, s = simulate_to_file(args.scenario, args.output, seed=args.seed, progress=_bars(args))
     lo, mean, hi = s.sats_in_view
     print(f"{path}: {s.n_imu} IMU samples, {s.n_gnss} pseudoranges (satellites in view {lo:.0f}/{mean:.1f}/{hi:.0f} "
           f"min/mean/max), {s.n_star} star-tracker attitudes, {s.wall_time_s:.1f} s")
     return 0
 
 
-def _estimator_options(args) -> dict:
-    opts: dict = {}
-    if args.method in ("batch", "batch-starvec", "isam2", "isam2-online", "fixedlag") and args.keyframe_interval:
-        opts["keyframe_interval_s"] = args.keyframe_interval
-    if args.method == "fixedlag" and args.lag is not None:
-        opts["lag_s"] = args.lag
-    if args.star_vectors:
-        opts["use_star_vectors"] = True
-    if args.live:
-        from fgnav.evaluate.view import live_logger
+def _nav_config(args):
+    """The navigation configuration of ``--config`` (every default without it)."""
+    from fgnav.navconfig import NavConfig, load_nav_config
 
-        if args.method in ("batch", "batch-starvec"):
-            raise FgnavInputError("--live streams an online estimate: use --method ekf, ekf-rts, isam2, "
-                                  "isam2-online or fixedlag (batch solves once at the end)")
+    return load_nav_config(args.config) if args.config else NavConfig()
 
-        opts["live"] = live_logger(args.run_log, method=args.method)
-    return opts
+
+def _estimate_config(args):
+    """``--config`` with the option flags on top, each refused for a method that has no such option."""
+    from fgnav.methods import with_option
+
+    config = _nav_config(args)
+    given = {"--keyframe-interval": args.keyframe_interval, "--lag": args.lag,
+             "--star-vectors": True if args.star_vectors else None}
+    for flag, value in given.items():
+        if value is not None:
+            config = with_option(args.method, config, OPTION_FLAGS[flag], value, flag)
+    return config
 
 
 def _cmd_estimate(args) -> int:
     from fgnav.estimate import write_estimate
-    from fgnav.methods import PRODUCER, run_methods
+    from fgnav.methods import method_spec, run_estimates
 
     start = time.perf_counter()
-    opts = _estimator_options(args)
-    est = run_methods([args.method], args.run_log, progress=not args.quiet, **{PRODUCER[args.method]: opts})[
-        args.method]
+    spec = method_spec(args.method)
+    config = _estimate_config(args)
+    live = None
+    if args.live:
+        if not spec.online:
+            online = ", ".join(m for m, s in REGISTRY.items() if s.online)
+            raise FgnavInputError(f"--live streams an online estimate: use --method {online} "
+                                  f"({args.method} solves once at the end)")
+        from fgnav.evaluate.view import live_logger
+
+        live = live_logger(args.run_log, method=args.method)
+    _stage(args, f"estimate {args.run_log} with {args.method} -> {args.output}")
+    try:
+        est = run_estimates(args.method, args.run_log, config, progress=_bars(args), live=live)[args.method]
+    finally:
+        if live is not None:
+            live.close()
     path = write_estimate(args.output, est)
     n = len(est.t)
     sig = est.sigma_r[-1] if n else [float("nan")] * 3
@@ -77,14 +112,18 @@ def _cmd_estimate(args) -> int:
 
 
 def _cmd_compare(args) -> int:
-    from fgnav.evaluate.compare import run_compare
+    from fgnav.pipeline import run_compare
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     seeds = _parse_seeds(args.seeds)
+    if args.jobs is not None and args.jobs < 1:
+        raise FgnavInputError(f"--jobs {args.jobs}: expected at least 1 worker process")
+    config = _nav_config(args)
     out = Path(args.output)
     start = time.perf_counter()
+    common = {"seeds": seeds, "jobs": args.jobs, "progress": not args.quiet, "config": config}
     if len(args.input) == 1:
-        run_compare(args.input[0], methods, out, seeds=seeds, jobs=args.jobs, progress=not args.quiet)
+        run_compare(args.input[0], methods, out, **common)
         print(f"{out / 'report.html'}, {out / 'metrics.json'}: {', '.join(methods)} "
               f"({time.perf_counter() - start:.0f} s)")
         return 0
@@ -94,10 +133,61 @@ def _cmd_compare(args) -> int:
     if len(set(names)) != len(names):
         raise FgnavInputError(f"compare: inputs must have distinct file names, got {', '.join(args.input)}")
     for path, name in zip(args.input, names, strict=True):
-        run_compare(path, methods, out / name, seeds=seeds, jobs=args.jobs, progress=not args.quiet)
+        run_compare(path, methods, out / name, **common)
     index = write_index(out, names)
     print(f"{index}, {out / 'metrics.json'}: {len(names)} inputs x {', '.join(methods)} "
           f"({time.perf_counter() - start:.0f} s)")
+    return 0
+
+
+def _cmd_evaluate(args) -> int:
+    from fgnav.evaluate.compare import evaluate_files_to_json
+
+    doc = evaluate_files_to_json(args.run_log, args.estimates, args.output)
+    print(f"{args.output}: metrics of {', '.join(doc['methods'])} against {args.run_log}")
+    return 0
+
+
+def _read_metrics(path: str, flag: str) -> dict:
+    try:
+        return json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise FgnavInputError(f"{path}: cannot read {flag} ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise FgnavInputError(f"{path}: {flag} is not JSON ({exc})") from None
+
+
+def _cmd_regress(args) -> int:
+    from fgnav.evaluate.regress import figures, parse_tolerance, regressions
+
+    try:
+        tolerance = parse_tolerance(args.tolerance)
+    except ValueError:
+        raise FgnavInputError(f"--tolerance {args.tolerance!r}: expected a fraction or a percentage such as "
+                              "10%") from None
+    new, baseline = _read_metrics(args.metrics, "metrics"), _read_metrics(args.baseline, "--baseline")
+    n_figures = len(figures(baseline))
+    if n_figures == 0:
+        raise FgnavInputError(f"{args.baseline}: --baseline holds no method figures (expected a metrics.json)")
+    worse = regressions(new, baseline, tolerance)
+    for line in worse:
+        print(f"worse: {line}")
+    print(f"{args.metrics}: {len(worse)} of {n_figures} figures worse than {args.baseline} beyond {tolerance:.0%}")
+    return 1 if worse else 0
+
+
+def _cmd_info(args) -> int:
+    from fgnav.fileinfo import describe_file
+
+    print("\n".join(describe_file(args.file)))
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from fgnav.export import export_estimate
+
+    out = args.output or str(Path(args.estimate).with_suffix(f".{args.format}"))
+    print(f"{export_estimate(args.estimate, out, args.format)}: {args.format}")
     return 0
 
 
@@ -117,10 +207,17 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _add_config(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=None, metavar="NAV.toml",
+                   help="estimator configuration (sections [ekf], [smoother], [isam2], [fixedlag]; "
+                        "see scenarios/nav_default.toml)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The fgnav argument parser."""
     p = argparse.ArgumentParser(prog="fgnav", description="Spacecraft GPS/SINS/CNS navigation: simulate, "
                                 "estimate (EKF and factor-graph smoothers), compare, view.")
+    p.add_argument("--version", action="version", version=f"fgnav {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("simulate", help="scenario TOML -> run log (HDF5)")
@@ -132,10 +229,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("estimate", help="run log -> estimate file")
     e.add_argument("run_log")
-    e.add_argument("--method", required=True, choices=list(METHODS))
+    e.add_argument("--method", required=True, choices=list(REGISTRY))
     e.add_argument("-o", "--output", required=True)
-    e.add_argument("--keyframe-interval", type=float, default=None, help="smoother keyframe interval, s")
-    e.add_argument("--lag", type=float, default=None, help="fixed-lag smoother lag, s")
+    _add_config(e)
+    e.add_argument("--keyframe-interval", type=float, default=None,
+                   help="smoother keyframe interval, s (overrides [smoother].keyframe_interval_s)")
+    e.add_argument("--lag", type=float, default=None, help="fixed-lag window, s (overrides [fixedlag].lag_s)")
     e.add_argument("--star-vectors", action="store_true", help="use /star_vectors instead of /star quaternions")
     e.add_argument("--live", action="store_true", help="stream the running estimate to a rerun viewer")
     e.add_argument("-q", "--quiet", action="store_true")
@@ -143,12 +242,35 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("compare", help="scenario(s) or run log(s) -> estimates, metrics.json, report.html, recording")
     c.add_argument("input", nargs="+", help="scenario TOML or run log; several: OUT/<name>/ each + OUT/index.html")
-    c.add_argument("--methods", default="ekf,ekf-rts,batch,isam2,isam2-online,fixedlag")
+    c.add_argument("--methods", default=",".join(DEFAULT_METHODS), help=f"comma list of {', '.join(REGISTRY)}")
     c.add_argument("-o", "--output", required=True)
+    _add_config(c)
     c.add_argument("--seeds", default=None, help="e.g. 1-5: simulate and aggregate several seeds")
-    c.add_argument("--jobs", type=int, default=2)
+    c.add_argument("--jobs", type=int, default=None, help="worker processes (default: the cores available)")
     c.add_argument("-q", "--quiet", action="store_true")
     c.set_defaults(func=_cmd_compare)
+
+    ev = sub.add_parser("evaluate", help="run log and estimate files -> metrics.json (nothing is re-run)")
+    ev.add_argument("run_log")
+    ev.add_argument("estimates", nargs="+")
+    ev.add_argument("-o", "--output", required=True)
+    ev.set_defaults(func=_cmd_evaluate)
+
+    r = sub.add_parser("regress", help="exit 1 naming every figure worse than a baseline metrics.json")
+    r.add_argument("metrics")
+    r.add_argument("--baseline", required=True)
+    r.add_argument("--tolerance", default="10%", help="allowed worsening, e.g. 10%% or 0.1 (default 10%%)")
+    r.set_defaults(func=_cmd_regress)
+
+    i = sub.add_parser("info", help="what a run log or an estimate file holds")
+    i.add_argument("file")
+    i.set_defaults(func=_cmd_info)
+
+    x = sub.add_parser("export", help="estimate file -> CSV or TUM trajectory text")
+    x.add_argument("estimate")
+    x.add_argument("--format", required=True, choices=["csv", "tum"])
+    x.add_argument("-o", "--output", default=None, help="default: the estimate's name with .csv or .tum")
+    x.set_defaults(func=_cmd_export)
 
     v = sub.add_parser("view", help="run log and estimates -> rerun recording")
     v.add_argument("run_log")
@@ -158,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=_cmd_view)
 
     b = sub.add_parser("bench", help="timing benchmarks, JSON out")
-    b.add_argument("--parts", default=None, help="comma list: simulate,ekf,batch,isam2,fixedlag,star")
+    b.add_argument("--parts", default=None, help="comma list: simulate,ekf,ekf-rts,batch,isam2,fixedlag,star")
     b.add_argument("-o", "--output", default=None)
     b.set_defaults(func=_cmd_bench)
     return p
