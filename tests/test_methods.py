@@ -1,0 +1,85 @@
+"""The method registry: which runs produce which estimates, options refused where they do not apply."""
+
+import json
+
+import pytest
+
+from fgnav.errors import FgnavInputError
+from fgnav.methods import DEFAULT_METHODS, REGISTRY, method_spec, plan_runs, run_method, with_option
+from fgnav.navconfig import NavConfig, section_keys
+
+
+def test_every_run_yields_its_own_method_and_every_method_has_a_run():
+    for name, spec in REGISTRY.items():
+        producer = REGISTRY[spec.produced_by]
+        assert name in producer.yields, f"{name}: run {spec.produced_by} yields {producer.yields}"
+        assert producer.runner is spec.runner and producer.sections == spec.sections
+        for section in spec.sections:
+            assert section_keys(section), section
+
+
+def test_plan_runs_shares_runs_and_starts_the_longest_first():
+    assert plan_runs(list(DEFAULT_METHODS)) == {"isam2": ["isam2", "isam2-online"], "fixedlag": ["fixedlag"],
+                                                "batch": ["batch"], "ekf-rts": ["ekf", "ekf-rts"]}
+    assert plan_runs(["ekf"]) == {"ekf": ["ekf"]}
+    assert plan_runs(["isam2-online"]) == {"isam2": ["isam2-online"]}
+    assert plan_runs(["ekf-starvec", "ekf"]) == {"ekf-starvec": ["ekf-starvec"], "ekf": ["ekf"]}
+
+
+def test_unknown_method_lists_the_valid_ones():
+    with pytest.raises(FgnavInputError, match="unknown method 'kalman'; valid: ekf, ekf-rts"):
+        method_spec("kalman")
+
+
+@pytest.mark.parametrize("method, option, label, owner", [
+    ("batch", "lag_s", "--lag", r"\[fixedlag\]"),
+    ("ekf", "keyframe_interval_s", "--keyframe-interval", r"\[smoother\]"),
+    ("fixedlag", "gate_probability", "gate_probability", r"\[ekf\]"),
+])
+def test_options_that_do_not_apply_are_refused_naming_option_and_method(method, option, label, owner):
+    with pytest.raises(FgnavInputError, match=rf"^{label} does not apply to method {method} .*{owner}"):
+        with_option(method, NavConfig(), option, 1.0, label)
+
+
+def test_an_option_set_for_a_method_lands_in_its_section():
+    cfg = with_option("fixedlag", NavConfig(), "lag_s", 30, "--lag")
+    assert cfg.options("fixedlag").lag_s == 30.0
+    cfg = with_option("isam2", cfg, "keyframe_interval_s", 2.0)
+    assert cfg.options("smoother").keyframe_interval_s == 2.0
+    with pytest.raises(FgnavInputError, match="refresh_m is in \\[smoother\\] and \\[isam2\\]"):
+        with_option("isam2", cfg, "refresh_m", 5.0)
+
+
+def test_the_configured_options_reach_the_filter_and_are_written_into_the_estimate(short_log, tmp_path):
+    from fgnav.estimate import read_estimate
+
+    config = tmp_path / "nav.toml"
+    config.write_text("[ekf]\ngate_probability = 0.999\ncov_step_s = 0.5\n")
+    path = run_method("ekf", short_log, tmp_path / "ekf.h5", config=config, empirical_accel_tau_s=200.0)
+    est = read_estimate(path)
+    # the filter's own attributes say what it ran with
+    assert est.attrs["gate_probability"] == 0.999 and est.attrs["cov_step_s"] == 0.5
+    assert est.attrs["empirical_accel_tau_s"] == 200.0
+    used = json.loads(est.attrs["options"])
+    assert set(used) == {"ekf"} and used["ekf"]["gate_probability"] == 0.999
+    assert est.attrs["nav_config"] == str(config)
+
+
+def test_star_vector_variant_runs_with_star_vectors(short_log):
+    from fgnav.methods import run_estimates
+
+    ests = run_estimates("ekf-starvec", short_log)
+    assert set(ests) == {"ekf-starvec"} and ests["ekf-starvec"].method == "ekf-starvec"
+    assert json.loads(ests["ekf-starvec"].attrs["options"])["ekf"]["use_star_vectors"] is True
+
+
+@pytest.fixture(scope="module")
+def short_log(tmp_path_factory):
+    from test_sim import short_scenario
+
+    from fgnav.cli import main
+
+    tmp = tmp_path_factory.mktemp("methods")
+    out = tmp / "run.h5"
+    assert main(["simulate", str(short_scenario(tmp, duration=40.0)), "-o", str(out), "-q"]) == 0
+    return out
