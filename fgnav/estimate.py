@@ -22,8 +22,6 @@ from fgnav.h5io import atomic_h5, open_checked, read_array, read_attrs, write_at
 FORMAT = "fgnav-estimate"
 VERSION = 1
 
-METHODS = ("ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag")
-
 _FIELDS = {
     "r_eci": (3, "m"),
     "v_eci": (3, "m/s"),
