@@ -149,3 +149,35 @@ def test_compare_on_a_log_without_truth_reports_monitors_only(runlog_path, tmp_p
     text = (tmp_path / "out" / "report.html").read_text()
     assert "no truth" in text and 'id="summary-table"' in text
     assert (tmp_path / "out" / "recording.rrd").stat().st_size > 0
+
+
+def test_compare_hands_every_run_the_one_navigation_configuration(runlog_path, tmp_path):
+    from fgnav.navconfig import NavConfig
+
+    nav = tmp_path / "nav.toml"
+    nav.write_text("[smoother]\nkeyframe_interval_s = 2.0\n")
+    seen = []
+
+    def runner(run, path, out_paths, config):
+        seen.append((run, config))
+        return stand_in_runner(run, path, out_paths, config)
+
+    run_compare(runlog_path, ["ekf", "batch"], tmp_path / "out", jobs=1, progress=False, config=nav, runner=runner,
+                write_rrd=False)
+    assert sorted(run for run, _ in seen) == ["batch", "ekf"]
+    for _, config in seen:
+        assert isinstance(config, NavConfig) and config.options("smoother").keyframe_interval_s == 2.0
+
+
+def test_default_workers_are_the_cores_this_process_may_use():
+    import os
+
+    from fgnav.pipeline import default_jobs
+
+    assert default_jobs() == len(os.sched_getaffinity(0))
+
+
+def test_the_packaged_benchmark_scenario_is_the_paper_outage_scenario():
+    from fgnav.benchmark import SCENARIO
+
+    assert SCENARIO.read_text() == (ROOT / "scenarios" / "lu2011_outage.toml").read_text()

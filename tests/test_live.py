@@ -46,3 +46,19 @@ def test_live_refused_for_batch_with_a_clear_error(short_log, tmp_path, capsys):
     assert main(["estimate", str(short_log), "--method", "batch", "--live", "-o", str(tmp_path / "b.h5")]) == 2
     assert "--live streams an online estimate" in capsys.readouterr().err
     assert not (tmp_path / "b.h5").exists()
+
+
+def test_cli_closes_the_live_logger_when_the_estimator_fails(short_log, tmp_path, monkeypatch, capsys):
+    import fgnav.evaluate.view
+    import fgnav.methods
+
+    live = RecordingLogger()
+    monkeypatch.setattr(fgnav.evaluate.view, "live_logger", lambda *a, **k: live)
+
+    def failing(*args, **kwargs):
+        raise RuntimeError("estimator failed")
+
+    monkeypatch.setattr(fgnav.methods, "run_estimates", failing)
+    with pytest.raises(RuntimeError, match="estimator failed"):
+        main(["estimate", str(short_log), "--method", "ekf", "--live", "-o", str(tmp_path / "e.h5")])
+    assert live.closed, "the CLI closes the live logger also when the estimator raises"
