@@ -3,10 +3,14 @@
 import json
 
 import pytest
+import test_live
 
 from fgnav.errors import FgnavInputError
 from fgnav.methods import DEFAULT_METHODS, REGISTRY, method_spec, plan_runs, run_method, with_option
 from fgnav.navconfig import NavConfig, section_keys
+
+#: A simulated 40 s run log (the live-logger tests' fixture).
+short_log = test_live.short_log
 
 
 def test_every_run_yields_its_own_method_and_every_method_has_a_run():
@@ -71,15 +75,3 @@ def test_star_vector_variant_runs_with_star_vectors(short_log):
     ests = run_estimates("ekf-starvec", short_log)
     assert set(ests) == {"ekf-starvec"} and ests["ekf-starvec"].method == "ekf-starvec"
     assert json.loads(ests["ekf-starvec"].attrs["options"])["ekf"]["use_star_vectors"] is True
-
-
-@pytest.fixture(scope="module")
-def short_log(tmp_path_factory):
-    from test_sim import short_scenario
-
-    from fgnav.cli import main
-
-    tmp = tmp_path_factory.mktemp("methods")
-    out = tmp / "run.h5"
-    assert main(["simulate", str(short_scenario(tmp, duration=40.0)), "-o", str(out), "-q"]) == 0
-    return out
