@@ -12,6 +12,7 @@ from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, N_STATE,
 from fgnav import attitude as att
 from fgnav import ins
 from fgnav.gravity import EstimatorGravity
+from fgnav.sensors.startracker import star_tracker_covariance_body
 
 EPOCH = 1325037600
 R0 = np.array([6938.0e3, -17.032e3, 119.9e3])
@@ -225,7 +226,7 @@ def test_star_tracker_noise_in_body_frame_matches_sensor_model():
     relative standard error of a variance is sqrt(2/N) = 1 %)."""
     q_bs = att.rotmat_to_quat(att.euler_rpy_to_rotmat(np.radians([180.0, 30.0, 10.0])))
     sc, sr = np.radians(20 / 3600), np.radians(100 / 3600)
-    R_body = model.star_tracker_noise_body(q_bs, sc, sr, att.quat_to_rotmat)
+    R_body = star_tracker_covariance_body(q_bs, sc, sr)
     rng = np.random.default_rng(7)
     n_s = rng.standard_normal((20000, 3)) * [sc, sc, sr]
     q_true = np.broadcast_to(Q0, (20000, 4))

@@ -23,9 +23,9 @@ from baselines.ekf.engine import ErrorStateEkf
 from baselines.ekf.measurements import GnssMeasurements, Measurement, gnss_epoch, star_directions, star_quaternion
 from baselines.ekf.observers import FilterObserver, MeasurementRecord, MonitorArrays, ProgressBar
 from baselines.ekf.schedule import EpochSchedule, schedule_epochs
-from fgnav import attitude as att
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import MeasKind, MeasStatus
+from fgnav.sensors.startracker import star_tracker_covariance_body
 
 DEFAULT_EMPIRICAL_SIGMA = 7.0e-5
 """Stationary sigma (m/s^2 per J2000 axis) of the empirical accelerations: the gravity field beyond J2.
@@ -139,8 +139,7 @@ class _RunMeasurements:
         if self.vectors is None and options.use_star and log.star is not None and len(log.star.t):
             self.star = log.star
             spec = log.star.spec
-            self.star_noise = model.star_tracker_noise_body(spec.q_bs, spec.sigma_cross, spec.sigma_roll,
-                                                            att.quat_to_rotmat)
+            self.star_noise = star_tracker_covariance_body(spec.q_bs, spec.sigma_cross, spec.sigma_roll)
             self.star_cov = log.star.cov if options.use_star_cov else None
 
     @property

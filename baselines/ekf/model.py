@@ -227,15 +227,3 @@ def pseudorange_jacobians(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci
     H_rate[:, :CB_IDX] *= k[:, None]
     H_rate[:, CD_IDX] = 1.0
     return H_rho, H_rate
-
-
-def star_tracker_noise_body(q_bs: np.ndarray, sigma_cross: float, sigma_roll: float,
-                            rotmat) -> np.ndarray:
-    """Star-tracker noise covariance (3,3) on the body-frame attitude error: R_bs diag(sc^2, sc^2, sr^2) R_bs^T.
-
-    The sensor reports q_is = q_ib (x) q_bs with noise Exp(n_s) on the right, n_s in sensor axes (x, y
-    cross-boresight, z boresight); the body attitude it implies is q_ib (x) Exp(R_bs n_s), so the noise on
-    dtheta (body) is R_bs n_s. ``rotmat`` converts a quaternion to its rotation matrix.
-    """
-    r_bs = rotmat(np.asarray(q_bs, float))
-    return r_bs @ np.diag([sigma_cross**2, sigma_cross**2, sigma_roll**2]) @ r_bs.T
