@@ -342,3 +342,42 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
 def scenario_keys() -> dict[str, list[str]]:
     """All valid keys by section (for documentation and error hints)."""
     return {name: list(schema) for name, schema in _SCHEMA.items()} | {"outage": list(_OUTAGE_KEYS)}
+
+
+def scenario_text_with(path: str | os.PathLike, overrides: dict[str, object] | None = None,
+                       drop_tables: tuple[str, ...] | list[str] = ()) -> str:
+    """The scenario file at ``path`` as TOML text, with ``drop_tables`` removed and ``overrides`` applied.
+
+    The file is parsed (not edited as text), so its layout and comments do not matter. An override is a
+    dotted key ``"section.key"`` (``"run.duration_s": 1500.0``) or a whole top-level entry (``"outage": [{...}]``
+    replaces the [[outage]] list). A key that is not in the scenario schema (:func:`scenario_keys`) is refused
+    with a :class:`FgnavInputError` naming the file and the key; values are checked when the text is loaded.
+    Campaigns and tests write the result next to their runs and load it with :func:`load_scenario`.
+    """
+    import tomli_w
+
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise FgnavInputError(f"{path}: cannot read scenario ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise FgnavInputError(f"{path}: not valid TOML ({exc})") from None
+    valid = scenario_keys()
+    for name in drop_tables:
+        if name not in valid:
+            _unknown(path, f"[{name}]", "(dropped)", valid)
+        raw.pop(name, None)
+    for dotted, value in (overrides or {}).items():
+        section, _, key = dotted.partition(".")
+        if section not in valid:
+            _unknown(path, f"[{section}]", value, valid)
+        if not key:
+            raw[section] = value
+            continue
+        if section == "outage":
+            _fail(path, f"override {dotted!r}", value, "the [[outage]] list is replaced whole: override 'outage'")
+        if key not in valid[section]:
+            _unknown(path, f"[{section}].{key}", value, valid[section])
+        raw.setdefault(section, {})[key] = value
+    return tomli_w.dumps(raw)

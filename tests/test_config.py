@@ -1,11 +1,13 @@
-"""Scenario loading: the paper's tables arrive in SI units, and every malformed file is refused clearly."""
+"""Scenario loading: the paper's tables arrive in SI units, and every malformed file is refused clearly; scenario
+overrides act on the parsed file, so its layout cannot defeat them."""
 
 import math
 from pathlib import Path
 
 import pytest
+from scenario_cuts import cut_scenario
 
-from fgnav.config import load_scenario
+from fgnav.config import load_scenario, scenario_text_with
 from fgnav.errors import FgnavInputError
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
@@ -71,3 +73,65 @@ def test_not_toml_is_refused(tmp_path):
     path.write_text("this is [not toml")
     with pytest.raises(FgnavInputError, match=r"x\.toml: not valid TOML"):
         load_scenario(path)
+
+
+def _reformatted(tmp_path: Path) -> Path:
+    """The outage scenario with the same values laid out differently: no spaces around '=', the duration in
+    exponent notation, comments moved onto the keys' lines, the [[outage]] tables as one inline array."""
+    text = (SCENARIOS / "lu2011_outage.toml").read_text()
+    head = text.partition("# Table 2")[0]
+    for old, new in (("duration_s = 6000.0", "duration_s=6.0e3  # 100 min"), ("seed = 1", "seed=1"),
+                     ("[run]", "[ run ]")):
+        assert old in head
+        head = head.replace(old, new, 1)
+    outages = 'outage = [{start_s = 0.0, end_s = 600.0}, {start_s = 4000.0, end_s = 4800.0}]\n'
+    path = tmp_path / "reformatted.toml"
+    path.write_text(outages + head)
+    return path
+
+
+def test_reformatted_scenario_has_the_same_values(tmp_path):
+    """The reformatted file is the same scenario: the override tests below start from equal ground."""
+    assert load_scenario(_reformatted(tmp_path)).run.duration_s == 6000.0
+    assert load_scenario(_reformatted(tmp_path)).outages == load_scenario(SCENARIOS / "lu2011_outage.toml").outages
+
+
+def test_override_cuts_a_reformatted_scenario(tmp_path):
+    """A 200 s cut with one outage and another seed stays a 200 s cut whatever the file's layout, and every
+    other value is the original's."""
+    overrides = {"run.duration_s": 200.0, "run.seed": 4,
+                 "outage": [{"start_s": 50.0, "end_s": 80.0, "sensors": ["gnss"]}]}
+    cut = tmp_path / "cut.toml"
+    cut.write_text(scenario_text_with(_reformatted(tmp_path), overrides))
+    sc = load_scenario(cut)
+    assert sc.run.duration_s == 200.0 and sc.run.seed == 4
+    assert sc.outage_windows("gnss") == [(50.0, 80.0)] and sc.outage_windows("star_tracker") == []
+    full = load_scenario(SCENARIOS / "lu2011_outage.toml")
+    for name in ("orbit", "attitude", "imu", "gnss", "star_tracker", "initial_error", "star_camera"):
+        assert getattr(sc, name) == getattr(full, name), f"[{name}] changed by an override of [run] and outages"
+
+
+def test_cut_scenario_helper_cuts_and_drops_outages(tmp_path):
+    sc = load_scenario(cut_scenario(tmp_path, "lu2011_outage", 300.0, outages=[(100.0, 150.0)], seed=2))
+    assert sc.run.duration_s == 300.0 and sc.run.seed == 2
+    assert sc.outage_windows("gnss") == [(100.0, 150.0)] == sc.outage_windows("star_tracker")
+    assert load_scenario(cut_scenario(tmp_path, "lu2011_outage", 300.0)).outages == ()
+
+
+def test_override_drops_tables(tmp_path):
+    text = scenario_text_with(_reformatted(tmp_path), {"run.duration_s": 900.0}, drop_tables=("outage",))
+    path = tmp_path / "no_outage.toml"
+    path.write_text(text)
+    assert load_scenario(path).outages == ()
+
+
+@pytest.mark.parametrize(("overrides", "drop", "message"), [
+    ({"run.duraton_s": 100.0}, (), "unknown key [run].duraton_s = 100.0; did you mean 'duration_s'?"),
+    ({"rnu.duration_s": 100.0}, (), "unknown key [rnu] = 100.0; did you mean 'run'?"),
+    ({"outage.start_s": 1.0}, (), "the [[outage]] list is replaced whole"),
+    ({}, ("outages",), "unknown key [outages]"),
+])
+def test_override_of_unknown_key_refused_naming_file_and_key(tmp_path, overrides, drop, message):
+    with pytest.raises(FgnavInputError) as info:
+        scenario_text_with(SCENARIOS / "lu2011_outage.toml", overrides, drop_tables=drop)
+    assert "lu2011_outage.toml" in str(info.value) and message in str(info.value), str(info.value)
