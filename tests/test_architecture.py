@@ -1,0 +1,173 @@
+"""The direction of imports is the direction of the data (docs/architecture.md): every module of fgnav and of
+the reference filter is parsed with ``ast`` (imports inside functions included) and each import of the project's
+own code is checked against the layer rules below. A failure names the module, the line, the import and the rule.
+
+The reference filter lives in the folder ``baselines/ekf`` and is installed as ``fgnav.baselines.ekf``; both
+spellings of its imports (``baselines.ekf...`` and ``fgnav.baselines.ekf...``) name the same layer.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Source folder -> the dotted name its files are imported under.
+PACKAGE_DIRS = {ROOT / "fgnav": "fgnav", ROOT / "baselines": "fgnav.baselines"}
+#: Folders of the source tree that are not part of the installed package: the package never imports them.
+SOURCE_TREE_ONLY = ("tools", "tests", "scenarios")
+
+#: Layer -> the module prefixes it holds (the longest matching prefix decides).
+LAYERS: dict[str, tuple[str, ...]] = {
+    "foundation": ("fgnav", "fgnav.errors", "fgnav.atomic", "fgnav.h5io"),
+    "shared models": ("fgnav.constants", "fgnav.timescales", "fgnav.frames", "fgnav.gravity", "fgnav.orbit",
+                      "fgnav.attitude", "fgnav.ephemerides", "fgnav.attitude_determination", "fgnav.gnss",
+                      "fgnav.ins"),
+    "scenario configuration": ("fgnav.config",),
+    "file formats": ("fgnav.runlog", "fgnav.estimate"),
+    "simulation": ("fgnav.sim", "fgnav.sensors", "fgnav.starimage"),
+    "reference filter": ("fgnav.baselines",),
+    "smoother": ("fgnav.smoother",),
+    "navigation configuration": ("fgnav.navconfig",),
+    "evaluation": ("fgnav.evaluate",),
+    "method registry": ("fgnav.methods",),
+    "orchestration": ("fgnav.pipeline", "fgnav.benchmark"),
+    "command line": ("fgnav.cli", "fgnav.__main__"),
+}
+
+_BELOW_ESTIMATORS = {"foundation", "shared models", "file formats"}
+_ESTIMATOR_RULE = ("an estimator reads a run log and writes an estimate with shared models only (no simulator, "
+                   "sensor simulation, star-image pipeline, evaluation or other estimator)")
+#: Layer -> (the layers it may import, why the others are refused).
+RULES: dict[str, tuple[set[str], str]] = {
+    "foundation": (set(), "errors, atomic writes and HDF5 helpers import nothing of the project"),
+    "shared models": ({"foundation"}, "shared models are imported by every stage and import no stage"),
+    "scenario configuration": ({"foundation", "shared models"}, "a scenario is read before any stage runs"),
+    "file formats": ({"foundation", "shared models"}, "file formats know no stage that writes or reads them"),
+    "simulation": ({"foundation", "shared models", "scenario configuration", "file formats"},
+                   "the simulator knows nothing of estimators, evaluation or orchestration"),
+    "reference filter": (_BELOW_ESTIMATORS, _ESTIMATOR_RULE),
+    "smoother": (_BELOW_ESTIMATORS, _ESTIMATOR_RULE),
+    "navigation configuration": (_BELOW_ESTIMATORS | {"scenario configuration", "reference filter", "smoother"},
+                                 "the navigation configuration maps TOML onto the estimators' option classes"),
+    "evaluation": (_BELOW_ESTIMATORS, "the evaluation reads files (run log, estimate) with shared models only"),
+    "method registry": (_BELOW_ESTIMATORS | {"reference filter", "smoother", "navigation configuration"},
+                        "the registry names estimators; it runs no simulation or evaluation"),
+    "orchestration": (set(LAYERS) - {"command line"}, "orchestration sits under the command line only"),
+    "command line": (set(LAYERS), ""),
+}
+
+
+def canonical(name: str) -> str:
+    """``baselines.ekf.model`` and ``fgnav.baselines.ekf.model`` are one module (the packaging maps the folder)."""
+    return f"fgnav.{name}" if name == "baselines" or name.startswith("baselines.") else name
+
+
+def layer_of(module: str) -> str | None:
+    """The layer holding ``module`` (longest matching prefix), None if it belongs to none."""
+    best, best_len = None, -1
+    for layer, prefixes in LAYERS.items():
+        for prefix in prefixes:
+            if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > best_len:
+                best, best_len = layer, len(prefix)
+    return best
+
+
+def project_modules() -> dict[str, Path]:
+    """Dotted module name -> source file, for every module of the installed package."""
+    out = {}
+    for folder, dotted in PACKAGE_DIRS.items():
+        for path in sorted(folder.rglob("*.py")):
+            parts = path.relative_to(folder).with_suffix("").parts
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            out[".".join((dotted, *parts))] = path
+    return out
+
+
+def imports_of(source: str, module: str, is_package: bool, known: set[str]) -> list[tuple[int, str]]:
+    """(line, imported module) of every import in ``source``, at any depth (functions, ``if``, ``try``).
+
+    Relative imports are resolved against ``module``; ``from a import b`` names ``a.b`` when that is a module of
+    the project, else ``a``. Names are canonical (see :func:`canonical`).
+    """
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, canonical(alias.name)) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = module.split(".") if is_package else module.split(".")[:-1]
+                base = base[:len(base) - (node.level - 1)]
+                parent = ".".join(base + ([node.module] if node.module else []))
+            else:
+                parent = canonical(node.module or "")
+            for alias in node.names:
+                child = f"{parent}.{alias.name}"
+                found.append((node.lineno, child if child in known else parent))
+    return found
+
+
+def violations(module: str, source: str, is_package: bool, known: set[str]) -> list[str]:
+    """Every import of ``module`` against the layer rules, as one line each."""
+    own = layer_of(module)
+    allowed, why = RULES[own]
+    out = []
+    for line, name in sorted(set(imports_of(source, module, is_package, known))):
+        top = name.split(".")[0]
+        if top in SOURCE_TREE_ONLY or (top not in ("fgnav", "baselines") and (ROOT / "tools" / f"{top}.py").exists()):
+            out.append(f"{module}:{line} imports {name}: the package never imports the source tree's "
+                       f"{', '.join(SOURCE_TREE_ONLY)} (they are not installed)")
+            continue
+        if top != "fgnav":
+            continue
+        target = layer_of(name)
+        if target is None or target == own or target in allowed:
+            continue
+        out.append(f"{module}:{line} imports {name} ({target}): rule of {own}: {why}")
+    return out
+
+
+MODULES = project_modules()
+
+
+def test_every_module_has_a_layer():
+    """A new module must be placed in the architecture (docs/architecture.md and LAYERS here) before it lands."""
+    homeless = [m for m in MODULES if layer_of(m) is None]
+    assert not homeless, f"modules in no layer of docs/architecture.md: {homeless}"
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_imports_follow_the_data(module):
+    path = MODULES[module]
+    found = violations(module, path.read_text(encoding="utf-8"), path.name == "__init__.py", set(MODULES))
+    assert not found, "imports against the architecture:\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize(("module", "source", "expected"), [
+    ("fgnav.evaluate.report", "def f():\n    from fgnav.smoother import run_batch\n", "fgnav.smoother (smoother)"),
+    ("fgnav.evaluate.report", "import baselines.ekf\n", "fgnav.baselines.ekf (reference filter)"),
+    ("fgnav.evaluate.report", "from fgnav.baselines import ekf\n", "fgnav.baselines.ekf (reference filter)"),
+    ("fgnav.smoother.graph", "try:\n    from fgnav.starimage import camera\nexcept ImportError:\n    pass\n",
+     "fgnav.starimage (simulation)"),
+    ("fgnav.baselines.ekf.filter", "from ...smoother import factors\n", "fgnav.smoother.factors (smoother)"),
+    ("fgnav.sim", "if True:\n    from fgnav import methods\n", "fgnav.methods (method registry)"),
+    ("fgnav.frames", "from fgnav.config import load_scenario\n", "fgnav.config (scenario configuration)"),
+    ("fgnav.benchmark", "import bench_star\n", "the package never imports the source tree"),
+])
+def test_rules_catch_imports_against_the_data(module, source, expected):
+    """The checker itself: imports hidden in functions, ``try`` and ``if`` blocks, relative imports and both
+    spellings of the reference filter are all seen and refused."""
+    known = set(MODULES) | {"fgnav.smoother.factors", "fgnav.baselines.ekf"}
+    found = violations(module, source, False, known)
+    assert len(found) == 1 and expected in found[0], found
+
+
+def test_rules_accept_the_allowed_direction():
+    known = set(MODULES)
+    source = ("from fgnav.runlog import read_runlog\nfrom fgnav import attitude\nfrom fgnav.estimate import Estimate\n"
+              "import numpy as np\n")
+    for module in ("fgnav.smoother.graph", "fgnav.baselines.ekf.filter", "fgnav.evaluate.metrics"):
+        assert violations(module, source, False, known) == [], module
