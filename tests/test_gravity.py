@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.special import lpmv
 
+from fgnav import frames
 from fgnav.errors import FgnavInputError
 from fgnav.gravity import (
     GM_EGM2008,
@@ -166,9 +167,6 @@ def test_estimator_gravity_equals_rotate_evaluate_rotate_back():
 
 
 def test_estimator_gravity_uses_pole_of_date():
-    frames = pytest.importorskip("fgnav.frames")
-    if not hasattr(frames, "pole_of_date_rotation"):
-        pytest.skip("fgnav.frames.pole_of_date_rotation not available")
     epoch = 1325037600
     rot = frames.pole_of_date_rotation(epoch)
     r = POINTS[0]
@@ -315,7 +313,6 @@ def test_estimator_gravity_matches_itrf_zonal_field_within_polar_motion():
     # The estimators' zonal field about the pole of date against the same zonal field evaluated in ITRF
     # and rotated to J2000: they differ only by the CIP-to-ITRF-pole tilt (polar motion, < 1e-6 rad),
     # which moves the J2 acceleration (1.5e-2 m/s^2) by < 1e-7 m/s^2.
-    frames = pytest.importorskip("fgnav.frames")
     epoch = 1325037600
     rot = frames.rot_itrf_to_j2000(epoch, np.zeros(1))[0]
     c, s = egm2008_coefficients(6, 0)
