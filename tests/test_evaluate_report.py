@@ -1,4 +1,5 @@
-"""The HTML report is self-contained, carries the summary table, renders in a real browser; rrd is written."""
+"""The HTML report is self-contained, carries the summary table, renders in a real browser; the rerun recording
+holds the truth, every estimate, its errors and its monitors (read back with the rerun CLI of rerun-sdk)."""
 
 from __future__ import annotations
 
@@ -85,6 +86,45 @@ def test_recording_written_with_rrd_header(files, tmp_path):
     assert data[:4] == b"RRF2", data[:8]
     assert 10_000 < len(data) < 5_000_000, f"recording size {len(data)} bytes"
     assert not list(tmp_path.glob(".rec.rrd.*")), "temporary file left behind"
+
+
+_CHUNK = re.compile(r"^Chunk\(\S+\) with (\d+) rows \(.*\) - (\S+) - data columns: \[(.*)\]$")
+
+
+def rrd_contents(path: Path) -> dict[str, tuple[int, set[str]]]:
+    """Entity path -> (rows summed over its chunks, component columns), as ``rerun rrd print`` (the CLI that
+    ships with rerun-sdk) reads the file back."""
+    done = subprocess.run([sys.executable, "-m", "rerun", "rrd", "print", str(path)], capture_output=True,
+                          text=True, timeout=120, check=False)
+    assert done.returncode == 0, f"rerun rrd print failed: {done.stderr[-500:]}"
+    out: dict[str, tuple[int, set[str]]] = {}
+    for line in done.stdout.splitlines():
+        m = _CHUNK.match(line.strip())
+        if m:
+            rows, cols = out.get(m.group(2), (0, set()))
+            out[m.group(2)] = (rows + int(m.group(1)), cols | set(m.group(3).split()))
+    return out
+
+
+def test_recording_holds_truth_estimates_errors_and_monitors(files, tmp_path):
+    """1200 s run, estimates at 1 Hz: the scene is sampled at 1 Hz (1201 truth and estimate positions, one
+    static style row each), the error and monitor series at 0.2 Hz (241 samples over 0..1200 s, plus the style
+row of each series)."""
+    d, log, paths = files
+    rec = rrd_contents(write_recording(d / "run.h5", paths, tmp_path / "rec.rrd", rate_hz=1.0, series_rate_hz=0.2))
+    scene, series = 1201, 241
+    rows, cols = rec.get("/world/truth/spacecraft", (0, set()))
+    assert rows == scene + 1 and "Points3D:positions" in cols, ("/world/truth/spacecraft", rows, cols)
+    rows, cols = rec.get("/world/body", (0, set()))
+    assert rows == scene and {"Transform3D:quaternion", "Transform3D:translation"} <= cols, ("/world/body", rows)
+    for method in ("ekf", "batch"):
+        rows, cols = rec.get(f"/world/estimates/{method}/position", (0, set()))
+        assert rows == scene + 1 and "Points3D:positions" in cols, (method, rows, cols)
+        for entity in [f"/errors/{method}/{k}" for k in ("pos", "vel", "att")] + [
+                f"/monitor/{method}/{k}" for k in ("sensors", "cov_min_eig", "cov_condition", "cov_asymmetry",
+                                                   "pseudorange_nis_mean")]:
+            rows, cols = rec.get(entity, (0, set()))
+            assert rows == series + 1 and "Scalars:scalars" in cols, (entity, rows, cols, sorted(rec))
 
 
 def test_live_logger_saves_a_stream(files, tmp_path):
