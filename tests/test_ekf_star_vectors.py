@@ -12,23 +12,19 @@ import shutil
 import h5py
 import numpy as np
 import pytest
-from scenario_cuts import cut_scenario, effective_samples, state_errors
+from scenario_cuts import effective_samples, state_errors
 from scipy.stats import chi2
 
 from baselines.ekf import run_ekf
 from fgnav import attitude as att
 from fgnav.runlog import read_runlog
 
-DURATION_S = 200.0
 SETTLED_S = 30.0  # the 0.1 deg initial attitude error is gone after the first frames; the gyro bias settles later
 
 
 @pytest.fixture(scope="module")
-def image_run(tmp_path_factory):
-    from fgnav.sim import simulate_to_file
-
-    tmp = tmp_path_factory.mktemp("ekf_star_vectors")
-    path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_star_image", DURATION_S, file_name="img.toml"), tmp / "run.h5")
+def image_run(star_image_run):
+    path = star_image_run
     log = read_runlog(path)
     assert log.star_vectors is not None and log.star.cov is not None
     vec = run_ekf(path, use_star_vectors=True)

@@ -12,7 +12,7 @@ import shutil
 import h5py
 import numpy as np
 import pytest
-from scenario_cuts import cut_scenario, effective_samples, state_errors
+from scenario_cuts import effective_samples, state_errors
 from scipy.stats import chi2
 
 from fgnav import attitude as att
@@ -21,15 +21,10 @@ from fgnav.sensors.star_vectors import star_vector_information
 from fgnav.smoother import graph as G
 from fgnav.smoother.batch import run_batch
 
-DURATION_S = 120.0
-
 
 @pytest.fixture(scope="module")
-def image_run(tmp_path_factory):
-    from fgnav.sim import simulate_to_file
-
-    tmp = tmp_path_factory.mktemp("batch_star_vectors")
-    path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_star_image", DURATION_S, file_name="img.toml"), tmp / "run.h5")
+def image_run(star_image_run):
+    path = star_image_run
     log = read_runlog(path)
     assert log.star_vectors is not None and log.star.cov is not None
     return path, log, run_batch(path, use_star_vectors=True), run_batch(path)
