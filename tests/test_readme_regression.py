@@ -45,6 +45,9 @@ Seed-to-seed spread measured on seeds 1-6 of this cut (one run at a time; realis
 
 from __future__ import annotations
 
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+
 import numpy as np
 import pytest
 from scenario_cuts import cut_scenario
@@ -63,6 +66,7 @@ OUTAGES = ((0.0, 300.0), (900.0, 1300.0))
 FILTERS = ("ekf", "isam2-online")
 SMOOTHERS = ("ekf-rts", "batch", "isam2")
 METHODS = ("ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag")
+PARALLEL_GROUPS = (("isam2", "isam2-online", "batch"), ("ekf", "ekf-rts", "fixedlag"))
 FILTER_WINDOW = (600.0, 900.0)
 SMOOTHER_WINDOW = (400.0, 800.0)
 #: Covariance analysis of the scenario (README): RMS position (m), velocity (m/s), roll and pitch (rad).
@@ -151,7 +155,10 @@ def cut_run(tmp_path_factory):
     scenario = cut_scenario(tmp, "lu2011_outage", DURATION_S, outages=OUTAGES, seed=SEED)
     run, _ = simulate_to_file(scenario, tmp / "run.h5")
     log = read_runlog(run)
-    estimates = run_methods(list(METHODS), run)
+    # the estimators run in two processes (the 2-core CI machine): about 15 s each for these two groups
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        groups = [pool.submit(run_methods, list(group), run) for group in PARALLEL_GROUPS]
+        estimates = {m: est for job in groups for m, est in job.result().items()}
     out = {}
     for method in METHODS:
         metrics, err, _ = evaluate_estimate(log, estimates[method])
