@@ -220,6 +220,30 @@ def test_nees_of_errors_drawn_from_stated_sigmas_within_chi2_bounds(runlog, tmp_
     assert bad["mean"] > hi and bad["within"] is False, bad
 
 
+def test_nees_of_correlated_errors_within_effective_sample_bounds(runlog, tmp_path):
+    """Errors with a 20 s correlation time (AR(1), rho = 0.95) drawn from the stated sigmas: the metric's NEES
+    lies inside the 99.8 % chi-square bounds of the NEES series' effective sample size (about N/20), and the same errors
+    judged with the position covariance 2x too small (sigma / sqrt 2) or 2x too large lie outside them."""
+    from scipy.signal import lfilter
+
+    from fgnav.evaluate.consistency import time_averaged_nees
+
+    path, log = runlog
+    n, rho, sr = 1201, 0.95, np.array([2.0, 1.0, 0.5])
+    w = np.random.default_rng(12).normal(size=(n, 3))
+    dr = lfilter([np.sqrt(1 - rho**2)], [1.0, -rho], w, axis=0) * sr
+    by_hand = time_averaged_nees(np.sum((dr / sr) ** 2, axis=1), alpha=0.002)
+    assert by_hand["n_eff"] < 0.2 * n, by_hand
+    for name, scale, inside in (("right", 1.0, True), ("2x small", 1 / np.sqrt(2), False),
+                                ("2x large", np.sqrt(2), False)):
+        make_estimate(tmp_path / "c.h5", log, dr=dr, dv=0.0, dtheta=0.0, sigma_r=sr * scale)
+        mean = metrics.evaluate_files(path, tmp_path / "c.h5")["nees"]["pos"]["mean"]
+        assert mean == pytest.approx(by_hand["mean"] / scale**2, rel=1e-9)
+        within = by_hand["lower"] <= mean <= by_hand["upper"]
+        assert within is inside, (f"covariance {name}: NEES {mean:.2f}, bounds [{by_hand['lower']:.2f}, "
+                                  f"{by_hand['upper']:.2f}] for {by_hand['n_eff']:.0f} effective samples")
+
+
 @pytest.mark.parametrize("state_order", ["r_eci,v_eci,att", "dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z",
                                          "dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z,ea_x,ea_y,ea_z"])
 def test_nees_uses_full_covariance_when_present(runlog, tmp_path, state_order):
