@@ -16,6 +16,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import tomli_w
+
 from fgnav.errors import FgnavInputError
 
 DEG = math.pi / 180.0
@@ -354,8 +356,6 @@ def scenario_text_with(path: str | os.PathLike, overrides: dict[str, object] | N
     with a :class:`FgnavInputError` naming the file and the key; values are checked when the text is loaded.
     Campaigns and tests write the result next to their runs and load it with :func:`load_scenario`.
     """
-    import tomli_w
-
     path = Path(path)
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
