@@ -171,3 +171,75 @@ def test_rules_accept_the_allowed_direction():
               "import numpy as np\n")
     for module in ("fgnav.smoother.graph", "fgnav.baselines.ekf.filter", "fgnav.evaluate.metrics"):
         assert violations(module, source, False, known) == [], module
+
+
+def import_graph() -> dict[str, dict[str, int]]:
+    """Module -> {imported project module: first line}, imports at any depth included."""
+    known = set(MODULES)
+    graph: dict[str, dict[str, int]] = {}
+    for module, path in MODULES.items():
+        edges: dict[str, int] = {}
+        for line, name in imports_of(path.read_text(encoding="utf-8"), module, path.name == "__init__.py", known):
+            while name and name not in known:
+                name = name.rpartition(".")[0]
+            if name and name != module:
+                edges.setdefault(name, line)
+        graph[module] = edges
+    return graph
+
+
+def import_cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan 1972): each is an import cycle."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    cycles = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for nxt in graph.get(node, {}):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                member = stack.pop()
+                component.append(member)
+                if member == node:
+                    break
+            if len(component) > 1:
+                cycles.append(sorted(component))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return cycles
+
+
+def test_no_import_cycles():
+    """Two modules that import each other (even inside a function) are one model split in two: merge them or
+    move the shared part down a layer. A package's ``__init__`` re-exporting its own modules is not a cycle."""
+    graph = import_graph()
+    for module, edges in graph.items():
+        for name in list(edges):
+            if name.startswith(module + "."):  # a package re-exporting one of its own modules
+                del edges[name]
+    found = [" <-> ".join(f"{m} (imports {', '.join(f'{n}:{graph[m][n]}' for n in graph[m] if n in c)})" for m in c)
+             for c in import_cycles(graph)]
+    assert not found, "import cycles:\n" + "\n".join(found)
+
+
+def test_no_module_aliased_as_f_or_p():
+    """F and P mean the dynamics matrix and the covariance everywhere in the project: no module is imported as
+    ``F`` or ``P``."""
+    found = []
+    for module, path in MODULES.items():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import | ast.ImportFrom):
+                found += [f"{module}:{node.lineno} imports {a.name} as {a.asname}" for a in node.names
+                          if a.asname in ("F", "P")]
+    assert not found, "\n".join(found)
