@@ -151,7 +151,7 @@ def test_imports_follow_the_data(module):
     ("fgnav.evaluate.report", "import baselines.ekf\n", "fgnav.baselines.ekf (reference filter)"),
     ("fgnav.evaluate.report", "from fgnav.baselines import ekf\n", "fgnav.baselines.ekf (reference filter)"),
     ("fgnav.smoother.graph", "try:\n    from fgnav.starimage import camera\nexcept ImportError:\n    pass\n",
-     "fgnav.starimage (simulation)"),
+     "fgnav.starimage.camera (simulation)"),
     ("fgnav.baselines.ekf.filter", "from ...smoother import factors\n", "fgnav.smoother.factors (smoother)"),
     ("fgnav.sim", "if True:\n    from fgnav import methods\n", "fgnav.methods (method registry)"),
     ("fgnav.frames", "from fgnav.config import load_scenario\n", "fgnav.config (scenario configuration)"),
@@ -160,7 +160,7 @@ def test_imports_follow_the_data(module):
 def test_rules_catch_imports_against_the_data(module, source, expected):
     """The checker itself: imports hidden in functions, ``try`` and ``if`` blocks, relative imports and both
     spellings of the reference filter are all seen and refused."""
-    known = set(MODULES) | {"fgnav.smoother.factors", "fgnav.baselines.ekf"}
+    known = set(MODULES) | {"fgnav.smoother.factors", "fgnav.baselines.ekf", "fgnav.starimage.camera"}
     found = violations(module, source, False, known)
     assert len(found) == 1 and expected in found[0], found
 
