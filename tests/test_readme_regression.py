@@ -1,5 +1,5 @@
 """The README's headline table, guarded on a 1500 s cut of the paper's outage scenario (all six methods through
-the public pipeline: simulate_to_file -> run_methods -> evaluate_estimate).
+the public pipeline: simulate_to_file -> the method registry's runs -> evaluate_estimate).
 
 The cut: ``scenarios/lu2011_outage.toml`` for 1500 s, GNSS and star tracker out 0-300 s (the start, as in the
 paper) and 900-1300 s (one 400 s outage), seed 1 (the reference cut of the project's checks).
@@ -55,7 +55,7 @@ from scipy.stats import chi2
 
 from fgnav.evaluate.consistency import effective_samples, time_averaged_nees
 from fgnav.evaluate.metrics import NavErrors, evaluate_estimate, nees_samples
-from fgnav.methods import run_methods
+from fgnav.methods import plan_runs, run_estimates
 from fgnav.runlog import read_runlog
 from fgnav.sim import simulate_to_file
 
@@ -66,7 +66,6 @@ OUTAGES = ((0.0, 300.0), (900.0, 1300.0))
 FILTERS = ("ekf", "isam2-online")
 SMOOTHERS = ("ekf-rts", "batch", "isam2")
 METHODS = ("ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag")
-PARALLEL_GROUPS = (("isam2", "isam2-online", "batch"), ("ekf", "ekf-rts", "fixedlag"))
 FILTER_WINDOW = (600.0, 900.0)
 SMOOTHER_WINDOW = (400.0, 800.0)
 #: Covariance analysis of the scenario (README): RMS position (m), velocity (m/s), roll and pitch (rad).
@@ -155,10 +154,11 @@ def cut_run(tmp_path_factory):
     scenario = cut_scenario(tmp, "lu2011_outage", DURATION_S, outages=OUTAGES, seed=SEED)
     run, _ = simulate_to_file(scenario, tmp / "run.h5")
     log = read_runlog(run)
-    # the estimators run in two processes (the 2-core CI machine): about 15 s each for these two groups
+    # the four estimator runs (isam2 yields isam2-online, ekf-rts yields ekf) in two processes, the 2-core CI
+    # machine, longest first
     with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        groups = [pool.submit(run_methods, list(group), run) for group in PARALLEL_GROUPS]
-        estimates = {m: est for job in groups for m, est in job.result().items()}
+        jobs = [pool.submit(run_estimates, name, run) for name in plan_runs(METHODS)]
+        estimates = {m: est for job in jobs for m, est in job.result().items()}
     out = {}
     for method in METHODS:
         metrics, err, _ = evaluate_estimate(log, estimates[method])
