@@ -375,18 +375,18 @@ def scenario_text_with(path: str | os.PathLike, overrides: dict[str, object] | N
     valid = scenario_keys()
     for name in drop_tables:
         if name not in valid:
-            _unknown(path, f"[{name}]", "(dropped)", valid)
+            refuse_unknown_key(path, f"[{name}]", "(dropped)", valid)
         raw.pop(name, None)
     for dotted, value in (overrides or {}).items():
         section, _, key = dotted.partition(".")
         if section not in valid:
-            _unknown(path, f"[{section}]", value, valid)
+            refuse_unknown_key(path, f"[{section}]", value, valid)
         if not key:
             raw[section] = value
             continue
         if section == "outage":
             _fail(path, f"override {dotted!r}", value, "the [[outage]] list is replaced whole: override 'outage'")
         if key not in valid[section]:
-            _unknown(path, f"[{section}].{key}", value, valid[section])
+            refuse_unknown_key(path, f"[{section}].{key}", value, valid[section])
         raw.setdefault(section, {})[key] = value
     return tomli_w.dumps(raw)

@@ -21,7 +21,7 @@ SOURCE_TREE_ONLY = ("tools", "tests", "scenarios")
 
 #: Layer -> the module prefixes it holds (the longest matching prefix decides).
 LAYERS: dict[str, tuple[str, ...]] = {
-    "foundation": ("fgnav", "fgnav.errors", "fgnav.atomic", "fgnav.h5io"),
+    "foundation": ("fgnav.errors", "fgnav.atomic", "fgnav.h5io"),  # and the package itself, ``fgnav``
     "shared models": ("fgnav.constants", "fgnav.timescales", "fgnav.frames", "fgnav.gravity", "fgnav.orbit",
                       "fgnav.attitude", "fgnav.ephemerides", "fgnav.attitude_determination", "fgnav.gnss",
                       "fgnav.ins"),
@@ -32,6 +32,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "smoother": ("fgnav.smoother",),
     "navigation configuration": ("fgnav.navconfig",),
     "evaluation": ("fgnav.evaluate",),
+    "file tools": ("fgnav.export", "fgnav.fileinfo"),
     "method registry": ("fgnav.methods",),
     "orchestration": ("fgnav.pipeline", "fgnav.benchmark"),
     "command line": ("fgnav.cli", "fgnav.__main__"),
@@ -53,6 +54,7 @@ RULES: dict[str, tuple[set[str], str]] = {
     "navigation configuration": (_BELOW_ESTIMATORS | {"scenario configuration", "reference filter", "smoother"},
                                  "the navigation configuration maps TOML onto the estimators' option classes"),
     "evaluation": (_BELOW_ESTIMATORS, "the evaluation reads files (run log, estimate) with shared models only"),
+    "file tools": (_BELOW_ESTIMATORS | {"evaluation"}, "export and info read files; they run no stage"),
     "method registry": (_BELOW_ESTIMATORS | {"reference filter", "smoother", "navigation configuration"},
                         "the registry names estimators; it runs no simulation or evaluation"),
     "orchestration": (set(LAYERS) - {"command line"}, "orchestration sits under the command line only"),
@@ -65,8 +67,15 @@ def canonical(name: str) -> str:
     return f"fgnav.{name}" if name == "baselines" or name.startswith("baselines.") else name
 
 
+#: Estimators may use the sensor error models of ``fgnav.sensors`` (a star tracker's covariance), imported by
+#: name, but never its simulation functions (names starting with this).
+SENSOR_MODELS, SIMULATION_PREFIX = "fgnav.sensors", "simulate"
+
+
 def layer_of(module: str) -> str | None:
     """The layer holding ``module`` (longest matching prefix), None if it belongs to none."""
+    if module == "fgnav":
+        return "foundation"
     best, best_len = None, -1
     for layer, prefixes in LAYERS.items():
         for prefix in prefixes:
@@ -87,16 +96,17 @@ def project_modules() -> dict[str, Path]:
     return out
 
 
-def imports_of(source: str, module: str, is_package: bool, known: set[str]) -> list[tuple[int, str]]:
-    """(line, imported module) of every import in ``source``, at any depth (functions, ``if``, ``try``).
+def imports_of(source: str, module: str, is_package: bool, known: set[str]) -> list[tuple[int, str, str | None]]:
+    """(line, imported module, imported name or None) of every import in ``source``, at any depth (functions,
+    ``if``, ``try``).
 
-    Relative imports are resolved against ``module``; ``from a import b`` names ``a.b`` when that is a module of
-    the project, else ``a``. Names are canonical (see :func:`canonical`).
+    Relative imports are resolved against ``module``; ``from a import b`` is module ``a.b`` (name None) when
+    that is a module of the project, else module ``a`` and name ``b``. Names are canonical (see :func:`canonical`).
     """
     found = []
     for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
-            found += [(node.lineno, canonical(alias.name)) for alias in node.names]
+            found += [(node.lineno, canonical(alias.name), None) for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = module.split(".") if is_package else module.split(".")[:-1]
@@ -106,7 +116,7 @@ def imports_of(source: str, module: str, is_package: bool, known: set[str]) -> l
                 parent = canonical(node.module or "")
             for alias in node.names:
                 child = f"{parent}.{alias.name}"
-                found.append((node.lineno, child if child in known else parent))
+                found.append((node.lineno, child, None) if child in known else (node.lineno, parent, alias.name))
     return found
 
 
@@ -115,7 +125,8 @@ def violations(module: str, source: str, is_package: bool, known: set[str]) -> l
     own = layer_of(module)
     allowed, why = RULES[own]
     out = []
-    for line, name in sorted(set(imports_of(source, module, is_package, known))):
+    for line, name, symbol in sorted(set(imports_of(source, module, is_package, known)),
+                                     key=lambda item: (item[0], item[1], item[2] or "")):
         top = name.split(".")[0]
         if top in SOURCE_TREE_ONLY or (top not in ("fgnav", "baselines") and (ROOT / "tools" / f"{top}.py").exists()):
             out.append(f"{module}:{line} imports {name}: the package never imports the source tree's "
@@ -126,6 +137,11 @@ def violations(module: str, source: str, is_package: bool, known: set[str]) -> l
         target = layer_of(name)
         if target is None or target == own or target in allowed:
             continue
+        if (own in ("reference filter", "smoother") and name.startswith(SENSOR_MODELS + ".") and symbol
+                and not symbol.startswith(SIMULATION_PREFIX)):
+            continue
+        if symbol and symbol.startswith(SIMULATION_PREFIX):
+            name = f"{name}.{symbol}"
         out.append(f"{module}:{line} imports {name} ({target}): rule of {own}: {why}")
     return out
 
@@ -155,6 +171,10 @@ def test_imports_follow_the_data(module):
     ("fgnav.baselines.ekf.filter", "from ...smoother import factors\n", "fgnav.smoother.factors (smoother)"),
     ("fgnav.sim", "if True:\n    from fgnav import methods\n", "fgnav.methods (method registry)"),
     ("fgnav.frames", "from fgnav.config import load_scenario\n", "fgnav.config (scenario configuration)"),
+    ("fgnav.smoother.association", "from fgnav.sensors.imu import simulate_imu\n",
+     "fgnav.sensors.imu.simulate_imu (simulation)"),
+    ("fgnav.baselines.ekf.filter", "import fgnav.sensors.startracker\n", "fgnav.sensors.startracker (simulation)"),
+    ("fgnav.export", "from fgnav.smoother.batch import run_batch\n", "(smoother): rule of file tools"),
     ("fgnav.benchmark", "import bench_star\n", "the package never imports the source tree"),
 ])
 def test_rules_catch_imports_against_the_data(module, source, expected):
@@ -171,6 +191,8 @@ def test_rules_accept_the_allowed_direction():
               "import numpy as np\n")
     for module in ("fgnav.smoother.graph", "fgnav.baselines.ekf.filter", "fgnav.evaluate.metrics"):
         assert violations(module, source, False, known) == [], module
+    model = "from fgnav.sensors.startracker import star_tracker_covariance_body\n"
+    assert violations("fgnav.smoother.association", model, False, known) == [], "a sensor error model is shared"
 
 
 def import_graph() -> dict[str, dict[str, int]]:
@@ -179,7 +201,7 @@ def import_graph() -> dict[str, dict[str, int]]:
     graph: dict[str, dict[str, int]] = {}
     for module, path in MODULES.items():
         edges: dict[str, int] = {}
-        for line, name in imports_of(path.read_text(encoding="utf-8"), module, path.name == "__init__.py", known):
+        for line, name, _ in imports_of(path.read_text(encoding="utf-8"), module, path.name == "__init__.py", known):
             while name and name not in known:
                 name = name.rpartition(".")[0]
             if name and name != module:
