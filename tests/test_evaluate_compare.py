@@ -88,7 +88,6 @@ def _short_scenario(tmp_path):
 
 
 def test_compare_scenario_with_seeds_aggregates_and_finds_the_scenario_outages(tmp_path):
-    pytest.importorskip("fgnav.orbit")
     scenario = _short_scenario(tmp_path)
     doc = run_compare(scenario, ["ekf", "batch"], tmp_path / "out", seeds=[1, 2], jobs=1, progress=False,
                       runner=stand_in_runner, write_rrd=False)
@@ -109,7 +108,6 @@ def test_compare_scenario_with_seeds_aggregates_and_finds_the_scenario_outages(t
 
 def test_metrics_json_of_real_ekf_agree_with_recomputation_from_the_files(tmp_path):
     """Short simulated run, the real EKF; pos/vel RMS recomputed with h5py and numpy from the files."""
-    pytest.importorskip("baselines.ekf")
     import h5py
 
     scenario = _short_scenario(tmp_path)
