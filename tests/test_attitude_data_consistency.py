@@ -45,7 +45,7 @@ def test_noise_free_gyro_and_star_tracker_reproduce_truth_attitude(tmp_path):
              "gyro_misalignment_sigma_arcsec": "0.0", "noise_cross_arcsec": "0.001", "noise_roll_arcsec": "0.001"}
     log, _ = build_runlog(load_scenario(_scenario(tmp_path, 300.0, quiet)))
     tr = log.truth
-    dt = 1.0 / log.imu.attrs["rate_hz"]
+    dt = 1.0 / log.imu.spec.rate_hz
     q_ins = integrate_attitude(tr.q_ib[0], log.imu.gyro, dt)
     e_ins = np.abs(att.attitude_error_body(tr.q_ib, q_ins)).max(axis=0) / ARCSEC
     assert np.all(e_ins < 0.01), f"strapdown attitude from the gyro vs truth: max {e_ins} arcsec, bound 0.01"
@@ -67,14 +67,14 @@ def attitude_covariance(log, dt: float = 1.0) -> tuple[np.ndarray, np.ndarray, n
     sigma_g^2/rate, 2 sigma_b^2/tau; Van Loan discretisation), star updates dtheta + e_b, e_b ~ N(0, R_bs diag
     R_bs^T) at the /star epochs. The accelerometer senses no specific force in free fall, so nothing else
     couples into attitude to first order (the 1 m GNSS lever arm against 15 m pseudoranges is negligible)."""
-    a, sa, ini = log.imu.attrs, log.star.attrs, log.initial
-    tau = a["gyro_bias_tau_s"]
-    qc = np.diag([a["gyro_noise_sigma"] ** 2 / a["rate_hz"]] * 3 + [2.0 * a["gyro_bias_sigma"] ** 2 / tau] * 3)
+    a, sa, ini = log.imu.spec, log.star.spec, log.initial
+    tau = a.gyro_bias_tau_s
+    qc = np.diag([a.gyro_noise_sigma ** 2 / a.rate_hz] * 3 + [2.0 * a.gyro_bias_sigma ** 2 / tau] * 3)
     t = np.arange(0.0, log.truth.t[-1] + 1e-9, dt)
-    w = log.truth.w_ib_b[np.rint(t * a["rate_hz"]).astype(int)]
+    w = log.truth.w_ib_b[np.rint(t * a.rate_hz).astype(int)]
     measured = np.isin(np.rint(t / dt).astype(int), np.rint(log.star.t / dt).astype(int))
-    r_bs = att.quat_to_rotmat(np.asarray(sa["q_bs"], float))
-    r = r_bs @ np.diag([sa["sigma_cross"] ** 2, sa["sigma_cross"] ** 2, sa["sigma_roll"] ** 2]) @ r_bs.T
+    r_bs = att.quat_to_rotmat(sa.q_bs)
+    r = r_bs @ np.diag([sa.sigma_cross ** 2, sa.sigma_cross ** 2, sa.sigma_roll ** 2]) @ r_bs.T
     h = np.hstack([np.eye(3), np.zeros((3, 3))])
     g = np.diag([-1.0] * 3 + [1.0] * 3)
     p = np.diag(np.r_[ini.sigma_att**2, ini.sigma_gyro_bias**2])

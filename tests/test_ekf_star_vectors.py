@@ -50,7 +50,7 @@ def test_vector_coupled_attitude_errors_within_own_sigmas(image_run):
     kind = mon["meas_kind"]
     assert not np.any(kind == 2), "quaternion updates ran in vector mode"
     n_vec = int(np.sum(kind == 3))
-    assert n_vec == len(log.star_vectors["t"]), f"{n_vec} star-vector monitor rows for {len(log.star_vectors['t'])}"
+    assert n_vec == len(log.star_vectors.t), f"{n_vec} star-vector monitor rows for {len(log.star_vectors.t)}"
     assert vec.attrs["n_star_vector_used"] + vec.attrs["n_star_vector_rejected"] == n_vec
     nis = mon["meas_nis"][kind == 3]
     assert 1.5 < np.mean(nis) < 2.5, f"mean star-vector NIS {np.mean(nis):.2f}, expected about 2 (2 dof)"

@@ -57,8 +57,8 @@ def test_accelerometer_senses_no_gravity_in_free_fall(short_run):
     # specific force is zero without drag: the output is bias + noise, far below gravity (8.4 m/s^2 here)
     mean = log.imu.accel.mean(axis=0)
     err = mean - log.truth.accel_bias.mean(axis=0)
-    sigma_mean = log.imu.attrs["accel_noise_sigma"] / np.sqrt(len(log.imu.t))
-    assert np.all(np.abs(err) < 5 * sigma_mean + 3 * log.imu.attrs["accel_resolution"] / np.sqrt(12)), (err, sigma_mean)
+    sigma_mean = log.imu.spec.accel_noise_sigma / np.sqrt(len(log.imu.t))
+    assert np.all(np.abs(err) < 5 * sigma_mean + 3 * log.imu.spec.accel_resolution / np.sqrt(12)), (err, sigma_mean)
 
 
 def test_same_seed_same_run_and_streams_are_independent(tmp_path):
@@ -123,7 +123,7 @@ def test_real_broadcast_file_scenario_has_no_rows_in_outages(tmp_path, shared_da
     out = tmp_path / "brdc.h5"
     assert main(["simulate", str(sc), "-o", str(out), "-q"]) == 0
     log = read_runlog(out)
-    assert log.gnss.attrs["ephemeris_source"] == "rinex:brdc0010.22n"
+    assert log.gnss.spec.ephemeris_source == "rinex:brdc0010.22n"
     inside = (log.gnss.t >= 50.0) & (log.gnss.t < 120.0)
     assert not inside.any()
     per_epoch = np.unique(log.gnss.t, return_counts=True)[1]
@@ -138,7 +138,7 @@ def test_real_broadcast_file_scenario_has_no_rows_in_outages(tmp_path, shared_da
     k = np.rint(log.gnss.t * 100).astype(int)
     earth = EarthOrientation(log.epoch_gps_s, -1.0, 201.0)
     sats = transmit_states_eci(eph, earth, log.epoch_gps_s, log.gnss.t, log.gnss.prn, log.truth.r_eci[k])
-    lever = np.einsum("nij,j->ni", quat_to_rotmat(log.truth.q_ib[k]), log.gnss.attrs["lever_arm_b"])
+    lever = np.einsum("nij,j->ni", quat_to_rotmat(log.truth.q_ib[k]), log.gnss.spec.lever_arm_b)
     sats_lever = transmit_states_eci(eph, earth, log.epoch_gps_s, log.gnss.t, log.gnss.prn, log.truth.r_eci[k] + lever)
     err = np.linalg.norm(sats_lever.sat_pos_eci - log.gnss.sat_pos_eci, axis=1)
     assert err.max() < 1e-3, f"satellite positions from the logged ephemeris differ by {err.max():.2e} m"

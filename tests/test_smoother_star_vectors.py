@@ -44,8 +44,8 @@ def test_vector_factors_attitude_errors_within_own_sigmas(image_run):
     assert lo < nees < hi, f"attitude NEES {nees:.2f} outside [{lo:.2f}, {hi:.2f}] ({dof:.0f} effective dof)"
     kind = vec.monitor["meas_kind"]
     assert not np.any(kind == 2), "rotation priors in the graph in vector mode"
-    assert np.sum(kind == 3) == len(log.star_vectors["t"])
-    assert vec.attrs["n_star_vector_used"] == len(log.star_vectors["t"]), "stars screened out of a clean log"
+    assert np.sum(kind == 3) == len(log.star_vectors.t)
+    assert vec.attrs["n_star_vector_used"] == len(log.star_vectors.t), "stars screened out of a clean log"
 
 
 def test_vector_factors_at_least_as_accurate_as_rotation_priors(image_run):
