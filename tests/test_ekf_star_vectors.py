@@ -12,7 +12,7 @@ import shutil
 import h5py
 import numpy as np
 import pytest
-from scenario_cuts import cut_scenario, effective_samples, state_errors
+from scenario_cuts import effective_samples, state_errors
 from scipy.stats import chi2
 
 from baselines.ekf import EkfOptions, run_ekf
@@ -20,16 +20,12 @@ from fgnav import attitude as att
 from fgnav.estimate import MeasKind, MeasStatus
 from fgnav.runlog import read_runlog
 
-DURATION_S = 200.0
 SETTLED_S = 30.0  # the 0.1 deg initial attitude error is gone after the first frames; the gyro bias settles later
 
 
 @pytest.fixture(scope="module")
-def image_run(tmp_path_factory):
-    from fgnav.sim import simulate_to_file
-
-    tmp = tmp_path_factory.mktemp("ekf_star_vectors")
-    path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_star_image", DURATION_S, file_name="img.toml"), tmp / "run.h5")
+def image_run(star_image_run):
+    path = star_image_run
     log = read_runlog(path)
     assert log.star_vectors is not None and log.star.cov is not None
     vec = run_ekf(path, EkfOptions(use_star_vectors=True))["ekf"]
@@ -64,7 +60,7 @@ def test_vector_coupled_attitude_errors_within_own_sigmas(image_run):
     kind = mon["meas_kind"]
     assert not np.any(kind == MeasKind.STAR), "quaternion updates ran in vector mode"
     n_vec = int(np.sum(kind == MeasKind.STAR_VECTOR))
-    assert n_vec == len(log.star_vectors["t"]), f"{n_vec} star-vector monitor rows for {len(log.star_vectors['t'])}"
+    assert n_vec == len(log.star_vectors.t), f"{n_vec} star-vector monitor rows for {len(log.star_vectors.t)}"
     assert vec.attrs["n_star_vector_used"] + vec.attrs["n_star_vector_rejected"] == n_vec
     nis = mon["meas_nis"][kind == MeasKind.STAR_VECTOR]
     assert 1.5 < np.mean(nis) < 2.5, f"mean star-vector NIS {np.mean(nis):.2f}, expected about 2 (2 dof)"
@@ -110,10 +106,10 @@ def test_misidentified_star_is_gated(tmp_path, image_run):
     path, log, vec, _, _ = image_run
     assert vec.attrs["n_star_vector_rejected"] == 0, "clean log already has rejected star vectors"
     sv = log.star_vectors
-    rows = np.flatnonzero(sv["t"] == 150.0)
+    rows = np.flatnonzero(sv.t == 150.0)
     assert rows.size >= 5, f"{rows.size} stars at t = 150 s"
     bad, other = int(rows[0]), int(rows[1])
-    sep = np.degrees(np.arccos(np.clip(sv["catalog"][bad] @ sv["catalog"][other], -1, 1)))
+    sep = np.degrees(np.arccos(np.clip(sv.catalog[bad] @ sv.catalog[other], -1, 1)))
     corrupt = tmp_path / "corrupt.h5"
     shutil.copyfile(path, corrupt)
     with h5py.File(corrupt, "r+") as h5:
@@ -123,7 +119,7 @@ def test_misidentified_star_is_gated(tmp_path, image_run):
     est = run_ekf(corrupt, EkfOptions(use_star_vectors=True))["ekf"]
     mon = est.monitor
     at = np.flatnonzero((mon["meas_t"] == 150.0) & (mon["meas_kind"] == MeasKind.STAR_VECTOR))
-    j = at[mon["meas_prn"][at] == sv["hip"][bad]]
+    j = at[mon["meas_prn"][at] == sv.hip[bad]]
     gated = j.size == 1 and mon["meas_status"][j[0]] == MeasStatus.GATED
     assert gated, f"misidentified star ({sep:.2f} deg off) not gated"
     assert est.attrs["n_star_vector_rejected"] == 1, f"{est.attrs['n_star_vector_rejected']} rejected, expected 1"

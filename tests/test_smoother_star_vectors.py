@@ -12,7 +12,7 @@ import shutil
 import h5py
 import numpy as np
 import pytest
-from scenario_cuts import cut_scenario, effective_samples, state_errors
+from scenario_cuts import effective_samples, state_errors
 from scipy.stats import chi2
 
 from fgnav import attitude as att
@@ -21,15 +21,10 @@ from fgnav.runlog import read_runlog
 from fgnav.smoother.batch import run_batch
 from fgnav.smoother.options import SmootherOptions
 
-DURATION_S = 120.0
-
 
 @pytest.fixture(scope="module")
-def image_run(tmp_path_factory):
-    from fgnav.sim import simulate_to_file
-
-    tmp = tmp_path_factory.mktemp("batch_star_vectors")
-    path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_star_image", DURATION_S, file_name="img.toml"), tmp / "run.h5")
+def image_run(star_image_run):
+    path = star_image_run
     log = read_runlog(path)
     assert log.star_vectors is not None and log.star.cov is not None
     return path, log, run_batch(path, SmootherOptions(use_star_vectors=True))["batch"], run_batch(path)["batch"]
@@ -49,8 +44,8 @@ def test_vector_factors_attitude_errors_within_own_sigmas(image_run):
     assert lo < nees < hi, f"attitude NEES {nees:.2f} outside [{lo:.2f}, {hi:.2f}] ({dof:.0f} effective dof)"
     kind = vec.monitor["meas_kind"]
     assert not np.any(kind == 2), "rotation priors in the graph in vector mode"
-    assert np.sum(kind == 3) == len(log.star_vectors["t"])
-    assert vec.attrs["n_star_vector_used"] == len(log.star_vectors["t"]), "stars screened out of a clean log"
+    assert np.sum(kind == 3) == len(log.star_vectors.t)
+    assert vec.attrs["n_star_vector_used"] == len(log.star_vectors.t), "stars screened out of a clean log"
 
 
 def test_vector_factors_at_least_as_accurate_as_rotation_priors(image_run):
