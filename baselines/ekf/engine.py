@@ -18,8 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from baselines.ekf import model
-from baselines.ekf.measurements import ALL_STATES
-from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, R_IDX, TH_IDX, V_IDX
+from baselines.ekf.model import ALL_STATES, BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, R_IDX, TH_IDX, V_IDX
 from fgnav import attitude as att
 from fgnav import ins
 from fgnav.errors import FgnavInputError

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from baselines.ekf import model
-from baselines.ekf.model import CD_IDX, R_IDX, TH_IDX, V_IDX
+from baselines.ekf.model import ALL_STATES, CD_IDX, R_IDX, TH_IDX, V_IDX
 from fgnav import attitude as att
 from fgnav.attitude_determination import star_vector_residual
 from fgnav.errors import FgnavInputError
@@ -39,9 +39,6 @@ class MeasMeta(NamedTuple):
     t: float
     kind: MeasKind
     prn: int
-
-
-ALL_STATES = slice(None)
 
 
 class Measurement(NamedTuple):

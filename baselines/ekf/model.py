@@ -46,6 +46,8 @@ BA_IDX = slice(12, 15)
 CB_IDX = 15
 CD_IDX = 16
 EA_IDX = slice(17, 20)
+ALL_STATES = slice(None)
+"""Every column of the error state (a measurement Jacobian that may depend on any state)."""
 STATE_ORDER = ("dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z,bg_x,bg_y,bg_z,ba_x,ba_y,ba_z,"
                "clock_bias,clock_drift")
 """Covariance state order (SI: m, m/s, rad body-frame right perturbation, rad/s, m/s^2, m, m/s)."""
