@@ -23,7 +23,7 @@ from fgnav.errors import FgnavInputError
 from fgnav.h5io import atomic_h5, open_checked, read_array, read_attrs, write_attrs, write_dataset
 
 FORMAT = "fgnav-estimate"
-VERSION = 1
+VERSION = 2
 
 _FIELDS = {
     "r_eci": (3, "m"),
@@ -38,6 +38,8 @@ _FIELDS = {
     "sigma_att": (3, "rad"),
 }
 _BLOCKS = {"cov_r": "m^2", "cov_v": "(m/s)^2", "cov_att": "rad^2"}
+#: NaN in these means "not estimated" (covariances switched off; no clock without GNSS).
+_MAY_BE_NAN = ("sigma_r", "sigma_v", "sigma_att", "clock_bias", "clock_drift")
 
 #: Monitor arrays: per epoch (``t``, ``n_gnss_used``, ``n_gnss_rejected``, ``star_used``, ``cov_min_eig``,
 #: ``cov_asymmetry``, ``cov_condition``) and per measurement (``meas_t``, ``meas_prn``, ``meas_kind``
@@ -92,9 +94,9 @@ class Estimate:
     sigma_r: np.ndarray
     sigma_v: np.ndarray
     sigma_att: np.ndarray
-    cov_r: np.ndarray | None = None
-    cov_v: np.ndarray | None = None
-    cov_att: np.ndarray | None = None
+    cov_r: np.ndarray
+    cov_v: np.ndarray
+    cov_att: np.ndarray
     cov: np.ndarray | None = None
     state_order: str | None = None
     run_log: str = ""
@@ -111,12 +113,10 @@ class Estimate:
                 raise ValueError(f"Estimate.{name} has shape {arr.shape}, expected {expected}")
             setattr(self, name, arr)
         for name in _BLOCKS:
-            block = getattr(self, name)
-            if block is not None:
-                block = np.asarray(block, dtype=float)
-                if block.shape != (n, 3, 3):
-                    raise ValueError(f"Estimate.{name} has shape {block.shape}, expected {(n, 3, 3)}")
-                setattr(self, name, block)
+            block = np.asarray(getattr(self, name), dtype=float)
+            if block.shape != (n, 3, 3):
+                raise ValueError(f"Estimate.{name} has shape {block.shape}, expected {(n, 3, 3)}")
+            setattr(self, name, block)
         self.t = np.asarray(self.t, dtype=float)
 
 
@@ -135,8 +135,7 @@ def write_estimate(path: str | os.PathLike, est: Estimate) -> Path:
         for name, (_, units) in _FIELDS.items():
             write_dataset(h5, name, getattr(est, name), units)
         for name, units in _BLOCKS.items():
-            if getattr(est, name) is not None:
-                write_dataset(h5, name, getattr(est, name), units)
+            write_dataset(h5, name, getattr(est, name), units)
         if est.cov is not None:
             write_dataset(h5, "cov", est.cov, "SI (see state_order)")
             h5["cov"].attrs["state_order"] = est.state_order or ""
@@ -158,10 +157,11 @@ def read_estimate(path: str | os.PathLike, load_cov: bool = True) -> Estimate:
         values = {}
         for name, (width, _) in _FIELDS.items():
             shape = (len(t),) if width == 0 else (len(t), width)
-            values[name] = read_array(path, h5, name, lambda s, shape=shape: s == shape, str(shape))
+            values[name] = read_array(path, h5, name, lambda s, shape=shape: s == shape, str(shape),
+                                      finite=name not in _MAY_BE_NAN)
         for name in _BLOCKS:
             values[name] = read_array(path, h5, name, lambda s: s == (len(t), 3, 3), f"({len(t)}, 3, 3)",
-                                      required=False)
+                                      finite=False)
         cov = state_order = None
         if load_cov and "cov" in h5:
             cov = h5["cov"][()]

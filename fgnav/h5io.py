@@ -92,8 +92,11 @@ def read_array(
     shape_check: Callable[[tuple], bool] | None = None,
     shape_text: str = "",
     required: bool = True,
+    finite: bool = True,
 ) -> np.ndarray | None:
-    """Read ``group/name`` as a numpy array, with a clear error naming the file and dataset when it is bad."""
+    """Read ``group/name`` as a numpy array, with a clear error naming the file and dataset when it is bad.
+
+    ``finite``: refuse NaN and infinite values (off where NaN means "not computed", e.g. a covariance)."""
     if name not in group:
         if required:
             raise FgnavInputError(f"{path}: dataset '{group.name.rstrip('/')}/{name}' is missing")
@@ -103,7 +106,7 @@ def read_array(
         raise FgnavInputError(
             f"{path}: dataset '{group.name.rstrip('/')}/{name}' has shape {arr.shape}, expected {shape_text}"
         )
-    if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+    if finite and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
         bad = int(np.count_nonzero(~np.isfinite(arr)))
         raise FgnavInputError(f"{path}: dataset '{group.name.rstrip('/')}/{name}' holds {bad} non-finite values")
     return arr

@@ -166,9 +166,8 @@ class ImuLog:
     spec: ImuSpec
     info: dict = field(default_factory=dict)
 
-    @property
-    def attrs(self) -> dict:
-        """Spec and info as one flat dict, the file's attribute layout."""
+    def file_attrs(self) -> dict:
+        """Spec and info as one flat dict, the group's attributes in the file."""
         return {**_spec_attrs(self.spec), **self.info}
 
     @classmethod
@@ -184,7 +183,7 @@ class ImuLog:
                    info=_info(attrs, ImuSpec))
 
     def write(self, g: h5py.Group) -> None:
-        write_attrs(g, self.attrs)
+        write_attrs(g, self.file_attrs())
         for name in ("t", "gyro", "accel"):
             write_dataset(g, name, getattr(self, name), UNITS[name])
 
@@ -202,9 +201,8 @@ class GnssLog:
     sat_clock: np.ndarray | None = None
     info: dict = field(default_factory=dict)
 
-    @property
-    def attrs(self) -> dict:
-        """Spec and info as one flat dict, the file's attribute layout."""
+    def file_attrs(self) -> dict:
+        """Spec and info as one flat dict, the group's attributes in the file."""
         return {**_spec_attrs(self.spec), **self.info}
 
     @classmethod
@@ -227,7 +225,7 @@ class GnssLog:
         )
 
     def write(self, g: h5py.Group) -> None:
-        write_attrs(g, self.attrs)
+        write_attrs(g, self.file_attrs())
         for name in ("t", "prn", "pseudorange", "pseudorange_rate", "sat_pos_eci", "sat_clock"):
             value = getattr(self, name)
             if value is not None:
@@ -256,9 +254,8 @@ class StarLog:
     cov: np.ndarray | None = None
     info: dict = field(default_factory=dict)
 
-    @property
-    def attrs(self) -> dict:
-        """Spec and info as one flat dict, the file's attribute layout."""
+    def file_attrs(self) -> dict:
+        """Spec and info as one flat dict, the group's attributes in the file."""
         return {**_spec_attrs(self.spec), **self.info}
 
     @classmethod
@@ -274,7 +271,7 @@ class StarLog:
                    spec=_spec_from_attrs(StarSpec, path, "star", attrs), cov=cov, info=_info(attrs, StarSpec))
 
     def write(self, g: h5py.Group) -> None:
-        write_attrs(g, self.attrs)
+        write_attrs(g, self.file_attrs())
         write_dataset(g, "t", self.t, "s")
         write_dataset(g, "q_ib", self.q_ib, "1")
         if self.cov is not None:
@@ -296,15 +293,6 @@ class StarVectorLog:
     catalog: np.ndarray
     sigma: np.ndarray
     hip: np.ndarray
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return getattr(self, name)
-
-    def __contains__(self, name: str) -> bool:
-        return name in ("t", "frame", "body", "catalog", "sigma", "hip")
-
-    def get(self, name: str, default=None):
-        return getattr(self, name) if name in self else default
 
     def __len__(self) -> int:
         return len(self.t)

@@ -125,7 +125,7 @@ def test_estimator_attitude_sigmas_equal_gyro_star_linear_covariance(short_run, 
     if method == "ekf":
         from baselines.ekf import run_ekf
 
-        est = run_ekf(path)
+        est = run_ekf(path)["ekf"]
     else:
         from fgnav.smoother import run_batch
 

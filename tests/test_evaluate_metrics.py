@@ -86,9 +86,14 @@ def make_runlog(path: Path, t_end=1200.0, truth_dt=0.1, gaps=((0.0, 200.0), (700
     return log
 
 
+def _diag_blocks(sigma: np.ndarray) -> np.ndarray:
+    return np.einsum("ni,ij->nij", np.asarray(sigma, float) ** 2, np.eye(3))
+
+
 def make_estimate(path: Path, log: RunLog, dr, dv, dtheta, t=None, sigma_r=1.0, sigma_v=0.01, sigma_att=1e-4,
-                  method="ekf", cov=None, state_order=None, wall_time_s=1.5) -> Estimate:
-    """Estimate = truth + known errors at truth epochs ``t`` (default 1 Hz); dtheta: R_true = R_est Exp(dtheta)."""
+                  method="ekf", cov_r=None, wall_time_s=1.5) -> Estimate:
+    """Estimate = truth + known errors at truth epochs ``t`` (default 1 Hz); dtheta: R_true = R_est Exp(dtheta).
+    Covariance blocks diag(sigma^2), or the position block ``cov_r`` (3,3) when given."""
     tr = log.truth
     t = np.arange(0.0, tr.t[-1] + 1e-9, 1.0) if t is None else t
     idx = np.searchsorted(tr.t, t - 1e-9)
@@ -99,7 +104,10 @@ def make_estimate(path: Path, log: RunLog, dr, dv, dtheta, t=None, sigma_r=1.0, 
                    q_ib=q_est, gyro_bias=np.zeros((n, 3)), accel_bias=np.zeros((n, 3)), clock_bias=np.full(n, 2.0),
                    clock_drift=np.zeros(n), sigma_r=np.broadcast_to(sigma_r, (n, 3)),
                    sigma_v=np.broadcast_to(sigma_v, (n, 3)), sigma_att=np.broadcast_to(sigma_att, (n, 3)),
-                   cov=cov, state_order=state_order, run_log=str(path), wall_time_s=wall_time_s)
+                   cov_r=_diag_blocks(np.broadcast_to(sigma_r, (n, 3))) if cov_r is None else np.tile(cov_r, (n, 1, 1)),
+                   cov_v=_diag_blocks(np.broadcast_to(sigma_v, (n, 3))),
+                   cov_att=_diag_blocks(np.broadcast_to(sigma_att, (n, 3))), run_log=str(path),
+                   wall_time_s=wall_time_s)
     write_estimate(path, est)
     return est
 
@@ -208,10 +216,11 @@ def test_nees_of_errors_drawn_from_stated_sigmas_within_chi2_bounds(runlog, tmp_
     make_estimate(tmp_path / "e.h5", log, dr=rng.normal(0, sr, (n, 3)), dv=rng.normal(0, sv, (n, 3)),
                   dtheta=rng.normal(0, sa, (n, 3)), sigma_r=sr, sigma_v=sv, sigma_att=sa)
     nees = metrics.evaluate_files(path, tmp_path / "e.h5")["nees"]
-    lo, hi = chi2.ppf([0.025, 0.975], 3 * n) / n
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * n) / n  # white errors: N_eff ~ N, so about the independent bounds
     for key in ("pos", "vel", "att"):
         assert nees[key]["n"] == n
-        np.testing.assert_allclose([nees[key]["lower95"], nees[key]["upper95"]], [lo, hi], rtol=1e-9)
+        assert 0.8 * n < nees[key]["n_eff"] <= n, nees[key]
+        np.testing.assert_allclose([nees[key]["lower95"], nees[key]["upper95"]], [lo, hi], rtol=0.01)
         assert lo <= nees[key]["mean"] <= hi, f"NEES {key} = {nees[key]['mean']:.3f} outside [{lo:.3f}, {hi:.3f}]"
         assert nees[key]["within"] is True
     # the same errors judged with sigmas half as large: NEES about 4, outside the bounds
@@ -244,26 +253,24 @@ def test_nees_of_correlated_errors_within_effective_sample_bounds(runlog, tmp_pa
                                   f"{by_hand['upper']:.2f}] for {by_hand['n_eff']:.0f} effective samples")
 
 
-@pytest.mark.parametrize("state_order", ["r_eci,v_eci,att", "dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z",
-                                         "dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z,ea_x,ea_y,ea_z"])
-def test_nees_uses_full_covariance_when_present(runlog, tmp_path, state_order):
+def test_nees_uses_the_full_position_block(runlog, tmp_path):
+    """Correlated position errors judged with their full 3x3 covariance: the NEES is e^T P^-1 e per sample; the
+    same errors with only the diagonal of P give the sum of squares over the sigmas instead."""
     path, log = runlog
     rng = np.random.default_rng(5)
     n = 1201
     a = rng.normal(size=(3, 3))
     p_pos = a @ a.T + np.eye(3)
     dr = rng.multivariate_normal(np.zeros(3), p_pos, n)
-    size = 12 if "ea_x" in state_order else 9
-    cov = np.zeros((n, size, size))
-    cov[:, 0:3, 0:3] = p_pos
-    cov[:, 3:6, 3:6] = np.eye(3) * 1e-4
-    cov[:, 6:9, 6:9] = np.eye(3) * 1e-8
-    cov[:, 9:, 9:] = np.eye(size - 9) * 1e-10
-    make_estimate(tmp_path / "e.h5", log, dr=dr, dv=0.0, dtheta=0.0, cov=cov, state_order=state_order)
+    make_estimate(tmp_path / "e.h5", log, dr=dr, dv=0.0, dtheta=0.0, sigma_r=np.sqrt(np.diag(p_pos)), cov_r=p_pos)
     nees = metrics.evaluate_files(path, tmp_path / "e.h5")["nees"]
-    assert nees["source"] == "cov"
     by_hand = np.mean(np.einsum("ni,ij,nj->n", dr, np.linalg.inv(p_pos), dr))
     np.testing.assert_allclose(nees["pos"]["mean"], by_hand, rtol=1e-9)
+    diagonal_only = np.mean(np.sum(dr**2 / np.diag(p_pos), axis=1))
+    make_estimate(tmp_path / "d.h5", log, dr=dr, dv=0.0, dtheta=0.0, sigma_r=np.sqrt(np.diag(p_pos)))
+    diag_nees = metrics.evaluate_files(path, tmp_path / "d.h5")["nees"]["pos"]["mean"]
+    np.testing.assert_allclose(diag_nees, diagonal_only, rtol=1e-9)
+    assert abs(diag_nees - by_hand) > 1e-3, "the off-diagonal terms must change the NEES"
 
 
 def test_non_overlapping_files_refused_naming_both(runlog, tmp_path):

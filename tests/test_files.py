@@ -89,7 +89,8 @@ def test_estimate_round_trip_and_shape_check(tmp_path):
         method="ekf", epoch_gps_s=1325037600, t=np.arange(n, dtype=float), r_eci=np.ones((n, 3)),
         v_eci=np.ones((n, 3)), q_ib=np.tile([1.0, 0, 0, 0], (n, 1)), gyro_bias=np.zeros((n, 3)),
         accel_bias=np.zeros((n, 3)), clock_bias=np.zeros(n), clock_drift=np.zeros(n), sigma_r=np.ones((n, 3)),
-        sigma_v=np.ones((n, 3)), sigma_att=np.ones((n, 3)), cov=np.tile(np.eye(17), (n, 1, 1)),
+        sigma_v=np.ones((n, 3)), sigma_att=np.ones((n, 3)), cov_r=np.tile(np.eye(3), (n, 1, 1)),
+        cov_v=np.tile(np.eye(3), (n, 1, 1)), cov_att=np.tile(np.eye(3), (n, 1, 1)), cov=np.tile(np.eye(17), (n, 1, 1)),
         state_order="dr3 dv3 dth3 bg3 ba3 cb cd", wall_time_s=1.5, attrs={"n_gated": 2},
         monitor={"t": np.arange(n, dtype=float), "n_gnss_used": np.full(n, 8)},
     )

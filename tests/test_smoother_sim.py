@@ -57,7 +57,7 @@ def test_smoother_bridges_outage_better_than_ekf(sim_run):
     from baselines.ekf import run_ekf
 
     path, log, batch, _, online = sim_run
-    ekf = run_ekf(path)
+    ekf = run_ekf(path)["ekf"]
     inside = (batch.t >= OUTAGE[0]) & (batch.t < OUTAGE[1])
     e_b = np.linalg.norm(state_errors(batch, log)[0], axis=1)
     k = np.searchsorted(ekf.t, batch.t[inside] - 1e-9)

@@ -32,11 +32,11 @@ Re-convergence after an outage ending at ``t_end``: the threshold is ``reconverg
 first ``t >= t_end`` from which the 3-D position error stays below the threshold for ``settle_s`` (60 s, or
 until the next outage / end of data), minus ``t_end``; ``None`` when it never does.
 
-NEES: per sample ``e^T P^-1 e`` (3 dof) with ``P`` the 3x3 block of the estimate's full covariance when present
-(``cov`` with a parsable ``state_order``), else ``diag(sigma^2)``. The time average over ``N`` samples is
-compared with the two-sided 95 % bounds ``chi2.ppf([0.025, 0.975], 3 N) / N`` (Bar-Shalom, Li, Kirubarajan,
-*Estimation with Applications to Tracking and Navigation*, 2001, sec. 5.4). Errors are correlated in time, so
-the bounds are a consistency indication, not a strict test.
+NEES: per sample ``e^T P^-1 e`` (3 dof) with ``P`` the estimate's 3x3 covariance block (``cov_r``, ``cov_v``,
+``cov_att``, which every method writes), so every estimator is judged the same way. The time average is
+compared with the two-sided 95 % bounds ``chi2.ppf([0.025, 0.975], 3 N_eff) / N_eff`` (Bar-Shalom, Li,
+Kirubarajan, *Estimation with Applications to Tracking and Navigation*, 2001, sec. 5.4), with ``N_eff`` the
+effective number of independent samples of the correlated NEES series (:mod:`fgnav.evaluate.consistency`).
 """
 
 from __future__ import annotations
@@ -44,17 +44,16 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import chi2
 
 from fgnav.atomic import write_text_atomic
 from fgnav.attitude import attitude_error_body
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate, read_estimate
+from fgnav.evaluate.consistency import effective_samples, nees_bounds_effective
 from fgnav.frames import rot_j2000_to_ric
 from fgnav.runlog import RunLog, read_runlog
 
@@ -208,67 +207,6 @@ def measurement_windows(
 
 
 # ----------------------------------------------------------------------------------------------- errors
-_STATE_SIZES = {
-    "r": 3, "pos": 3, "position": 3, "r_eci": 3, "dr": 3, "p": 3,
-    "v": 3, "vel": 3, "velocity": 3, "v_eci": 3, "dv": 3,
-    "att": 3, "theta": 3, "dtheta": 3, "rot": 3, "attitude": 3, "q": 3, "phi": 3, "q_ib": 3,
-    "bg": 3, "gyro_bias": 3, "ba": 3, "accel_bias": 3,
-    "clock_bias": 1, "clk": 1, "dt": 1, "b": 1, "clock": 1, "cb": 1,
-    "clock_drift": 1, "drift": 1, "ddt": 1, "cd": 1,
-}
-_BLOCK_NAMES = {
-    "pos": ("r", "pos", "position", "r_eci", "dr", "p"),
-    "vel": ("v", "vel", "velocity", "v_eci", "dv"),
-    "att": ("att", "theta", "dtheta", "rot", "attitude", "q", "phi", "q_ib"),
-}
-
-
-def covariance_blocks(cov: np.ndarray | None, state_order: str | None) -> dict[str, np.ndarray] | None:
-    """3x3 position / velocity / attitude blocks ``{"pos", "vel", "att"}`` (N,3,3) of a full covariance.
-
-    ``state_order`` lists the state's components in order, separated by commas or spaces: one token per
-    component (``dr_x,dr_y,dr_z,dv_x,...``) or per block with an optional size (``r_eci:3``, ``gyro_bias[3]``;
-    known names have default sizes). Returns None when the covariance is absent or the order cannot be parsed
-    to the covariance's size.
-    """
-    if cov is None or not state_order or cov.ndim != 3:
-        return None
-    offsets: dict[str, int] = {}
-    sizes: dict[str, int] = {}
-    pos = 0
-    for token in re.split(r"[,\s;]+", str(state_order).strip()):
-        if not token:
-            continue
-        # one component per token ("dr_x", "bg_2") or one block per token ("r_eci:3", "gyro_bias[3]", "v")
-        comp = re.fullmatch(r"([A-Za-z_]+?)_([xyz]|[0-9])", token)
-        m = re.fullmatch(r"([A-Za-z_]+)(?:[:\[(](\d+)[\])]?)?", token)
-        if comp:  # unknown component names (e.g. extra empirical states "ea_x") just take their place
-            name, size = comp.group(1).lower(), 1
-        elif m:
-            name = m.group(1).lower()
-            size = int(m.group(2)) if m.group(2) else _STATE_SIZES.get(name)
-            if size is None:
-                return None
-        else:
-            return None
-        offsets.setdefault(name, pos)
-        sizes[name] = sizes.get(name, 0) + size
-        pos += size
-    if pos != cov.shape[1]:
-        return None
-    blocks = {}
-    for key, names in _BLOCK_NAMES.items():
-        hit = [offsets[n] for n in names if n in offsets]
-        if not hit:
-            return None
-        k = hit[0]
-        name = next(n for n in names if n in offsets)
-        if sizes[name] != 3:
-            return None
-        blocks[key] = cov[:, k:k + 3, k:k + 3]
-    return blocks
-
-
 @dataclass
 class NavErrors:
     """Estimation errors of one estimate against truth, on the matched epochs ``t`` (s since epoch)."""
@@ -286,7 +224,7 @@ class NavErrors:
     sigma_r: np.ndarray
     sigma_v: np.ndarray
     sigma_att: np.ndarray
-    cov_blocks: dict[str, np.ndarray] | None = None
+    cov_blocks: dict[str, np.ndarray]
     wall_time_s: float = float("nan")
     n_unmatched: int = 0
     attrs: dict = field(default_factory=dict)
@@ -319,12 +257,7 @@ def navigation_errors(log: RunLog, est: Estimate, runlog_name: str = "", estimat
     dv = est.v_eci[i_e] - v_true
     ric = rot_j2000_to_ric(r_true, v_true)
     datt = attitude_error_body(tr.q_ib[i_t], est.q_ib[i_e])
-    if est.cov_r is not None and est.cov_v is not None and est.cov_att is not None:
-        blocks = {"pos": est.cov_r, "vel": est.cov_v, "att": est.cov_att}
-    else:
-        blocks = covariance_blocks(est.cov, est.state_order)
-    if blocks is not None:
-        blocks = {k: v[i_e] for k, v in blocks.items()}
+    blocks = {"pos": est.cov_r[i_e], "vel": est.cov_v[i_e], "att": est.cov_att[i_e]}
     return NavErrors(
         method=est.method,
         t=t_est[i_e],
@@ -365,50 +298,37 @@ def error_stats(e: np.ndarray) -> dict[str, list]:
     return {"rms": _finite_list(rms), "max": _finite_list(mx), "p95": _finite_list(p95)}
 
 
-def nees_samples(e: np.ndarray, sigma: np.ndarray | None = None, cov: np.ndarray | None = None) -> np.ndarray:
-    """Per-sample NEES ``e^T P^-1 e`` for (N,3) errors, P (N,3,3) or ``diag(sigma^2)``; NaN where P is singular."""
+def nees_samples(e: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Per-sample NEES ``e^T P^-1 e`` for (N,3) errors and (N,3,3) covariance blocks; NaN where P is not finite
+    or singular."""
     e = np.asarray(e, dtype=float)
-    if cov is not None:
-        out = np.full(e.shape[0], np.nan)
-        ok = np.all(np.isfinite(cov), axis=(1, 2)) & (np.linalg.det(cov) > 0)
-        if np.any(ok):
-            x = np.linalg.solve(cov[ok], e[ok][..., None])[..., 0]
-            out[ok] = np.einsum("ni,ni->n", e[ok], x)
-        return out
-    s = np.asarray(sigma, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = np.sum((e / s) ** 2, axis=1)
-    out[~np.all(s > 0, axis=1)] = np.nan
+    out = np.full(e.shape[0], np.nan)
+    ok = np.all(np.isfinite(cov), axis=(1, 2))
+    ok[ok] = np.linalg.det(cov[ok]) > 0
+    if np.any(ok):
+        x = np.linalg.solve(cov[ok], e[ok][..., None])[..., 0]
+        out[ok] = np.einsum("ni,ni->n", e[ok], x)
     return out
 
 
-def nees_bounds(n_samples: int, dof: int = 3, confidence: float = 0.95) -> tuple[float, float]:
-    """Two-sided bounds on the time-averaged NEES of ``n_samples`` independent ``dof``-dimensional errors."""
-    if n_samples <= 0:
-        return float("nan"), float("nan")
-    alpha = 1.0 - confidence
-    k = dof * n_samples
-    return float(chi2.ppf(alpha / 2, k) / n_samples), float(chi2.ppf(1 - alpha / 2, k) / n_samples)
-
-
 def nees_summary(values: np.ndarray, dof: int = 3) -> dict:
-    """Time-averaged NEES with its 95 % chi-square bounds: ``{"mean", "lower95", "upper95", "n", "dof", "within"}``."""
+    """Time-averaged NEES with its two-sided 95 % chi-square bounds for the effective sample size of the NEES
+    series (:mod:`fgnav.evaluate.consistency`): ``{"mean", "lower95", "upper95", "n", "n_eff", "dof", "within"}``."""
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
-    lo, hi = nees_bounds(v.size, dof)
-    mean = float(np.mean(v)) if v.size else float("nan")
-    within = bool(lo <= mean <= hi) if v.size else None
+    if v.size == 0:
+        return {"mean": None, "lower95": None, "upper95": None, "n": 0, "n_eff": None, "dof": dof, "within": None}
+    n_eff = effective_samples(v)
+    lo, hi = nees_bounds_effective(n_eff, dof, alpha=0.05)
+    mean = float(np.mean(v))
     return {"mean": _finite_list(mean)[0], "lower95": _finite_list(lo)[0], "upper95": _finite_list(hi)[0],
-            "n": int(v.size), "dof": dof, "within": within}
+            "n": int(v.size), "n_eff": float(n_eff), "dof": dof, "within": bool(lo <= mean <= hi)}
 
 
 def _nees_all(err: NavErrors) -> dict[str, np.ndarray]:
     cb = err.cov_blocks
-    return {
-        "pos": nees_samples(err.dr_eci, err.sigma_r, None if cb is None else cb["pos"]),
-        "vel": nees_samples(err.dv_eci, err.sigma_v, None if cb is None else cb["vel"]),
-        "att": nees_samples(err.datt, err.sigma_att, None if cb is None else cb["att"]),
-    }
+    return {"pos": nees_samples(err.dr_eci, cb["pos"]), "vel": nees_samples(err.dv_eci, cb["vel"]),
+            "att": nees_samples(err.datt, cb["att"])}
 
 
 def window_stats(err: NavErrors, mask: np.ndarray, nees: dict[str, np.ndarray] | None = None) -> dict:
@@ -478,7 +398,6 @@ def evaluate_estimate(
     nees = _nees_all(err)
     result: dict = {name: window_stats(err, win.masks[name], nees) for name in WINDOWS}
     result["nees"] = {key: nees_summary(v) for key, v in nees.items()}
-    result["nees"]["source"] = "cov" if err.cov_blocks is not None else "sigma"
     ref = result["signal_steady"] if result["signal_steady"]["n_samples"] else result["signal"]
     rms3 = ref["pos_rms_m"][3]
     threshold = reconvergence_factor * rms3 if rms3 is not None else float("nan")

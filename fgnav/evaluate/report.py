@@ -139,14 +139,11 @@ def figure_ground_track(log: RunLog, results: list[MethodResult], windows: Windo
 
 
 def _ric_sigma(e: NavErrors, s: np.ndarray) -> np.ndarray:
-    """1-sigma position in RIC axes: sqrt(diag(R P R^T)), P the position covariance block or diag(sigma_r^2)."""
+    """1-sigma position in RIC axes: sqrt(diag(R P R^T)), P the position covariance block."""
     from fgnav.frames import rot_j2000_to_ric
 
     rot = rot_j2000_to_ric(e.r_true[s], e.v_true[s])
-    if e.cov_blocks is not None:
-        p = e.cov_blocks["pos"][s]
-        return np.sqrt(np.abs(np.einsum("nij,njk,nik->ni", rot, p, rot)))
-    return np.sqrt(np.einsum("nij,nj->ni", rot**2, e.sigma_r[s] ** 2))
+    return np.sqrt(np.abs(np.einsum("nij,njk,nik->ni", rot, e.cov_blocks["pos"][s], rot)))
 
 
 def figure_errors(results: list[MethodResult], kind: str, windows: Windows | None) -> str:
