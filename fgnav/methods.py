@@ -53,7 +53,7 @@ class MethodSpec:
 
 
 def _run_ekf(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool, live) -> dict[str, Estimate]:
-    from baselines.ekf import run_ekf
+    from fgnav.baselines.ekf import run_ekf
 
     return run_ekf(runlog_path, config.options("ekf"), rts="ekf-rts" in spec.yields, progress=progress, live=live)
 

@@ -2,7 +2,7 @@
 
 A navigation configuration is a separate file from the truth scenario: the scenario says what the world and
 the sensors do, this file says what the estimators assume and how they solve. Sections map onto dataclasses
-by field name: ``[ekf]`` -> :class:`baselines.ekf.filter.EkfOptions`, ``[smoother]`` ->
+by field name: ``[ekf]`` -> :class:`fgnav.baselines.ekf.filter.EkfOptions`, ``[smoother]`` ->
 :class:`fgnav.smoother.options.SmootherOptions` (every smoother), ``[isam2]`` ->
 :class:`~fgnav.smoother.options.Isam2Options`, ``[fixedlag]`` -> :class:`~fgnav.smoother.options.FixedLagOptions`.
 Every key is optional (a missing key keeps the dataclass default; TOML has no null, so an option whose
@@ -26,7 +26,7 @@ from fgnav.errors import FgnavInputError
 
 #: Section name -> (module, dataclass) of the options it holds; imported only when a section is resolved.
 SECTION_CLASSES: dict[str, tuple[str, str]] = {
-    "ekf": ("baselines.ekf.filter", "EkfOptions"),
+    "ekf": ("fgnav.baselines.ekf.filter", "EkfOptions"),
     "smoother": ("fgnav.smoother.options", "SmootherOptions"),
     "isam2": ("fgnav.smoother.options", "Isam2Options"),
     "fixedlag": ("fgnav.smoother.options", "FixedLagOptions"),

@@ -2,8 +2,8 @@
 the reference filter is parsed with ``ast`` (imports inside functions included) and each import of the project's
 own code is checked against the layer rules below. A failure names the module, the line, the import and the rule.
 
-The reference filter lives in the folder ``baselines/ekf`` and is installed as ``fgnav.baselines.ekf``; both
-spellings of its imports (``baselines.ekf...`` and ``fgnav.baselines.ekf...``) name the same layer.
+The reference filter lives in the folder ``baselines/ekf`` and is installed as ``fgnav.baselines.ekf``
+(pyproject.toml maps the folder): it is imported under that name only, never as a top-level ``baselines``.
 """
 
 from __future__ import annotations
@@ -63,8 +63,8 @@ RULES: dict[str, tuple[set[str], str]] = {
 
 
 def canonical(name: str) -> str:
-    """``baselines.ekf.model`` and ``fgnav.baselines.ekf.model`` are one module (the packaging maps the folder)."""
-    return f"fgnav.{name}" if name == "baselines" or name.startswith("baselines.") else name
+    """The dotted name of an import (the project's modules are all under ``fgnav``)."""
+    return name
 
 
 #: Estimators may use the sensor error models of ``fgnav.sensors`` (a star tracker's covariance), imported by
@@ -128,7 +128,11 @@ def violations(module: str, source: str, is_package: bool, known: set[str]) -> l
     for line, name, symbol in sorted(set(imports_of(source, module, is_package, known)),
                                      key=lambda item: (item[0], item[1], item[2] or "")):
         top = name.split(".")[0]
-        if top in SOURCE_TREE_ONLY or (top not in ("fgnav", "baselines") and (ROOT / "tools" / f"{top}.py").exists()):
+        if top == "baselines":
+            out.append(f"{module}:{line} imports {name}: the reference filter is installed as fgnav.baselines; "
+                       "a top-level 'baselines' is another distribution's name")
+            continue
+        if top in SOURCE_TREE_ONLY or (top != "fgnav" and (ROOT / "tools" / f"{top}.py").exists()):
             out.append(f"{module}:{line} imports {name}: the package never imports the source tree's "
                        f"{', '.join(SOURCE_TREE_ONLY)} (they are not installed)")
             continue
@@ -164,7 +168,7 @@ def test_imports_follow_the_data(module):
 
 @pytest.mark.parametrize(("module", "source", "expected"), [
     ("fgnav.evaluate.report", "def f():\n    from fgnav.smoother import run_batch\n", "fgnav.smoother (smoother)"),
-    ("fgnav.evaluate.report", "import baselines.ekf\n", "fgnav.baselines.ekf (reference filter)"),
+    ("fgnav.evaluate.report", "import fgnav.baselines.ekf\n", "fgnav.baselines.ekf (reference filter)"),
     ("fgnav.evaluate.report", "from fgnav.baselines import ekf\n", "fgnav.baselines.ekf (reference filter)"),
     ("fgnav.smoother.graph", "try:\n    from fgnav.starimage import camera\nexcept ImportError:\n    pass\n",
      "fgnav.starimage.camera (simulation)"),
@@ -265,3 +269,22 @@ def test_no_module_aliased_as_f_or_p():
                 found += [f"{module}:{node.lineno} imports {a.name} as {a.asname}" for a in node.names
                           if a.asname in ("F", "P")]
     assert not found, "\n".join(found)
+
+
+def test_tests_and_tools_import_the_reference_filter_under_its_installed_name():
+    found = []
+    for path in sorted((ROOT / "tests").glob("*.py")) + sorted((ROOT / "tools").glob("*.py")):
+        for line, name, _ in imports_of(path.read_text(), path.stem, False, set(MODULES)):
+            if name.split(".")[0] == "baselines":
+                found.append(f"{path.name}:{line} imports {name}")
+    assert not found, f"use fgnav.baselines: {found}"
+
+
+def test_every_package_is_installed():
+    """pyproject.toml lists the packages explicitly (the reference filter's folder is mapped): a package folder
+    missing from the list would be absent from a wheel."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {name for name, path in MODULES.items() if path.name == "__init__.py"}
+    assert listed == found, f"missing from pyproject.toml: {sorted(found - listed)}; extra: {sorted(listed - found)}"

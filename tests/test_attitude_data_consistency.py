@@ -123,7 +123,7 @@ def test_estimator_attitude_sigmas_equal_gyro_star_linear_covariance(short_run, 
     a 1.5x gyro PSD moves the batch sigmas by 2.4 %, a 1.2x star variance every sigma by 8 %)."""
     path, log = short_run
     if method == "ekf":
-        from baselines.ekf import run_ekf
+        from fgnav.baselines.ekf import run_ekf
 
         est = run_ekf(path)["ekf"]
     else:

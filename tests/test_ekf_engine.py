@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from baselines.ekf.engine import ErrorStateEkf
-from baselines.ekf.model import N_STATE, TH_IDX, NoiseModel
+from fgnav.baselines.ekf.engine import ErrorStateEkf
+from fgnav.baselines.ekf.model import N_STATE, TH_IDX, NoiseModel
 from fgnav.estimate import MeasStatus
 from fgnav.gravity import EstimatorGravity
 from fgnav.runlog import InitialState

@@ -6,9 +6,9 @@ from scenario_cuts import effective_samples
 from scipy.integrate import solve_ivp
 from scipy.stats import chi2
 
-from baselines.ekf import EkfOptions, run_ekf
 from fgnav import attitude as att
 from fgnav import runlog
+from fgnav.baselines.ekf import EkfOptions, run_ekf
 from fgnav.estimate import MeasKind, MeasStatus
 from fgnav.frames import EarthOrientation
 from fgnav.gnss.constellation import builtin_constellation
@@ -230,7 +230,7 @@ def test_off_grid_gnss_times_and_2hz_star(tmp_path):
 
 def test_paper_state_without_empirical_accelerations(nominal_log, nominal_run):
     """empirical_accel_sigma=0 gives the paper's 17-state filter (eq. 12 with dtheta), still consistent."""
-    from baselines.ekf.model import STATE_ORDER
+    from fgnav.baselines.ekf.model import STATE_ORDER
 
     log, _, _ = nominal_run
     ekf = run_ekf(nominal_log, EkfOptions(empirical_accel_sigma=0.0, gravity_psd=1e-7))["ekf"]

@@ -7,10 +7,10 @@ import pytest
 from scipy.linalg import expm
 from sensor_specs import gnss_spec, imu_spec
 
-from baselines.ekf import model
-from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, N_STATE, R_IDX, TH_IDX, V_IDX
 from fgnav import attitude as att
 from fgnav import ins
+from fgnav.baselines.ekf import model
+from fgnav.baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, N_STATE, R_IDX, TH_IDX, V_IDX
 from fgnav.gravity import EstimatorGravity
 from fgnav.sensors.startracker import star_tracker_covariance_body
 
@@ -244,7 +244,7 @@ def test_empirical_acceleration_defaults_match_field_beyond_j2():
     the default empirical-acceleration sigma, 1/e correlation times bracketing the default tau."""
     from scipy.integrate import solve_ivp
 
-    from baselines.ekf.filter import DEFAULT_EMPIRICAL_SIGMA, DEFAULT_EMPIRICAL_TAU_S
+    from fgnav.baselines.ekf.filter import DEFAULT_EMPIRICAL_SIGMA, DEFAULT_EMPIRICAL_TAU_S
     from fgnav.frames import EarthOrientation
     from fgnav.gravity import SphericalHarmonicGravity
 

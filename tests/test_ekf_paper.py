@@ -13,8 +13,8 @@ import pytest
 from scenario_cuts import effective_samples
 from scipy.stats import chi2
 
-from baselines.ekf import run_ekf
 from fgnav import attitude as att
+from fgnav.baselines.ekf import run_ekf
 from fgnav.runlog import read_runlog
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"

@@ -3,7 +3,7 @@ one off the IMU span is never applied, and output times and covariance steps are
 
 import numpy as np
 
-from baselines.ekf.schedule import schedule_epochs
+from fgnav.baselines.ekf.schedule import schedule_epochs
 
 
 def test_measurements_ride_on_the_sample_at_or_before_their_time():

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scenario_cuts import cut_scenario, state_errors
 
-from baselines.ekf import run_ekf
+from fgnav.baselines.ekf import run_ekf
 from fgnav.runlog import read_runlog
 
 

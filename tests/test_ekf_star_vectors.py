@@ -15,8 +15,8 @@ import pytest
 from scenario_cuts import effective_samples, state_errors
 from scipy.stats import chi2
 
-from baselines.ekf import EkfOptions, run_ekf
 from fgnav import attitude as att
+from fgnav.baselines.ekf import EkfOptions, run_ekf
 from fgnav.estimate import MeasKind, MeasStatus
 from fgnav.runlog import read_runlog
 

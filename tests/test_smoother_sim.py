@@ -54,7 +54,7 @@ def test_smoother_bridges_outage_better_than_ekf(sim_run):
     """Inside the 150 s outage the batch smoother's maximum position error is below the EKF's (the EKF
     dead-reckons; the smoother also uses the data after the outage), and so is the online iSAM2 RMS
     over the signal windows within 30 % of the EKF's (same data at the same time)."""
-    from baselines.ekf import run_ekf
+    from fgnav.baselines.ekf import run_ekf
 
     path, log, batch, _, online = sim_run
     ekf = run_ekf(path)["ekf"]

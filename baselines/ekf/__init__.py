@@ -2,10 +2,9 @@
 
 ``run_ekf(log_or_path)`` returns ``{"ekf": Estimate}``; ``run_ekf(log_or_path, rts=True)`` also the
 Rauch-Tung-Striebel smoothed estimate ``"ekf-rts"`` from the same filter pass. Options as data:
-:class:`EkfOptions`. The filter object: :mod:`baselines.ekf.engine`; its measurement models:
-:mod:`baselines.ekf.measurements`; epochs: :mod:`baselines.ekf.schedule`; the loop: :mod:`baselines.ekf.filter`;
-monitors and live view: :mod:`baselines.ekf.observers`; error-state model: :mod:`baselines.ekf.model`;
-smoother: :mod:`baselines.ekf.rts`.
+:class:`EkfOptions`. Modules of :mod:`fgnav.baselines.ekf` (installed from the folder ``baselines/ekf``): the
+filter object ``engine``; its measurement models ``measurements``; epochs ``schedule``; the loop ``filter``;
+monitors and live view ``observers``; error-state model ``model``; smoother ``rts``.
 """
 
 from __future__ import annotations
@@ -15,11 +14,21 @@ import time
 
 import numpy as np
 
-from baselines.ekf.filter import EkfOptions, FilterHistory, run_filter
-from baselines.ekf.model import BA_IDX, BG_IDX, CB_IDX, CD_IDX, R_IDX, STATE_ORDER, STATE_ORDER_EMPIRICAL, TH_IDX, V_IDX
-from baselines.ekf.observers import LiveView, covariance_health
-from baselines.ekf.rts import rts_smooth
 from fgnav import attitude as att
+from fgnav.baselines.ekf.filter import EkfOptions, FilterHistory, run_filter
+from fgnav.baselines.ekf.model import (
+    BA_IDX,
+    BG_IDX,
+    CB_IDX,
+    CD_IDX,
+    R_IDX,
+    STATE_ORDER,
+    STATE_ORDER_EMPIRICAL,
+    TH_IDX,
+    V_IDX,
+)
+from fgnav.baselines.ekf.observers import LiveView, covariance_health
+from fgnav.baselines.ekf.rts import rts_smooth
 from fgnav.estimate import Estimate
 from fgnav.runlog import RunLog, read_runlog
 
@@ -88,7 +97,7 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     ``use_star_cov`` (quaternion updates with the per-frame ``/star/cov`` when present, default True; attr
     ``star_coupling`` says which model ran), ``pseudorange_sigma``/``pseudorange_rate_sigma`` (override
     the log's), ``store_cov`` (full covariance in the estimate). Every estimate carries the position,
-    velocity and attitude covariance blocks, the full covariance in :data:`baselines.ekf.model.STATE_ORDER`
+    velocity and attitude covariance blocks, the full covariance in :data:`fgnav.baselines.ekf.model.STATE_ORDER`
     (``store_cov``), the gating counts as attributes and the monitor arrays. Works without ``/truth``.
     ``live``: optional live logger (``fgnav.evaluate.view.LiveLogger``) that receives the state, sigmas and
     monitors at every filter epoch; closed when the run ends, also on error.

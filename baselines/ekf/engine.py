@@ -1,7 +1,7 @@
 """The closed-loop error-state EKF of Lu, Yang, Zhou (2011) as one object: predict, update, feedback.
 
 Nominal state x = (r, v, q_ib, b_g, b_a, clock bias, clock drift[, empirical acceleration]) propagated by the
-strapdown mechanization (:mod:`fgnav.ins`) at the IMU rate; error state dx (:mod:`baselines.ekf.model`) with
+strapdown mechanization (:mod:`fgnav.ins`) at the IMU rate; error state dx (:mod:`fgnav.baselines.ekf.model`) with
 covariance P. One epoch is ``predict(k)`` (mechanization and covariance over the IMU samples up to k),
 any number of ``update`` calls (each measurement against the error state accumulated so far, P of the
 moment) and ``feedback()`` (dx injected into the nominal state and reset to zero).
@@ -17,10 +17,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from baselines.ekf import model
-from baselines.ekf.model import ALL_STATES, BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, R_IDX, TH_IDX, V_IDX
 from fgnav import attitude as att
 from fgnav import ins
+from fgnav.baselines.ekf import model
+from fgnav.baselines.ekf.model import ALL_STATES, BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, R_IDX, TH_IDX, V_IDX
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import MeasStatus
 

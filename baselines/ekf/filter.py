@@ -1,11 +1,11 @@
 """The reference GPS/SINS/CNS error-state EKF in J2000 (Lu, Yang, Zhou 2011, eqs. 1-16), closed loop: the loop.
 
-For each filter epoch (:mod:`baselines.ekf.schedule`): predict (mechanization and covariance over the span,
-:class:`baselines.ekf.engine.ErrorStateEkf`), the measurement updates of that epoch in the order GNSS (each
+For each filter epoch (:mod:`fgnav.baselines.ekf.schedule`): predict (mechanization and covariance over the span,
+:class:`fgnav.baselines.ekf.engine.ErrorStateEkf`), the measurement updates of that epoch in the order GNSS (each
 pseudorange, then each pseudorange rate, scalar), star tracker (one 3-dof quaternion per frame, or one 2-dof
 direction per identified star with ``use_star_vectors``), each through the filter's one chi-square gated
-Joseph update (models: :mod:`baselines.ekf.measurements`), then the closed-loop feedback, then the observers
-record (:mod:`baselines.ekf.observers`: history for the output and the RTS smoother, monitors, live view).
+Joseph update (models: :mod:`fgnav.baselines.ekf.measurements`), then the closed-loop feedback, then the observers
+record (:mod:`fgnav.baselines.ekf.observers`: history for the output and the RTS smoother, monitors, live view).
 
 The stars of one frame carry the same information as the frame's Wahba solution with its covariance, but in
 vector mode a single misidentified star is gated on its own instead of biasing the whole quaternion.
@@ -18,11 +18,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import chi2
 
-from baselines.ekf import model
-from baselines.ekf.engine import ErrorStateEkf
-from baselines.ekf.measurements import GnssMeasurements, Measurement, gnss_epoch, star_directions, star_quaternion
-from baselines.ekf.observers import FilterObserver, MeasurementRecord, MonitorArrays, ProgressBar
-from baselines.ekf.schedule import EpochSchedule, schedule_epochs
+from fgnav.baselines.ekf import model
+from fgnav.baselines.ekf.engine import ErrorStateEkf
+from fgnav.baselines.ekf.measurements import GnssMeasurements, Measurement, gnss_epoch, star_directions, star_quaternion
+from fgnav.baselines.ekf.observers import FilterObserver, MeasurementRecord, MonitorArrays, ProgressBar
+from fgnav.baselines.ekf.schedule import EpochSchedule, schedule_epochs
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import MeasKind, MeasStatus
 from fgnav.sensors.startracker import star_tracker_covariance_body
@@ -209,7 +209,7 @@ def run_filter(log, options: EkfOptions, progress: bool = False,
                observers: tuple[FilterObserver, ...] = ()) -> FilterHistory:
     """Run the EKF over a read run log (:class:`fgnav.runlog.RunLog`); returns the epoch history.
 
-    ``observers`` see every measurement and epoch (e.g. :class:`baselines.ekf.observers.LiveView`); the
+    ``observers`` see every measurement and epoch (e.g. :class:`fgnav.baselines.ekf.observers.LiveView`); the
     caller closes them."""
     from fgnav.gravity import EstimatorGravity
 

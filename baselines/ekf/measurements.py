@@ -3,7 +3,7 @@
 y is the measurement minus its prediction from the nominal state at the epoch (the error state is zero
 there), H its Jacobian on the error state restricted to the columns ``cols`` it depends on (the others are
 zero), R its noise covariance (a scalar r standing for r I). The filter's one update
-(:meth:`baselines.ekf.engine.ErrorStateEkf.update`) takes them all alike.
+(:meth:`fgnav.baselines.ekf.engine.ErrorStateEkf.update`) takes them all alike.
 
 - pseudorange and pseudorange rate (Lu et al. 2011 eq. 1; the simulator's own light-time model
   :mod:`fgnav.gnss.geometry`, satellites from the log's broadcast ephemeris), one scalar per satellite;
@@ -21,16 +21,16 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from baselines.ekf import model
-from baselines.ekf.model import ALL_STATES, CD_IDX, R_IDX, TH_IDX, V_IDX
 from fgnav import attitude as att
 from fgnav.attitude_determination import star_vector_residual
+from fgnav.baselines.ekf import model
+from fgnav.baselines.ekf.model import ALL_STATES, CD_IDX, R_IDX, TH_IDX, V_IDX
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import MeasKind
 from fgnav.gnss.geometry import predict_pseudorange
 
 if TYPE_CHECKING:
-    from baselines.ekf.engine import ErrorStateEkf
+    from fgnav.baselines.ekf.engine import ErrorStateEkf
 
 
 class MeasMeta(NamedTuple):

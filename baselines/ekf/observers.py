@@ -11,12 +11,12 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from baselines.ekf.measurements import MeasMeta
-from baselines.ekf.model import R_IDX, TH_IDX, V_IDX
+from fgnav.baselines.ekf.measurements import MeasMeta
+from fgnav.baselines.ekf.model import R_IDX, TH_IDX, V_IDX
 from fgnav.estimate import MeasKind, MeasStatus
 
 if TYPE_CHECKING:
-    from baselines.ekf.engine import ErrorStateEkf
+    from fgnav.baselines.ekf.engine import ErrorStateEkf
 
 KIND_NAMES = {MeasKind.PSEUDORANGE: "pseudorange", MeasKind.PSEUDORANGE_RATE: "pseudorange_rate",
               MeasKind.STAR: "star", MeasKind.STAR_VECTOR: "star_vector"}
@@ -41,7 +41,7 @@ class FilterObserver:
         """After each measurement of the epoch, in the order the filter took them."""
 
     def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
-        """After the feedback of epoch ``e`` (``ekf``: :class:`baselines.ekf.engine.ErrorStateEkf`)."""
+        """After the feedback of epoch ``e`` (``ekf``: :class:`fgnav.baselines.ekf.engine.ErrorStateEkf`)."""
 
     def close(self) -> None:
         """When the run ends (also on error)."""

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from baselines.ekf.filter import FilterHistory
+from fgnav.baselines.ekf.filter import FilterHistory
 
 
 def rts_smooth(hist: FilterHistory) -> tuple[np.ndarray, np.ndarray]:
