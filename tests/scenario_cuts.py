@@ -6,7 +6,6 @@ import numpy as np
 
 from fgnav import attitude as att
 from fgnav.config import scenario_text_with
-from fgnav.evaluate.consistency import effective_samples  # noqa: F401  (re-exported for the tests that import it here)
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 

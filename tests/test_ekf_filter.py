@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from scenario_cuts import effective_samples
 from scipy.integrate import solve_ivp
 from scipy.stats import chi2
 
@@ -10,6 +9,7 @@ from fgnav import attitude as att
 from fgnav import runlog
 from fgnav.baselines.ekf import EkfOptions, run_ekf
 from fgnav.estimate import MeasKind, MeasStatus
+from fgnav.evaluate.consistency import effective_samples
 from fgnav.frames import EarthOrientation
 from fgnav.gnss.constellation import builtin_constellation
 from fgnav.gnss.receiver import GnssSpec, simulate_gnss

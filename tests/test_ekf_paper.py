@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scenario_cuts import effective_samples
 from scipy.stats import chi2
 
 from fgnav import attitude as att
 from fgnav.baselines.ekf import run_ekf
+from fgnav.evaluate.consistency import effective_samples
 from fgnav.runlog import read_runlog
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"

@@ -12,12 +12,13 @@ import shutil
 import h5py
 import numpy as np
 import pytest
-from scenario_cuts import effective_samples, state_errors
+from scenario_cuts import state_errors
 from scipy.stats import chi2
 
 from fgnav import attitude as att
 from fgnav.baselines.ekf import EkfOptions, run_ekf
 from fgnav.estimate import MeasKind, MeasStatus
+from fgnav.evaluate.consistency import effective_samples
 from fgnav.runlog import read_runlog
 
 SETTLED_S = 30.0  # the 0.1 deg initial attitude error is gone after the first frames; the gyro bias settles later

@@ -124,11 +124,10 @@ def accuracy_failures(method: str, parts: dict, reference: dict) -> list[str]:
 
 
 def nees_series(err: NavErrors) -> dict[str, np.ndarray]:
-    """Per-sample NEES of position, velocity and attitude (full 3x3 blocks when written, else diag sigma^2)."""
-    blocks = err.cov_blocks or {}
-    return {"pos": nees_samples(err.dr_eci, err.sigma_r, blocks.get("pos")),
-            "vel": nees_samples(err.dv_eci, err.sigma_v, blocks.get("vel")),
-            "att": nees_samples(err.datt, err.sigma_att, blocks.get("att"))}
+    """Per-sample NEES of position, velocity and attitude with the estimate's 3x3 covariance blocks."""
+    blocks = err.cov_blocks
+    return {"pos": nees_samples(err.dr_eci, blocks["pos"]), "vel": nees_samples(err.dv_eci, blocks["vel"]),
+            "att": nees_samples(err.datt, blocks["att"])}
 
 
 def nees_failures(method: str, series: dict[str, np.ndarray]) -> list[str]:

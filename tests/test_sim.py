@@ -102,14 +102,14 @@ def test_star_image_tracker_feeds_star_and_star_vectors(tmp_path):
     assert log.star is not None and len(log.star.t) >= 15
     assert log.star.cov is not None and log.star.cov.shape == (len(log.star.t), 3, 3)
     vec = log.star_vectors
-    assert vec["body"].shape == vec["catalog"].shape and vec["body"].shape[0] > 10 * len(log.star.t)
+    assert vec.body.shape == vec.catalog.shape and vec.body.shape[0] > 10 * len(log.star.t)
     # star directions measured in the body frame match the catalog directions seen at the true attitude
     from fgnav.attitude import quat_to_rotmat
 
-    k = np.rint(vec["t"] * 100).astype(int)
-    predicted = np.einsum("nji,nj->ni", quat_to_rotmat(log.truth.q_ib[k]), vec["catalog"])
-    angle = np.arccos(np.clip(np.sum(predicted * vec["body"], axis=1), -1, 1))
-    assert np.sqrt(np.mean(angle**2)) < 3 * np.sqrt(np.mean(vec["sigma"] ** 2)), "star vectors off their sigma"
+    k = np.rint(vec.t * 100).astype(int)
+    predicted = np.einsum("nji,nj->ni", quat_to_rotmat(log.truth.q_ib[k]), vec.catalog)
+    angle = np.arccos(np.clip(np.sum(predicted * vec.body, axis=1), -1, 1))
+    assert np.sqrt(np.mean(angle**2)) < 3 * np.sqrt(np.mean(vec.sigma ** 2)), "star vectors off their sigma"
 
 
 def test_real_broadcast_file_scenario_has_no_rows_in_outages(tmp_path, shared_data):

@@ -12,11 +12,12 @@ import shutil
 import h5py
 import numpy as np
 import pytest
-from scenario_cuts import effective_samples, state_errors
+from scenario_cuts import state_errors
 from scipy.stats import chi2
 
 from fgnav import attitude as att
 from fgnav.attitude_determination import screen_star_frame, star_vector_information
+from fgnav.evaluate.consistency import effective_samples
 from fgnav.runlog import read_runlog
 from fgnav.smoother.batch import run_batch
 from fgnav.smoother.options import SmootherOptions
@@ -73,7 +74,7 @@ def test_misidentified_star_is_screened_out(tmp_path, image_run):
     screening off (probability 1) the same star pulls the attitude by more than 10 sigma."""
     path, log, vec, _ = image_run
     sv = log.star_vectors
-    rows = np.flatnonzero(sv["t"] == 60.0)
+    rows = np.flatnonzero(sv.t == 60.0)
     assert rows.size >= 5, f"{rows.size} stars at t = 60 s"
     bad, other = int(rows[0]), int(rows[1])
     corrupt = tmp_path / "corrupt.h5"

@@ -182,8 +182,9 @@ def nees_with_bounds(e: np.ndarray, cov: np.ndarray, probability: float = 0.998)
     interval at ``probability``: the whitened errors z = L^-1 e (cov = L L^T) are correlated in time, so the
     degrees of freedom are the sum of their effective sample sizes (``scenario_cuts.effective_samples``);
     mean NEES ~ 3 chi2(dof) / dof. Returns (nees, low, high, dof)."""
-    from scenario_cuts import effective_samples
     from scipy.stats import chi2
+
+    from fgnav.evaluate.consistency import effective_samples
 
     z = np.linalg.solve(np.linalg.cholesky(cov), e[..., None])[..., 0]
     dof = sum(effective_samples(z[:, i]) for i in range(3))
