@@ -156,8 +156,19 @@ class StarSpec:
     q_bs: np.ndarray = field(metadata=_meta("sensor -> body quaternion [w, x, y, z]", "unit", (4,)))
 
 
+class _SensorGroup:
+    """A sensor's group: its datasets, its specification (``spec``) and descriptive attributes (``info``)."""
+
+    spec: object
+    info: dict
+
+    def file_attrs(self) -> dict:
+        """Spec and info as one flat dict, the group's attributes in the file."""
+        return {**_spec_attrs(self.spec), **self.info}
+
+
 @dataclass
-class ImuLog:
+class ImuLog(_SensorGroup):
     """Strapdown IMU samples in the body frame: ``t`` (N) s, ``gyro`` (N,3) rad/s, ``accel`` (N,3) m/s^2."""
 
     t: np.ndarray
@@ -166,16 +177,11 @@ class ImuLog:
     spec: ImuSpec
     info: dict = field(default_factory=dict)
 
-    def file_attrs(self) -> dict:
-        """Spec and info as one flat dict, the group's attributes in the file."""
-        return {**_spec_attrs(self.spec), **self.info}
-
     @classmethod
     def read(cls, path: Path, g: h5py.Group) -> ImuLog:
         """Read and check ``/imu``: shapes, time sorted, the spec complete."""
-        t = read_array(path, g, "t", _col, "(N,)")
+        t = _read_time(path, g, "imu")
         n = (len(t), 3)
-        _check_times(path, "imu", t)
         attrs = read_attrs(g)
         spec = _spec_from_attrs(ImuSpec, path, "imu", attrs)
         return cls(t=t, gyro=read_array(path, g, "gyro", lambda s: s == n, str(n)),
@@ -189,7 +195,7 @@ class ImuLog:
 
 
 @dataclass
-class GnssLog:
+class GnssLog(_SensorGroup):
     """GPS pseudorange and pseudorange-rate measurements, one row per satellite per epoch, sorted by time."""
 
     t: np.ndarray
@@ -201,15 +207,10 @@ class GnssLog:
     sat_clock: np.ndarray | None = None
     info: dict = field(default_factory=dict)
 
-    def file_attrs(self) -> dict:
-        """Spec and info as one flat dict, the group's attributes in the file."""
-        return {**_spec_attrs(self.spec), **self.info}
-
     @classmethod
     def read(cls, path: Path, g: h5py.Group) -> GnssLog:
         """Read and check ``/gnss``: one length for every column, time sorted, the spec complete."""
-        t = read_array(path, g, "t", _col, "(M,)")
-        _check_times(path, "gnss", t)
+        t = _read_time(path, g, "gnss")
         m1 = lambda s: s == (len(t),)  # noqa: E731
         attrs = read_attrs(g)
         return cls(
@@ -232,6 +233,13 @@ class GnssLog:
                 write_dataset(g, name, value, UNITS[name])
 
 
+def _read_time(path: Path, g: h5py.Group, group: str) -> np.ndarray:
+    """A group's ``t`` (1-D, finite, sorted in time)."""
+    t = read_array(path, g, "t", _col, "(N,)")
+    _check_times(path, group, t)
+    return t
+
+
 def _checked_covariances(path: Path | None, where: str, cov: np.ndarray) -> np.ndarray:
     """(S,3,3) covariances symmetrised; each finite and positive definite, else an error naming the row."""
     c = 0.5 * (cov + np.swapaxes(cov, 1, 2))
@@ -244,7 +252,7 @@ def _checked_covariances(path: Path | None, where: str, cov: np.ndarray) -> np.n
 
 
 @dataclass
-class StarLog:
+class StarLog(_SensorGroup):
     """Star-tracker attitudes q_ib (body -> J2000), optional per-frame body-frame covariance ``cov`` (S,3,3)
     rad^2 (star-image tracker; symmetric positive definite, checked at read)."""
 
@@ -254,15 +262,10 @@ class StarLog:
     cov: np.ndarray | None = None
     info: dict = field(default_factory=dict)
 
-    def file_attrs(self) -> dict:
-        """Spec and info as one flat dict, the group's attributes in the file."""
-        return {**_spec_attrs(self.spec), **self.info}
-
     @classmethod
     def read(cls, path: Path, g: h5py.Group) -> StarLog:
         """Read and check ``/star``: shapes, time sorted, covariances positive definite, the spec complete."""
-        t = read_array(path, g, "t", _col, "(S,)")
-        _check_times(path, "star", t)
+        t = _read_time(path, g, "star")
         cov = read_array(path, g, "cov", lambda s: s == (len(t), 3, 3), f"({len(t)}, 3, 3)", required=False)
         if cov is not None:
             cov = _checked_covariances(path, "/star/cov", cov)
