@@ -62,3 +62,12 @@ def test_cli_closes_the_live_logger_when_the_estimator_fails(short_log, tmp_path
     with pytest.raises(RuntimeError, match="estimator failed"):
         main(["estimate", str(short_log), "--method", "ekf", "--live", "-o", str(tmp_path / "e.h5")])
     assert live.closed, "the CLI closes the live logger also when the estimator raises"
+
+
+def test_live_logger_closes_once_when_estimator_and_cli_both_close_it(tmp_path):
+    from fgnav.evaluate.view import LiveLogger
+
+    logger = LiveLogger(None, method="ekf", spawn=False, save_path=tmp_path / "live.rrd")
+    logger.close()
+    logger.close()  # the second close (CLI after the estimator) must not touch the disconnected stream
+    assert (tmp_path / "live.rrd").exists()

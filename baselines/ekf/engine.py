@@ -21,7 +21,6 @@ from fgnav import attitude as att
 from fgnav import ins
 from fgnav.baselines.ekf import model
 from fgnav.baselines.ekf.model import ALL_STATES, BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, R_IDX, TH_IDX, V_IDX
-from fgnav.errors import FgnavInputError
 from fgnav.estimate import MeasStatus
 
 
@@ -34,22 +33,12 @@ class UpdateResult(NamedTuple):
     innovation: float | np.ndarray
 
 
-def _as3(value, name: str) -> np.ndarray:
-    arr = np.asarray(value, float).reshape(-1)
-    if arr.size == 1:
-        arr = np.repeat(arr, 3)
-    if arr.size != 3:
-        raise FgnavInputError(f"run log '/initial/{name}': expected 3 values, got {value!r}")
-    return arr
-
-
 def initial_covariance(ini, n_state: int, empirical_sigma: float) -> np.ndarray:
     """Diagonal P0 from the run log's initial sigmas (``/initial``), empirical accelerations at their
     stationary sigma."""
-    return np.diag(np.concatenate([_as3(ini.sigma_r, "sigma_r") ** 2, _as3(ini.sigma_v, "sigma_v") ** 2,
-                                   _as3(ini.sigma_att, "sigma_att") ** 2,
-                                   _as3(ini.sigma_gyro_bias, "sigma_gyro_bias") ** 2,
-                                   _as3(ini.sigma_accel_bias, "sigma_accel_bias") ** 2,
+    return np.diag(np.concatenate([np.asarray(ini.sigma_r, float) ** 2, np.asarray(ini.sigma_v, float) ** 2,
+                                   np.asarray(ini.sigma_att, float) ** 2, np.asarray(ini.sigma_gyro_bias, float) ** 2,
+                                   np.asarray(ini.sigma_accel_bias, float) ** 2,
                                    [float(ini.sigma_clock_bias) ** 2, float(ini.sigma_clock_drift) ** 2],
                                    np.full(n_state - model.N_STATE, empirical_sigma**2)]))
 

@@ -255,6 +255,7 @@ class LiveLogger:
         self._last_state = -np.inf
         self._last_monitor = -np.inf
         self.rec = rr.RecordingStream("fgnav-live", recording_id=f"fgnav-live-{method}")
+        self._closed = False
         sinks = []
         if spawn:
             try:
@@ -329,7 +330,10 @@ class LiveLogger:
                 self.rec.log(f"monitor/{self.method}/{key}", rr.Scalars(float(value)))
 
     def close(self) -> None:
-        """Flush and disconnect the stream."""
+        """Flush and disconnect the stream; later calls do nothing (the estimator and the CLI both close it)."""
+        if self._closed:
+            return
+        self._closed = True
         self.rec.flush()
         self.rec.disconnect()
 

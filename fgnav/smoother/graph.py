@@ -352,28 +352,24 @@ class Problem:
         """Priors at keyframe 0 from /initial (sigmas floored: an outage at the start must still solve)."""
         ini = self.runlog.initial
 
-        def sig(x, n, floor):
-            s = np.broadcast_to(np.asarray(x, dtype=float).ravel(), (n,)) if np.size(x) in (1, n) else None
-            if s is None:
-                raise FgnavInputError(f"{self.runlog.path}: /initial sigma of size {np.size(x)}, expected 1 or {n}")
-            return np.maximum(np.nan_to_num(s, nan=floor), floor)
+        def sig(x, floor):
+            # /initial holds positive (3,) sigmas (checked at read); the floor only keeps the priors well posed
+            return np.maximum(np.asarray(x, dtype=float), floor)
 
         rot0 = quat_to_rotmat(np.asarray(ini.q_ib, dtype=float).reshape(-1, 4))[0]
-        s_att = sig(ini.sigma_att, 3, 1e-6)
-        s_r = sig(ini.sigma_r, 3, 1e-3)
+        s_att = sig(ini.sigma_att, 1e-6)
+        s_r = sig(ini.sigma_r, 1e-3)
         cov_pose = np.zeros((6, 6))
         cov_pose[:3, :3] = np.diag(s_att**2)
         cov_pose[3:, 3:] = rot0.T @ np.diag(s_r**2) @ rot0  # Pose3 translation tangent is in body axes
         pose0 = gtsam.Pose3(gtsam.Rot3(rot0), np.ravel(ini.r_eci))
-        s_bg = sig(ini.sigma_gyro_bias, 3, 1e-3 * max(self.gyro_bias_sigma, 1e-12))
-        s_ba = sig(ini.sigma_accel_bias, 3, 1e-3 * max(self.accel_bias_sigma, 1e-12))
-        s_bg = np.where(s_bg > 0, s_bg, self.gyro_bias_sigma)
-        s_ba = np.where(s_ba > 0, s_ba, self.accel_bias_sigma)
+        s_bg = sig(ini.sigma_gyro_bias, 1e-3 * max(self.gyro_bias_sigma, 1e-12))
+        s_ba = sig(ini.sigma_accel_bias, 1e-3 * max(self.accel_bias_sigma, 1e-12))
         bias0 = gtsam.imuBias.ConstantBias(np.ravel(ini.accel_bias), np.ravel(ini.gyro_bias))
         nm = gtsam.noiseModel
         out = [
             gtsam.PriorFactorPose3(X(0), pose0, nm.Gaussian.Covariance(cov_pose)),
-            gtsam.PriorFactorVector(V(0), np.ravel(ini.v_eci), nm.Diagonal.Sigmas(sig(ini.sigma_v, 3, 1e-6))),
+            gtsam.PriorFactorVector(V(0), np.ravel(ini.v_eci), nm.Diagonal.Sigmas(sig(ini.sigma_v, 1e-6))),
             gtsam.PriorFactorConstantBias(B(0), bias0, nm.Diagonal.Sigmas(np.concatenate([s_ba, s_bg]))),
         ]
         if self.has_clock:

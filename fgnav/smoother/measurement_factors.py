@@ -10,7 +10,6 @@ import numpy as np
 from fgnav.errors import FgnavInputError
 from fgnav.smoother.association import StarRows, StarVectorRows
 from fgnav.smoother.factors import (
-    C_LIGHT,
     X,
     pseudorange_factor,
     pseudorange_rate_factors,
@@ -75,11 +74,6 @@ def pseudorange_rate_factor_blocks(k: np.ndarray, residual: np.ndarray, h_v: np.
         out.append(pseudorange_rate_factors(int(k[a]), residual[a:b], h_v[a:b], sigma_mps, linpoint))
         keys.append(int(k[a]))
     return out, keys
-
-
-def clock_seconds(clock_bias_s: np.ndarray, clock_drift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Receiver clock bias and drift of the state (s, s/s) in metres and m/s."""
-    return clock_bias_s * C_LIGHT, clock_drift * C_LIGHT
 
 
 def star_noise_models(rows: StarRows, idx: np.ndarray) -> list:
