@@ -9,6 +9,12 @@ Every time dataset ``t`` is float64 seconds since ``epoch_gps_s``. Groups, all o
 - ``/gnss``: ``t`` (M) receive time (GPST), ``prn`` (M), ``pseudorange`` (M) m, ``pseudorange_rate`` (M) m/s,
   simulated logs also ``sat_pos_eci`` (M,3) and ``sat_clock`` (M) m; attributes :class:`GnssSpec`.
   ``/gnss/ephemeris``: one dataset per broadcast parameter; ``/gnss/precise``: SP3 orbit and clock tables.
+- ``/obs`` (GNSS observation records, :class:`ObsLog`; real receiver logs and simulated dual-frequency logs):
+  one row per epoch and satellite, ``t`` (M) GPS receive time, ``t_tag`` (M) the receiver's time tag,
+  ``system`` (M) ASCII system letter, ``prn`` (M); ``/obs/values/<code>`` (M) per observation type, NaN where
+  absent (code in m, phase in cycles, Doppler in Hz, SNR in dB-Hz), ``/obs/lli/<code>`` and ``/obs/ssi/<code>``
+  (M) int8 loss-of-lock and signal-strength flags; attributes :class:`ObsSpec`. ``/gnss/products``: satellite
+  antenna offsets and code biases (:mod:`fgnav.gnss.products`); ``/gnss/clock``: RINEX clock tables.
 - ``/star``: ``t`` (S), ``q_ib`` (S,4), optional ``cov`` (S,3,3) rad^2 body frame; attributes :class:`StarSpec`.
 - ``/star_vectors`` (star-image tracker, :class:`StarVectorLog`): ``t``, ``frame``, ``body``, ``catalog``,
   ``sigma``, ``hip``.
@@ -18,7 +24,8 @@ Every time dataset ``t`` is float64 seconds since ``epoch_gps_s``. Groups, all o
 
 Measurements are absent where a sensor is out; nothing marks an outage but the missing rows.
 
-Each group is a typed record (:class:`ImuLog`, :class:`GnssLog`, :class:`StarLog`, :class:`StarVectorLog`)
+Each group is a typed record (:class:`ImuLog`, :class:`GnssLog`, :class:`ObsLog`, :class:`StarLog`,
+:class:`StarVectorLog`)
 whose ``read`` checks it once (shapes, units, sorted time, complete and bounded sensor specification,
 positive-definite covariances), with the file, group and field in the error; estimators trust the records
 and never re-check them. Attributes beyond the specification (simulator settings, image statistics) are kept
@@ -147,6 +154,24 @@ class GnssSpec:
 
 
 @dataclass(frozen=True)
+class ObsSpec:
+    """What the estimators need to know about a GNSS observation log (``/obs`` attributes)."""
+
+    antenna_offset_b: np.ndarray = field(metadata=_meta(
+        "receiver antenna phase centre minus centre of mass, body frame (m)", shape=(3,)))
+    attitude_model: str = field(metadata=_meta(
+        "body attitude when the log has none: nominal-leading, nominal-trailing, lvlh or file", kind="str"))
+    time_tags: str = field(metadata=_meta(
+        "what the file's epochs were: 'gps' (GPS time) or 'receiver' (receiver time, corrected into t)",
+        kind="str"))
+    interval_s: float = field(metadata=_meta("nominal observation interval (s)", "positive"))
+
+
+ATTITUDE_MODELS = ("nominal-leading", "nominal-trailing", "lvlh", "file")
+TIME_TAGS = ("gps", "receiver")
+
+
+@dataclass(frozen=True)
 class StarSpec:
     """What the navigation system knows of its star tracker: sensor-frame noise and mount (SI)."""
 
@@ -231,6 +256,86 @@ class GnssLog(_SensorGroup):
             value = getattr(self, name)
             if value is not None:
                 write_dataset(g, name, value, UNITS[name])
+
+
+OBS_UNITS = {"C": "m", "P": "m", "L": "cycles", "D": "Hz", "S": "dB-Hz"}
+
+
+def obs_units(code: str) -> str:
+    """Units of an observation type by its first letter (RINEX 2 and 3 codes: C1, P2, L1C, D1, S2W, ...)."""
+    return OBS_UNITS.get(code[:1], "1")
+
+
+@dataclass
+class ObsLog(_SensorGroup):
+    """GNSS observation records, one row per epoch and satellite, sorted by time (then system and PRN).
+
+    ``values``/``lli``/``ssi`` map an observation code as the source names it (RINEX 2 ``C1``, ``P2``, ``L1``;
+    RINEX 3 ``C1C``, ``L2W``, ...) to a column of length M; a value absent from the file is NaN, a flag absent
+    is 0. ``t`` is GPS receive time; ``t_tag`` the epoch as tagged by the receiver (equal to ``t`` when
+    ``spec.time_tags == 'gps'``)."""
+
+    t: np.ndarray
+    t_tag: np.ndarray
+    system: np.ndarray
+    prn: np.ndarray
+    values: dict[str, np.ndarray]
+    spec: ObsSpec
+    lli: dict[str, np.ndarray] = field(default_factory=dict)
+    ssi: dict[str, np.ndarray] = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.spec.attitude_model not in ATTITUDE_MODELS:
+            raise FgnavInputError(f"/obs attribute 'attitude_model' is {self.spec.attitude_model!r}; "
+                                  f"expected one of {', '.join(ATTITUDE_MODELS)}")
+        if self.spec.time_tags not in TIME_TAGS:
+            raise FgnavInputError(f"/obs attribute 'time_tags' is {self.spec.time_tags!r}; "
+                                  f"expected one of {', '.join(TIME_TAGS)}")
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def gps_rows(self) -> np.ndarray:
+        """Boolean mask of the GPS rows."""
+        return self.system == ord("G")
+
+    @classmethod
+    def read(cls, path: Path, g: h5py.Group) -> ObsLog:
+        """Read and check ``/obs``: one length for every column, time sorted, known attitude model and tags."""
+        t = _read_time(path, g, "obs")
+        shape = (len(t),)
+        m1 = lambda s: s == shape  # noqa: E731
+        attrs = read_attrs(g)
+        columns = {}
+        for sub in ("values", "lli", "ssi"):
+            columns[sub] = {}
+            if sub in g:
+                for code in g[sub]:
+                    columns[sub][code] = read_array(path, g[sub], code, m1, str(shape))
+        try:
+            return cls(t=t, t_tag=read_array(path, g, "t_tag", m1, str(shape)),
+                       system=read_array(path, g, "system", m1, str(shape)).astype(np.uint8),
+                       prn=read_array(path, g, "prn", m1, str(shape)).astype(np.int64),
+                       values={k: v.astype(float) for k, v in columns["values"].items()},
+                       lli={k: v.astype(np.int8) for k, v in columns["lli"].items()},
+                       ssi={k: v.astype(np.int8) for k, v in columns["ssi"].items()},
+                       spec=_spec_from_attrs(ObsSpec, path, "obs", attrs), info=_info(attrs, ObsSpec))
+        except FgnavInputError as exc:
+            if str(exc).startswith("/obs"):
+                raise FgnavInputError(f"{path}: {exc}") from None
+            raise
+
+    def write(self, g: h5py.Group) -> None:
+        write_attrs(g, self.file_attrs())
+        write_dataset(g, "t", self.t, "s")
+        write_dataset(g, "t_tag", self.t_tag, "s")
+        write_dataset(g, "system", self.system.astype(np.uint8), "ASCII")
+        write_dataset(g, "prn", self.prn.astype(np.int16), "1")
+        for sub, table in (("values", self.values), ("lli", self.lli), ("ssi", self.ssi)):
+            sg = g.create_group(sub)
+            for code, column in table.items():
+                write_dataset(sg, code, column, obs_units(code) if sub == "values" else "1")
 
 
 def _read_time(path: Path, g: h5py.Group, group: str) -> np.ndarray:
@@ -396,6 +501,9 @@ class RunLog:
     ephemeris: dict[str, np.ndarray] | None = None
     ephemeris_attrs: dict = field(default_factory=dict)
     precise_orbit: dict[str, np.ndarray] | None = None
+    products: dict[str, np.ndarray] | None = None
+    clock_tables: dict[str, np.ndarray] | None = None
+    obs: ObsLog | None = None
     star: StarLog | None = None
     star_vectors: StarVectorLog | None = None
     truth: Truth | None = None
@@ -407,7 +515,7 @@ class RunLog:
         """Run length from the root attribute, else from the latest time in any group."""
         if "duration_s" in self.attrs:
             return float(self.attrs["duration_s"])
-        ends = [g.t[-1] for g in (self.imu, self.gnss, self.star, self.truth) if g is not None and len(g.t)]
+        ends = [g.t[-1] for g in (self.imu, self.gnss, self.obs, self.star, self.truth) if g is not None and len(g.t)]
         return float(max(ends)) if ends else 0.0
 
 
@@ -430,9 +538,12 @@ def write_runlog(path: str | os.PathLike, log: RunLog) -> Path:
             write_dataset(init, name, getattr(log.initial, name), UNITS.get(name, "1"))
         if log.imu is not None:
             log.imu.write(h5.create_group("imu"))
-        if log.gnss is not None:
+        if log.obs is not None:
+            log.obs.write(h5.create_group("obs"))
+        if log.gnss is not None or log.obs is not None:
             g = h5.create_group("gnss")
-            log.gnss.write(g)
+            if log.gnss is not None:
+                log.gnss.write(g)
             if log.ephemeris is not None:
                 e = g.create_group("ephemeris")
                 write_attrs(e, log.ephemeris_attrs)
@@ -442,6 +553,11 @@ def write_runlog(path: str | os.PathLike, log: RunLog) -> Path:
                 p = g.create_group("precise")
                 for name, value in log.precise_orbit.items():
                     write_dataset(p, name, value, "SP3")
+            for group_name, table in (("products", log.products), ("clock", log.clock_tables)):
+                if table is not None:
+                    sub = g.create_group(group_name)
+                    for name, value in table.items():
+                        write_dataset(sub, name, value, "see fgnav.gnss.products")
         if log.star is not None:
             log.star.write(h5.create_group("star"))
         if log.star_vectors is not None:
@@ -485,14 +601,21 @@ def read_runlog(path: str | os.PathLike, load_truth: bool = True) -> RunLog:
 
         if "imu" in h5:
             log.imu = ImuLog.read(path, h5["imu"])
+        if "obs" in h5:
+            log.obs = ObsLog.read(path, h5["obs"])
         if "gnss" in h5:
             g = h5["gnss"]
-            log.gnss = GnssLog.read(path, g)
+            if "t" in g:
+                log.gnss = GnssLog.read(path, g)
             if "ephemeris" in g:
                 log.ephemeris = {k: v[()] for k, v in g["ephemeris"].items()}
                 log.ephemeris_attrs = read_attrs(g["ephemeris"])
             if "precise" in g:
                 log.precise_orbit = {k: v[()] for k, v in g["precise"].items()}
+            if "products" in g:
+                log.products = {k: v[()] for k, v in g["products"].items()}
+            if "clock" in g:
+                log.clock_tables = {k: v[()] for k, v in g["clock"].items()}
         if "star" in h5:
             log.star = StarLog.read(path, h5["star"])
         if "star_vectors" in h5:
