@@ -5,8 +5,8 @@
   exclude it (IGS SP3 and RINEX clock files); the broadcast F e sqrt(A) sin E is the same term.
 - Shapiro (gravitational) delay of the signal path (IERS Conventions 2010 eq. 11.17, Earth term only):
   d_shapiro = (2 GM / c^2) ln((r_s + r_r + rho) / (r_s + r_r - rho)) (m), with r_s, r_r the geocentric
-  distances of satellite and receiver and rho their distance. About 19 mm for a ground receiver at
-  the zenith, less for a LEO.
+  distances of satellite and receiver and rho their distance: 12.7 mm at a ground receiver's zenith,
+  18.7 mm at its horizon, 12.0 mm above a LEO at 470 km.
 - Ionosphere-free code combination of two frequencies (first order): P_IF = (f1^2 P1 - f2^2 P2)/(f1^2 - f2^2),
   which removes the 40.3 TEC / f^2 delay and amplifies white noise by sqrt(f1^4 + f2^4)/(f1^2 - f2^2)
   (2.98 for GPS L1/L2).
