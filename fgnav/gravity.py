@@ -6,9 +6,11 @@ Three models, one place:
   gravity gradient, in a frame whose z axis is the Earth's rotation pole. Fast for single (3,) vectors.
 - :class:`EstimatorGravity`: the estimators' model in J2000; the zonal field about the true pole of date
   of the run's epoch (``fgnav.frames.pole_of_date_rotation``), constant over a run.
-- :class:`SphericalHarmonicGravity`: the EGM2008 field to degree and order 20 in ITRF, for the truth.
+- :class:`SphericalHarmonicGravity`: the EGM2008 field to degree and order 90 in ITRF, for the truth and
+  the orbit dynamics of free-fall estimation.
 
-Coefficients: NGA EGM2008, tide-free, fully normalised, shipped in ``fgnav/data/egm2008_tide_free_20.txt``
+Coefficients: NGA EGM2008, tide-free, fully normalised, shipped to degree and order 90 in
+``fgnav/data/egm2008_tide_free_90.txt``
 (GM = 3.986004415e14 m^3/s^2, a = 6378136.3 m).
 
 Units: SI throughout (m, m/s^2, 1/s^2). Accelerations are the gradient of the potential V (V > 0, the
@@ -27,7 +29,7 @@ from numpy.polynomial import legendre as _legendre
 from fgnav.constants import GM_EGM2008, GM_WGS84, RADIUS_EGM2008, RADIUS_WGS84
 from fgnav.errors import FgnavInputError
 
-_COEFFICIENT_FILE = "egm2008_tide_free_20.txt"
+_COEFFICIENT_FILE = "egm2008_tide_free_90.txt"
 _MAX_ZONAL_DEGREE = 6
 
 
@@ -58,11 +60,11 @@ def egm2008_coefficients(degree: int = 20, order: int | None = None) -> tuple[np
     c = np.zeros((degree + 1, degree + 1))
     s = np.zeros((degree + 1, degree + 1))
     c[0, 0] = 1.0
-    for n, m, cnm, snm in _egm2008_table():
-        n, m = int(n), int(m)
-        if n <= degree and m <= order:
-            c[n, m] = cnm
-            s[n, m] = snm
+    table = _egm2008_table()
+    n, m = table[:, 0].astype(int), table[:, 1].astype(int)
+    keep = (n <= degree) & (m <= order)
+    c[n[keep], m[keep]] = table[keep, 2]
+    s[n[keep], m[keep]] = table[keep, 3]
     return c, s
 
 
@@ -353,7 +355,7 @@ class EstimatorGravity:
 
 
 class SphericalHarmonicGravity:
-    """EGM2008 spherical-harmonic gravity field to degree and order 20, in ITRF (Earth-fixed), vectorised.
+    """EGM2008 spherical-harmonic gravity field to degree and order 90, in ITRF (Earth-fixed), vectorised.
 
     Potential (geodesy convention, fully normalised coefficients Cbar_nm, Sbar_nm of EGM2008 tide-free):
 
@@ -368,9 +370,10 @@ class SphericalHarmonicGravity:
 
     give the acceleration (M&G eq. 3.33) from degree N+1 and, applied twice, the gravity gradient exactly
     from degree N+2 (trace zero by construction). The unnormalised recursion is exact to rounding for
-    the degrees used here (it is limited to N <= 60 to keep clear of overflow); the shipped coefficients
-    go to degree 20. Every output (V, g, dg/dr) is linear in the (V_nm, W_nm): the identities above are
-    folded once into a real matrix per output set, so a batch costs the recursion (vectorised over
+    the degrees used here: the largest terms, V_nn ~ (2n-1)!! (a/r)^(n+1) ~ 1e168 and the normalisation
+    factors ~ 1/sqrt((2n)!) ~ 1e-169 at n = 92, stay far inside the float64 range (limit N <= 100). The
+    shipped coefficients go to degree 90. Every output (V, g, dg/dr) is linear in the (V_nm, W_nm): the
+    identities above are folded once into a real matrix per output set, so a batch costs the recursion (vectorised over
     points, chunked to stay in cache) plus one matrix product.
 
     ``coefficients`` (optional, (Cbar, Sbar) square arrays) replaces EGM2008, e.g. a truncated field.
@@ -408,8 +411,8 @@ class SphericalHarmonicGravity:
             sbar = sbar[: degree + 1, : degree + 1].copy()
             cbar[:, order + 1:] = 0.0
             sbar[:, order + 1:] = 0.0
-        if degree > 60:
-            raise FgnavInputError(f"SphericalHarmonicGravity: degree {degree} > 60 is not supported")
+        if degree > 100:
+            raise FgnavInputError(f"SphericalHarmonicGravity: degree {degree} > 100 is not supported")
         self.degree = int(degree)
         self.order = int(order)
         self.gm = float(gm)
