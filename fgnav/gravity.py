@@ -371,9 +371,10 @@ class SphericalHarmonicGravity:
     give the acceleration (M&G eq. 3.33) from degree N+1 and, applied twice, the gravity gradient exactly
     from degree N+2 (trace zero by construction). The unnormalised recursion is exact to rounding for
     the degrees used here: the largest terms, V_nn ~ (2n-1)!! (a/r)^(n+1) ~ 1e168 and the normalisation
-    factors ~ 1/sqrt((2n)!) ~ 1e-169 at n = 92, stay far inside the float64 range (limit N <= 100). The
-    shipped coefficients go to degree 90. Every output (V, g, dg/dr) is linear in the (V_nm, W_nm): the
-    identities above are folded once into a real matrix per output set, so a batch costs the recursion (vectorised over
+    factors ~ 1/sqrt((2n)!) ~ 1e-169 at n = 92 (taken as a root of a log-gamma ratio), stay inside the
+    float64 range (limit N <= 100). The shipped coefficients go to degree 90. Every output (V, g, dg/dr)
+    is linear in the (V_nm, W_nm): the identities above are folded once into a real matrix per output
+    set, so a batch costs the recursion (vectorised over
     points, chunked to stay in cache) plus one matrix product.
 
     ``coefficients`` (optional, (Cbar, Sbar) square arrays) replaces EGM2008, e.g. a truncated field.
@@ -422,8 +423,9 @@ class SphericalHarmonicGravity:
         k = np.zeros((degree + 1, order + 1), dtype=complex)
         for n in range(degree + 1):
             for m in range(min(n, order) + 1):
-                ratio = math.exp(math.lgamma(n - m + 1) - math.lgamma(n + m + 1))
-                k[n, m] = math.sqrt((2.0 - (m == 0)) * (2 * n + 1) * ratio) * (cbar[n, m] - 1j * sbar[n, m])
+                # sqrt((n-m)!/(n+m)!) through its logarithm: the ratio itself underflows (1/180! < 1e-308).
+                root_ratio = math.exp(0.5 * (math.lgamma(n - m + 1) - math.lgamma(n + m + 1)))
+                k[n, m] = math.sqrt((2.0 - (m == 0)) * (2 * n + 1)) * root_ratio * (cbar[n, m] - 1j * sbar[n, m])
         self._k = k
         self._layouts = {}
         for extra in (0, 1, 2):

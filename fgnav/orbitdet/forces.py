@@ -81,19 +81,20 @@ class OrbitForceModel:
     will be asked for (Earth orientation and Sun/Moon tables are built over it); ``degree``/``order`` of
     EGM2008 (order defaults to degree); ``sun_moon`` third bodies; ``solid_tides`` the step-1 solid tide;
     ``drag``, ``srp`` optional non-gravitational forces (need ``v_eci``); ``gradient_degree`` the field of
-    :meth:`gradient` (0 point mass .. degree). ``field_eci`` (an object with ``accel(r)`` and
+    :meth:`gradient` (0 point mass .. degree; default min(8, degree)). ``field_eci`` (an object with ``accel(r)`` and
     ``accel_and_gradient(r)`` in J2000, e.g. :class:`fgnav.gravity.EstimatorGravity`) replaces the rotating
     EGM2008 field, for tests with a field fixed in inertial space.
     """
 
     def __init__(self, epoch_gps_s: int, t_span: tuple[float, float], degree: int = 70, order: int | None = None,
                  sun_moon: bool = True, solid_tides: bool = False, drag=None, srp=None, *,
-                 gradient_degree: int = 8, field_eci=None) -> None:
+                 gradient_degree: int | None = None, field_eci=None) -> None:
         t0, t1 = (float(v) for v in t_span)
         if not (np.isfinite(t0) and np.isfinite(t1) and t1 >= t0):
             raise FgnavInputError(f"OrbitForceModel: t_span must be (t_start, t_end) with t_end >= t_start, "
                                   f"got {t_span!r}")
         order = degree if order is None else order
+        gradient_degree = min(8, degree) if gradient_degree is None else gradient_degree
         if not (0 <= gradient_degree <= degree):
             raise FgnavInputError(f"OrbitForceModel: gradient_degree must be in 0..degree ({degree}), "
                                   f"got {gradient_degree}")

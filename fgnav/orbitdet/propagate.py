@@ -162,3 +162,20 @@ def empirical_process_noise(dt: float, sigma: ArrayLike, tau: float) -> tuple[np
         idx = np.array([0, 3, 6]) + axis
         q[np.ix_(idx, idx)] = 0.5 * (q_axis + q_axis.T)
     return q, np.exp(-dt / tau) * np.ones(3)
+
+
+def propagate_arc(model, t: ArrayLike, x0: ArrayLike, steps: int | None = None, method: str = "rk8") -> np.ndarray:
+    """States (N,6) at the times ``t`` (N,) s (increasing, t[0] the time of ``x0``), chaining
+    :func:`propagate_intervals` from output to output: several orbits ``x0`` (K,6) at once give (K,N,6)."""
+    times = np.asarray(t, dtype=float).reshape(-1)
+    start = np.asarray(x0, dtype=float)
+    single = start.ndim == 1
+    x = start[None, :] if single else start.copy()
+    if times.size == 0 or np.any(np.diff(times) <= 0.0):
+        raise FgnavInputError("propagate_arc: t must be a non-empty increasing array of times (s)")
+    out = np.empty((x.shape[0], times.size, 6))
+    out[:, 0] = x
+    for i in range(1, times.size):
+        x = propagate_intervals(model, times[i - 1], times[i] - times[i - 1], x, None, steps, method)[0]
+        out[:, i] = x
+    return out[0] if single else out
