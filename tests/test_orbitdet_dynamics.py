@@ -128,7 +128,7 @@ def test_degree90_accel_and_gradient_match_central_differences():
 
 
 def test_geopotential_equals_field_rotated_by_the_exact_frame_chain():
-    model = OrbitForceModel(EPOCH, (0.0, 86400.0), degree=30, sun_moon=False)
+    model = OrbitForceModel(EPOCH, (0.0, 86400.0), degree=30, sun_moon=False, solid_tides=False)
     t = np.linspace(0.0, 86400.0, 40)
     r = _sphere_points(40, 6.83e6)
     rot = frames.rot_itrf_to_j2000(EPOCH, t)
@@ -213,7 +213,8 @@ def test_transition_and_empirical_sensitivity_match_central_differences(model70,
 def test_transition_deviation_from_kinematics_exact_with_the_full_gradient():
     # With the gradient of the whole field, the part of phi beyond free-particle kinematics (~G dt^2/2)
     # is itself right to the finite-difference noise.
-    model = OrbitForceModel(EPOCH, (0.0, 7200.0), degree=12, sun_moon=False, gradient_degree=12)
+    model = OrbitForceModel(EPOCH, (0.0, 7200.0), degree=12, sun_moon=False, solid_tides=False,
+                            gradient_degree=12)
     dt = 60.0
     _, phi, _ = propagate_intervals(model, [100.0], [dt], X_LEO[None])
     fd_phi, _ = _central_differences(model, dt, X_LEO, np.zeros(3))
@@ -244,7 +245,8 @@ def test_many_intervals_at_once_equal_one_by_one(model70):
 
 def test_energy_and_polar_angular_momentum_conserved_in_inertial_point_mass_j2():
     field = ZonalGravity(2, GM_EGM2008, RADIUS_EGM2008)
-    model = OrbitForceModel(EPOCH, (0.0, 86400.0), degree=2, sun_moon=False, gradient_degree=2, field_eci=field)
+    model = OrbitForceModel(EPOCH, (0.0, 86400.0), degree=2, sun_moon=False, solid_tides=False, gradient_degree=2,
+                            field_eci=field)
     c, s = math.cos(0.7), math.sin(0.7)
     tilt = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
     x0 = np.array([X_LEO, np.concatenate((tilt @ X_LEO[:3], 1.01 * tilt @ X_LEO[3:]))])  # two inclinations
@@ -308,11 +310,11 @@ def test_bad_inputs_are_refused(model70):
 
 
 @pytest.mark.slow
-def test_grace_b_one_orbit_from_the_pod_state_stays_at_metres(shared_data):
+def test_grace_b_one_revolution_from_the_pod_state_stays_at_metres(shared_data):
     path = shared_data / GRACE_FILE
     if not path.exists():
         pytest.skip(f"{path} absent")
-    rows = np.loadtxt(path, delimiter=",", dtype=str, max_rows=600)
+    rows = np.loadtxt(path, delimiter=",", dtype=str, max_rows=565)
     origin = dt.datetime(1980, 1, 6)
     gps_s = np.array([int((dt.datetime.strptime(f"{d} {h}", "%d/%m/%Y %H:%M:%S") - origin).total_seconds())
                       for d, h in rows[:, :2]])
@@ -320,11 +322,15 @@ def test_grace_b_one_orbit_from_the_pod_state_stays_at_metres(shared_data):
     t = (gps_s - gps_s[0]).astype(float)
     earth = frames.EarthOrientation(int(gps_s[0]), 0.0, t[-1])
     r_pod, v_pod = earth.itrf_to_j2000(t, values[:, :3] * 1e3, values[:, 3:] * 0.1)
-    model = OrbitForceModel(int(gps_s[0]), (0.0, t[-1]), degree=90, solid_tides=True,
-                            drag={"ballistic_coefficient": 0.0047})
+    # Degree 90, Sun, Moon, solid tides, no drag: the exponential atmosphere of fgnav.orbit (1.4e-12 kg/m^3
+    # at 455 km) overestimates the solar-minimum density of July 2010 (with C_D A/m = 0.0047 the drift grows
+    # to 5.2 m). Budget: drag left out, 3e-8..1e-7 m/s^2 -> 3/2 a t^2 = 1.4..5 m along track at 5640 s.
+    # Measured 1.28 m 3-D max (R 0.27, T 1.26, N 0.20 m).
+    model = OrbitForceModel(int(gps_s[0]), (0.0, t[-1]), degree=90)
     arc = propagate_arc(model, t, np.hstack((r_pod[0], v_pod[0])), method="rk8")
     ric = frames.rot_j2000_to_ric(r_pod, v_pod)
     err = np.einsum("nij,nj->ni", ric, arc[:, :3] - r_pod)
     e3 = np.linalg.norm(err, axis=1)
-    # Measured
-    assert e3.max() < 10.0, f"GRACE-B one orbit: max {e3.max():.2f} m, RIC peaks {np.abs(err).max(axis=0).round(2)}"
+    peak = np.abs(err).max(axis=0)
+    assert e3.max() < 5.0, f"GRACE-B one orbit: max {e3.max():.2f} m (RIC peaks {peak.round(2)}) > 5 m"
+    assert peak[1] >= max(peak[0], peak[2]), f"the drift should be mostly along track: RIC peaks {peak.round(2)}"

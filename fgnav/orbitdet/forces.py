@@ -7,14 +7,16 @@
   interpolator of the truth propagator (``fgnav.orbit``), so both fly the same Earth.
 - Sun and Moon: point masses with the indirect term (``fgnav.ephemerides.third_body_accel``) from the
   tabulated positions of ``fgnav.ephemerides.SunMoonTable``.
-- Solid Earth tides (``solid_tides=True``): IERS Conventions 2010, sec. 6.2.1, step 1 (eq. 6.6, degree 2,
+- Solid Earth tides (``solid_tides``, on by default): IERS Conventions 2010, sec. 6.2.1, step 1 (eq. 6.6, degree 2,
   frequency independent). Since EGM2008 is tide-free, the whole step-1 correction applies. With one Love
   number k2 for m = 0, 1, 2 the correction of C2m/S2m is the external potential
       dV(r) = k2 GM_b R^5 / (|s|^3 |r|^3) P2(cos psi),   cos psi = s.r / (|s| |r|)
   of each body b at s (the addition theorem turns eq. 6.6 into this). IERS gives k20 = 0.30190,
   k21 = 0.29830, k22 = 0.30102: the mean 0.3004 is used, within 0.6 % of each, i.e. < 1e-9 m/s^2 of a
   tide acceleration of ~1.5e-7 m/s^2 at LEO. Its gradient is evaluated directly in J2000 (no Earth
-  rotation enters an instantaneous elastic response).
+  rotation enters an instantaneous elastic response). Measured along the GRACE-B orbit
+  (tools/gravity_truncation.py): 3.2e-7 m/s^2 RMS, 0.64 m of position after one revolution and 5.3 m
+  after 12 h if left out, so they are on by default.
 - Drag (``drag``, :class:`fgnav.orbit.ExponentialDrag` or a mapping of its fields) and SRP (``srp``,
   :class:`fgnav.ephemerides.CannonballSrp` or {"cr_area_over_mass": ...}) as in the truth propagator.
 
@@ -87,7 +89,7 @@ class OrbitForceModel:
     """
 
     def __init__(self, epoch_gps_s: int, t_span: tuple[float, float], degree: int = 70, order: int | None = None,
-                 sun_moon: bool = True, solid_tides: bool = False, drag=None, srp=None, *,
+                 sun_moon: bool = True, solid_tides: bool = True, drag=None, srp=None, *,
                  gradient_degree: int | None = None, field_eci=None) -> None:
         t0, t1 = (float(v) for v in t_span)
         if not (np.isfinite(t0) and np.isfinite(t1) and t1 >= t0):
