@@ -227,7 +227,7 @@ def propagate_truth(
 
     Parameters: position (3,) m and velocity (3,) m/s in J2000 at the epoch; ``t_out`` (N,) s since the
     epoch, non-decreasing, >= 0; ``gravity`` one of ``GRAVITY_MODELS`` with ``degree`` (and ``order``,
-    default = degree, for ``"egm2008"``; degree <= 20, the shipped coefficients); ``drag`` an
+    default = degree, for ``"egm2008"``; degree <= 90, the shipped coefficients); ``drag`` an
     :class:`ExponentialDrag`, a mapping of its fields, or None; ``rtol`` and
     ``atol`` (m for position; m/s scaled by 1e-3 for velocity) of DOP853; ``earth`` an existing
     ``frames.EarthOrientation`` covering [0, max(t_out)] (built here when needed and not given);

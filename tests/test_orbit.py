@@ -159,7 +159,7 @@ def test_bad_inputs_raise():
     with pytest.raises(FgnavInputError, match="drag keys"):
         propagate_truth(EPOCH, R0, V0, T_RUN, gravity="point_mass", drag={"ballistic": 0.02})
     with pytest.raises(FgnavInputError, match="degree"):
-        propagate_truth(EPOCH, R0, V0, T_RUN, gravity="egm2008", degree=30)
+        propagate_truth(EPOCH, R0, V0, T_RUN, gravity="egm2008", degree=91)
 
 
 def test_drag_given_as_mapping_equals_dataclass():

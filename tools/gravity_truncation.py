@@ -72,7 +72,7 @@ def main(argv=None) -> dict:
     full = model(90)
     sel = slice(None, None, args.stride)
     a90 = full.accel(t[sel], r_eci[sel])
-    out = {"csv": str(args.csv), "epoch_gps_s": epoch, "points": int(a90.shape[0]), "truncation": {}}
+    out = {"csv": args.csv.name, "epoch_gps_s": epoch, "points": int(a90.shape[0]), "truncation": {}}
     horizons = [10.0, 60.0, REVOLUTION_S]
     for degree in (20, 40, 70):
         m = model(degree)
