@@ -525,3 +525,154 @@ def read_rinex_obs(path: str | Path) -> RinexObs:
         epoch_flag=np.array(out.flag, dtype=np.int8)[order], clock_offset=np.array(out.clock)[order],
         header=header, counts=counts,
     )  # fmt: skip
+
+
+# ----------------------------------------------------------------------------------------------- writing
+
+WRITE_VERSIONS = (2.11, 3.04)
+
+
+def _header_line(content: str, label: str) -> str:
+    return f"{content:<60.60s}{label:<20s}"
+
+
+def _calendar(gps_s: int) -> _dt.datetime:
+    return _GPS_ORIGIN + _dt.timedelta(seconds=int(gps_s))
+
+
+def _epoch_seconds_text(when: _dt.datetime, frac_ticks: int) -> str:
+    """F11.7 seconds of an epoch from its whole second and the fraction in units of 1e-7 s."""
+    return f"{when.second:3d}.{frac_ticks:07d}"
+
+
+def _column_fields(obs: RinexObs, code: str) -> list[str]:
+    """The F14.3,I1,I1 field of ``code`` on every row; NaN is a blank value and a zero flag a blank digit."""
+    values = obs.values[code]
+    too_wide = np.abs(values) >= 1e10
+    if too_wide.any():
+        raise ValueError(f"observation {code} value {values[too_wide][0]!r} does not fit the F14.3 field of RINEX")
+    digits = [" "] + [str(d) for d in range(1, 10)]
+    zeros = np.zeros(values.size, np.int8)
+    lli = [digits[d] for d in obs.lli.get(code, zeros).tolist()]
+    ssi = [digits[d] for d in obs.ssi.get(code, zeros).tolist()]
+    numbers = [" " * _VALUE if v != v else f"{v:14.3f}" for v in values.tolist()]
+    return [n + a + b for n, a, b in zip(numbers, lli, ssi, strict=True)]
+
+
+def _codes_by_system(obs: RinexObs, version: float, code_map: dict[str, str]) -> dict[str, list[tuple[str, str]]]:
+    """(source code, written code) pairs per system letter present in ``obs``."""
+    pairs: dict[str, list[tuple[str, str]]] = {}
+    for s in np.unique(obs.system):
+        letter = chr(int(s))
+        on = obs.system == s
+        source = obs.header.get("obs_types", {}).get(letter)
+        if source is None:
+            source = [c for c, v in obs.values.items() if np.isfinite(v[on]).any()]
+        pairs[letter] = [(c, code_map.get(c, c)) for c in source if c in obs.values]
+    width = 3 if version >= 3.0 else 2
+    for letter, codes in pairs.items():
+        bad = [w for _, w in codes if len(w) != width and not (width == 2 and len(w) == 1)]
+        if bad:
+            raise ValueError(f"RINEX {version} needs {width}-character observation codes; system {letter} has "
+                             f"{bad} (pass code_map to rename them)")
+    return pairs
+
+
+def _header_lines(obs: RinexObs, version: float, pairs: dict[str, list[tuple[str, str]]]) -> list[str]:
+    h = obs.header
+    letters = sorted(pairs)
+    system_field = letters[0] if len(letters) == 1 else "M"
+    out = [
+        _header_line(f"{version:9.2f}{'':11s}{'OBSERVATION DATA':20s}{system_field}", "RINEX VERSION / TYPE"),
+        _header_line(f"{'fgnav':20s}{'':20s}{'':20s}", "PGM / RUN BY / DATE"),
+        _header_line(h.get("marker", "") or "UNKNOWN", "MARKER NAME"),
+        _header_line(f"{'':20s}{h.get('receiver', ''):20.20s}", "REC # / TYPE / VERS"),
+        _header_line(f"{'':20s}{h.get('antenna', ''):20.20s}", "ANT # / TYPE"),
+    ]
+    xyz = np.nan_to_num(np.asarray(h.get("approx_position", np.zeros(3)), dtype=float))
+    hen = np.nan_to_num(np.asarray(h.get("antenna_delta_hen", np.zeros(3)), dtype=float))
+    out.append(_header_line("".join(f"{x:14.4f}" for x in xyz), "APPROX POSITION XYZ"))
+    out.append(_header_line("".join(f"{x:14.4f}" for x in hen), "ANTENNA: DELTA H/E/N"))
+    if version < 3.0:
+        out.append(_header_line(f"{1:6d}{1:6d}", "WAVELENGTH FACT L1/2"))
+        codes = [w for _, w in _v2_pairs(pairs)]
+        for k in range(0, max(len(codes), 1), 9):
+            lead = f"{len(codes):6d}" if k == 0 else " " * 6
+            out.append(_header_line(lead + "".join(f"{c:>6s}" for c in codes[k : k + 9]), "# / TYPES OF OBSERV"))
+    else:
+        for letter in letters:
+            codes = [w for _, w in pairs[letter]]
+            for k in range(0, max(len(codes), 1), 13):
+                lead = f"{letter}  {len(codes):3d}" if k == 0 else " " * 6
+                out.append(_header_line(lead + "".join(f" {c}" for c in codes[k : k + 13]), "SYS / # / OBS TYPES"))
+    if h.get("interval"):
+        out.append(_header_line(f"{h['interval']:10.3f}", "INTERVAL"))
+    first = _calendar(obs.epoch_gps_s + int(np.floor(obs.t_tag[0])))
+    sec = first.second + (obs.t_tag[0] - np.floor(obs.t_tag[0]))
+    out.append(_header_line(f"{first.year:6d}{first.month:6d}{first.day:6d}{first.hour:6d}{first.minute:6d}"
+                            f"{sec:13.7f}{'':5s}GPS", "TIME OF FIRST OBS"))
+    if h.get("rcv_clock_offs_appl") is not None:
+        out.append(_header_line(f"{int(h['rcv_clock_offs_appl']):6d}", "RCV CLOCK OFFS APPL"))
+    if h.get("leap_seconds") is not None:
+        out.append(_header_line(f"{h['leap_seconds']:6d}", "LEAP SECONDS"))
+    out.append(_header_line("", "END OF HEADER"))
+    return out
+
+
+def _v2_pairs(pairs: dict[str, list[tuple[str, str]]]) -> list[tuple[str, str]]:
+    """The one (source code, written code) list of a RINEX 2 file: the union over systems."""
+    union: list[tuple[str, str]] = []
+    for letter in sorted(pairs):
+        union += [p for p in pairs[letter] if p[1] not in [w for _, w in union]]
+    return union
+
+
+def write_rinex_obs(path: str | Path, obs: RinexObs, version: float = 3.04,
+                    code_map: dict[str, str] | None = None) -> Path:
+    """Write ``obs`` as a plain-text RINEX 2.11 or 3.04 observation file (GPS time tags, F14.3 values with
+    their LLI/SSI digits, the receiver clock offset on the epoch line when known).
+
+    ``code_map`` renames observation codes on the way out (RINEX 3 needs three-character codes, e.g.
+    ``{"C1": "C1C", "P2": "C2W"}``; RINEX 2 two-character ones). Event records are not written. Returns the
+    path written."""
+    if version not in WRITE_VERSIONS:
+        raise ValueError(f"RINEX observation version {version} cannot be written; choose one of {WRITE_VERSIONS}")
+    path = Path(path)
+    pairs = _codes_by_system(obs, version, code_map or {})
+    lines = _header_lines(obs, version, pairs)
+    ticks = np.round(obs.t_tag * 1e7).astype(np.int64)
+    starts = np.flatnonzero(np.r_[True, np.diff(ticks) != 0])
+    ends = np.r_[starts[1:], ticks.size]
+    v2_codes = [c for c, _ in _v2_pairs(pairs)] if version < 3.0 else []
+    fields = {c: _column_fields(obs, c) for c in obs.values}
+    blank_field = " " * _FIELD
+    for a, b in zip(starts, ends, strict=True):
+        whole, frac = divmod(int(ticks[a]), 10**7)
+        when = _calendar(obs.epoch_gps_s + whole)
+        seconds = _epoch_seconds_text(when, frac)
+        flag, clock = int(obs.epoch_flag[a]), float(obs.clock_offset[a])
+        sats = [f"{chr(int(obs.system[r]))}{int(obs.prn[r]):02d}" for r in range(a, b)]
+        if version < 3.0:
+            lines += _epoch_v2(when, seconds, flag, sats, clock)
+            for r in range(a, b):
+                row = [fields[c][r] if c in fields else blank_field for c in v2_codes]
+                lines += ["".join(row[k : k + 5]).rstrip() for k in range(0, len(row), 5)]
+        else:
+            clock_text = f"{'':6s}{clock:15.12f}" if math.isfinite(clock) else ""
+            lines.append(f"> {when.year:4d} {when.month:02d} {when.day:02d} {when.hour:02d} {when.minute:02d}"
+                         f"{seconds}  {flag:1d}{b - a:3d}{clock_text}")
+            for r, sat in zip(range(a, b), sats, strict=True):
+                row = [fields[c][r] for c, _ in pairs[sat[0]]]
+                lines.append((sat + "".join(row)).rstrip())
+    path.write_text("\n".join(lines) + "\n", encoding="ascii")
+    return path
+
+
+def _epoch_v2(when: _dt.datetime, seconds: str, flag: int, sats: list[str], clock: float) -> list[str]:
+    head = (f" {when.year % 100:02d} {when.month:2d} {when.day:2d} {when.hour:2d} {when.minute:2d}{seconds}"
+            f"  {flag:1d}{len(sats):3d}")
+    lines = [head + "".join(sats[:12])]
+    if math.isfinite(clock):
+        lines[0] = f"{lines[0]:<68s}{clock:12.9f}"
+    lines += [" " * 32 + "".join(sats[k : k + 12]) for k in range(12, len(sats), 12)]
+    return lines
