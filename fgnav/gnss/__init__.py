@@ -2,6 +2,8 @@
 
 - :func:`fgnav.gnss.rinex.read_rinex_nav` -> ``NavData``; :class:`fgnav.gnss.ephemeris.BroadcastEphemeris`
   (IS-GPS-200 orbits and clocks, ``to_datasets``/``from_datasets`` for ``/gnss/ephemeris``).
+- :func:`fgnav.gnss.rinex_obs.read_rinex_obs` -> :class:`fgnav.gnss.rinex_obs.RinexObs` (RINEX 2.x/3.x
+  observation files, plain, gzip, Unix compress or Hatanaka); ``write_rinex_obs`` writes 2.11 or 3.04.
 - :func:`fgnav.gnss.sp3.read_sp3` -> :class:`fgnav.gnss.sp3.PreciseEphemeris` (same ``sat_state_ecef``).
 - :func:`fgnav.gnss.constellation.builtin_constellation` (no file needed).
 - :mod:`fgnav.gnss.geometry`: ``transmit_states_eci`` and ``predict_pseudorange``, the one pseudorange model.

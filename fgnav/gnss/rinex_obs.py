@@ -329,20 +329,23 @@ class _EpochRecords:
         self.groups: dict[tuple[str, ...], _Rows] = {}
         self.counts = {"epochs": 0, "power_failure_epochs": 0, "event_records": 0, "cycle_slip_records": 0}
 
-    def add(self, codes: tuple[str, ...], text: str, lineno: tuple[int, int], epoch: tuple[int, float, int, float],
-            system: str, prn: int) -> None:
+    def add(self, codes: tuple[str, ...], texts: list[str], linenos: list[tuple[int, int]],
+            epoch: tuple[int, float, int, float], systems: list[int], prns: list[int]) -> None:
+        """Satellite records of one epoch sharing one type list (``linenos``: (line, first column))."""
         rows = self.groups.get(codes)
         if rows is None:
             rows = self.groups[codes] = _Rows(codes)
-        rows.texts.append(text.ljust(rows.width)[: rows.width])
-        rows.linenos.append(lineno)
-        rows.index.append(len(self.t_int))
-        self.t_int.append(epoch[0])
-        self.t_frac.append(epoch[1])
-        self.flag.append(epoch[2])
-        self.clock.append(epoch[3])
-        self.system.append(ord(system))
-        self.prn.append(prn)
+        width = rows.width
+        rows.texts += [text.ljust(width)[:width] for text in texts]
+        rows.linenos += linenos
+        first, n = len(self.t_int), len(texts)
+        rows.index += range(first, first + n)
+        self.t_int += [epoch[0]] * n
+        self.t_frac += [epoch[1]] * n
+        self.flag += [epoch[2]] * n
+        self.clock += [epoch[3]] * n
+        self.system += systems
+        self.prn += prns
 
 
 def _need_lines(path: Path, lines: list[str], end: int, lineno: int, what: str) -> None:
@@ -410,15 +413,19 @@ def _read_epochs_v2(path: Path, lines: list[str], i: int, header: dict, out: _Ep
         out.counts["epochs"] += 1
         out.counts["power_failure_epochs"] += flag == 1
         first = i + n_sat_lines
+        systems, prns, texts, linenos = [], [], [], []
         for s in range(n):
             token = sat_text[3 * s : 3 * s + 3]
             if not token.strip():
                 raise FgnavInputError(f"{path}: line {lineno}: epoch announces {n} satellites, lists {s}: "
                                       f"{line.rstrip()!r}")
             system, prn = _satellite(path, lineno + s // _SATS_PER_LINE_V2, token, default_system, line)
+            systems.append(ord(system))
+            prns.append(prn)
             start = first + s * n_obs_lines
-            text = "".join(lines[start + j].ljust(80)[:80] for j in range(n_obs_lines))
-            out.add(codes, text, (start + 1, 0), epoch, system, prn)
+            texts.append("".join([lines[j].ljust(80)[:80] for j in range(start, start + n_obs_lines)]))
+            linenos.append((start + 1, 0))
+        out.add(codes, texts, linenos, epoch, systems, prns)
         i = end
 
 
@@ -465,7 +472,7 @@ def _read_epochs_v3(path: Path, lines: list[str], i: int, header: dict, out: _Ep
             if codes is None:
                 raise FgnavInputError(f"{path}: line {j + 1}: system {system!r} has no SYS / # / OBS TYPES in "
                                       f"the header")
-            out.add(codes, sat_line[3:], (j + 1, 3), epoch, system, prn)
+            out.add(codes, [sat_line[3:]], [(j + 1, 3)], epoch, [ord(system)], [prn])
         i += 1 + n
 
 
