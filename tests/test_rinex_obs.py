@@ -230,6 +230,46 @@ def test_rinex3_text_with_flags_events_and_subsecond_tags(tmp_path):
     assert obs.values["C1C"][3] == 21000300.123 and np.isnan(obs.values["L1C"][3])
 
 
+RINEX2_LINES = [
+    _header("     2.11           OBSERVATION DATA    G (GPS)", "RINEX VERSION / TYPE"),
+    _header("     3    C1    P2    L1", "# / TYPES OF OBSERV"),
+    _header("  2010     7    27     0     0    0.0000000     GPS", "TIME OF FIRST OBS"),
+    _header("", "END OF HEADER"),
+    f"{' 10  7 27  0  0  0.0000000  0  2 05G07':<68s}{-0.000012345:12.9f}",  # line 5, blank letter = GPS
+    "  21000000.123    21000004.456   110355000.12345",
+    "  22000000.000",
+    "                            4  2",  # line 8: new types from the next epoch on
+    _header("     2    C1    S1", "# / TYPES OF OBSERV"),
+    _header("   types change here", "COMMENT"),
+    " 10  7 27  0  0 10.0000000  6  1G05",  # cycle-slip record: one satellite, skipped
+    "                                110355999.0001",
+    " 10  7 27  0  0 10.0000000  1  1G05",  # line 13: power failure before this epoch, data kept
+    "  21000300.500          47.250",
+]
+
+
+def test_rinex2_text_with_clock_offset_new_types_and_skipped_records(tmp_path):
+    """A hand-written RINEX 2.11 file: receiver clock offset in columns 69-80, a flag-4 record redefining
+    the observation types, a flag-6 cycle-slip record skipped, a flag-1 epoch kept."""
+    path = tmp_path / "leo2.10o"
+    path.write_text("\n".join(RINEX2_LINES) + "\n")
+    obs = read_rinex_obs(path)
+    assert obs.epoch_gps_s == _gps_seconds(dt.datetime(2010, 7, 27))
+    np.testing.assert_array_equal(obs.t_tag, [0.0, 0.0, 10.0])
+    assert obs.prn.tolist() == [5, 7, 5] and set(obs.system) == {ord("G")}
+    np.testing.assert_array_equal(obs.clock_offset[:2], -0.000012345)
+    assert np.isnan(obs.clock_offset[2])
+    np.testing.assert_array_equal(obs.epoch_flag, [0, 0, 1])
+    assert list(obs.values) == ["C1", "P2", "L1", "S1"]
+    assert obs.values["P2"][0] == 21000004.456 and obs.values["L1"][0] == 110355000.123
+    assert (obs.lli["L1"][0], obs.ssi["L1"][0]) == (4, 5)
+    assert obs.values["C1"][1] == 22000000.0 and np.isnan(obs.values["P2"][1])
+    assert obs.values["C1"][2] == 21000300.5 and obs.values["S1"][2] == 47.25
+    assert np.isnan(obs.values["L1"][2]) and np.isnan(obs.values["S1"][0])
+    assert obs.counts["event_records"] == 1 and obs.counts["cycle_slip_records"] == 1
+    assert obs.counts["power_failure_epochs"] == 1 and obs.counts["epochs"] == 2
+
+
 def test_rinex2_ground_file_round_trips_through_rinex3(shared_data, tmp_path):
     obs = read_rinex_obs(shared_data / GSI)
     path = write_rinex_obs(tmp_path / "gsi.rnx", obs, version=3.04, code_map=GSI_TO_RINEX3)
