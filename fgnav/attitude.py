@@ -289,3 +289,25 @@ def skew(v: ArrayLike) -> np.ndarray:
     s[..., 1, 0], s[..., 1, 2] = v[..., 2], -v[..., 0]
     s[..., 2, 0], s[..., 2, 1] = -v[..., 1], v[..., 0]
     return s
+
+
+#: Nominal attitude models of a satellite flying its orbit frame (no attitude file): body axes from r, v.
+ORBIT_FRAME_ATTITUDES = ("lvlh", "nominal-trailing", "nominal-leading")
+
+
+def orbit_frame_attitude(model: str, r_eci: ArrayLike, v_eci: ArrayLike) -> np.ndarray:
+    """Body-to-J2000 rotations R_ib (N,3,3) of a nominal orbit-frame attitude.
+
+    ``lvlh`` and ``nominal-trailing``: body x along the velocity side of the local horizontal, z to nadir,
+    y = -h (``fgnav.frames.rot_j2000_to_lvlh``); ``nominal-leading``: the same turned 180 deg about z (x
+    backward along track, y along the orbit normal), the leading satellite of a pair facing its follower,
+    as GRACE flies (its K-band horn, +x, points at the other satellite; the small pitch of that line of sight
+    off the horizontal, about 1 deg at 220 km separation, is neglected).
+    """
+    c_li = rot_j2000_to_lvlh(r_eci, v_eci)
+    r_ib = np.swapaxes(c_li, -1, -2)
+    if model in ("lvlh", "nominal-trailing"):
+        return r_ib
+    if model == "nominal-leading":
+        return r_ib * np.array([-1.0, -1.0, 1.0])
+    raise FgnavInputError(f"attitude model {model!r} is not one of {', '.join(ORBIT_FRAME_ATTITUDES)}")

@@ -120,50 +120,12 @@ class ErrorStateEkf:
         self.t = self.t_imu[k]
 
     def update(self, y, H: np.ndarray, R, gate: float, cols: slice = ALL_STATES) -> UpdateResult:
-        """One measurement update, Joseph form, with a chi-square gate on the NIS (every measurement type).
-
-        Innovation nu = y - H dx against the error state accumulated in this epoch, S = H P H^T + R,
-        NIS = nu^T S^-1 nu; if NIS > ``gate`` (or is not finite) the measurement is GATED and nothing changes;
-        else K = P H^T S^-1, dx += K nu, P = (I - K H) P (I - K H)^T + K R K^T (Joseph: symmetric and
-        positive whatever the rounding). H (m, c) acts on the error-state columns ``cols`` (the others are
-        zero); a scalar y takes a row H (c,) and a variance R, divided instead of inverted; a scalar R with a
-        vector y stands for R I_m.
-        """
-        P, dx = self.P, self.dx
-        if np.ndim(y) == 0:
-            ph = P[:, cols] @ H
-            s = float(H @ ph[cols]) + R
-            nu = float(y - H @ dx[cols])
-            nis = nu * nu / s
-            if not nis <= gate:
-                return UpdateResult(MeasStatus.GATED, nis, nu)
-            gain = ph / s
-            dx += gain * nu
-            A = self._identity_minus(np.outer(gain, H), cols)
-            self.P = A @ P @ A.T + R * np.outer(gain, gain)
-        else:
-            isotropic = np.ndim(R) == 0
-            pht = P[:, cols] @ H.T
-            S = H @ pht[cols] + (R * np.eye(len(y)) if isotropic else R)
-            S_inv = np.linalg.inv(S)
-            nu = y - H @ dx[cols]
-            nis = float(nu @ S_inv @ nu)
-            if not nis <= gate:
-                return UpdateResult(MeasStatus.GATED, nis, nu)
-            gain = pht @ S_inv
-            dx += gain @ nu
-            A = self._identity_minus(gain @ H, cols)
-            self.P = A @ P @ A.T + (R * (gain @ gain.T) if isotropic else gain @ R @ gain.T)
-        self._corrected = True
-        return UpdateResult(MeasStatus.USED, nis, nu)
-
-    def _identity_minus(self, KH: np.ndarray, cols: slice) -> np.ndarray:
-        """I - K H for K H given on the columns ``cols`` (the other columns of K H are zero)."""
-        if cols == ALL_STATES:
-            return self._eye - KH
-        A = self._eye.copy()
-        A[:, cols] -= KH
-        return A
+        """One measurement update of this filter through :func:`gated_joseph_update` (its docstring says how)."""
+        result, P = gated_joseph_update(self.P, self.dx, y, H, R, gate, cols, self._eye)
+        if result.status == MeasStatus.USED:
+            self.P = P
+            self._corrected = True
+        return result
 
     def feedback(self) -> None:
         """Symmetrise P, inject the accumulated error state into the nominal state (r += dr, v += dv,
@@ -186,3 +148,50 @@ class ErrorStateEkf:
         self.correction = dx
         self.dx = np.zeros(self.n_state)
         self._corrected = False
+
+
+def _identity_minus(eye: np.ndarray, KH: np.ndarray, cols: slice) -> np.ndarray:
+    """I - K H for K H given on the columns ``cols`` (the other columns of K H are zero)."""
+    if cols == ALL_STATES:
+        return eye - KH
+    A = eye.copy()
+    A[:, cols] -= KH
+    return A
+
+
+def gated_joseph_update(P: np.ndarray, dx: np.ndarray, y, H: np.ndarray, R, gate: float, cols: slice,
+                        eye: np.ndarray) -> tuple[UpdateResult, np.ndarray]:
+    """One measurement update, Joseph form, with a chi-square gate on the NIS (every measurement type of
+    every filter of fgnav: the INS filter and the free-fall orbit filter).
+
+    Innovation nu = y - H dx against the error state ``dx`` accumulated in this epoch, S = H P H^T + R,
+    NIS = nu^T S^-1 nu; if NIS > ``gate`` (or is not finite) the measurement is GATED and nothing changes;
+    else K = P H^T S^-1, dx += K nu (in place), P+ = (I - K H) P (I - K H)^T + K R K^T (Joseph: symmetric and
+    positive whatever the rounding). H (m, c) acts on the error-state columns ``cols`` (the others are
+    zero); a scalar y takes a row H (c,) and a variance R, divided instead of inverted; a scalar R with a
+    vector y stands for R I_m. Returns the result and P+ (``P`` itself when gated).
+    """
+    if np.ndim(y) == 0:
+        ph = P[:, cols] @ H
+        s = float(H @ ph[cols]) + R
+        nu = float(y - H @ dx[cols])
+        nis = nu * nu / s
+        if not nis <= gate:
+            return UpdateResult(MeasStatus.GATED, nis, nu), P
+        gain = ph / s
+        dx += gain * nu
+        A = _identity_minus(eye, np.outer(gain, H), cols)
+        return UpdateResult(MeasStatus.USED, nis, nu), A @ P @ A.T + R * np.outer(gain, gain)
+    isotropic = np.ndim(R) == 0
+    pht = P[:, cols] @ H.T
+    S = H @ pht[cols] + (R * np.eye(len(y)) if isotropic else R)
+    S_inv = np.linalg.inv(S)
+    nu = y - H @ dx[cols]
+    nis = float(nu @ S_inv @ nu)
+    if not nis <= gate:
+        return UpdateResult(MeasStatus.GATED, nis, nu), P
+    gain = pht @ S_inv
+    dx += gain @ nu
+    A = _identity_minus(eye, gain @ H, cols)
+    noise = R * (gain @ gain.T) if isotropic else gain @ R @ gain.T
+    return UpdateResult(MeasStatus.USED, nis, nu), A @ P @ A.T + noise
