@@ -17,7 +17,8 @@ Pseudorange rate, the exact time derivative of the above along the receive time:
 
 with u the unit line of sight from receiver to satellite, v_sat the satellite's J2000 velocity at
 transmit time, d_rx (m/s) the receiver clock drift; the factor 1/(1 + u.v_sat/c) comes from the light
-time shrinking or growing with the range. Shapiro delay (< 2 cm) and ionosphere are not modelled.
+time shrinking or growing with the range. Ionosphere is not modelled; the Shapiro delay (< 2 cm) enters
+through ``TransmitStates.path_delay_m`` when the precise code model (:mod:`fgnav.gnss.code_model`) fills it.
 
 Jacobians for estimators (receiver states): d rho / d r_rx = -u (to 1e-5 relative), d rho / d b_rx = 1;
 d rho_dot / d v_rx = -u, d rho_dot / d d_rx = 1, d rho_dot / d r_rx = -(I - u u^T)(v_sat - v_rx) / range.
@@ -44,7 +45,9 @@ class TransmitStates:
     sat_pos_eci, sat_vel_eci: (M,3) J2000 position (m) and inertial velocity (m/s) at transmit time;
     sat_pos_ecef_tx: (M,3) ITRF position at transmit time (m); sat_clock_m: c dt_sat (m);
     sat_clock_rate_mps: c d(dt_sat)/dt (m/s); tau_s: light time (s) of the returned states;
-    t_tx: transmit times (s since epoch). Rows without a valid ephemeris are NaN.
+    t_tx: transmit times (s since epoch); path_delay_m: signal path delays (m) added to the range by
+    :func:`predict_pseudorange` (the Shapiro delay of the precise code model; zeros by default).
+    Rows without a valid ephemeris are NaN.
     """
 
     sat_pos_eci: np.ndarray
@@ -54,6 +57,11 @@ class TransmitStates:
     sat_clock_rate_mps: np.ndarray
     tau_s: np.ndarray
     t_tx: np.ndarray
+    path_delay_m: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.path_delay_m is None:
+            self.path_delay_m = np.zeros(np.shape(self.tau_s))
 
     @property
     def valid(self) -> np.ndarray:
@@ -197,6 +205,6 @@ def predict_pseudorange(
     v_sat = sats.sat_vel_eci
     u_vs = np.einsum("ni,ni->n", los, v_sat)
     geo_rate = (u_vs - np.einsum("ni,ni->n", los, np.broadcast_to(v_rx, d.shape))) / (1.0 + u_vs / SPEED_OF_LIGHT)
-    rho = rng + clock_bias_m - sats.sat_clock_m
+    rho = rng + sats.path_delay_m + clock_bias_m - sats.sat_clock_m
     rho_rate = geo_rate + clock_drift_mps - sats.sat_clock_rate_mps * (1.0 - geo_rate / SPEED_OF_LIGHT)
     return rho, rho_rate, los
