@@ -59,7 +59,8 @@ class ClockTable:
 
     def sat_clock(self, prn: ArrayLike, t_gps_s: ArrayLike) -> np.ndarray:
         """Satellite clock offset (s) at GPS seconds ``t_gps_s`` for ``prn`` (broadcast together), linear
-        between bracketing records; NaN outside the records or across a gap longer than 2 record intervals."""
+        between bracketing records; NaN outside the records or inside a gap longer than 2 record intervals
+        (a query on a record's time takes its value)."""
         prn_q, t_q = np.broadcast_arrays(np.asarray(prn, dtype=np.int64), np.asarray(t_gps_s, dtype=np.float64))
         out = np.full(t_q.shape, np.nan)
         for p in np.unique(prn_q):
@@ -75,7 +76,8 @@ class ClockTable:
             span = t_p[right] - t_p[left]
             w = (tq - t_p[left]) / span
             value = b_p[left] + w * (b_p[right] - b_p[left])
-            bad = (tq < t_p[0]) | (tq > t_p[-1]) | (span > 2.0 * interval + 1e-6)
+            on_record = (tq == t_p[left]) | (tq == t_p[right])
+            bad = (tq < t_p[0]) | (tq > t_p[-1]) | ((span > 2.0 * interval + 1e-6) & ~on_record)
             out[mask] = np.where(bad, np.nan, value)
         return out
 
