@@ -6,4 +6,10 @@
 - :func:`fgnav.gnss.constellation.builtin_constellation` (no file needed).
 - :mod:`fgnav.gnss.geometry`: ``transmit_states_eci`` and ``predict_pseudorange``, the one pseudorange model.
 - :func:`fgnav.gnss.receiver.simulate_gnss` with :class:`fgnav.gnss.receiver.GnssSpec`.
+- Precise products: :func:`fgnav.gnss.antex.read_antex` (antenna offsets), :func:`fgnav.gnss.dcb.read_dcb`
+  (P1-C1, P1-P2 code biases), :func:`fgnav.gnss.rinex_clock.read_rinex_clock` (satellite clocks), gathered
+  per PRN in :class:`fgnav.gnss.products.SatelliteProducts` (``/gnss/products``);
+  :func:`fgnav.gnss.satellite_attitude.gps_nominal_attitude` (yaw steering).
+- :mod:`fgnav.gnss.code_model`: ``precise_transmit_states`` (antenna phase centre, Shapiro) and
+  ``elevation``, the precise code model of real receiver logs.
 """
