@@ -6,9 +6,10 @@ and the IGS05 ANTEX and CODE DCB products, and computes, for each observation,
     res = P_IF - (|r_apc(t_rx - tau) - r_ant(t_rx)| + d_shapiro - c (dt_sat - 2 r.v/c^2))
 
 with the precise code model of fgnav (:func:`fgnav.gnss.code_model.precise_transmit_states`), r_ant the
-truth centre of mass plus the receiver antenna offset rotated by GRACE-B's nominal attitude (leading
-satellite: body x = -along-track, z = nadir), then removes one clock per epoch (the epoch mean) and prints
-the std overall, below 10 deg and above 60 deg of elevation, and the mean residual per PRN. With
+truth centre of mass plus the receiver antenna offset rotated by GRACE-B's nominal attitude
+(``fgnav.attitude.orbit_frame_attitude("nominal-leading")``: body x = -along-track, z = nadir), then
+removes one clock per epoch (the epoch mean; PRN 32's biased pass 10:25-11:00 left out) and prints the std
+overall, below 10 deg and above 60 deg of elevation, and the mean residual per PRN. With
 ``--scan`` it repeats for antenna offsets 0.3-0.7 m along body -z.
 
     python tools/check_grace_code.py [--every 6] [--offset 0.5] [--scan] [--no-pco] [--c1]
@@ -21,9 +22,9 @@ import datetime as _dt
 from dataclasses import dataclass
 from pathlib import Path
 
-import hatanaka
 import numpy as np
 
+from fgnav.attitude import orbit_frame_attitude
 from fgnav.frames import EarthOrientation
 from fgnav.gnss.antex import read_antex
 from fgnav.gnss.code_model import elevation, precise_transmit_states
@@ -31,6 +32,7 @@ from fgnav.gnss.corrections import iono_free
 from fgnav.gnss.dcb import read_dcb
 from fgnav.gnss.geometry import predict_pseudorange
 from fgnav.gnss.products import SatelliteProducts
+from fgnav.gnss.rinex_obs import read_rinex_obs
 from fgnav.gnss.sp3 import read_sp3
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -54,55 +56,14 @@ class CodeObservations:
     values: dict[str, np.ndarray]
 
 
-def read_rinex2_code(path: Path, codes: tuple[str, ...] = ("C1", "P1", "P2")) -> CodeObservations:
-    """The code columns of a RINEX 2 observation file (Hatanaka or plain), GPS satellites only (blank or G)."""
-    raw = path.read_bytes()
-    text = hatanaka.decompress(raw).decode("ascii", errors="replace") if path.suffix.upper().endswith("D") \
-        else raw.decode("ascii", errors="replace")
-    lines = text.splitlines()
-    types: list[str] = []
-    i = 0
-    while "END OF HEADER" not in lines[i][60:]:
-        if "# / TYPES OF OBSERV" in lines[i][60:]:
-            types += lines[i][6:60].split()
-        i += 1
-    i += 1
-    n_lines = (len(types) + 4) // 5
-    cols = {c: types.index(c) for c in codes}
-    t_rows, prn_rows, value_rows = [], [], []
-    while i < len(lines):
-        head = lines[i]
-        if not head.strip():
-            i += 1
-            continue
-        flag, n_sat = int(head[26:29]), int(head[29:32])
-        sats = head[32:68]
-        i += 1
-        while len(sats) < 3 * n_sat:
-            sats += lines[i][32:68]
-            i += 1
-        if flag > 1:  # event records: n_sat header lines follow
-            i += n_sat
-            continue
-        year = int(head[1:3]) + 2000
-        stamp = _dt.datetime(year, int(head[4:6]), int(head[7:9]), int(head[10:12]), int(head[13:15]))
-        t = (stamp - _GPS_ORIGIN).total_seconds() - EPOCH_GPS_S + float(head[15:26])
-        for k in range(n_sat):
-            sat = sats[3 * k: 3 * k + 3]
-            record = "".join(lines[i + j][:80].ljust(80) for j in range(n_lines))
-            i += n_lines
-            if sat[0] not in " G":
-                continue
-            row = []
-            for c in codes:
-                field = record[16 * cols[c]: 16 * cols[c] + 14]
-                row.append(float(field) if field.strip() else np.nan)
-            t_rows.append(t)
-            prn_rows.append(int(sat[1:]))
-            value_rows.append(row)
-    values = np.array(value_rows, dtype=np.float64)
-    return CodeObservations(EPOCH_GPS_S, np.array(t_rows), np.array(prn_rows, dtype=np.int64),
-                            {c: values[:, j] for j, c in enumerate(codes)})
+def read_code(path: Path, codes: tuple[str, ...] = ("C1", "P1", "P2")) -> CodeObservations:
+    """The GPS code columns of a RINEX observation file (:func:`fgnav.gnss.rinex_obs.read_rinex_obs`), with
+    times since EPOCH_GPS_S (the epochs of GRCB2080.10D are GPS time)."""
+    rinex = read_rinex_obs(path)
+    gps = rinex.system == ord("G")
+    t = rinex.t_tag[gps] + float(rinex.epoch_gps_s - EPOCH_GPS_S)
+    return CodeObservations(EPOCH_GPS_S, t, rinex.prn[gps].astype(np.int64),
+                            {c: rinex.values[c][gps] for c in codes})
 
 
 def read_truth_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -118,16 +79,6 @@ def read_truth_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         states.append([float(v) for v in numbers])
     s = np.array(states)
     return np.array(t), s[:, :3] * 1e3, s[:, 3:] * 0.1
-
-
-def leading_body_axes(r_eci: np.ndarray, v_eci: np.ndarray) -> np.ndarray:
-    """(N,3,3) columns = body x, y, z in J2000 of a leading GRACE satellite: x = -along-track, z = nadir."""
-    up = r_eci / np.linalg.norm(r_eci, axis=1, keepdims=True)
-    along = v_eci - np.einsum("ni,ni->n", v_eci, up)[:, None] * up
-    along /= np.linalg.norm(along, axis=1, keepdims=True)
-    z = -up
-    x = -along
-    return np.stack([x, np.cross(z, x), z], axis=2)
 
 
 @dataclass
@@ -160,7 +111,7 @@ def code_residuals(obs: CodeObservations, truth_t: np.ndarray, r_eci: np.ndarray
         keep &= ~((obs.prn == arc_prn) & (obs.t >= t0) & (obs.t <= t1))
     t, prn, code_if, index = obs.t[keep], obs.prn[keep], code_if[keep], index[keep]
     r_com, v_com = r_eci[index], v_eci[index]
-    r_ant = r_com + np.einsum("nij,j->ni", leading_body_axes(r_com, v_com), antenna_offset_b)
+    r_ant = r_com + np.einsum("nij,j->ni", orbit_frame_attitude("nominal-leading", r_com, v_com), antenna_offset_b)
     sats = precise_transmit_states(sp3, earth, obs.epoch_gps_s, t, prn, r_ant, products)
     rho, _, los = predict_pseudorange(r_ant, v_com, 0.0, 0.0, sats)
     res = code_if - rho
@@ -175,7 +126,7 @@ def code_residuals(obs: CodeObservations, truth_t: np.ndarray, r_eci: np.ndarray
 
 def load_case(every: int = 1, use_products: bool = True):
     """The GRACE-B observations (every ``every``-th epoch), truth in J2000, Earth orientation, SP3, products."""
-    obs = read_rinex2_code(GRACE / "GRCB2080.10D")
+    obs = read_code(GRACE / "GRCB2080.10D")
     truth_t, r_ecef, v_ecef = read_truth_csv(GRACE / "grcb_truth_0000_1200.csv")
     earth = EarthOrientation(EPOCH_GPS_S, truth_t[0] - 120.0, truth_t[-1] + 120.0)
     r_eci, v_eci = earth.itrf_to_j2000(truth_t, r_ecef, v_ecef)
