@@ -4,7 +4,9 @@ Format: "The Extended Standard Product 3 Orbit Format (SP3-c)" (Hilla, 2010) and
 header line 1 ``#cP`` / ``#dP`` (version, position/velocity flag, first epoch, number of epochs), ``%c``
 time system, epoch lines ``*  YYYY MM DD hh mm ss.ssssssss``, position-and-clock records
 ``PG01 x y z clk`` in km and microseconds (bad/absent position 0.000000, absent clock >= 999999).
-Velocity records (``V``) and correlation records (``EP``/``EV``) are skipped. Positions are in the
+Velocity records (``V``) and correlation records (``EP``/``EV``) are skipped by :func:`read_sp3`;
+:func:`read_sp3_satellite` reads one named satellite of any system (a LEO orbit such as ``L51``) with its
+velocity records when present (``V`` lines: dm/s, clock rate in 1e-4 us/s). Positions are in the
 file's terrestrial frame (IGS realisation of ITRF), referred to the satellite centre of mass; clocks
 exclude the periodic relativistic correction (IGS convention) and refer to the ionosphere-free signal.
 
@@ -21,6 +23,7 @@ from __future__ import annotations
 import datetime as _dt
 import logging
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +53,106 @@ def _epoch_seconds(path: Path, line_no: int, text: str) -> int:
     return int(stamp.total_seconds()) + int(round(second))
 
 
+def _time_system_offset(path: Path, lines: list[str]) -> int:
+    """Seconds to add to the file's epochs to get GPS time, from the first ``%c`` header line."""
+    for i, line in enumerate(lines[:40]):
+        if line.startswith("%c"):
+            system = line[9:12].strip().upper()
+            if system not in _TIME_SYSTEM_OFFSET_TO_GPS:
+                raise FgnavInputError(f"{path}: line {i + 1}: field time system: {system!r} not supported "
+                                      f"(GPS or TAI)")
+            return _TIME_SYSTEM_OFFSET_TO_GPS[system]
+    return 0
+
+
+def _check_header(path: Path, lines: list[str]) -> None:
+    if not lines or not lines[0].strip():
+        raise FgnavInputError(f"{path}: line 1: file is empty, expected an SP3 header ('#cP' or '#dP')")
+    first = lines[0]
+    if not (first.startswith("#") and first[1:2] in "abcd" and first[2:3] in "PV" and len(first) >= 31):
+        raise FgnavInputError(f"{path}: line 1: not an SP3 file (expected '#cP'/'#dP'...): {first[:40]!r}")
+
+
+@dataclass
+class SatelliteOrbit:
+    """One satellite's tabulated orbit from an SP3 file, Earth-fixed (the file's ITRF realisation).
+
+    ``time_gps_s`` (N,) int64 GPS seconds; ``pos_ecef`` (N,3) m; ``vel_ecef`` (N,3) m/s, or None when the
+    file has no velocity records (NaN at an epoch whose velocity record is absent)."""
+
+    satellite: str
+    time_gps_s: np.ndarray
+    pos_ecef: np.ndarray
+    vel_ecef: np.ndarray | None
+
+
+def _sp3_id(text: str) -> str:
+    """Normalised SP3 satellite ID: system letter (blank = GPS) and two-digit number, e.g. ``L51``, ``G05``."""
+    letter = text[0].strip().upper() or "G"
+    return f"{letter}{int(text[1:]):02d}"
+
+
+def read_sp3_satellite(path: str | Path, satellite: str | None = None) -> SatelliteOrbit:
+    """Read one satellite's positions (and velocities when the file has ``V`` records) from an SP3 file.
+
+    ``satellite``: its SP3 ID (``L51``, ``PL51`` as it appears in a record, or ``G05``); None takes the only
+    satellite of the file. Positions km -> m, velocities dm/s -> m/s; a bad or absent position (0.000000)
+    is dropped with its epoch. Raises FgnavInputError naming file and line for a record that does not parse,
+    and naming the satellites present when ``satellite`` is not one of them.
+    """
+    path = Path(path)
+    lines = read_text_lines(path, "SP3 file")
+    _check_header(path, lines)
+    offset = _time_system_offset(path, lines)
+    want = None
+    if satellite is not None:
+        name = satellite.strip().upper()
+        name = name[1:] if name[:1] == "P" and len(name) == 4 else name
+        try:
+            want = _sp3_id(name)
+        except (ValueError, IndexError):
+            raise FgnavInputError(f"{path}: satellite {satellite!r}: expected an SP3 ID such as L51 or G05") from None
+    epochs: list[int] = []
+    pos: dict[int, tuple[float, float, float]] = {}
+    vel: dict[int, tuple[float, float, float]] = {}
+    seen: set[str] = set()
+    saw_eof = False
+    for i, line in enumerate(lines):
+        tag = line[:1]
+        if tag == "*":
+            epochs.append(_epoch_seconds(path, i + 1, line) + offset)
+            continue
+        if line.startswith("EOF"):
+            saw_eof = True
+            break
+        if tag not in ("P", "V") or not epochs:
+            continue
+        try:
+            sat = _sp3_id(line[1:4])
+            xyz = (float(line[4:18]), float(line[18:32]), float(line[32:46]))
+        except ValueError:
+            raise FgnavInputError(f"{path}: line {i + 1}: field {tag} record: bad value {line.rstrip()!r}") from None
+        seen.add(sat)
+        if want is None and len(seen) > 1:
+            raise FgnavInputError(f"{path}: holds several satellites ({', '.join(sorted(seen))}): name one")
+        if want is not None and sat != want:
+            continue
+        (pos if tag == "P" else vel)[len(epochs) - 1] = xyz
+    if not saw_eof:
+        raise FgnavInputError(f"{path}: line {len(lines)}: truncated SP3 file (no 'EOF' line)")
+    name = want or (next(iter(seen)) if seen else None)
+    rows = sorted(k for k, xyz in pos.items() if any(c != 0.0 for c in xyz))
+    if name is None or not rows:
+        raise FgnavInputError(f"{path}: no position record of satellite {name or satellite!r} "
+                              f"(satellites in the file: {', '.join(sorted(seen)) or 'none'})")
+    times = np.array(epochs, dtype=np.int64)[rows]
+    r = np.array([pos[k] for k in rows], dtype=np.float64) * 1e3
+    v = None
+    if vel:
+        v = np.array([vel.get(k, (np.nan,) * 3) for k in rows], dtype=np.float64) * 0.1
+    return SatelliteOrbit(name, times, r, v)
+
+
 def read_sp3(path: str | Path, order: int = 10, clock_order: int = 3) -> PreciseEphemeris:
     """Read an SP3-a/b/c/d file (plain or gzip) into a :class:`PreciseEphemeris` (GPS satellites kept).
 
@@ -57,25 +160,13 @@ def read_sp3(path: str | Path, order: int = 10, clock_order: int = 3) -> Precise
     """
     path = Path(path)
     lines = read_text_lines(path, "SP3 file")
-    if not lines or not lines[0].strip():
-        raise FgnavInputError(f"{path}: line 1: file is empty, expected an SP3 header ('#cP' or '#dP')")
-    first = lines[0]
-    if not (first.startswith("#") and first[1:2] in "abcd" and first[2:3] in "PV" and len(first) >= 31):
-        raise FgnavInputError(f"{path}: line 1: not an SP3 file (expected '#cP'/'#dP'...): {first[:40]!r}")
+    _check_header(path, lines)
     n_expected = None
     try:
-        n_expected = int(first[32:39])
+        n_expected = int(lines[0][32:39])
     except ValueError:
         pass
-    offset = 0
-    for i, line in enumerate(lines[:40]):
-        if line.startswith("%c") and i < 40:
-            system = line[9:12].strip().upper()
-            if system not in _TIME_SYSTEM_OFFSET_TO_GPS:
-                raise FgnavInputError(f"{path}: line {i + 1}: field time system: {system!r} not supported "
-                                      f"(GPS or TAI)")
-            offset = _TIME_SYSTEM_OFFSET_TO_GPS[system]
-            break
+    offset = _time_system_offset(path, lines)
 
     epochs: list[int] = []
     rows_epoch: list[int] = []
