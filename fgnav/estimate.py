@@ -43,10 +43,14 @@ _MAY_BE_NAN = ("sigma_r", "sigma_v", "sigma_att", "clock_bias", "clock_drift")
 
 #: Monitor arrays: per epoch (``t``, ``n_gnss_used``, ``n_gnss_rejected``, ``star_used``, ``cov_min_eig``,
 #: ``cov_asymmetry``, ``cov_condition``) and per measurement (``meas_t``, ``meas_prn``, ``meas_kind``
-#: (:class:`MeasKind`), ``meas_status`` (:class:`MeasStatus`), ``meas_nis``, ``meas_residual``, ``meas_weight``).
+#: (:class:`MeasKind`), ``meas_status`` (:class:`MeasStatus`), ``meas_nis``, ``meas_residual``, ``meas_weight``,
+#: and, optional (those of ``OPTIONAL_MONITOR_FIELDS``), ``meas_elevation`` (rad, of the satellite seen from the
+#: estimated receiver position, for residuals against elevation).
 MONITOR_FIELDS = ("t", "n_gnss_used", "n_gnss_rejected", "star_used", "cov_min_eig", "cov_asymmetry",
                   "cov_condition", "meas_t", "meas_prn", "meas_kind", "meas_status", "meas_nis", "meas_residual",
-                  "meas_weight")
+                  "meas_weight", "meas_elevation")
+#: Monitor fields an estimator may leave out.
+OPTIONAL_MONITOR_FIELDS = ("meas_elevation",)
 
 
 class MeasKind(IntEnum):
@@ -142,7 +146,7 @@ def write_estimate(path: str | os.PathLike, est: Estimate) -> Path:
         if est.monitor:
             g = h5.create_group("monitor")
             for name, value in est.monitor.items():
-                write_dataset(g, name, value, "s" if name in ("t", "meas_t") else "1")
+                write_dataset(g, name, value, {"t": "s", "meas_t": "s", "meas_elevation": "rad"}.get(name, "1"))
     return path
 
 

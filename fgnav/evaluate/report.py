@@ -15,59 +15,40 @@ from outside (no scripts, no stylesheets, no fonts).
 
 from __future__ import annotations
 
-import base64
 import html
-import io
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from fgnav.atomic import write_text_atomic
 from fgnav.constants import RADIUS_WGS84
+from fgnav.evaluate.embed import CSS as _CSS
+from fgnav.evaluate.embed import color as _color
+from fgnav.evaluate.embed import fmt as _fmt
+from fgnav.evaluate.embed import img as _img
+from fgnav.evaluate.embed import step as _step
 from fgnav.evaluate.metrics import PAPER_BOUNDS, NavErrors, Windows
+from fgnav.evaluate.reference_metrics import ReferenceErrors
 from fgnav.evaluate.subsystems import Subsystems
 from fgnav.runlog import RunLog
-
-MAX_POINTS = 1500
-DPI = 100
-_COLORS = {"ekf": "#1f77b4", "ekf-rts": "#17becf", "batch": "#d62728", "isam2": "#2ca02c",
-           "isam2-online": "#9467bd", "fixedlag": "#ff7f0e"}
-_EXTRA_COLORS = ("#8c564b", "#e377c2", "#7f7f7f", "#bcbd22")
 
 
 @dataclass
 class MethodResult:
-    """What the report needs of one estimator: its errors, windows, metrics and monitor arrays."""
+    """What the report needs of one estimator: its errors (against truth, or against a reference), windows,
+    metrics, monitor arrays and receiver clock estimate (``clock_t`` s, ``clock_bias_m`` m)."""
 
     method: str
     errors: NavErrors | None
     windows: Windows
     metrics: dict
     monitor: dict | None = None
-
-
-def _color(method: str, k: int) -> str:
-    return _COLORS.get(method, _EXTRA_COLORS[k % len(_EXTRA_COLORS)])
-
-
-def _step(n: int) -> int:
-    return max(1, int(math.ceil(n / MAX_POINTS)))
-
-
-def _png(fig: Figure) -> str:
-    FigureCanvasAgg(fig)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
-
-
-def _img(fig: Figure, alt: str) -> str:
-    return f'<img src="{_png(fig)}" alt="{html.escape(alt)}">'
+    reference_errors: ReferenceErrors | None = None
+    clock_t: np.ndarray | None = None
+    clock_bias_m: np.ndarray | None = None
 
 
 def _shade(ax, windows: Windows | None) -> None:
@@ -88,21 +69,6 @@ def _subtract(intervals: list[tuple[float, float]], remove: list[tuple[float, fl
             pieces = [p for lo, hi in pieces for p in ((lo, min(hi, ra)), (max(lo, rb), hi)) if p[1] - p[0] > 1e-9]
         out.extend(pieces)
     return out
-
-
-def _fmt(x, digits: int = 3) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "&ndash;"
-    if isinstance(x, bool):
-        return "yes" if x else "no"
-    if isinstance(x, int):
-        return str(x)
-    ax = abs(x)
-    if ax != 0 and (ax < 1e-2 or ax >= 1e7):
-        return f"{x:.{digits - 1}e}"
-    if ax >= 10 ** digits:
-        return f"{x:.0f}"
-    return f"{x:.{digits}g}"
 
 
 # ----------------------------------------------------------------------------------------------- figures
@@ -423,17 +389,6 @@ def _inline(d: dict) -> str:
     return "{" + ", ".join(f"{k}={_fmt(v)}" for k, v in d.items()) + "}"
 
 
-_CSS = """
-body { font-family: sans-serif; margin: 18px; color: #222; max-width: 1380px; }
-h1 { font-size: 22px; } h2 { font-size: 18px; border-bottom: 1px solid #ccc; margin-top: 28px; }
-table { border-collapse: collapse; font-size: 12px; margin: 8px 0; }
-th, td { border: 1px solid #bbb; padding: 3px 6px; text-align: right; }
-th { background: #f0f0f0; text-align: left; }
-td.pass { background: #d9f2d9; } td.fail { background: #f8d0d0; } td.na { color: #999; }
-span.ok { color: #1a7f1a; } span.off { color: #b03030; }
-img { max-width: 100%; display: block; margin: 6px 0; }
-p.note { font-size: 12px; color: #555; max-width: 1100px; }
-"""
 
 
 def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, subsystems: Subsystems | None = None,
