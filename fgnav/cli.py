@@ -121,7 +121,8 @@ def _cmd_compare(args) -> int:
     config = _nav_config(args)
     out = Path(args.output)
     start = time.perf_counter()
-    common = {"seeds": seeds, "jobs": args.jobs, "progress": not args.quiet, "config": config}
+    common = {"seeds": seeds, "jobs": args.jobs, "progress": not args.quiet, "config": config,
+              "reference": _reference(args)}
     if len(args.input) == 1:
         run_compare(args.input[0], methods, out, **common)
         print(f"{out / 'report.html'}, {out / 'metrics.json'}: {', '.join(methods)} "
@@ -140,11 +141,26 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _reference(args):
+    """The ``--reference`` of compare / evaluate as a ReferenceSpec (None without it)."""
+    from fgnav.evaluate.compare import ReferenceSpec
+
+    if args.reference is None:
+        if args.window is not None or args.reference_satellite is not None:
+            raise FgnavInputError("--window and --reference-satellite need --reference REF")
+        return None
+    if not Path(args.reference).is_file():
+        raise FgnavInputError(f"{args.reference}: --reference file not found")
+    return ReferenceSpec(args.reference, args.reference_satellite, args.window)
+
+
 def _cmd_evaluate(args) -> int:
     from fgnav.evaluate.compare import evaluate_files_to_json
 
-    doc = evaluate_files_to_json(args.run_log, args.estimates, args.output)
-    print(f"{args.output}: metrics of {', '.join(doc['methods'])} against {args.run_log}")
+    reference = _reference(args)
+    doc = evaluate_files_to_json(args.run_log, args.estimates, args.output, reference)
+    against = f"the reference {args.reference}" if reference else args.run_log
+    print(f"{args.output}: metrics of {', '.join(doc['methods'])} against {against}")
     return 0
 
 
@@ -213,6 +229,17 @@ def _add_config(p: argparse.ArgumentParser) -> None:
                         "see scenarios/nav_default.toml)")
 
 
+def _add_reference(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--reference", default=None, metavar="REF",
+                   help="judge against this reference orbit instead of /truth: SP3 or POD CSV "
+                        "(D/M/YYYY,HH:MM:SS,X,Y,Z,VX,VY,VZ in km, dm/s, Earth-fixed)")
+    p.add_argument("--reference-satellite", default=None, metavar="ID",
+                   help="SP3 satellite ID of the reference (e.g. L51; default: the file's only satellite)")
+    p.add_argument("--window", default=None, metavar="START,END",
+                   help="evaluation window: seconds of the log or HH:MM-HH:MM of its day "
+                        "(default: the reference's span)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The fgnav argument parser."""
     p = argparse.ArgumentParser(prog="fgnav", description="Spacecraft GPS/SINS/CNS navigation: simulate, "
@@ -247,13 +274,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(c)
     c.add_argument("--seeds", default=None, help="e.g. 1-5: simulate and aggregate several seeds")
     c.add_argument("--jobs", type=int, default=None, help="worker processes (default: the cores available)")
+    _add_reference(c)
     c.add_argument("-q", "--quiet", action="store_true")
     c.set_defaults(func=_cmd_compare)
 
     ev = sub.add_parser("evaluate", help="run log and estimate files -> metrics.json (nothing is re-run)")
     ev.add_argument("run_log")
     ev.add_argument("estimates", nargs="+")
-    ev.add_argument("-o", "--output", required=True)
+    ev.add_argument("-o", "--output", required=True,
+                    help="metrics .json file, or a folder for metrics.json and report.html")
+    _add_reference(ev)
     ev.set_defaults(func=_cmd_evaluate)
 
     r = sub.add_parser("regress", help="exit 1 naming every figure worse than a baseline metrics.json")

@@ -137,11 +137,13 @@ class Comparison:
     """The state of one comparison: the run logs, estimate files and metrics as they arrive."""
 
     def __init__(self, input_path: Path, kind: str, methods: list[str], out: Path, seeds: list[int | None],
-                 config: NavConfig, say: StageLog) -> None:
+                 config: NavConfig, say: StageLog, reference=None) -> None:
         from fgnav.methods import plan_runs
 
         self.input_path, self.kind, self.methods, self.out, self.seeds = input_path, kind, methods, out, seeds
         self.config, self.say = config, say
+        self.reference = reference
+        self.references: dict = {}
         self.runs = plan_runs(methods)
         self.multi = len(seeds) > 1
         self.folders = {s: (out / f"seed_{s}" if self.multi else out) for s in seeds}
@@ -161,6 +163,15 @@ class Comparison:
         if seed not in self.logs:
             self.logs[seed] = read_runlog(self.runlogs[seed])
         return self.logs[seed]
+
+    def reference_of(self, seed):
+        """(reference trajectory, evaluation window, name) on the run log of ``seed``; None without one."""
+        if self.reference is None:
+            return None
+        if seed not in self.references:
+            trajectory, window = self.reference.load(self.runlog_of(seed))
+            self.references[seed] = (trajectory, window, self.reference.path)
+        return self.references[seed]
 
     def estimator_tasks(self, seed, runner: EstimateRunner):
         """(function, arguments, tag) of every estimator run on the run log of ``seed``."""
@@ -202,7 +213,8 @@ class Comparison:
             t0 = time.perf_counter()
             path = Path(info["path"])
             self.est_paths[seed][method] = path
-            result = evaluate_estimate_file(self.runlog_of(seed), self.runlogs[seed], path, self.out)
+            result = evaluate_estimate_file(self.runlog_of(seed), self.runlogs[seed], path, self.out,
+                                            self.reference_of(seed))
             self.per_method_seed[method][seed if seed is not None else 0] = result.metrics
             if seed == self.seeds[0]:
                 self.first_results.append(result)
@@ -219,7 +231,7 @@ class Comparison:
         order = {m: k for k, m in enumerate(self.methods)}
         self.first_results.sort(key=lambda r: order[r.method])
         first = self.seeds[0]
-        return {
+        doc = {
             "scenario": scenario_info(self.input_path, self.kind, self.runlog_of(first)),
             "run_log": str(self.runlogs[first]),
             "seeds": [s for s in self.seeds if s is not None] or None,
@@ -229,6 +241,10 @@ class Comparison:
             "errors": self.errors or None,
             "timing_s": self.timing,
         }
+        if self.reference is not None:
+            doc["reference"] = self.reference.path
+            doc["evaluation_window_s"] = list(self.reference_of(first)[1])
+        return doc
 
 
 def _checked_methods(methods) -> list[str]:
@@ -244,15 +260,17 @@ def _checked_methods(methods) -> list[str]:
 def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, ...], out_dir: str | os.PathLike,
                 seeds: list[int] | None = None, jobs: int | None = None, progress: bool = True,
                 config: NavConfig | str | os.PathLike | None = None, runner: EstimateRunner | None = None,
-                write_rrd: bool = True) -> dict:
+                write_rrd: bool = True, reference=None) -> dict:
     """Simulate (scenario input) or take a run log, run the estimators, evaluate, and write the outputs.
 
     ``methods``: names of :data:`fgnav.methods.REGISTRY`. ``seeds``: scenario input only; None uses the
     scenario's own seed. ``jobs``: worker processes (None: :func:`default_jobs`; never more than tasks).
     ``config``: the navigation configuration of every estimator (NavConfig, TOML path or None for the
-    defaults). ``runner``: replaces :func:`estimate_to_files` (same signature; for tests). Returns the
-    metrics document (also written to ``OUT/metrics.json``), with ``wall_time_s`` of the whole job. Raises
-    RuntimeError after writing the outputs when an estimator failed (its error is in ``errors``)."""
+    defaults). ``reference``: a :class:`fgnav.evaluate.compare.ReferenceSpec` to judge every estimate
+    against instead of ``/truth`` (the report says so). ``runner``: replaces :func:`estimate_to_files` (same
+    signature; for tests). Returns the metrics document (also written to ``OUT/metrics.json``), with
+    ``wall_time_s`` of the whole job. Raises RuntimeError after writing the outputs when an estimator failed
+    (its error is in ``errors``)."""
     from fgnav.evaluate.compare import write_comparison
     from fgnav.evaluate.metrics import write_json_atomic
 
@@ -263,7 +281,8 @@ def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, .
     kind = input_kind(input_path)
     if kind == "runlog" and seeds:
         raise FgnavInputError(f"{input_path}: seeds {seeds} given, but a run log is one realisation (give a scenario)")
-    comp = Comparison(input_path, kind, methods, out, list(seeds) if seeds else [None], as_nav_config(config), say)
+    comp = Comparison(input_path, kind, methods, out, list(seeds) if seeds else [None], as_nav_config(config), say,
+                      reference)
     runner = runner or estimate_to_files
     workers = max(1, min(int(jobs or default_jobs()), len(comp.seeds) * len(comp.runs)))
     say(f"compare {input_path.name}: methods {', '.join(methods)}; seeds {comp.seeds}; {workers} worker(s)")

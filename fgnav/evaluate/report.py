@@ -8,6 +8,9 @@ the same axes, outages shaded (figs. 4-9), plus the 3-D error on a log scale; me
 with re-convergence times; the subsystem sections (GPS alone, CNS alone, SINS alone); the status monitors
 (satellites used and rejected per epoch, NIS, covariance health).
 
+A comparison against a reference trajectory (a real log) shows the sections of
+:mod:`fgnav.evaluate.realdata_report` in place of the truth sections.
+
 Plots are PNG images embedded as base64 ``data:`` URIs, drawn with matplotlib's Agg canvas (no pyplot, no
 global backend change); curves are decimated to at most ``MAX_POINTS`` points. The page loads nothing
 from outside (no scripts, no stylesheets, no fonts).
@@ -31,6 +34,7 @@ from fgnav.evaluate.embed import fmt as _fmt
 from fgnav.evaluate.embed import img as _img
 from fgnav.evaluate.embed import step as _step
 from fgnav.evaluate.metrics import PAPER_BOUNDS, NavErrors, Windows
+from fgnav.evaluate.realdata_report import realdata_sections
 from fgnav.evaluate.reference_metrics import ReferenceErrors
 from fgnav.evaluate.subsystems import Subsystems
 from fgnav.runlog import RunLog
@@ -412,6 +416,13 @@ def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, su
         spans = "; ".join(f"{a:.1f} - {b:.1f}" for a, b in windows.outages)
         info["outages (GNSS and star) [s]"] = (
             f"{spans} (from the last measurement before each gap to the first after it)" if spans else "none")
+    reference = metrics_doc.get("reference")
+    if reference or any(r.reference_errors is not None for r in results):
+        info["evaluated against"] = f"reference: {reference}" if reference else "reference"
+        parts.append(_kv_table({k: v for k, v in info.items() if v is not None}))
+        parts.extend(realdata_sections(results, methods, reference, log.truth is not None))
+        _append_common_tail(parts, log, results, metrics_doc, subsystems, windows)
+        return "".join(parts)
     parts.append(_kv_table({k: v for k, v in info.items() if v is not None}))
     parts.append("<h2>Summary against the paper's figures</h2>")
     parts.append(summary_table(methods))
@@ -443,6 +454,13 @@ def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, su
         parts.append("<table><tr><th>method</th><th>outage [s]</th><th>max 3-D pos error [m]</th>"
                      "<th>3-D pos error at end [m]</th><th>threshold [m]</th><th>re-convergence [s]</th></tr>"
                      + "".join(rows) + "</table>")
+    _append_common_tail(parts, log, results, metrics_doc, subsystems, windows)
+    return "".join(parts)
+
+
+def _append_common_tail(parts: list[str], log: RunLog, results: list[MethodResult], metrics_doc: dict,
+                        subsystems: Subsystems | None, windows: Windows | None) -> None:
+    """The subsystem, status-monitor and timing sections and the end of the page."""
     if subsystems is not None:
         summ = subsystems.summary()
         parts.append("<h2>Subsystem: GPS receiver alone</h2>")
@@ -471,7 +489,6 @@ def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, su
         parts.append("<h2>Timing</h2>")
         parts.append(_kv_table(timing))
     parts.append("</body></html>")
-    return "".join(parts)
 
 
 def write_report(path: str | os.PathLike, log: RunLog, results: list[MethodResult], metrics_doc: dict,
