@@ -5,7 +5,8 @@ Inputs, both Earth-fixed (the IGS realisation of ITRF that the product was made 
 - an SP3 file holding the satellite's orbit (LEO POD orbits are SP3 with IDs such as ``L51``; positions km,
   velocities dm/s when the file has ``V`` records; :func:`fgnav.gnss.sp3.read_sp3_satellite`). Without
   velocity records the Earth-fixed velocity is the derivative of the 11-node Lagrange polynomial of
-  :class:`fgnav.gnss.sp3.PreciseEphemeris`;
+  :class:`fgnav.gnss.sp3.PreciseEphemeris` (with 1 mm positions at 30 s: 0.05 mm/s inside the table, about
+  2 mm/s at its first and last samples, where the window is one-sided);
 - the CSV of a POD orbit without a header, ``D/M/YYYY,HH:MM:SS,X,Y,Z,VX,VY,VZ`` in km and dm/s, GPS time
   (the GRACE-B truth of ``shared/data/leo``).
 
