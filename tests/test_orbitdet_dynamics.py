@@ -302,6 +302,8 @@ def test_bad_inputs_are_refused(model70):
         empirical_process_noise(10.0, 1e-6, 0.0)
     with pytest.raises(FgnavInputError, match="gradient_degree"):
         OrbitForceModel(EPOCH, (0.0, 10.0), degree=4, gradient_degree=8)
+    with pytest.raises(FgnavInputError, match="outside the tables"):
+        propagate_intervals(model70, [7300.0], [60.0], X_LEO[None])
     with pytest.raises(FgnavInputError, match="drag"):
         OrbitForceModel(EPOCH, (0.0, 10.0), degree=4, drag={"ballistic_coefficient": 0.005}).accel(0.0, X_LEO[:3])
 

@@ -58,12 +58,15 @@ def solid_tide_accel(r_eci: np.ndarray, body_eci: np.ndarray, gm_body: float, k2
     return (3.0 * k * ur)[:, None] * u + (k * (1.5 - 7.5 * ur * ur / rn2))[:, None] * r_eci
 
 
-def _times_for(t: ArrayLike, n: int) -> np.ndarray:
+def _times_for(t: ArrayLike, n: int, span: tuple[float, float]) -> np.ndarray:
     times = np.asarray(t, dtype=float).reshape(-1)
     if times.size == 1 and n != 1:
         times = np.full(n, float(times[0]))
     if times.size != n:
         raise FgnavInputError(f"OrbitForceModel: {times.size} times for {n} positions")
+    if times.size and (times.min() < span[0] or times.max() > span[1]):
+        raise FgnavInputError(f"OrbitForceModel: times [{times.min()}, {times.max()}] s outside the tables "
+                              f"[{span[0]}, {span[1]}] s built for t_span")
     return times
 
 
@@ -110,6 +113,7 @@ class OrbitForceModel:
         self.gradient_degree = int(gradient_degree)
         # Margins so that an interval's integrator stages just past t_end stay inside the tables.
         lo, hi = t0 - 120.0, t1 + 120.0
+        self._table_span = (lo, hi)
         if field_eci is None:
             from fgnav.frames import EarthOrientation
 
@@ -138,27 +142,27 @@ class OrbitForceModel:
         r = _positions(r_eci)
         if self._rotation is None:
             return np.asarray(self.field_eci.accel(r), dtype=float).reshape(-1, 3)
-        rot = self.rotation_itrf_to_j2000(_times_for(t, r.shape[0]))
+        rot = self.rotation_itrf_to_j2000(_times_for(t, r.shape[0], self._table_span))
         r_itrf = np.einsum("nji,nj->ni", rot, r)
         return np.einsum("nij,nj->ni", rot, self.field.accel(r_itrf))
 
     def third_body_accel(self, t: ArrayLike, r_eci: ArrayLike) -> np.ndarray:
         """Sun + Moon perturbing acceleration (N,3) m/s^2, J2000."""
         r = _positions(r_eci)
-        sun, moon = self._bodies.many(_times_for(t, r.shape[0]))
+        sun, moon = self._bodies.many(_times_for(t, r.shape[0], self._table_span))
         return _eph.third_body_accel(r, sun, GM_SUN) + _eph.third_body_accel(r, moon, GM_MOON)
 
     def tide_accel(self, t: ArrayLike, r_eci: ArrayLike) -> np.ndarray:
         """Solid-Earth-tide acceleration (N,3) m/s^2 from the Sun and the Moon, J2000 (IERS 2010 step 1)."""
         r = _positions(r_eci)
-        sun, moon = self._bodies.many(_times_for(t, r.shape[0]))
+        sun, moon = self._bodies.many(_times_for(t, r.shape[0], self._table_span))
         return solid_tide_accel(r, sun, GM_SUN) + solid_tide_accel(r, moon, GM_MOON)
 
     def accel(self, t: ArrayLike, r_eci: ArrayLike, v_eci: ArrayLike | None = None) -> np.ndarray:
         """Total acceleration (N,3) m/s^2 in J2000 at times ``t`` ((N,) or scalar, s since the epoch) and
         positions ``r_eci`` (N,3) m; ``v_eci`` (N,3) m/s is needed with drag."""
         r = _positions(r_eci)
-        times = _times_for(t, r.shape[0])
+        times = _times_for(t, r.shape[0], self._table_span)
         a = self.geopotential_accel(times, r)
         if self._bodies is not None:
             sun, moon = self._bodies.many(times)
@@ -179,7 +183,7 @@ class OrbitForceModel:
         r = _positions(r_eci)
         if self._rotation is None:
             return np.asarray(self.field_eci.accel_and_gradient(r)[1], dtype=float).reshape(-1, 3, 3)
-        rot = self.rotation_itrf_to_j2000(_times_for(t, r.shape[0]))
+        rot = self.rotation_itrf_to_j2000(_times_for(t, r.shape[0], self._table_span))
         r_itrf = np.einsum("nji,nj->ni", rot, r)
         _, grad = self.gradient_field.accel_and_gradient(r_itrf)
         return np.einsum("nij,njk,nlk->nil", rot, grad.reshape(-1, 3, 3), rot)
