@@ -49,6 +49,8 @@ _SCHEMA: dict[str, dict[str, Key]] = {
         "start_gps": Key("str"),
         "duration_s": Key("float", positive=True, si_name="duration_s"),
         "seed": Key("int", default=1, min=0),
+        # the truth sampling of a run without an IMU (with one, the truth is on the IMU grid)
+        "truth_rate_hz": Key("float", default=1.0, positive=True),
     },
     "orbit": {
         "r0_km": Key("vec3", scale=1e3, si_name="r0_eci"),
@@ -66,6 +68,7 @@ _SCHEMA: dict[str, dict[str, Key]] = {
         "offset_rpy_deg": Key("vec3", default=(0.0, 0.0, 0.0), scale=DEG, si_name="offset_rpy"),
     },
     "imu": {
+        "enabled": Key("bool", default=True),
         "rate_hz": Key("float", positive=True),
         "gyro_range_deg_per_s": Key("float", positive=True, scale=DEG, si_name="gyro_range"),
         "gyro_noise_sigma_deg_per_h": Key("float", min=0, scale=DEG_PER_H, si_name="gyro_noise_sigma"),
@@ -89,8 +92,8 @@ _SCHEMA: dict[str, dict[str, Key]] = {
         "enabled": Key("bool", default=True),
         "rate_hz": Key("float", default=1.0, positive=True),
         "constellation": Key("str", default="builtin"),
-        "pseudorange_sigma_m": Key("float", positive=True, si_name="pseudorange_sigma"),
-        "pseudorange_rate_sigma_mps": Key("float", positive=True, si_name="pseudorange_rate_sigma"),
+        "pseudorange_sigma_m": Key("float", default=15.0, positive=True, si_name="pseudorange_sigma"),
+        "pseudorange_rate_sigma_mps": Key("float", default=0.2, positive=True, si_name="pseudorange_rate_sigma"),
         "antenna_half_cone_deg": Key("float", default=90.0, positive=True, max=180.0, scale=DEG,
                                       si_name="antenna_half_cone"),
         "mask_height_km": Key("float", default=50.0, min=0, scale=1e3, si_name="mask_height"),
@@ -101,6 +104,29 @@ _SCHEMA: dict[str, dict[str, Key]] = {
         "clock_beta_per_s": Key("float", default=0.0, min=0, si_name="clock_beta"),
         "clock_bias0_m": Key("float", default=0.0, si_name="clock_bias0"),
         "clock_drift0_mps": Key("float", default=0.0, si_name="clock_drift0"),
+    },
+    # [gnss.observations]: dual-frequency observation records (/obs), see fgnav.gnss.observables
+    "gnss.observations": {
+        "enabled": Key("bool", default=True),
+        "signals": Key("strlist", default=("C1", "P1", "P2")),
+        "interval_s": Key("float", default=10.0, positive=True),
+        "time_tags": Key("str", default="gps", choices=("gps", "receiver")),
+        "c1_sigma_zenith_m": Key("float", default=0.3, min=0, si_name="c1_sigma_zenith"),
+        "p1_sigma_zenith_m": Key("float", default=0.3, min=0, si_name="p1_sigma_zenith"),
+        "p2_sigma_zenith_m": Key("float", default=0.3, min=0, si_name="p2_sigma_zenith"),
+        "sigma_elevation_floor_deg": Key("float", default=5.0, positive=True, max=math.pi / 2, scale=DEG,
+                                         si_name="sigma_elevation_floor"),
+        "doppler_sigma_hz": Key("float", default=0.1, min=0, si_name="doppler_sigma"),
+        "snr_l1_base_dbhz": Key("float", default=35.0, si_name="snr_l1_base"),
+        "snr_l1_gain_dbhz": Key("float", default=15.0, si_name="snr_l1_gain"),
+        "snr_l2_base_dbhz": Key("float", default=30.0, si_name="snr_l2_base"),
+        "snr_l2_gain_dbhz": Key("float", default=15.0, si_name="snr_l2_gain"),
+        "snr_sigma_dbhz": Key("float", default=0.5, min=0, si_name="snr_sigma"),
+        "p1c1_bias_sigma_m": Key("float", default=0.5, min=0, si_name="p1c1_bias_sigma"),
+        "iono_vtec_day_tecu": Key("float", default=5.0, min=0, si_name="iono_vtec_day"),
+        "iono_vtec_night_tecu": Key("float", default=1.0, min=0, si_name="iono_vtec_night"),
+        "iono_shell_height_km": Key("float", default=400.0, positive=True, scale=1e3, si_name="iono_shell_height"),
+        "clock_steering_ms": Key("float", default=0.5, positive=True, scale=1e-3, si_name="clock_steering_threshold"),
     },
     "star_tracker": {
         "enabled": Key("bool", default=True),
@@ -139,7 +165,11 @@ _SCHEMA: dict[str, dict[str, Key]] = {
                                    si_name="moon_exclusion"),
     },
 }
-_OPTIONAL_SECTIONS = {"star_camera", "gnss", "star_tracker"}
+_OPTIONAL_SECTIONS = {"star_camera", "gnss", "star_tracker", "imu", "gnss.observations"}
+#: Sensor sections switched off when absent or ``enabled = false``: their required keys are then not required.
+_SWITCHED_SECTIONS = ("imu", "gnss", "star_tracker", "gnss.observations")
+#: Observation types the simulator writes (RINEX 2 codes); carrier phase (L1, L2) is not simulated yet.
+OBSERVATION_SIGNALS = ("C1", "P1", "P2", "D1", "D2", "S1", "S2")
 _OUTAGE_KEYS = {"start_s": Key("float", min=0), "end_s": Key("float", min=0),
                 "sensors": Key("strlist", default=("gnss", "star_tracker"))}
 _OUTAGE_SENSORS = ("gnss", "star_tracker")
@@ -188,6 +218,12 @@ class Scenario:
     initial_error: Section
     star_camera: Section
     outages: tuple[Outage, ...]
+    observations: Section
+
+    @property
+    def writes_gnss_pseudoranges(self) -> bool:
+        """True when the run log gets /gnss: GNSS on and either an IMU (its estimators read /gnss) or no /obs."""
+        return bool(self.gnss.enabled and (self.imu.enabled or not self.observations.enabled))
 
     def outage_windows(self, sensor: str) -> list[tuple[float, float]]:
         """The (start, end) windows in seconds during which ``sensor`` is out."""
@@ -256,10 +292,15 @@ def refuse_unknown_key(path: Path, where: str, value, valid) -> None:
     raise FgnavInputError(f"{path}: unknown key {where} = {shown!r}{hint}")
 
 
-def _section(path: Path, name: str, raw: dict) -> Section:
+def _section(path: Path, name: str, raw: dict, present: bool = True) -> Section:
+    """One validated section; a switched sensor section that is absent (``present`` False) or has
+    ``enabled = false`` needs none of its required keys (they read as None)."""
     schema = _SCHEMA[name]
     if not isinstance(raw, dict):
         _fail(path, f"[{name}]", raw, "expected a table")
+    switched_off = name in _SWITCHED_SECTIONS and (not present or raw.get("enabled", True) is False)
+    if switched_off:
+        raw = {**raw, "enabled": False}
     for key, value in raw.items():
         if key not in schema:
             refuse_unknown_key(path, f"[{name}].{key}", value, schema)
@@ -269,10 +310,31 @@ def _section(path: Path, name: str, raw: dict) -> Section:
         if key in raw:
             values[_si_name(key, spec)] = convert_value(path, where, spec, raw[key])
         elif spec.default is None:
+            if switched_off:
+                values[_si_name(key, spec)] = None
+                continue
             raise FgnavInputError(f"{path}: missing key {where}")
         else:
             values[_si_name(key, spec)] = convert_value(path, where, spec, spec.default)
     return Section(name, values)
+
+
+def _check_observations(path: Path, obs: Section, imu: Section, gnss: Section) -> None:
+    """Cross-key rules of [gnss.observations]: known signals, GNSS on, no clock steps under an IMU's /gnss."""
+    if not obs.enabled:
+        return
+    where = "[gnss.observations]"
+    for code in obs.signals:
+        if code not in OBSERVATION_SIGNALS:
+            hint = " (carrier phase is not simulated yet)" if code.startswith("L") else ""
+            _fail(path, f"{where}.signals", code, f"expected signals among {', '.join(OBSERVATION_SIGNALS)}{hint}")
+    if len(set(obs.signals)) != len(obs.signals):
+        _fail(path, f"{where}.signals", list(obs.signals), "a signal is listed twice")
+    if not gnss.enabled:
+        _fail(path, "[gnss].enabled", False, "observation records need the GNSS receiver ([gnss.observations])")
+    if obs.time_tags == "receiver" and imu.enabled:
+        _fail(path, f"{where}.time_tags", "receiver", "the receiver clock's millisecond steps are not in the "
+              "IMU estimators' /gnss model: use receiver time tags in a run without [imu]")
 
 
 def _check_camera(path: Path, cam: Section) -> None:
@@ -301,14 +363,21 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     path = Path(path)
     text, raw = read_toml(path, "scenario")
     valid_top = set(_SCHEMA) | {"outage"}
+    valid_top.discard("gnss.observations")
     for key, value in raw.items():
         if key not in valid_top:
             refuse_unknown_key(path, f"[{key}]", value, valid_top)
+    raw = dict(raw)
+    if isinstance(raw.get("gnss"), dict) and "observations" in raw["gnss"]:
+        raw["gnss"] = dict(raw["gnss"])
+        raw["gnss.observations"] = raw["gnss"].pop("observations")
     sections = {}
     for name in _SCHEMA:
         if name not in raw and name not in _OPTIONAL_SECTIONS:
             raise FgnavInputError(f"{path}: missing section [{name}]")
-        sections[name] = _section(path, name, raw.get(name, {}))
+        sections[name] = _section(path, name, raw.get(name, {}), present=name in raw)
+    _check_observations(path, sections["gnss.observations"], sections["imu"], sections["gnss"])
+    sections["observations"] = sections.pop("gnss.observations")
     run = sections["run"]
     try:
         epoch = gps_seconds_from_iso(run.start_gps)

@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike
 from fgnav.attitude import quat_to_rotmat
 from fgnav.constants import POLAR_RADIUS_WGS84, RADIUS_WGS84
 from fgnav.errors import FgnavInputError
-from fgnav.gnss.geometry import SPEED_OF_LIGHT, predict_pseudorange, transmit_states_eci
+from fgnav.gnss.geometry import SPEED_OF_LIGHT, TransmitStates, predict_pseudorange, transmit_states_eci
 
 
 @dataclass
@@ -183,6 +183,70 @@ def line_of_sight_clears_earth(r_from_ecef: np.ndarray, r_to_ecef: np.ndarray, h
     return np.linalg.norm(closest, axis=1) > RADIUS_WGS84 + height
 
 
+@dataclass
+class TrackedRows:
+    """The satellites a receiver tracks at its epochs, one row per (epoch, satellite), sorted by epoch then PRN.
+
+    ``epoch_index`` (M) index into the epochs, ``prn`` (M), ``rows`` (M) index into the epoch x PRN grid,
+    ``sats`` the transmit states of those rows; per epoch ``r_ant_eci``/``v_ant_eci`` (E,3) the antenna
+    position and inertial velocity (J2000, m, m/s), ``n_visible`` (before the channel limit), ``n_tracked``.
+    """
+
+    epoch_index: np.ndarray
+    prn: np.ndarray
+    rows: np.ndarray
+    sats: TransmitStates
+    r_ant_eci: np.ndarray
+    v_ant_eci: np.ndarray
+    n_visible: np.ndarray
+    n_tracked: np.ndarray
+
+
+def track_satellites(epoch_gps_s: int, t: np.ndarray, r_eci: np.ndarray, v_eci: np.ndarray, q_ib: np.ndarray,
+                     w_ib_b: np.ndarray | None, spec: GnssSpec, source, earth) -> TrackedRows:
+    """Visibility and channel limit (module docstring) at receive times ``t`` (E,) for the body states
+    ``r_eci``, ``v_eci``, ``q_ib``, ``w_ib_b`` (E,.) at those times; the antenna is the body origin plus the
+    lever arm rotated by q_ib (its velocity adds R_ib (w x lever) when the body rate is given)."""
+    t = np.asarray(t, dtype=np.float64)
+    rot_body = quat_to_rotmat(q_ib)
+    lever = np.asarray(spec.lever_arm_b, dtype=np.float64).reshape(3)
+    r_ant = r_eci + rot_body @ lever
+    v_ant = v_eci if w_ib_b is None else v_eci + np.einsum("nij,nj->ni", rot_body, np.cross(w_ib_b, lever))
+
+    prns = np.asarray(source.prns, dtype=np.int64)
+    n_ep, n_sat = t.size, prns.size
+    ep_row = np.repeat(np.arange(n_ep), n_sat)
+    prn_row = np.tile(prns, n_ep)
+    sats = transmit_states_eci(source, earth, epoch_gps_s, t[ep_row], prn_row, r_ant[ep_row])
+
+    ok = sats.valid
+    los = sats.sat_pos_eci - r_ant[ep_row]
+    los /= np.linalg.norm(los, axis=1, keepdims=True)
+    if spec.antenna_boresight_b is None:
+        boresight = r_ant / np.linalg.norm(r_ant, axis=1, keepdims=True)
+    else:
+        axis_b = np.asarray(spec.antenna_boresight_b, dtype=np.float64)
+        boresight = rot_body @ (axis_b / np.linalg.norm(axis_b))
+    cos_off = np.einsum("ni,ni->n", los, boresight[ep_row])
+    ok &= cos_off >= np.cos(spec.antenna_half_cone) - 1e-12
+    rot_to_itrf = np.swapaxes(earth.r_itrf_to_j2000(t), 1, 2)
+    r_ant_ecef = np.einsum("nij,nj->ni", rot_to_itrf, r_ant)
+    sat_ecef_rx = np.einsum("nij,nj->ni", rot_to_itrf[ep_row], np.where(ok[:, None], sats.sat_pos_eci, 0.0))
+    cand = np.flatnonzero(ok)
+    ok[cand] = line_of_sight_clears_earth(r_ant_ecef[ep_row[cand]], sat_ecef_rx[cand], spec.mask_height)
+    n_visible = np.bincount(ep_row[ok], minlength=n_ep)
+
+    # Channel limit: per epoch, the max_channels satellites nearest the boresight.
+    vis = np.flatnonzero(ok)
+    order = vis[np.lexsort((-cos_off[vis], ep_row[vis]))]
+    group_start = np.searchsorted(ep_row[order], ep_row[order], side="left")
+    rank = np.arange(order.size) - group_start
+    chosen = np.sort(order[rank < spec.max_channels])
+    n_tracked = np.bincount(ep_row[chosen], minlength=n_ep)
+    return TrackedRows(epoch_index=ep_row[chosen], prn=prn_row[chosen], rows=chosen, sats=sats.subset(chosen),
+                       r_ant_eci=r_ant, v_ant_eci=v_ant, n_visible=n_visible, n_tracked=n_tracked)
+
+
 def simulate_gnss(
     epoch_gps_s: int,
     t_truth: ArrayLike,
@@ -233,45 +297,11 @@ def simulate_gnss(
 
     t_kept = t_epochs[keep]
     r_b, v_b, q_b, w_b = _interpolate_truth(t_truth, r_eci, v_eci, q_ib, w, t_kept)
-    rot_body = quat_to_rotmat(q_b)
-    lever = np.asarray(spec.lever_arm_b, dtype=np.float64).reshape(3)
-    r_ant = r_b + rot_body @ lever
-    v_ant = v_b if w_b is None else v_b + np.einsum("nij,nj->ni", rot_body, np.cross(w_b, lever))
-
-    prns = np.asarray(source.prns, dtype=np.int64)
-    n_ep, n_sat = t_kept.size, prns.size
-    ep_row = np.repeat(np.arange(n_ep), n_sat)
-    prn_row = np.tile(prns, n_ep)
-    t_row = t_kept[ep_row]
-    sats = transmit_states_eci(source, earth, epoch_gps_s, t_row, prn_row, r_ant[ep_row])
-
-    ok = sats.valid
-    los = sats.sat_pos_eci - r_ant[ep_row]
-    los /= np.linalg.norm(los, axis=1, keepdims=True)
-    if spec.antenna_boresight_b is None:
-        boresight = r_ant / np.linalg.norm(r_ant, axis=1, keepdims=True)
-    else:
-        axis_b = np.asarray(spec.antenna_boresight_b, dtype=np.float64)
-        boresight = rot_body @ (axis_b / np.linalg.norm(axis_b))
-    cos_off = np.einsum("ni,ni->n", los, boresight[ep_row])
-    ok &= cos_off >= np.cos(spec.antenna_half_cone) - 1e-12
-    rot_to_itrf = np.swapaxes(earth.r_itrf_to_j2000(t_kept), 1, 2)
-    r_ant_ecef = np.einsum("nij,nj->ni", rot_to_itrf, r_ant)
-    sat_ecef_rx = np.einsum("nij,nj->ni", rot_to_itrf[ep_row], np.where(ok[:, None], sats.sat_pos_eci, 0.0))
-    cand = np.flatnonzero(ok)
-    ok[cand] = line_of_sight_clears_earth(r_ant_ecef[ep_row[cand]], sat_ecef_rx[cand], spec.mask_height)
-    n_visible = np.bincount(ep_row[ok], minlength=n_ep)
-
-    # Channel limit: per epoch, the max_channels satellites nearest the boresight.
-    vis = np.flatnonzero(ok)
-    order = vis[np.lexsort((-cos_off[vis], ep_row[vis]))]
-    group_start = np.searchsorted(ep_row[order], ep_row[order], side="left")
-    rank = np.arange(order.size) - group_start
-    chosen = np.sort(order[rank < spec.max_channels])
-    n_tracked = np.bincount(ep_row[chosen], minlength=n_ep)
-
-    sel = sats.subset(chosen)
-    rows_ep = ep_row[chosen]
+    tracked = track_satellites(epoch_gps_s, t_kept, r_b, v_b, q_b, w_b, spec, source, earth)
+    chosen, rows_ep, sel = tracked.rows, tracked.epoch_index, tracked.sats
+    r_ant, v_ant = tracked.r_ant_eci, tracked.v_ant_eci
+    n_visible, n_tracked = tracked.n_visible, tracked.n_tracked
+    t_row, prn_row = t_kept[rows_ep], tracked.prn
     b_rows = bias_all[k_epoch[keep]][rows_ep]
     d_rows = drift_all[k_epoch[keep]][rows_ep]
     rho, rho_rate, _ = predict_pseudorange(r_ant[rows_ep], v_ant[rows_ep], b_rows, d_rows, sel)
@@ -279,8 +309,8 @@ def simulate_gnss(
     pseudorange = rho + spec.pseudorange_sigma * range_rng.standard_normal(m)
     pseudorange_rate = rho_rate + spec.pseudorange_rate_sigma * rate_rng.standard_normal(m)
     return {
-        "t": t_row[chosen],
-        "prn": prn_row[chosen],
+        "t": t_row,
+        "prn": prn_row,
         "pseudorange": pseudorange,
         "pseudorange_rate": pseudorange_rate,
         "sat_pos_eci": sel.sat_pos_eci,
