@@ -57,7 +57,7 @@ def _cmd_simulate(args) -> int:
     path, s = simulate_to_file(args.scenario, args.output, seed=args.seed, progress=_bars(args))
     lo, mean, hi = s.sats_in_view
     print(f"{path}: {s.n_imu} IMU samples, {s.n_gnss} pseudoranges (satellites in view {lo:.0f}/{mean:.1f}/{hi:.0f} "
-          f"min/mean/max), {s.n_star} star-tracker attitudes, {s.wall_time_s:.1f} s")
+          f"min/mean/max), {s.n_star} star-tracker attitudes, {s.n_obs} observation records, {s.wall_time_s:.1f} s")
     return 0
 
 

@@ -19,7 +19,7 @@ from fgnav.errors import FgnavInputError
 from fgnav.h5io import read_attrs
 
 #: Groups whose missing rows are outages.
-MEASUREMENT_GROUPS = ("gnss", "star", "star_vectors")
+MEASUREMENT_GROUPS = ("gnss", "obs", "star", "star_vectors")
 
 
 def _shown(value) -> str:
@@ -53,7 +53,25 @@ def _group_lines(name: str, g: h5py.Group, span: tuple[float, float] | None) -> 
         if name in MEASUREMENT_GROUPS and span is not None:
             gaps = sensor_gaps(t, *span)
             lines.append("  outages (gaps): " + (", ".join(f"{a:.1f}-{b:.1f} s" for a, b in gaps) or "none"))
+    if name == "obs":
+        lines += _observation_lines(g)
     lines += [f"  {k} = {_shown(v)}" for k, v in read_attrs(g).items()]
+    return lines
+
+
+def _observation_lines(g: h5py.Group) -> list[str]:
+    """Satellites per system and, per observation code, how many rows hold a value."""
+    lines = []
+    if "system" in g and "prn" in g:
+        system, prn = g["system"][()], g["prn"][()]
+        per_system = []
+        for letter in np.unique(system):
+            sats = np.unique(prn[system == letter])
+            per_system.append(f"{chr(int(letter))} {sats.size} ({', '.join(str(int(k)) for k in sats)})")
+        lines.append("  satellites: " + ("; ".join(per_system) or "none"))
+    if "values" in g:
+        counts = [f"{code} {int(np.count_nonzero(np.isfinite(col[()])))}" for code, col in g["values"].items()]
+        lines.append("  codes (rows with a value): " + (", ".join(counts) or "none"))
     return lines
 
 

@@ -3,7 +3,16 @@
 A run is a pure function of (scenario, seed): one ``numpy.random.SeedSequence`` per run, and every
 stochastic source draws from its own child stream (fixed slots below), so adding a sensor never changes
 another sensor's noise. Order of work: truth orbit (20x20 field), truth attitude (LVLH hold), IMU (eq. 9),
-star tracker, GNSS receiver (eqs. 1-2), outages (rows removed), the navigation system's initial estimate.
+star tracker, GNSS receiver (eqs. 1-2), GNSS observation records (dual-frequency code, Doppler, C/N0:
+:mod:`fgnav.gnss.observables`), outages (rows removed), the navigation system's initial estimate.
+
+Sensors are switched off by leaving their table out or ``enabled = false``. With an IMU the truth is
+sampled at the IMU rate; without one (a free-flying GPS-only satellite) at ``[run].truth_rate_hz``. The
+run log gets ``/gnss`` (single-frequency pseudoranges) when the IMU estimators need it (an IMU, or no
+observation records) and ``/obs`` with ``/gnss/products`` (zero antenna offsets, the drawn P1-C1 biases,
+the P1-P2 biases of the broadcast T_GD) when ``[gnss.observations]`` is on. The simulated attitude is the
+LVLH hold (body z nadir, y against the orbit normal) plus the scenario's fixed offset: ``/obs`` names it
+``attitude_model = "lvlh"`` (exact when ``[attitude].offset_rpy_deg`` is zero).
 """
 
 from __future__ import annotations
@@ -19,10 +28,10 @@ from fgnav import attitude as att
 from fgnav import runlog
 from fgnav.config import Scenario, load_scenario
 from fgnav.errors import FgnavInputError
-from fgnav.runlog import GnssLog, ImuLog, InitialState, RunLog, StarLog, StarVectorLog, Truth, write_runlog
+from fgnav.runlog import GnssLog, ImuLog, InitialState, ObsLog, RunLog, StarLog, StarVectorLog, Truth, write_runlog
 
 # Child-stream slots of the run's SeedSequence. Append new sources at the end; never reorder.
-_STREAM_INITIAL, _STREAM_IMU, _STREAM_STAR, _STREAM_GNSS, _STREAM_STAR_IMAGE = range(5)
+_STREAM_INITIAL, _STREAM_IMU, _STREAM_STAR, _STREAM_GNSS, _STREAM_STAR_IMAGE, _STREAM_OBS, _STREAM_OBS_CLOCK = range(7)
 _N_STREAMS = 8
 
 
@@ -33,6 +42,7 @@ class SimulationSummary:
     n_imu: int
     n_gnss: int
     n_star: int
+    n_obs: int
     sats_in_view: tuple[float, float, float]
     wall_time_s: float
     stage_times_s: dict
@@ -47,10 +57,10 @@ def _in_windows(t: np.ndarray, windows: list[tuple[float, float]]) -> np.ndarray
 
 
 def _sample_times(duration_s: float, rate_hz: float, imu_rate_hz: float) -> np.ndarray:
-    """Sensor epochs on the IMU grid (the sensor rate must divide the IMU rate)."""
+    """Sensor epochs on the truth grid (the IMU's, or the truth rate without IMU; the sensor rate must divide it)."""
     ratio = imu_rate_hz / rate_hz
     if abs(ratio - round(ratio)) > 1e-9:
-        raise FgnavInputError(f"sensor rate {rate_hz:g} Hz must divide the IMU rate {imu_rate_hz:g} Hz")
+        raise FgnavInputError(f"sensor rate {rate_hz:g} Hz must divide the IMU (or truth) rate {imu_rate_hz:g} Hz")
     step = int(round(ratio))
     n_imu = int(round(duration_s * imu_rate_hz))
     return np.arange(0, n_imu + 1, step) / imu_rate_hz
@@ -116,10 +126,10 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     streams = np.random.SeedSequence(seed).spawn(_N_STREAMS)
     epoch = sc.epoch_gps_s
     duration = sc.run.duration_s
-    imu_rate = sc.imu.rate_hz
+    imu_rate = sc.imu.rate_hz if sc.imu.enabled else sc.run.truth_rate_hz
     stage = {}
     t0 = time.perf_counter()
-    bar = _Progress(progress, ["orbit", "attitude", "imu", "star", "gnss", "write"])
+    bar = _Progress(progress, ["orbit", "attitude", "imu", "star", "gnss", "obs", "write"])
 
     n_imu = int(round(duration * imu_rate))
     t_imu = np.arange(n_imu + 1) / imu_rate
@@ -140,10 +150,11 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     bar.step("imu")
 
     t1 = time.perf_counter()
-    rot_bi = np.swapaxes(att.quat_to_rotmat(q_ib), 1, 2)
-    f_b = np.einsum("nij,nj->ni", rot_bi, orbit.a_nongrav_eci)
-    imu_spec = _imu_spec(sc)
-    imu = simulate_imu(t_imu, w_ib_b, f_b, imu_spec, np.random.default_rng(streams[_STREAM_IMU]))
+    imu = None
+    if sc.imu.enabled:
+        rot_bi = np.swapaxes(att.quat_to_rotmat(q_ib), 1, 2)
+        f_b = np.einsum("nij,nj->ni", rot_bi, orbit.a_nongrav_eci)
+        imu = simulate_imu(t_imu, w_ib_b, f_b, _imu_spec(sc), np.random.default_rng(streams[_STREAM_IMU]))
     stage["imu"] = time.perf_counter() - t1
     bar.step("star")
 
@@ -186,53 +197,87 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     bar.step("gnss")
 
     t1 = time.perf_counter()
-    gnss_log, ephemeris, clock_bias, clock_drift, sats_in_view, eph_attrs, precise = _simulate_gnss(
-        sc, epoch, t_imu, orbit, q_ib, w_ib_b, earth, np.random.default_rng(streams[_STREAM_GNSS]))
+    source, source_name = resolve_constellation(sc, epoch) if sc.gnss.enabled else (None, "")
+    gnss_log, clock_bias, clock_drift, sats_in_view = _simulate_gnss(
+        sc, epoch, t_imu, imu_rate, orbit, q_ib, w_ib_b, earth, source, source_name,
+        np.random.default_rng(streams[_STREAM_GNSS]))
     stage["gnss"] = time.perf_counter() - t1
+    bar.step("obs")
+
+    t1 = time.perf_counter()
+    obs_log = products = None
+    if sc.observations.enabled:
+        if gnss_log is None:
+            from fgnav.gnss.receiver import simulate_clock
+
+            clock_bias, clock_drift = simulate_clock(t_imu, _gnss_spec(sc),
+                                                     np.random.default_rng(streams[_STREAM_OBS_CLOCK]))
+        obs_log, products, clock_bias = _simulate_observations(
+            sc, epoch, t_imu, orbit, q_ib, w_ib_b, clock_bias, clock_drift, earth, source,
+            np.random.default_rng(streams[_STREAM_OBS]))
+        counts = np.unique(obs_log.t, return_counts=True)[1]
+        if gnss_log is None and counts.size:
+            sats_in_view = (float(counts.min()), float(counts.mean()), float(counts.max()))
+    stage["obs"] = time.perf_counter() - t1
     bar.step("write")
 
-    initial = _initial_estimate(sc, orbit, q_ib, imu, clock_bias, clock_drift,
+    ephemeris, precise, eph_attrs = _ephemeris_datasets(source, source_name)
+    initial = _initial_estimate(sc, orbit, q_ib, clock_bias, clock_drift,
                                 np.random.default_rng(streams[_STREAM_INITIAL]))
+    zeros = np.zeros((len(t_imu), 3))
     truth = Truth(t=t_imu, r_eci=orbit.r_eci, v_eci=orbit.v_eci, q_ib=q_ib, w_ib_b=w_ib_b,
-                  gyro_bias=imu.gyro_bias, accel_bias=imu.accel_bias, clock_bias=clock_bias,
+                  gyro_bias=zeros if imu is None else imu.gyro_bias,
+                  accel_bias=zeros if imu is None else imu.accel_bias, clock_bias=clock_bias,
                   clock_drift=clock_drift)
-    imu_spec_log = runlog.ImuSpec(
-        rate_hz=imu_rate, gyro_noise_sigma=sc.imu.gyro_noise_sigma, accel_noise_sigma=sc.imu.accel_noise_sigma,
-        gyro_bias_sigma=sc.imu.gyro_bias_sigma, gyro_bias_tau_s=sc.imu.gyro_bias_tau_s,
-        accel_bias_sigma=sc.imu.accel_bias_sigma, accel_bias_tau_s=sc.imu.accel_bias_tau_s,
-        gyro_range=sc.imu.gyro_range, accel_resolution=sc.imu.accel_resolution)
+    imu_log = None
+    if imu is not None:
+        imu_spec_log = runlog.ImuSpec(
+            rate_hz=imu_rate, gyro_noise_sigma=sc.imu.gyro_noise_sigma, accel_noise_sigma=sc.imu.accel_noise_sigma,
+            gyro_bias_sigma=sc.imu.gyro_bias_sigma, gyro_bias_tau_s=sc.imu.gyro_bias_tau_s,
+            accel_bias_sigma=sc.imu.accel_bias_sigma, accel_bias_tau_s=sc.imu.accel_bias_tau_s,
+            gyro_range=sc.imu.gyro_range, accel_resolution=sc.imu.accel_resolution)
+        imu_log = ImuLog(t=t_imu, gyro=imu.gyro, accel=imu.accel, spec=imu_spec_log)
     log = RunLog(
-        epoch_gps_s=epoch, initial=initial,
-        imu=ImuLog(t=t_imu, gyro=imu.gyro, accel=imu.accel, spec=imu_spec_log),
+        epoch_gps_s=epoch, initial=initial, imu=imu_log,
         gnss=gnss_log, ephemeris=ephemeris, ephemeris_attrs=eph_attrs, precise_orbit=precise,
+        products=products, obs=obs_log,
         star=star_log, star_vectors=star_vectors, truth=truth,
         attrs={"scenario": sc.text, "scenario_path": str(sc.path), "scenario_name": sc.run.name, "seed": seed,
                "duration_s": duration, "simulator": "fgnav.sim"},
     )
     summary = SimulationSummary(
-        n_imu=len(t_imu), n_gnss=0 if gnss_log is None else len(gnss_log.t),
-        n_star=0 if star_log is None else len(star_log.t), sats_in_view=sats_in_view,
+        n_imu=0 if imu is None else len(t_imu), n_gnss=0 if gnss_log is None else len(gnss_log.t),
+        n_star=0 if star_log is None else len(star_log.t), n_obs=0 if obs_log is None else len(obs_log),
+        sats_in_view=sats_in_view,
         wall_time_s=time.perf_counter() - t0, stage_times_s=stage)
     bar.close()
     return log, summary
 
 
-def _simulate_gnss(sc, epoch, t_imu, orbit, q_ib, w_ib_b, earth, rng):
-    """Run the receiver model; returns the /gnss log, ephemeris datasets and the truth clock at IMU times."""
-    n = len(t_imu)
-    if not sc.gnss.enabled:
-        return None, None, np.zeros(n), np.zeros(n), (0.0, 0.0, 0.0), {}, None
-    from fgnav.gnss.receiver import GnssSpec, simulate_gnss
+def _gnss_spec(sc: Scenario):
+    """The receiver model's parameters from the scenario's [gnss] table."""
+    from fgnav.gnss.receiver import GnssSpec
 
     g = sc.gnss
-    source, source_name = resolve_constellation(sc, epoch)
-    spec = GnssSpec(
+    return GnssSpec(
         rate_hz=g.rate_hz, pseudorange_sigma=g.pseudorange_sigma, pseudorange_rate_sigma=g.pseudorange_rate_sigma,
         antenna_half_cone=g.antenna_half_cone, mask_height=g.mask_height, max_channels=g.max_channels,
         lever_arm_b=np.asarray(g.lever_arm_b), clock_h0=g.clock_h0, clock_h_minus2=g.clock_h_minus2,
         clock_beta=g.clock_beta, clock_bias0=g.clock_bias0, clock_drift0=g.clock_drift0,
     )
-    t_epochs = _sample_times(sc.run.duration_s, g.rate_hz, sc.imu.rate_hz)
+
+
+def _simulate_gnss(sc, epoch, t_imu, grid_rate, orbit, q_ib, w_ib_b, earth, source, source_name, rng):
+    """Run the receiver model; returns the /gnss log (None when not written), the truth clock at the truth
+    times and the (min, mean, max) satellites in view."""
+    n = len(t_imu)
+    if not sc.writes_gnss_pseudoranges:
+        return None, np.zeros(n), np.zeros(n), (0.0, 0.0, 0.0)
+    from fgnav.gnss.receiver import simulate_gnss
+
+    g = sc.gnss
+    spec = _gnss_spec(sc)
+    t_epochs = _sample_times(sc.run.duration_s, g.rate_hz, grid_rate)
     keep = ~_in_windows(t_epochs, sc.outage_windows("gnss"))
     out = simulate_gnss(epoch, t_imu, orbit.r_eci, orbit.v_eci, q_ib, t_epochs, spec, source, earth, rng,
                         keep_mask=keep, w_ib_b=w_ib_b)
@@ -245,29 +290,61 @@ def _simulate_gnss(sc, epoch, t_imu, orbit, q_ib, w_ib_b, earth, rng):
             clock_q_drift=out["clock_q_drift"], clock_beta=g.clock_beta, ephemeris_source=source_name),
         info={"antenna_half_cone": g.antenna_half_cone, "mask_height": g.mask_height, "max_channels": g.max_channels},
     )
+    n_view = out.get("n_visible_per_epoch")
+    if n_view is not None and len(n_view):
+        stats = (float(np.min(n_view)), float(np.mean(n_view)), float(np.max(n_view)))
+    else:
+        stats = (0.0, 0.0, 0.0)
+    return gnss, out["clock_bias"], out["clock_drift"], stats
+
+
+def _ephemeris_datasets(source, source_name: str):
+    """(broadcast datasets, SP3 datasets, attributes) of the satellite source for /gnss."""
+    if source is None:
+        return None, None, {}
     ephemeris = precise = None
-    eph_attrs = {"source": source_name}
     if hasattr(source, "to_datasets"):
         datasets = source.to_datasets()
         if source_name.startswith("sp3"):
             precise = datasets
         else:
             ephemeris = datasets
-    n_view = out.get("n_visible_per_epoch")
-    if n_view is not None and len(n_view):
-        stats = (float(np.min(n_view)), float(np.mean(n_view)), float(np.max(n_view)))
-    else:
-        stats = (0.0, 0.0, 0.0)
-    return gnss, ephemeris, out["clock_bias"], out["clock_drift"], stats, eph_attrs, precise
+    return ephemeris, precise, {"source": source_name}
 
 
-def _initial_estimate(sc, orbit, q_ib, imu, clock_bias, clock_drift, rng) -> InitialState:
+def _simulate_observations(sc, epoch, t_truth, orbit, q_ib, w_ib_b, clock_bias, clock_drift, earth, source, rng):
+    """The /obs records and the /gnss/products table; returns (ObsLog, products, steered truth clock bias)."""
+    from fgnav.gnss.observables import GAMMA_L1_L2, ObservationSpec, simulate_observations
+
+    spec = ObservationSpec.from_section(sc.observations.values)
+    out = simulate_observations(epoch, t_truth, orbit.r_eci, orbit.v_eci, q_ib, w_ib_b, clock_bias, clock_drift,
+                                _gnss_spec(sc), spec, source, earth, rng, outages=sc.outage_windows("gnss"))
+    prn = np.asarray(source.prns, dtype=np.int64)
+    # c T_GD per satellite (constant over a broadcast record; the median over the rows of each PRN)
+    tgd = np.array([np.median(out["group_delay_m"][out["prn"] == k]) if np.any(out["prn"] == k) else 0.0
+                    for k in prn])
+    zeros = np.zeros((prn.size, 3))
+    products = {"prn": prn, "pco_l1": zeros, "pco_l2": zeros, "pco_if": zeros,
+                "p1c1_m": out["p1c1_m"][prn - 1], "p1p2_m": (1.0 - GAMMA_L1_L2) * tgd}
+    m = len(out["t"])
+    obs = ObsLog(
+        t=out["t"], t_tag=out["t_tag"], system=np.full(m, ord("G"), dtype=np.uint8), prn=out["prn"],
+        values=out["values"], ssi=out["ssi"],
+        spec=runlog.ObsSpec(antenna_offset_b=np.asarray(sc.gnss.lever_arm_b, float), attitude_model="lvlh",
+                            time_tags=spec.time_tags, interval_s=spec.interval_s),
+        info={"receiver": "fgnav.sim", "signals": ",".join(spec.signals),
+              "code_sigma_model": "sigma_zenith / sin(max(elevation, floor))",
+              "clock_steps": int(out["clock"].step_t.size)})
+    return obs, products, out["clock_bias_truth"]
+
+
+def _initial_estimate(sc, orbit, q_ib, clock_bias, clock_drift, rng) -> InitialState:
     """The navigation system's initial estimate: truth at t = 0 plus the scenario's initial errors."""
     e = sc.initial_error
     draw = (lambda sigma, size: rng.normal(0.0, sigma, size)) if e.random else (
         lambda sigma, size: np.full(size, sigma, dtype=float))
-    sigma_bg = max(sc.imu.gyro_bias_sigma, 1e-12)
-    sigma_ba = max(sc.imu.accel_bias_sigma, 1e-12)
+    sigma_bg = max(sc.imu.gyro_bias_sigma, 1e-12) if sc.imu.enabled else 1e-12
+    sigma_ba = max(sc.imu.accel_bias_sigma, 1e-12) if sc.imu.enabled else 1e-12
     dtheta = draw(e.attitude_sigma, 3)
     # R_true = R_est Exp(dtheta)  =>  q_est = q_true * Exp(-dtheta)
     q_est = att.quat_multiply(q_ib[0], att.quat_from_rotvec(-dtheta))

@@ -151,7 +151,8 @@ def simulate_clock(t: ArrayLike, spec: GnssSpec, rng: np.random.Generator) -> tu
     return bias, drift
 
 
-def _interpolate_truth(t_truth, r, v, q, w, t):
+def interpolate_truth(t_truth: np.ndarray, r: np.ndarray, v: np.ndarray, q: np.ndarray, w: np.ndarray | None,
+                      t: np.ndarray):
     """Receiver truth at times t: samples where t hits the truth grid, else cubic Hermite (r, v), nlerp (q)."""
     idx = np.clip(np.searchsorted(t_truth, t), 1, len(t_truth) - 1)
     exact_hi = np.abs(t_truth[idx] - t) < 1e-9
@@ -296,7 +297,7 @@ def simulate_gnss(
     k_epoch = np.searchsorted(t_clock, t_epochs)
 
     t_kept = t_epochs[keep]
-    r_b, v_b, q_b, w_b = _interpolate_truth(t_truth, r_eci, v_eci, q_ib, w, t_kept)
+    r_b, v_b, q_b, w_b = interpolate_truth(t_truth, r_eci, v_eci, q_ib, w, t_kept)
     tracked = track_satellites(epoch_gps_s, t_kept, r_b, v_b, q_b, w_b, spec, source, earth)
     chosen, rows_ep, sel = tracked.rows, tracked.epoch_index, tracked.sats
     r_ant, v_ant = tracked.r_ant_eci, tracked.v_ant_eci
