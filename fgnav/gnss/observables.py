@@ -107,6 +107,9 @@ class ReceiverClock:
 
     def offset_s(self, t: np.ndarray) -> np.ndarray:
         """Cumulative steering offset (s) in force at times t."""
+        t = np.asarray(t, dtype=float)
+        if self.step_t.size == 0:
+            return np.zeros(t.shape)
         k = np.searchsorted(self.step_t, t, side="right") - 1
         return np.where(k >= 0, self.step_offset_s[np.maximum(k, 0)], 0.0)
 
