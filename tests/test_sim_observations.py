@@ -214,3 +214,45 @@ def test_info_lists_the_observation_records(gps_run, capsys):
     out = capsys.readouterr().out
     assert "/obs:" in out and "satellites: G " in out and "codes (rows with a value): C1" in out
     assert "absent groups: /imu, /star" in out
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "scenario.toml"
+    path.write_text(text)
+    return path
+
+
+def test_scenario_refuses_phase_and_receiver_tags_under_an_imu(tmp_path):
+    from fgnav.config import load_scenario
+    from fgnav.errors import FgnavInputError
+
+    text = SCENARIO.read_text()
+    with pytest.raises(FgnavInputError, match=r"signals = 'L1'.*carrier phase is not simulated yet"):
+        load_scenario(_write(tmp_path, text.replace('signals = ["C1", "P1", "P2", "D1", "D2", "S1", "S2"]',
+                                                     'signals = ["C1", "L1"]')))
+    with pytest.raises(FgnavInputError, match=r"unknown key \[gnss.observations\].snr_l3_base_dbhz = 3.0; did you"):
+        load_scenario(_write(tmp_path, text.replace("interval_s = 10.0", "interval_s = 10.0\nsnr_l3_base_dbhz = 3.0")))
+    paper = (SCENARIO.parent / "lu2011_continuous.toml").read_text()
+    with pytest.raises(FgnavInputError, match=r"time_tags = 'receiver'.*without \[imu\]"):
+        load_scenario(_write(tmp_path, paper + '\n[gnss.observations]\ntime_tags = "receiver"\n'))
+    sc = load_scenario(_write(tmp_path, text))
+    assert not sc.imu.enabled and not sc.star_tracker.enabled and sc.imu.rate_hz is None
+    assert sc.observations.enabled and not sc.writes_gnss_pseudoranges
+
+
+def test_imu_run_with_observations_shares_one_receiver_clock(tmp_path):
+    paper = (SCENARIO.parent / "lu2011_continuous.toml").read_text().replace("duration_s = 6000.0", "duration_s = 60.0")
+    out = tmp_path / "run.h5"
+    scenario = _write(tmp_path, paper + '\n[gnss.observations]\nsignals = ["C1", "P1", "P2"]\ninterval_s = 10.0\n')
+    assert main(["simulate", str(scenario), "-o", str(out), "-q"]) == 0
+    log = read_runlog(out)
+    assert log.imu is not None and log.star is not None and log.gnss is not None and len(log.obs) > 0
+    key = {(round(t, 6), int(k)): i for i, (t, k) in enumerate(zip(log.gnss.t, log.gnss.prn, strict=True))}
+    rows = [(j, key[(round(t, 6), int(k))]) for j, (t, k) in enumerate(zip(log.obs.t, log.obs.prn, strict=True))
+            if (round(t, 6), int(k)) in key]
+    assert len(rows) > 30
+    j, i = np.array(rows).T
+    # same clock and geometry: P1 - /gnss pseudorange is 15 m noise plus ionosphere (< 5 m) and Shapiro
+    diff = log.obs.values["P1"][j] - log.gnss.pseudorange[i]
+    assert abs(diff.mean()) < 4.5 * 15.0 / np.sqrt(diff.size) + 5.0, f"mean {diff.mean():.1f} m"
+    assert 10.0 < diff.std() < 20.0
