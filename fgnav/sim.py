@@ -315,6 +315,7 @@ def _ephemeris_datasets(source, source_name: str):
 def _simulate_observations(sc, epoch, t_truth, orbit, q_ib, w_ib_b, clock_bias, clock_drift, earth, source, rng):
     """The /obs records and the /gnss/products table; returns (ObsLog, products, steered truth clock bias)."""
     from fgnav.gnss.observables import GAMMA_L1_L2, ObservationSpec, simulate_observations
+    from fgnav.gnss.products import SatelliteProducts
 
     spec = ObservationSpec.from_section(sc.observations.values)
     out = simulate_observations(epoch, t_truth, orbit.r_eci, orbit.v_eci, q_ib, w_ib_b, clock_bias, clock_drift,
@@ -324,8 +325,11 @@ def _simulate_observations(sc, epoch, t_truth, orbit, q_ib, w_ib_b, clock_bias, 
     tgd = np.array([np.median(out["group_delay_m"][out["prn"] == k]) if np.any(out["prn"] == k) else 0.0
                     for k in prn])
     zeros = np.zeros((prn.size, 3))
-    products = {"prn": prn, "pco_l1": zeros, "pco_l2": zeros, "pco_if": zeros,
-                "p1c1_m": out["p1c1_m"][prn - 1], "p1p2_m": (1.0 - GAMMA_L1_L2) * tgd}
+    products = SatelliteProducts(
+        prn=prn, pco_l1=zeros, pco_l2=zeros, pco_if=zeros, p1c1_m=out["p1c1_m"][prn - 1],
+        p1p2_m=(1.0 - GAMMA_L1_L2) * tgd,
+        source=("simulated: zero antenna offsets", "simulated: P1-C1 drawn per PRN",
+                "simulated: P1-P2 = (1 - gamma) c T_GD")).to_datasets()
     m = len(out["t"])
     obs = ObsLog(
         t=out["t"], t_tag=out["t_tag"], system=np.full(m, ord("G"), dtype=np.uint8), prn=out["prn"],

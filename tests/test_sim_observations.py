@@ -147,12 +147,16 @@ def test_p1_minus_p2_is_the_topside_ionosphere_difference(gps_run):
 def test_c1_minus_p1_averages_the_drawn_p1c1_bias(gps_run):
     log = read_runlog(gps_run)
     _, elevation, _, _ = _truth_geometry(log)
+    from fgnav.gnss.products import SatelliteProducts
+
     products = log.products
     assert np.all(products["pco_if"] == 0.0) and products["pco_l1"].shape == (products["prn"].size, 3)
+    table = SatelliteProducts.from_datasets(products)
     bias = products["p1c1_m"]
     assert 0.25 < bias.std() < 0.8, f"P1-C1 biases drawn with sigma 0.5 m: std {bias.std():.2f} m"
     by_prn = dict(zip(products["prn"].tolist(), bias, strict=True))
     expected = -np.array([by_prn[int(k)] for k in log.obs.prn])  # C1 + B_P1C1 is P1-like
+    assert np.array_equal(table.p1c1_for(log.obs.prn), -expected), "the products module reads the table back"
     resid = log.obs.values["C1"] - log.obs.values["P1"] - expected
     _check_white("C1 - P1 + B_P1C1", resid / (np.sqrt(2.0) * _sigma(elevation)), log.obs.prn)
 
