@@ -14,7 +14,7 @@ from pathlib import Path
 
 from fgnav import __version__
 from fgnav.errors import FgnavInputError
-from fgnav.methods import DEFAULT_METHODS, REGISTRY
+from fgnav.methods import DEFAULT_FREE_FALL_METHODS, DEFAULT_METHODS, REGISTRY
 
 #: CLI flags that override one estimator option: flag -> (option field, argparse destination).
 OPTION_FLAGS = {"--keyframe-interval": "keyframe_interval_s", "--lag": "lag_s", "--star-vectors": "use_star_vectors"}
@@ -58,6 +58,29 @@ def _cmd_simulate(args) -> int:
     lo, mean, hi = s.sats_in_view
     print(f"{path}: {s.n_imu} IMU samples, {s.n_gnss} pseudoranges (satellites in view {lo:.0f}/{mean:.1f}/{hi:.0f} "
           f"min/mean/max), {s.n_star} star-tracker attitudes, {s.n_obs} observation records, {s.wall_time_s:.1f} s")
+    return 0
+
+
+def _cmd_import(args) -> int:
+    from fgnav.importer import ImportInputs, import_obs, parse_vector
+
+    start = time.perf_counter()
+    inputs = ImportInputs(obs=args.obs, sp3=args.sp3, clk=args.clk, nav=args.nav, antex=args.antex, p1c1=args.dcb,
+                          p1p2=args.dcb_p1p2, antenna_offset_b=parse_vector(args.antenna_offset, "--antenna-offset"),
+                          attitude=args.attitude)
+    for flag, value in (("OBS", args.obs), ("--sp3", args.sp3), ("--clk", args.clk), ("--nav", args.nav),
+                        ("--antex", args.antex), ("--dcb", args.dcb), ("--dcb-p1p2", args.dcb_p1p2)):
+        if value is not None and not Path(value).is_file():
+            raise FgnavInputError(f"{value}: {flag} file not found")
+    _stage(args, f"import {args.obs} -> {args.output}")
+    path = import_obs(inputs, args.output)
+    from fgnav.runlog import read_runlog
+
+    log = read_runlog(path, load_truth=False)
+    obs = log.obs
+    print(f"{path}: {len(obs)} observation records, {len(set(obs.t.tolist()))} epochs, "
+          f"{len(set(obs.prn[obs.gps_rows()].tolist()))} GPS satellites, time tags {obs.spec.time_tags} "
+          f"({time.perf_counter() - start:.1f} s)")
     return 0
 
 
@@ -114,7 +137,7 @@ def _cmd_estimate(args) -> int:
 def _cmd_compare(args) -> int:
     from fgnav.pipeline import run_compare
 
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    methods = None if args.methods is None else [m.strip() for m in args.methods.split(",") if m.strip()]
     seeds = _parse_seeds(args.seeds)
     if args.jobs is not None and args.jobs < 1:
         raise FgnavInputError(f"--jobs {args.jobs}: expected at least 1 worker process")
@@ -124,8 +147,8 @@ def _cmd_compare(args) -> int:
     common = {"seeds": seeds, "jobs": args.jobs, "progress": not args.quiet, "config": config,
               "reference": _reference(args)}
     if len(args.input) == 1:
-        run_compare(args.input[0], methods, out, **common)
-        print(f"{out / 'report.html'}, {out / 'metrics.json'}: {', '.join(methods)} "
+        doc = run_compare(args.input[0], methods, out, **common)
+        print(f"{out / 'report.html'}, {out / 'metrics.json'}: {', '.join(doc['methods'])} "
               f"({time.perf_counter() - start:.0f} s)")
         return 0
     from fgnav.evaluate.index import write_index
@@ -136,7 +159,7 @@ def _cmd_compare(args) -> int:
     for path, name in zip(args.input, names, strict=True):
         run_compare(path, methods, out / name, **common)
     index = write_index(out, names)
-    print(f"{index}, {out / 'metrics.json'}: {len(names)} inputs x {', '.join(methods)} "
+    print(f"{index}, {out / 'metrics.json'}: {len(names)} inputs x {', '.join(methods or ['default methods'])} "
           f"({time.perf_counter() - start:.0f} s)")
     return 0
 
@@ -254,6 +277,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-q", "--quiet", action="store_true")
     s.set_defaults(func=_cmd_simulate)
 
+    m = sub.add_parser("import", help="RINEX observation file + products -> run log (HDF5)")
+    m.add_argument("obs", help="RINEX 2.x/3.x observation file (plain, gzip, .Z or Hatanaka)")
+    m.add_argument("--sp3", default=None, help="precise orbits and clocks (SP3)")
+    m.add_argument("--clk", default=None, help="RINEX clock file (satellite clocks replacing the SP3 ones)")
+    m.add_argument("--nav", default=None, help="RINEX navigation file (broadcast ephemeris)")
+    m.add_argument("--antex", default=None, help="ANTEX file: satellite antenna phase-centre offsets")
+    m.add_argument("--dcb", default=None, help="P1-C1 code biases of the satellites (CODE DCB file)")
+    m.add_argument("--dcb-p1p2", default=None, help="P1-P2 code biases (kept in the products; optional)")
+    m.add_argument("--antenna-offset", default="0,0,0", metavar="X,Y,Z",
+                   help="receiver antenna phase centre minus centre of mass, body frame, m")
+    m.add_argument("--attitude", default="lvlh", choices=["nominal-leading", "nominal-trailing", "lvlh"],
+                   help="nominal attitude of the body frame (the antenna offset rotates with it)")
+    m.add_argument("-o", "--output", required=True)
+    m.add_argument("-q", "--quiet", action="store_true")
+    m.set_defaults(func=_cmd_import)
+
     e = sub.add_parser("estimate", help="run log -> estimate file")
     e.add_argument("run_log")
     e.add_argument("--method", required=True, choices=list(REGISTRY))
@@ -269,7 +308,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("compare", help="scenario(s) or run log(s) -> estimates, metrics.json, report.html, recording")
     c.add_argument("input", nargs="+", help="scenario TOML or run log; several: OUT/<name>/ each + OUT/index.html")
-    c.add_argument("--methods", default=",".join(DEFAULT_METHODS), help=f"comma list of {', '.join(REGISTRY)}")
+    c.add_argument("--methods", default=None, help=f"comma list of {', '.join(REGISTRY)} (default: "
+                   f"{','.join(DEFAULT_METHODS)}; for a GPS-only log {','.join(DEFAULT_FREE_FALL_METHODS)})")
     c.add_argument("-o", "--output", required=True)
     _add_config(c)
     c.add_argument("--seeds", default=None, help="e.g. 1-5: simulate and aggregate several seeds")

@@ -46,26 +46,67 @@ class MethodSpec:
     produced_by: str
     yields: tuple[str, ...] = ()
     use_star_vectors: bool = False
+    free_fall_sections: tuple[str, ...] = ()
+
+    def sections_for(self, runlog_path: str) -> tuple[str, ...]:
+        """The sections a run on this log reads: ``free_fall_sections`` for a log flown on orbit dynamics."""
+        return self.free_fall_sections if self.free_fall_sections and _free_fall(runlog_path) else self.sections
 
     def options(self, config: NavConfig) -> dict[str, object]:
         """The options dataclass of every section this method reads, as configured."""
         return {section: config.options(section) for section in self.sections}
 
 
+def _free_fall(runlog_path: str) -> bool:
+    """True for a log the estimators fly on orbit dynamics: GNSS observation records and no IMU."""
+    from fgnav.runlog import has_group
+
+    return has_group(runlog_path, "obs") and not has_group(runlog_path, "imu")
+
+
+def _refuse_online_free_fall(spec: MethodSpec, runlog_path: str) -> None:
+    raise FgnavInputError(f"{runlog_path} has GNSS observations and no IMU: method {spec.name} has no free-fall "
+                          f"form yet; use spp, ekf, ekf-rts or batch")
+
+
 def _run_ekf(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool, live) -> dict[str, Estimate]:
+    if _free_fall(runlog_path):
+        from fgnav.baselines.ekf.orbit_filter import run_orbit_ekf
+
+        if spec.use_star_vectors:
+            _refuse_online_free_fall(spec, runlog_path)
+        if live is not None:
+            live.close()
+        return run_orbit_ekf(runlog_path, config.options("ekf"), config.options("orbit"), config.options("spp"),
+                             rts="ekf-rts" in spec.yields)
     from fgnav.baselines.ekf import run_ekf
 
     return run_ekf(runlog_path, config.options("ekf"), rts="ekf-rts" in spec.yields, progress=progress, live=live)
 
 
 def _run_batch(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool, live) -> dict[str, Estimate]:
+    if _free_fall(runlog_path):
+        from fgnav.smoother.orbit_batch import run_orbit_batch
+
+        if spec.use_star_vectors:
+            _refuse_online_free_fall(spec, runlog_path)
+        return run_orbit_batch(runlog_path, config.options("orbit"), config.options("smoother"),
+                               config.options("spp"))
     from fgnav.smoother import run_batch
 
     return run_batch(runlog_path, config.options("smoother"), progress=progress, live=live)
 
 
+def _run_spp(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool, live) -> dict[str, Estimate]:
+    from fgnav.gnssobs.spp_method import run_spp
+
+    return run_spp(runlog_path, config.options("spp"), config.options("orbit").code_pair)
+
+
 def _run_incremental(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool,
                      live) -> dict[str, Estimate]:
+    if _free_fall(runlog_path):
+        _refuse_online_free_fall(spec, runlog_path)
     from fgnav.smoother import run_fixedlag, run_isam2
 
     if "isam2" in spec.sections:
@@ -75,14 +116,20 @@ def _run_incremental(spec: MethodSpec, runlog_path: str, config: NavConfig, prog
                         live=live)
 
 
+#: A log without an IMU and with GNSS observations is flown on orbit dynamics: the free-fall estimators read
+#: ``[orbit]`` and ``[spp]`` (screening) beside their own section.
+_FREE_FALL = ("orbit", "spp")
 _EKF = ("ekf",)
 _ISAM2 = ("smoother", "isam2")
 
 #: Every method, by name.
 REGISTRY: dict[str, MethodSpec] = {spec.name: spec for spec in (
-    MethodSpec("ekf", _run_ekf, _EKF, online=True, cost=1, produced_by="ekf", yields=("ekf",)),
-    MethodSpec("ekf-rts", _run_ekf, _EKF, online=True, cost=2, produced_by="ekf-rts", yields=("ekf", "ekf-rts")),
-    MethodSpec("batch", _run_batch, ("smoother",), online=False, cost=3, produced_by="batch", yields=("batch",)),
+    MethodSpec("ekf", _run_ekf, _EKF, online=True, cost=1, produced_by="ekf", yields=("ekf",),
+               free_fall_sections=_EKF + _FREE_FALL),
+    MethodSpec("ekf-rts", _run_ekf, _EKF, online=True, cost=2, produced_by="ekf-rts", yields=("ekf", "ekf-rts"),
+               free_fall_sections=_EKF + _FREE_FALL),
+    MethodSpec("batch", _run_batch, ("smoother",), online=False, cost=3, produced_by="batch", yields=("batch",),
+               free_fall_sections=("smoother",) + _FREE_FALL),
     MethodSpec("isam2", _run_incremental, _ISAM2, online=True, cost=5, produced_by="isam2",
                yields=("isam2", "isam2-online")),
     MethodSpec("isam2-online", _run_incremental, _ISAM2, online=True, cost=5, produced_by="isam2"),
@@ -92,10 +139,14 @@ REGISTRY: dict[str, MethodSpec] = {spec.name: spec for spec in (
                yields=("ekf-starvec",), use_star_vectors=True),
     MethodSpec("batch-starvec", _run_batch, ("smoother",), online=False, cost=3, produced_by="batch-starvec",
                yields=("batch-starvec",), use_star_vectors=True),
+    MethodSpec("spp", _run_spp, _FREE_FALL, online=False, cost=1, produced_by="spp", yields=("spp",),
+               free_fall_sections=_FREE_FALL),
 )}
 
 #: The methods of ``fgnav compare`` by default (the paper's comparison).
 DEFAULT_METHODS = ("ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag")
+#: The default methods for a log flown on orbit dynamics (GNSS observations, no IMU).
+DEFAULT_FREE_FALL_METHODS = ("spp", "ekf", "ekf-rts", "batch")
 
 
 def method_spec(name: str) -> MethodSpec:
@@ -169,7 +220,7 @@ def run_estimates(name: str, runlog_path: str | os.PathLike, config: NavConfig |
         est.run_log = est.run_log or path
         if est.wall_time_s != est.wall_time_s:  # NaN: the estimator did not time itself
             est.wall_time_s = wall
-        est.attrs["options"] = cfg.resolved_json(spec.sections)
+        est.attrs["options"] = cfg.resolved_json(spec.sections_for(path))
         est.attrs["nav_config"] = cfg.source
     return ests
 

@@ -30,6 +30,8 @@ SECTION_CLASSES: dict[str, tuple[str, str]] = {
     "smoother": ("fgnav.smoother.options", "SmootherOptions"),
     "isam2": ("fgnav.smoother.options", "Isam2Options"),
     "fixedlag": ("fgnav.smoother.options", "FixedLagOptions"),
+    "orbit": ("fgnav.gnssobs.options", "OrbitOptions"),
+    "spp": ("fgnav.gnssobs.spp", "SppOptions"),
 }
 
 _PROBABILITY = Key("float", positive=True, max=1.0)
@@ -58,6 +60,20 @@ BOUNDS: dict[str, dict[str, Key]] = {
     "isam2": {"refresh_every": _COUNT, "running_rebuild_m": _POSITIVE, "correction_check_m": _POSITIVE},
     "fixedlag": {"lag_s": _POSITIVE, "refresh_every": _COUNT, "running_rebuild_m": _POSITIVE,
                  "correction_check_m": _POSITIVE},
+    "orbit": {
+        "geopotential_degree": Key("int", min=2, max=90), "gradient_degree": Key("int", min=0, max=90),
+        "empirical_sigma_radial": _NON_NEGATIVE, "empirical_sigma_along": _NON_NEGATIVE,
+        "empirical_sigma_cross": _NON_NEGATIVE, "empirical_tau_s": _POSITIVE,
+        "clock_model": Key("str", choices=("white", "random-walk")), "clock_sigma_m": _POSITIVE,
+        "clock_psd": _POSITIVE, "code_pair": Key("str", choices=("auto", "P1P2", "C1P2")),
+        "code_gate_sigma": _POSITIVE, "code_huber_k": _POSITIVE, "initial_sigma_r": _POSITIVE,
+        "initial_sigma_v": _POSITIVE,
+    },
+    "spp": {
+        "sigma_floor": _POSITIVE, "sigma_horizon": _POSITIVE, "fde_probability": _PROBABILITY,
+        "min_satellites_fde": Key("int", min=5), "max_exclusions": Key("int", min=0), "arc_gap_s": _POSITIVE,
+        "arc_bias_sigma": _POSITIVE, "arc_min_rows": _COUNT,
+    },
 }
 
 

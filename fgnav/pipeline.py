@@ -257,14 +257,34 @@ def _checked_methods(methods) -> list[str]:
     return methods
 
 
-def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, ...], out_dir: str | os.PathLike,
+def default_methods(input_path: str | os.PathLike) -> tuple[str, ...]:
+    """The methods ``fgnav compare`` runs when none are named: the paper's comparison, or for a GPS-only log
+    (observation records and no IMU, or a scenario that makes one) the receiver's own fix and the
+    free-fall estimators (:data:`fgnav.methods.DEFAULT_FREE_FALL_METHODS`)."""
+    from fgnav.methods import DEFAULT_FREE_FALL_METHODS, DEFAULT_METHODS
+    from fgnav.runlog import has_group
+
+    path = Path(input_path)
+    if input_kind(path) == "runlog":
+        free_fall = has_group(path, "obs") and not has_group(path, "imu")
+    else:
+        from fgnav.config import load_scenario
+
+        scenario = load_scenario(path)
+        free_fall = scenario.observations.enabled and not scenario.imu.enabled
+    return DEFAULT_FREE_FALL_METHODS if free_fall else DEFAULT_METHODS
+
+
+def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, ...] | None,
+                out_dir: str | os.PathLike,
                 seeds: list[int] | None = None, jobs: int | None = None, progress: bool = True,
                 config: NavConfig | str | os.PathLike | None = None, runner: EstimateRunner | None = None,
                 write_rrd: bool = True, reference=None) -> dict:
     """Simulate (scenario input) or take a run log, run the estimators, evaluate, and write the outputs.
 
-    ``methods``: names of :data:`fgnav.methods.REGISTRY`. ``seeds``: scenario input only; None uses the
-    scenario's own seed. ``jobs``: worker processes (None: :func:`default_jobs`; never more than tasks).
+    ``methods``: names of :data:`fgnav.methods.REGISTRY` (None: :func:`default_methods`). ``seeds``: scenario
+    input only; None uses the scenario's own seed. ``jobs``: worker processes (None: :func:`default_jobs`;
+    never more than tasks).
     ``config``: the navigation configuration of every estimator (NavConfig, TOML path or None for the
     defaults). ``reference``: a :class:`fgnav.evaluate.compare.ReferenceSpec` to judge every estimate
     against instead of ``/truth`` (the report says so). ``runner``: replaces :func:`estimate_to_files` (same
@@ -277,7 +297,7 @@ def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, .
     say, t_start = StageLog(progress), time.perf_counter()
     input_path, out = Path(input_path), Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    methods = _checked_methods(methods)
+    methods = _checked_methods(default_methods(input_path) if methods is None else methods)
     kind = input_kind(input_path)
     if kind == "runlog" and seeds:
         raise FgnavInputError(f"{input_path}: seeds {seeds} given, but a run log is one realisation (give a scenario)")

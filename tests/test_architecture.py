@@ -27,6 +27,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
                       "fgnav.ins", "fgnav.orbitdet"),
     "scenario configuration": ("fgnav.config",),
     "file formats": ("fgnav.runlog", "fgnav.estimate"),
+    "measurement preparation": ("fgnav.gnssobs",),
     "simulation": ("fgnav.sim", "fgnav.sensors", "fgnav.starimage"),
     "reference filter": ("fgnav.baselines",),
     "smoother": ("fgnav.smoother",),
@@ -34,11 +35,11 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "evaluation": ("fgnav.evaluate",),
     "file tools": ("fgnav.export", "fgnav.fileinfo"),
     "method registry": ("fgnav.methods",),
-    "orchestration": ("fgnav.pipeline", "fgnav.benchmark"),
+    "orchestration": ("fgnav.pipeline", "fgnav.benchmark", "fgnav.importer"),
     "command line": ("fgnav.cli", "fgnav.__main__"),
 }
 
-_BELOW_ESTIMATORS = {"foundation", "shared models", "file formats"}
+_BELOW_ESTIMATORS = {"foundation", "shared models", "file formats", "measurement preparation"}
 _ESTIMATOR_RULE = ("an estimator reads a run log and writes an estimate with shared models only (no simulator, "
                    "sensor simulation, star-image pipeline, evaluation or other estimator)")
 #: Layer -> (the layers it may import, why the others are refused).
@@ -47,6 +48,8 @@ RULES: dict[str, tuple[set[str], str]] = {
     "shared models": ({"foundation"}, "shared models are imported by every stage and import no stage"),
     "scenario configuration": ({"foundation", "shared models"}, "a scenario is read before any stage runs"),
     "file formats": ({"foundation", "shared models"}, "file formats know no stage that writes or reads them"),
+    "measurement preparation": ({"foundation", "shared models", "file formats"},
+                                "observation rows, screening and single-point fixes serve every estimator alike"),
     "simulation": ({"foundation", "shared models", "scenario configuration", "file formats"},
                    "the simulator knows nothing of estimators, evaluation or orchestration"),
     "reference filter": (_BELOW_ESTIMATORS, _ESTIMATOR_RULE),

@@ -24,17 +24,24 @@ from fgnav.baselines.ekf.filter import FilterHistory
 
 def rts_smooth(hist: FilterHistory) -> tuple[np.ndarray, np.ndarray]:
     """Smoothed corrections s (E,n) to the posterior nominal states and smoothed covariances (E,n,n)."""
-    n = len(hist.t)
-    s = np.zeros_like(hist.dx)
-    Ps = np.empty_like(hist.P_post)
-    Ps[-1] = hist.P_post[-1]
+    return rts_corrections(hist.P_prior, hist.P_post, hist.phi, hist.dx)
+
+
+def rts_corrections(P_prior: np.ndarray, P_post: np.ndarray, phi: np.ndarray,
+                    dx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The recursion of the module docstring on a closed-loop filter's stored arrays (E epochs): priors and
+    posteriors (E,n,n), transitions phi[e] from epoch e-1 to e (E,n,n), corrections fed back (E,n)."""
+    n = len(P_post)
+    s = np.zeros_like(dx)
+    Ps = np.empty_like(P_post)
+    Ps[-1] = P_post[-1]
     for e in range(n - 2, -1, -1):
-        Pp = hist.P_prior[e + 1]
+        Pp = P_prior[e + 1]
         d = 1.0 / np.sqrt(np.diag(Pp))
         Pn = Pp * d[:, None] * d[None, :]
-        X = (hist.phi[e + 1] @ hist.P_post[e]) * d[:, None]
+        X = (phi[e + 1] @ P_post[e]) * d[:, None]
         C = (np.linalg.solve(Pn, X) * d[:, None]).T
-        s[e] = C @ (hist.dx[e + 1] + s[e + 1])
-        M = hist.P_post[e] + C @ (Ps[e + 1] - Pp) @ C.T
+        s[e] = C @ (dx[e + 1] + s[e + 1])
+        M = P_post[e] + C @ (Ps[e + 1] - Pp) @ C.T
         Ps[e] = 0.5 * (M + M.T)
     return s, Ps

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from fgnav.ephemerides import sun_position_j2000
+from fgnav.ephemerides import SunMoonTable, sun_position_j2000
 from fgnav.gnss.corrections import shapiro_delay
 from fgnav.gnss.geometry import TransmitStates, transmit_states_eci
 from fgnav.gnss.products import SatelliteProducts
@@ -36,11 +36,13 @@ def precise_transmit_states(
     prn: ArrayLike,
     r_ant_eci: ArrayLike,
     products: SatelliteProducts | None,
+    sun: SunMoonTable | None = None,
 ) -> TransmitStates:
     """Satellite states at transmit time (J2000) for receiver antenna positions ``r_ant_eci`` (M,3) or (3,)
     at receive times ``t_rx`` (M,) (s since ``epoch_gps_s``, GPS time), with the satellite position moved
     to its iono-free antenna phase centre (when ``products`` is given; PRNs missing from it give NaN rows)
-    and the Shapiro delay in ``path_delay_m``. ``source``/``earth`` as for ``transmit_states_eci``.
+    and the Shapiro delay in ``path_delay_m``. ``source``/``earth`` as for ``transmit_states_eci``; ``sun``: a
+    Sun and Moon table over the span (the exact series costs ~1.5 ms per row: pass one for long logs).
     """
     t_rx = np.atleast_1d(np.asarray(t_rx, dtype=np.float64))
     prn = np.broadcast_to(np.asarray(prn, dtype=np.int64), t_rx.shape)
@@ -51,7 +53,8 @@ def precise_transmit_states(
     if products is not None:
         rows = np.flatnonzero(np.isfinite(sats.t_tx))
         to_itrf = earth.r_j2000_to_itrf(sats.t_tx[rows])
-        sun_ecef = np.einsum("nij,nj->ni", to_itrf, sun_position_j2000(epoch_gps_s, sats.t_tx[rows]))
+        sun_eci = sun.many(sats.t_tx[rows])[0] if sun is not None else sun_position_j2000(epoch_gps_s, sats.t_tx[rows])
+        sun_ecef = np.einsum("nij,nj->ni", to_itrf, sun_eci)
         offset_ecef = np.full(r_sat_ecef.shape, np.nan)
         offset_ecef[rows] = products.apc_offset_ecef(prn[rows], r_sat_ecef[rows], sun_ecef)
         offset_eci = np.full(r_sat_eci.shape, np.nan)

@@ -1,0 +1,91 @@
+"""The free-fall dynamics of the orbit estimators from their options: force model, interval propagation,
+empirical-acceleration transition and process noise in the estimators' axes.
+
+State per epoch: x = [r, v] (J2000, m and m/s), a = empirical acceleration (RTN axes of the interval's start
+state, m/s^2). Over an interval of length dt, a decays by m = exp(-dt/tau) and the exact discrete noise of
+the joint [r, v, a] Gauss-Markov system (:func:`fgnav.orbitdet.propagate.empirical_process_noise`, RTN axes)
+is rotated into J2000 for its r and v blocks: Q = T Q_RTN T^T with T = diag(C, C, I), C the RTN axes in J2000.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from fgnav.frames import rot_j2000_to_ric
+from fgnav.gnssobs.options import OrbitOptions
+from fgnav.gravity import EstimatorGravity
+from fgnav.orbitdet.forces import OrbitForceModel
+from fgnav.orbitdet.propagate import empirical_process_noise, propagate_intervals
+
+
+def force_model(options: OrbitOptions, epoch_gps_s: int, t_start: float, t_end: float) -> OrbitForceModel:
+    """The force model of ``options`` over [t_start, t_end] (s since ``epoch_gps_s``)."""
+    return OrbitForceModel(epoch_gps_s, (t_start, t_end), degree=options.geopotential_degree,
+                           sun_moon=options.sun_moon, solid_tides=options.solid_tides,
+                           gradient_degree=min(options.gradient_degree, options.geopotential_degree))
+
+
+def propagate(model, t0: np.ndarray, dt: np.ndarray, x0: np.ndarray, a0: np.ndarray):
+    """x1 (K,6), phi (K,6,6), gamma (K,6,3) of K intervals (:func:`fgnav.orbitdet.propagate.propagate_intervals`)."""
+    return propagate_intervals(model, t0, dt, x0, a0)
+
+
+def interval_noise(options: OrbitOptions, x0: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(m (K,3), Q (K,9,9)) for K intervals starting at states x0 (K,6) with lengths dt (K,): the empirical
+    acceleration's decay and the process noise of [r, v, a] with r, v in J2000 and a in RTN."""
+    x0 = np.atleast_2d(x0)
+    dt = np.atleast_1d(np.asarray(dt, dtype=float))
+    unique, inverse = np.unique(np.round(dt, 9), return_inverse=True)
+    q_rtn = np.empty((len(unique), 9, 9))
+    decay = np.empty((len(unique), 3))
+    for i, step in enumerate(unique):
+        q_rtn[i], decay[i] = empirical_process_noise(float(step), options.empirical_sigma, options.empirical_tau_s)
+    c = np.swapaxes(rot_j2000_to_ric(x0[:, :3], x0[:, 3:]), 1, 2)
+    T = np.zeros((len(x0), 9, 9))
+    T[:, :3, :3] = c
+    T[:, 3:6, 3:6] = c
+    T[:, 6:, 6:] = np.eye(3)
+    Q = T @ q_rtn[inverse] @ np.swapaxes(T, 1, 2)
+    return decay[inverse], 0.5 * (Q + np.swapaxes(Q, 1, 2))
+
+
+class PathForceModel:
+    """A force model for one-interval-at-a-time propagation (the filter): the zonal J2 field, exact at every
+    state, plus the rest of a full model (higher degrees, Sun, Moon, tides) tabulated along a path that the
+    orbit stays close to (the single-point track) and interpolated linearly in time.
+
+    The rest varies over ~100 km (degree 70: 570 km wavelengths); its gradient along GRACE is ~1e-11 s^-2,
+    so a path offset of metres changes it by ~1e-10 m/s^2, far below the empirical accelerations. Nodes at
+    every epoch and every mid-interval are exactly the stages of one RK4 step per interval: there the table
+    is exact. One call costs microseconds instead of the full field's milliseconds. ``gradient`` is J2's.
+    """
+
+    def __init__(self, full: OrbitForceModel, epoch_gps_s: int, t_nodes: np.ndarray, r_nodes: np.ndarray) -> None:
+        self.zonal = EstimatorGravity(epoch_gps_s, degree=2)
+        self.t_nodes = np.asarray(t_nodes, dtype=float)
+        self.rest = full.accel(self.t_nodes, r_nodes) - self.zonal.accel(r_nodes)
+
+    def _rest_at(self, t: np.ndarray) -> np.ndarray:
+        i = np.clip(np.searchsorted(self.t_nodes, t) - 1, 0, len(self.t_nodes) - 2)
+        t0, t1 = self.t_nodes[i], self.t_nodes[i + 1]
+        w = ((t - t0) / (t1 - t0))[:, None]
+        return (1.0 - w) * self.rest[i] + w * self.rest[i + 1]
+
+    def accel(self, t, r_eci, v_eci=None) -> np.ndarray:
+        r = np.atleast_2d(r_eci)
+        t = np.broadcast_to(np.asarray(t, dtype=float), (len(r),))
+        return np.atleast_2d(self.zonal.accel(r)) + self._rest_at(t)
+
+    def gradient(self, t, r_eci) -> np.ndarray:
+        r = np.atleast_2d(r_eci)
+        return np.reshape(self.zonal.gradient(r), (len(r), 3, 3))
+
+
+def path_model(full: OrbitForceModel, epoch_gps_s: int, epochs: np.ndarray, r_epochs: np.ndarray) -> PathForceModel:
+    """:class:`PathForceModel` with nodes at ``epochs`` and their mid-points, the path positions there by
+    cubic interpolation of ``r_epochs`` (E,3)."""
+    mid = 0.5 * (epochs[1:] + epochs[:-1])
+    nodes = np.sort(np.r_[epochs, mid])
+    r_nodes = CubicSpline(epochs, r_epochs, axis=0)(nodes)
+    return PathForceModel(full, epoch_gps_s, nodes, r_nodes)

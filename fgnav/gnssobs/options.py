@@ -1,0 +1,60 @@
+"""Options of the free-fall (orbit-only) estimators shared by the filter and the smoothers: section ``[orbit]``.
+
+When a run log has no ``/imu`` the estimators fly the orbit on a force model
+(:class:`fgnav.orbitdet.forces.OrbitForceModel`) with first-order Gauss-Markov empirical accelerations in the
+radial / along-track / cross-track axes absorbing what it leaves out (drag, radiation pressure, the field
+beyond its degree), and a receiver clock per epoch.
+
+Defaults, chosen on GRACE-B (480 km, 2010-07-27, solar minimum): degree 70 (the degree-70 field differs from
+degree 90 by 3.7e-7 m/s^2 RMS along that orbit, 6 cm after a revolution), Sun and Moon, solid Earth tides
+(5 m over 12 h if left out: docs/gravity_truncation.json); empirical
+accelerations of 20 nm/s^2 radial and cross-track, 50 nm/s^2 along track (drag at 480 km near solar
+minimum is some 10-50 nm/s^2, radiation pressure ~30 nm/s^2 on GRACE) with a 600 s correlation time; the
+clock white (re-estimated at every epoch: GRACE-B's oscillator is steered, and nothing is lost when the
+clock carries no information between 10 s epochs) or a random walk.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from fgnav.errors import FgnavInputError
+
+CLOCK_MODELS = ("white", "random-walk")
+
+
+@dataclass(frozen=True)
+class OrbitOptions:
+    """Free-fall dynamics, clock and code weighting (section ``[orbit]``)."""
+
+    geopotential_degree: int = 70
+    sun_moon: bool = True
+    solid_tides: bool = True
+    #: Degree of the gravity gradient in the transition matrices.
+    gradient_degree: int = 8
+    empirical_sigma_radial: float = 2.0e-8
+    empirical_sigma_along: float = 5.0e-8
+    empirical_sigma_cross: float = 2.0e-8
+    empirical_tau_s: float = 600.0
+    clock_model: str = "white"
+    #: White clock: the a-priori sigma of each epoch's clock (m). Random walk: the PSD (m^2/s).
+    clock_sigma_m: float = 3.0e5
+    clock_psd: float = 1.0e2
+    #: Ionosphere-free code pair: auto, P1P2 or C1P2 (:mod:`fgnav.gnssobs.code`).
+    code_pair: str = "auto"
+    #: Smoothers: code rows beyond this many sigmas are left out; Huber weights beyond code_huber_k sigmas.
+    code_gate_sigma: float = 6.0
+    code_huber_k: float = 2.5
+    #: A-priori sigmas of the first state from the single-point solution.
+    initial_sigma_r: float = 10.0
+    initial_sigma_v: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.clock_model not in CLOCK_MODELS:
+            raise FgnavInputError(f"[orbit] clock_model = {self.clock_model!r}; expected one of "
+                                  f"{', '.join(CLOCK_MODELS)}")
+
+    @property
+    def empirical_sigma(self) -> tuple[float, float, float]:
+        """Steady-state sigma of the empirical acceleration per RTN axis (m/s^2)."""
+        return (self.empirical_sigma_radial, self.empirical_sigma_along, self.empirical_sigma_cross)

@@ -1,0 +1,58 @@
+"""Estimates of free-fall (orbit-only) estimators in the common estimate layout.
+
+An orbit estimator has no attitude, gyro or accelerometer states: ``q_ib`` is the log's nominal attitude
+model along the estimated orbit, the attitude sigmas and blocks are NaN (not estimated), the biases zero.
+The monitor holds one row per code measurement (``meas_kind`` PSEUDORANGE: the ionosphere-free code) with
+its elevation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fgnav.attitude import orbit_frame_attitude, rotmat_to_quat
+from fgnav.estimate import Estimate, MeasKind, MeasStatus
+from fgnav.gnssobs.prepared import PreparedCode
+
+
+def orbit_estimate(method: str, epoch_gps_s: int, prepared: PreparedCode, t: np.ndarray, r: np.ndarray,
+                   v: np.ndarray, cov_rv: np.ndarray, clock: np.ndarray, clock_drift: np.ndarray,
+                   rows: dict[str, np.ndarray], attrs: dict | None = None) -> Estimate:
+    """Estimate of ``method`` from states (N) and their [r, v] covariances (N,6,6).
+
+    ``rows``: per code row of ``prepared`` (M) ``status`` (MeasStatus), ``residual`` (m), ``weight`` and
+    optionally ``nis``; rows whose epoch is not among ``t`` are left out of the monitor."""
+    n = len(t)
+    finite = np.all(np.isfinite(r), axis=1) & np.all(np.isfinite(v), axis=1)
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    if finite.any():
+        q[finite] = rotmat_to_quat(orbit_frame_attitude(prepared.attitude_model, r[finite], v[finite]))
+    nan3 = np.full((n, 3), np.nan)
+    cov_r, cov_v = cov_rv[:, :3, :3], cov_rv[:, 3:, 3:]
+    sig = lambda c: np.sqrt(np.einsum("nii->ni", c))  # noqa: E731
+    status = rows["status"]
+    used_epoch = np.bincount(prepared.epoch, status == MeasStatus.USED, len(prepared.epochs))
+    rejected_epoch = np.bincount(prepared.epoch, (status == MeasStatus.GATED) | (status == MeasStatus.DOWNWEIGHTED),
+                                 len(prepared.epochs))
+    index = np.searchsorted(prepared.epochs, t)
+    index = np.clip(index, 0, len(prepared.epochs) - 1)
+    on_epoch = prepared.epochs[index] == t
+    monitor = {
+        "t": t,
+        "n_gnss_used": np.where(on_epoch, used_epoch[index], 0).astype(np.int64),
+        "n_gnss_rejected": np.where(on_epoch, rejected_epoch[index], 0).astype(np.int64),
+        "star_used": np.zeros(n, np.int8),
+        "meas_t": prepared.t,
+        "meas_prn": prepared.prn,
+        "meas_kind": np.full(len(prepared), int(MeasKind.PSEUDORANGE), np.int8),
+        "meas_status": status.astype(np.int8),
+        "meas_nis": rows.get("nis", np.full(len(prepared), np.nan)),
+        "meas_residual": rows["residual"],
+        "meas_weight": rows["weight"],
+        "meas_elevation": prepared.elevation,
+    }
+    return Estimate(
+        method=method, epoch_gps_s=int(epoch_gps_s), t=t, r_eci=r, v_eci=v, q_ib=q,
+        gyro_bias=np.zeros((n, 3)), accel_bias=np.zeros((n, 3)), clock_bias=clock, clock_drift=clock_drift,
+        sigma_r=sig(cov_r), sigma_v=sig(cov_v), sigma_att=nan3, cov_r=cov_r, cov_v=cov_v,
+        cov_att=np.full((n, 3, 3), np.nan), attrs=dict(attrs or {}), monitor=monitor)

@@ -1,0 +1,58 @@
+"""The satellite side of the precise code model for one run log.
+
+Orbits and clocks come from the log's SP3 tables (``/gnss/precise``; clocks with the periodic relativistic
+term added, :class:`fgnav.gnss.sp3.PreciseEphemeris`) or, without them, from its broadcast ephemeris
+(``/gnss/ephemeris``). Satellite antenna offsets and code biases come from ``/gnss/products``
+(:class:`fgnav.gnss.products.SatelliteProducts`; none: centre of mass, zero biases). The Earth orientation
+covers the log's span. :meth:`SatelliteModel.transmit` is :func:`fgnav.gnss.code_model.precise_transmit_states`
+at the receiver antenna: light time, phase-centre position, clock with relativity, Shapiro delay.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fgnav.ephemerides import SunMoonTable
+from fgnav.errors import FgnavInputError
+from fgnav.frames import EarthOrientation
+from fgnav.gnss.code_model import precise_transmit_states
+from fgnav.gnss.ephemeris import BroadcastEphemeris
+from fgnav.gnss.geometry import TransmitStates
+from fgnav.gnss.products import SatelliteProducts
+from fgnav.gnss.sp3 import PreciseEphemeris
+from fgnav.runlog import RunLog
+
+#: Margin of the Earth-orientation grid beyond the log's span (s): light time and the first epoch's guess.
+_EARTH_MARGIN_S = 120.0
+
+
+class SatelliteModel:
+    """Satellite orbits, clocks, antenna offsets and the Earth orientation of one run log."""
+
+    def __init__(self, log: RunLog, t_start: float, t_end: float) -> None:
+        where = log.path or "run log"
+        if log.precise_orbit is not None:
+            self.source = PreciseEphemeris.from_datasets(log.precise_orbit)
+            self.source_name = "sp3"
+        elif log.ephemeris is not None:
+            self.source = BroadcastEphemeris.from_datasets(log.ephemeris)
+            self.source_name = "broadcast"
+        else:
+            raise FgnavInputError(f"{where}: no satellite orbits (/gnss/precise or /gnss/ephemeris)")
+        self.products = SatelliteProducts.from_datasets(log.products) if log.products is not None else None
+        self.epoch_gps_s = int(log.epoch_gps_s)
+        self.earth = EarthOrientation(self.epoch_gps_s, t_start - _EARTH_MARGIN_S, t_end + _EARTH_MARGIN_S)
+        self.sun = SunMoonTable(self.epoch_gps_s, t_start - _EARTH_MARGIN_S, t_end + _EARTH_MARGIN_S)
+
+    def p1c1_m(self) -> dict[int, float]:
+        """The satellites' P1 - C1 biases (m) by PRN, where known."""
+        if self.products is None:
+            return {}
+        values = self.products.p1c1_m
+        return {int(p): float(v) for p, v in zip(self.products.prn, values, strict=True) if np.isfinite(v)}
+
+    def transmit(self, t_rx: np.ndarray, prn: np.ndarray, r_ant_eci: np.ndarray) -> TransmitStates:
+        """Satellite phase-centre states at transmit time for receptions at ``t_rx`` by antennas at
+        ``r_ant_eci`` (M,3) J2000; rows without an orbit or clock are NaN."""
+        return precise_transmit_states(self.source, self.earth, self.epoch_gps_s, t_rx, prn, r_ant_eci,
+                                       self.products, self.sun)
