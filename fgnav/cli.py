@@ -141,7 +141,8 @@ def _cmd_compare(args) -> int:
     seeds = _parse_seeds(args.seeds)
     if args.jobs is not None and args.jobs < 1:
         raise FgnavInputError(f"--jobs {args.jobs}: expected at least 1 worker process")
-    config = _nav_config(args)
+    # Without --config an import recipe's own navigation sections apply (None lets the pipeline choose).
+    config = _nav_config(args) if args.config else None
     out = Path(args.output)
     start = time.perf_counter()
     common = {"seeds": seeds, "jobs": args.jobs, "progress": not args.quiet, "config": config,

@@ -100,7 +100,7 @@ def _run_batch(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: 
 def _run_spp(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool, live) -> dict[str, Estimate]:
     from fgnav.gnssobs.spp_method import run_spp
 
-    return run_spp(runlog_path, config.options("spp"), config.options("orbit").code_pair)
+    return run_spp(runlog_path, config.options("spp"), config.options("orbit"))
 
 
 def _run_incremental(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool,

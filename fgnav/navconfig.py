@@ -66,7 +66,8 @@ BOUNDS: dict[str, dict[str, Key]] = {
         "empirical_sigma_cross": _NON_NEGATIVE, "empirical_tau_s": _POSITIVE,
         "clock_model": Key("str", choices=("white", "random-walk")), "clock_sigma_m": _POSITIVE,
         "clock_psd": _POSITIVE, "code_pair": Key("str", choices=("auto", "P1P2", "C1P2")),
-        "code_gate_sigma": _POSITIVE, "code_huber_k": _POSITIVE, "initial_sigma_r": _POSITIVE,
+        "code_gate_sigma": _POSITIVE, "code_huber_k": _POSITIVE, "code_correlation_s": _NON_NEGATIVE,
+        "initial_sigma_r": _POSITIVE,
         "initial_sigma_v": _POSITIVE,
     },
     "spp": {
@@ -142,6 +143,11 @@ def load_nav_config(path: str | os.PathLike) -> NavConfig:
     """Load and check a navigation configuration TOML; FgnavInputError names the file, section and key."""
     path = Path(path)
     _, raw = read_toml(path, "navigation configuration")
+    return nav_config_from_tables(path, raw)
+
+
+def nav_config_from_tables(path: Path, raw: dict) -> NavConfig:
+    """A NavConfig from the parsed tables of a TOML file (``path`` names it in errors), every section checked."""
     for name, value in raw.items():
         if name not in SECTION_CLASSES:
             refuse_unknown_key(path, f"[{name}]", value, SECTION_CLASSES)

@@ -29,6 +29,7 @@ from pathlib import Path
 
 from fgnav.errors import FgnavInputError
 from fgnav.navconfig import NavConfig, as_nav_config
+from fgnav.recipe import is_recipe
 
 #: A worker that runs one estimator run: (run, run-log path, {method: estimate path}, config) -> results.
 EstimateRunner = Callable[[str, str, dict, NavConfig], dict]
@@ -275,12 +276,29 @@ def default_methods(input_path: str | os.PathLike) -> tuple[str, ...]:
     return DEFAULT_FREE_FALL_METHODS if free_fall else DEFAULT_METHODS
 
 
+def _import_recipe(path: Path, out: Path, reference, config, say):
+    """Import the receiver log a recipe names into ``OUT/runlog.h5``; the recipe's reference and navigation
+    sections apply unless the caller gave its own. Returns (run log, reference, config)."""
+    from fgnav.evaluate.compare import ReferenceSpec
+    from fgnav.importer import import_obs
+    from fgnav.recipe import read_recipe
+
+    recipe = read_recipe(path)
+    start = time.perf_counter()
+    runlog = import_obs(recipe.inputs, out / "runlog.h5")
+    say(f"import {Path(recipe.inputs.obs).name} -> {runlog} ({time.perf_counter() - start:.1f} s)")
+    if reference is None and recipe.reference is not None:
+        reference = ReferenceSpec(recipe.reference, recipe.reference_satellite, recipe.window)
+    return runlog, reference, recipe.nav if config is None else config
+
+
 def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, ...] | None,
                 out_dir: str | os.PathLike,
                 seeds: list[int] | None = None, jobs: int | None = None, progress: bool = True,
                 config: NavConfig | str | os.PathLike | None = None, runner: EstimateRunner | None = None,
                 write_rrd: bool = True, reference=None) -> dict:
-    """Simulate (scenario input) or take a run log, run the estimators, evaluate, and write the outputs.
+    """Simulate (scenario input), import (recipe input, :mod:`fgnav.recipe`) or take a run log, run the
+    estimators, evaluate, and write the outputs.
 
     ``methods``: names of :data:`fgnav.methods.REGISTRY` (None: :func:`default_methods`). ``seeds``: scenario
     input only; None uses the scenario's own seed. ``jobs``: worker processes (None: :func:`default_jobs`;
@@ -297,6 +315,8 @@ def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, .
     say, t_start = StageLog(progress), time.perf_counter()
     input_path, out = Path(input_path), Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if is_recipe(input_path):
+        input_path, reference, config = _import_recipe(input_path, out, reference, config, say)
     methods = _checked_methods(default_methods(input_path) if methods is None else methods)
     kind = input_kind(input_path)
     if kind == "runlog" and seeds:

@@ -136,7 +136,9 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     earth = EarthOrientation(epoch, -1.0, duration + 1.0)
     orbit = propagate_truth(epoch, np.asarray(sc.orbit.r0_eci), np.asarray(sc.orbit.v0_eci), t_imu,
                             gravity=sc.orbit.gravity, degree=sc.orbit.gravity_degree,
-                            drag=({"ballistic_coefficient": sc.orbit.ballistic_coefficient}
+                            # The scenario's ballistic coefficient is m / (C_D A) in kg/m^2; the drag model takes
+                            # its inverse C_D A / m (m^2/kg).
+                            drag=({"ballistic_coefficient": 1.0 / sc.orbit.ballistic_coefficient}
                                   if sc.orbit.drag else None), earth=earth,
                             third_body=sc.orbit.third_body,
                             srp=({"cr_area_over_mass": sc.orbit.srp_cr_area_over_mass}

@@ -35,7 +35,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "evaluation": ("fgnav.evaluate",),
     "file tools": ("fgnav.export", "fgnav.fileinfo"),
     "method registry": ("fgnav.methods",),
-    "orchestration": ("fgnav.pipeline", "fgnav.benchmark", "fgnav.importer"),
+    "orchestration": ("fgnav.pipeline", "fgnav.benchmark", "fgnav.importer", "fgnav.recipe"),
     "command line": ("fgnav.cli", "fgnav.__main__"),
 }
 

@@ -55,6 +55,7 @@ class OrbitFilter:
 
     def __init__(self, prepared: PreparedCode, orbit: OrbitOptions, gate: float, epoch_gps_s: int) -> None:
         self.p, self.orbit, self.gate = prepared, orbit, gate
+        self.variance_scale = orbit.code_variance_inflation(prepared.interval_s)
         spp = prepared.spp
         ok = spp.valid
         #: The filter runs from its start fix to the last single-point fix (the path model needs both ends).
@@ -95,8 +96,8 @@ class OrbitFilter:
             rng = np.linalg.norm(d)
             H = np.zeros(N_STATE)
             H[R_], H[B_] = -d / rng, 1.0
-            res, P = gated_joseph_update(P, dx, p.y[i] - rng - x[B_], H, p.sigma[i] ** 2, self.gate, ALL_STATES,
-                                         self.eye)
+            variance = self.variance_scale * p.sigma[i] ** 2
+            res, P = gated_joseph_update(P, dx, p.y[i] - rng - x[B_], H, variance, self.gate, ALL_STATES, self.eye)
             out["status"][i] = res.status
             out["nis"][i] = res.nis
             out["residual"][i] = res.innovation
@@ -146,7 +147,7 @@ def run_orbit_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions |
     log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
     ekf_opt = options or EkfOptions()
     orbit = orbit or OrbitOptions()
-    prepared = prepare_code(log, spp, orbit.code_pair)
+    prepared = prepare_code(log, spp, orbit)
     gate = float(chi2.ppf(ekf_opt.gate_probability, 1))
     hist = OrbitFilter(prepared, orbit, gate, log.epoch_gps_s).run()
     t = hist["t"]

@@ -242,6 +242,8 @@ def navigation_errors(log: RunLog, est: Estimate, runlog_name: str = "", estimat
         raise FgnavInputError(f"{runlog_name}: no '/truth' group, so {estimate_name} cannot be evaluated")
     t_est = est.t + float(int(est.epoch_gps_s) - int(log.epoch_gps_s))
     i_e, i_t = match_times(t_est, log.truth.t)
+    if i_e.size < 0.5 * t_est.size and log.obs is not None:
+        return _errors_off_grid(log, est, t_est)
     if i_e.size == 0:
         tt = log.truth.t
         span_e = f"{t_est[0]:.6f}..{t_est[-1]:.6f} s" if t_est.size else "empty"
@@ -277,6 +279,32 @@ def navigation_errors(log: RunLog, est: Estimate, runlog_name: str = "", estimat
         n_unmatched=int(t_est.size - i_e.size),
         attrs=dict(est.attrs),
     )
+
+
+def _errors_off_grid(log: RunLog, est: Estimate, t_est: np.ndarray) -> NavErrors:
+    """Errors at estimate epochs between truth samples (GNSS receive times of a receiver clock: off the truth
+    grid by its offset): position and velocity by cubic Hermite interpolation of the truth
+    (:class:`fgnav.evaluate.reference.ReferenceTrajectory`, < 1 mm at 1 s spacing in LEO), attitude and clock
+    from the nearest sample and linear interpolation."""
+    from fgnav.evaluate.reference import ReferenceTrajectory
+
+    tr = log.truth
+    ref = ReferenceTrajectory(log.epoch_gps_s, tr.t, tr.r_eci, tr.v_eci, "run log /truth")
+    r_true, v_true = ref.at(t_est)
+    i_e = np.flatnonzero(np.all(np.isfinite(r_true), axis=1))
+    r_true, v_true = r_true[i_e], v_true[i_e]
+    nearest = np.clip(np.searchsorted(tr.t, t_est[i_e]), 0, len(tr.t) - 1)
+    dr = est.r_eci[i_e] - r_true
+    dv = est.v_eci[i_e] - v_true
+    ric = rot_j2000_to_ric(r_true, v_true)
+    return NavErrors(
+        method=est.method, t=t_est[i_e], r_true=r_true, v_true=v_true, dr_eci=dr, dv_eci=dv,
+        dr_ric=np.einsum("nij,nj->ni", ric, dr), dv_ric=np.einsum("nij,nj->ni", ric, dv),
+        datt=np.asarray(attitude_error_body(tr.q_ib[nearest], est.q_ib[i_e]), dtype=float),
+        dclock=est.clock_bias[i_e] - np.interp(t_est[i_e], tr.t, tr.clock_bias),
+        sigma_r=est.sigma_r[i_e], sigma_v=est.sigma_v[i_e], sigma_att=est.sigma_att[i_e],
+        cov_blocks={"pos": est.cov_r[i_e], "vel": est.cov_v[i_e], "att": est.cov_att[i_e]},
+        wall_time_s=float(est.wall_time_s), n_unmatched=int(t_est.size - i_e.size), attrs=dict(est.attrs))
 
 
 # ----------------------------------------------------------------------------------------------- statistics

@@ -8,7 +8,9 @@ Receiver-side biases are common to all satellites of an epoch and go into the re
 
 ``pair``: ``P1P2`` (P1 only), ``C1P2`` (C1 corrected where the satellite's bias is known; rows without it
 dropped), ``auto`` (C1P2 where the bias is known, else P1P2: corrected C/A code is slightly quieter on
-GRACE-B's receiver than its P1). Rows without a band-1 or band-2 code, non-GPS rows and non-finite values
+GRACE-B's receiver than its P1; a row with neither P1 nor a known bias uses C1 as it is, which leaves the
+satellite's P1-C1 bias, up to a metre, in the range: the ``uses_ca`` rows without a bias are counted in
+``dropped['C1 without a P1-C1 bias (used)']``). Rows without a band-1 or band-2 code, non-GPS rows and non-finite values
 are left out and counted.
 """
 
@@ -90,11 +92,16 @@ def iono_free_code(obs: ObsLog, p1c1_m: dict[int, float] | None = None, pair: st
     else:
         uses_ca = np.isfinite(ca_p1)
         band1 = np.where(uses_ca, ca_p1, p1)
+        raw_ca = ~np.isfinite(band1) & np.isfinite(ca)
+        band1 = np.where(raw_ca, ca, band1)
+        uses_ca |= raw_ca
     code = iono_free(band1, p2)
     keep = gps & np.isfinite(code)
     dropped = {"not GPS": int(np.count_nonzero(~gps)),
                "no band-1 code": int(np.count_nonzero(gps & ~np.isfinite(band1))),
                "no band-2 code": int(np.count_nonzero(gps & np.isfinite(band1) & ~np.isfinite(p2)))}
+    if pair == "auto":
+        dropped["C1 without a P1-C1 bias (used)"] = int(np.count_nonzero(gps & raw_ca))
     rows = np.flatnonzero(keep)
     t = obs.t[rows]
     epochs, epoch = np.unique(t, return_inverse=True)

@@ -7,16 +7,19 @@ beyond its degree), and a receiver clock per epoch.
 
 Defaults, chosen on GRACE-B (480 km, 2010-07-27, solar minimum): degree 70 (the degree-70 field differs from
 degree 90 by 3.7e-7 m/s^2 RMS along that orbit, 6 cm after a revolution), Sun and Moon, solid Earth tides
-(5 m over 12 h if left out: docs/gravity_truncation.json); empirical
-accelerations of 20 nm/s^2 radial and cross-track, 50 nm/s^2 along track (drag at 480 km near solar
-minimum is some 10-50 nm/s^2, radiation pressure ~30 nm/s^2 on GRACE) with a 600 s correlation time; the
-clock white (re-estimated at every epoch: GRACE-B's oscillator is steered, and nothing is lost when the
-clock carries no information between 10 s epochs) or a random walk.
+(5 m over 12 h if left out: docs/gravity_truncation.json); empirical accelerations of 40 nm/s^2 radial and
+cross-track, 100 nm/s^2 along track (drag at 480 km near solar minimum is some 10-50 nm/s^2, radiation
+pressure ~30 nm/s^2 on GRACE) with a 600 s correlation time; code errors correlated over 150 s (GRACE-B's
+residuals: multipath repeats with the slowly turning geometry; with white weights the smoothed orbit's NEES
+is 90 instead of 3); the clock white (re-estimated at every epoch: GRACE-B's oscillator is steered, and
+nothing is lost when the clock carries no information between 10 s epochs) or a random walk.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import numpy as np
 
 from fgnav.errors import FgnavInputError
 
@@ -32,9 +35,9 @@ class OrbitOptions:
     solid_tides: bool = True
     #: Degree of the gravity gradient in the transition matrices.
     gradient_degree: int = 8
-    empirical_sigma_radial: float = 2.0e-8
-    empirical_sigma_along: float = 5.0e-8
-    empirical_sigma_cross: float = 2.0e-8
+    empirical_sigma_radial: float = 4.0e-8
+    empirical_sigma_along: float = 1.0e-7
+    empirical_sigma_cross: float = 4.0e-8
     empirical_tau_s: float = 600.0
     clock_model: str = "white"
     #: White clock: the a-priori sigma of each epoch's clock (m). Random walk: the PSD (m^2/s).
@@ -45,6 +48,14 @@ class OrbitOptions:
     #: Smoothers: code rows beyond this many sigmas are left out; Huber weights beyond code_huber_k sigmas.
     code_gate_sigma: float = 6.0
     code_huber_k: float = 2.5
+    #: Correlation time of the code errors (s; 0: white). Multipath and antenna effects repeat with the slowly
+    #: changing geometry, so consecutive epochs are not independent; a dynamic estimator that treats them as
+    #: independent is overconfident by the factor below, applied to the code variances.
+    code_correlation_s: float = 150.0
+    #: Receiver code time-tag offset (s): each code range was measured at t + offset. GRACE-B's BlackJack
+    #: tags its code 16-18 us off its phase (the POD's timeline): 0.13 m of range through the range rate,
+    #: and an along-track shift of the orbit by v * offset.
+    code_time_offset_s: float = 0.0
     #: A-priori sigmas of the first state from the single-point solution.
     initial_sigma_r: float = 10.0
     initial_sigma_v: float = 0.5
@@ -53,6 +64,16 @@ class OrbitOptions:
         if self.clock_model not in CLOCK_MODELS:
             raise FgnavInputError(f"[orbit] clock_model = {self.clock_model!r}; expected one of "
                                   f"{', '.join(CLOCK_MODELS)}")
+
+    def code_variance_inflation(self, interval_s: float) -> float:
+        """(1 + rho) / (1 - rho), rho = exp(-interval / code_correlation_s): the variance of the mean of n
+        first-order Gauss-Markov samples at this spacing is that factor times sigma^2 / n (large n), so
+        white-noise weights divided by it give the right covariance of a dynamic estimate that averages
+        many epochs. 1 for white code errors."""
+        if self.code_correlation_s <= 0.0:
+            return 1.0
+        rho = float(np.exp(-interval_s / self.code_correlation_s))
+        return (1.0 + rho) / (1.0 - rho)
 
     @property
     def empirical_sigma(self) -> tuple[float, float, float]:

@@ -14,7 +14,7 @@ log's nominal attitude model (:func:`fgnav.attitude.orbit_frame_attitude`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -24,6 +24,7 @@ from fgnav.errors import FgnavInputError
 from fgnav.estimate import MeasStatus
 from fgnav.gnss.code_model import elevation
 from fgnav.gnssobs.code import iono_free_code
+from fgnav.gnssobs.options import OrbitOptions
 from fgnav.gnssobs.satellites import SatelliteModel
 from fgnav.gnssobs.spp import SppOptions, SppSolution, solve_spp
 from fgnav.gnssobs.weights import code_sigma
@@ -49,6 +50,7 @@ class PreparedCode:
     antenna_offset_b: np.ndarray
     attitude_model: str
     options: SppOptions
+    interval_s: float
 
     def __len__(self) -> int:
         return len(self.t)
@@ -67,14 +69,17 @@ class PreparedCode:
         self.sat_pos = sats.sat_pos_eci
         self.y = self.code + sats.sat_clock_m - sats.path_delay_m
         u = self.sat_pos - r_ant_rows
-        u /= np.linalg.norm(u, axis=1, keepdims=True)
-        self.elevation = elevation(r_ant_rows, u)
+        ok = np.all(np.isfinite(u), axis=1)
+        self.elevation = np.full(len(u), np.nan)
+        self.elevation[ok] = elevation(r_ant_rows[ok], u[ok] / np.linalg.norm(u[ok], axis=1, keepdims=True))
         self.sigma = code_sigma(self.elevation, self.options.sigma_floor, self.options.sigma_horizon)
 
 
 def central_velocity(t: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Velocities (E,3) of an orbit sampled at times ``t`` (E,) from central differences of its positions
-    (one-sided at the ends), with the truncation of the central difference removed on a two-body orbit.
+    """Velocities (E,3) of an orbit sampled at times ``t`` (E,) from central differences of its positions,
+    with the truncation of the central difference removed on a two-body orbit; at the two ends, the
+    neighbour's velocity carried by the two-body acceleration (a one-sided difference would be off by
+    |a| h / 2, 40 m/s at 10 s).
 
     (r(t+h) - r(t-h)) / 2h = v + h^2 j / 6 + O(h^4) with j = d3r/dt3, on a two-body orbit
     j = -mu v / r^3 + 3 mu (r . v) r / r^5: 0.15 m/s along track at 10 s spacing in LEO. j is evaluated with
@@ -86,7 +91,12 @@ def central_velocity(t: np.ndarray, r: np.ndarray) -> np.ndarray:
     h2[1:-1] = (t[2:] - t[1:-1]) * (t[1:-1] - t[:-2])
     n = np.linalg.norm(r, axis=1)[:, None]
     jerk = -GM_WGS84 * v / n**3 + 3.0 * GM_WGS84 * np.einsum("ni,ni->n", r, v)[:, None] * r / n**5
-    return v - h2[:, None] * jerk / 6.0
+    v = v - h2[:, None] * jerk / 6.0
+    if len(t) > 2:
+        accel = -GM_WGS84 * r / n**3
+        v[0] = v[1] - 0.5 * (accel[0] + accel[1]) * (t[1] - t[0])
+        v[-1] = v[-2] + 0.5 * (accel[-1] + accel[-2]) * (t[-1] - t[-2])
+    return v
 
 
 def centre_of_mass_from_antenna(prepared: PreparedCode, epochs: np.ndarray, r_ant: np.ndarray):
@@ -112,20 +122,26 @@ def initial_orbit(prepared: PreparedCode) -> tuple[int, np.ndarray, np.ndarray]:
     raise FgnavInputError("free-fall estimation: no three consecutive epochs with a single-point solution")
 
 
-def prepare_code(log: RunLog, options: SppOptions | None = None, pair: str = "auto") -> PreparedCode:
-    """Ionosphere-free code rows of ``log``'s ``/obs``, the single-point solutions and their screening."""
+def prepare_code(log: RunLog, options: SppOptions | None = None, orbit: OrbitOptions | None = None) -> PreparedCode:
+    """Ionosphere-free code rows of ``log``'s ``/obs``, the single-point solutions and their screening.
+
+    ``orbit`` gives the code pair and the receiver's code time-tag offset (``code_time_offset_s``: every code
+    row is taken at t + offset, the instant its range was measured)."""
     if log.obs is None:
         raise FgnavInputError(f"{log.path or 'run log'}: no /obs group (GNSS observation records)")
     opt = options or SppOptions()
     t_obs = log.obs.t
     sats = SatelliteModel(log, float(t_obs.min(initial=0.0)), float(t_obs.max(initial=0.0)))
-    rows = iono_free_code(log.obs, sats.p1c1_m(), pair)
+    orbit = orbit or OrbitOptions()
+    rows = iono_free_code(log.obs, sats.p1c1_m(), orbit.code_pair)
+    if orbit.code_time_offset_s:
+        rows = replace(rows, t=rows.t + orbit.code_time_offset_s, epochs=rows.epochs + orbit.code_time_offset_s)
     spp = solve_spp(rows, sats, opt)
     prepared = PreparedCode(
         t=rows.t, epoch=rows.epoch, epochs=rows.epochs, prn=rows.prn, code=rows.code, y=np.empty(len(rows)),
         sat_pos=np.empty((len(rows), 3)), sigma=spp.sigma, elevation=spp.elevation,
         screened=spp.status == MeasStatus.GATED, spp=spp, satellites=sats,
         antenna_offset_b=np.asarray(log.obs.spec.antenna_offset_b, dtype=float),
-        attitude_model=log.obs.spec.attitude_model, options=opt)
+        attitude_model=log.obs.spec.attitude_model, options=opt, interval_s=float(log.obs.spec.interval_s))
     prepared._set_rows(spp.sats, spp.r_ant[rows.epoch])
     return prepared

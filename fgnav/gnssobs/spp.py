@@ -118,7 +118,8 @@ class _Solver:
         """A start for Gauss-Newton at each epoch: the Earth's surface below the mean direction of the
         satellites in view (the Earth's centre itself would do but for the Shapiro term, singular there)."""
         rows = self.rows
-        sats = self.model.transmit(rows.t, rows.prn, np.zeros((len(rows), 3)))
+        with np.errstate(divide="ignore", invalid="ignore"):  # the Shapiro term is singular at the centre
+            sats = self.model.transmit(rows.t, rows.prn, np.zeros((len(rows), 3)))
         u = sats.sat_pos_eci / np.linalg.norm(sats.sat_pos_eci, axis=1, keepdims=True)
         u = np.where(np.isfinite(u), u, 0.0)
         mean = np.column_stack([np.bincount(rows.epoch, u[:, i], self.n_epochs) for i in range(3)])
@@ -171,7 +172,8 @@ class _Solver:
         self.usable = self.sats.valid & np.isfinite(self.res)
         self.res = np.where(self.usable, self.res, 0.0)
         if weighted:
-            self.elevation = elevation(r, u)
+            with np.errstate(invalid="ignore"):  # epochs without a solution have no position yet
+                self.elevation = elevation(r, u)
             self.sigma = code_sigma(self.elevation, self.opt.sigma_floor, self.opt.sigma_horizon)
         else:
             self.elevation = np.full(len(u), np.nan)

@@ -13,6 +13,7 @@ import os
 import numpy as np
 
 from fgnav.estimate import Estimate, MeasStatus
+from fgnav.gnssobs.options import OrbitOptions
 from fgnav.gnssobs.output import orbit_estimate
 from fgnav.gnssobs.prepared import centre_of_mass_from_antenna, prepare_code
 from fgnav.gnssobs.spp import SppOptions
@@ -20,10 +21,10 @@ from fgnav.runlog import RunLog, read_runlog
 
 
 def run_spp(log_or_path: RunLog | str | os.PathLike, options: SppOptions | None = None,
-            pair: str = "auto") -> dict[str, Estimate]:
-    """Single-point solutions of a log with ``/obs``: {"spp": Estimate}."""
+            orbit: OrbitOptions | None = None) -> dict[str, Estimate]:
+    """Single-point solutions of a log with ``/obs``: {"spp": Estimate} (``orbit``: code pair and time offset)."""
     log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
-    prepared = prepare_code(log, options, pair)
+    prepared = prepare_code(log, options, orbit)
     spp = prepared.spp
     ok = spp.valid
     t = spp.epochs[ok]

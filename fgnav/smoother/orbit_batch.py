@@ -80,6 +80,7 @@ class OrbitGraph:
         self.weight = np.where(prepared.screened[self.rows], 0.0, 1.0)
         self.status = np.where(prepared.screened[self.rows], int(MeasStatus.GATED), int(MeasStatus.USED))
         self.residual = np.full(len(self.rows), np.nan)
+        self.sigma_scale = np.sqrt(orbit.code_variance_inflation(prepared.interval_s))
 
     def _dynamics_factors(self, graph: gtsam.GaussianFactorGraph) -> None:
         t, X, A = self.t, self.X, self.A
@@ -110,7 +111,7 @@ class OrbitGraph:
         u = d / rng[:, None]
         res = p.y[rows] - rng - self.B[self.row_epoch]
         self.residual = res
-        sigma = p.sigma[rows]
+        sigma = p.sigma[rows] * self.sigma_scale
         z = np.abs(res) / sigma
         if reweight:
             screened = p.screened[rows]
@@ -219,7 +220,7 @@ def run_orbit_batch(log_or_path: RunLog | str | os.PathLike, orbit: OrbitOptions
     log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
     orbit = orbit or OrbitOptions()
     smoother = smoother or SmootherOptions()
-    prepared = prepare_code(log, spp, orbit.code_pair)
+    prepared = prepare_code(log, spp, orbit)
     g = solve_orbit(prepared, orbit, smoother, log.epoch_gps_s)
     rows = {name: np.full(len(prepared), np.nan) for name in ("residual", "weight")}
     status = np.full(len(prepared), int(MeasStatus.UNUSED), np.int8)

@@ -1,0 +1,113 @@
+"""GRACE-B, 2010-07-27: orbit determination from the satellite's own GPS code, against the CODE/Bernese
+precise orbit (the shared data beside the repository; skipped without it).
+
+The import recipe scenarios/grace_b_2010-07-27.toml names the files. The whole day is imported once; the
+estimators run on its first three hours here (the full 00:00-12:00 figures come from
+``fgnav compare scenarios/grace_b_2010-07-27.toml``). Bounds are the issue's targets for the whole window,
+which the first three hours must meet too: spp about 0.8-1.0 m, ekf <= 0.6 m, batch <= 0.3 m (3-D RMS).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fgnav.baselines.ekf.orbit_filter import run_orbit_ekf
+from fgnav.estimate import MeasStatus
+from fgnav.evaluate.reference import read_reference
+from fgnav.evaluate.reference_metrics import evaluate_against_reference
+from fgnav.gnssobs.prepared import prepare_code
+from fgnav.gnssobs.spp_method import run_spp
+from fgnav.importer import build_runlog
+from fgnav.recipe import read_recipe
+from fgnav.runlog import ObsLog
+from fgnav.smoother.options import SmootherOptions
+from fgnav.smoother.orbit_batch import run_orbit_batch
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "scenarios" / "grace_b_2010-07-27.toml"
+DATA = ROOT.parent / "shared" / "data" / "leo" / "grace_b_2010-07-27"
+pytestmark = pytest.mark.skipif(not (DATA / "GRCB2080.10D").is_file(), reason="shared GRACE-B data absent")
+CUT_S = 3 * 3600.0
+
+
+@pytest.fixture(scope="module")
+def recipe():
+    return read_recipe(RECIPE)
+
+
+@pytest.fixture(scope="module")
+def day(recipe):
+    return build_runlog(recipe.inputs)
+
+
+@pytest.fixture(scope="module")
+def first_hours(day):
+    obs = day.obs
+    keep = obs.t < CUT_S
+    cut = ObsLog(t=obs.t[keep], t_tag=obs.t_tag[keep], system=obs.system[keep], prn=obs.prn[keep],
+                 values={k: v[keep] for k, v in obs.values.items()}, lli={k: v[keep] for k, v in obs.lli.items()},
+                 ssi={k: v[keep] for k, v in obs.ssi.items()}, spec=obs.spec, info=obs.info)
+    return replace(day, obs=cut)
+
+
+@pytest.fixture(scope="module")
+def reference(recipe, day):
+    return read_reference(recipe.reference, epoch_gps_s=day.epoch_gps_s)
+
+
+@pytest.fixture(scope="module")
+def estimates(recipe, first_hours):
+    orbit, spp = recipe.nav.options("orbit"), recipe.nav.options("spp")
+    out = dict(run_spp(first_hours, spp, orbit))
+    out.update(run_orbit_ekf(first_hours, recipe.nav.options("ekf"), orbit, spp))
+    out.update(run_orbit_batch(first_hours, orbit, SmootherOptions(), spp))
+    return out
+
+
+def test_import_keeps_every_record_and_finds_gps_time_tags(day):
+    """8640 epochs of 10 s, 65,715 satellite rows, 30 PRNs; the BlackJack's epochs are GPS time already
+    (its clock stays within 1 us), so the receive times are the tags."""
+    obs = day.obs
+    assert len(obs) == 65715 and np.unique(obs.t).size == 8640 and np.unique(obs.prn).size == 30
+    assert obs.spec.time_tags == "gps" and np.array_equal(obs.t, obs.t_tag)
+    assert obs.info["spp_clock_max_abs_s"] < 1e-6
+    assert {"C1", "P1", "P2", "L1", "L2", "S1", "S2"} <= set(obs.values)
+
+
+def test_the_biased_prn32_pass_is_screened_as_an_arc(day):
+    """PRN 32 carries +15 m over its 10:25-11:00 pass; the arc screening removes that pass whole and no
+    other arc of the day."""
+    arcs = prepare_code(day).spp.arcs_excluded
+    prn32 = [a for a in arcs if a[0] == 32]
+    assert len(prn32) == 1
+    prn, start, end, rows, median = prn32[0]
+    assert 37000 < start < 38000 and 39000 < end < 40000 and 12.0 < median < 18.0 and rows > 150
+    assert len(arcs) <= 2
+
+
+@pytest.mark.parametrize("method, bound_m", [("spp", 1.1), ("ekf", 0.6), ("batch", 0.3)])
+def test_orbit_accuracy_against_the_precise_orbit(estimates, reference, method, bound_m):
+    metrics, _ = evaluate_against_reference(estimates[method], reference, "POD", window=(0.0, CUT_S))
+    rms = metrics["all"]["pos_rms_m"][3]
+    assert rms < bound_m, f"{method}: 3-D RMS {rms:.3f} m over the first 3 h (bound {bound_m} m)"
+
+
+def test_dynamics_smooth_the_receiver(estimates, reference):
+    rms = {m: evaluate_against_reference(e, reference, "POD", window=(0.0, CUT_S))[0]["all"]["pos_rms_m"][3]
+           for m, e in estimates.items()}
+    assert rms["batch"] < rms["ekf"] < rms["spp"]
+
+
+def test_batch_uses_almost_every_code_row_and_reports_each(estimates):
+    mon = estimates["batch"].monitor
+    status = mon["meas_status"]
+    used = np.count_nonzero(status == MeasStatus.USED) / status.size
+    assert used > 0.97
+    used_rows = status == MeasStatus.USED
+    assert np.isfinite(mon["meas_elevation"][used_rows]).all() and np.isfinite(mon["meas_residual"][used_rows]).all()
+    resid = mon["meas_residual"][status == MeasStatus.USED]
+    assert 0.2 < np.std(resid) < 0.7

@@ -1,0 +1,94 @@
+"""Free-fall orbit determination on simulated GPS-only logs, against the simulator's truth.
+
+The scenario (scenarios/leo_gps_only.toml cut to one hour): a GRACE-like orbit, dual-frequency code in
+receiver time with millisecond clock steps, a topside ionosphere, P1-C1 biases, drag in the truth. The
+estimators are told the truth's gravity model (degree 20, no tides) and the simulated code noise
+(sigma = 0.1 m / sin e per signal, 2.98x in the iono-free combination, white); what they must get right
+alone is everything else: light time, clocks, ionosphere-free code with the biases, the antenna offset
+rotated by the attitude, the receiver-time correction, and dynamics with empirical accelerations that
+absorb the drag (2e-7 m/s^2 along track for the scenario's 200 kg/m^2 at 455 km).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scenario_cuts import cut_scenario
+
+from fgnav.baselines.ekf.orbit_filter import run_orbit_ekf
+from fgnav.evaluate.consistency import effective_samples, nees_bounds_effective
+from fgnav.evaluate.metrics import navigation_errors, nees_samples
+from fgnav.gnssobs.options import OrbitOptions
+from fgnav.gnssobs.spp import SppOptions
+from fgnav.gnssobs.spp_method import run_spp
+from fgnav.runlog import read_runlog
+from fgnav.sim import simulate_to_file
+from fgnav.smoother.options import SmootherOptions
+from fgnav.smoother.orbit_batch import run_orbit_batch
+
+ORBIT = OrbitOptions(geopotential_degree=20, solid_tides=False, empirical_sigma_along=3e-7, code_correlation_s=0.0)
+SPP = SppOptions(sigma_floor=1e-3, sigma_horizon=0.298)
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("freefall")
+    scenario = cut_scenario(tmp, "leo_gps_only", 3600.0)
+    path = tmp / "run.h5"
+    simulate_to_file(scenario, path)
+    return read_runlog(path)
+
+
+@pytest.fixture(scope="module")
+def estimates(sim_log):
+    out = dict(run_spp(sim_log, SPP, ORBIT))
+    out.update(run_orbit_ekf(sim_log, None, ORBIT, SPP, rts=True))
+    out.update(run_orbit_batch(sim_log, ORBIT, SmootherOptions(), SPP))
+    return out
+
+
+def _position_nees(log, est):
+    err = navigation_errors(log, est)
+    return nees_samples(err.dr_eci, err.cov_blocks["pos"]), err
+
+
+def test_the_log_is_gps_only_in_receiver_time(sim_log):
+    assert sim_log.imu is None and sim_log.star is None and sim_log.obs is not None
+    offset = sim_log.obs.t_tag - sim_log.obs.t
+    assert sim_log.obs.spec.time_tags == "receiver" and np.max(np.abs(offset)) > 1e-5
+
+
+@pytest.mark.parametrize("method", ["spp", "ekf", "ekf-rts", "batch"])
+def test_position_errors_are_within_their_own_sigmas(sim_log, estimates, method):
+    """Time-averaged position NEES inside the two-sided 95 % bounds of its effective sample size: the
+    covariance each method reports is the one its errors have."""
+    nees, err = _position_nees(sim_log, estimates[method])
+    nees = nees[np.isfinite(nees)]
+    assert nees.size > 300 and err.n_unmatched < 5
+    lo, hi = nees_bounds_effective(effective_samples(nees), 3)
+    assert lo <= float(np.mean(nees)) <= hi, f"{method}: NEES {np.mean(nees):.2f} outside [{lo:.2f}, {hi:.2f}]"
+
+
+def test_dynamics_beat_the_receiver_alone(sim_log, estimates):
+    rms = {m: float(np.sqrt(np.mean(np.sum(navigation_errors(sim_log, e).dr_eci ** 2, axis=1))))
+           for m, e in estimates.items()}
+    assert 0.5 < rms["spp"] < 2.0
+    assert rms["ekf"] < rms["spp"] / 3 and rms["batch"] < rms["spp"] / 8
+    assert rms["batch"] < rms["ekf"]
+
+
+def test_batch_and_the_rts_pass_agree_on_a_near_linear_problem(estimates):
+    """Gauss-Newton to convergence and the filter's RTS pass solve the same linear-Gaussian problem to first
+    order: their trajectories agree far inside either's sigma."""
+    b, r = estimates["batch"], estimates["ekf-rts"]
+    common, ib, ir = np.intersect1d(b.t, r.t, return_indices=True)
+    assert common.size > 300
+    diff = np.linalg.norm(b.r_eci[ib] - r.r_eci[ir], axis=1)
+    sigma = np.linalg.norm(b.sigma_r[ib], axis=1)
+    assert np.sqrt(np.mean(diff**2)) < 0.2 * np.sqrt(np.mean(sigma**2))
+
+
+def test_the_receiver_clock_is_recovered(sim_log, estimates):
+    """The estimated clock (m) follows the simulated steered receiver clock to the code noise level."""
+    err = navigation_errors(sim_log, estimates["batch"])
+    assert np.sqrt(np.mean(err.dclock**2)) < 0.5
