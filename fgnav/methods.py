@@ -65,8 +65,8 @@ def _free_fall(runlog_path: str) -> bool:
 
 
 def _refuse_online_free_fall(spec: MethodSpec, runlog_path: str) -> None:
-    raise FgnavInputError(f"{runlog_path} has GNSS observations and no IMU: method {spec.name} has no free-fall "
-                          f"form yet; use spp, ekf, ekf-rts or batch")
+    raise FgnavInputError(f"{runlog_path} has GNSS observations and no IMU: method {spec.name} needs a star "
+                          f"tracker; use spp, ekf, ekf-rts, batch, isam2, isam2-online or fixedlag")
 
 
 def _run_ekf(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool, live) -> dict[str, Estimate]:
@@ -106,7 +106,15 @@ def _run_spp(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bo
 def _run_incremental(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool,
                      live) -> dict[str, Estimate]:
     if _free_fall(runlog_path):
-        _refuse_online_free_fall(spec, runlog_path)
+        from fgnav.smoother.orbit_incremental import run_orbit_fixedlag, run_orbit_isam2
+
+        if live is not None:
+            live.close()
+        if "isam2" in spec.sections:
+            return run_orbit_isam2(runlog_path, config.options("orbit"), config.options("isam2"),
+                                   config.options("spp"))
+        return run_orbit_fixedlag(runlog_path, config.options("orbit"), config.options("fixedlag"),
+                                  config.options("spp"))
     from fgnav.smoother import run_fixedlag, run_isam2
 
     if "isam2" in spec.sections:
@@ -131,10 +139,11 @@ REGISTRY: dict[str, MethodSpec] = {spec.name: spec for spec in (
     MethodSpec("batch", _run_batch, ("smoother",), online=False, cost=3, produced_by="batch", yields=("batch",),
                free_fall_sections=("smoother",) + _FREE_FALL),
     MethodSpec("isam2", _run_incremental, _ISAM2, online=True, cost=5, produced_by="isam2",
-               yields=("isam2", "isam2-online")),
-    MethodSpec("isam2-online", _run_incremental, _ISAM2, online=True, cost=5, produced_by="isam2"),
+               yields=("isam2", "isam2-online"), free_fall_sections=("isam2",) + _FREE_FALL),
+    MethodSpec("isam2-online", _run_incremental, _ISAM2, online=True, cost=5, produced_by="isam2",
+               free_fall_sections=("isam2",) + _FREE_FALL),
     MethodSpec("fixedlag", _run_incremental, ("smoother", "fixedlag"), online=True, cost=4, produced_by="fixedlag",
-               yields=("fixedlag",)),
+               yields=("fixedlag",), free_fall_sections=("fixedlag",) + _FREE_FALL),
     MethodSpec("ekf-starvec", _run_ekf, _EKF, online=True, cost=1, produced_by="ekf-starvec",
                yields=("ekf-starvec",), use_star_vectors=True),
     MethodSpec("batch-starvec", _run_batch, ("smoother",), online=False, cost=3, produced_by="batch-starvec",
@@ -146,7 +155,7 @@ REGISTRY: dict[str, MethodSpec] = {spec.name: spec for spec in (
 #: The methods of ``fgnav compare`` by default (the paper's comparison).
 DEFAULT_METHODS = ("ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag")
 #: The default methods for a log flown on orbit dynamics (GNSS observations, no IMU).
-DEFAULT_FREE_FALL_METHODS = ("spp", "ekf", "ekf-rts", "batch")
+DEFAULT_FREE_FALL_METHODS = ("spp", "ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag")
 
 
 def method_spec(name: str) -> MethodSpec:

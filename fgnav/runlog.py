@@ -312,7 +312,8 @@ class ObsLog(_SensorGroup):
             columns[sub] = {}
             if sub in g:
                 for code in g[sub]:
-                    columns[sub][code] = read_array(path, g[sub], code, m1, str(shape))
+                    # an observation absent from the file is NaN (values); flags are always finite
+                    columns[sub][code] = read_array(path, g[sub], code, m1, str(shape), finite=sub != "values")
         try:
             return cls(t=t, t_tag=read_array(path, g, "t_tag", m1, str(shape)),
                        system=read_array(path, g, "system", m1, str(shape)).astype(np.uint8),

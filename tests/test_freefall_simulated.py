@@ -25,6 +25,7 @@ from fgnav.runlog import read_runlog
 from fgnav.sim import simulate_to_file
 from fgnav.smoother.options import SmootherOptions
 from fgnav.smoother.orbit_batch import run_orbit_batch
+from fgnav.smoother.orbit_incremental import run_orbit_fixedlag, run_orbit_isam2
 
 ORBIT = OrbitOptions(geopotential_degree=20, solid_tides=False, empirical_sigma_along=3e-7, code_correlation_s=0.0)
 SPP = SppOptions(sigma_floor=1e-3, sigma_horizon=0.298)
@@ -44,6 +45,8 @@ def estimates(sim_log):
     out = dict(run_spp(sim_log, SPP, ORBIT))
     out.update(run_orbit_ekf(sim_log, None, ORBIT, SPP, rts=True))
     out.update(run_orbit_batch(sim_log, ORBIT, SmootherOptions(), SPP))
+    out.update(run_orbit_isam2(sim_log, ORBIT, None, SPP))
+    out.update(run_orbit_fixedlag(sim_log, ORBIT, None, SPP))
     return out
 
 
@@ -58,7 +61,7 @@ def test_the_log_is_gps_only_in_receiver_time(sim_log):
     assert sim_log.obs.spec.time_tags == "receiver" and np.max(np.abs(offset)) > 1e-5
 
 
-@pytest.mark.parametrize("method", ["spp", "ekf", "ekf-rts", "batch"])
+@pytest.mark.parametrize("method", ["spp", "ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag"])
 def test_position_errors_are_within_their_own_sigmas(sim_log, estimates, method):
     """Time-averaged position NEES inside the two-sided 95 % bounds of its effective sample size: the
     covariance each method reports is the one its errors have."""
@@ -75,12 +78,16 @@ def test_dynamics_beat_the_receiver_alone(sim_log, estimates):
     assert 0.5 < rms["spp"] < 2.0
     assert rms["ekf"] < rms["spp"] / 3 and rms["batch"] < rms["spp"] / 8
     assert rms["batch"] < rms["ekf"]
+    # online estimates sit between the filter and the smoother: the fixed lag with 60 s of data after each state
+    assert rms["batch"] < rms["fixedlag"] < rms["isam2-online"] < rms["spp"] / 3
 
 
-def test_batch_and_the_rts_pass_agree_on_a_near_linear_problem(estimates):
-    """Gauss-Newton to convergence and the filter's RTS pass solve the same linear-Gaussian problem to first
-    order: their trajectories agree far inside either's sigma."""
-    b, r = estimates["batch"], estimates["ekf-rts"]
+@pytest.mark.parametrize("other", ["ekf-rts", "isam2"])
+def test_the_smoothers_agree_on_a_near_linear_problem(estimates, other):
+    """Gauss-Newton to convergence, the filter's RTS pass and the final iSAM2 solution (linearised once, at
+    the online predictions) solve the same linear-Gaussian problem to first order: their trajectories agree
+    far inside the batch's sigma."""
+    b, r = estimates["batch"], estimates[other]
     common, ib, ir = np.intersect1d(b.t, r.t, return_indices=True)
     assert common.size > 300
     diff = np.linalg.norm(b.r_eci[ib] - r.r_eci[ir], axis=1)

@@ -9,6 +9,8 @@ is rotated into J2000 for its r and v blocks: Q = T Q_RTN T^T with T = diag(C, C
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.interpolate import CubicSpline
 
@@ -31,16 +33,26 @@ def propagate(model, t0: np.ndarray, dt: np.ndarray, x0: np.ndarray, a0: np.ndar
     return propagate_intervals(model, t0, dt, x0, a0)
 
 
+@functools.lru_cache(maxsize=64)
+def _rtn_noise(dt: float, sigma: tuple[float, float, float], tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`fgnav.orbitdet.propagate.empirical_process_noise` remembered per interval length (a filter asks for
+    the same 10 s interval thousands of times; the lengths are rounded to the microsecond)."""
+    q, decay = empirical_process_noise(dt, sigma, tau)
+    q.flags.writeable = False
+    decay.flags.writeable = False
+    return q, decay
+
+
 def interval_noise(options: OrbitOptions, x0: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(m (K,3), Q (K,9,9)) for K intervals starting at states x0 (K,6) with lengths dt (K,): the empirical
     acceleration's decay and the process noise of [r, v, a] with r, v in J2000 and a in RTN."""
     x0 = np.atleast_2d(x0)
     dt = np.atleast_1d(np.asarray(dt, dtype=float))
-    unique, inverse = np.unique(np.round(dt, 9), return_inverse=True)
+    unique, inverse = np.unique(np.round(dt, 6), return_inverse=True)
     q_rtn = np.empty((len(unique), 9, 9))
     decay = np.empty((len(unique), 3))
     for i, step in enumerate(unique):
-        q_rtn[i], decay[i] = empirical_process_noise(float(step), options.empirical_sigma, options.empirical_tau_s)
+        q_rtn[i], decay[i] = _rtn_noise(float(step), options.empirical_sigma, options.empirical_tau_s)
     c = np.swapaxes(rot_j2000_to_ric(x0[:, :3], x0[:, 3:]), 1, 2)
     T = np.zeros((len(x0), 9, 9))
     T[:, :3, :3] = c
@@ -65,6 +77,7 @@ class PathForceModel:
         self.zonal = EstimatorGravity(epoch_gps_s, degree=2)
         self.t_nodes = np.asarray(t_nodes, dtype=float)
         self.rest = full.accel(self.t_nodes, r_nodes) - self.zonal.accel(r_nodes)
+        self._last = None
 
     def _rest_at(self, t: np.ndarray) -> np.ndarray:
         i = np.clip(np.searchsorted(self.t_nodes, t) - 1, 0, len(self.t_nodes) - 2)
@@ -72,14 +85,21 @@ class PathForceModel:
         w = ((t - t0) / (t1 - t0))[:, None]
         return (1.0 - w) * self.rest[i] + w * self.rest[i + 1]
 
+    def _zonal(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """J2 acceleration and gradient at ``r``, both from one evaluation (the integrator asks for the
+        acceleration, then the gradient, at the same stage)."""
+        if self._last is None or not np.array_equal(self._last[0], r):
+            g, G = self.zonal.accel_and_gradient(r)
+            self._last = (r.copy(), np.atleast_2d(g), np.reshape(G, (len(r), 3, 3)))
+        return self._last[1], self._last[2]
+
     def accel(self, t, r_eci, v_eci=None) -> np.ndarray:
         r = np.atleast_2d(r_eci)
         t = np.broadcast_to(np.asarray(t, dtype=float), (len(r),))
-        return np.atleast_2d(self.zonal.accel(r)) + self._rest_at(t)
+        return self._zonal(r)[0] + self._rest_at(t)
 
     def gradient(self, t, r_eci) -> np.ndarray:
-        r = np.atleast_2d(r_eci)
-        return np.reshape(self.zonal.gradient(r), (len(r), 3, 3))
+        return self._zonal(np.atleast_2d(r_eci))[1]
 
 
 def path_model(full: OrbitForceModel, epoch_gps_s: int, epochs: np.ndarray, r_epochs: np.ndarray) -> PathForceModel:

@@ -29,25 +29,26 @@ import gtsam
 import numpy as np
 
 from fgnav.errors import FgnavInputError
-from fgnav.estimate import REJECT_WEIGHT, Estimate, MeasStatus
-from fgnav.gnssobs.dynamics import force_model, interval_noise, propagate
+from fgnav.estimate import Estimate, MeasStatus
+from fgnav.gnssobs.dynamics import force_model
 from fgnav.gnssobs.options import OrbitOptions
 from fgnav.gnssobs.output import orbit_estimate
 from fgnav.gnssobs.prepared import PreparedCode, centre_of_mass_from_antenna, prepare_code
 from fgnav.gnssobs.spp import SppOptions
 from fgnav.runlog import RunLog, read_runlog
 from fgnav.smoother.options import SmootherOptions
-
-#: Unit of the empirical-acceleration variables (m/s^2).
-ACCEL_UNIT = 1.0e-8
-
-
-def _s(j: int) -> int:
-    return gtsam.symbol("s", j)
-
-
-def _b(j: int) -> int:
-    return gtsam.symbol("b", j)
+from fgnav.smoother.orbit_factors import (
+    clock_key,
+    clock_prior,
+    clock_walk,
+    code_factor,
+    code_residuals,
+    dynamics_factor,
+    dynamics_rows,
+    robust_weights,
+    state_key,
+    state_prior,
+)
 
 
 class OrbitGraph:
@@ -83,81 +84,41 @@ class OrbitGraph:
         self.sigma_scale = np.sqrt(orbit.code_variance_inflation(prepared.interval_s))
 
     def _dynamics_factors(self, graph: gtsam.GaussianFactorGraph) -> None:
-        t, X, A = self.t, self.X, self.A
-        dt = np.diff(t)
-        x1, phi, gam = propagate(self.model, t[:-1], dt, X[:-1], A[:-1] * ACCEL_UNIT)
-        decay, Q = interval_noise(self.orbit, X[:-1], dt)
-        scale = np.r_[np.ones(6), np.full(3, 1.0 / ACCEL_UNIT)]
-        Q = Q * scale[None, :, None] * scale[None, None, :]
-        whiten = np.linalg.inv(np.linalg.cholesky(Q))
-        # d e / d S_j = -[[Phi, Gam u], [0, m I]], d e / d S_j+1 = I (Gam in the scaled acceleration unit u).
-        jac = np.zeros((len(dt), 9, 9))
-        jac[:, :6, :6] = -phi
-        jac[:, :6, 6:] = -gam * ACCEL_UNIT
-        jac[:, np.arange(6, 9), np.arange(6, 9)] = -decay
-        e = np.hstack([X[1:] - x1, A[1:] - decay * A[:-1]])
-        a_j = whiten @ jac
-        b_j = -np.einsum("kij,kj->ki", whiten, e)
-        unit = gtsam.noiseModel.Unit.Create(9)
-        for j in range(len(dt)):
-            graph.add(gtsam.JacobianFactor(_s(j), a_j[j], _s(j + 1), whiten[j], b_j[j], unit))
+        S = np.hstack([self.X, self.A])
+        a_prev, a_next, b = dynamics_rows(self.model, self.orbit, self.t[:-1], np.diff(self.t), S[:-1], S[1:])
+        for j in range(len(b)):
+            graph.add(dynamics_factor(j, a_prev[j], a_next[j], b[j]))
 
     def _code_factors(self, graph: gtsam.GaussianFactorGraph, reweight: bool) -> None:
         p, rows = self.p, self.rows
-        X = self.X[self.row_epoch]
-        r_ant = X[:, :3] + p.antenna_offset_eci(X[:, :3], X[:, 3:])
-        d = p.sat_pos[rows] - r_ant
-        rng = np.linalg.norm(d, axis=1)
-        u = d / rng[:, None]
-        res = p.y[rows] - rng - self.B[self.row_epoch]
+        S = np.hstack([self.X, self.A])[self.row_epoch]
+        res, u = code_residuals(p, rows, S, self.B[self.row_epoch])
         self.residual = res
         sigma = p.sigma[rows] * self.sigma_scale
-        z = np.abs(res) / sigma
         if reweight:
-            screened = p.screened[rows]
-            gated = screened | (z > self.orbit.code_gate_sigma)
-            huber = np.where(z <= self.orbit.code_huber_k, 1.0, self.orbit.code_huber_k / np.maximum(z, 1e-12))
-            self.weight = np.where(gated, 0.0, huber)
-            self.status = np.where(gated, int(MeasStatus.GATED),
-                                   np.where(self.weight < REJECT_WEIGHT, int(MeasStatus.DOWNWEIGHTED),
-                                            int(MeasStatus.USED)))
+            self.weight, self.status = robust_weights(self.orbit, res / sigma, p.screened[rows])
         finite = np.isfinite(res) & np.isfinite(sigma)
         self.weight = np.where(finite, self.weight, 0.0)
         self.status = np.where(finite, self.status, int(MeasStatus.UNUSED))
-        use = self.weight > 0
         sw = np.sqrt(self.weight) / sigma
-        order = np.flatnonzero(use)
+        order = np.flatnonzero(self.weight > 0)
         order = order[np.argsort(self.row_epoch[order], kind="stable")]
         bounds = np.flatnonzero(np.r_[True, np.diff(self.row_epoch[order]) != 0, True])
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
             idx = order[a:b]
-            j = int(self.row_epoch[idx[0]])
-            w = sw[idx][:, None]
-            a_s = np.zeros((len(idx), 9))
-            a_s[:, :3] = -u[idx]
-            graph.add(gtsam.JacobianFactor(_s(j), w * a_s, _b(j), w, w[:, 0] * res[idx],
-                                           gtsam.noiseModel.Unit.Create(len(idx))))
+            graph.add(code_factor(int(self.row_epoch[idx[0]]), u[idx], sw[idx], res[idx]))
 
     def _prior_factors(self, graph: gtsam.GaussianFactorGraph) -> None:
         orbit = self.orbit
-        s0 = np.r_[np.full(3, orbit.initial_sigma_r), np.full(3, orbit.initial_sigma_v),
-                   np.asarray(orbit.empirical_sigma) / ACCEL_UNIT]
-        e0 = np.r_[self.x0_prior - self.X[0], -self.A[0]]
-        graph.add(gtsam.JacobianFactor(_s(0), np.diag(1.0 / s0), e0 / s0, gtsam.noiseModel.Unit.Create(9)))
+        graph.add(state_prior(orbit, np.r_[self.x0_prior, np.zeros(3)], np.r_[self.X[0], self.A[0]]))
         if orbit.clock_model == "white":
-            sb = orbit.clock_sigma_m
             for j in range(len(self.t)):
-                graph.add(gtsam.JacobianFactor(_b(j), np.array([[1.0 / sb]]), np.array([0.0]),
-                                               gtsam.noiseModel.Unit.Create(1)))
+                graph.add(clock_prior(j, orbit.clock_sigma_m, 0.0))
         else:
+            graph.add(clock_prior(0, orbit.clock_sigma_m, 0.0))
             sb = np.sqrt(orbit.clock_psd * np.diff(self.t))
-            graph.add(gtsam.JacobianFactor(_b(0), np.array([[1.0 / orbit.clock_sigma_m]]), np.array([0.0]),
-                                           gtsam.noiseModel.Unit.Create(1)))
             for j in range(len(self.t) - 1):
-                e = self.B[j + 1] - self.B[j]
-                graph.add(gtsam.JacobianFactor(_b(j), np.array([[-1.0 / sb[j]]]), _b(j + 1),
-                                               np.array([[1.0 / sb[j]]]), np.array([-e / sb[j]]),
-                                               gtsam.noiseModel.Unit.Create(1)))
+                graph.add(clock_walk(j, sb[j], self.B[j], self.B[j + 1]))
 
     def linearise(self, reweight: bool) -> gtsam.GaussianFactorGraph:
         graph = gtsam.GaussianFactorGraph()
@@ -169,9 +130,9 @@ class OrbitGraph:
     def apply(self, delta: gtsam.VectorValues) -> float:
         """Add the solved increments; returns the largest position step (m)."""
         n = len(self.t)
-        dS = np.array([delta.at(_s(j)) for j in range(n)])
+        dS = np.array([delta.at(state_key(j)) for j in range(n)])
         dX, dA = dS[:, :6], dS[:, 6:]
-        dB = np.array([delta.at(_b(j))[0] for j in range(n)])
+        dB = np.array([delta.at(clock_key(j))[0] for j in range(n)])
         self.X += dX
         self.A += dA
         self.B += dB
@@ -191,7 +152,7 @@ class OrbitGraph:
     def covariances(self, tree: gtsam.GaussianBayesTree) -> np.ndarray:
         """Marginal covariances of [r, v] at every epoch from the QR-eliminated Bayes tree (the whitened
         dynamics rows outweigh the code rows by ~1e6: Cholesky of the normal equations would square that)."""
-        return np.array([tree.marginalCovariance(_s(j))[:6, :6] for j in range(len(self.t))])
+        return np.array([tree.marginalCovariance(state_key(j))[:6, :6] for j in range(len(self.t))])
 
 
 def solve_orbit(prepared: PreparedCode, orbit: OrbitOptions, smoother: SmootherOptions, epoch_gps_s: int):

@@ -1,0 +1,114 @@
+"""The linearised factors of the free-fall smoothers (batch, iSAM2, fixed lag), built in numpy for many epochs
+at once and handed to GTSAM as native ``JacobianFactor``s.
+
+Variables at observation epoch j: S_j = [r, v, a] (J2000 position and velocity; empirical acceleration in
+the RTN axes of the interval's start state, in units of :data:`ACCEL_UNIT` so that every variable is of order
+one) and B_j the receiver clock (m). In delta form about a linearisation point (S°, B°):
+
+- dynamics between S_j and S_j+1: e = [X_j+1 - f(X_j, A_j); A_j+1 - m A_j] ~ N(0, Q_j), whitened by
+  W = chol(Q)^-1: W (-J dS_j + dS_j+1) = -W e(S°), J = [[Phi, Gam u], [0, m I]];
+- code row i at epoch j: (y_i - |s_i - r_j - R_ib l_b| - B_j) / sigma_i, Jacobian [-u_i^T, 0, 0] on S_j and 1
+  on B_j, with sigma_i the elevation model times the correlated-code inflation, divided by sqrt(w_i) for a
+  Huber weight w_i; rows beyond ``code_gate_sigma`` or screened by the single-point solution left out.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from fgnav.estimate import REJECT_WEIGHT, MeasStatus
+from fgnav.gnssobs.dynamics import interval_noise, propagate
+from fgnav.gnssobs.options import OrbitOptions
+from fgnav.gnssobs.prepared import PreparedCode
+
+#: Unit of the empirical-acceleration variables (m/s^2).
+ACCEL_UNIT = 1.0e-8
+_SCALE = np.r_[np.ones(6), np.full(3, 1.0 / ACCEL_UNIT)]
+
+
+def state_key(j: int) -> int:
+    """Key of S_j."""
+    return gtsam.symbol("s", j)
+
+
+def clock_key(j: int) -> int:
+    """Key of B_j."""
+    return gtsam.symbol("b", j)
+
+
+def dynamics_rows(model, orbit: OrbitOptions, t0: np.ndarray, dt: np.ndarray, start: np.ndarray,
+                  end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Whitened dynamics rows of K intervals from t0 (K,) over dt (K,), linearised at the start and end states
+    (K,9) each: (A_prev (K,9,9), A_next (K,9,9), b (K,9))."""
+    x1, phi, gam = propagate(model, t0, dt, start[:, :6], start[:, 6:] * ACCEL_UNIT)
+    decay, Q = interval_noise(orbit, start[:, :6], dt)
+    Q = Q * _SCALE[None, :, None] * _SCALE[None, None, :]
+    whiten = np.linalg.inv(np.linalg.cholesky(Q))
+    jac = np.zeros((len(dt), 9, 9))
+    jac[:, :6, :6] = phi
+    jac[:, :6, 6:] = gam * ACCEL_UNIT
+    jac[:, np.arange(6, 9), np.arange(6, 9)] = decay
+    e = end - np.hstack([x1, decay * start[:, 6:]])
+    return -(whiten @ jac), whiten, -np.einsum("kij,kj->ki", whiten, e)
+
+
+def predict_state(model, orbit: OrbitOptions, t0: float, dt: float, start: np.ndarray) -> np.ndarray:
+    """S at t0 + dt from S at t0 (9,): the orbit propagated, the empirical acceleration decayed."""
+    x1, _, _ = propagate(model, np.array([t0]), np.array([dt]), start[None, :6], start[None, 6:] * ACCEL_UNIT)
+    return np.r_[x1[0], np.exp(-dt / orbit.empirical_tau_s) * start[6:]]
+
+
+def dynamics_factor(j: int, a_prev: np.ndarray, a_next: np.ndarray, b: np.ndarray) -> gtsam.JacobianFactor:
+    """The dynamics factor between S_j and S_j+1 from its whitened rows."""
+    return gtsam.JacobianFactor(state_key(j), a_prev, state_key(j + 1), a_next, b, gtsam.noiseModel.Unit.Create(9))
+
+
+def code_residuals(p: PreparedCode, rows: np.ndarray, S_rows: np.ndarray, B_rows: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals y - h (M,) and unit lines of sight (M,3) of code ``rows`` at states S_rows (M,9), clocks B_rows."""
+    r, v = S_rows[:, :3], S_rows[:, 3:6]
+    d = p.sat_pos[rows] - (r + p.antenna_offset_eci(r, v))
+    rng = np.linalg.norm(d, axis=1)
+    return p.y[rows] - rng - B_rows, d / rng[:, None]
+
+
+def robust_weights(orbit: OrbitOptions, z: np.ndarray, screened: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Huber weights and statuses of standardised residuals ``z`` (NaN: unusable)."""
+    finite = np.isfinite(z)
+    z = np.where(finite, np.abs(z), np.inf)
+    gated = screened | (z > orbit.code_gate_sigma)
+    k = orbit.code_huber_k
+    weight = np.where(gated | ~finite, 0.0, np.where(z <= k, 1.0, k / np.maximum(z, 1e-12)))
+    status = np.where(gated, int(MeasStatus.GATED),
+                      np.where(weight < REJECT_WEIGHT, int(MeasStatus.DOWNWEIGHTED), int(MeasStatus.USED)))
+    return weight, np.where(finite, status, int(MeasStatus.UNUSED))
+
+
+def code_factor(j: int, u: np.ndarray, sqrt_info: np.ndarray, res: np.ndarray) -> gtsam.JacobianFactor:
+    """One epoch's code rows on S_j and B_j (``sqrt_info`` = sqrt(w) / sigma per row)."""
+    w = sqrt_info[:, None]
+    a_s = np.zeros((len(u), 9))
+    a_s[:, :3] = -u
+    return gtsam.JacobianFactor(state_key(j), w * a_s, clock_key(j), w, sqrt_info * res,
+                                gtsam.noiseModel.Unit.Create(len(u)))
+
+
+def state_prior(orbit: OrbitOptions, mean: np.ndarray, at: np.ndarray) -> gtsam.JacobianFactor:
+    """Prior on S_0: ``mean`` [r, v, a] with the initial sigmas (linearised at ``at``)."""
+    s0 = np.r_[np.full(3, orbit.initial_sigma_r), np.full(3, orbit.initial_sigma_v),
+               np.asarray(orbit.empirical_sigma) / ACCEL_UNIT]
+    return gtsam.JacobianFactor(state_key(0), np.diag(1.0 / s0), (mean - at) / s0, gtsam.noiseModel.Unit.Create(9))
+
+
+def clock_prior(j: int, sigma: float, at: float) -> gtsam.JacobianFactor:
+    """A weak zero-mean prior on B_j (white clock), linearised at ``at``."""
+    return gtsam.JacobianFactor(clock_key(j), np.array([[1.0 / sigma]]), np.array([-at / sigma]),
+                                gtsam.noiseModel.Unit.Create(1))
+
+
+def clock_walk(j: int, sigma: float, at_prev: float, at_next: float) -> gtsam.JacobianFactor:
+    """Random-walk factor B_j+1 - B_j ~ N(0, sigma^2), linearised at (at_prev, at_next)."""
+    return gtsam.JacobianFactor(clock_key(j), np.array([[-1.0 / sigma]]), clock_key(j + 1),
+                                np.array([[1.0 / sigma]]), np.array([-(at_next - at_prev) / sigma]),
+                                gtsam.noiseModel.Unit.Create(1))

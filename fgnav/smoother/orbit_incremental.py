@@ -1,0 +1,269 @@
+"""The free-fall incremental smoothers: iSAM2 and the fixed-lag smoother over the code epochs, online.
+
+At each observation epoch k the new state is predicted from the current estimate of S_k-1 along the force
+model (the filter's path model, :func:`fgnav.gnssobs.dynamics.path_model`), and three native factors are added,
+each a ``JacobianFactor`` of :mod:`fgnav.smoother.orbit_factors` linearised at the current estimate and the
+prediction and wrapped in a ``gtsam.LinearContainerFactor`` (a linear factor that iSAM2 and the fixed-lag
+smoother treat as nonlinear: no Python in their solve): the dynamics from S_k-1, the epoch's code rows
+(gated at ``code_gate_sigma`` standardised residuals of the prediction, Huber-weighted beyond
+``code_huber_k``) and the clock's prior. One update per epoch (QR factorisation: the whitened dynamics
+outweigh the code by ~1e6); the estimate of S_k after its update is the online estimate (``isam2-online``,
+what a flight computer would have had), with its marginal covariance. ``isam2`` holds the final smoothed
+trajectory, the ``fixedlag`` output each state as it leaves the window (``lag_s`` of data after it).
+
+On an orbit the linearisation at the prediction is already within centimetres of the smoothed state, so the
+fixed linearisation of the container factors costs nothing measurable against the batch's Gauss-Newton
+(checked in tests: the final iSAM2 trajectory equals the batch's far inside its sigma).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import gtsam
+import numpy as np
+
+from fgnav.errors import FgnavInputError
+from fgnav.estimate import Estimate, MeasStatus
+from fgnav.gnssobs.dynamics import force_model, path_model
+from fgnav.gnssobs.options import OrbitOptions
+from fgnav.gnssobs.output import orbit_estimate
+from fgnav.gnssobs.prepared import PreparedCode, initial_orbit, prepare_code
+from fgnav.gnssobs.spp import SppOptions
+from fgnav.runlog import RunLog, read_runlog
+from fgnav.smoother.options import FixedLagOptions, Isam2Options
+from fgnav.smoother.orbit_factors import (
+    clock_key,
+    clock_prior,
+    clock_walk,
+    code_factor,
+    code_residuals,
+    dynamics_factor,
+    dynamics_rows,
+    predict_state,
+    robust_weights,
+    state_key,
+    state_prior,
+)
+
+
+def _container(factor: gtsam.JacobianFactor, at: dict[int, np.ndarray]) -> gtsam.LinearContainerFactor:
+    values = gtsam.Values()
+    for key, value in at.items():
+        values.insert(key, np.asarray(value, dtype=float))
+    return gtsam.LinearContainerFactor(factor, values)
+
+
+class _Isam2Backend:
+    """iSAM2 with QR factorisation; the whole trajectory is kept."""
+
+    def __init__(self) -> None:
+        params = gtsam.ISAM2Params()
+        params.setFactorization("QR")
+        self.solver = gtsam.ISAM2(params)
+
+    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, t: float, keys: list[int]) -> None:
+        self.solver.update(graph, values)
+
+    def estimate(self) -> gtsam.Values:
+        return self.solver.calculateEstimate()
+
+    def covariance(self, key: int) -> np.ndarray:
+        return self.solver.marginalCovariance(key)
+
+
+class _FixedLagBackend:
+    """gtsam.IncrementalFixedLagSmoother over ``lag_s`` seconds (QR)."""
+
+    def __init__(self, lag_s: float) -> None:
+        params = gtsam.ISAM2Params()
+        params.setFactorization("QR")
+        self.solver = gtsam.IncrementalFixedLagSmoother(lag_s, params)
+
+    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, t: float, keys: list[int]) -> None:
+        stamps = gtsam.FixedLagSmootherKeyTimestampMap()
+        for key in keys:
+            stamps.insert((key, t))
+        self.solver.update(graph, values, stamps)
+
+    def estimate(self) -> gtsam.Values:
+        return self.solver.calculateEstimate()
+
+    def covariance(self, key: int) -> np.ndarray:
+        return self.solver.marginalCovariance(key)
+
+
+class OrbitIncremental:
+    """One pass over the epochs of prepared code rows (module docstring); ``run`` returns the outputs."""
+
+    def __init__(self, prepared: PreparedCode, orbit: OrbitOptions, epoch_gps_s: int, backend,
+                 lag_s: float | None = None) -> None:
+        self.p, self.orbit, self.backend, self.lag_s = prepared, orbit, backend, lag_s
+        spp = prepared.spp
+        ok = spp.valid
+        self.first, r0, v0 = initial_orbit(prepared)
+        self.last = int(np.flatnonzero(ok)[-1])
+        t = prepared.epochs[:self.last + 1]
+        r_path = np.column_stack([np.interp(t, t[ok[:self.last + 1]], spp.r_ant[:self.last + 1][ok[:self.last + 1], i])
+                                  for i in range(3)])
+        full = force_model(orbit, epoch_gps_s, float(t[0]), float(t[-1]))
+        self.model = path_model(full, epoch_gps_s, t, r_path)
+        self.s0 = np.r_[r0, v0, np.zeros(3)]
+        self.sigma_scale = np.sqrt(orbit.code_variance_inflation(prepared.interval_s))
+        order = np.argsort(prepared.epoch, kind="stable")
+        bounds = np.searchsorted(prepared.epoch[order], np.arange(len(prepared.epochs) + 1))
+        self.rows_of = [order[bounds[e]:bounds[e + 1]] for e in range(len(prepared.epochs))]
+
+    def _code(self, j: int, e: int, s_pred: np.ndarray, b_pred: float, out: dict, position_var: float):
+        """The epoch's code factor at the prediction. Rows are judged by their residual about the epoch's
+        median (the clock is not known before the update) against the code sigma and the prediction's
+        position variance ``position_var`` (m^2, the trace of its covariance), then Huber-weighted."""
+        p = self.p
+        rows = self.rows_of[e]
+        if rows.size == 0:
+            return None
+        res, u = code_residuals(p, rows, np.tile(s_pred, (rows.size, 1)), np.full(rows.size, b_pred))
+        sigma = p.sigma[rows] * self.sigma_scale
+        usable = np.isfinite(res) & ~p.screened[rows]
+        centre = float(np.median(res[usable])) if usable.any() else 0.0
+        weight, status = robust_weights(self.orbit, (res - centre) / np.sqrt(sigma**2 + position_var),
+                                        p.screened[rows])
+        out["status"][rows], out["residual"][rows], out["weight"][rows] = status, res, weight
+        use = weight > 0
+        if not use.any():
+            return None
+        return code_factor(j, u[use], np.sqrt(weight[use]) / sigma[use], res[use])
+
+    def _predicted_position_var(self, j: int, online_cov: np.ndarray, epochs: np.ndarray, e: int) -> float:
+        """Trace of the predicted position covariance: the previous estimate's [r, v] block carried over the
+        interval by straight-line motion (for gating only)."""
+        if j == 0:
+            return 3.0 * self.orbit.initial_sigma_r**2
+        dt = float(epochs[e] - epochs[e - 1])
+        c = online_cov[j - 1]
+        return float(np.trace(c[:3, :3] + dt * (c[:3, 3:] + c[3:, :3]) + dt * dt * c[3:, 3:]))
+
+    def _clock_guess(self, e: int, fallback: float) -> float:
+        clock = self.p.spp.clock[e]
+        return float(clock) if np.isfinite(clock) else fallback
+
+    def run(self) -> dict:
+        p, orbit = self.p, self.orbit
+        epochs = p.epochs
+        n = self.last + 1 - self.first
+        out = {"status": np.full(len(p), int(MeasStatus.UNUSED), np.int8), "residual": np.full(len(p), np.nan),
+               "weight": np.zeros(len(p))}
+        online = np.full((n, 9), np.nan)
+        online_clock = np.full(n, np.nan)
+        online_cov = np.full((n, 6, 6), np.nan)
+        lagged = np.full((n, 9), np.nan)
+        lagged_cov = np.full((n, 6, 6), np.nan)
+        latency = np.zeros(n)
+        s_prev, b_prev = self.s0, self._clock_guess(self.first, 0.0)
+        self._leaving = 0
+        for j, e in enumerate(range(self.first, self.last + 1)):
+            start = time.perf_counter()
+            graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+            b_pred = self._clock_guess(e, b_prev)
+            if j == 0:
+                s_pred = self.s0
+                graph.add(_container(state_prior(orbit, self.s0, s_pred), {state_key(0): s_pred}))
+            else:
+                t0, dt = float(epochs[e - 1]), float(epochs[e] - epochs[e - 1])
+                s_pred = predict_state(self.model, orbit, t0, dt, s_prev)
+                a_prev, a_next, b = dynamics_rows(self.model, orbit, np.array([t0]), np.array([dt]), s_prev[None],
+                                                  s_pred[None])
+                graph.add(_container(dynamics_factor(j - 1, a_prev[0], a_next[0], b[0]),
+                                     {state_key(j - 1): s_prev, state_key(j): s_pred}))
+            if orbit.clock_model == "white" or j == 0:
+                graph.add(_container(clock_prior(j, orbit.clock_sigma_m, b_pred), {clock_key(j): [b_pred]}))
+            else:
+                sigma = float(np.sqrt(orbit.clock_psd * (epochs[e] - epochs[e - 1])))
+                graph.add(_container(clock_walk(j - 1, sigma, b_prev, b_pred),
+                                     {clock_key(j - 1): [b_prev], clock_key(j): [b_pred]}))
+            code = self._code(j, e, s_pred, b_pred, out, self._predicted_position_var(j, online_cov, epochs, e))
+            if code is not None:
+                graph.add(_container(code, {state_key(j): s_pred, clock_key(j): [b_pred]}))
+            values.insert(state_key(j), s_pred)
+            values.insert(clock_key(j), np.array([b_pred]))
+            self.backend.update(graph, values, float(epochs[e]), [state_key(j), clock_key(j)])
+            est = self.backend.estimate()
+            s_prev, b_prev = est.atVector(state_key(j)), float(est.atVector(clock_key(j))[0])
+            online[j], online_clock[j] = s_prev, b_prev
+            online_cov[j] = self.backend.covariance(state_key(j))[:6, :6]
+            if self.lag_s is not None:
+                self._record_leaving(est, epochs, j, e, lagged, lagged_cov)
+            latency[j] = time.perf_counter() - start
+        final = self.backend.estimate()
+        return {"t": epochs[self.first:self.last + 1], "online": online, "online_clock": online_clock,
+                "online_cov": online_cov, "final": final, "lagged": lagged, "lagged_cov": lagged_cov,
+                "rows": out, "latency": latency}
+
+    def _record_leaving(self, est: gtsam.Values, epochs, j: int, e: int, lagged, lagged_cov) -> None:
+        """Store the states about to leave the window (older than lag_s at the next epoch)."""
+        t_next = float(epochs[e + 1]) if e < self.last else np.inf
+        while self._leaving <= j:
+            i = self._leaving
+            if float(epochs[self.first + i]) >= t_next - self.lag_s:
+                break
+            lagged[i] = est.atVector(state_key(i))
+            lagged_cov[i] = self.backend.covariance(state_key(i))[:6, :6]
+            self._leaving += 1
+
+
+def _trajectory(values: gtsam.Values, backend, n: int, with_cov: bool):
+    S = np.array([values.atVector(state_key(j)) for j in range(n)])
+    B = np.array([values.atVector(clock_key(j))[0] for j in range(n)])
+    cov = np.array([backend.covariance(state_key(j))[:6, :6] for j in range(n)]) if with_cov else None
+    return S, B, cov
+
+
+def _estimate(method, log, p, t, S, cov, B, rows, attrs) -> Estimate:
+    drift = np.gradient(B, t) if len(t) > 1 else np.zeros(len(t))
+    return orbit_estimate(method, log.epoch_gps_s, p, t, S[:, :3], S[:, 3:6], cov, B, drift, rows, attrs)
+
+
+def _prepare(log_or_path, orbit, spp):
+    log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
+    orbit = orbit or OrbitOptions()
+    return log, orbit, prepare_code(log, spp, orbit)
+
+
+def run_orbit_isam2(log_or_path: RunLog | str | os.PathLike, orbit: OrbitOptions | None = None,
+                    isam2: Isam2Options | None = None, spp: SppOptions | None = None) -> dict[str, Estimate]:
+    """The free-fall iSAM2 smoother: {"isam2": final smoothed, "isam2-online": estimate at each epoch}."""
+    start = time.perf_counter()
+    log, orbit, prepared = _prepare(log_or_path, orbit, spp)
+    backend = _Isam2Backend()
+    res = OrbitIncremental(prepared, orbit, log.epoch_gps_s, backend).run()
+    t = res["t"]
+    S, B, cov = _trajectory(res["final"], backend, len(t), with_cov=True)
+    lat = res["latency"]
+    attrs = {"update_median_ms": float(np.median(lat) * 1e3), "update_p99_ms": float(np.percentile(lat, 99) * 1e3)}
+    wall = time.perf_counter() - start
+    out = {"isam2": _estimate("isam2", log, prepared, t, S, cov, B, res["rows"], attrs),
+           "isam2-online": _estimate("isam2-online", log, prepared, t, res["online"], res["online_cov"],
+                                     res["online_clock"], res["rows"], attrs)}
+    for est in out.values():
+        est.wall_time_s = wall
+    return out
+
+
+def run_orbit_fixedlag(log_or_path: RunLog | str | os.PathLike, orbit: OrbitOptions | None = None,
+                       fixedlag: FixedLagOptions | None = None, spp: SppOptions | None = None) -> dict[str, Estimate]:
+    """The free-fall fixed-lag smoother: {"fixedlag": each state as it leaves the ``lag_s`` window}."""
+    start = time.perf_counter()
+    log, orbit, prepared = _prepare(log_or_path, orbit, spp)
+    lag = (fixedlag or FixedLagOptions()).lag_s
+    if not lag > 0:
+        raise FgnavInputError(f"[fixedlag] lag_s = {lag!r} must be > 0")
+    backend = _FixedLagBackend(lag)
+    res = OrbitIncremental(prepared, orbit, log.epoch_gps_s, backend, lag_s=lag).run()
+    lat = res["latency"]
+    attrs = {"lag_s": lag, "update_median_ms": float(np.median(lat) * 1e3),
+             "update_p99_ms": float(np.percentile(lat, 99) * 1e3)}
+    est = _estimate("fixedlag", log, prepared, res["t"], res["lagged"], res["lagged_cov"], res["online_clock"],
+                    res["rows"], attrs)
+    est.wall_time_s = time.perf_counter() - start
+    return {"fixedlag": est}
