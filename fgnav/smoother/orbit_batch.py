@@ -85,7 +85,7 @@ class OrbitGraph:
 
     def _dynamics_factors(self, graph: gtsam.GaussianFactorGraph) -> None:
         S = np.hstack([self.X, self.A])
-        a_prev, a_next, b = dynamics_rows(self.model, self.orbit, self.t[:-1], np.diff(self.t), S[:-1], S[1:])
+        a_prev, a_next, b, _ = dynamics_rows(self.model, self.orbit, self.t[:-1], np.diff(self.t), S[:-1], S[1:])
         for j in range(len(b)):
             graph.add(dynamics_factor(j, a_prev[j], a_next[j], b[j]))
 

@@ -38,9 +38,10 @@ def clock_key(j: int) -> int:
 
 
 def dynamics_rows(model, orbit: OrbitOptions, t0: np.ndarray, dt: np.ndarray, start: np.ndarray,
-                  end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  end: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Whitened dynamics rows of K intervals from t0 (K,) over dt (K,), linearised at the start and end states
-    (K,9) each: (A_prev (K,9,9), A_next (K,9,9), b (K,9))."""
+    (K,9) each (``end`` None: at the propagated starts, b = 0): (A_prev (K,9,9), A_next (K,9,9), b (K,9),
+    the propagated starts f (K,9))."""
     x1, phi, gam = propagate(model, t0, dt, start[:, :6], start[:, 6:] * ACCEL_UNIT)
     decay, Q = interval_noise(orbit, start[:, :6], dt)
     Q = Q * _SCALE[None, :, None] * _SCALE[None, None, :]
@@ -49,14 +50,9 @@ def dynamics_rows(model, orbit: OrbitOptions, t0: np.ndarray, dt: np.ndarray, st
     jac[:, :6, :6] = phi
     jac[:, :6, 6:] = gam * ACCEL_UNIT
     jac[:, np.arange(6, 9), np.arange(6, 9)] = decay
-    e = end - np.hstack([x1, decay * start[:, 6:]])
-    return -(whiten @ jac), whiten, -np.einsum("kij,kj->ki", whiten, e)
-
-
-def predict_state(model, orbit: OrbitOptions, t0: float, dt: float, start: np.ndarray) -> np.ndarray:
-    """S at t0 + dt from S at t0 (9,): the orbit propagated, the empirical acceleration decayed."""
-    x1, _, _ = propagate(model, np.array([t0]), np.array([dt]), start[None, :6], start[None, 6:] * ACCEL_UNIT)
-    return np.r_[x1[0], np.exp(-dt / orbit.empirical_tau_s) * start[6:]]
+    f = np.hstack([x1, decay * start[:, 6:]])
+    e = np.zeros_like(f) if end is None else end - f
+    return -(whiten @ jac), whiten, -np.einsum("kij,kj->ki", whiten, e), f
 
 
 def dynamics_factor(j: int, a_prev: np.ndarray, a_next: np.ndarray, b: np.ndarray) -> gtsam.JacobianFactor:

@@ -41,7 +41,6 @@ from fgnav.smoother.orbit_factors import (
     code_residuals,
     dynamics_factor,
     dynamics_rows,
-    predict_state,
     robust_weights,
     state_key,
     state_prior,
@@ -69,8 +68,18 @@ class _Isam2Backend:
     def estimate(self) -> gtsam.Values:
         return self.solver.calculateEstimate()
 
+    def vector(self, key: int) -> np.ndarray:
+        return self.solver.calculateEstimateVector(key)
+
     def covariance(self, key: int) -> np.ndarray:
         return self.solver.marginalCovariance(key)
+
+    def final_covariances(self, values: gtsam.Values, keys: list[int]) -> np.ndarray:
+        """Marginal covariances of ``keys`` from the whole graph re-eliminated once by QR at the final estimate
+        (one elimination instead of a Bayes-tree walk per key)."""
+        tree = self.solver.getFactorsUnsafe().linearize(values).eliminateMultifrontal(
+            gtsam.Ordering.OrderingType.COLAMD, gtsam.EliminateQR)
+        return np.array([tree.marginalCovariance(key) for key in keys])
 
 
 class _FixedLagBackend:
@@ -89,6 +98,9 @@ class _FixedLagBackend:
 
     def estimate(self) -> gtsam.Values:
         return self.solver.calculateEstimate()
+
+    def vector(self, key: int) -> np.ndarray:
+        return self.solver.calculateEstimateVector(key)
 
     def covariance(self, key: int) -> np.ndarray:
         return self.solver.marginalCovariance(key)
@@ -171,9 +183,8 @@ class OrbitIncremental:
                 graph.add(_container(state_prior(orbit, self.s0, s_pred), {state_key(0): s_pred}))
             else:
                 t0, dt = float(epochs[e - 1]), float(epochs[e] - epochs[e - 1])
-                s_pred = predict_state(self.model, orbit, t0, dt, s_prev)
-                a_prev, a_next, b = dynamics_rows(self.model, orbit, np.array([t0]), np.array([dt]), s_prev[None],
-                                                  s_pred[None])
+                a_prev, a_next, b, f = dynamics_rows(self.model, orbit, np.array([t0]), np.array([dt]), s_prev[None])
+                s_pred = f[0]
                 graph.add(_container(dynamics_factor(j - 1, a_prev[0], a_next[0], b[0]),
                                      {state_key(j - 1): s_prev, state_key(j): s_pred}))
             if orbit.clock_model == "white" or j == 0:
@@ -188,34 +199,33 @@ class OrbitIncremental:
             values.insert(state_key(j), s_pred)
             values.insert(clock_key(j), np.array([b_pred]))
             self.backend.update(graph, values, float(epochs[e]), [state_key(j), clock_key(j)])
-            est = self.backend.estimate()
-            s_prev, b_prev = est.atVector(state_key(j)), float(est.atVector(clock_key(j))[0])
+            s_prev, b_prev = self.backend.vector(state_key(j)), float(self.backend.vector(clock_key(j))[0])
             online[j], online_clock[j] = s_prev, b_prev
             online_cov[j] = self.backend.covariance(state_key(j))[:6, :6]
             if self.lag_s is not None:
-                self._record_leaving(est, epochs, j, e, lagged, lagged_cov)
+                self._record_leaving(epochs, j, e, lagged, lagged_cov)
             latency[j] = time.perf_counter() - start
-        final = self.backend.estimate()
+        final = self.backend.estimate() if self.lag_s is None else None
         return {"t": epochs[self.first:self.last + 1], "online": online, "online_clock": online_clock,
                 "online_cov": online_cov, "final": final, "lagged": lagged, "lagged_cov": lagged_cov,
                 "rows": out, "latency": latency}
 
-    def _record_leaving(self, est: gtsam.Values, epochs, j: int, e: int, lagged, lagged_cov) -> None:
+    def _record_leaving(self, epochs, j: int, e: int, lagged, lagged_cov) -> None:
         """Store the states about to leave the window (older than lag_s at the next epoch)."""
         t_next = float(epochs[e + 1]) if e < self.last else np.inf
         while self._leaving <= j:
             i = self._leaving
             if float(epochs[self.first + i]) >= t_next - self.lag_s:
                 break
-            lagged[i] = est.atVector(state_key(i))
+            lagged[i] = self.backend.vector(state_key(i))
             lagged_cov[i] = self.backend.covariance(state_key(i))[:6, :6]
             self._leaving += 1
 
 
-def _trajectory(values: gtsam.Values, backend, n: int, with_cov: bool):
+def _trajectory(values: gtsam.Values, backend, n: int):
     S = np.array([values.atVector(state_key(j)) for j in range(n)])
     B = np.array([values.atVector(clock_key(j))[0] for j in range(n)])
-    cov = np.array([backend.covariance(state_key(j))[:6, :6] for j in range(n)]) if with_cov else None
+    cov = backend.final_covariances(values, [state_key(j) for j in range(n)])[:, :6, :6]
     return S, B, cov
 
 
@@ -238,7 +248,7 @@ def run_orbit_isam2(log_or_path: RunLog | str | os.PathLike, orbit: OrbitOptions
     backend = _Isam2Backend()
     res = OrbitIncremental(prepared, orbit, log.epoch_gps_s, backend).run()
     t = res["t"]
-    S, B, cov = _trajectory(res["final"], backend, len(t), with_cov=True)
+    S, B, cov = _trajectory(res["final"], backend, len(t))
     lat = res["latency"]
     attrs = {"update_median_ms": float(np.median(lat) * 1e3), "update_p99_ms": float(np.percentile(lat, 99) * 1e3)}
     wall = time.perf_counter() - start
