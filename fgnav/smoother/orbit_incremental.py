@@ -54,13 +54,21 @@ def _container(factor: gtsam.JacobianFactor, at: dict[int, np.ndarray]) -> gtsam
     return gtsam.LinearContainerFactor(factor, values)
 
 
+def _isam2_params() -> gtsam.ISAM2Params:
+    """QR factorisation, no relinearisation: the container factors are linear, so relinearising a variable would
+    only re-eliminate the tree from it to the root (every old state whose estimate moved, at a cost growing with
+    the run) to rebuild the same factors."""
+    params = gtsam.ISAM2Params()
+    params.setFactorization("QR")
+    params.enableRelinearization = False
+    return params
+
+
 class _Isam2Backend:
     """iSAM2 with QR factorisation; the whole trajectory is kept."""
 
     def __init__(self) -> None:
-        params = gtsam.ISAM2Params()
-        params.setFactorization("QR")
-        self.solver = gtsam.ISAM2(params)
+        self.solver = gtsam.ISAM2(_isam2_params())
 
     def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, t: float, keys: list[int]) -> None:
         self.solver.update(graph, values)
@@ -86,9 +94,7 @@ class _FixedLagBackend:
     """gtsam.IncrementalFixedLagSmoother over ``lag_s`` seconds (QR)."""
 
     def __init__(self, lag_s: float) -> None:
-        params = gtsam.ISAM2Params()
-        params.setFactorization("QR")
-        self.solver = gtsam.IncrementalFixedLagSmoother(lag_s, params)
+        self.solver = gtsam.IncrementalFixedLagSmoother(lag_s, _isam2_params())
 
     def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, t: float, keys: list[int]) -> None:
         stamps = gtsam.FixedLagSmootherKeyTimestampMap()
