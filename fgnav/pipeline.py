@@ -184,7 +184,11 @@ class Comparison:
 
     def evaluate_subsystems(self) -> None:
         from fgnav.evaluate.subsystems import evaluate_subsystems
+        from fgnav.runlog import has_group
 
+        path = self.runlogs[self.seeds[0]]
+        if has_group(path, "obs") and not has_group(path, "imu"):
+            return  # a GPS-only log: the receiver alone is the method spp; no subsystem to run
         t0 = time.perf_counter()
         self.subsystems = evaluate_subsystems(self.runlog_of(self.seeds[0]))
         self.timing["subsystems_s"] = time.perf_counter() - t0

@@ -99,3 +99,20 @@ def test_the_receiver_clock_is_recovered(sim_log, estimates):
     """The estimated clock (m) follows the simulated steered receiver clock to the code noise level."""
     err = navigation_errors(sim_log, estimates["batch"])
     assert np.sqrt(np.mean(err.dclock**2)) < 0.5
+
+
+def test_compare_flies_a_gps_only_scenario_with_the_free_fall_methods(tmp_path):
+    """``fgnav compare`` on a GPS-only scenario picks spp and the free-fall estimators by itself and judges
+    them against the simulator's truth (between its samples: the receive times are off its 1 Hz grid)."""
+    import json
+
+    from fgnav.cli import main
+
+    scenario = cut_scenario(tmp_path, "leo_gps_only", 600.0)
+    out = tmp_path / "out"
+    assert main(["compare", str(scenario), "-o", str(out), "-q", "--jobs", "1"]) == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert set(doc["methods"]) == {"spp", "ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag"}
+    for method, metrics in doc["methods"].items():
+        assert metrics["all"]["pos_rms_m"][3] < 3.0, method
+    assert (out / "report.html").stat().st_size > 10_000

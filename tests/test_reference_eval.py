@@ -282,9 +282,8 @@ def test_screened_arcs_group_by_prn_and_contiguous_time_and_residuals_bin_by_ele
     elevation = np.radians(np.where(prn == 5, 15.0, 65.0))
     mon = {"meas_t": t, "meas_prn": prn, "meas_kind": np.full(t.size, int(MeasKind.PSEUDORANGE)),
            "meas_status": status, "meas_residual": residual, "meas_elevation": elevation}
-    arcs = screened_arcs(mon)
-    assert arcs == [{"prn": 32, "start_s": 200.0, "end_s": 350.0, "count": 16, "median_residual_m": 15.0},
-                    {"prn": 5, "start_s": 500.0, "end_s": 500.0, "count": 1, "median_residual_m": 0.5}]
+    arcs = screened_arcs(mon)  # the UNUSED row (never processed) is not a screened arc
+    assert arcs == [{"prn": 32, "start_s": 200.0, "end_s": 350.0, "count": 16, "median_residual_m": 15.0}]
     bins = residual_std_by_elevation(mon)
     assert [(b["elev_lo_deg"], b["n"], b["mean_m"]) for b in bins] == [(10.0, 59, 0.5), (60.0, 44, -0.5)]
 

@@ -4,7 +4,7 @@ Reads the per-measurement monitor rows of :mod:`fgnav.estimate` (``meas_t``, ``m
 ``meas_status``, ``meas_residual`` in m, optional ``meas_elevation`` in rad) of pseudorange rows only
 (``MeasKind.PSEUDORANGE``). Residual statistics use the rows the estimator used (``MeasStatus.USED``).
 
-A screened arc is a run of GATED or UNUSED pseudoranges of one PRN whose consecutive times are at most
+A screened arc is a run of GATED pseudoranges of one PRN whose consecutive times are at most
 ``max_gap_s`` apart (default: ``ARC_GAP_FACTOR`` times the median spacing of the monitor's epochs): a bias
 that persists over a pass shows as one long arc, a single outlier as an arc of one row.
 """
@@ -76,7 +76,8 @@ def residual_std_by_elevation(monitor: dict | None, bin_deg: float = 10.0) -> li
 
 
 def screened_arcs(monitor: dict | None, max_gap_s: float | None = None) -> list[dict]:
-    """Arcs of GATED or UNUSED pseudoranges (module docstring): ``{"prn", "start_s", "end_s", "count",
+    """Arcs of GATED pseudoranges, the rows an estimator screened out (UNUSED rows, never processed, are not
+    screened; module docstring): ``{"prn", "start_s", "end_s", "count",
     "median_residual_m"}`` sorted by start time (median NaN-free residuals; None when none is finite)."""
     rows = _code_rows(monitor)
     if rows is None or rows.size == 0:
@@ -87,7 +88,7 @@ def screened_arcs(monitor: dict | None, max_gap_s: float | None = None) -> list[
         d = np.diff(u)
         max_gap_s = ARC_GAP_FACTOR * float(np.median(d)) if d.size else math.inf
     status = np.asarray(monitor["meas_status"])[rows]
-    rows = rows[(status == int(MeasStatus.GATED)) | (status == int(MeasStatus.UNUSED))]
+    rows = rows[status == int(MeasStatus.GATED)]
     prn_all = np.asarray(monitor["meas_prn"])
     res_all = np.asarray(monitor["meas_residual"], dtype=float)
     arcs = []

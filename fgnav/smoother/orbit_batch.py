@@ -45,6 +45,7 @@ from fgnav.smoother.orbit_factors import (
     code_residuals,
     dynamics_factor,
     dynamics_rows,
+    marginal_covariances,
     robust_weights,
     state_key,
     state_prior,
@@ -152,7 +153,7 @@ class OrbitGraph:
     def covariances(self, tree: gtsam.GaussianBayesTree) -> np.ndarray:
         """Marginal covariances of [r, v] at every epoch from the QR-eliminated Bayes tree (the whitened
         dynamics rows outweigh the code rows by ~1e6: Cholesky of the normal equations would square that)."""
-        return np.array([tree.marginalCovariance(state_key(j))[:6, :6] for j in range(len(self.t))])
+        return marginal_covariances(tree, [state_key(j) for j in range(len(self.t))])[:, :6, :6]
 
 
 def solve_orbit(prepared: PreparedCode, orbit: OrbitOptions, smoother: SmootherOptions, epoch_gps_s: int):

@@ -108,3 +108,16 @@ def clock_walk(j: int, sigma: float, at_prev: float, at_next: float) -> gtsam.Ja
     return gtsam.JacobianFactor(clock_key(j), np.array([[-1.0 / sigma]]), clock_key(j + 1),
                                 np.array([[1.0 / sigma]]), np.array([-(at_next - at_prev) / sigma]),
                                 gtsam.noiseModel.Unit.Create(1))
+
+
+def marginal_covariances(tree: gtsam.GaussianBayesTree, keys: list[int]) -> np.ndarray:
+    """Marginal covariances of ``keys`` from a Bayes tree, each marginal eliminated by QR (the tree's own
+    ``marginalCovariance`` eliminates by Cholesky, which the ~1e6 weight ratio of dynamics to code rows defeats
+    on some logs): the marginal conditional's R gives Sigma = R^-1 R^-T."""
+    out = []
+    for key in keys:
+        conditional = tree.marginalFactor(key, gtsam.EliminateQR)
+        r = np.array(conditional.R())  # copy while the conditional lives: R() is a view into it
+        r_inv = np.linalg.inv(r)
+        out.append(r_inv @ r_inv.T)
+    return np.array(out)

@@ -41,6 +41,7 @@ from fgnav.smoother.orbit_factors import (
     code_residuals,
     dynamics_factor,
     dynamics_rows,
+    marginal_covariances,
     robust_weights,
     state_key,
     state_prior,
@@ -87,7 +88,7 @@ class _Isam2Backend:
         (one elimination instead of a Bayes-tree walk per key)."""
         tree = self.solver.getFactorsUnsafe().linearize(values).eliminateMultifrontal(
             gtsam.Ordering.OrderingType.COLAMD, gtsam.EliminateQR)
-        return np.array([tree.marginalCovariance(key) for key in keys])
+        return marginal_covariances(tree, keys)
 
 
 class _FixedLagBackend:
