@@ -143,7 +143,12 @@ def load_nav_config(path: str | os.PathLike) -> NavConfig:
     """Load and check a navigation configuration TOML; FgnavInputError names the file, section and key."""
     path = Path(path)
     _, raw = read_toml(path, "navigation configuration")
-    return nav_config_from_tables(path, raw)
+    # An import recipe (fgnav.recipe) is a configuration too: its navigation sections, without the import.
+    return nav_config_from_tables(path, {k: v for k, v in raw.items() if k not in RECIPE_TABLES})
+
+
+#: Tables of an import recipe that are not navigation sections.
+RECIPE_TABLES = ("import", "reference")
 
 
 def nav_config_from_tables(path: Path, raw: dict) -> NavConfig:
