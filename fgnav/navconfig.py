@@ -62,6 +62,7 @@ BOUNDS: dict[str, dict[str, Key]] = {
                  "correction_check_m": _POSITIVE},
     "orbit": {
         "geopotential_degree": Key("int", min=2, max=90), "gradient_degree": Key("int", min=0, max=90),
+        "drag_cd_area_over_mass": _NON_NEGATIVE, "srp_cr_area_over_mass": _NON_NEGATIVE,
         "empirical_sigma_radial": _NON_NEGATIVE, "empirical_sigma_along": _NON_NEGATIVE,
         "empirical_sigma_cross": _NON_NEGATIVE, "empirical_tau_s": _POSITIVE,
         "clock_model": Key("str", choices=("white", "random-walk")), "clock_sigma_m": _POSITIVE,

@@ -111,3 +111,28 @@ def test_batch_uses_almost_every_code_row_and_reports_each(estimates):
     assert np.isfinite(mon["meas_elevation"][used_rows]).all() and np.isfinite(mon["meas_residual"][used_rows]).all()
     resid = mon["meas_residual"][status == MeasStatus.USED]
     assert 0.2 < np.std(resid) < 0.7
+
+
+def test_rinex_clocks_replace_the_sp3_clocks_with_relativity(day):
+    """A clock table (what --clk reads) made of the SP3's own 15-min clocks gives the same corrected ranges to
+    the interpolation difference (linear against the SP3's cubic: centimetres); without the relativistic term
+    -2 r.v / c^2 that the products exclude, the ranges would differ by metres."""
+    from fgnav.gnss.rinex_clock import ClockTable
+    from fgnav.gnssobs.satellites import SatelliteModel
+
+    sp3 = day.precise_orbit
+    t = np.repeat(sp3["time_gps_s"].astype(float), sp3["prn"].size)
+    prn = np.tile(sp3["prn"], sp3["time_gps_s"].size)
+    bias = sp3["clock_s"].reshape(-1)
+    ok = np.isfinite(bias)
+    table = ClockTable(t_gps_s=t[ok], prn=prn[ok], bias_s=bias[ok])
+    rows = slice(0, 20000)
+    obs_t, obs_prn = day.obs.t[rows], day.obs.prn[rows]
+    r = np.tile([6.8e6, 0.0, 0.0], (obs_t.size, 1))
+    with_sp3 = SatelliteModel(day, 0.0, float(obs_t.max())).transmit(obs_t, obs_prn, r)
+    with_table = SatelliteModel(replace(day, clock_tables=table.to_datasets()), 0.0, float(obs_t.max())).transmit(
+        obs_t, obs_prn, r)
+    d = with_table.sat_clock_m - with_sp3.sat_clock_m
+    d = d[np.isfinite(d)]
+    assert d.size > 15000
+    assert np.sqrt(np.mean(d**2)) < 0.05 and np.max(np.abs(d)) < 0.3

@@ -116,3 +116,4 @@ def test_compare_flies_a_gps_only_scenario_with_the_free_fall_methods(tmp_path):
     for method, metrics in doc["methods"].items():
         assert metrics["all"]["pos_rms_m"][3] < 3.0, method
     assert (out / "report.html").stat().st_size > 10_000
+

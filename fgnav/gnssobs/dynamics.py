@@ -23,8 +23,10 @@ from fgnav.orbitdet.propagate import empirical_process_noise, propagate_interval
 
 def force_model(options: OrbitOptions, epoch_gps_s: int, t_start: float, t_end: float) -> OrbitForceModel:
     """The force model of ``options`` over [t_start, t_end] (s since ``epoch_gps_s``)."""
+    drag = {"ballistic_coefficient": options.drag_cd_area_over_mass} if options.drag_cd_area_over_mass > 0 else None
+    srp = {"cr_area_over_mass": options.srp_cr_area_over_mass} if options.srp_cr_area_over_mass > 0 else None
     return OrbitForceModel(epoch_gps_s, (t_start, t_end), degree=options.geopotential_degree,
-                           sun_moon=options.sun_moon, solid_tides=options.solid_tides,
+                           sun_moon=options.sun_moon, solid_tides=options.solid_tides, drag=drag, srp=srp,
                            gradient_degree=min(options.gradient_degree, options.geopotential_degree))
 
 
@@ -73,10 +75,11 @@ class PathForceModel:
     is exact. One call costs microseconds instead of the full field's milliseconds. ``gradient`` is J2's.
     """
 
-    def __init__(self, full: OrbitForceModel, epoch_gps_s: int, t_nodes: np.ndarray, r_nodes: np.ndarray) -> None:
+    def __init__(self, full: OrbitForceModel, epoch_gps_s: int, t_nodes: np.ndarray, r_nodes: np.ndarray,
+                 v_nodes: np.ndarray) -> None:
         self.zonal = EstimatorGravity(epoch_gps_s, degree=2)
         self.t_nodes = np.asarray(t_nodes, dtype=float)
-        self.rest = full.accel(self.t_nodes, r_nodes) - self.zonal.accel(r_nodes)
+        self.rest = full.accel(self.t_nodes, r_nodes, v_nodes) - self.zonal.accel(r_nodes)
         self._last = None
 
     def _rest_at(self, t: np.ndarray) -> np.ndarray:
@@ -103,9 +106,9 @@ class PathForceModel:
 
 
 def path_model(full: OrbitForceModel, epoch_gps_s: int, epochs: np.ndarray, r_epochs: np.ndarray) -> PathForceModel:
-    """:class:`PathForceModel` with nodes at ``epochs`` and their mid-points, the path positions there by
-    cubic interpolation of ``r_epochs`` (E,3)."""
+    """:class:`PathForceModel` with nodes at ``epochs`` and their mid-points, the path positions (and, for drag,
+    velocities) there by cubic interpolation of ``r_epochs`` (E,3)."""
     mid = 0.5 * (epochs[1:] + epochs[:-1])
     nodes = np.sort(np.r_[epochs, mid])
-    r_nodes = CubicSpline(epochs, r_epochs, axis=0)(nodes)
-    return PathForceModel(full, epoch_gps_s, nodes, r_nodes)
+    path = CubicSpline(epochs, r_epochs, axis=0)
+    return PathForceModel(full, epoch_gps_s, nodes, path(nodes), path(nodes, 1))

@@ -33,6 +33,10 @@ class OrbitOptions:
     geopotential_degree: int = 70
     sun_moon: bool = True
     solid_tides: bool = True
+    #: Optional drag (exponential atmosphere, fgnav.orbit.ExponentialDrag) and cannonball radiation pressure:
+    #: C_D A / m and C_R A / m in m^2/kg, 0 = off (the empirical accelerations absorb them by default).
+    drag_cd_area_over_mass: float = 0.0
+    srp_cr_area_over_mass: float = 0.0
     #: Degree of the gravity gradient in the transition matrices.
     gradient_degree: int = 8
     empirical_sigma_radial: float = 4.0e-8
