@@ -25,7 +25,6 @@ is (integer seconds since ``epoch_gps_s``) + fraction.
 from __future__ import annotations
 
 import datetime as _dt
-import gzip
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ import hatanaka
 import numpy as np
 
 from fgnav.errors import FgnavInputError
+from fgnav.gnss.textfile import read_bytes_gunzipped
 
 _GPS_ORIGIN = _dt.datetime(1980, 1, 6)
 _FIELD = 16  # F14.3 value + LLI digit + SSI digit
@@ -89,15 +89,7 @@ class RinexObs:
 def _decompressed_lines(path: Path) -> list[str]:
     """Lines of a plain, gzip, Unix-compress or Hatanaka file, decided by the first bytes (``hatanaka.decompress``
     expands a Unix-compress stream and the Compact RINEX inside it in one call)."""
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise FgnavInputError(f"{path}: cannot read RINEX observation file ({exc})") from exc
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            raw = gzip.decompress(raw)
-        except (OSError, EOFError) as exc:
-            raise FgnavInputError(f"{path}: corrupt or truncated gzip stream ({exc})") from exc
+    raw = read_bytes_gunzipped(path, "RINEX observation file")
     if raw[:2] == b"\x1f\x9d" or raw[60:80].startswith(b"CRINEX VERS"):
         try:
             raw = hatanaka.decompress(raw)
@@ -126,17 +118,25 @@ def _header_int(path: Path, lineno: int, text: str, what: str) -> int:
         raise FgnavInputError(f"{path}: line {lineno}: {what}: bad value {text.strip()!r}") from None
 
 
+def _type_list(path: Path, lines: list[str], i: int, label: str, n: int, first: int, width: int,
+               per_line: int) -> tuple[list[str], int]:
+    """The ``n`` observation codes of a type-list header record and its continuation lines from line index
+    i: ``per_line`` fields of ``width`` columns (code in the last 2 or 3) from column ``first``; (codes, next i)."""
+    codes: list[str] = []
+    while len(codes) < n:
+        if i >= len(lines) or lines[i][60:80].strip() != label:
+            raise FgnavInputError(f"{path}: line {i + 1}: {label} announces {n} types, found {len(codes)}: {codes}")
+        line = lines[i]
+        count = min(per_line, n - len(codes))
+        codes += [line[first + width * k: first + width * (k + 1)].strip() for k in range(count)]
+        i += 1
+    return codes, i
+
+
 def _parse_types_v2(path: Path, lines: list[str], i: int) -> tuple[tuple[str, ...], int]:
     """``# / TYPES OF OBSERV`` (I6, 9(4X,A2), continued with 6X, 9(4X,A2)) from line index i; (types, next i)."""
     n = _header_int(path, i + 1, lines[i][:6], "# / TYPES OF OBSERV count")
-    codes: list[str] = []
-    while len(codes) < n:
-        if i >= len(lines) or lines[i][60:80].strip() != "# / TYPES OF OBSERV":
-            raise FgnavInputError(f"{path}: line {i + 1}: # / TYPES OF OBSERV announces {n} types, "
-                                  f"found {len(codes)}: {codes}")
-        line = lines[i]
-        codes += [line[10 + 6 * k : 12 + 6 * k].strip() for k in range(min(9, n - len(codes)))]
-        i += 1
+    codes, i = _type_list(path, lines, i, "# / TYPES OF OBSERV", n, 6, 6, 9)
     if any(not c for c in codes):
         raise FgnavInputError(f"{path}: line {i}: # / TYPES OF OBSERV has a blank type: {codes}")
     return tuple(codes), i
@@ -146,14 +146,7 @@ def _parse_types_v3(path: Path, lines: list[str], i: int) -> tuple[str, tuple[st
     """``SYS / # / OBS TYPES`` (A1,2X,I3,13(1X,A3), continued with 6X,13(1X,A3)); (system, types, next i)."""
     system = lines[i][0]
     n = _header_int(path, i + 1, lines[i][3:6], "SYS / # / OBS TYPES count")
-    codes: list[str] = []
-    while len(codes) < n:
-        if i >= len(lines) or lines[i][60:80].strip() != "SYS / # / OBS TYPES":
-            raise FgnavInputError(f"{path}: line {i + 1}: SYS / # / OBS TYPES of {system!r} announces {n} "
-                                  f"types, found {len(codes)}: {codes}")
-        line = lines[i]
-        codes += [line[7 + 4 * k : 10 + 4 * k].strip() for k in range(min(13, n - len(codes)))]
-        i += 1
+    codes, i = _type_list(path, lines, i, "SYS / # / OBS TYPES", n, 6, 4, 13)
     if any(len(c) != 3 for c in codes):
         raise FgnavInputError(f"{path}: line {i}: SYS / # / OBS TYPES of {system!r} has a malformed type: {codes}")
     return system, tuple(codes), i

@@ -8,9 +8,9 @@ from pathlib import Path
 from fgnav.errors import FgnavInputError
 
 
-def read_text_lines(path: Path, kind: str) -> list[str]:
-    """The lines of a plain or gzip-compressed ASCII file; unreadable or corrupt files raise FgnavInputError
-    naming the file (``kind`` says what it should be, e.g. "RINEX navigation file")."""
+def read_bytes_gunzipped(path: Path, kind: str) -> bytes:
+    """The bytes of a file, gunzipped when it starts with the gzip magic; unreadable or corrupt files raise
+    FgnavInputError naming the file (``kind`` says what it should be, e.g. "RINEX navigation file")."""
     try:
         raw = path.read_bytes()
     except OSError as exc:
@@ -20,4 +20,9 @@ def read_text_lines(path: Path, kind: str) -> list[str]:
             raw = gzip.decompress(raw)
         except (OSError, EOFError) as exc:
             raise FgnavInputError(f"{path}: corrupt or truncated gzip stream ({exc})") from exc
-    return raw.decode("ascii", errors="replace").splitlines()
+    return raw
+
+
+def read_text_lines(path: Path, kind: str) -> list[str]:
+    """The lines of a plain or gzip-compressed ASCII file (:func:`read_bytes_gunzipped`)."""
+    return read_bytes_gunzipped(path, kind).decode("ascii", errors="replace").splitlines()

@@ -65,14 +65,10 @@ def _isam2_params() -> gtsam.ISAM2Params:
     return params
 
 
-class _Isam2Backend:
-    """iSAM2 with QR factorisation; the whole trajectory is kept."""
+class _Backend:
+    """What the pass needs of an incremental solver (``self.solver``: ISAM2 or the fixed-lag smoother)."""
 
-    def __init__(self) -> None:
-        self.solver = gtsam.ISAM2(_isam2_params())
-
-    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, t: float, keys: list[int]) -> None:
-        self.solver.update(graph, values)
+    solver = None
 
     def estimate(self) -> gtsam.Values:
         return self.solver.calculateEstimate()
@@ -83,6 +79,16 @@ class _Isam2Backend:
     def covariance(self, key: int) -> np.ndarray:
         return self.solver.marginalCovariance(key)
 
+
+class _Isam2Backend(_Backend):
+    """iSAM2 with QR factorisation; the whole trajectory is kept."""
+
+    def __init__(self) -> None:
+        self.solver = gtsam.ISAM2(_isam2_params())
+
+    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, t: float, keys: list[int]) -> None:
+        self.solver.update(graph, values)
+
     def final_covariances(self, values: gtsam.Values, keys: list[int]) -> np.ndarray:
         """Marginal covariances of ``keys`` from the whole graph re-eliminated once by QR at the final estimate
         (one elimination instead of a Bayes-tree walk per key)."""
@@ -91,7 +97,7 @@ class _Isam2Backend:
         return marginal_covariances(tree, keys)
 
 
-class _FixedLagBackend:
+class _FixedLagBackend(_Backend):
     """gtsam.IncrementalFixedLagSmoother over ``lag_s`` seconds (QR)."""
 
     def __init__(self, lag_s: float) -> None:
@@ -102,15 +108,6 @@ class _FixedLagBackend:
         for key in keys:
             stamps.insert((key, t))
         self.solver.update(graph, values, stamps)
-
-    def estimate(self) -> gtsam.Values:
-        return self.solver.calculateEstimate()
-
-    def vector(self, key: int) -> np.ndarray:
-        return self.solver.calculateEstimateVector(key)
-
-    def covariance(self, key: int) -> np.ndarray:
-        return self.solver.marginalCovariance(key)
 
 
 class OrbitIncremental:
