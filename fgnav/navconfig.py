@@ -68,7 +68,7 @@ BOUNDS: dict[str, dict[str, Key]] = {
         "clock_model": Key("str", choices=("white", "random-walk")), "clock_sigma_m": _POSITIVE,
         "clock_psd": _POSITIVE, "code_pair": Key("str", choices=("auto", "P1P2", "C1P2")),
         "code_gate_sigma": _POSITIVE, "code_huber_k": _POSITIVE, "code_correlation_s": _NON_NEGATIVE,
-        "initial_sigma_r": _POSITIVE,
+        "initial_sigma_r": _POSITIVE, "antenna_offset_sigma_m": _POSITIVE,
         "initial_sigma_v": _POSITIVE,
     },
     "spp": {

@@ -117,3 +117,20 @@ def test_compare_flies_a_gps_only_scenario_with_the_free_fall_methods(tmp_path):
         assert metrics["all"]["pos_rms_m"][3] < 3.0, method
     assert (out / "report.html").stat().st_size > 10_000
 
+
+
+def test_the_batch_recovers_the_antenna_offset_it_was_not_told(sim_log):
+    """The simulated antenna sits 0.45 m along body -z (nadir-pointing LVLH: the zenith side). Told 0 instead and
+    asked to estimate it, the batch finds the radial offset within three of its sigmas; the along-track axis
+    stays at its prior (an along-track offset of the antenna is an along-track shift of the orbit, which the
+    code cannot tell from a time shift)."""
+    from dataclasses import replace as with_values
+
+    obs = with_values(sim_log.obs, spec=with_values(sim_log.obs.spec, antenna_offset_b=np.zeros(3)))
+    log = with_values(sim_log, obs=obs)
+    orbit = with_values(ORBIT, estimate_antenna_offset=True, antenna_offset_sigma_m=1.0)
+    est = run_orbit_batch(log, orbit, SmootherOptions(), SPP)["batch"]
+    offset, sigma = np.array(est.attrs["antenna_offset_b"]), np.array(est.attrs["antenna_offset_sigma_b"])
+    assert sigma[2] < 0.1 and abs(offset[2] - (-0.45)) < 3 * sigma[2]
+    assert abs(offset[1]) < 3 * sigma[1]
+    assert sigma[0] > 0.5

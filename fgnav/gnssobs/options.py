@@ -60,6 +60,10 @@ class OrbitOptions:
     #: tags its code 16-18 us off its phase (the POD's timeline): 0.13 m of range through the range rate,
     #: and an along-track shift of the orbit by v * offset.
     code_time_offset_s: float = 0.0
+    #: Batch smoother: estimate the receiver antenna offset (body frame) as one constant, with this a-priori
+    #: sigma per axis (m) about the log's value.
+    estimate_antenna_offset: bool = False
+    antenna_offset_sigma_m: float = 0.3
     #: A-priori sigmas of the first state from the single-point solution.
     initial_sigma_r: float = 10.0
     initial_sigma_v: float = 0.5

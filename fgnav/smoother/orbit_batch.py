@@ -28,6 +28,7 @@ import time
 import gtsam
 import numpy as np
 
+from fgnav.attitude import orbit_frame_attitude
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate, MeasStatus
 from fgnav.gnssobs.dynamics import force_model
@@ -38,6 +39,7 @@ from fgnav.gnssobs.spp import SppOptions
 from fgnav.runlog import RunLog, read_runlog
 from fgnav.smoother.options import SmootherOptions
 from fgnav.smoother.orbit_factors import (
+    OFFSET_KEY,
     clock_key,
     clock_prior,
     clock_walk,
@@ -83,6 +85,7 @@ class OrbitGraph:
         self.status = np.where(prepared.screened[self.rows], int(MeasStatus.GATED), int(MeasStatus.USED))
         self.residual = np.full(len(self.rows), np.nan)
         self.sigma_scale = np.sqrt(orbit.code_variance_inflation(prepared.interval_s))
+        self.offset_prior = np.asarray(prepared.antenna_offset_b, dtype=float).copy()
 
     def _dynamics_factors(self, graph: gtsam.GaussianFactorGraph) -> None:
         S = np.hstack([self.X, self.A])
@@ -102,15 +105,24 @@ class OrbitGraph:
         self.weight = np.where(finite, self.weight, 0.0)
         self.status = np.where(finite, self.status, int(MeasStatus.UNUSED))
         sw = np.sqrt(self.weight) / sigma
+        offset_rows = None
+        if self.orbit.estimate_antenna_offset:
+            offset_rows = -np.einsum("mi,mij->mj", u, orbit_frame_attitude(p.attitude_model, S[:, :3], S[:, 3:6]))
         order = np.flatnonzero(self.weight > 0)
         order = order[np.argsort(self.row_epoch[order], kind="stable")]
         bounds = np.flatnonzero(np.r_[True, np.diff(self.row_epoch[order]) != 0, True])
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
             idx = order[a:b]
-            graph.add(code_factor(int(self.row_epoch[idx[0]]), u[idx], sw[idx], res[idx]))
+            graph.add(code_factor(int(self.row_epoch[idx[0]]), u[idx], sw[idx], res[idx],
+                                  None if offset_rows is None else offset_rows[idx]))
 
     def _prior_factors(self, graph: gtsam.GaussianFactorGraph) -> None:
         orbit = self.orbit
+        if orbit.estimate_antenna_offset:
+            sigma = orbit.antenna_offset_sigma_m
+            graph.add(gtsam.JacobianFactor(OFFSET_KEY, np.eye(3) / sigma,
+                                           (self.offset_prior - self.p.antenna_offset_b) / sigma,
+                                           gtsam.noiseModel.Unit.Create(3)))
         graph.add(state_prior(orbit, np.r_[self.x0_prior, np.zeros(3)], np.r_[self.X[0], self.A[0]]))
         if orbit.clock_model == "white":
             for j in range(len(self.t)):
@@ -137,6 +149,8 @@ class OrbitGraph:
         self.X += dX
         self.A += dA
         self.B += dB
+        if self.orbit.estimate_antenna_offset:
+            self.p.antenna_offset_b = self.p.antenna_offset_b + delta.at(OFFSET_KEY)
         return float(np.max(np.abs(dX[:, :3])))
 
     def refresh_satellites(self) -> None:
@@ -172,6 +186,8 @@ def solve_orbit(prepared: PreparedCode, orbit: OrbitOptions, smoother: SmootherO
     tree = graph.eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD, gtsam.EliminateQR)
     g.apply(tree.optimize())
     g.cov = g.covariances(tree)
+    if orbit.estimate_antenna_offset:
+        g.offset_cov = marginal_covariances(tree, [OFFSET_KEY])[0]
     return g
 
 
@@ -191,6 +207,10 @@ def run_orbit_batch(log_or_path: RunLog | str | os.PathLike, orbit: OrbitOptions
     attrs = {"dynamics": f"EGM2008 {orbit.geopotential_degree}x{orbit.geopotential_degree}"
                          f"{' + Sun, Moon' if orbit.sun_moon else ''}", "outer_iterations": g.iterations,
              "arcs_excluded": len(prepared.spp.arcs_excluded)}
+    if orbit.estimate_antenna_offset:
+        attrs["antenna_offset_b"] = prepared.antenna_offset_b.tolist()
+        attrs["antenna_offset_sigma_b"] = np.sqrt(np.diag(g.offset_cov)).tolist()
+        attrs["antenna_offset_prior_b"] = g.offset_prior.tolist()
     drift = np.gradient(g.B, g.t)
     est = orbit_estimate("batch", log.epoch_gps_s, prepared, g.t, g.X[:, :3], g.X[:, 3:], g.cov, g.B, drift, rows,
                          attrs)

@@ -27,6 +27,10 @@ ACCEL_UNIT = 1.0e-8
 _SCALE = np.r_[np.ones(6), np.full(3, 1.0 / ACCEL_UNIT)]
 
 
+#: Key of the constant receiver antenna offset correction (body frame, m), when it is estimated.
+OFFSET_KEY = gtsam.symbol("l", 0)
+
+
 def state_key(j: int) -> int:
     """Key of S_j."""
     return gtsam.symbol("s", j)
@@ -81,13 +85,18 @@ def robust_weights(orbit: OrbitOptions, z: np.ndarray, screened: np.ndarray) -> 
     return weight, np.where(finite, status, int(MeasStatus.UNUSED))
 
 
-def code_factor(j: int, u: np.ndarray, sqrt_info: np.ndarray, res: np.ndarray) -> gtsam.JacobianFactor:
-    """One epoch's code rows on S_j and B_j (``sqrt_info`` = sqrt(w) / sigma per row)."""
+def code_factor(j: int, u: np.ndarray, sqrt_info: np.ndarray, res: np.ndarray,
+                offset_rows: np.ndarray | None = None) -> gtsam.JacobianFactor:
+    """One epoch's code rows on S_j and B_j (``sqrt_info`` = sqrt(w) / sigma per row), and on the antenna offset
+    correction with ``offset_rows`` (M,3) = d h / d l_b = -u^T R_ib."""
     w = sqrt_info[:, None]
     a_s = np.zeros((len(u), 9))
     a_s[:, :3] = -u
-    return gtsam.JacobianFactor(state_key(j), w * a_s, clock_key(j), w, sqrt_info * res,
-                                gtsam.noiseModel.Unit.Create(len(u)))
+    model = gtsam.noiseModel.Unit.Create(len(u))
+    if offset_rows is None:
+        return gtsam.JacobianFactor(state_key(j), w * a_s, clock_key(j), w, sqrt_info * res, model)
+    return gtsam.JacobianFactor(state_key(j), w * a_s, clock_key(j), w, OFFSET_KEY, w * offset_rows,
+                                sqrt_info * res, model)
 
 
 def state_prior(orbit: OrbitOptions, mean: np.ndarray, at: np.ndarray) -> gtsam.JacobianFactor:
