@@ -108,8 +108,8 @@ def build_runlog(inputs: ImportInputs) -> RunLog:
         raise FgnavInputError("import: give the satellite orbits with --sp3 and/or --nav")
     rinex = read_rinex_obs(inputs.obs)
     epoch = int(rinex.epoch_gps_s)
-    interval = rinex.header.get("interval") or float(np.median(np.diff(np.unique(rinex.t_tag)))) if len(
-        rinex) > 1 else 1.0
+    epochs = np.unique(rinex.t_tag)
+    interval = rinex.header.get("interval") or (float(np.median(np.diff(epochs))) if epochs.size > 1 else 1.0)
     spec = ObsSpec(antenna_offset_b=np.asarray(inputs.antenna_offset_b, dtype=float),
                    attitude_model=inputs.attitude, time_tags="gps", interval_s=float(interval))
     out = RunLog(epoch_gps_s=epoch, initial=None, attrs={"source": "fgnav import", "obs_file": str(inputs.obs)})

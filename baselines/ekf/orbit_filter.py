@@ -28,11 +28,12 @@ from fgnav.baselines.ekf.filter import EkfOptions
 from fgnav.baselines.ekf.model import ALL_STATES
 from fgnav.baselines.ekf.rts import rts_corrections
 from fgnav.estimate import Estimate, MeasStatus
-from fgnav.gnssobs.dynamics import force_model, interval_noise, path_model, propagate
+from fgnav.gnssobs.dynamics import force_model, interval_noise, path_model
 from fgnav.gnssobs.options import OrbitOptions
 from fgnav.gnssobs.output import orbit_estimate
 from fgnav.gnssobs.prepared import PreparedCode, initial_orbit, prepare_code
 from fgnav.gnssobs.spp import SppOptions
+from fgnav.orbitdet.propagate import propagate_intervals
 from fgnav.runlog import RunLog, read_runlog
 
 N_STATE = 10
@@ -69,7 +70,7 @@ class OrbitFilter:
 
     def predict(self, t0: float, dt: float, x: np.ndarray, P: np.ndarray):
         """Prior state and covariance after ``dt`` and the transition F."""
-        x1, phi, gam = propagate(self.model, np.array([t0]), np.array([dt]), x[None, :6], x[None, A_])
+        x1, phi, gam = propagate_intervals(self.model, np.array([t0]), np.array([dt]), x[None, :6], x[None, A_])
         decay, Q = interval_noise(self.orbit, x[None, :6], np.array([dt]))
         F = np.zeros((N_STATE, N_STATE))
         F[:6, :6], F[:6, A_] = phi[0], gam[0]

@@ -61,10 +61,10 @@ def _first_column(obs: ObsLog, codes: tuple[str, ...]) -> np.ndarray | None:
     return out
 
 
-def iono_free_code(obs: ObsLog, p1c1_m: dict[int, float] | None = None, pair: str = "auto") -> CodeRows:
+def iono_free_code(obs: ObsLog, p1c1_m: np.ndarray | None = None, pair: str = "auto") -> CodeRows:
     """The ionosphere-free code rows of ``obs`` (see the module docstring for signals and ``pair``).
 
-    ``p1c1_m``: the satellites' P1 - C1 biases in metres by PRN (from ``/gnss/products``), or None."""
+    ``p1c1_m``: the P1 - C1 bias (m) of each row's satellite (M,), NaN where unknown, or None."""
     if pair not in PAIRS:
         raise FgnavInputError(f"code pair {pair!r} is not one of {', '.join(PAIRS)}")
     n = len(obs)
@@ -78,12 +78,7 @@ def iono_free_code(obs: ObsLog, p1c1_m: dict[int, float] | None = None, pair: st
     if p2 is None:
         raise FgnavInputError(f"/obs has no band-2 code ({', '.join(P2_CODES)}): the ionosphere-free code needs "
                               f"two frequencies; codes present: {', '.join(sorted(obs.values)) or 'none'}")
-    bias = np.full(n, np.nan)
-    if p1c1_m:
-        table = np.full(max(max(p1c1_m), int(obs.prn.max(initial=0))) + 1, np.nan)
-        for prn, value in p1c1_m.items():
-            table[prn] = value
-        bias = table[np.clip(obs.prn, 0, len(table) - 1)]
+    bias = np.full(n, np.nan) if p1c1_m is None else np.asarray(p1c1_m, dtype=float)
     ca_p1 = ca + bias
     if pair == "P1P2":
         band1, uses_ca = p1, np.zeros(n, bool)

@@ -18,7 +18,7 @@ from fgnav.frames import rot_j2000_to_ric
 from fgnav.gnssobs.options import OrbitOptions
 from fgnav.gravity import EstimatorGravity
 from fgnav.orbitdet.forces import OrbitForceModel
-from fgnav.orbitdet.propagate import empirical_process_noise, propagate_intervals
+from fgnav.orbitdet.propagate import empirical_process_noise
 
 
 def force_model(options: OrbitOptions, epoch_gps_s: int, t_start: float, t_end: float) -> OrbitForceModel:
@@ -28,11 +28,6 @@ def force_model(options: OrbitOptions, epoch_gps_s: int, t_start: float, t_end: 
     return OrbitForceModel(epoch_gps_s, (t_start, t_end), degree=options.geopotential_degree,
                            sun_moon=options.sun_moon, solid_tides=options.solid_tides, drag=drag, srp=srp,
                            gradient_degree=min(options.gradient_degree, options.geopotential_degree))
-
-
-def propagate(model, t0: np.ndarray, dt: np.ndarray, x0: np.ndarray, a0: np.ndarray):
-    """x1 (K,6), phi (K,6,6), gamma (K,6,3) of K intervals (:func:`fgnav.orbitdet.propagate.propagate_intervals`)."""
-    return propagate_intervals(model, t0, dt, x0, a0)
 
 
 @functools.lru_cache(maxsize=64)

@@ -133,7 +133,7 @@ def prepare_code(log: RunLog, options: SppOptions | None = None, orbit: OrbitOpt
     t_obs = log.obs.t
     sats = SatelliteModel(log, float(t_obs.min(initial=0.0)), float(t_obs.max(initial=0.0)))
     orbit = orbit or OrbitOptions()
-    rows = iono_free_code(log.obs, sats.p1c1_m(), orbit.code_pair)
+    rows = iono_free_code(log.obs, sats.p1c1_for(log.obs.prn), orbit.code_pair)
     if orbit.code_time_offset_s:
         rows = replace(rows, t=rows.t + orbit.code_time_offset_s, epochs=rows.epochs + orbit.code_time_offset_s)
     spp = solve_spp(rows, sats, opt)

@@ -86,12 +86,9 @@ class SatelliteModel:
         self.earth = EarthOrientation(self.epoch_gps_s, t_start - _EARTH_MARGIN_S, t_end + _EARTH_MARGIN_S)
         self.sun = SunMoonTable(self.epoch_gps_s, t_start - _EARTH_MARGIN_S, t_end + _EARTH_MARGIN_S)
 
-    def p1c1_m(self) -> dict[int, float]:
-        """The satellites' P1 - C1 biases (m) by PRN, where known."""
-        if self.products is None:
-            return {}
-        values = self.products.p1c1_m
-        return {int(p): float(v) for p, v in zip(self.products.prn, values, strict=True) if np.isfinite(v)}
+    def p1c1_for(self, prn: np.ndarray) -> np.ndarray | None:
+        """The P1 - C1 bias (m) of each PRN, NaN where unknown; None without products."""
+        return None if self.products is None else self.products.p1c1_for(prn)
 
     def transmit(self, t_rx: np.ndarray, prn: np.ndarray, r_ant_eci: np.ndarray) -> TransmitStates:
         """Satellite phase-centre states at transmit time for receptions at ``t_rx`` by antennas at

@@ -18,9 +18,10 @@ import gtsam
 import numpy as np
 
 from fgnav.estimate import REJECT_WEIGHT, MeasStatus
-from fgnav.gnssobs.dynamics import interval_noise, propagate
+from fgnav.gnssobs.dynamics import interval_noise
 from fgnav.gnssobs.options import OrbitOptions
 from fgnav.gnssobs.prepared import PreparedCode
+from fgnav.orbitdet.propagate import propagate_intervals
 
 #: Unit of the empirical-acceleration variables (m/s^2).
 ACCEL_UNIT = 1.0e-8
@@ -46,7 +47,7 @@ def dynamics_rows(model, orbit: OrbitOptions, t0: np.ndarray, dt: np.ndarray, st
     """Whitened dynamics rows of K intervals from t0 (K,) over dt (K,), linearised at the start and end states
     (K,9) each (``end`` None: at the propagated starts, b = 0): (A_prev (K,9,9), A_next (K,9,9), b (K,9),
     the propagated starts f (K,9))."""
-    x1, phi, gam = propagate(model, t0, dt, start[:, :6], start[:, 6:] * ACCEL_UNIT)
+    x1, phi, gam = propagate_intervals(model, t0, dt, start[:, :6], start[:, 6:] * ACCEL_UNIT)
     decay, Q = interval_noise(orbit, start[:, :6], dt)
     Q = Q * _SCALE[None, :, None] * _SCALE[None, None, :]
     whiten = np.linalg.inv(np.linalg.cholesky(Q))
