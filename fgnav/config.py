@@ -127,6 +127,14 @@ _SCHEMA: dict[str, dict[str, Key]] = {
         "iono_vtec_night_tecu": Key("float", default=1.0, min=0, si_name="iono_vtec_night"),
         "iono_shell_height_km": Key("float", default=400.0, positive=True, scale=1e3, si_name="iono_shell_height"),
         "clock_steering_ms": Key("float", default=0.5, positive=True, scale=1e-3, si_name="clock_steering_threshold"),
+        # carrier phase (L1, L2): noise, wind-up, arc ambiguities, cycle slips (fgnav.gnss.observables)
+        "l1_sigma_zenith_m": Key("float", default=0.002, min=0, si_name="l1_sigma_zenith"),
+        "l2_sigma_zenith_m": Key("float", default=0.002, min=0, si_name="l2_sigma_zenith"),
+        "phase_windup": Key("bool", default=True),
+        "ambiguity_range_cycles": Key("float", default=1e6, min=0, max=1e8),
+        "cycle_slip_rate_per_sat_h": Key("float", default=0.0, min=0, scale=1.0 / 3600.0,
+                                         si_name="cycle_slip_rate"),
+        "cycle_slip_lli_fraction": Key("float", default=0.5, min=0, max=1.0),
     },
     "star_tracker": {
         "enabled": Key("bool", default=True),
@@ -168,8 +176,8 @@ _SCHEMA: dict[str, dict[str, Key]] = {
 _OPTIONAL_SECTIONS = {"star_camera", "gnss", "star_tracker", "imu", "gnss.observations"}
 #: Sensor sections switched off when absent or ``enabled = false``: their required keys are then not required.
 _SWITCHED_SECTIONS = ("imu", "gnss", "star_tracker", "gnss.observations")
-#: Observation types the simulator writes (RINEX 2 codes); carrier phase (L1, L2) is not simulated yet.
-OBSERVATION_SIGNALS = ("C1", "P1", "P2", "D1", "D2", "S1", "S2")
+#: Observation types the simulator writes (RINEX 2 codes).
+OBSERVATION_SIGNALS = ("C1", "P1", "P2", "D1", "D2", "S1", "S2", "L1", "L2")
 _OUTAGE_KEYS = {"start_s": Key("float", min=0), "end_s": Key("float", min=0),
                 "sensors": Key("strlist", default=("gnss", "star_tracker"))}
 _OUTAGE_SENSORS = ("gnss", "star_tracker")
@@ -326,8 +334,7 @@ def _check_observations(path: Path, obs: Section, imu: Section, gnss: Section) -
     where = "[gnss.observations]"
     for code in obs.signals:
         if code not in OBSERVATION_SIGNALS:
-            hint = " (carrier phase is not simulated yet)" if code.startswith("L") else ""
-            _fail(path, f"{where}.signals", code, f"expected signals among {', '.join(OBSERVATION_SIGNALS)}{hint}")
+            _fail(path, f"{where}.signals", code, f"expected signals among {', '.join(OBSERVATION_SIGNALS)}")
     if len(set(obs.signals)) != len(obs.signals):
         _fail(path, f"{where}.signals", list(obs.signals), "a signal is listed twice")
     if not gnss.enabled:

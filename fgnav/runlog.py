@@ -20,7 +20,8 @@ Every time dataset ``t`` is float64 seconds since ``epoch_gps_s``. Groups, all o
   ``sigma``, ``hip``.
 - ``/initial``: the navigation system's initial estimate at t = 0 and its 1-sigma uncertainty.
 - ``/truth``: ``t``, ``r_eci``, ``v_eci``, ``q_ib``, ``w_ib_b``, ``gyro_bias``, ``accel_bias``, ``clock_bias`` (m),
-  ``clock_drift`` (m/s).
+  ``clock_drift`` (m/s); further truth (``Truth.extra``) as datasets or subgroups of columns, e.g. the simulated
+  carrier phase's ``phase_arcs``, ``phase_slips``, ``phase_arc`` and ``phase_windup_cycles`` (per /obs row).
 
 Measurements are absent where a sensor is out; nothing marks an outage but the missing rows.
 
@@ -489,6 +490,16 @@ class Truth:
     accel_bias: np.ndarray
     clock_bias: np.ndarray
     clock_drift: np.ndarray
+    #: Further truth an estimator must recover, by /truth name: an array, or a table (dict of equal-length
+    #: columns) written as a subgroup (simulated carrier phase: ``phase_arcs``, ``phase_slips``, ...).
+    extra: dict = field(default_factory=dict)
+
+
+def _extra_units(name: str) -> str:
+    """Units of a /truth extra column by its name: times in s, cycles, else 1."""
+    if name == "t" or name.startswith("t_"):
+        return "s"
+    return "cycles" if name.endswith("_cycles") or name in ("dn1", "dn2") else "1"
 
 
 @dataclass
@@ -568,6 +579,13 @@ def write_runlog(path: str | os.PathLike, log: RunLog) -> Path:
             write_dataset(g, "t", log.truth.t, "s")
             for name in _TRUTH_FIELDS:
                 write_dataset(g, name, getattr(log.truth, name), UNITS[name])
+            for name, value in log.truth.extra.items():
+                if isinstance(value, dict):
+                    sub = g.create_group(name)
+                    for column, data in value.items():
+                        write_dataset(sub, column, data, _extra_units(column))
+                else:
+                    write_dataset(g, name, value, _extra_units(name))
     return path
 
 
@@ -629,7 +647,13 @@ def read_runlog(path: str | os.PathLike, load_truth: bool = True) -> RunLog:
                 width = {"q_ib": 4, "clock_bias": 0, "clock_drift": 0}.get(name, 3)
                 shape = (len(t),) if width == 0 else (len(t), width)
                 fields[name] = read_array(path, g, name, lambda s, shape=shape: s == shape, str(shape))
-            log.truth = Truth(**fields)
+            extra = {}
+            for name in g:
+                if name == "t" or name in _TRUTH_FIELDS:
+                    continue
+                item = g[name]
+                extra[name] = ({k: v[()] for k, v in item.items()} if isinstance(item, h5py.Group) else item[()])
+            log.truth = Truth(**fields, extra=extra)
     return log
 
 

@@ -3,8 +3,9 @@
 A run is a pure function of (scenario, seed): one ``numpy.random.SeedSequence`` per run, and every
 stochastic source draws from its own child stream (fixed slots below), so adding a sensor never changes
 another sensor's noise. Order of work: truth orbit (20x20 field), truth attitude (LVLH hold), IMU (eq. 9),
-star tracker, GNSS receiver (eqs. 1-2), GNSS observation records (dual-frequency code, Doppler, C/N0:
-:mod:`fgnav.gnss.observables`), outages (rows removed), the navigation system's initial estimate.
+star tracker, GNSS receiver (eqs. 1-2), GNSS observation records (dual-frequency code, carrier
+phase with arcs, slips and wind-up, Doppler, C/N0: :mod:`fgnav.gnss.observables`; the phase's arcs, slips
+and wind-up go to ``/truth``), outages (rows removed), the navigation system's initial estimate.
 
 Sensors are switched off by leaving their table out or ``enabled = false``. With an IMU the truth is
 sampled at the IMU rate; without one (a free-flying GPS-only satellite) at ``[run].truth_rate_hz``. The
@@ -207,14 +208,14 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     bar.step("obs")
 
     t1 = time.perf_counter()
-    obs_log = products = None
+    obs_log = products = phase_truth = None
     if sc.observations.enabled:
         if gnss_log is None:
             from fgnav.gnss.receiver import simulate_clock
 
             clock_bias, clock_drift = simulate_clock(t_imu, _gnss_spec(sc),
                                                      np.random.default_rng(streams[_STREAM_OBS_CLOCK]))
-        obs_log, products, clock_bias = _simulate_observations(
+        obs_log, products, clock_bias, phase_truth = _simulate_observations(
             sc, epoch, t_imu, orbit, q_ib, w_ib_b, clock_bias, clock_drift, earth, source,
             np.random.default_rng(streams[_STREAM_OBS]))
         counts = np.unique(obs_log.t, return_counts=True)[1]
@@ -230,7 +231,7 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     truth = Truth(t=t_imu, r_eci=orbit.r_eci, v_eci=orbit.v_eci, q_ib=q_ib, w_ib_b=w_ib_b,
                   gyro_bias=zeros if imu is None else imu.gyro_bias,
                   accel_bias=zeros if imu is None else imu.accel_bias, clock_bias=clock_bias,
-                  clock_drift=clock_drift)
+                  clock_drift=clock_drift, extra=phase_truth or {})
     imu_log = None
     if imu is not None:
         imu_spec_log = runlog.ImuSpec(
@@ -315,7 +316,8 @@ def _ephemeris_datasets(source, source_name: str):
 
 
 def _simulate_observations(sc, epoch, t_truth, orbit, q_ib, w_ib_b, clock_bias, clock_drift, earth, source, rng):
-    """The /obs records and the /gnss/products table; returns (ObsLog, products, steered truth clock bias)."""
+    """The /obs records and the /gnss/products table; returns (ObsLog, products, steered truth clock bias,
+    carrier-phase truth tables for /truth or None)."""
     from fgnav.gnss.observables import GAMMA_L1_L2, ObservationSpec, simulate_observations
     from fgnav.gnss.products import SatelliteProducts
 
@@ -335,13 +337,18 @@ def _simulate_observations(sc, epoch, t_truth, orbit, q_ib, w_ib_b, clock_bias, 
     m = len(out["t"])
     obs = ObsLog(
         t=out["t"], t_tag=out["t_tag"], system=np.full(m, ord("G"), dtype=np.uint8), prn=out["prn"],
-        values=out["values"], ssi=out["ssi"],
+        values=out["values"], ssi=out["ssi"], lli=out["lli"],
         spec=runlog.ObsSpec(antenna_offset_b=np.asarray(sc.gnss.lever_arm_b, float), attitude_model="lvlh",
                             time_tags=spec.time_tags, interval_s=spec.interval_s),
         info={"receiver": "fgnav.sim", "signals": ",".join(spec.signals),
               "code_sigma_model": "sigma_zenith / sin(max(elevation, floor))",
-              "clock_steps": int(out["clock"].step_t.size)})
-    return obs, products, out["clock_bias_truth"]
+              "clock_steps": int(out["clock"].step_t.size),
+              **({} if out["phase_truth"] is None else {
+                  "phase_sigma_model": "sigma_zenith / sin(max(elevation, floor)) per frequency",
+                  "phase_windup": int(spec.phase_windup),
+                  "phase_arcs": int(out["phase_truth"]["phase_arcs"]["prn"].size),
+                  "cycle_slips": int(out["phase_truth"]["phase_slips"]["t"].size)})})
+    return obs, products, out["clock_bias_truth"], out["phase_truth"]
 
 
 def _initial_estimate(sc, orbit, q_ib, clock_bias, clock_drift, rng) -> InitialState:
