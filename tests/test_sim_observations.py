@@ -205,7 +205,8 @@ def test_gps_only_log_has_no_imu_and_no_star_and_reads_back(gps_run):
     with h5py.File(gps_run) as h5:
         assert "imu" not in h5 and "star" not in h5 and "obs" in h5
         assert "t" not in h5["gnss"], "no single-frequency /gnss records without an IMU"
-        assert set(h5["obs/values"]) == {"C1", "P1", "P2", "D1", "D2", "S1", "S2"}
+        assert set(h5["obs/values"]) == {"C1", "P1", "P2", "D1", "D2", "S1", "S2", "L1", "L2"}
+        assert set(h5["obs/lli"]) == {"L1", "L2"}
     log = read_runlog(gps_run)
     assert log.imu is None and log.star is None and log.gnss is None
     assert log.obs.spec.attitude_model == "lvlh" and log.obs.spec.interval_s == 10.0
@@ -226,14 +227,14 @@ def _write(tmp_path: Path, text: str) -> Path:
     return path
 
 
-def test_scenario_refuses_phase_and_receiver_tags_under_an_imu(tmp_path):
+def test_scenario_refuses_unknown_signals_and_receiver_tags_under_an_imu(tmp_path):
     from fgnav.config import load_scenario
     from fgnav.errors import FgnavInputError
 
     text = SCENARIO.read_text()
-    with pytest.raises(FgnavInputError, match=r"signals = 'L1'.*carrier phase is not simulated yet"):
-        load_scenario(_write(tmp_path, text.replace('signals = ["C1", "P1", "P2", "D1", "D2", "S1", "S2"]',
-                                                     'signals = ["C1", "L1"]')))
+    with pytest.raises(FgnavInputError, match=r"signals = 'L5': expected signals among C1, .*L1, L2"):
+        load_scenario(_write(tmp_path, text.replace('signals = ["C1", "P1", "P2", "D1", "D2", "S1", "S2", "L1", "L2"]',
+                                                     'signals = ["C1", "L5"]')))
     with pytest.raises(FgnavInputError, match=r"unknown key \[gnss.observations\].snr_l3_base_dbhz = 3.0; did you"):
         load_scenario(_write(tmp_path, text.replace("interval_s = 10.0", "interval_s = 10.0\nsnr_l3_base_dbhz = 3.0")))
     paper = (SCENARIO.parent / "lu2011_continuous.toml").read_text()
