@@ -287,3 +287,16 @@ def test_one_missing_epoch_starts_a_new_arc_flagged_on_re_acquisition():
     assert np.array_equal(arcs.arc, [0, 0, 0, 2, 0, 2, 2, 1, 2, 1, 2])
     assert np.array_equal(arcs.restart, [False] * 7 + [True] + [False] * 3)
     assert np.array_equal(np.flatnonzero(arcs.first), [0, 3, 7])
+
+
+def test_phase_keys_are_read_in_si_and_bounded(tmp_path):
+    from fgnav.errors import FgnavInputError
+    from fgnav.gnss.observables import ObservationSpec
+
+    spec = ObservationSpec.from_section(load_scenario(SCENARIO).observations.values)
+    assert spec.cycle_slip_rate == pytest.approx(0.5 / 3600.0) and spec.cycle_slip_lli_fraction == 0.5
+    assert spec.l1_sigma_zenith == spec.l2_sigma_zenith == 0.002 and spec.phase_windup
+    assert "L1" in spec.signals and "L2" in spec.signals
+    assert ObservationSpec().cycle_slip_rate == 0.0, "slips are off unless a scenario asks for them"
+    with pytest.raises(FgnavInputError, match=r"cycle_slip_lli_fraction = 1.5"):
+        load_scenario(_scenario(tmp_path, "bad", **{"cycle_slip_lli_fraction = 0.3": "cycle_slip_lli_fraction = 1.5"}))
