@@ -45,12 +45,13 @@ _MAY_BE_NAN = ("sigma_r", "sigma_v", "sigma_att", "clock_bias", "clock_drift")
 #: ``cov_asymmetry``, ``cov_condition``) and per measurement (``meas_t``, ``meas_prn``, ``meas_kind``
 #: (:class:`MeasKind`), ``meas_status`` (:class:`MeasStatus`), ``meas_nis``, ``meas_residual``, ``meas_weight``,
 #: and, optional (those of ``OPTIONAL_MONITOR_FIELDS``), ``meas_elevation`` (rad, of the satellite seen from the
-#: estimated receiver position, for residuals against elevation).
+#: estimated receiver position, for residuals against elevation) and ``meas_arc`` (the carrier-phase arc of a
+#: CARRIER_PHASE row, -1 for other rows).
 MONITOR_FIELDS = ("t", "n_gnss_used", "n_gnss_rejected", "star_used", "cov_min_eig", "cov_asymmetry",
                   "cov_condition", "meas_t", "meas_prn", "meas_kind", "meas_status", "meas_nis", "meas_residual",
-                  "meas_weight", "meas_elevation")
+                  "meas_weight", "meas_elevation", "meas_arc")
 #: Monitor fields an estimator may leave out.
-OPTIONAL_MONITOR_FIELDS = ("meas_elevation",)
+OPTIONAL_MONITOR_FIELDS = ("meas_elevation", "meas_arc")
 
 
 class MeasKind(IntEnum):
@@ -60,6 +61,7 @@ class MeasKind(IntEnum):
     PSEUDORANGE_RATE = 1
     STAR = 2
     STAR_VECTOR = 3
+    CARRIER_PHASE = 4
 
 
 class MeasStatus(IntEnum):

@@ -78,7 +78,7 @@ def _run_ekf(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bo
         if live is not None:
             live.close()
         return run_orbit_ekf(runlog_path, config.options("ekf"), config.options("orbit"), config.options("spp"),
-                             rts="ekf-rts" in spec.yields)
+                             config.options("phase"), config.options("arcs"), rts="ekf-rts" in spec.yields)
     from fgnav.baselines.ekf import run_ekf
 
     return run_ekf(runlog_path, config.options("ekf"), rts="ekf-rts" in spec.yields, progress=progress, live=live)
@@ -91,7 +91,7 @@ def _run_batch(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: 
         if spec.use_star_vectors:
             _refuse_online_free_fall(spec, runlog_path)
         return run_orbit_batch(runlog_path, config.options("orbit"), config.options("smoother"),
-                               config.options("spp"))
+                               config.options("spp"), config.options("phase"), config.options("arcs"))
     from fgnav.smoother import run_batch
 
     return run_batch(runlog_path, config.options("smoother"), progress=progress, live=live)
@@ -112,9 +112,9 @@ def _run_incremental(spec: MethodSpec, runlog_path: str, config: NavConfig, prog
             live.close()
         if "isam2" in spec.sections:
             return run_orbit_isam2(runlog_path, config.options("orbit"), config.options("isam2"),
-                                   config.options("spp"))
+                                   config.options("spp"), config.options("phase"), config.options("arcs"))
         return run_orbit_fixedlag(runlog_path, config.options("orbit"), config.options("fixedlag"),
-                                  config.options("spp"))
+                                  config.options("spp"), config.options("phase"), config.options("arcs"))
     from fgnav.smoother import run_fixedlag, run_isam2
 
     if "isam2" in spec.sections:
@@ -125,8 +125,8 @@ def _run_incremental(spec: MethodSpec, runlog_path: str, config: NavConfig, prog
 
 
 #: A log without an IMU and with GNSS observations is flown on orbit dynamics: the free-fall estimators read
-#: ``[orbit]`` and ``[spp]`` (screening) beside their own section.
-_FREE_FALL = ("orbit", "spp")
+#: ``[orbit]``, ``[spp]`` (screening), ``[phase]`` and ``[arcs]`` (carrier phase) beside their own section.
+_FREE_FALL = ("orbit", "spp", "phase", "arcs")
 _EKF = ("ekf",)
 _ISAM2 = ("smoother", "isam2")
 

@@ -32,6 +32,8 @@ SECTION_CLASSES: dict[str, tuple[str, str]] = {
     "fixedlag": ("fgnav.smoother.options", "FixedLagOptions"),
     "orbit": ("fgnav.gnssobs.options", "OrbitOptions"),
     "spp": ("fgnav.gnssobs.spp", "SppOptions"),
+    "phase": ("fgnav.gnssobs.options", "PhaseOptions"),
+    "arcs": ("fgnav.gnssobs.arcs", "ArcOptions"),
 }
 
 _PROBABILITY = Key("float", positive=True, max=1.0)
@@ -75,6 +77,17 @@ BOUNDS: dict[str, dict[str, Key]] = {
         "sigma_floor": _POSITIVE, "sigma_horizon": _POSITIVE, "fde_probability": _PROBABILITY,
         "min_satellites_fde": Key("int", min=5), "max_exclusions": Key("int", min=0), "arc_gap_s": _POSITIVE,
         "arc_bias_sigma": _POSITIVE, "arc_min_rows": _COUNT,
+    },
+    "phase": {
+        "use": Key("str", choices=("auto", "on", "off")), "phase_sigma_floor": _POSITIVE,
+        "phase_sigma_horizon": _NON_NEGATIVE,
+        "correlation_s": _NON_NEGATIVE, "gate_sigma": _POSITIVE, "huber_k": _POSITIVE,
+        "ambiguity_sigma_m": _POSITIVE,
+    },
+    "arcs": {
+        "max_gap_s": _POSITIVE, "gf_threshold_m": _POSITIVE, "gf_sigma_factor": _NON_NEGATIVE, "gf_window": _COUNT,
+        "gf_degree": Key("int", min=0), "gf_scatter_epochs": _COUNT, "mw_threshold_cycles": _POSITIVE,
+        "mw_sigma_factor": _NON_NEGATIVE, "min_arc_epochs": _COUNT,
     },
 }
 

@@ -4,7 +4,8 @@ precise orbit (the shared data beside the repository; skipped without it).
 The import recipe scenarios/grace_b_2010-07-27.toml names the files. The whole day is imported once; the
 estimators run on its first three hours here (the full 00:00-12:00 figures come from
 ``fgnav compare scenarios/grace_b_2010-07-27.toml``). Bounds are the issue's targets for the whole window,
-which the first three hours must meet too: spp about 0.8-1.0 m, ekf <= 0.6 m, batch <= 0.3 m (3-D RMS).
+which the first three hours must meet too: from the code alone spp about 0.8-1.0 m, ekf <= 0.6 m, batch
+<= 0.3 m; with the carrier phase ekf <= 0.25 m, batch <= 0.10 m (3-D RMS).
 """
 
 from __future__ import annotations
@@ -16,9 +17,10 @@ import numpy as np
 import pytest
 
 from fgnav.baselines.ekf.orbit_filter import run_orbit_ekf
-from fgnav.estimate import MeasStatus
+from fgnav.estimate import MeasKind, MeasStatus
 from fgnav.evaluate.reference import read_reference
 from fgnav.evaluate.reference_metrics import evaluate_against_reference
+from fgnav.gnssobs.options import PhaseOptions
 from fgnav.gnssobs.prepared import prepare_code
 from fgnav.gnssobs.spp_method import run_spp
 from fgnav.importer import build_runlog
@@ -61,11 +63,45 @@ def reference(recipe, day):
 
 @pytest.fixture(scope="module")
 def estimates(recipe, first_hours):
+    """The code alone (the carrier phase left out)."""
     orbit, spp = recipe.nav.options("orbit"), recipe.nav.options("spp")
+    code_only = PhaseOptions(use="off")
     out = dict(run_spp(first_hours, spp, orbit))
-    out.update(run_orbit_ekf(first_hours, recipe.nav.options("ekf"), orbit, spp))
-    out.update(run_orbit_batch(first_hours, orbit, SmootherOptions(), spp))
+    out.update(run_orbit_ekf(first_hours, recipe.nav.options("ekf"), orbit, spp, code_only))
+    out.update(run_orbit_batch(first_hours, orbit, SmootherOptions(), spp, code_only))
     return out
+
+
+@pytest.fixture(scope="module")
+def phase_estimates(recipe, first_hours):
+    """Code and carrier phase, the recipe's configuration (the phase is on by default)."""
+    nav = recipe.nav
+    orbit, spp, phase, arcs = (nav.options(s) for s in ("orbit", "spp", "phase", "arcs"))
+    out = dict(run_orbit_ekf(first_hours, nav.options("ekf"), orbit, spp, phase, arcs))
+    out.update(run_orbit_batch(first_hours, orbit, SmootherOptions(), spp, phase, arcs))
+    return out
+
+
+@pytest.mark.parametrize("method, bound_m", [("ekf", 0.25), ("batch", 0.10)])
+def test_carrier_phase_orbit_accuracy_against_the_precise_orbit(phase_estimates, reference, method, bound_m):
+    est = phase_estimates[method]
+    assert est.attrs["carrier_phase"]
+    metrics, _ = evaluate_against_reference(est, reference, "POD", window=(0.0, CUT_S))
+    rms = metrics["all"]["pos_rms_m"][3]
+    assert rms < bound_m, f"{method} with phase: 3-D RMS {rms:.3f} m over the first 3 h (bound {bound_m} m)"
+
+
+def test_carrier_phase_residuals_are_centimetres_and_every_arc_has_its_ambiguity(phase_estimates):
+    est = phase_estimates["batch"]
+    mon = est.monitor
+    phase = mon["meas_kind"] == MeasKind.CARRIER_PHASE
+    used = phase & (mon["meas_status"] == MeasStatus.USED)
+    assert np.count_nonzero(used) > 0.97 * np.count_nonzero(phase)
+    # 4.5 cm against the POD orbit (the 15-min clock interpolation); the fit absorbs a little of it
+    assert 0.02 < np.sqrt(np.mean(mon["meas_residual"][used] ** 2)) < 0.05
+    arcs = np.unique(mon["meas_arc"][phase])
+    sigma = np.asarray(est.attrs["ambiguity_sigma_m"])
+    assert np.isfinite(sigma[arcs]).all() and np.median(sigma[arcs]) < 0.1
 
 
 def test_import_keeps_every_record_and_finds_gps_time_tags(day):
@@ -136,3 +172,41 @@ def test_rinex_clocks_replace_the_sp3_clocks_with_relativity(day):
     d = d[np.isfinite(d)]
     assert d.size > 15000
     assert np.sqrt(np.mean(d**2)) < 0.05 and np.max(np.abs(d)) < 0.3
+
+
+def _phase_residual_rms(log, reference, windup: bool, sign: float = 1.0) -> float:
+    """RMS of GRACE-B's iono-free phase against the POD orbit after one clock per epoch and one constant per
+    arc are removed (alternating means), with the wind-up modelled with ``sign`` or left out."""
+    from fgnav.gnssobs.options import OrbitOptions
+    from fgnav.gnssobs.phase import prepare_phase
+
+    code = prepare_code(log, None, OrbitOptions(code_time_offset_s=1.7e-5))
+    ph = prepare_phase(log, code, PhaseOptions(windup=windup))
+    r, v = reference.at(ph.t)
+    ok = np.flatnonzero(np.all(np.isfinite(r), axis=1))
+    r_rows, v_rows = np.tile(r[ok[0]], (len(ph), 1)), np.tile(v[ok[0]], (len(ph), 1))
+    r_rows[ok], v_rows[ok] = r[ok] - v[ok] * ph.dt_state[ok, None], v[ok]
+    ph.refresh(code, r_rows, v_rows)
+    rng = np.linalg.norm(ph.sat_pos - ph.antenna_positions(code, r_rows, v_rows), axis=1)
+    res = (ph.y + (1.0 - sign) * ph.windup_m - rng)[ok]
+    arc, epoch = ph.arc[ok], ph.epoch[ok]
+    keep = np.isfinite(res)
+    res, arc, epoch = res[keep], arc[keep], epoch[keep]
+    clock = np.zeros(epoch.max() + 1)
+    for _ in range(30):
+        n = np.bincount(arc, res - clock[epoch]) / np.maximum(np.bincount(arc), 1)
+        clock = np.bincount(epoch, res - n[arc], len(clock)) / np.maximum(np.bincount(epoch, minlength=len(clock)), 1)
+    return float(np.sqrt(np.mean((res - n[arc] - clock[epoch]) ** 2)))
+
+
+def test_phase_windup_with_its_sign_brings_the_phase_closer_to_the_precise_orbit(day, reference):
+    """Over 00:00-12:00 the modelled wind-up lowers the phase residuals against the POD orbit and with its sign
+    reversed raises them (a small effect on this geometry: centimetres of wind-up change per arc against the
+    4.5 cm of the clock interpolation: 4.262 cm with it, 4.265 cm without, 4.291 cm reversed; over the first 3 h
+    alone the order of the first two is not seen)."""
+    with_windup = _phase_residual_rms(day, reference, True)
+    without = _phase_residual_rms(day, reference, False)
+    reversed_sign = _phase_residual_rms(day, reference, True, sign=-1.0)
+    print(f"phase residual RMS: {with_windup:.5f} m with wind-up, {without:.5f} without, {reversed_sign:.5f} reversed")
+    assert 0.03 < with_windup < 0.06
+    assert with_windup < without < reversed_sign

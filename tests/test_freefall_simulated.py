@@ -1,6 +1,7 @@
 """Free-fall orbit determination on simulated GPS-only logs, against the simulator's truth.
 
-The scenario (scenarios/leo_gps_only.toml cut to one hour): a GRACE-like orbit, dual-frequency code in
+The code alone (the carrier phase of the log left out). The scenario (scenarios/leo_gps_only.toml cut to one
+hour): a GRACE-like orbit, dual-frequency code in
 receiver time with millisecond clock steps, a topside ionosphere, P1-C1 biases, drag in the truth. The
 estimators are told the truth's gravity model (degree 20, no tides) and the simulated code noise
 (sigma = 0.1 m / sin e per signal, 2.98x in the iono-free combination, white); what they must get right
@@ -18,7 +19,7 @@ from scenario_cuts import cut_scenario
 from fgnav.baselines.ekf.orbit_filter import run_orbit_ekf
 from fgnav.evaluate.consistency import effective_samples, nees_bounds_effective
 from fgnav.evaluate.metrics import navigation_errors, nees_samples
-from fgnav.gnssobs.options import OrbitOptions
+from fgnav.gnssobs.options import OrbitOptions, PhaseOptions
 from fgnav.gnssobs.spp import SppOptions
 from fgnav.gnssobs.spp_method import run_spp
 from fgnav.runlog import read_runlog
@@ -29,6 +30,8 @@ from fgnav.smoother.orbit_incremental import run_orbit_fixedlag, run_orbit_isam2
 
 ORBIT = OrbitOptions(geopotential_degree=20, solid_tides=False, empirical_sigma_along=3e-7, code_correlation_s=0.0)
 SPP = SppOptions(sigma_floor=1e-3, sigma_horizon=0.298)
+#: The code alone (the log also has carrier phase: tests/test_freefall_phase_simulated.py).
+CODE_ONLY = PhaseOptions(use="off")
 
 
 @pytest.fixture(scope="module")
@@ -43,10 +46,10 @@ def sim_log(tmp_path_factory):
 @pytest.fixture(scope="module")
 def estimates(sim_log):
     out = dict(run_spp(sim_log, SPP, ORBIT))
-    out.update(run_orbit_ekf(sim_log, None, ORBIT, SPP, rts=True))
-    out.update(run_orbit_batch(sim_log, ORBIT, SmootherOptions(), SPP))
-    out.update(run_orbit_isam2(sim_log, ORBIT, None, SPP))
-    out.update(run_orbit_fixedlag(sim_log, ORBIT, None, SPP))
+    out.update(run_orbit_ekf(sim_log, None, ORBIT, SPP, CODE_ONLY, rts=True))
+    out.update(run_orbit_batch(sim_log, ORBIT, SmootherOptions(), SPP, CODE_ONLY))
+    out.update(run_orbit_isam2(sim_log, ORBIT, None, SPP, CODE_ONLY))
+    out.update(run_orbit_fixedlag(sim_log, ORBIT, None, SPP, CODE_ONLY))
     return out
 
 
@@ -129,7 +132,7 @@ def test_the_batch_recovers_the_antenna_offset_it_was_not_told(sim_log):
     obs = with_values(sim_log.obs, spec=with_values(sim_log.obs.spec, antenna_offset_b=np.zeros(3)))
     log = with_values(sim_log, obs=obs)
     orbit = with_values(ORBIT, estimate_antenna_offset=True, antenna_offset_sigma_m=1.0)
-    est = run_orbit_batch(log, orbit, SmootherOptions(), SPP)["batch"]
+    est = run_orbit_batch(log, orbit, SmootherOptions(), SPP, CODE_ONLY)["batch"]
     offset, sigma = np.array(est.attrs["antenna_offset_b"]), np.array(est.attrs["antenna_offset_sigma_b"])
     assert sigma[2] < 0.1 and abs(offset[2] - (-0.45)) < 3 * sigma[2]
     assert abs(offset[1]) < 3 * sigma[1]

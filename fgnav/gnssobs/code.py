@@ -51,7 +51,7 @@ class CodeRows:
         return len(self.t)
 
 
-def _first_column(obs: ObsLog, codes: tuple[str, ...]) -> np.ndarray | None:
+def first_column(obs: ObsLog, codes: tuple[str, ...]) -> np.ndarray | None:
     """The first of ``codes`` the log has, filled row-wise from the others where it is NaN."""
     out = None
     for code in codes:
@@ -69,9 +69,9 @@ def iono_free_code(obs: ObsLog, p1c1_m: np.ndarray | None = None, pair: str = "a
         raise FgnavInputError(f"code pair {pair!r} is not one of {', '.join(PAIRS)}")
     n = len(obs)
     gps = obs.gps_rows()
-    p1 = _first_column(obs, P1_CODES)
-    ca = _first_column(obs, CA_CODES)
-    p2 = _first_column(obs, P2_CODES)
+    p1 = first_column(obs, P1_CODES)
+    ca = first_column(obs, CA_CODES)
+    p2 = first_column(obs, P2_CODES)
     nan = np.full(n, np.nan)
     p1 = nan if p1 is None else p1
     ca = nan if ca is None else ca

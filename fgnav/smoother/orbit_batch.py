@@ -31,24 +31,31 @@ import numpy as np
 from fgnav.attitude import orbit_frame_attitude
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate, MeasStatus
+from fgnav.gnssobs.arcs import ArcOptions
 from fgnav.gnssobs.dynamics import force_model
-from fgnav.gnssobs.options import OrbitOptions
-from fgnav.gnssobs.output import orbit_estimate
+from fgnav.gnssobs.options import OrbitOptions, PhaseOptions
+from fgnav.gnssobs.output import ambiguity_attrs, orbit_estimate
+from fgnav.gnssobs.phase import PreparedPhase, prepare_phase
 from fgnav.gnssobs.prepared import PreparedCode, centre_of_mass_from_antenna, prepare_code
 from fgnav.gnssobs.spp import SppOptions
 from fgnav.runlog import RunLog, read_runlog
 from fgnav.smoother.options import SmootherOptions
 from fgnav.smoother.orbit_factors import (
     OFFSET_KEY,
+    ambiguity_key,
+    ambiguity_prior,
     clock_key,
     clock_prior,
     clock_walk,
     code_factor,
     code_residuals,
+    code_weights,
     dynamics_factor,
     dynamics_rows,
     marginal_covariances,
-    robust_weights,
+    phase_factors,
+    phase_residuals,
+    phase_weights,
     state_key,
     state_prior,
 )
@@ -58,8 +65,11 @@ class OrbitGraph:
     """The linearised graph over the epochs of prepared code rows (module docstring)."""
 
     def __init__(self, prepared: PreparedCode, orbit: OrbitOptions, smoother: SmootherOptions,
-                 epoch_gps_s: int) -> None:
-        self.p, self.orbit, self.opt = prepared, orbit, smoother
+                 epoch_gps_s: int, phase: PreparedPhase | None = None) -> None:
+        self.p, self.orbit, self.opt, self.ph = prepared, orbit, smoother, phase
+        if phase is not None and orbit.estimate_antenna_offset:
+            raise FgnavInputError("[orbit] estimate_antenna_offset = true is not available with the carrier phase "
+                                  "(set [phase] use = 'off' to estimate it from the code)")
         spp = prepared.spp
         valid = np.flatnonzero(spp.valid)
         if valid.size < 3:
@@ -86,6 +96,37 @@ class OrbitGraph:
         self.residual = np.full(len(self.rows), np.nan)
         self.sigma_scale = np.sqrt(orbit.code_variance_inflation(prepared.interval_s))
         self.offset_prior = np.asarray(prepared.antenna_offset_b, dtype=float).copy()
+        if phase is not None:
+            self._init_phase(phase)
+
+    def _init_phase(self, ph: PreparedPhase) -> None:
+        """Phase rows on the graph's epochs, their ambiguities at the a-priori values, weights 1."""
+        self.ph_rows = np.flatnonzero((ph.epoch >= self.first) & (ph.epoch <= self.last))
+        self.ph_epoch = ph.epoch[self.ph_rows] - self.first
+        self.N = ph.n_init.copy()
+        self.ph_weight = np.ones(len(self.ph_rows))
+        self.ph_status = np.full(len(self.ph_rows), int(MeasStatus.USED))
+        self.ph_residual = np.full(len(self.ph_rows), np.nan)
+        self.ph_sigma_scale = np.sqrt(ph.options.variance_inflation(self.p.interval_s))
+        self.arcs_used = np.unique(ph.arc[self.ph_rows])
+
+    def _phase_factors(self, graph: gtsam.GaussianFactorGraph, reweight: bool) -> None:
+        ph, rows = self.ph, self.ph_rows
+        S = np.hstack([self.X, self.A])[self.ph_epoch]
+        res, u = phase_residuals(self.p, ph, rows, S, self.B[self.ph_epoch], self.N[ph.arc[rows]])
+        self.ph_residual = res
+        sigma = ph.sigma[rows] * self.ph_sigma_scale
+        if reweight:
+            self.ph_weight, self.ph_status = phase_weights(ph.options, res / sigma)
+        finite = np.isfinite(res) & np.isfinite(sigma)
+        self.ph_weight = np.where(finite, self.ph_weight, 0.0)
+        self.ph_status = np.where(finite, self.ph_status, int(MeasStatus.UNUSED))
+        use = np.flatnonzero(self.ph_weight > 0)
+        phase_factors(graph, self.ph_epoch[use], ph.arc[rows[use]], u[use], ph.dt_state[rows[use]],
+                      np.sqrt(self.ph_weight[use]) / sigma[use], res[use])
+        sigma_n = ph.options.ambiguity_sigma_m
+        for a in self.arcs_used:
+            graph.add(ambiguity_prior(int(a), sigma_n, float(ph.n_init[a]), float(self.N[a])))
 
     def _dynamics_factors(self, graph: gtsam.GaussianFactorGraph) -> None:
         S = np.hstack([self.X, self.A])
@@ -100,7 +141,7 @@ class OrbitGraph:
         self.residual = res
         sigma = p.sigma[rows] * self.sigma_scale
         if reweight:
-            self.weight, self.status = robust_weights(self.orbit, res / sigma, p.screened[rows])
+            self.weight, self.status = code_weights(self.orbit, res / sigma, p.screened[rows])
         finite = np.isfinite(res) & np.isfinite(sigma)
         self.weight = np.where(finite, self.weight, 0.0)
         self.status = np.where(finite, self.status, int(MeasStatus.UNUSED))
@@ -138,6 +179,8 @@ class OrbitGraph:
         self._prior_factors(graph)
         self._dynamics_factors(graph)
         self._code_factors(graph, reweight)
+        if self.ph is not None:
+            self._phase_factors(graph, reweight)
         return graph
 
     def apply(self, delta: gtsam.VectorValues) -> float:
@@ -151,6 +194,9 @@ class OrbitGraph:
         self.B += dB
         if self.orbit.estimate_antenna_offset:
             self.p.antenna_offset_b = self.p.antenna_offset_b + delta.at(OFFSET_KEY)
+        if self.ph is not None:
+            for a in self.arcs_used:
+                self.N[a] += delta.at(ambiguity_key(int(a)))[0]
         return float(np.max(np.abs(dX[:, :3])))
 
     def refresh_satellites(self) -> None:
@@ -163,6 +209,11 @@ class OrbitGraph:
         bad = ~np.all(np.isfinite(r_ant), axis=1)
         r_ant[bad] = self.X[0, :3]
         p.refresh(r_ant)
+        if self.ph is not None:
+            X = np.full((len(self.ph), 6), np.nan)
+            X[self.ph_rows] = self.X[self.ph_epoch]
+            X[~np.all(np.isfinite(X), axis=1)] = self.X[0]
+            self.ph.refresh(p, X[:, :3], X[:, 3:])
 
     def covariances(self, tree: gtsam.GaussianBayesTree) -> np.ndarray:
         """Marginal covariances of [r, v] at every epoch from the QR-eliminated Bayes tree (the whitened
@@ -170,9 +221,10 @@ class OrbitGraph:
         return marginal_covariances(tree, [state_key(j) for j in range(len(self.t))])[:, :6, :6]
 
 
-def solve_orbit(prepared: PreparedCode, orbit: OrbitOptions, smoother: SmootherOptions, epoch_gps_s: int):
+def solve_orbit(prepared: PreparedCode, orbit: OrbitOptions, smoother: SmootherOptions, epoch_gps_s: int,
+                phase: PreparedPhase | None = None):
     """Gauss-Newton over the whole log; returns the graph object (states, covariances, row outcomes)."""
-    g = OrbitGraph(prepared, orbit, smoother, epoch_gps_s)
+    g = OrbitGraph(prepared, orbit, smoother, epoch_gps_s, phase)
     g.iterations = 0
     for it in range(smoother.outer_iterations + 1):
         graph = g.linearise(reweight=it > 0)
@@ -188,31 +240,48 @@ def solve_orbit(prepared: PreparedCode, orbit: OrbitOptions, smoother: SmootherO
     g.cov = g.covariances(tree)
     if orbit.estimate_antenna_offset:
         g.offset_cov = marginal_covariances(tree, [OFFSET_KEY])[0]
+    if phase is not None:
+        g.N_sigma = np.full(phase.n_arcs, np.nan)
+        g.N_sigma[g.arcs_used] = np.sqrt(marginal_covariances(tree, [ambiguity_key(int(a)) for a in g.arcs_used])
+                                         [:, 0, 0])
     return g
 
 
+def _row_outcomes(n: int, rows: np.ndarray, status: np.ndarray, residual: np.ndarray,
+                  weight: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-row monitor arrays of n rows, those of ``rows`` filled (the others UNUSED)."""
+    out = {name: np.full(n, np.nan) for name in ("residual", "weight")}
+    out["status"] = np.full(n, int(MeasStatus.UNUSED), np.int8)
+    out["status"][rows], out["residual"][rows], out["weight"][rows] = status, residual, weight
+    return out
+
+
 def run_orbit_batch(log_or_path: RunLog | str | os.PathLike, orbit: OrbitOptions | None = None,
-                    smoother: SmootherOptions | None = None, spp: SppOptions | None = None) -> dict[str, Estimate]:
-    """The free-fall batch smoother on a log with ``/obs`` and no ``/imu``: {"batch": Estimate}."""
+                    smoother: SmootherOptions | None = None, spp: SppOptions | None = None,
+                    phase: PhaseOptions | None = None, arcs: ArcOptions | None = None) -> dict[str, Estimate]:
+    """The free-fall batch smoother on a log with ``/obs`` and no ``/imu``: {"batch": Estimate}; with the
+    carrier phase when ``[phase] use`` says so (by default whenever the log has it)."""
     start = time.perf_counter()
     log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
     orbit = orbit or OrbitOptions()
     smoother = smoother or SmootherOptions()
     prepared = prepare_code(log, spp, orbit)
-    g = solve_orbit(prepared, orbit, smoother, log.epoch_gps_s)
-    rows = {name: np.full(len(prepared), np.nan) for name in ("residual", "weight")}
-    status = np.full(len(prepared), int(MeasStatus.UNUSED), np.int8)
-    status[g.rows], rows["residual"][g.rows], rows["weight"][g.rows] = g.status, g.residual, g.weight
-    rows["status"] = status
+    ph = prepare_phase(log, prepared, phase, arcs)
+    g = solve_orbit(prepared, orbit, smoother, log.epoch_gps_s, ph)
+    rows = _row_outcomes(len(prepared), g.rows, g.status, g.residual, g.weight)
     attrs = {"dynamics": f"EGM2008 {orbit.geopotential_degree}x{orbit.geopotential_degree}"
                          f"{' + Sun, Moon' if orbit.sun_moon else ''}", "outer_iterations": g.iterations,
-             "arcs_excluded": len(prepared.spp.arcs_excluded)}
+             "arcs_excluded": len(prepared.spp.arcs_excluded), "carrier_phase": ph is not None}
     if orbit.estimate_antenna_offset:
         attrs["antenna_offset_b"] = prepared.antenna_offset_b.tolist()
         attrs["antenna_offset_sigma_b"] = np.sqrt(np.diag(g.offset_cov)).tolist()
         attrs["antenna_offset_prior_b"] = g.offset_prior.tolist()
+    phase_rows = None
+    if ph is not None:
+        phase_rows = _row_outcomes(len(ph), g.ph_rows, g.ph_status, g.ph_residual, g.ph_weight)
+        attrs.update(ambiguity_attrs(ph, g.N, g.N_sigma))
     drift = np.gradient(g.B, g.t)
     est = orbit_estimate("batch", log.epoch_gps_s, prepared, g.t, g.X[:, :3], g.X[:, 3:], g.cov, g.B, drift, rows,
-                         attrs)
+                         attrs, ph, phase_rows)
     est.wall_time_s = time.perf_counter() - start
     return {"batch": est}

@@ -19,7 +19,8 @@ import numpy as np
 
 from fgnav.estimate import REJECT_WEIGHT, MeasStatus
 from fgnav.gnssobs.dynamics import interval_noise
-from fgnav.gnssobs.options import OrbitOptions
+from fgnav.gnssobs.options import OrbitOptions, PhaseOptions
+from fgnav.gnssobs.phase import PreparedPhase, antenna_at_phase
 from fgnav.gnssobs.prepared import PreparedCode
 from fgnav.orbitdet.propagate import propagate_intervals
 
@@ -40,6 +41,11 @@ def state_key(j: int) -> int:
 def clock_key(j: int) -> int:
     """Key of B_j."""
     return gtsam.symbol("b", j)
+
+
+def ambiguity_key(a: int) -> int:
+    """Key of the ambiguity N_a of phase arc a (m)."""
+    return gtsam.symbol("n", a)
 
 
 def dynamics_rows(model, orbit: OrbitOptions, t0: np.ndarray, dt: np.ndarray, start: np.ndarray,
@@ -74,16 +80,28 @@ def code_residuals(p: PreparedCode, rows: np.ndarray, S_rows: np.ndarray, B_rows
     return p.y[rows] - rng - B_rows, d / rng[:, None]
 
 
-def robust_weights(orbit: OrbitOptions, z: np.ndarray, screened: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Huber weights and statuses of standardised residuals ``z`` (NaN: unusable)."""
+def robust_weights(gate_sigma: float, huber_k: float, z: np.ndarray, screened: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Huber weights (threshold ``huber_k``) and statuses of standardised residuals ``z`` (NaN: unusable); rows
+    beyond ``gate_sigma`` or ``screened`` get weight 0 (GATED)."""
     finite = np.isfinite(z)
     z = np.where(finite, np.abs(z), np.inf)
-    gated = screened | (z > orbit.code_gate_sigma)
-    k = orbit.code_huber_k
-    weight = np.where(gated | ~finite, 0.0, np.where(z <= k, 1.0, k / np.maximum(z, 1e-12)))
+    gated = screened | (z > gate_sigma)
+    weight = np.where(gated | ~finite, 0.0, np.where(z <= huber_k, 1.0, huber_k / np.maximum(z, 1e-12)))
     status = np.where(gated, int(MeasStatus.GATED),
                       np.where(weight < REJECT_WEIGHT, int(MeasStatus.DOWNWEIGHTED), int(MeasStatus.USED)))
     return weight, np.where(finite, status, int(MeasStatus.UNUSED))
+
+
+def code_weights(orbit: OrbitOptions, z: np.ndarray, screened: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`robust_weights` of code rows with ``[orbit] code_gate_sigma`` and ``code_huber_k``."""
+    return robust_weights(orbit.code_gate_sigma, orbit.code_huber_k, z, screened)
+
+
+def phase_weights(phase: PhaseOptions, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`robust_weights` of phase rows with ``[phase] gate_sigma`` and ``huber_k`` (an undetected slip
+    leaves a step in an arc's residuals: its rows are down-weighted or gated instead of bending the orbit)."""
+    return robust_weights(phase.gate_sigma, phase.huber_k, z, np.zeros(z.shape, bool))
 
 
 def code_factor(j: int, u: np.ndarray, sqrt_info: np.ndarray, res: np.ndarray,
@@ -98,6 +116,37 @@ def code_factor(j: int, u: np.ndarray, sqrt_info: np.ndarray, res: np.ndarray,
         return gtsam.JacobianFactor(state_key(j), w * a_s, clock_key(j), w, sqrt_info * res, model)
     return gtsam.JacobianFactor(state_key(j), w * a_s, clock_key(j), w, OFFSET_KEY, w * offset_rows,
                                 sqrt_info * res, model)
+
+
+def phase_residuals(code: PreparedCode, ph: PreparedPhase, rows: np.ndarray, S_rows: np.ndarray,
+                    B_rows: np.ndarray, N_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals y - h (K,) and unit lines of sight (K,3) of phase ``rows`` at their epochs' states S_rows
+    (K,9), clocks B_rows and ambiguities N_rows (h = |s - r - v dt - R_ib l_b| + b + N)."""
+    r, v = S_rows[:, :3], S_rows[:, 3:6]
+    d = ph.sat_pos[rows] - antenna_at_phase(code, ph.dt_state[rows], r, v)
+    rng = np.linalg.norm(d, axis=1)
+    return ph.y[rows] - rng - B_rows - N_rows, d / rng[:, None]
+
+
+def phase_factors(graph, epoch: np.ndarray, arc: np.ndarray, u: np.ndarray, dt_state: np.ndarray,
+                  sqrt_info: np.ndarray, res: np.ndarray) -> None:
+    """One native factor per phase row on S_j, B_j and N_arc (``sqrt_info`` = sqrt(w) / sigma): Jacobian
+    [-u^T, -u^T dt_state, 0] on S_j, 1 on B_j and N_arc."""
+    a_s = np.zeros((len(u), 1, 9))
+    a_s[:, 0, :3] = -u * sqrt_info[:, None]
+    a_s[:, 0, 3:6] = -u * (dt_state * sqrt_info)[:, None]
+    one = sqrt_info[:, None, None]
+    b = (sqrt_info * res)[:, None]
+    model = gtsam.noiseModel.Unit.Create(1)
+    for i in range(len(u)):
+        graph.add(gtsam.JacobianFactor(state_key(int(epoch[i])), a_s[i], clock_key(int(epoch[i])), one[i],
+                                       ambiguity_key(int(arc[i])), one[i], b[i], model))
+
+
+def ambiguity_prior(a: int, sigma: float, mean: float, at: float) -> gtsam.JacobianFactor:
+    """The a-priori N_a ~ N(mean, sigma^2), linearised at ``at``."""
+    return gtsam.JacobianFactor(ambiguity_key(a), np.array([[1.0 / sigma]]), np.array([(mean - at) / sigma]),
+                                gtsam.noiseModel.Unit.Create(1))
 
 
 def state_prior(orbit: OrbitOptions, mean: np.ndarray, at: np.ndarray) -> gtsam.JacobianFactor:

@@ -26,23 +26,30 @@ import numpy as np
 
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate, MeasStatus
+from fgnav.gnssobs.arcs import ArcOptions
 from fgnav.gnssobs.dynamics import force_model, path_model
-from fgnav.gnssobs.options import OrbitOptions
-from fgnav.gnssobs.output import orbit_estimate
+from fgnav.gnssobs.options import OrbitOptions, PhaseOptions
+from fgnav.gnssobs.output import ambiguity_attrs, orbit_estimate
+from fgnav.gnssobs.phase import PreparedPhase, prepare_phase
 from fgnav.gnssobs.prepared import PreparedCode, initial_orbit, prepare_code
 from fgnav.gnssobs.spp import SppOptions
 from fgnav.runlog import RunLog, read_runlog
 from fgnav.smoother.options import FixedLagOptions, Isam2Options
 from fgnav.smoother.orbit_factors import (
+    ambiguity_key,
+    ambiguity_prior,
     clock_key,
     clock_prior,
     clock_walk,
     code_factor,
     code_residuals,
+    code_weights,
     dynamics_factor,
     dynamics_rows,
     marginal_covariances,
-    robust_weights,
+    phase_factors,
+    phase_residuals,
+    phase_weights,
     state_key,
     state_prior,
 )
@@ -114,8 +121,8 @@ class OrbitIncremental:
     """One pass over the epochs of prepared code rows (module docstring); ``run`` returns the outputs."""
 
     def __init__(self, prepared: PreparedCode, orbit: OrbitOptions, epoch_gps_s: int, backend,
-                 lag_s: float | None = None) -> None:
-        self.p, self.orbit, self.backend, self.lag_s = prepared, orbit, backend, lag_s
+                 lag_s: float | None = None, phase: PreparedPhase | None = None) -> None:
+        self.p, self.orbit, self.backend, self.lag_s, self.ph = prepared, orbit, backend, lag_s, phase
         spp = prepared.spp
         ok = spp.valid
         self.first, r0, v0 = initial_orbit(prepared)
@@ -130,6 +137,12 @@ class OrbitIncremental:
         order = np.argsort(prepared.epoch, kind="stable")
         bounds = np.searchsorted(prepared.epoch[order], np.arange(len(prepared.epochs) + 1))
         self.rows_of = [order[bounds[e]:bounds[e + 1]] for e in range(len(prepared.epochs))]
+        if phase is not None:
+            order = np.argsort(phase.epoch, kind="stable")
+            bounds = np.searchsorted(phase.epoch[order], np.arange(len(prepared.epochs) + 1))
+            self.phase_rows_of = [order[bounds[e]:bounds[e + 1]] for e in range(len(prepared.epochs))]
+            self.ph_sigma_scale = np.sqrt(phase.options.variance_inflation(prepared.interval_s))
+            self.started: set[int] = set()
 
     def _code(self, j: int, e: int, s_pred: np.ndarray, b_pred: float, out: dict, position_var: float):
         """The epoch's code factor at the prediction. Rows are judged by their residual about the epoch's
@@ -143,13 +156,53 @@ class OrbitIncremental:
         sigma = p.sigma[rows] * self.sigma_scale
         usable = np.isfinite(res) & ~p.screened[rows]
         centre = float(np.median(res[usable])) if usable.any() else 0.0
-        weight, status = robust_weights(self.orbit, (res - centre) / np.sqrt(sigma**2 + position_var),
+        weight, status = code_weights(self.orbit, (res - centre) / np.sqrt(sigma**2 + position_var),
                                         p.screened[rows])
         out["status"][rows], out["residual"][rows], out["weight"][rows] = status, res, weight
         use = weight > 0
         if not use.any():
             return None
         return code_factor(j, u[use], np.sqrt(weight[use]) / sigma[use], res[use])
+
+    def _phase(self, j: int, e: int, s_pred: np.ndarray, b_pred: float, graph, values, out: dict,
+                position_var: float) -> list[int]:
+        """The epoch's phase factors at the prediction (one per row, on S_j, B_j and the arc's ambiguity; a new
+        arc's ambiguity enters at its a-priori value with its prior). Rows of arcs already started are judged by
+        their residual about the epoch's median (the clock is not known before the update) against the phase
+        sigma and the prediction's position variance, then Huber-weighted; a new arc's rows are taken as they
+        are. Returns the ambiguity keys the factors touch."""
+        ph = self.ph
+        rows = self.phase_rows_of[e]
+        if rows.size == 0:
+            return []
+        arcs = ph.arc[rows]
+        new = np.array([int(a) not in self.started for a in arcs])
+        n_now = np.array([ph.n_init[a] if is_new else self.backend.vector(ambiguity_key(int(a)))[0]
+                          for a, is_new in zip(arcs, new, strict=True)])
+        S = np.tile(s_pred, (rows.size, 1))
+        res, u = phase_residuals(self.p, ph, rows, S, np.full(rows.size, b_pred), n_now)
+        sigma = ph.sigma[rows] * self.ph_sigma_scale
+        old = ~new & np.isfinite(res)
+        centre = float(np.median(res[old])) if old.any() else 0.0
+        weight, status = phase_weights(ph.options, (res - centre) / np.sqrt(sigma**2 + position_var))
+        weight = np.where(new & np.isfinite(res), 1.0, weight)
+        status = np.where(new & np.isfinite(res), int(MeasStatus.USED), status)
+        out["status"][rows], out["residual"][rows], out["weight"][rows] = status, res, weight
+        for a in np.unique(arcs[new]):
+            a = int(a)
+            self.started.add(a)
+            key = ambiguity_key(a)
+            values.insert(key, np.array([ph.n_init[a]]))
+            graph.add(_container(ambiguity_prior(a, ph.options.ambiguity_sigma_m, float(ph.n_init[a]),
+                                                 float(ph.n_init[a])), {key: [ph.n_init[a]]}))
+        use = np.flatnonzero(weight > 0)
+        linear = gtsam.GaussianFactorGraph()
+        phase_factors(linear, np.full(use.size, j), arcs[use], u[use], ph.dt_state[rows[use]],
+                      np.sqrt(weight[use]) / sigma[use], res[use])
+        for i, k in enumerate(use):
+            graph.add(_container(linear.at(i), {state_key(j): s_pred, clock_key(j): [b_pred],
+                                                ambiguity_key(int(arcs[k])): [n_now[k]]}))
+        return [ambiguity_key(int(a)) for a in np.unique(arcs[use])]
 
     def _predicted_position_var(self, j: int, online_cov: np.ndarray, epochs: np.ndarray, e: int) -> float:
         """Trace of the predicted position covariance: the previous estimate's [r, v] block carried over the
@@ -168,8 +221,8 @@ class OrbitIncremental:
         p, orbit = self.p, self.orbit
         epochs = p.epochs
         n = self.last + 1 - self.first
-        out = {"status": np.full(len(p), int(MeasStatus.UNUSED), np.int8), "residual": np.full(len(p), np.nan),
-               "weight": np.zeros(len(p))}
+        out = _row_arrays(len(p))
+        phase_out = _row_arrays(len(self.ph)) if self.ph is not None else None
         online = np.full((n, 9), np.nan)
         online_clock = np.full(n, np.nan)
         online_cov = np.full((n, 6, 6), np.nan)
@@ -197,12 +250,16 @@ class OrbitIncremental:
                 sigma = float(np.sqrt(orbit.clock_psd * (epochs[e] - epochs[e - 1])))
                 graph.add(_container(clock_walk(j - 1, sigma, b_prev, b_pred),
                                      {clock_key(j - 1): [b_prev], clock_key(j): [b_pred]}))
-            code = self._code(j, e, s_pred, b_pred, out, self._predicted_position_var(j, online_cov, epochs, e))
+            position_var = self._predicted_position_var(j, online_cov, epochs, e)
+            code = self._code(j, e, s_pred, b_pred, out, position_var)
             if code is not None:
                 graph.add(_container(code, {state_key(j): s_pred, clock_key(j): [b_pred]}))
+            touched = []
+            if self.ph is not None:
+                touched = self._phase(j, e, s_pred, b_pred, graph, values, phase_out, position_var)
             values.insert(state_key(j), s_pred)
             values.insert(clock_key(j), np.array([b_pred]))
-            self.backend.update(graph, values, float(epochs[e]), [state_key(j), clock_key(j)])
+            self.backend.update(graph, values, float(epochs[e]), [state_key(j), clock_key(j)] + touched)
             s_prev, b_prev = self.backend.vector(state_key(j)), float(self.backend.vector(clock_key(j))[0])
             online[j], online_clock[j] = s_prev, b_prev
             online_cov[j] = self.backend.covariance(state_key(j))[:6, :6]
@@ -212,7 +269,7 @@ class OrbitIncremental:
         final = self.backend.estimate() if self.lag_s is None else None
         return {"t": epochs[self.first:self.last + 1], "online": online, "online_clock": online_clock,
                 "online_cov": online_cov, "final": final, "lagged": lagged, "lagged_cov": lagged_cov,
-                "rows": out, "latency": latency}
+                "rows": out, "phase_rows": phase_out, "latency": latency}
 
     def _record_leaving(self, epochs, j: int, e: int, lagged, lagged_cov) -> None:
         """Store the states about to leave the window (older than lag_s at the next epoch)."""
@@ -226,6 +283,11 @@ class OrbitIncremental:
             self._leaving += 1
 
 
+def _row_arrays(n: int) -> dict[str, np.ndarray]:
+    return {"status": np.full(n, int(MeasStatus.UNUSED), np.int8), "residual": np.full(n, np.nan),
+            "weight": np.zeros(n)}
+
+
 def _trajectory(values: gtsam.Values, backend, n: int):
     S = np.array([values.atVector(state_key(j)) for j in range(n)])
     B = np.array([values.atVector(clock_key(j))[0] for j in range(n)])
@@ -233,51 +295,73 @@ def _trajectory(values: gtsam.Values, backend, n: int):
     return S, B, cov
 
 
-def _estimate(method, log, p, t, S, cov, B, rows, attrs) -> Estimate:
+def _estimate(method, log, p, t, S, cov, B, res, attrs, ph=None) -> Estimate:
     drift = np.gradient(B, t) if len(t) > 1 else np.zeros(len(t))
-    return orbit_estimate(method, log.epoch_gps_s, p, t, S[:, :3], S[:, 3:6], cov, B, drift, rows, attrs)
+    return orbit_estimate(method, log.epoch_gps_s, p, t, S[:, :3], S[:, 3:6], cov, B, drift, res["rows"], attrs,
+                          ph, res["phase_rows"])
 
 
-def _prepare(log_or_path, orbit, spp):
+def _prepare(log_or_path, orbit, spp, phase, arcs):
     log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
     orbit = orbit or OrbitOptions()
-    return log, orbit, prepare_code(log, spp, orbit)
+    prepared = prepare_code(log, spp, orbit)
+    return log, orbit, prepared, prepare_phase(log, prepared, phase, arcs)
+
+
+def _final_ambiguities(values: gtsam.Values, backend, ph: PreparedPhase, started: set[int]) -> dict:
+    """Ambiguity attributes from the final estimate (arcs never started: NaN)."""
+    arcs = sorted(started)
+    value, sigma = np.full(ph.n_arcs, np.nan), np.full(ph.n_arcs, np.nan)
+    if arcs:
+        keys = [ambiguity_key(a) for a in arcs]
+        value[arcs] = [values.atVector(k)[0] for k in keys]
+        sigma[arcs] = np.sqrt(backend.final_covariances(values, keys)[:, 0, 0])
+    return ambiguity_attrs(ph, value, sigma)
 
 
 def run_orbit_isam2(log_or_path: RunLog | str | os.PathLike, orbit: OrbitOptions | None = None,
-                    isam2: Isam2Options | None = None, spp: SppOptions | None = None) -> dict[str, Estimate]:
-    """The free-fall iSAM2 smoother: {"isam2": final smoothed, "isam2-online": estimate at each epoch}."""
+                    isam2: Isam2Options | None = None, spp: SppOptions | None = None,
+                    phase: PhaseOptions | None = None, arcs: ArcOptions | None = None) -> dict[str, Estimate]:
+    """The free-fall iSAM2 smoother: {"isam2": final smoothed, "isam2-online": estimate at each epoch}; with
+    the carrier phase when ``[phase] use`` says so."""
     start = time.perf_counter()
-    log, orbit, prepared = _prepare(log_or_path, orbit, spp)
+    log, orbit, prepared, ph = _prepare(log_or_path, orbit, spp, phase, arcs)
     backend = _Isam2Backend()
-    res = OrbitIncremental(prepared, orbit, log.epoch_gps_s, backend).run()
+    run = OrbitIncremental(prepared, orbit, log.epoch_gps_s, backend, phase=ph)
+    res = run.run()
     t = res["t"]
     S, B, cov = _trajectory(res["final"], backend, len(t))
     lat = res["latency"]
-    attrs = {"update_median_ms": float(np.median(lat) * 1e3), "update_p99_ms": float(np.percentile(lat, 99) * 1e3)}
+    attrs = {"update_median_ms": float(np.median(lat) * 1e3), "update_p99_ms": float(np.percentile(lat, 99) * 1e3),
+             "carrier_phase": ph is not None}
+    final_attrs = dict(attrs)
+    if ph is not None:
+        final_attrs.update(_final_ambiguities(res["final"], backend, ph, run.started))
     wall = time.perf_counter() - start
-    out = {"isam2": _estimate("isam2", log, prepared, t, S, cov, B, res["rows"], attrs),
+    out = {"isam2": _estimate("isam2", log, prepared, t, S, cov, B, res, final_attrs, ph),
            "isam2-online": _estimate("isam2-online", log, prepared, t, res["online"], res["online_cov"],
-                                     res["online_clock"], res["rows"], attrs)}
+                                     res["online_clock"], res, attrs, ph)}
     for est in out.values():
         est.wall_time_s = wall
     return out
 
 
 def run_orbit_fixedlag(log_or_path: RunLog | str | os.PathLike, orbit: OrbitOptions | None = None,
-                       fixedlag: FixedLagOptions | None = None, spp: SppOptions | None = None) -> dict[str, Estimate]:
-    """The free-fall fixed-lag smoother: {"fixedlag": each state as it leaves the ``lag_s`` window}."""
+                       fixedlag: FixedLagOptions | None = None, spp: SppOptions | None = None,
+                       phase: PhaseOptions | None = None, arcs: ArcOptions | None = None) -> dict[str, Estimate]:
+    """The free-fall fixed-lag smoother: {"fixedlag": each state as it leaves the ``lag_s`` window}; with the
+    carrier phase when ``[phase] use`` says so (an arc's ambiguity stays in the window while the arc lasts)."""
     start = time.perf_counter()
-    log, orbit, prepared = _prepare(log_or_path, orbit, spp)
+    log, orbit, prepared, ph = _prepare(log_or_path, orbit, spp, phase, arcs)
     lag = (fixedlag or FixedLagOptions()).lag_s
     if not lag > 0:
         raise FgnavInputError(f"[fixedlag] lag_s = {lag!r} must be > 0")
     backend = _FixedLagBackend(lag)
-    res = OrbitIncremental(prepared, orbit, log.epoch_gps_s, backend, lag_s=lag).run()
+    res = OrbitIncremental(prepared, orbit, log.epoch_gps_s, backend, lag_s=lag, phase=ph).run()
     lat = res["latency"]
     attrs = {"lag_s": lag, "update_median_ms": float(np.median(lat) * 1e3),
-             "update_p99_ms": float(np.percentile(lat, 99) * 1e3)}
+             "update_p99_ms": float(np.percentile(lat, 99) * 1e3), "carrier_phase": ph is not None}
     est = _estimate("fixedlag", log, prepared, res["t"], res["lagged"], res["lagged_cov"], res["online_clock"],
-                    res["rows"], attrs)
+                    res, attrs, ph)
     est.wall_time_s = time.perf_counter() - start
     return {"fixedlag": est}
