@@ -20,7 +20,8 @@ from fgnav.gnssobs.prepared import PreparedCode
 
 def ambiguity_attrs(phase: PreparedPhase, value_m: np.ndarray, sigma_m: np.ndarray) -> dict:
     """Attributes of the arcs: PRN, first and last phase time, the estimated ambiguity and its marginal sigma
-    (m; NaN for an arc the estimator did not reach), and the breaks the slip detector found, by reason (``arc_breaks_lli``, ``_gap``, ``_gf``, ``_mw``)."""
+    (m; NaN for an arc the estimator did not reach), and the breaks the slip detector found, by reason
+    (``arc_breaks_lli``, ``_gap``, ``_gf``, ``_mw``)."""
     return {"arc_prn": phase.arc_prn.tolist(), "arc_t_start": phase.arc_t[:, 0].tolist(),
             "arc_t_end": phase.arc_t[:, 1].tolist(), "ambiguity_m": np.asarray(value_m, float).tolist(),
             "ambiguity_sigma_m": np.asarray(sigma_m, float).tolist(),
