@@ -379,3 +379,27 @@ def test_compare_with_a_reference_judges_every_method_against_it(tmp_path):
     assert m["all"]["n_samples"] == 361 and m["n_outside_reference"] == 0
     np.testing.assert_allclose(m["all"]["pos_ric_rms_m"][:3], [0.5, 0, 0], atol=1e-6)
     assert "reference-table" in (tmp_path / "out" / "report.html").read_text()
+
+
+def test_phase_arcs_summarise_residuals_per_arc_and_mark_breaks_inside_passes():
+    from fgnav.estimate import MeasKind, MeasStatus
+    from fgnav.evaluate.residuals import phase_arcs
+
+    t = np.r_[np.arange(0.0, 100.0, 10.0), np.arange(110.0, 200.0, 10.0), np.arange(1000.0, 1100.0, 10.0)]
+    n = t.size
+    arc = np.r_[np.zeros(10, int), np.ones(9, int), np.full(10, 2)]
+    prn = np.r_[np.full(19, 7), np.full(10, 9)]
+    res = np.r_[np.full(10, 0.01), np.full(9, -0.03), np.full(10, 0.02)]
+    status = np.full(n, int(MeasStatus.USED))
+    status[3] = int(MeasStatus.GATED)
+    code = {"meas_t": np.zeros(4), "meas_prn": np.ones(4, int), "meas_kind": np.zeros(4, int),
+            "meas_status": np.zeros(4, int), "meas_residual": np.ones(4), "meas_arc": np.full(4, -1)}
+    monitor = {k: np.r_[v, {"meas_t": t, "meas_prn": prn, "meas_kind": np.full(n, int(MeasKind.CARRIER_PHASE)),
+                            "meas_status": status, "meas_residual": res, "meas_arc": arc}[k]]
+               for k, v in code.items()}
+    arcs = phase_arcs(monitor)
+    assert [a["arc"] for a in arcs] == [0, 1, 2]
+    assert arcs[0]["rows"] == 10 and arcs[0]["used"] == 9 and np.isclose(arcs[0]["rms_m"], 0.01)
+    assert np.isclose(arcs[1]["mean_m"], -0.03) and arcs[1]["start_s"] == 110.0
+    assert [a["after_slip"] for a in arcs] == [False, True, False]
+    assert phase_arcs({"meas_kind": np.zeros(3)}) == []

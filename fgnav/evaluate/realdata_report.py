@@ -4,7 +4,8 @@ Sections: the errors of every estimate against the reference in radial / along-t
 time with its 1-sigma band (``sqrt(diag(R P R^T))``, ``P`` the estimate's ``cov_r``, ``R`` the RTN axes
 of the reference state); the table of RTN RMS / max / mean and 3-D RMS with the NEES per method and window;
 code residuals per satellite (box per PRN) and against elevation (scatter with the std in 10-deg bins)
-from the estimate's monitor (:mod:`fgnav.evaluate.residuals`); screened arcs; the receiver clock estimate.
+from the estimate's monitor (:mod:`fgnav.evaluate.residuals`); screened arcs; with carrier phase, its residuals
+per arc, the breaks found inside passes and the worst arcs; the receiver clock estimate.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from matplotlib.figure import Figure
 
 from fgnav.evaluate.embed import color, fmt, img, step
 from fgnav.evaluate.reference_metrics import ReferenceErrors
-from fgnav.evaluate.residuals import residual_std_by_elevation, screened_arcs, used_code_residuals
+from fgnav.evaluate.residuals import phase_arcs, residual_std_by_elevation, screened_arcs, used_code_residuals
 
 _AXES = ("radial", "along-track", "cross-track")
 
@@ -157,6 +158,37 @@ def arcs_table(results: Sequence[ReferenceResult]) -> str:
             "<th>count</th><th>median residual [m]</th></tr>" + "".join(rows) + "</table>")
 
 
+#: Arcs listed per method in the phase table (the worst by residual RMS).
+WORST_ARCS = 10
+
+
+def phase_arcs_table(results: Sequence[ReferenceResult]) -> str | None:
+    """Carrier phase per method: arcs, breaks found inside passes, used rows and their RMS; then the arcs with the
+    largest residual RMS. None when no estimate carries phase rows."""
+    summary, worst = [], []
+    for res in results:
+        arcs = phase_arcs(res.monitor)
+        if not arcs:
+            continue
+        used = sum(a["used"] for a in arcs)
+        sq = sum(a["used"] * a["rms_m"] ** 2 for a in arcs if a["used"])
+        summary.append(f"<tr><th>{html.escape(res.method)}</th><td>{len(arcs)}</td>"
+                       f"<td>{sum(a['after_slip'] for a in arcs)}</td><td>{used}</td>"
+                       f"<td>{fmt(float(np.sqrt(sq / used)) if used else float('nan'))}</td></tr>")
+        ranked = sorted((a for a in arcs if a["used"]), key=lambda a: -a["rms_m"])[:WORST_ARCS]
+        worst += [f"<tr><th>{html.escape(res.method)}</th><td>{a['prn']}</td><td>{fmt(a['start_s'])}</td>"
+                  f"<td>{fmt(a['end_s'])}</td><td>{a['used']}/{a['rows']}</td><td>{fmt(a['rms_m'])}</td>"
+                  f"<td>{fmt(a['mean_m'])}</td><td>{'yes' if a['after_slip'] else ''}</td></tr>" for a in ranked]
+    if not summary:
+        return None
+    return ("<table id='phase-arcs'><tr><th>method</th><th>arcs</th><th>arcs after a break inside a pass</th>"
+            "<th>phase rows used</th><th>residual RMS [m]</th></tr>" + "".join(summary) + "</table>"
+            f"<p class='note'>The {WORST_ARCS} arcs with the largest phase residual RMS per method.</p>"
+            "<table id='worst-phase-arcs'><tr><th>method</th><th>PRN</th><th>start [s]</th><th>end [s]</th>"
+            "<th>used/rows</th><th>RMS [m]</th><th>mean [m]</th><th>after a break</th></tr>" + "".join(worst)
+            + "</table>")
+
+
 def figure_clock(results: Sequence[ReferenceResult]) -> str | None:
     """The receiver clock estimate (m) of every method that has one, over time."""
     items = [(k, r) for k, r in enumerate(results)
@@ -195,6 +227,10 @@ def realdata_sections(results: Sequence[ReferenceResult], methods: dict[str, dic
     parts.append(elevation_table(results))
     parts.append("<h2>Screened arcs</h2>")
     parts.append(arcs_table(results))
+    phase = phase_arcs_table(results)
+    if phase is not None:
+        parts.append("<h2>Carrier-phase arcs</h2>")
+        parts.append(phase)
     parts.append("<h2>Receiver clock</h2>")
     parts.append(figure_clock(results) or "<p class='note'>No estimate has a receiver clock.</p>")
     return parts

@@ -103,3 +103,39 @@ def screened_arcs(monitor: dict | None, max_gap_s: float | None = None) -> list[
             arcs.append({"prn": int(prn), "start_s": float(t[part[0]]), "end_s": float(t[part[-1]]),
                          "count": int(part.size), "median_residual_m": float(np.median(r)) if r.size else None})
     return sorted(arcs, key=lambda a: (a["start_s"], a["prn"]))
+
+
+#: An arc that starts within this many seconds of the previous arc of its satellite ends a slip inside a pass.
+SLIP_GAP_S = 35.0
+
+
+def phase_arcs(monitor: dict | None) -> list[dict]:
+    """Carrier-phase residuals per arc (``MeasKind.CARRIER_PHASE`` rows with ``meas_arc``): ``{"arc", "prn",
+    "start_s", "end_s", "rows", "used", "rms_m", "mean_m", "after_slip"}`` in arc order; ``after_slip`` is True
+    for an arc that starts within :data:`SLIP_GAP_S` of its satellite's previous arc (a break found inside a
+    pass: loss of lock, a gap of an epoch or two, or a slip test). Empty without phase rows."""
+    if not monitor or "meas_arc" not in monitor or "meas_kind" not in monitor:
+        return []
+    kind = np.asarray(monitor["meas_kind"])
+    rows = np.flatnonzero(kind == int(MeasKind.CARRIER_PHASE))
+    if rows.size == 0:
+        return []
+    arc = np.asarray(monitor["meas_arc"])[rows]
+    t = np.asarray(monitor["meas_t"])[rows]
+    prn = np.asarray(monitor["meas_prn"])[rows]
+    res = np.asarray(monitor["meas_residual"])[rows]
+    used = np.asarray(monitor["meas_status"])[rows] == int(MeasStatus.USED)
+    out = []
+    for a in np.unique(arc):
+        k = arc == a
+        u = k & used & np.isfinite(res)
+        out.append({"arc": int(a), "prn": int(prn[k][0]), "start_s": float(t[k].min()), "end_s": float(t[k].max()),
+                    "rows": int(k.sum()), "used": int(u.sum()),
+                    "rms_m": float(np.sqrt(np.mean(res[u] ** 2))) if u.any() else math.nan,
+                    "mean_m": float(np.mean(res[u])) if u.any() else math.nan, "after_slip": False})
+    by_prn: dict[int, float] = {}
+    for item in sorted(out, key=lambda d: (d["prn"], d["start_s"])):
+        previous_end = by_prn.get(item["prn"])
+        item["after_slip"] = previous_end is not None and item["start_s"] - previous_end <= SLIP_GAP_S
+        by_prn[item["prn"]] = item["end_s"]
+    return out
