@@ -13,8 +13,8 @@ pressure ~30 nm/s^2 on GRACE) with a 600 s correlation time (on GRACE-B 00:00-12
 leave the code-only smoother where it is, 0.12 m, and the phase filter at 0.24 m instead of 0.18 m); code
 errors correlated over 150 s (GRACE-B's residuals: multipath repeats with the slowly turning geometry; with
 white weights the smoothed orbit's NEES is 90 instead of 3); the clock white (re-estimated at every epoch:
-GRACE-B's oscillator is steered, and
-nothing is lost when the clock carries no information between 10 s epochs) or a random walk.
+GRACE-B's oscillator is steered, and nothing is lost when the clock carries no information between 10 s
+epochs) or a random walk.
 """
 
 from __future__ import annotations
