@@ -39,9 +39,9 @@ from fgnav.estimate import Estimate, MeasStatus
 from fgnav.gnssobs.arcs import ArcOptions
 from fgnav.gnssobs.dynamics import force_model, interval_noise, path_model
 from fgnav.gnssobs.options import OrbitOptions, PhaseOptions
-from fgnav.gnssobs.output import ambiguity_attrs, orbit_estimate
+from fgnav.gnssobs.output import ambiguity_attrs, orbit_estimate, unused_rows
 from fgnav.gnssobs.phase import PreparedPhase, antenna_at_phase, prepare_phase
-from fgnav.gnssobs.prepared import PreparedCode, initial_orbit, prepare_code
+from fgnav.gnssobs.prepared import PreparedCode, initial_orbit, prepare_code, rows_by_epoch
 from fgnav.gnssobs.spp import SppOptions
 from fgnav.orbitdet.propagate import propagate_intervals
 from fgnav.runlog import RunLog, read_runlog
@@ -119,9 +119,7 @@ class OrbitFilter:
         self.eye = np.eye(self.n)
         if phase is not None:
             self.ph_variance_scale = phase.options.variance_inflation(prepared.interval_s)
-            order = np.argsort(phase.epoch, kind="stable")
-            bounds = np.searchsorted(phase.epoch[order], np.arange(len(prepared.epochs) + 1))
-            self.phase_rows_of = [order[bounds[e]:bounds[e + 1]] for e in range(len(prepared.epochs))]
+            self.phase_rows_of = rows_by_epoch(phase.epoch, len(prepared.epochs))
 
     def predict(self, t0: float, dt: float, x: np.ndarray, P: np.ndarray, started=()):
         """Prior state and covariance after ``dt`` and the transition F; ``started`` (slot, arc) pairs restart
@@ -197,12 +195,11 @@ class OrbitFilter:
         hist = {name: np.zeros((n_epochs,) + shape) for name, shape in (
             ("x", (self.n,)), ("P_prior", (self.n, self.n)), ("P_post", (self.n, self.n)),
             ("phi", (self.n, self.n)), ("dx", (self.n,)))}
-        rows_out = _row_arrays(len(p))
+        rows_out = unused_rows(len(p), ("nis", "residual"))
         rows_out["status"][p.screened] = MeasStatus.GATED
-        phase_out = _row_arrays(len(ph)) if ph is not None else None
+        phase_out = unused_rows(len(ph), ("nis", "residual")) if ph is not None else None
+        code_rows_of = rows_by_epoch(p.epoch, len(p.epochs))
         hist["slot_arc"] = np.full((n_epochs, self.n - N_STATE), -1, np.int64)
-        order = np.argsort(p.epoch, kind="stable")
-        bounds = np.searchsorted(p.epoch[order], np.arange(len(p.epochs) + 1))
         F = self.eye
         for j, e in enumerate(range(first, self.last + 1)):
             started = []
@@ -214,7 +211,7 @@ class OrbitFilter:
                 for slot, arc in started:
                     x[N_STATE + slot] = ph.n_init[arc]
             hist["P_prior"][j], hist["phi"][j] = P, F
-            rows = order[bounds[e]:bounds[e + 1]]
+            rows = code_rows_of[e]
             rows = rows[~p.screened[rows]]
             x_prior = x
             x, P, dx = self.update(rows, x, P, rows_out)
@@ -227,11 +224,6 @@ class OrbitFilter:
         hist["rows"] = rows_out
         hist["phase_rows"] = phase_out
         return hist
-
-
-def _row_arrays(n: int) -> dict[str, np.ndarray]:
-    return {"status": np.full(n, int(MeasStatus.UNUSED), np.int8), "nis": np.full(n, np.nan),
-            "residual": np.full(n, np.nan)}
 
 
 def _arc_ambiguities(hist: dict, x: np.ndarray, P: np.ndarray, n_arcs: int) -> tuple[np.ndarray, np.ndarray]:

@@ -18,6 +18,14 @@ from fgnav.gnssobs.phase import PreparedPhase
 from fgnav.gnssobs.prepared import PreparedCode
 
 
+def unused_rows(n: int, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Per-row monitor arrays of n measurement rows before an estimator has seen them: ``status`` UNUSED and
+    each of ``fields`` NaN."""
+    out = {name: np.full(n, np.nan) for name in fields}
+    out["status"] = np.full(n, int(MeasStatus.UNUSED), np.int8)
+    return out
+
+
 def ambiguity_attrs(phase: PreparedPhase, value_m: np.ndarray, sigma_m: np.ndarray) -> dict:
     """Attributes of the arcs: PRN, first and last phase time, the estimated ambiguity and its marginal sigma
     (m; NaN for an arc the estimator did not reach), and the breaks the slip detector found, by reason

@@ -75,6 +75,14 @@ class PreparedCode:
         self.sigma = code_sigma(self.elevation, self.options.sigma_floor, self.options.sigma_horizon)
 
 
+def rows_by_epoch(epoch: np.ndarray, n_epochs: int) -> list[np.ndarray]:
+    """The row indices of each epoch 0..n_epochs-1 (rows in their original order within an epoch), from the
+    epoch index of every row."""
+    order = np.argsort(epoch, kind="stable")
+    bounds = np.searchsorted(epoch[order], np.arange(n_epochs + 1))
+    return [order[bounds[e]:bounds[e + 1]] for e in range(n_epochs)]
+
+
 def central_velocity(t: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Velocities (E,3) of an orbit sampled at times ``t`` (E,) from central differences of its positions,
     with the truncation of the central difference removed on a two-body orbit; at the two ends, the

@@ -34,7 +34,7 @@ from fgnav.estimate import Estimate, MeasStatus
 from fgnav.gnssobs.arcs import ArcOptions
 from fgnav.gnssobs.dynamics import force_model
 from fgnav.gnssobs.options import OrbitOptions, PhaseOptions
-from fgnav.gnssobs.output import ambiguity_attrs, orbit_estimate
+from fgnav.gnssobs.output import ambiguity_attrs, orbit_estimate, unused_rows
 from fgnav.gnssobs.phase import PreparedPhase, prepare_phase
 from fgnav.gnssobs.prepared import PreparedCode, centre_of_mass_from_antenna, prepare_code
 from fgnav.gnssobs.spp import SppOptions
@@ -250,8 +250,7 @@ def solve_orbit(prepared: PreparedCode, orbit: OrbitOptions, smoother: SmootherO
 def _row_outcomes(n: int, rows: np.ndarray, status: np.ndarray, residual: np.ndarray,
                   weight: np.ndarray) -> dict[str, np.ndarray]:
     """Per-row monitor arrays of n rows, those of ``rows`` filled (the others UNUSED)."""
-    out = {name: np.full(n, np.nan) for name in ("residual", "weight")}
-    out["status"] = np.full(n, int(MeasStatus.UNUSED), np.int8)
+    out = unused_rows(n, ("residual", "weight"))
     out["status"][rows], out["residual"][rows], out["weight"][rows] = status, residual, weight
     return out
 

@@ -29,9 +29,9 @@ from fgnav.estimate import Estimate, MeasStatus
 from fgnav.gnssobs.arcs import ArcOptions
 from fgnav.gnssobs.dynamics import force_model, path_model
 from fgnav.gnssobs.options import OrbitOptions, PhaseOptions
-from fgnav.gnssobs.output import ambiguity_attrs, orbit_estimate
+from fgnav.gnssobs.output import ambiguity_attrs, orbit_estimate, unused_rows
 from fgnav.gnssobs.phase import PreparedPhase, prepare_phase
-from fgnav.gnssobs.prepared import PreparedCode, initial_orbit, prepare_code
+from fgnav.gnssobs.prepared import PreparedCode, initial_orbit, prepare_code, rows_by_epoch
 from fgnav.gnssobs.spp import SppOptions
 from fgnav.runlog import RunLog, read_runlog
 from fgnav.smoother.options import FixedLagOptions, Isam2Options
@@ -134,13 +134,9 @@ class OrbitIncremental:
         self.model = path_model(full, epoch_gps_s, t, r_path)
         self.s0 = np.r_[r0, v0, np.zeros(3)]
         self.sigma_scale = np.sqrt(orbit.code_variance_inflation(prepared.interval_s))
-        order = np.argsort(prepared.epoch, kind="stable")
-        bounds = np.searchsorted(prepared.epoch[order], np.arange(len(prepared.epochs) + 1))
-        self.rows_of = [order[bounds[e]:bounds[e + 1]] for e in range(len(prepared.epochs))]
+        self.rows_of = rows_by_epoch(prepared.epoch, len(prepared.epochs))
         if phase is not None:
-            order = np.argsort(phase.epoch, kind="stable")
-            bounds = np.searchsorted(phase.epoch[order], np.arange(len(prepared.epochs) + 1))
-            self.phase_rows_of = [order[bounds[e]:bounds[e + 1]] for e in range(len(prepared.epochs))]
+            self.phase_rows_of = rows_by_epoch(phase.epoch, len(prepared.epochs))
             self.ph_sigma_scale = np.sqrt(phase.options.variance_inflation(prepared.interval_s))
             self.started: set[int] = set()
 
@@ -284,8 +280,8 @@ class OrbitIncremental:
 
 
 def _row_arrays(n: int) -> dict[str, np.ndarray]:
-    return {"status": np.full(n, int(MeasStatus.UNUSED), np.int8), "residual": np.full(n, np.nan),
-            "weight": np.zeros(n)}
+    """Monitor arrays of n rows; a row no update reaches keeps weight 0."""
+    return dict(unused_rows(n, ("residual",)), weight=np.zeros(n))
 
 
 def _trajectory(values: gtsam.Values, backend, n: int):
