@@ -52,7 +52,9 @@ BOUNDS: dict[str, dict[str, Key]] = {
     },
     "smoother": {
         "keyframe_interval_s": _POSITIVE, "outer_iterations": _COUNT, "outer_tol_m": _NON_NEGATIVE,
-        "robust": Key("str", choices=("huber", "cauchy")), "robust_k": _POSITIVE,
+        "robust": Key("str", choices=("huber", "cauchy", "gnc")), "robust_k": _POSITIVE,
+        "star_robust": Key("str", choices=("huber", "cauchy")), "star_robust_k": _POSITIVE,
+        "clock_jump_threshold_m": _POSITIVE,
         "gravity_degree": _GRAVITY_DEGREE,
         "gravity_mode": Key("str", choices=("variation", "midpoint", "start", "zero")),
         "accel_extra_psd": _NON_NEGATIVE, "gravity_error_sigma": _NON_NEGATIVE, "gravity_error_tau_s": _POSITIVE,

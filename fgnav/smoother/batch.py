@@ -21,6 +21,7 @@ import numpy as np
 
 from fgnav.estimate import Estimate
 from fgnav.smoother.factors import V, X
+from fgnav.smoother.gnc import OUTLIER_WEIGHT, gnc_solve, without_factors
 from fgnav.smoother.graph import Problem
 from fgnav.smoother.monitor import measurement_monitor
 from fgnav.smoother.options import SmootherOptions
@@ -30,6 +31,7 @@ from fgnav.smoother.state import State, read_keyframes, state_values
 __all__ = ["run_batch", "solve_batch", "qr_marginals", "load_problem", "build_graph", "GraphCache"]
 
 GNSS_REBUILD_M = 20.0  # receiver motion that rebuilds a GNSS epoch's factors (see build_graph)
+GNC_OUTER_ITERATION = 1  # outer iteration that runs GNC with robust = "gnc" (see solve_batch)
 
 
 def load_problem(log_or_path, options: SmootherOptions | None = None) -> Problem:
@@ -58,8 +60,11 @@ class GraphCache:
     gnss: list
     gnss_r: np.ndarray
     fixed: list
+    n_star: int = 0
+    gnss_rows: list | None = None
     rebuilt_imu: int = 0
     rebuilt_gnss_epochs: int = 0
+    candidates: dict | None = None
 
 
 def build_graph(problem: Problem, state: State, values: gtsam.Values | None = None,
@@ -70,15 +75,20 @@ def build_graph(problem: Problem, state: State, values: gtsam.Values | None = No
     With a ``cache`` from the previous outer iteration only the factors whose keyframes moved are
     rebuilt: IMU factors when an end point moved more than ``imu_rebuild_m`` (gravity error < 2.4e-6
     m/s^2 per metre), GNSS factors when the receiver moved more than 20 m (light time 7e-8 s, i.e.
-    < 0.3 mm of satellite motion; line of sight 1e-6 rad, < 4 mm/s of rate)."""
+    < 0.3 mm of satellite motion; line of sight 1e-6 rad, < 4 mm/s of rate).
+
+    ``cache.candidates`` maps each measurement kind that may be an outlier to (graph indices, rows):
+    "pseudorange" (rows: indices into the used GNSS rows), "star" and "star_vector" (rows of the star
+    arrays)."""
     n_key = len(problem.t_key)
     if cache is None:
+        star = problem.star_factors()[0] + problem.star_vector_factors()[0]
         cache = GraphCache(
             imu=[None] * (n_key - 1), imu_r=np.full((n_key, 3), np.inf),
             gnss=[[] for _ in range(n_key)], gnss_r=np.full((n_key, 3), np.inf),
             fixed=list(problem.prior_factors())
-            + [f for k in range(n_key - 1) for f in problem.process_factors(k)]
-            + problem.star_factors()[0] + problem.star_vector_factors()[0],
+            + [f for k in range(n_key - 1) for f in problem.process_factors(k)] + star,
+            n_star=len(star), gnss_rows=[[] for _ in range(n_key)],
         )
     moved = np.linalg.norm(state.path.r - cache.imu_r, axis=1)
     redo = np.flatnonzero(np.maximum(moved[:-1], moved[1:]) > problem.options.imu_rebuild_m)
@@ -94,8 +104,12 @@ def build_graph(problem: Problem, state: State, values: gtsam.Values | None = No
         factors, keys = problem.gnss_factors(state, None, rows, linpoint=values)
         for k in np.unique(used_k[rows]):
             cache.gnss[k] = []
-        for f, k in zip(factors, keys, strict=True):
+            cache.gnss_rows[k] = []
+        # gnss_factors returns one pseudorange factor per row (in order), then the rate blocks
+        row_of = np.r_[rows, np.full(len(factors) - len(rows), -1)]
+        for f, k, row in zip(factors, keys, row_of, strict=True):
             cache.gnss[k].append(f)
+            cache.gnss_rows[k].append(int(row))
         cache.gnss_r[moved_g] = state.path.r[moved_g]
     cache.rebuilt_imu, cache.rebuilt_gnss_epochs = len(redo), int(len(np.unique(used_k[rows])))
     graph = gtsam.NonlinearFactorGraph()
@@ -103,30 +117,93 @@ def build_graph(problem: Problem, state: State, values: gtsam.Values | None = No
         graph.add(f)
     for f in cache.imu:
         graph.add(f)
+    first_gnss = graph.size()
     for fs in cache.gnss:
         for f in fs:
             graph.add(f)
+    cache.candidates = _candidates(problem, cache, first_gnss)
     if problem.options.gravity_variables:
         for f in problem.gravity_factors(state, values):
             graph.add(f)
     return graph, cache
 
 
+def _candidates(problem: Problem, cache: GraphCache, first_gnss: int) -> dict:
+    """Graph index and row of every measurement factor that may be an outlier (see build_graph)."""
+    gnss_rows = np.array([r for rs in cache.gnss_rows for r in rs], dtype=int)
+    is_rho = np.flatnonzero(gnss_rows >= 0)
+    out = {"pseudorange": (first_gnss + is_rho, gnss_rows[is_rho])}
+    first_star = len(cache.fixed) - cache.n_star
+    if problem.star is not None:
+        rows = np.flatnonzero(problem.star.used)
+        out["star"] = (first_star + np.arange(len(rows)), rows)
+    if problem.star_vectors is not None:
+        rows = np.flatnonzero(problem.star_vectors.used)
+        out["star_vector"] = (first_star + np.arange(len(rows)), rows)
+    return out
+
+
+def gnc_outer_iteration(outer_iterations: int) -> int:
+    """The outer iteration in which GNC finds the outliers (``GNC_OUTER_ITERATION``, or the last one)."""
+    return min(GNC_OUTER_ITERATION, max(outer_iterations, 1) - 1)
+
+
+def _outlier_factors(cache: GraphCache, weights: dict) -> np.ndarray:
+    """Graph indices of the candidates whose GNC weight (``weights``: kind -> weight per row) is an outlier's."""
+    drop = [idx[weights[kind][rows] < OUTLIER_WEIGHT] for kind, (idx, rows) in cache.candidates.items()]
+    return np.concatenate(drop) if drop else np.zeros(0, dtype=int)
+
+
+def _weights_by_kind(problem: Problem, cache: GraphCache, w: np.ndarray) -> dict:
+    """GNC weights of the candidates (in the order of ``cache.candidates``) as one array per kind over its rows."""
+    sizes = {"pseudorange": len(problem.gnss_used),
+             "star": 0 if problem.star is None else len(problem.star.k),
+             "star_vector": 0 if problem.star_vectors is None else len(problem.star_vectors.k)}
+    out, at = {}, 0
+    for kind, (idx, rows) in cache.candidates.items():
+        full = np.ones(sizes[kind])
+        full[rows] = w[at : at + len(idx)]
+        out[kind] = full
+        at += len(idx)
+    return out
+
+
 def solve_batch(
     problem: Problem, progress: bool = False, state: State | None = None
 ) -> tuple[State, gtsam.NonlinearFactorGraph, gtsam.Values, dict]:
-    """Outer-iterated LM solve; returns (state, final graph, final values, info)."""
+    """Outer-iterated LM solve; returns (state, final graph, final values, info).
+
+    With ``robust = "gnc"`` the outer iteration :func:`gnc_outer_iteration` solves by GNC-TLS
+    (``fgnav.smoother.gnc``) and the others by LM with the factors GNC rejected left out (their weights fixed
+    at 0, the rest at 1); ``info["gnc_weights"]`` holds the weight of every candidate row by kind, and the
+    returned graph is the one without the outliers. GNC runs in the second outer iteration (measured on a
+    300 s run with 5 % of the pseudoranges 10 sigma off: the first, second and third give the same weights and
+    errors within 2 mm): its linearisation has the light time and gravity rebuilt on an LM solution rather
+    than on the INS guess (a cold start's 10 km), and the fixed-weight pass after it rebuilds them on the
+    robust solution."""
     opt = problem.options
     info = {"outer_steps": [], "time_build_s": 0.0, "time_solve_s": 0.0}
     state = problem.initial_state() if state is None else state
     graph = values = cache = None
+    gnc_at = gnc_outer_iteration(opt.outer_iterations) if opt.robust == "gnc" else -1
+    weights = None
     for it in range(max(opt.outer_iterations, 1)):
         t0 = time.perf_counter()
         if values is None:
             values = state_values(state)
         graph, cache = build_graph(problem, state, values=values, cache=cache)
         t1 = time.perf_counter()
-        result = gtsam.LevenbergMarquardtOptimizer(graph, values, lm_params(opt.lm_max_iterations)).optimize()
+        lm = lm_params(opt.lm_max_iterations)
+        if it == gnc_at:
+            idx = np.concatenate([c[0] for c in cache.candidates.values()])
+            result, w = gnc_solve(graph, values, idx, opt.robust_k, lm)
+            weights = _weights_by_kind(problem, cache, w)
+            info["gnc_weights"] = weights
+            graph = without_factors(graph, _outlier_factors(cache, weights))
+        else:
+            if weights is not None:
+                graph = without_factors(graph, _outlier_factors(cache, weights))
+            result = gtsam.LevenbergMarquardtOptimizer(graph, values, lm).optimize()
         t2 = time.perf_counter()
         new = state.copy()
         read_keyframes(result, new, range(len(problem.t_key)))
@@ -139,7 +216,7 @@ def solve_batch(
             print(f"batch outer {it}: max position change {step:.3f} m, error {graph.error(result):.1f}, "
                   f"build {t1 - t0:.1f} s ({cache.rebuilt_imu} IMU factors, {cache.rebuilt_gnss_epochs} GNSS "
                   f"epochs), solve {t2 - t1:.1f} s")
-        if step < opt.outer_tol_m:
+        if step < opt.outer_tol_m and it >= gnc_at:
             break
     return state, graph, values, info
 
@@ -174,7 +251,7 @@ def run_batch(log_or_path, options: SmootherOptions | None = None, *, progress: 
         state, graph, values, info = solve_batch(problem, progress)
         t_solved = time.perf_counter()
         ks = np.arange(len(problem.t_key))
-        monitor = measurement_monitor(problem, state)
+        monitor = measurement_monitor(problem, state, info.get("gnc_weights"))
         cov = None
         if problem.options.covariance:
             cov_pose, cov_vel = qr_marginals(graph, values, ks)
@@ -194,6 +271,10 @@ def run_batch(log_or_path, options: SmootherOptions | None = None, *, progress: 
             "final_error": float(graph.error(values)),
         }
         attrs.update(star_attrs(problem))
+        if "gnc_weights" in info:
+            w = info["gnc_weights"]
+            attrs["gnc_outer_iteration"] = gnc_outer_iteration(problem.options.outer_iterations)
+            attrs["gnc_rejected"] = int(sum(int(np.sum(v < OUTLIER_WEIGHT)) for v in w.values()))
         return {"batch": make_estimate(problem, state, "batch", cov, t_end - t_start, attrs, monitor)}
     finally:
         if live is not None:

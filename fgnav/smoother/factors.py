@@ -337,14 +337,17 @@ def star_tracker_factor(k: int, rot_ib_meas: np.ndarray, noise: gtsam.noiseModel
     return gtsam.PoseRotationPrior3D(X(k), gtsam.Rot3(np.asarray(rot_ib_meas, dtype=float)), noise)
 
 
-def gtsam_star_factor(key: int, u_eci: np.ndarray, b_meas: np.ndarray, sigma: float) -> gtsam.AttitudeFactorPose3:
+def gtsam_star_factor(key: int, u_eci: np.ndarray, b_meas: np.ndarray, sigma: float,
+                      model: gtsam.noiseModel.Base | None = None) -> gtsam.AttitudeFactorPose3:
     """A ``gtsam.AttitudeFactorPose3`` for one star: reference nRef = u_eci (J2000), bMeasured = b_meas.
 
     GTSAM's error is nRef.error(R b_meas) (2-dof, Unit3 tangent basis of nRef), isotropic noise sigma (rad).
     Its error equals ``fgnav.attitude_determination.star_vector_residual`` up to a rotation within the
     tangent plane and second-order terms, so the chi-square of one star is the same in both models.
+    ``model``: a noise model to use instead of the isotropic one (e.g. that one under a robust loss).
     """
-    model = gtsam.noiseModel.Isotropic.Sigma(2, float(sigma))
+    if model is None:
+        model = gtsam.noiseModel.Isotropic.Sigma(2, float(sigma))
     return gtsam.AttitudeFactorPose3(
         key, gtsam.Unit3(np.asarray(u_eci, dtype=float)), model, gtsam.Unit3(np.asarray(b_meas, dtype=float))
     )

@@ -304,7 +304,8 @@ class Problem:
         if s is None:
             return [], np.zeros(0, dtype=int)
         idx = np.flatnonzero(s.used if select is None else (s.used & select))
-        return star_attitude_factors(s, idx), s.k[idx]
+        opt = self.options
+        return star_attitude_factors(s, idx, opt.star_robust, opt.star_robust_k), s.k[idx]
 
     def star_vector_factors(self, select: np.ndarray | None = None) -> tuple[list, np.ndarray]:
         """One ``AttitudeFactorPose3`` per used star direction (and ``select``) on the pose of its keyframe."""
@@ -312,7 +313,8 @@ class Problem:
         if s is None:
             return [], np.zeros(0, dtype=int)
         idx = np.flatnonzero(s.used if select is None else (s.used & select))
-        return star_direction_factors(s, idx), s.k[idx]
+        opt = self.options
+        return star_direction_factors(s, idx, opt.star_robust, opt.star_robust_k), s.k[idx]
 
     def process_factors(self, k: int) -> list:
         """Bias Markov and clock transitions from keyframe k to k+1 (one linear, exact factor).

@@ -32,6 +32,7 @@ import gtsam
 import numpy as np
 
 from fgnav.attitude import rotmat_to_quat
+from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate
 from fgnav.smoother.batch import load_problem, qr_marginals
 from fgnav.smoother.factors import G, V, X
@@ -228,7 +229,11 @@ class IncrementalSmoother:
         # relinearisation only for robust losses (reweighting); otherwise the factors are linear but for
         # rotation (errors < 5e-4 rad even after an outage: second-order effects < 1e-7) and gravity, which
         # the refresh restarts handle by relinearising everything at the current estimate
-        params = isam2_params(relinearize=opt.robust is not None)
+        if opt.robust == "gnc":
+            raise FgnavInputError("smoother option robust='gnc' is for the batch smoother only (graduated "
+                                  "non-convexity re-solves the whole graph); iSAM2 and fixed lag take 'huber' or "
+                                  "'cauchy'")
+        params = isam2_params(relinearize=opt.robust is not None or opt.star_robust is not None)
         if lag_s is None:
             self.lag_keys = None
             self.backend = Isam2Backend(params)

@@ -19,12 +19,13 @@ from fgnav.smoother.factors import (
 __all__ = ["robust_noise", "pseudorange_factors", "rate_linearisation", "pseudorange_rate_factor_blocks",
            "star_attitude_factors", "star_direction_factors", "ROBUST_LOSSES"]
 
-ROBUST_LOSSES = (None, "huber", "cauchy")
+ROBUST_LOSSES = (None, "huber", "cauchy", "gnc")
 
 
 def robust_loss(kind: str | None, k: float):
-    """GTSAM m-estimator of ``kind`` (None, "huber", "cauchy") with threshold k (whitened units), or None."""
-    if kind is None:
+    """GTSAM m-estimator of ``kind`` (None, "huber", "cauchy") with threshold k (whitened units), or None.
+    "gnc" is None too: graduated non-convexity keeps the factors Gaussian and weights them in the optimizer."""
+    if kind is None or kind == "gnc":
         return None
     if kind == "huber":
         return gtsam.noiseModel.mEstimator.Huber.Create(k)
@@ -76,22 +77,32 @@ def pseudorange_rate_factor_blocks(k: np.ndarray, residual: np.ndarray, h_v: np.
     return out, keys
 
 
-def star_noise_models(rows: StarRows, idx: np.ndarray) -> list:
-    """Gaussian noise model of each star row ``idx``; smart=False because GTSAM's default takes off-diagonals
-    below 1e-9 (absolute) for zero, i.e. every correlation of a star-tracker covariance (1e-12..1e-8 rad^2)."""
+def star_noise_models(rows: StarRows, idx: np.ndarray, robust: str | None = None, robust_k: float = 3.0) -> list:
+    """Gaussian noise model of each star row ``idx`` (under the robust loss ``robust`` with threshold
+    ``robust_k`` on the whitened residual norm, if set); smart=False because GTSAM's default takes
+    off-diagonals below 1e-9 (absolute) for zero, i.e. every correlation of a star-tracker covariance
+    (1e-12..1e-8 rad^2)."""
     if rows.per_frame_cov:
-        return [gtsam.noiseModel.Gaussian.Covariance(rows.cov_body[i], False) for i in idx]
-    return [gtsam.noiseModel.Gaussian.Covariance(rows.cov_body, False)] * len(idx)
+        return [robust_noise(gtsam.noiseModel.Gaussian.Covariance(rows.cov_body[i], False), robust, robust_k)
+                for i in idx]
+    return [robust_noise(gtsam.noiseModel.Gaussian.Covariance(rows.cov_body, False), robust, robust_k)] * len(idx)
 
 
-def star_attitude_factors(rows: StarRows, idx: np.ndarray) -> list:
-    """Star-tracker rotation priors of rows ``idx`` on the poses of their keyframes."""
+def star_attitude_factors(rows: StarRows, idx: np.ndarray, robust: str | None = None, robust_k: float = 3.0) -> list:
+    """Star-tracker rotation priors of rows ``idx`` on the poses of their keyframes (robust loss optional)."""
     return [star_tracker_factor(int(rows.k[i]), rows.rot[i], noise)
-            for i, noise in zip(idx, star_noise_models(rows, idx), strict=True)]
+            for i, noise in zip(idx, star_noise_models(rows, idx, robust, robust_k), strict=True)]
 
 
-def star_direction_factors(rows: StarVectorRows, idx: np.ndarray) -> list:
-    """One 2-dof ``AttitudeFactorPose3`` per star direction ``idx`` on the pose of its keyframe."""
+def star_direction_factors(rows: StarVectorRows, idx: np.ndarray, robust: str | None = None,
+                           robust_k: float = 3.0) -> list:
+    """One 2-dof ``AttitudeFactorPose3`` per star direction ``idx`` on the pose of its keyframe (robust loss
+    optional)."""
     from fgnav.smoother.factors import gtsam_star_factor
 
-    return [gtsam_star_factor(X(int(rows.k[i])), rows.catalog[i], rows.body[i], float(rows.sigma[i])) for i in idx]
+    if robust is None:
+        return [gtsam_star_factor(X(int(rows.k[i])), rows.catalog[i], rows.body[i], float(rows.sigma[i]))
+                for i in idx]
+    return [gtsam_star_factor(X(int(rows.k[i])), rows.catalog[i], rows.body[i], float(rows.sigma[i]),
+                              robust_noise(gtsam.noiseModel.Isotropic.Sigma(2, float(rows.sigma[i])), robust,
+                                           robust_k)) for i in idx]

@@ -17,7 +17,13 @@ class SmootherOptions:
 
     keyframe_interval_s: keyframe spacing. outer_iterations: gravity/light-time refresh passes (batch).
     use_pseudorange_rate: add the (linearised, inertial) pseudorange-rate factors.
-    robust: None, "huber" or "cauchy" on pseudoranges and rates, with threshold ``robust_k`` sigmas.
+    robust: None, "huber" or "cauchy" on pseudoranges and rates, with threshold ``robust_k`` sigmas; "gnc"
+    (batch only): graduated non-convexity with a truncated-least-squares loss on the pseudoranges and star
+    factors, inlier threshold ``robust_k`` sigmas (``fgnav.smoother.gnc``).
+    star_robust: None, "huber" or "cauchy" on the star attitude (and direction) factors, threshold
+    ``star_robust_k`` sigmas of the whitened residual norm.
+    clock_jumps: detect receiver clock jumps (``fgnav.gnss.clock_jumps``, threshold ``clock_jump_threshold_m``)
+    and take them out of the pseudoranges; the output clock gets them back.
     gravity_degree: zonal degree of the estimator gravity (fgnav.gravity.EstimatorGravity).
     gravity_mode: "variation" (default) | "midpoint" | "start" | "zero" (see preintegration).
     accel_extra_psd: white acceleration density (m/s^2)^2/Hz added to the accelerometer noise.
@@ -43,6 +49,10 @@ class SmootherOptions:
     use_pseudorange_rate: bool = True
     robust: str | None = None
     robust_k: float = 3.0
+    star_robust: str | None = None
+    star_robust_k: float = 3.0
+    clock_jumps: bool = True
+    clock_jump_threshold_m: float = 1000.0
     gravity_degree: int = 2
     gravity_mode: str = "variation"
     accel_extra_psd: float = 0.0
@@ -58,6 +68,10 @@ class SmootherOptions:
     covariance: bool = True
 
     def __post_init__(self) -> None:
+        if self.robust not in (None, "huber", "cauchy", "gnc"):
+            raise FgnavInputError(f"smoother option robust={self.robust!r}: use None, 'huber', 'cauchy' or 'gnc'")
+        if self.star_robust not in (None, "huber", "cauchy"):
+            raise FgnavInputError(f"smoother option star_robust={self.star_robust!r}: use None, 'huber' or 'cauchy'")
         if self.imu_rebuild_m is None:
             # with gravity variables an IMU factor depends on the path only through the gravity variation
             # inside its interval (second order: < 2e-7 m/s^2 for 50 m); without, through gravity itself
