@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fgnav.estimate import read_estimate
+from fgnav.evaluate.detections import detection_summary
 from fgnav.evaluate.metrics import evaluate_estimate, measurement_windows, write_json_atomic
 from fgnav.evaluate.reference import ReferenceTrajectory, read_reference
 from fgnav.evaluate.reference_metrics import evaluate_against_reference, hour_windows, parse_window
@@ -69,6 +70,7 @@ def evaluate_estimate_file(log: RunLog, runlog_path: str | os.PathLike, estimate
                             reference_errors=ref_err, clock_t=est.t, clock_bias_m=est.clock_bias)
     if log.truth is not None:
         result, err, win = evaluate_estimate(log, est, str(runlog_path), str(path))
+        result["detections"] = detection_summary(log, est)
     else:
         err, win = None, measurement_windows(log, est.t)
         result = {"wall_time_s": est.wall_time_s, "n_epochs": int(est.t.size),

@@ -33,6 +33,7 @@ from fgnav.evaluate.embed import color as _color
 from fgnav.evaluate.embed import fmt as _fmt
 from fgnav.evaluate.embed import img as _img
 from fgnav.evaluate.embed import step as _step
+from fgnav.evaluate.fault_report import fault_sections
 from fgnav.evaluate.metrics import PAPER_BOUNDS, NavErrors, Windows
 from fgnav.evaluate.realdata_report import realdata_sections
 from fgnav.evaluate.reference_metrics import ReferenceErrors
@@ -454,6 +455,7 @@ def build_report(log: RunLog, results: list[MethodResult], metrics_doc: dict, su
         parts.append("<table><tr><th>method</th><th>outage [s]</th><th>max 3-D pos error [m]</th>"
                      "<th>3-D pos error at end [m]</th><th>threshold [m]</th><th>re-convergence [s]</th></tr>"
                      + "".join(rows) + "</table>")
+    parts.extend(fault_sections(log, results, methods))
     _append_common_tail(parts, log, results, metrics_doc, subsystems, windows)
     return "".join(parts)
 
