@@ -9,6 +9,7 @@ State). Without GNSS the graph carries no receiver clock (its variables, priors 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 
@@ -56,7 +57,24 @@ from fgnav.smoother.preintegration import (
 )
 from fgnav.smoother.state import State
 
-__all__ = ["SmootherOptions", "State", "Problem", "GnssModel"]
+__all__ = ["SmootherOptions", "State", "Problem", "GnssModel", "remove_clock_jumps"]
+
+JUMP_SIGMA_FACTOR = 3.0  # clock-jump size uncertainty inflation in the jump interval's clock transition
+
+
+def remove_clock_jumps(rows, threshold_m: float):
+    """GNSS rows with the detected receiver clock jumps (``fgnav.gnss.clock_jumps``) taken out of the
+    pseudoranges, rho - sum of the jumps up to t, and the jumps; the rows themselves when none is found."""
+    from fgnav.gnss.clock_jumps import detect_clock_jumps
+
+    ok = np.isfinite(rows.pseudorange)
+    jumps = detect_clock_jumps(rows.t[ok], rows.prn[ok], rows.pseudorange[ok], rows.pseudorange_rate[ok],
+                               threshold_m=threshold_m)
+    if not len(jumps):
+        return rows, jumps
+    rho = rows.pseudorange - jumps.cumulative_at(rows.t)
+    rho.flags.writeable = False
+    return dataclasses.replace(rows, pseudorange=rho), jumps
 
 
 class GnssModel:
@@ -119,6 +137,10 @@ class Problem:
 
             self.gravity = EstimatorGravity(log.epoch_gps_s, degree=opt.gravity_degree)
         self.gnss = associate_gnss(log.gnss, self.grid)
+        self.clock_jumps = None
+        if self.gnss is not None and opt.clock_jumps:
+            self.gnss, self.clock_jumps = remove_clock_jumps(self.gnss, opt.clock_jump_threshold_m)
+        self._jump_intervals = self._clock_jump_intervals()
         if self.gnss is not None:
             if self.gnss_model is None:
                 if self.earth is None:
@@ -139,6 +161,22 @@ class Problem:
             log.star, self.grid, max_off, transport, opt.use_star_cov)
         self._zero = None
         self._process: dict[float, tuple] = {}  # interval length -> (keys, blocks) of the 0 -> 1 factor
+
+    def _clock_jump_intervals(self) -> dict[int, float]:
+        """Interval k (keyframes k -> k+1) holding each detected clock jump -> the jump's 1-sigma (m)."""
+        cj = self.clock_jumps
+        if cj is None or not len(cj):
+            return {}
+        k = np.clip(np.searchsorted(self.t_key, cj.t - 1e-9), 1, len(self.t_key) - 1) - 1
+        out: dict[int, float] = {}
+        for ki, sig in zip(k, cj.sigma_m, strict=True):
+            out[int(ki)] = float(np.hypot(out.get(int(ki), 0.0), sig))
+        return out
+
+    def clock_jump_offset_m(self, t: np.ndarray) -> np.ndarray:
+        """Sum of the detected receiver clock jumps up to each time t (m): what the output clock gets back."""
+        t = np.asarray(t, dtype=float)
+        return np.zeros(t.shape) if self.clock_jumps is None else self.clock_jumps.cumulative_at(t)
 
     @property
     def has_clock(self) -> bool:
@@ -325,6 +363,8 @@ class Problem:
         if self._zero is None:
             self._zero = zero_linpoint(len(self.t_key))
         dt = float(self.t_key[k + 1] - self.t_key[k])
+        if k in self._jump_intervals:
+            return [self._jump_process_factor(k, dt, self._jump_intervals[k])]
         if dt not in self._process:
             jac = self._process_factor_01(dt).toJacobian()
             a_full = jac.jacobian()[0]
@@ -337,7 +377,15 @@ class Problem:
                                          np.zeros(rows), gtsam.noiseModel.Unit.Create(rows))
         return [gtsam.LinearContainerFactor(gtsam.JacobianFactor(cond), self._zero)]
 
-    def _process_factor_01(self, dt: float) -> gtsam.LinearContainerFactor:
+    def _jump_process_factor(self, k: int, dt: float, sigma_jump_m: float) -> gtsam.LinearContainerFactor:
+        """The process factor of an interval holding a clock jump: the pseudoranges after it are corrected by the
+        detected size, so the clock bias transition keeps its mean and gains the size's uncertainty,
+        sigma_J = max(JUMP_SIGMA_FACTOR sigma_size, sigma_rho), as variance (q_bias + sigma_J^2 / dt over dt adds
+        exactly sigma_J^2: the bias integrates its white noise without feedback, eq. 2)."""
+        s_j = max(JUMP_SIGMA_FACTOR * sigma_jump_m, self.gnss.pseudorange_sigma)
+        return self._process_factor_01(dt, clock_extra_var_m2=s_j**2, k=k)
+
+    def _process_factor_01(self, dt: float, clock_extra_var_m2: float = 0.0, k: int = 0) -> gtsam.LinearContainerFactor:
         # accelerometer-bias Markov with the gravity-model error's variance added to its per-step noise:
         # sigma_eff^2 (1 - phi^2) = sigma_a^2 (1 - phi^2) + sigma_g^2 (1 - exp(-2 dt / tau_g))
         phi2 = np.exp(-2.0 * dt / self.accel_bias_tau) if np.isfinite(self.accel_bias_tau) else 1.0
@@ -346,8 +394,9 @@ class Problem:
         if opt.gravity_error_sigma > 0 and not opt.gravity_variables:
             q_a += opt.gravity_error_sigma**2 * -np.expm1(-2.0 * dt / opt.gravity_error_tau_s)
         sigma_a_eff = np.sqrt(q_a / (1.0 - phi2)) if phi2 < 1.0 else np.sqrt(q_a)
-        clock = None if self.gnss is None else (self.gnss.clock.beta, self.gnss.clock.q_bias, self.gnss.clock.q_drift)
-        return process_factor(0, 1, dt, (self.gyro_bias_sigma, self.gyro_bias_tau, sigma_a_eff, self.accel_bias_tau),
+        clock = None if self.gnss is None else (self.gnss.clock.beta, self.gnss.clock.q_bias + clock_extra_var_m2 / dt,
+                                                self.gnss.clock.q_drift)
+        return process_factor(k, k + 1, dt, (self.gyro_bias_sigma, self.gyro_bias_tau, sigma_a_eff, self.accel_bias_tau),
                               clock, self._zero)
 
     def prior_factors(self) -> list:

@@ -62,8 +62,13 @@ def make_estimate(problem: Problem, state: State, method: str, cov: CovarianceBl
                   wall_time_s: float = float("nan"), attrs: dict | None = None, monitor: dict | None = None,
                   ks=None) -> Estimate:
     """Estimate of keyframes ``ks`` (default all) of ``state``; without a receiver clock (no GNSS) the clock
-    columns are NaN."""
+    columns are NaN. The clock includes the detected receiver clock jumps that the pseudoranges had taken out
+    (``Problem.clock_jumps``, also in the attributes ``clock_jump_t`` s and ``clock_jump_m``)."""
     ks = np.arange(len(problem.t_key)) if ks is None else np.asarray(ks)
+    attrs = dict(attrs or {})
+    if problem.clock_jumps is not None:
+        attrs["clock_jump_t"] = np.asarray(problem.clock_jumps.t, dtype=float)
+        attrs["clock_jump_m"] = np.asarray(problem.clock_jumps.size_m, dtype=float)
     n = len(ks)
     cov = CovarianceBlocks.unknown(n) if cov is None else cov
     sig_r, sig_v, sig_att = cov.sigmas()
@@ -78,7 +83,8 @@ def make_estimate(problem: Problem, state: State, method: str, cov: CovarianceBl
         q_ib=rotmat_to_quat(p.rot[ks]),
         gyro_bias=p.gyro_bias[ks],
         accel_bias=p.accel_bias[ks],
-        clock_bias=state.clock_bias_s[ks] * C_LIGHT if state.has_clock else nan,
+        clock_bias=state.clock_bias_s[ks] * C_LIGHT + problem.clock_jump_offset_m(problem.t_key[ks])
+        if state.has_clock else nan,
         clock_drift=state.clock_drift[ks] * C_LIGHT if state.has_clock else nan,
         sigma_r=sig_r,
         sigma_v=sig_v,
