@@ -396,8 +396,9 @@ class Problem:
         sigma_a_eff = np.sqrt(q_a / (1.0 - phi2)) if phi2 < 1.0 else np.sqrt(q_a)
         clock = None if self.gnss is None else (self.gnss.clock.beta, self.gnss.clock.q_bias + clock_extra_var_m2 / dt,
                                                 self.gnss.clock.q_drift)
-        return process_factor(k, k + 1, dt, (self.gyro_bias_sigma, self.gyro_bias_tau, sigma_a_eff, self.accel_bias_tau),
-                              clock, self._zero)
+        return process_factor(k, k + 1, dt,
+                              (self.gyro_bias_sigma, self.gyro_bias_tau, sigma_a_eff, self.accel_bias_tau), clock,
+                              self._zero)
 
     def prior_factors(self) -> list:
         """Priors at keyframe 0 from /initial (sigmas floored: an outage at the start must still solve)."""

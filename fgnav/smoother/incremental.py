@@ -34,7 +34,7 @@ import numpy as np
 from fgnav.attitude import rotmat_to_quat
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate
-from fgnav.smoother.batch import load_problem, qr_marginals
+from fgnav.smoother.batch import GNSS_REBUILD_M, load_problem, qr_marginals
 from fgnav.smoother.factors import G, V, X
 from fgnav.smoother.graph import Problem
 from fgnav.smoother.monitor import measurement_monitor
@@ -58,6 +58,11 @@ LAG_BLOCK = 10  # keyframes read out and marginalised together by the fixed-lag 
 REFRESH_WINDOW = 1000  # keyframes back from the newest that a running refresh checks
 REFRESH_MIN_GAP = 60  # keyframes between a correction-triggered refresh and the previous one
 FINAL_REBUILD_NO_GRAVITY_VARIABLES_M = 1.0  # final-pass rebuild distance without gravity variables
+# a final restart that moved a keyframe this far is followed by another: Gauss-Newton converges quadratically
+# here (cold start: 2011 m, 9.8 m, 2e-5 m; the paper runs' one final restart moves 0.34 m and 0.87 m, and a
+# second one after it would move 6e-5 m)
+FINISH_RELINEARISE_M = 3.0
+FINISH_MAX_RESTARTS = 4  # final restarts at most
 
 
 def threshold_map() -> gtsam.ISAM2ThresholdMap:
@@ -255,6 +260,9 @@ class IncrementalSmoother:
         self.online_cov_pose = np.full((n_key, 6, 6), np.nan)
         self.online_cov = CovarianceBlocks.unknown(n_key)
         self.imu_index = np.full(n_key - 1, -1, dtype=int)
+        self.finish_moves: list[float] = []  # largest keyframe move of each final restart, m
+        self.gnss_r_built = np.full((n_key, 3), np.nan)  # position each keyframe's GNSS factors were built at
+        self.n_gnss_rebuilt = 0  # keyframes whose GNSS factors the final pass rebuilt
         self.imu_r_used = np.zeros((n_key - 1, 2, 3))
         grid = problem.grid
         used_k = problem.gnss.k[problem.gnss_used] if problem.gnss is not None else np.zeros(0, dtype=int)
@@ -315,6 +323,7 @@ class IncrementalSmoother:
         if len(self.gnss_by_key[k]):
             for f in pb.gnss_factors(self.online, self.transmit.states(k, self.online), self.gnss_by_key[k])[0]:
                 graph.add(f)
+            self.gnss_r_built[k] = self.online.path.r[k]
         if self.star_by_key is not None:
             select = np.zeros(len(pb.star.k), dtype=bool)
             select[self.star_by_key[k]] = True
@@ -451,20 +460,66 @@ class IncrementalSmoother:
     def finish(self) -> None:
         """End of the run. iSAM2 (the batch solver's outer iteration): rebuild the IMU factors whose path
         moved by more than ``imu_rebuild_m`` (1 m without gravity variables) and relinearise everything at
-        the current estimate by a restart. Fixed lag: one more iteration."""
+        the current estimate by a restart; repeated (at most ``FINISH_MAX_RESTARTS`` times) while a restart
+        moved a keyframe by more than ``FINISH_RELINEARISE_M``; the GNSS factors of keyframes that moved more
+        than ``GNSS_REBUILD_M`` since they were built are rebuilt too. One Gauss-Newton step from a cold start's
+        linearisation point (10 km, 10 deg at keyframe 0, where the pose prior and the pseudoranges were
+        linearised) leaves metres. Fixed lag: one more iteration."""
         if not self.backend.can_restart:
             self.backend.extra_iteration()
             return
         opt = self.problem.options
         limit = opt.imu_rebuild_m if opt.gravity_variables else FINAL_REBUILD_NO_GRAVITY_VARIABLES_M
-        current = self.backend.estimate()
-        cur = self._current_state(current, 0, self.n_key)
-        cand = self._moved(cur, 0, self.n_key - 1, limit)
-        refresh_graph = self._rebuild(cur, cand)
-        self.imu_index[:] = self.backend.restart(refresh_graph, [int(i) for i in cand],
-                                                 [int(self.imu_index[i]) for i in cand], gtsam.NonlinearFactorGraph(),
-                                                 current, gtsam.Values(), self.imu_index)
-        self.n_restarts += 1
+        for _ in range(FINISH_MAX_RESTARTS):
+            current = self.backend.estimate()
+            cur = self._current_state(current, 0, self.n_key)
+            cand = self._moved(cur, 0, self.n_key - 1, limit)
+            refresh_graph = self._rebuild(cur, cand)
+            gnss_graph, gnss_remove = self._rebuild_gnss(cur)
+            self.imu_index[:] = self.backend.restart(refresh_graph, [int(i) for i in cand],
+                                                     [int(self.imu_index[i]) for i in cand] + gnss_remove,
+                                                     gnss_graph, current, gtsam.Values(), self.imu_index)
+            self.n_restarts += 1
+            after = self._current_state(self.backend.estimate(), 0, self.n_key)
+            self.finish_moves.append(float(np.max(np.linalg.norm(after.path.r - cur.path.r, axis=1))))
+            if self.finish_moves[-1] <= FINISH_RELINEARISE_M:
+                break
+
+    def _rebuild_gnss(self, cur: State) -> tuple[gtsam.NonlinearFactorGraph, list[int]]:
+        """The GNSS factors of the keyframes whose position in ``cur`` is more than ``GNSS_REBUILD_M`` from
+        where they were built (the batch's rule: light time and rate line of sight), rebuilt on ``cur``, and
+        the ISAM2 indices of the old ones. Only a cold start's first keyframes get here: their factors were
+        built on the INS guess (10 km: a line-of-sight error of 5e-4 rad, metres per second of rate)."""
+        graph = gtsam.NonlinearFactorGraph()
+        if self.problem.gnss is None:
+            return graph, []
+        moved = np.linalg.norm(cur.path.r - self.gnss_r_built, axis=1) > GNSS_REBUILD_M  # NaN: no GNSS there
+        ks = set(np.flatnonzero(moved).tolist())
+        if not ks:
+            return graph, []
+        old = self.backend.tree.getFactorsUnsafe()
+        remove = []
+        for i in range(old.size()):
+            if not old.exists(i):
+                continue
+            f = old.at(i)
+            keys = list(f.keys())
+            if isinstance(f, gtsam.PseudorangeFactorArm):
+                k = gtsam.Symbol(keys[0]).index()
+            elif isinstance(f, gtsam.LinearContainerFactor) and len(keys) == 2 and {
+                    gtsam.Symbol(key).chr() for key in keys} == {ord("v"), ord("d")}:
+                k = gtsam.Symbol(keys[0]).index()  # a rate factor: on (v_k, d_k) alone
+            else:
+                continue
+            if k in ks:
+                remove.append(i)
+        rows = np.concatenate([self.gnss_by_key[k] for k in sorted(ks)])
+        for f in self.problem.gnss_factors(cur, None, rows)[0]:
+            graph.add(f)
+        idx = sorted(ks)
+        self.gnss_r_built[idx] = cur.path.r[idx]
+        self.n_gnss_rebuilt += len(idx)
+        return graph, remove
 
     def run(self) -> IncrementalSmoother:
         """Every keyframe in order, then :meth:`finish`."""
@@ -514,6 +569,8 @@ def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2O
         t_end = time.perf_counter()
         attrs = dict(_latency_attrs(sm.latency), keyframe_interval_s=problem.options.keyframe_interval_s,
                      imu_factors_refreshed=sm.n_refreshed, isam2_restarts=sm.n_restarts,
+                     finish_max_position_change_m=np.asarray(sm.finish_moves),
+                     gnss_epochs_rebuilt=sm.n_gnss_rebuilt,
                      time_updates_s=t_loop - t_start, time_marginals_s=t_end - t_loop,
                      factorization="QR", **star_attrs(problem))
         final_est = make_estimate(problem, final, "isam2", cov, t_end - t_start, attrs, monitor)
