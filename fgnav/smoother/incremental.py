@@ -34,7 +34,7 @@ import numpy as np
 from fgnav.attitude import rotmat_to_quat
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate
-from fgnav.smoother.batch import GNSS_REBUILD_M, load_problem, qr_marginals
+from fgnav.smoother.batch import load_problem, qr_marginals
 from fgnav.smoother.factors import G, V, X
 from fgnav.smoother.graph import Problem
 from fgnav.smoother.monitor import measurement_monitor
@@ -63,6 +63,12 @@ FINAL_REBUILD_NO_GRAVITY_VARIABLES_M = 1.0  # final-pass rebuild distance withou
 # second one after it would move 6e-5 m)
 FINISH_RELINEARISE_M = 3.0
 FINISH_MAX_RESTARTS = 4  # final restarts at most
+# the final pass rebuilds the GNSS factors of a keyframe built this far from the final estimate: a cold start's
+# first keyframes, built on the INS guess (km off; line-of-sight error 5e-5 rad per km, 0.4 m/s of rate). The
+# batch rebuilds from 20 m; here a cold start (30 km) converges the same with 20 m and with 1 km (0.54 and 0.55
+# sigma from the warm start), and the running smoother's own predictions stay below it (worst on the outage
+# paper run: the first epoch after the 600 s outage, 98 m, 0.03 m/s of rate), so those are left as built.
+FINAL_GNSS_REBUILD_M = 1000.0
 
 
 def threshold_map() -> gtsam.ISAM2ThresholdMap:
@@ -462,7 +468,7 @@ class IncrementalSmoother:
         moved by more than ``imu_rebuild_m`` (1 m without gravity variables) and relinearise everything at
         the current estimate by a restart; repeated (at most ``FINISH_MAX_RESTARTS`` times) while a restart
         moved a keyframe by more than ``FINISH_RELINEARISE_M``; the GNSS factors of keyframes that moved more
-        than ``GNSS_REBUILD_M`` since they were built are rebuilt too. One Gauss-Newton step from a cold start's
+        than ``FINAL_GNSS_REBUILD_M`` since they were built are rebuilt too. One Gauss-Newton step from a cold start's
         linearisation point (10 km, 10 deg at keyframe 0, where the pose prior and the pseudoranges were
         linearised) leaves metres. Fixed lag: one more iteration."""
         if not self.backend.can_restart:
@@ -486,14 +492,14 @@ class IncrementalSmoother:
                 break
 
     def _rebuild_gnss(self, cur: State) -> tuple[gtsam.NonlinearFactorGraph, list[int]]:
-        """The GNSS factors of the keyframes whose position in ``cur`` is more than ``GNSS_REBUILD_M`` from
-        where they were built (the batch's rule: light time and rate line of sight), rebuilt on ``cur``, and
-        the ISAM2 indices of the old ones. Only a cold start's first keyframes get here: their factors were
-        built on the INS guess (10 km: a line-of-sight error of 5e-4 rad, metres per second of rate)."""
+        """The GNSS factors of the keyframes whose position in ``cur`` is more than ``FINAL_GNSS_REBUILD_M`` from
+        where they were built (light time and rate line of sight), rebuilt on ``cur``, and the ISAM2 indices of
+        the old ones. Only a cold start's first keyframes get here: their factors were built on the INS guess
+        (10 km: a line-of-sight error of 5e-4 rad, metres per second of rate)."""
         graph = gtsam.NonlinearFactorGraph()
         if self.problem.gnss is None:
             return graph, []
-        moved = np.linalg.norm(cur.path.r - self.gnss_r_built, axis=1) > GNSS_REBUILD_M  # NaN: no GNSS there
+        moved = np.linalg.norm(cur.path.r - self.gnss_r_built, axis=1) > FINAL_GNSS_REBUILD_M  # NaN: no GNSS
         ks = set(np.flatnonzero(moved).tolist())
         if not ks:
             return graph, []
