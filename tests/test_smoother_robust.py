@@ -181,14 +181,18 @@ def test_incremental_smoothers_refuse_gnc(clean):
             runner(log, SmootherOptions(robust="gnc"))
 
 
-def test_isam2_with_huber_star_loss_rejects_misidentified_frames(run_path, clean):
-    """iSAM2 with Huber on the pseudoranges and the star factors (relinearising): the 5-deg frames are
-    DOWNWEIGHTED and the attitude error stays within 1.25x the fault-free batch's."""
-    log_clean, ref = clean
-    a_ref = _rms(state_errors(ref, log_clean)[2])
+@pytest.mark.parametrize("method", ["isam2", "fixedlag"])
+def test_incremental_huber_star_loss_rejects_misidentified_frames(run_path, method):
+    """iSAM2 and fixed lag with Huber on the pseudoranges and the star factors (relinearising): the 5-deg
+    frames are DOWNWEIGHTED and the attitude error stays within 1.25x the same smoother's on the fault-free
+    run."""
+    runner = run_isam2 if method == "isam2" else run_fixedlag
+    opts = SmootherOptions(robust="huber", star_robust="huber")
+    log_clean = read_runlog(run_path)
+    a_ref = _rms(state_errors(runner(log_clean, opts)[method], log_clean)[2])
     log = read_runlog(run_path)
     bad = _misidentified_frames(log, 0.02, 5.0)
-    est = run_isam2(log, SmootherOptions(robust="huber", star_robust="huber"))["isam2"]
+    est = runner(log, opts)[method]
     m = est.monitor
     star = m["meas_kind"] == MeasKind.STAR
     assert np.all(m["meas_status"][star][bad] == MeasStatus.DOWNWEIGHTED)
