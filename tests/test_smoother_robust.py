@@ -115,17 +115,47 @@ def test_gnc_rejects_pseudorange_outliers(run_path, clean):
     assert e_plain > 1.3 * e_ref, f"plain {e_plain:.2f} m: the faults should matter ({e_ref:.2f} m fault-free)"
 
 
-@pytest.mark.parametrize("how", ["gnc", "huber"])
-def test_misidentified_star_frames_are_downweighted(run_path, clean, how):
-    """2 % of the star frames rotated by 5 deg (900 star sigmas): GNC and a Huber star loss mark every one
-    DOWNWEIGHTED and keep the attitude error at its fault-free level (RMS within 1.25x), while plain least
-    squares is pulled by arcminutes."""
+def _misidentified_window(log, first: int, n: int, angle_deg: float) -> np.ndarray:
+    """Frames first..first+n-1 all rotated by the same ``angle_deg`` about body x (one wrong star pattern)."""
+    s = log.star
+    bad = np.zeros(len(s.t), dtype=bool)
+    bad[first : first + n] = True
+    q = np.array(s.q_ib, dtype=float)
+    q[bad] = rotmat_to_quat(quat_to_rotmat(q[bad]) @ rotvec_to_rotmat(np.radians([angle_deg, 0.0, 0.0])))
+    s.q_ib = q
+    return bad
+
+
+def test_neighbour_screening_gates_isolated_misidentified_frames(run_path, clean):
+    """Default options: each isolated 5-deg frame disagrees, through the gyro, with both neighbours and is
+    GATED alone (no good frame lost); the attitude error stays at its fault-free level. Without the
+    screening plain least squares is pulled by arcminutes."""
     log_clean, ref = clean
     a_ref = _rms(state_errors(ref, log_clean)[2])
     log = read_runlog(run_path)
     bad = _misidentified_frames(log, 0.02, 5.0)
-    assert bad.sum() >= 3
-    opts = SmootherOptions(robust="gnc") if how == "gnc" else SmootherOptions(star_robust="huber")
+    est = run_batch(log)["batch"]
+    m = est.monitor
+    star = m["meas_kind"] == MeasKind.STAR
+    np.testing.assert_array_equal(m["meas_status"][star] == MeasStatus.GATED, bad)
+    assert _rms(state_errors(est, log)[2]) < 1.1 * a_ref
+    a_plain = _rms(state_errors(run_batch(log, SmootherOptions(star_screen=False))["batch"], log)[2])
+    assert a_plain > 5 * a_ref, f"unscreened attitude RMS {a_plain * 206265:.1f} as: the faults should pull it"
+
+
+@pytest.mark.parametrize("how", ["gnc", "huber"])
+def test_misidentified_star_frames_are_downweighted(run_path, clean, how):
+    """Without the neighbour screening: 2 % of the star frames rotated by 5 deg (900 star sigmas), plus a
+    window of 4 consecutive frames with the same 5-deg error (which agree with each other, so a neighbour
+    test would keep the inner ones): GNC and a Huber star loss mark every one DOWNWEIGHTED and keep the
+    attitude error at its fault-free level (RMS within 1.25x)."""
+    log_clean, ref = clean
+    a_ref = _rms(state_errors(ref, log_clean)[2])
+    log = read_runlog(run_path)
+    bad = _misidentified_frames(log, 0.02, 5.0) | _misidentified_window(log, 200, 4, 5.0)
+    assert bad.sum() >= 7
+    opts = (SmootherOptions(robust="gnc", star_screen=False) if how == "gnc"
+            else SmootherOptions(star_robust="huber", star_screen=False))
     est = run_batch(log, opts)["batch"]
     m = est.monitor
     star = m["meas_kind"] == MeasKind.STAR
@@ -135,8 +165,6 @@ def test_misidentified_star_frames_are_downweighted(run_path, clean, how):
     assert m["n_star_rejected"].sum() == np.sum(m["meas_status"][star] == MeasStatus.DOWNWEIGHTED)
     a_est = _rms(state_errors(est, log)[2])
     assert a_est < 1.25 * a_ref, f"{how}: attitude RMS {a_est * 206265:.1f} as, fault-free {a_ref * 206265:.1f} as"
-    a_plain = _rms(state_errors(run_batch(log)["batch"], log)[2])
-    assert a_plain > 5 * a_ref, f"plain attitude RMS {a_plain * 206265:.1f} as: the faults should pull it"
 
 
 def test_clock_jump_detection_changes_nothing_without_jumps(clean):
@@ -183,11 +211,11 @@ def test_incremental_smoothers_refuse_gnc(clean):
 
 @pytest.mark.parametrize("method", ["isam2", "fixedlag"])
 def test_incremental_huber_star_loss_rejects_misidentified_frames(run_path, method):
-    """iSAM2 and fixed lag with Huber on the pseudoranges and the star factors (relinearising): the 5-deg
-    frames are DOWNWEIGHTED and the attitude error stays within 1.25x the same smoother's on the fault-free
-    run."""
+    """iSAM2 and fixed lag with Huber on the pseudoranges and the star factors (relinearising; neighbour
+    screening off): the 5-deg frames are DOWNWEIGHTED and the attitude error stays within 1.25x the same
+    smoother's on the fault-free run."""
     runner = run_isam2 if method == "isam2" else run_fixedlag
-    opts = SmootherOptions(robust="huber", star_robust="huber")
+    opts = SmootherOptions(robust="huber", star_robust="huber", star_screen=False)
     log_clean = read_runlog(run_path)
     a_ref = _rms(state_errors(runner(log_clean, opts)[method], log_clean)[2])
     log = read_runlog(run_path)
@@ -217,6 +245,16 @@ def warm_and_cold(tmp_path_factory):
         path, _ = simulate_to_file(toml, tmp / f"{name}.h5")
         logs.append(read_runlog(path))
     return logs
+
+
+def test_star_screening_keeps_every_frame_of_a_cold_start(warm_and_cold):
+    """The neighbour screening compares frames with each other through the gyro, never with the initial
+    attitude: with 10 deg of initial error it gates nothing, like the warm start."""
+    from fgnav.smoother.graph import Problem
+
+    for log in warm_and_cold:
+        star = Problem(log, SmootherOptions()).star
+        assert star.gated.sum() == 0 and star.used.sum() == np.sum(log.star.t >= 300.0)
 
 
 @pytest.mark.parametrize("method", ["batch", "isam2"])

@@ -23,14 +23,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from fgnav.attitude import quat_to_rotmat
+from fgnav.attitude import quat_to_rotmat, rotmat_to_rotvec
 from fgnav.errors import FgnavInputError
 from fgnav.runlog import GnssLog, StarLog, StarVectorLog
 from fgnav.sensors.startracker import star_tracker_covariance_body
 from fgnav.smoother.preintegration import ImuSegments, rotvec_to_rotmat
 
 __all__ = ["KeyframeGrid", "ClockModel", "GnssRows", "StarRows", "StarVectorRows", "gyro_transport",
-           "associate_gnss", "associate_star", "associate_star_vectors"]
+           "associate_gnss", "associate_star", "associate_star_vectors", "screen_star_neighbours"]
 
 GNSS_ON_KEYFRAME_S = 1e-3  # a GNSS epoch this close to a keyframe is taken at it
 
@@ -108,15 +108,16 @@ class GnssRows:
 
 @dataclass(frozen=True)
 class StarRows:
-    """Star-tracker attitudes at their keyframes: t s, keyframe ``k``, ``used`` (within the offset bound),
-    ``rot`` (S,3,3) the measured R_ib transported to t_k, ``cov_body`` the body-frame covariance rad^2,
-    (S,3,3) per frame or (3,3) for all."""
+    """Star-tracker attitudes at their keyframes: t s, keyframe ``k``, ``used`` (within the offset bound and
+    kept by the neighbour screening), ``rot`` (S,3,3) the measured R_ib transported to t_k, ``cov_body`` the
+    body-frame covariance rad^2, (S,3,3) per frame or (3,3) for all; ``gated`` removed by the screening."""
 
     t: np.ndarray
     k: np.ndarray
     used: np.ndarray
     rot: np.ndarray
     cov_body: np.ndarray
+    gated: np.ndarray | None = None
 
     @property
     def per_frame_cov(self) -> bool:
@@ -170,10 +171,46 @@ def associate_gnss(gnss: GnssLog | None, grid: KeyframeGrid) -> GnssRows | None:
     return rows
 
 
+def screen_star_neighbours(rot: np.ndarray, cov_body: np.ndarray, k: np.ndarray, t_key: np.ndarray, transport,
+                           bias_sigma: float, gate: float) -> np.ndarray:
+    """Frames (rows of ``rot`` (S,3,3) at keyframes ``k``, in time order) that disagree with both neighbours.
+
+    Consecutive frames i, j are compared through the gyro alone, e_ij = Log((R_i Exp(theta_ij))^T R_j) with
+    theta_ij = int_{t_ki}^{t_kj} (w - b_g) dt (``transport``), chi-square with 3 dof under
+    C_i + C_j + (bias_sigma dt)^2 I (the gyro-bias error over the gap). A frame off by degrees (a misidentified
+    star pattern) fails against both neighbours; its good neighbours pass against their other one, so it is
+    flagged alone. The test never looks at the estimate or the initial attitude, so a cold start keeps every
+    frame. A frame with one neighbour is flagged only with a neighbour that itself fails on its other side.
+    Returns the flagged mask (S,)."""
+    n = len(k)
+    flagged = np.zeros(n, dtype=bool)
+    if n < 2:
+        return flagged
+    theta = transport(t_key[k[:-1]], k[1:])
+    pred = np.einsum("nij,njk->nik", rot[:-1], rotvec_to_rotmat(theta))
+    e = rotmat_to_rotvec(np.einsum("nji,njk->nik", pred, rot[1:]))
+    cov = cov_body if cov_body.ndim == 3 else np.broadcast_to(cov_body, (n, 3, 3))
+    dt = t_key[k[1:]] - t_key[k[:-1]]
+    c = cov[:-1] + cov[1:] + ((bias_sigma * dt) ** 2)[:, None, None] * np.eye(3)
+    nis = np.einsum("ni,ni->n", e, np.linalg.solve(c, e[..., None])[..., 0])
+    bad_pair = nis > gate  # pair (i, i+1)
+    before = np.r_[False, bad_pair]  # frame i against i-1
+    after = np.r_[bad_pair, False]  # frame i against i+1
+    flagged[1:-1] = before[1:-1] & after[1:-1]
+    # an end frame: flagged when its only pair fails and the neighbour passes on its other side
+    if n >= 3:
+        flagged[0] = after[0] and not after[1]
+        flagged[-1] = before[-1] and not before[-2]
+    return flagged
+
+
 def associate_star(star: StarLog | None, grid: KeyframeGrid, max_offset_s: float, transport,
-                   use_cov: bool) -> StarRows | None:
+                   use_cov: bool, gate_probability: float | None = None,
+                   bias_sigma: float = 0.0) -> StarRows | None:
     """Star-tracker attitudes at their keyframes; None without /star rows. ``transport(t, k)``: the gyro
-    rotation vectors of :func:`gyro_transport`; ``use_cov``: the per-frame /star/cov when the log has one."""
+    rotation vectors of :func:`gyro_transport`; ``use_cov``: the per-frame /star/cov when the log has one;
+    ``gate_probability``: chi-square (3 dof) acceptance probability of :func:`screen_star_neighbours` (None:
+    no screening) with the gyro-bias uncertainty ``bias_sigma`` rad/s."""
     if star is None or len(star.t) == 0:
         return None
     t = np.asarray(star.t, dtype=float)
@@ -187,8 +224,15 @@ def associate_star(star: StarLog | None, grid: KeyframeGrid, max_offset_s: float
     else:
         spec = star.spec
         cov_body = star_tracker_covariance_body(spec.q_bs, spec.sigma_cross, spec.sigma_roll)
-    rows = StarRows(t=t, k=k, used=used, rot=rot, cov_body=cov_body)
-    _frozen(rows.t, rows.k, rows.used, rows.rot, rows.cov_body)
+    gated = np.zeros(len(t), dtype=bool)
+    if gate_probability is not None:
+        near = np.flatnonzero(used)
+        near = near[np.argsort(t[near], kind="stable")]
+        cov_near = cov_body[near] if cov_body.ndim == 3 else cov_body
+        gated[near] = screen_star_neighbours(rot[near], cov_near, k[near], grid.t, transport, bias_sigma,
+                                             float(chi2.ppf(gate_probability, 3)))
+    rows = StarRows(t=t, k=k, used=used & ~gated, rot=rot, cov_body=cov_body, gated=gated)
+    _frozen(rows.t, rows.k, rows.used, rows.rot, rows.cov_body, rows.gated)
     return rows
 
 

@@ -158,7 +158,9 @@ class Problem:
             log.star_vectors, self.grid, max_off, transport, opt.star_gate_probability,
         ) if opt.use_star_vectors else None
         self.star = None if self.star_vectors is not None else associate_star(
-            log.star, self.grid, max_off, transport, opt.use_star_cov)
+            log.star, self.grid, max_off, transport, opt.use_star_cov,
+            opt.star_gate_probability if opt.star_screen else None,
+            float(np.max(np.asarray(log.initial.sigma_gyro_bias, dtype=float))))
         self._zero = None
         self._process: dict[float, tuple] = {}  # interval length -> (keys, blocks) of the 0 -> 1 factor
 

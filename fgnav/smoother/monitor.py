@@ -114,6 +114,8 @@ def measurement_monitor(problem: Problem, state: State, gnc: dict | None = None)
         nis = np.einsum("ni,nij,nj->n", e, info, e) if s.per_frame_cov else np.einsum("ni,ij,nj->n", e, info, e)
         weight = _star_weights(problem, "star", nis, gnc) * s.used
         status = _status(s.used, weight)
+        if s.gated is not None:
+            status = np.where(s.gated, int(MeasStatus.GATED), status)
         rows.add(s.t, np.zeros(len(s.k), dtype=int), MeasKind.STAR, status, nis, np.linalg.norm(e, axis=1), weight)
         np.add.at(star_used, s.k[status == int(MeasStatus.USED)], 1)
         np.add.at(star_rej, s.k[status == int(MeasStatus.DOWNWEIGHTED)], 1)

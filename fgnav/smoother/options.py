@@ -40,7 +40,9 @@ class SmootherOptions:
     moved this far (default 50 m with gravity variables, 3 m without).
     use_star_vectors: one direction factor per star from /star_vectors instead of the /star attitudes
     (when the log has them). use_star_cov: star attitudes with the per-frame /star/cov when present.
-    star_gate_probability: chi-square (2 dof) acceptance probability of the star screening.
+    star_gate_probability: chi-square acceptance probability of the star screenings (2 dof per star direction
+    against its frame; 3 dof per star attitude against its neighbours through the gyro, with ``star_screen``).
+    star_screen: screen the star attitudes against their neighbours (``association.screen_star_neighbours``).
     """
 
     keyframe_interval_s: float = 1.0
@@ -63,6 +65,7 @@ class SmootherOptions:
     use_star_vectors: bool = False
     use_star_cov: bool = True
     star_gate_probability: float = 0.99999
+    star_screen: bool = True
     lm_max_iterations: int = 30
     imu_rebuild_m: float | None = None
     covariance: bool = True
