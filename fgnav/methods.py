@@ -84,6 +84,17 @@ def _run_ekf(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bo
     return run_ekf(runlog_path, config.options("ekf"), rts="ekf-rts" in spec.yields, progress=progress, live=live)
 
 
+def _run_ekf_robust(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool,
+                    live) -> dict[str, Estimate]:
+    if _free_fall(runlog_path):
+        raise FgnavInputError(f"{runlog_path} has GNSS observations and no IMU: method {spec.name} is the IMU-coupled "
+                              f"filter; use ekf or ekf-rts")
+    from fgnav.baselines.ekf import run_ekf
+
+    return run_ekf(runlog_path, config.options("ekf_robust"), rts="ekf-robust-rts" in spec.yields,
+                   progress=progress, live=live, method="ekf-robust")
+
+
 def _run_batch(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool, live) -> dict[str, Estimate]:
     if _free_fall(runlog_path):
         from fgnav.smoother.orbit_batch import run_orbit_batch
@@ -128,6 +139,7 @@ def _run_incremental(spec: MethodSpec, runlog_path: str, config: NavConfig, prog
 #: ``[orbit]``, ``[spp]`` (screening), ``[phase]`` and ``[arcs]`` (carrier phase) beside their own section.
 _FREE_FALL = ("orbit", "spp", "phase", "arcs")
 _EKF = ("ekf",)
+_EKF_ROBUST = ("ekf_robust",)
 _ISAM2 = ("smoother", "isam2")
 
 #: Every method, by name.
@@ -148,6 +160,10 @@ REGISTRY: dict[str, MethodSpec] = {spec.name: spec for spec in (
                yields=("ekf-starvec",), use_star_vectors=True),
     MethodSpec("batch-starvec", _run_batch, ("smoother",), online=False, cost=3, produced_by="batch-starvec",
                yields=("batch-starvec",), use_star_vectors=True),
+    MethodSpec("ekf-robust", _run_ekf_robust, _EKF_ROBUST, online=True, cost=1, produced_by="ekf-robust",
+               yields=("ekf-robust",)),
+    MethodSpec("ekf-robust-rts", _run_ekf_robust, _EKF_ROBUST, online=True, cost=2, produced_by="ekf-robust-rts",
+               yields=("ekf-robust", "ekf-robust-rts")),
     MethodSpec("spp", _run_spp, _FREE_FALL, online=False, cost=1, produced_by="spp", yields=("spp",),
                free_fall_sections=_FREE_FALL),
 )}

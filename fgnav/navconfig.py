@@ -2,7 +2,8 @@
 
 A navigation configuration is a separate file from the truth scenario: the scenario says what the world and
 the sensors do, this file says what the estimators assume and how they solve. Sections map onto dataclasses
-by field name: ``[ekf]`` -> :class:`fgnav.baselines.ekf.filter.EkfOptions`, ``[smoother]`` ->
+by field name: ``[ekf]`` -> :class:`fgnav.baselines.ekf.filter.EkfOptions` (``[ekf_robust]``: the same options
+with the robust defaults, :class:`~fgnav.baselines.ekf.filter.EkfRobustOptions`), ``[smoother]`` ->
 :class:`fgnav.smoother.options.SmootherOptions` (every smoother), ``[isam2]`` ->
 :class:`~fgnav.smoother.options.Isam2Options`, ``[fixedlag]`` -> :class:`~fgnav.smoother.options.FixedLagOptions`.
 Every key is optional (a missing key keeps the dataclass default; TOML has no null, so an option whose
@@ -27,6 +28,7 @@ from fgnav.errors import FgnavInputError
 #: Section name -> (module, dataclass) of the options it holds; imported only when a section is resolved.
 SECTION_CLASSES: dict[str, tuple[str, str]] = {
     "ekf": ("fgnav.baselines.ekf.filter", "EkfOptions"),
+    "ekf_robust": ("fgnav.baselines.ekf.filter", "EkfRobustOptions"),
     "smoother": ("fgnav.smoother.options", "SmootherOptions"),
     "isam2": ("fgnav.smoother.options", "Isam2Options"),
     "fixedlag": ("fgnav.smoother.options", "FixedLagOptions"),
@@ -49,6 +51,8 @@ BOUNDS: dict[str, dict[str, Key]] = {
         "cov_step_s": _POSITIVE, "output_step_s": _POSITIVE, "pseudorange_sigma": _POSITIVE,
         "pseudorange_rate_sigma": _POSITIVE, "light_time_block_s": _POSITIVE,
         "empirical_accel_sigma": _NON_NEGATIVE, "empirical_accel_tau_s": _POSITIVE,
+        "raim_false_alarm": _PROBABILITY, "raim_min_sats": _COUNT, "iterations": _COUNT,
+        "robust": Key("str", choices=("huber",)), "robust_k": _POSITIVE,
     },
     "smoother": {
         "keyframe_interval_s": _POSITIVE, "outer_iterations": _COUNT, "outer_tol_m": _NON_NEGATIVE,
@@ -90,6 +94,9 @@ BOUNDS: dict[str, dict[str, Key]] = {
         "mw_sigma_factor": _NON_NEGATIVE, "min_arc_epochs": _COUNT,
     },
 }
+
+
+BOUNDS["ekf_robust"] = BOUNDS["ekf"]  # the same options with other defaults
 
 
 def section_class(section: str) -> type:

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from fgnav import attitude as att
-from fgnav.baselines.ekf.filter import EkfOptions, FilterHistory, run_filter
+from fgnav.baselines.ekf.filter import EkfOptions, EkfRobustOptions, FilterHistory, run_filter
 from fgnav.baselines.ekf.model import (
     BA_IDX,
     BG_IDX,
@@ -32,7 +32,7 @@ from fgnav.baselines.ekf.rts import rts_smooth
 from fgnav.estimate import Estimate
 from fgnav.runlog import RunLog, read_runlog
 
-__all__ = ["EkfOptions", "run_ekf"]
+__all__ = ["EkfOptions", "EkfRobustOptions", "run_ekf"]
 
 
 def _estimate(method: str, hist: FilterHistory, sel: np.ndarray, states: dict, P: np.ndarray,
@@ -82,10 +82,11 @@ def _smoothed_states(states: dict, s_out: np.ndarray) -> dict:
 
 
 def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None = None, *, rts: bool = False,
-            progress: bool = False, live=None) -> dict[str, Estimate]:
+            progress: bool = False, live=None, method: str = "ekf", clock_jumps=None) -> dict[str, Estimate]:
     """Run the EKF (and with ``rts=True`` its RTS smoother) on a run log; outputs every ``output_step_s``.
 
-    Returns ``{"ekf": ...}`` or ``{"ekf": ..., "ekf-rts": ...}``. ``log_or_path``: a :class:`fgnav.runlog.RunLog`
+    Returns ``{"ekf": ...}`` or ``{"ekf": ..., "ekf-rts": ...}`` (``method`` names them: ``"ekf-robust"`` gives
+    ``ekf-robust`` and ``ekf-robust-rts``). ``log_or_path``: a :class:`fgnav.runlog.RunLog`
     already read, or its path. Options (:class:`EkfOptions`, defaults when None): ``gravity_degree`` (2 = J2),
     ``empirical_accel_sigma`` (m/s^2, 7e-5; 0 gives the paper's 17-state filter) and ``empirical_accel_tau_s``
     (300 s): Gauss-Markov empirical accelerations for the field beyond J2; ``gravity_psd`` (m^2/s^3, 1e-8,
@@ -100,14 +101,18 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     velocity and attitude covariance blocks, the full covariance in :data:`fgnav.baselines.ekf.model.STATE_ORDER`
     (``store_cov``), the gating counts as attributes and the monitor arrays. Works without ``/truth``.
     ``live``: optional live logger (``fgnav.evaluate.view.LiveLogger``) that receives the state, sigmas and
-    monitors at every filter epoch; closed when the run ends, also on error.
+    monitors at every filter epoch; closed when the run ends, also on error. Robust options (``raim``,
+    ``clock_jumps``, ``iterations``, ``robust``: :class:`EkfOptions`) are in the attributes, with the clock
+    jumps applied in ``clock_jump_t`` (s) and ``clock_jump_m`` (m); ``clock_jumps``: jumps to apply
+    (``t``, ``size_m``) instead of detecting them.
     """
     opts = options if options is not None else EkfOptions()
     view = LiveView(live) if live is not None else None
     start = time.perf_counter()
     try:
         log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
-        hist = run_filter(log, opts, progress=progress, observers=(view,) if view is not None else ())
+        hist = run_filter(log, opts, progress=progress, observers=(view,) if view is not None else (),
+                          clock_jumps=clock_jumps)
     finally:
         if view is not None:
             view.close()
@@ -124,13 +129,19 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
                   "empirical_accel_sigma": opts.empirical_accel_sigma,
                   "empirical_accel_tau_s": opts.empirical_accel_tau_s, "star_coupling": hist.star_coupling,
                   "attitude_error": "body-frame right perturbation R_true = R_est Exp(dtheta)"})
+    if opts.block_gnss or opts.clock_jumps or clock_jumps is not None:
+        attrs.update({"raim": opts.raim, "raim_false_alarm": opts.raim_false_alarm,
+                      "raim_min_sats": opts.raim_min_sats, "clock_jumps": opts.clock_jumps,
+                      "iterations": opts.iterations, "robust": opts.robust or "none", "robust_k": opts.robust_k,
+                      "clock_jump_t": hist.clock_jump_t, "clock_jump_m": hist.clock_jump_m})
     states = {"r": hist.r[sel], "v": hist.v[sel], "q": hist.q[sel], "bg": hist.bg[sel], "ba": hist.ba[sel],
               "cb": hist.cb[sel], "cd": hist.cd[sel]}
     path = str(log_or_path if not isinstance(log_or_path, RunLog) else log_or_path.path)
-    ekf = _estimate("ekf", hist, sel, states, P_out, log.epoch_gps_s, path, t_filter, opts.store_cov,
+    rts_name = f"{method}-rts"
+    ekf = _estimate(method, hist, sel, states, P_out, log.epoch_gps_s, path, t_filter, opts.store_cov,
                     dict(attrs), monitor)
     if not rts:
-        return {"ekf": ekf}
+        return {method: ekf}
 
     s, Ps = rts_smooth(hist)
     states_s = _smoothed_states(states, s[sel])
@@ -139,6 +150,6 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     monitor_s = dict(monitor)
     monitor_s.update({"cov_min_eig": min_eig_s, "cov_condition": cond_s,
                       "cov_asymmetry": np.zeros(len(sel))})
-    smoothed = _estimate("ekf-rts", hist, sel, states_s, Ps_out, log.epoch_gps_s, path,
+    smoothed = _estimate(rts_name, hist, sel, states_s, Ps_out, log.epoch_gps_s, path,
                          time.perf_counter() - start, opts.store_cov, dict(attrs), monitor_s)
-    return {"ekf": ekf, "ekf-rts": smoothed}
+    return {method: ekf, rts_name: smoothed}

@@ -13,6 +13,8 @@ Over an epoch span (<= ``cov_step_s``, 1 s) F is nearly constant (|F dt| <= 2.4e
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -31,6 +33,41 @@ class UpdateResult(NamedTuple):
     status: MeasStatus
     nis: float
     innovation: float | np.ndarray
+
+
+class IteratedResult(NamedTuple):
+    """What :func:`iterated_update` did: the new accumulated error state dx (n,), P+, and per row the
+    innovation at the last linearisation, its standardised square nu_i^2 / S_ii (S without the robust
+    weights) and the weight w_i applied (R_i / w_i)."""
+
+    dx: np.ndarray
+    P: np.ndarray
+    innovation: np.ndarray
+    nis: np.ndarray
+    weight: np.ndarray
+
+
+@dataclass(frozen=True)
+class NominalState:
+    """The filter's nominal state at its epoch, possibly moved by an error state (:meth:`ErrorStateEkf.nominal`):
+    what the measurement models predict from (``t``, ``r``, ``v``, ``q``, ``bg``, ``cb``, ``cd``, the raw body
+    rate ``gyro_now``, ``gravity``, ``n_state``)."""
+
+    t: float
+    r: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    bg: np.ndarray
+    cb: float
+    cd: float
+    gyro_now: np.ndarray
+    gravity: object
+    n_state: int
+
+    @property
+    def w_now(self) -> np.ndarray:
+        """Bias-corrected body rate (rad/s)."""
+        return self.gyro_now - self.bg
 
 
 def initial_covariance(ini, n_state: int, empirical_sigma: float) -> np.ndarray:
@@ -127,6 +164,33 @@ class ErrorStateEkf:
             self._corrected = True
         return result
 
+    def nominal(self, eta: np.ndarray | None = None) -> NominalState:
+        """The nominal state moved by the error state ``eta`` (r + dr, v + dv, q Exp(dtheta), biases, clock);
+        ``None``: the nominal state itself."""
+        if eta is None:
+            return NominalState(self.t, self.r, self.v, self.q, self.bg, self.cb, self.cd, self.gyro[self.k],
+                                self.gravity, self.n_state)
+        q = att.quat_multiply(self.q, att.quat_from_rotvec(eta[TH_IDX]))
+        return NominalState(self.t, self.r + eta[R_IDX], self.v + eta[V_IDX], q / np.linalg.norm(q),
+                            self.bg + eta[BG_IDX], self.cb + eta[CB_IDX], self.cd + eta[CD_IDX], self.gyro[self.k],
+                            self.gravity, self.n_state)
+
+    def set_update(self, dx: np.ndarray, P: np.ndarray) -> None:
+        """Take a block update computed outside (:func:`iterated_update`): the new accumulated dx and P+."""
+        self.dx = dx
+        self.P = P
+        self._corrected = True
+
+    def add_clock_step(self, size_m: float, variance_m2: float) -> None:
+        """A known receiver clock jump at this epoch: clock bias += size_m, its variance += variance_m2 (the
+        uncertainty of the size), counted as process noise of the epoch (also in ``P_prior``, for the RTS
+        pass). Called before the epoch's updates."""
+        self.cb += float(size_m)
+        P = self.P.copy()
+        P[CB_IDX, CB_IDX] += variance_m2
+        self.P = P
+        self.P_prior = P
+
     def feedback(self) -> None:
         """Symmetrise P, inject the accumulated error state into the nominal state (r += dr, v += dv,
         q <- q (x) Exp(dtheta), biases, clock, empirical accelerations) and reset it to zero."""
@@ -195,3 +259,37 @@ def gated_joseph_update(P: np.ndarray, dx: np.ndarray, y, H: np.ndarray, R, gate
     A = _identity_minus(eye, gain @ H, cols)
     noise = R * (gain @ gain.T) if isotropic else gain @ R @ gain.T
     return UpdateResult(MeasStatus.USED, nis, nu), A @ P @ A.T + noise
+
+
+def iterated_update(P: np.ndarray, dx0: np.ndarray, linearise: Callable[[np.ndarray | None], tuple],
+                    R: np.ndarray, iterations: int = 1, huber_k: float | None = None) -> IteratedResult:
+    """Iterated (Bell & Cathey 1993) and Huber-weighted block update of m rows with noise R ((m,) variances or
+    an (m, m) covariance).
+
+    ``linearise(eta)`` returns the residual r = z - h(x (+) eta) and Jacobian H (m, n) at the nominal state moved
+    by the error state eta (``None``: the nominal state). From the prior (P, accumulated dx0), iteration i
+    linearises at eta_i (eta_0: the nominal state) and updates from the prior again:
+
+        nu_i = r_i - H_i (dx0 - eta_i),   w_j = min(1, k / |nu_j / sqrt(S_jj)|),   S_jj = (H P H^T + R)_jj,
+        R_w = W^-1/2 R W^-1/2,   K = P H^T (H P H^T + R_w)^-1,   eta_i+1 = dx0 + K nu_i;
+
+    P+ = (I - K H) P (I - K H)^T + K R_w K^T with the last linearisation (Joseph). One iteration without
+    ``huber_k`` is the EKF update; on a linear h every iteration gives it again (nu_i = y - H dx0). The Huber
+    weights are recomputed at each iteration (iteratively reweighted with the relinearisation).
+    """
+    R_mat = np.diag(R) if np.ndim(R) == 1 else np.asarray(R, float)
+    eta = None
+    for _ in range(max(1, int(iterations))):
+        r, H = linearise(eta)
+        nu = r - H @ (dx0 if eta is None else dx0 - eta)
+        pht = P @ H.T
+        hph = H @ pht
+        s = np.diag(hph) + np.diag(R_mat)
+        z = np.abs(nu) / np.sqrt(s)
+        weight = np.ones(len(nu)) if huber_k is None else np.where(z > huber_k, huber_k / np.maximum(z, 1e-300), 1.0)
+        R_w = R_mat / np.sqrt(np.outer(weight, weight))
+        gain = np.linalg.solve(hph + R_w, pht.T).T
+        eta = dx0 + gain @ nu
+    A = np.eye(len(dx0)) - gain @ H
+    P_post = A @ P @ A.T + gain @ R_w @ gain.T
+    return IteratedResult(eta, P_post, nu, nu * nu / s, weight)

@@ -22,6 +22,7 @@ from fgnav.baselines.ekf import model
 from fgnav.baselines.ekf.engine import ErrorStateEkf
 from fgnav.baselines.ekf.measurements import GnssMeasurements, Measurement, gnss_epoch, star_directions, star_quaternion
 from fgnav.baselines.ekf.observers import FilterObserver, MeasurementRecord, MonitorArrays, ProgressBar
+from fgnav.baselines.ekf.robust_update import gnss_block_update, iterated_star_update
 from fgnav.baselines.ekf.schedule import EpochSchedule, schedule_epochs
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import MeasKind, MeasStatus
@@ -55,6 +56,16 @@ class EkfOptions:
     ``use_star_vectors``: star-direction updates from ``/star_vectors`` instead of the ``/star`` quaternions
     (when the log has them; else the quaternions). ``use_star_cov``: in quaternion mode, the per-frame
     covariance ``/star/cov`` when present instead of the ``/star`` spec sigmas (``sigma_cross``, ``sigma_roll``).
+
+    Robust options (all off by default; :mod:`fgnav.baselines.ekf.robust_update`): ``raim`` screens each GNSS
+    epoch's pseudoranges (and then rates) as a set, global chi-square test at false-alarm probability
+    ``raim_false_alarm`` per epoch beside the one-row w-test at ``gate_probability``, excluding one satellite
+    at a time while more than ``raim_min_sats`` remain (:mod:`fgnav.baselines.ekf.fde`); ``clock_jumps``
+    detects receiver clock jumps in the log (:func:`fgnav.gnss.clock_jumps.detect_clock_jumps`) and adds each
+    to the clock bias at its epoch; ``iterations`` > 1 relinearises the GNSS and star updates at the updated
+    state (IEKF); ``robust = "huber"`` inflates each GNSS row's variance by 1 / w, w = min(1, k / |nu / sqrt(S)|)
+    with k = ``robust_k``. The per-row gate at ``gate_probability`` (1e-5 outside per row, about 1e-4 per
+    epoch of ~10 satellites) stays the local test; ``raim_false_alarm`` is the global test's per epoch.
     """
 
     gravity_degree: int = 2
@@ -73,6 +84,30 @@ class EkfOptions:
     light_time_block_s: float = 10.0
     empirical_accel_sigma: float = DEFAULT_EMPIRICAL_SIGMA
     empirical_accel_tau_s: float = DEFAULT_EMPIRICAL_TAU_S
+    raim: bool = False
+    raim_false_alarm: float = 1.0e-5
+    raim_min_sats: int = 4
+    clock_jumps: bool = False
+    iterations: int = 1
+    robust: str | None = None
+    robust_k: float = 2.0
+
+    @property
+    def block_gnss(self) -> bool:
+        """True when a GNSS epoch is updated as one block (RAIM, IEKF or a robust loss) instead of row by row."""
+        return self.raim or self.iterations > 1 or self.robust is not None
+
+
+@dataclass
+class EkfRobustOptions(EkfOptions):
+    """The strongest set of the filter's options (methods ``ekf-robust``, ``ekf-robust-rts``; section
+    ``[ekf_robust]``): RAIM/FDE, clock-jump handling, iterated and Huber-weighted updates; every other option
+    as :class:`EkfOptions`."""
+
+    raim: bool = True
+    clock_jumps: bool = True
+    iterations: int = 2
+    robust: str | None = "huber"
 
 
 @dataclass
@@ -96,6 +131,8 @@ class FilterHistory:
     monitor: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
     star_coupling: str = "none"
+    clock_jump_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    clock_jump_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 class HistoryRecorder(FilterObserver):
@@ -119,7 +156,7 @@ class HistoryRecorder(FilterObserver):
 class _RunMeasurements:
     """The measurements a run uses (per the options and what the log holds) and their sensor specs."""
 
-    def __init__(self, log, options: EkfOptions, t_imu: np.ndarray):
+    def __init__(self, log, options: EkfOptions, t_imu: np.ndarray, clock_jumps=None):
         from fgnav.frames import EarthOrientation
 
         self.options = options
@@ -141,6 +178,28 @@ class _RunMeasurements:
             spec = log.star.spec
             self.star_noise = star_tracker_covariance_body(spec.q_bs, spec.sigma_cross, spec.sigma_roll)
             self.star_cov = log.star.cov if options.use_star_cov else None
+        self.jump_at: dict[int, tuple[float, float]] = {}
+        if self.gnss is not None and (options.clock_jumps or clock_jumps is not None):
+            self.jump_at = self._clock_jumps(log, clock_jumps)
+        self.applied_jumps: list[tuple[float, float]] = []
+
+    def _clock_jumps(self, log, jumps) -> dict[int, tuple[float, float]]:
+        """{GNSS epoch index: (jump, its sigma) (m)} of the jumps given (``t``, ``size_m``, optional
+        ``sigma_m``) or detected in the log."""
+        if jumps is None:
+            from fgnav.gnss.clock_jumps import detect_clock_jumps
+
+            g = log.gnss
+            jumps = detect_clock_jumps(g.t, g.prn, g.pseudorange, g.pseudorange_rate)
+        t_u = self.gnss.t_unique
+        sizes = np.asarray(jumps.size_m, float)
+        sigmas = np.asarray(getattr(jumps, "sigma_m", np.zeros(len(sizes))), float)
+        out: dict[int, tuple[float, float]] = {}
+        for t, size, sigma in zip(np.asarray(jumps.t, float), sizes, sigmas, strict=True):
+            gi = int(np.clip(np.searchsorted(t_u, t), 0, len(t_u) - 1))
+            if abs(t_u[gi] - t) < 1e-6:
+                out[gi] = (float(size), float(sigma))
+        return out
 
     @property
     def kinds(self) -> tuple[MeasKind, ...]:
@@ -164,23 +223,43 @@ class _RunMeasurements:
                                self.vector_t if self.vectors is not None else none,
                                self.options.output_step_s, self.options.cov_step_s)
 
-    def at(self, ekf: ErrorStateEkf, schedule: EpochSchedule):
-        """(measurement, use) pairs of the filter's current epoch in update order; ``use`` False: excluded
-        by the options (still monitored)."""
+    def records(self, ekf: ErrorStateEkf, schedule: EpochSchedule, gates: dict[int, float]):
+        """Update the filter with the measurements of its current epoch in update order (GNSS, star, star
+        vectors) and yield their monitor records; rows excluded by the options are still monitored (UNUSED).
+
+        A receiver clock jump at a GNSS epoch is added to the clock bias first, with the variance of its size:
+        the detector's standard error (``sigma_m``, the scatter of the satellites' differences over sqrt(n)),
+        floored at one satellite's difference noise sqrt(2) sigma_rho (the scatter of a few satellites can
+        understate it); the epoch's own pseudoranges then estimate the rest."""
         k, opts = ekf.k, self.options
         for gi in schedule.gnss_at.get(k, ()):
+            if gi in self.jump_at:
+                size, sigma = self.jump_at[gi]
+                ekf.add_clock_step(size, max(sigma * sigma, 2.0 * self.gnss.var_rho))
+                self.applied_jumps.append((float(self.gnss.t_unique[gi]), size))
+            if opts.block_gnss:
+                yield from gnss_block_update(ekf, self.gnss, gi, opts, gates[1])
+                continue
             pseudoranges, rates = gnss_epoch(ekf, self.gnss, gi, opts.light_time_block_s)
-            yield from ((m, opts.use_pseudorange) for m in pseudoranges)
-            yield from ((m, opts.use_pseudorange_rate) for m in rates)
+            for m in pseudoranges:
+                yield _apply(ekf, m, opts.use_pseudorange, gates)
+            for m in rates:
+                yield _apply(ekf, m, opts.use_pseudorange_rate, gates)
         for si in schedule.star_at.get(k, ()):
             noise = self.star_noise if self.star_cov is None else self.star_cov[si]
-            yield star_quaternion(ekf, self.star.t[si], self.star.q_ib[si], noise), True
+            t_s, q_s = self.star.t[si], self.star.q_ib[si]
+            m = star_quaternion(ekf, t_s, q_s, noise)
+            if opts.iterations > 1 and np.all(np.isfinite(m.y)):
+                yield iterated_star_update(ekf, m, lambda state, t_s=t_s, q_s=q_s, noise=noise:
+                                           star_quaternion(state, t_s, q_s, noise), opts.iterations, gates[3])
+            else:
+                yield _apply(ekf, m, True, gates)
         vec = self.vectors
         for vi in schedule.vectors_at.get(k, ()):
             rows = slice(self.vector_bounds[vi], self.vector_bounds[vi + 1])
             for m in star_directions(ekf, self.vector_t[vi], vec.catalog[rows], vec.body[rows],
                                      self.vector_var[rows], vec.hip[rows]):
-                yield m, True
+                yield _apply(ekf, m, True, gates)
 
 
 def _apply(ekf: ErrorStateEkf, meas: Measurement, use: bool, gates: dict[int, float]) -> MeasurementRecord:
@@ -206,11 +285,12 @@ def _imu_grid(log) -> float:
 
 
 def run_filter(log, options: EkfOptions, progress: bool = False,
-               observers: tuple[FilterObserver, ...] = ()) -> FilterHistory:
+               observers: tuple[FilterObserver, ...] = (), clock_jumps=None) -> FilterHistory:
     """Run the EKF over a read run log (:class:`fgnav.runlog.RunLog`); returns the epoch history.
 
     ``observers`` see every measurement and epoch (e.g. :class:`fgnav.baselines.ekf.observers.LiveView`); the
-    caller closes them."""
+    caller closes them. ``clock_jumps``: receiver clock jumps to apply (``t``, ``size_m``, as
+    :class:`fgnav.gnss.clock_jumps.ClockJumps`) instead of those detected with ``options.clock_jumps``."""
     from fgnav.gravity import EstimatorGravity
 
     dt = _imu_grid(log)
@@ -219,7 +299,7 @@ def run_filter(log, options: EkfOptions, progress: bool = False,
                             options.empirical_accel_sigma, options.empirical_accel_tau_s)
     ekf = ErrorStateEkf(log.initial, imu.t, imu.gyro, imu.accel, dt,
                         EstimatorGravity(log.epoch_gps_s, degree=options.gravity_degree), noise)
-    meas = _RunMeasurements(log, options, imu.t)
+    meas = _RunMeasurements(log, options, imu.t, clock_jumps)
     schedule = meas.schedule(imu.t, dt)
     gates = {dof: float(chi2.ppf(options.gate_probability, dof)) for dof in (1, 2, 3)}
     history, monitor = HistoryRecorder(imu.t, schedule.k, ekf.n_state), MonitorArrays(meas.kinds)
@@ -228,8 +308,7 @@ def run_filter(log, options: EkfOptions, progress: bool = False,
     try:
         for e, k in enumerate(schedule.k):
             ekf.predict(int(k))
-            for m, use in meas.at(ekf, schedule):
-                record = _apply(ekf, m, use, gates)
+            for record in meas.records(ekf, schedule, gates):
                 for w in watchers:
                     w.on_measurement(record)
             ekf.feedback()
@@ -239,4 +318,6 @@ def run_filter(log, options: EkfOptions, progress: bool = False,
         bar.close()
     hist = history.history
     hist.counts, hist.monitor, hist.star_coupling = monitor.counts, monitor.arrays(), meas.star_coupling
+    jumps = np.array(meas.applied_jumps, float).reshape(-1, 2)
+    hist.clock_jump_t, hist.clock_jump_m = jumps[:, 0], jumps[:, 1]
     return hist

@@ -30,7 +30,7 @@ from fgnav.estimate import MeasKind
 from fgnav.gnss.geometry import predict_pseudorange
 
 if TYPE_CHECKING:
-    from fgnav.baselines.ekf.engine import ErrorStateEkf
+    from fgnav.baselines.ekf.engine import ErrorStateEkf, NominalState
 
 
 class MeasMeta(NamedTuple):
@@ -100,10 +100,23 @@ class GnssMeasurements:
         return sats.subset(rows)
 
 
-def gnss_epoch(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int,
-               block_s: float) -> tuple[list[Measurement], list[Measurement]]:
-    """Pseudoranges and pseudorange rates of receive epoch ``gi`` (one scalar measurement per satellite),
-    predicted from the filter's nominal state at its current epoch (``ekf``: r, v, q, cb, cd, w_now, t)."""
+class GnssRows(NamedTuple):
+    """The rows of one receive epoch: time, PRNs (m,), pseudorange and rate residuals y (m,) (measured minus
+    predicted) and their Jacobians H (m, n) on the whole error state."""
+
+    t: float
+    prn: np.ndarray
+    y_rho: np.ndarray
+    H_rho: np.ndarray
+    y_rate: np.ndarray
+    H_rate: np.ndarray
+
+
+def gnss_rows(ekf: ErrorStateEkf | NominalState, gnss: GnssMeasurements, gi: int, block_s: float) -> GnssRows:
+    """Pseudorange and rate residuals and Jacobians of receive epoch ``gi`` predicted from a nominal state at the
+    filter's epoch (``ekf``: r, v, q, cb, cd, w_now, t; the filter itself or :meth:`ErrorStateEkf.nominal`).
+    The satellites' transmit states come from the block of :meth:`GnssMeasurements.transmit_states` (the
+    light time stays that of the block when the state is moved)."""
     a, b = gnss.bounds[gi], gnss.bounds[gi + 1]
     t_m = gnss.t_unique[gi]
     off = float(t_m - ekf.t)
@@ -123,17 +136,23 @@ def gnss_epoch(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int,
     if off != 0.0:
         H_rho[:, V_IDX] += H_rho[:, R_IDX] * off
         H_rho[:, CD_IDX] += off
-    y_rho = gnss.rho[a:b] - rho
-    y_rate = gnss.rate[a:b] - rho_rate
-    prn = gnss.prn[a:b]
-    pseudoranges = [Measurement(y_rho[j], H_rho[j], gnss.var_rho, MeasMeta(t_m, MeasKind.PSEUDORANGE, int(prn[j])))
-                    for j in range(nsat)]
-    rates = [Measurement(y_rate[j], H_rate[j], gnss.var_rate, MeasMeta(t_m, MeasKind.PSEUDORANGE_RATE, int(prn[j])))
-             for j in range(nsat)]
+    return GnssRows(t_m, gnss.prn[a:b], gnss.rho[a:b] - rho, H_rho, gnss.rate[a:b] - rho_rate, H_rate)
+
+
+def gnss_epoch(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int,
+               block_s: float) -> tuple[list[Measurement], list[Measurement]]:
+    """Pseudoranges and pseudorange rates of receive epoch ``gi`` (one scalar measurement per satellite),
+    predicted from the filter's nominal state at its current epoch (``ekf``: r, v, q, cb, cd, w_now, t)."""
+    rows = gnss_rows(ekf, gnss, gi, block_s)
+    t_m, prn = rows.t, rows.prn
+    pseudoranges = [Measurement(rows.y_rho[j], rows.H_rho[j], gnss.var_rho,
+                                MeasMeta(t_m, MeasKind.PSEUDORANGE, int(prn[j]))) for j in range(len(prn))]
+    rates = [Measurement(rows.y_rate[j], rows.H_rate[j], gnss.var_rate,
+                         MeasMeta(t_m, MeasKind.PSEUDORANGE_RATE, int(prn[j]))) for j in range(len(prn))]
     return pseudoranges, rates
 
 
-def _attitude_at(ekf: ErrorStateEkf, t_meas: float) -> np.ndarray:
+def _attitude_at(ekf: ErrorStateEkf | NominalState, t_meas: float) -> np.ndarray:
     """Nominal q_ib carried from the epoch to t_meas with the current body rate: q Exp(w off)."""
     off = float(t_meas - ekf.t)
     return att.quat_multiply(ekf.q, att.quat_from_rotvec(ekf.w_now * off)) if off != 0.0 else ekf.q
@@ -142,7 +161,8 @@ def _attitude_at(ekf: ErrorStateEkf, t_meas: float) -> np.ndarray:
 _EYE3 = np.eye(3)
 
 
-def star_quaternion(ekf: ErrorStateEkf, t_meas: float, q_meas: np.ndarray, noise_body: np.ndarray) -> Measurement:
+def star_quaternion(ekf: ErrorStateEkf | NominalState, t_meas: float, q_meas: np.ndarray,
+                    noise_body: np.ndarray) -> Measurement:
     """Star-tracker attitude q_ib at t_meas with its body-frame noise covariance (3,3), rad^2:
     y = Log(q_pred^-1 q_meas), H = I on dtheta (R_true = R_est Exp(dtheta))."""
     z = att.quat_to_rotvec(att.quat_multiply(att.quat_conjugate(_attitude_at(ekf, t_meas)), q_meas))
