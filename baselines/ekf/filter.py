@@ -101,12 +101,17 @@ class EkfOptions:
 @dataclass
 class EkfRobustOptions(EkfOptions):
     """The strongest set of the filter's options (methods ``ekf-robust``, ``ekf-robust-rts``; section
-    ``[ekf_robust]``): RAIM/FDE, clock-jump handling, iterated and Huber-weighted updates; every other option
-    as :class:`EkfOptions`."""
+    ``[ekf_robust]``): RAIM/FDE, clock-jump handling and Huber-weighted updates; every other option as
+    :class:`EkfOptions`.
+
+    One iteration: relinearising does not pay on these measurements. The pseudorange's curvature error is
+    |dr|^2 / (2 rho) (0.25 mm for a 100 m position error at 20,000 km); measured on the paper's orbit after a
+    600 s GNSS and star outage, three iterations moved the positions by at most 3e-5 m and the velocities by
+    7e-8 m/s against one, for 1.5 times the update time."""
 
     raim: bool = True
     clock_jumps: bool = True
-    iterations: int = 2
+    iterations: int = 1
     robust: str | None = "huber"
 
 
