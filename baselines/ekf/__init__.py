@@ -4,7 +4,10 @@
 Rauch-Tung-Striebel smoothed estimate ``"ekf-rts"`` from the same filter pass. Options as data:
 :class:`EkfOptions`. Modules of :mod:`fgnav.baselines.ekf` (installed from the folder ``baselines/ekf``): the
 filter object ``engine``; its measurement models ``measurements``; epochs ``schedule``; the loop ``filter``;
-monitors and live view ``observers``; error-state model ``model``; smoother ``rts``.
+the robust GNSS and star updates ``robust_update`` with their fault detection and exclusion ``fde``; monitors
+and live view ``observers``; error-state model ``model``; smoother ``rts``. ``run_ekf(..., EkfRobustOptions(),
+method="ekf-robust")`` is the filter with RAIM/FDE, clock-jump handling and Huber weights on (``ekf-robust``,
+``ekf-robust-rts``).
 """
 
 from __future__ import annotations

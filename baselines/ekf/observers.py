@@ -25,7 +25,8 @@ KIND_NAMES = {MeasKind.PSEUDORANGE: "pseudorange", MeasKind.PSEUDORANGE_RATE: "p
 
 class MeasurementRecord(NamedTuple):
     """One monitor row: identity, status, NIS, residual (the innovation for a scalar, its norm otherwise;
-    NaN when unused) and the weight the filter applied (1 used, 0 gated or unused)."""
+    NaN when unused) and the weight the filter applied (1 used, 0 gated or unused, the Huber weight w of a
+    robust update: its variance was R / w)."""
 
     meta: MeasMeta
     status: MeasStatus
@@ -48,9 +49,9 @@ class FilterObserver:
 
 
 class EpochTally:
-    """Per-epoch counts: pseudoranges used and gated (``n_gnss_rejected``: the filter did not use them; it
-    never down-weights), whether any star measurement (quaternion or direction) was used, and the NIS of
-    every measurement of the epoch."""
+    """Per-epoch counts: pseudoranges used and rejected (``n_gnss_rejected``: GATED or DOWNWEIGHTED, those the
+    filter did not use; only a robust loss down-weights), whether any star measurement (quaternion or
+    direction) was used, and the NIS of every measurement of the epoch."""
 
     def __init__(self):
         self.reset()
@@ -66,7 +67,7 @@ class EpochTally:
         kind, status = rec.meta.kind, rec.status
         if kind == MeasKind.PSEUDORANGE:
             self.n_gnss_used += int(status == MeasStatus.USED)
-            self.n_gnss_rejected += int(status == MeasStatus.GATED)
+            self.n_gnss_rejected += int(status in (MeasStatus.GATED, MeasStatus.DOWNWEIGHTED))
         elif kind in (MeasKind.STAR, MeasKind.STAR_VECTOR) and status == MeasStatus.USED:
             self.star_used = 1
 
@@ -85,7 +86,7 @@ class MonitorArrays(FilterObserver):
         self._tally.add(record)
         if record.status == MeasStatus.USED:
             self.counts[KIND_NAMES[record.meta.kind] + "_used"] += 1
-        elif record.status == MeasStatus.GATED:
+        elif record.status in (MeasStatus.GATED, MeasStatus.DOWNWEIGHTED):
             self.counts[KIND_NAMES[record.meta.kind] + "_rejected"] += 1
 
     def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
