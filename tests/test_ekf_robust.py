@@ -255,6 +255,31 @@ def test_clock_jumps_given_by_hand_are_applied_by_the_plain_filter(run450):
     np.testing.assert_array_equal(est.attrs["clock_jump_m"], [2e-3 * C])
 
 
+def test_a_clock_jump_inside_an_outage_is_found_in_the_first_innovations_after_it(tmp_path):
+    """The log's detector compares no epochs across a 100 s GNSS and star outage; the filter's prediction does:
+    a 1 ms jump at 250 s inside the outage 200-300 s is added at the first epoch after it, nothing is rejected
+    and the errors after it are those of the same run without the jump."""
+    from fgnav.sim import simulate_to_file
+
+    path, _ = simulate_to_file(cut_scenario(tmp_path, "lu2011_continuous", 400.0, outages=[(200.0, 300.0)]),
+                               tmp_path / "outage.h5")
+    ref = run_ekf(read_runlog(path), EkfRobustOptions(), method="ekf-robust")["ekf-robust"]
+    log = _clock_jump_log(path, 250.0, 1e-3)
+    est = run_ekf(log, EkfRobustOptions(), method="ekf-robust")["ekf-robust"]
+    first_after = log.gnss.t[log.gnss.t >= 250.0].min()
+    assert first_after >= 300.0 and np.allclose(est.attrs["clock_jump_t"], [first_after])
+    # the size holds the clock's prediction error over the outage too (181 m here); the update takes that out
+    assert abs(est.attrs["clock_jump_m"][0] - 1e-3 * C) < 500.0
+    assert not np.any(est.monitor["meas_status"] == MeasStatus.GATED)
+    assert len(ref.attrs["clock_jump_t"]) == 0
+    tr = log.truth
+    after = est.t >= first_after + 10.0
+    k = np.searchsorted(tr.t, est.t[after] - 1e-9)
+    assert np.max(np.abs(est.clock_bias[after] - tr.clock_bias[k] - 1e-3 * C)) < 15.0
+    err, err_ref = _errors(est, log), _errors(ref, log)
+    assert err["pos_rms"] < 1.1 * err_ref["pos_rms"] and err["vel_rms"] < 1.1 * err_ref["vel_rms"]
+
+
 def test_fault_free_runs_exclude_under_a_thousandth_of_the_epochs(tmp_path):
     from fgnav.sim import simulate_to_file
 

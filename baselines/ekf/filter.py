@@ -22,12 +22,14 @@ from fgnav.baselines.ekf import model
 from fgnav.baselines.ekf.engine import ErrorStateEkf
 from fgnav.baselines.ekf.measurements import GnssMeasurements, Measurement, gnss_epoch, star_directions, star_quaternion
 from fgnav.baselines.ekf.observers import FilterObserver, MeasurementRecord, MonitorArrays, ProgressBar
-from fgnav.baselines.ekf.robust_update import gnss_block_update, iterated_star_update
+from fgnav.baselines.ekf.robust_update import gnss_block_update, innovation_clock_jump, iterated_star_update
 from fgnav.baselines.ekf.schedule import EpochSchedule, schedule_epochs
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import MeasKind, MeasStatus
 from fgnav.sensors.startracker import star_tracker_covariance_body
 
+_JUMP_GAP_S = 10.0
+"""Longest GNSS gap (s) across which the log's clock-jump detector compares epochs (its ``max_gap_s``)."""
 DEFAULT_EMPIRICAL_SIGMA = 7.0e-5
 """Stationary sigma (m/s^2 per J2000 axis) of the empirical accelerations: the gravity field beyond J2.
 
@@ -187,6 +189,7 @@ class _RunMeasurements:
         if self.gnss is not None and (options.clock_jumps or clock_jumps is not None):
             self.jump_at = self._clock_jumps(log, clock_jumps)
         self.applied_jumps: list[tuple[float, float]] = []
+        self._last_gnss_t = -np.inf
 
     def _clock_jumps(self, log, jumps) -> dict[int, tuple[float, float]]:
         """{GNSS epoch index: (jump, its sigma) (m)} of the jumps given (``t``, ``size_m``, optional
@@ -235,13 +238,20 @@ class _RunMeasurements:
         A receiver clock jump at a GNSS epoch is added to the clock bias first, with the variance of its size:
         the detector's standard error (``sigma_m``, the scatter of the satellites' differences over sqrt(n)),
         floored at one satellite's difference noise sqrt(2) sigma_rho (the scatter of a few satellites can
-        understate it); the epoch's own pseudoranges then estimate the rest."""
+        understate it); the epoch's own pseudoranges then estimate the rest. With ``clock_jumps``, the first
+        epoch after more than ``_JUMP_GAP_S`` without GNSS (which the log's detector does not test) is tested on
+        its innovations instead (:func:`fgnav.baselines.ekf.robust_update.innovation_clock_jump`)."""
         k, opts = ekf.k, self.options
         for gi in schedule.gnss_at.get(k, ()):
-            if gi in self.jump_at:
-                size, sigma = self.jump_at[gi]
+            t_gi = float(self.gnss.t_unique[gi])
+            jump = self.jump_at.get(gi)
+            if jump is None and opts.clock_jumps and not t_gi - self._last_gnss_t <= _JUMP_GAP_S:
+                jump = innovation_clock_jump(ekf, self.gnss, gi, opts.light_time_block_s)
+            self._last_gnss_t = t_gi
+            if jump is not None:
+                size, sigma = jump
                 ekf.add_clock_step(size, max(sigma * sigma, 2.0 * self.gnss.var_rho))
-                self.applied_jumps.append((float(self.gnss.t_unique[gi]), size))
+                self.applied_jumps.append((t_gi, size))
             if opts.block_gnss:
                 yield from gnss_block_update(ekf, self.gnss, gi, opts, gates[1])
                 continue

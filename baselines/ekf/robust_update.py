@@ -23,7 +23,7 @@ import numpy as np
 from fgnav.baselines.ekf.engine import iterated_update
 from fgnav.baselines.ekf.fde import raim_fde
 from fgnav.baselines.ekf.measurements import GnssMeasurements, MeasMeta, Measurement, gnss_rows
-from fgnav.baselines.ekf.model import TH_IDX
+from fgnav.baselines.ekf.model import CB_IDX, TH_IDX
 from fgnav.baselines.ekf.observers import MeasurementRecord
 from fgnav.estimate import REJECT_WEIGHT, MeasKind, MeasStatus
 
@@ -120,6 +120,27 @@ def gnss_block_update(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, optio
     nis = np.where(excluded_by_range, nu * nu / S_rate, nis)
     return (_records(rows.t, MeasKind.PSEUDORANGE, rows.prn, *rho_out)
             + _records(rows.t, MeasKind.PSEUDORANGE_RATE, rows.prn, nu, nis, weight, status))
+
+
+def innovation_clock_jump(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, block_s: float,
+                          threshold_m: float = 1000.0, min_sats: int = 3) -> tuple[float, float] | None:
+    """A receiver clock jump seen in the pseudorange innovations of epoch ``gi`` (the first after a gap, where
+    the log's detector, :func:`fgnav.gnss.clock_jumps.detect_clock_jumps`, compares no epochs): when the median
+    innovation exceeds ``threshold_m`` and five sigmas of the predicted clock bias (a step the prior already
+    allows, such as the first epoch's, is the update's business), and at least ``min_sats`` satellites agree
+    with it within a quarter of ``threshold_m``, the jump is their mean (sigma: their scatter over sqrt(n));
+    else None. The filter's prediction stands in for the previous epoch, so the state error after the gap
+    (tens of metres) must stay well below the threshold."""
+    rows = gnss_rows(ekf, gnss, gi, block_s)
+    nu = rows.y_rho - rows.H_rho @ ekf.dx
+    nu = nu[np.isfinite(nu)]
+    if len(nu) < min_sats:
+        return None
+    med = float(np.median(nu))
+    close = nu[np.abs(nu - med) < threshold_m / 4.0]
+    if abs(med) < max(threshold_m, 5.0 * np.sqrt(ekf.P[CB_IDX, CB_IDX])) or len(close) < min_sats:
+        return None
+    return float(np.mean(close)), float(np.std(close) / np.sqrt(len(close)))
 
 
 def iterated_star_update(ekf: ErrorStateEkf, meas: Measurement, relinearise, iterations: int,
