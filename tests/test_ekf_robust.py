@@ -220,6 +220,25 @@ def test_a_satellite_clock_failure_is_excluded_from_its_start_to_its_end(run450,
     assert plain["pos_max"] > 2 * robust["pos_max"] and plain["vel_rms"] > 2 * robust["vel_rms"]
 
 
+def test_a_satellite_clock_ramp_is_excluded_by_its_rate_before_its_range_is_large(run450, fault_free):
+    """1 m/s from 150 s without a step: the rate (5 sigmas) fails the test within seconds and takes the
+    satellite's pseudorange out with it, long before the range error (1 m per second) would fail its own test
+    (about 65 m, 4.4 sigmas of S); most epochs of the window are excluded (a 5-sigma rate passes the 4.4-sigma
+    w-test now and then), none outside it."""
+    log = read_runlog(run450)
+    g, prn = log.gnss, _busiest_prn(log)
+    bad = (g.prn == prn) & (g.t >= 150.0) & (g.t < 330.0)
+    g.pseudorange[bad] += g.t[bad] - 150.0
+    g.pseudorange_rate[bad] += 1.0
+    est = run_ekf(log, EkfRobustOptions(), method="ekf-robust")["ekf-robust"]
+    for kind in (MeasKind.PSEUDORANGE, MeasKind.PSEUDORANGE_RATE):
+        t, p = _gated(est, kind)
+        assert np.all(p == prn) and np.all((t >= 150.0) & (t < 330.0)), kind
+        assert t.min() < 155.0 and len(t) > 0.7 * bad.sum(), (kind, t.min(), len(t))
+    err, ref = _errors(est, log), fault_free[2]["ekf-robust"]
+    assert err["pos_max"] < 2 * ref["pos_max"] and err["vel_rms"] < 2 * ref["vel_rms"], (err, ref)
+
+
 def _clock_jump_log(run450, t_jump=250.0, seconds=1e-3):
     log = read_runlog(run450)
     g = log.gnss

@@ -5,10 +5,13 @@ A GNSS epoch's pseudoranges are screened as a set (:func:`fgnav.baselines.ekf.fd
 each row against the one-row gate on its standardised innovation nu_i^2 / S_ii), the rows kept enter one
 block update (:func:`fgnav.baselines.ekf.engine.iterated_update`: ``iterations`` relinearisations at the
 updated state, Huber weights with ``robust = "huber"``); then the epoch's pseudorange rates the same way, those
-of satellites whose pseudorange was excluded left out first. Without RAIM, iterations or a robust loss the
-block of rows is the sequence of scalar updates of :func:`fgnav.baselines.ekf.engine.gated_joseph_update` (the
-same posterior; only the gate sees the rows at once instead of one after the other), so the plain filter
-keeps its scalar path.
+of satellites whose pseudorange was excluded left out first. With ``raim`` the exclusion is per satellite
+both ways: the rates are screened on the prior first, and a satellite whose rate fails loses its pseudorange
+too (a satellite clock's ramp of 1 m/s is 5 rate sigmas at once, but 15 m of range only after 15 s).
+
+Without RAIM, iterations or a robust loss the block of rows is the sequence of scalar updates of
+:func:`fgnav.baselines.ekf.engine.gated_joseph_update` (the same posterior; only the gate sees the rows at once
+instead of one after the other), so the plain filter keeps its scalar path.
 
 Monitors: an excluded or gated row is GATED (weight 0), a row whose Huber weight fell below
 :data:`fgnav.estimate.REJECT_WEIGHT` DOWNWEIGHTED, every other row used USED with the weight applied.
@@ -57,17 +60,18 @@ def _screen(nu: np.ndarray, S: np.ndarray, candidate: np.ndarray, options: EkfOp
     return keep & (nu * nu / np.diag(S) <= row_gate)
 
 
-def _block(ekf: ErrorStateEkf, y: np.ndarray, H: np.ndarray, var: float, candidate: np.ndarray,
+def _block(ekf: ErrorStateEkf, y: np.ndarray, H: np.ndarray, var: float, usable: np.ndarray, excluded: np.ndarray,
            relinearise, options: EkfOptions, row_gate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                                        np.ndarray, np.ndarray]:
-    """Screen and update one set of rows; returns (kept, innovation, nis, weight, status) per row."""
+    """Screen and update one set of rows (``usable``: finite and switched on; ``excluded``: left out beforehand,
+    GATED); returns (kept, innovation, nis, weight, status) per row."""
     m = len(y)
-    nu = np.where(candidate, y - H @ ekf.dx, 0.0)
+    nu = np.where(usable, y - H @ ekf.dx, 0.0)
     S = H @ ekf.P @ H.T + var * np.eye(m)
-    keep = _screen(nu, S, candidate, options, row_gate)
+    keep = _screen(nu, S, usable & ~excluded, options, row_gate)
     nis = nu * nu / np.diag(S)
     weight = np.zeros(m)
-    status = np.where(candidate, int(MeasStatus.GATED), int(MeasStatus.UNUSED))
+    status = np.where(usable, int(MeasStatus.GATED), int(MeasStatus.UNUSED))
     if keep.any():
         idx = np.flatnonzero(keep)
 
@@ -106,20 +110,22 @@ def gnss_block_update(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, optio
         r = gnss_rows(ekf.nominal(eta), gnss, gi, block_s)
         return r.y_rate, r.H_rate
 
-    cand_rho = np.isfinite(rows.y_rho) & options.use_pseudorange
-    keep_rho, *rho_out = _block(ekf, rows.y_rho, rows.H_rho, gnss.var_rho, cand_rho, relinearise_rho, options,
-                                row_gate)
-    cand_rate = np.isfinite(rows.y_rate) & options.use_pseudorange_rate
-    cand_rate &= ~(cand_rho & ~keep_rho)  # the rate of a satellite whose pseudorange was excluded
-    excluded_by_range = np.isfinite(rows.y_rate) & options.use_pseudorange_rate & ~cand_rate
-    _, nu, nis, weight, status = _block(ekf, rows.y_rate, rows.H_rate, gnss.var_rate, cand_rate, relinearise_rate,
-                                        options, row_gate)
-    status[excluded_by_range] = int(MeasStatus.GATED)
-    nu = np.where(excluded_by_range, rows.y_rate - rows.H_rate @ ekf.dx, nu)
-    S_rate = np.einsum("ij,jk,ik->i", rows.H_rate, ekf.P, rows.H_rate) + gnss.var_rate
-    nis = np.where(excluded_by_range, nu * nu / S_rate, nis)
+    usable_rho = np.isfinite(rows.y_rho) & options.use_pseudorange
+    usable_rate = np.isfinite(rows.y_rate) & options.use_pseudorange_rate
+    suspect = np.zeros(len(rows.prn), bool)
+    if options.raim and usable_rate.any():
+        # satellite-level: a rate that fails on the prior (a clock failure's ramp shows there first) takes out
+        # its satellite's pseudorange too
+        nu = np.where(usable_rate, rows.y_rate - rows.H_rate @ ekf.dx, 0.0)
+        S = rows.H_rate @ ekf.P @ rows.H_rate.T + gnss.var_rate * np.eye(len(nu))
+        suspect = usable_rate & ~_screen(nu, S, usable_rate, options, row_gate)
+    keep_rho, *rho_out = _block(ekf, rows.y_rho, rows.H_rho, gnss.var_rho, usable_rho, suspect, relinearise_rho,
+                                options, row_gate)
+    excluded_rate = suspect | (usable_rho & ~keep_rho)  # and the rate of a satellite whose pseudorange is out
+    rate_out = _block(ekf, rows.y_rate, rows.H_rate, gnss.var_rate, usable_rate, excluded_rate, relinearise_rate,
+                      options, row_gate)[1:]
     return (_records(rows.t, MeasKind.PSEUDORANGE, rows.prn, *rho_out)
-            + _records(rows.t, MeasKind.PSEUDORANGE_RATE, rows.prn, nu, nis, weight, status))
+            + _records(rows.t, MeasKind.PSEUDORANGE_RATE, rows.prn, *rate_out))
 
 
 def innovation_clock_jump(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, block_s: float,
