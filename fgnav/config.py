@@ -31,7 +31,7 @@ PPM = 1e-6
 class Key:
     """How one TOML key is checked and converted: its kind, default, unit scale and bounds."""
 
-    kind: str  # "float", "int", "str", "bool", "vec3", "windows", "strlist"
+    kind: str  # "float", "int", "str", "bool", "vec3", "quat", "windows", "strlist"
     default: object = None  # None: required
     scale: float = 1.0  # multiply the TOML value by this to get SI
     min: float | None = None  # inclusive lower bound (after scaling)
@@ -64,8 +64,12 @@ _SCHEMA: dict[str, dict[str, Key]] = {
                                                 si_name="ballistic_coefficient"),
     },
     "attitude": {
-        "mode": Key("str", default="lvlh", choices=("lvlh",)),
+        "mode": Key("str", default="lvlh", choices=("lvlh", "inertial", "sun")),
         "offset_rpy_deg": Key("vec3", default=(0.0, 0.0, 0.0), scale=DEG, si_name="offset_rpy"),
+        # inertial mode: the fixed J2000 attitude [w, x, y, z]; not given: the LVLH + offset attitude at t = 0
+        "inertial_q_ib": Key("quat", default=()),
+        # sun mode: the body axis pointed at the Sun (secondary: body x toward the orbit normal; attitude_profiles)
+        "sun_axis_b": Key("vec3", default=(0.0, 0.0, -1.0)),
     },
     "imu": {
         "enabled": Key("bool", default=True),
@@ -146,6 +150,8 @@ _SCHEMA: dict[str, dict[str, Key]] = {
         "sun_exclusion_deg": Key("float", default=0.0, min=0, max=180.0, scale=DEG, si_name="sun_exclusion"),
         "earth_exclusion_deg": Key("float", default=0.0, min=0, max=180.0, scale=DEG,
                                     si_name="earth_exclusion"),
+        # no frame while the body rate |w| exceeds it; 0: no limit
+        "max_rate_deg_per_s": Key("float", default=0.0, min=0, scale=DEG, si_name="max_rate"),
     },
     "initial_error": {
         "position_sigma_m": Key("float", positive=True, si_name="position_sigma"),
@@ -181,6 +187,16 @@ OBSERVATION_SIGNALS = ("C1", "P1", "P2", "D1", "D2", "S1", "S2", "L1", "L2")
 _OUTAGE_KEYS = {"start_s": Key("float", min=0), "end_s": Key("float", min=0),
                 "sensors": Key("strlist", default=("gnss", "star_tracker"))}
 _OUTAGE_SENSORS = ("gnss", "star_tracker")
+#: [[slew]]: eigen-axis slews onto a target attitude profile (fgnav.attitude_profiles)
+_SLEW_KEYS = {"start_s": Key("float", min=0), "target": Key("str", choices=("lvlh", "inertial", "sun")),
+              "target_q_ib": Key("quat", default=()),
+              "max_rate_deg_per_s": Key("float", default=1.0, positive=True, scale=DEG, si_name="max_rate"),
+              "max_accel_deg_per_s2": Key("float", default=0.1, positive=True, scale=DEG, si_name="max_accel")}
+#: [[burn]]: constant-thrust orbit burns (fgnav.thrust)
+_BURN_KEYS = {"start_s": Key("float", min=0), "duration_s": Key("float", positive=True),
+              "accel_mps2": Key("vec3", si_name="accel"),
+              "frame": Key("str", default="lvlh", choices=("lvlh", "j2000")),
+              "magnitude_error_sigma": Key("float", default=0.0, min=0)}
 
 
 def _si_name(key: str, spec: Key) -> str:
@@ -227,6 +243,8 @@ class Scenario:
     star_camera: Section
     outages: tuple[Outage, ...]
     observations: Section
+    slews: tuple[Section, ...] = ()
+    burns: tuple[Section, ...] = ()
 
     @property
     def writes_gnss_pseudoranges(self) -> bool:
@@ -275,6 +293,16 @@ def convert_value(path: Path, where: str, spec: Key, value):
                 or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)):
             _fail(path, where, value, "expected a list of 3 numbers")
         return tuple(float(v) * spec.scale for v in value)
+    elif kind == "quat":
+        if value == ():  # the default of an optional quaternion: not given
+            return None
+        if (not isinstance(value, list | tuple) or len(value) != 4
+                or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)):
+            _fail(path, where, value, "expected a quaternion [w, x, y, z] of 4 numbers")
+        norm = math.sqrt(sum(float(v) ** 2 for v in value))
+        if not (math.isfinite(norm) and abs(norm - 1.0) < 1e-6):
+            _fail(path, where, value, "expected a unit quaternion [w, x, y, z] (norm 1 within 1e-6)")
+        return tuple(float(v) / norm for v in value)
     elif kind == "strlist":
         if not isinstance(value, list | tuple) or any(not isinstance(v, str) for v in value):
             _fail(path, where, value, "expected a list of strings")
@@ -369,7 +397,7 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
 
     path = Path(path)
     text, raw = read_toml(path, "scenario")
-    valid_top = set(_SCHEMA) | {"outage"}
+    valid_top = set(_SCHEMA) | {"outage", "slew", "burn"}
     valid_top.discard("gnss.observations")
     for key, value in raw.items():
         if key not in valid_top:
@@ -423,12 +451,75 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         if vals["end_s"] > run.duration_s:
             _fail(path, f"{where}.end_s", item["end_s"], f"ends after the run ([run].duration_s = {run.duration_s:g})")
         outages.append(Outage(vals["start_s"], vals["end_s"], vals["sensors"]))
-    return Scenario(path=path, text=text, epoch_gps_s=epoch, outages=tuple(outages), **sections)
+    if sections["attitude"].values["sun_axis_b"] == (0.0, 0.0, 0.0):
+        _fail(path, "[attitude].sun_axis_b", [0.0, 0.0, 0.0], "must be a non-zero vector")
+    slews = _slew_tables(path, raw, run.duration_s)
+    burns = _burn_tables(path, raw, run.duration_s)
+    return Scenario(path=path, text=text, epoch_gps_s=epoch, outages=tuple(outages), slews=slews, burns=burns,
+                    **sections)
+
+
+def _table_array(path: Path, raw: dict, name: str, keys: dict[str, Key]) -> list[tuple[str, dict, dict]]:
+    """(where, raw table, SI values) of each table of the array ``[[name]]``, every key checked against ``keys``."""
+    items = raw.get(name, [])
+    if not isinstance(items, list):
+        _fail(path, f"[[{name}]]", items, f"expected an array of tables [[{name}]]")
+    out = []
+    for i, item in enumerate(items):
+        where = f"[[{name}]][{i}]"
+        if not isinstance(item, dict):
+            _fail(path, where, item, "expected a table")
+        for key, value in item.items():
+            if key not in keys:
+                refuse_unknown_key(path, f"{where}.{key}", value, keys)
+        vals = {}
+        for key, spec in keys.items():
+            if key in item:
+                vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, item[key])
+            elif spec.default is None:
+                raise FgnavInputError(f"{path}: missing key {where}.{key}")
+            else:
+                vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, spec.default)
+        out.append((where, item, vals))
+    return out
+
+
+def _slew_tables(path: Path, raw: dict, duration_s: float) -> tuple[Section, ...]:
+    """[[slew]] tables in time order, starting inside the run; an inertial target needs its target_q_ib.
+    (Whether a slew lands before the next one starts and before the run ends is known once the orbit is flown:
+    the simulator refuses it, naming the table.)"""
+    out = []
+    for where, item, vals in _table_array(path, raw, "slew", _SLEW_KEYS):
+        if vals["start_s"] >= duration_s:
+            _fail(path, f"{where}.start_s", item["start_s"],
+                  f"starts after the run ([run].duration_s = {duration_s:g})")
+        if out and vals["start_s"] <= out[-1].start_s:
+            _fail(path, f"{where}.start_s", item["start_s"],
+                  f"slews must be in time order (the previous one starts at {out[-1].start_s:g} s)")
+        if vals["target"] == "inertial" and vals["target_q_ib"] is None:
+            raise FgnavInputError(f"{path}: missing key {where}.target_q_ib (needed with target = 'inertial')")
+        if vals["target"] != "inertial" and vals["target_q_ib"] is not None:
+            _fail(path, f"{where}.target_q_ib", item["target_q_ib"], f"only for target = 'inertial' (not "
+                  f"{vals['target']!r})")
+        out.append(Section(where, {**vals, "where": f"{path}: {where}"}))
+    return tuple(out)
+
+
+def _burn_tables(path: Path, raw: dict, duration_s: float) -> tuple[Section, ...]:
+    """[[burn]] tables, each ending inside the run (overlapping burns add up)."""
+    out = []
+    for where, item, vals in _table_array(path, raw, "burn", _BURN_KEYS):
+        if vals["start_s"] + vals["duration_s"] > duration_s:
+            _fail(path, f"{where}.duration_s", item["duration_s"],
+                  f"the burn from {vals['start_s']:g} s ends after the run ([run].duration_s = {duration_s:g})")
+        out.append(Section(where, vals))
+    return tuple(out)
 
 
 def scenario_keys() -> dict[str, list[str]]:
     """All valid keys by section (for documentation and error hints)."""
-    return {name: list(schema) for name, schema in _SCHEMA.items()} | {"outage": list(_OUTAGE_KEYS)}
+    return {name: list(schema) for name, schema in _SCHEMA.items()} | {
+        "outage": list(_OUTAGE_KEYS), "slew": list(_SLEW_KEYS), "burn": list(_BURN_KEYS)}
 
 
 def scenario_text_with(path: str | os.PathLike, overrides: dict[str, object] | None = None,
@@ -460,8 +551,9 @@ def scenario_text_with(path: str | os.PathLike, overrides: dict[str, object] | N
         if not key:
             raw[section] = value
             continue
-        if section == "outage":
-            _fail(path, f"override {dotted!r}", value, "the [[outage]] list is replaced whole: override 'outage'")
+        if section in ("outage", "slew", "burn"):
+            _fail(path, f"override {dotted!r}", value,
+                  f"the [[{section}]] list is replaced whole: override {section!r}")
         if key not in valid[section]:
             refuse_unknown_key(path, f"[{section}].{key}", value, valid[section])
         raw.setdefault(section, {})[key] = value

@@ -2,7 +2,7 @@
 
 Equations of motion (J2000, inertial):
 
-    r'' = R(t) g_ITRF(R(t)^T r) [+ a_sun(r, t) + a_moon(r, t)] [+ a_drag(r, r')] [+ a_srp(r, t)]
+    r'' = R(t) g_ITRF(R(t)^T r) [+ a_sun(r, t) + a_moon(r, t)] [+ a_drag(r, r')] [+ a_srp(r, t)] [+ a_thrust(t, r, r')]
 
 with R(t) the ITRF -> J2000 rotation of ``fgnav.frames.EarthOrientation`` and g the gravity field of
 ``fgnav.gravity``. Integrated by scipy's DOP853 (Dormand-Prince 8(5,3), Hairer, Norsett & Wanner,
@@ -25,14 +25,15 @@ interpolated (``ephemerides.SunMoonTable``), so they cost microseconds per right
 part of ``a_eci``, not of ``a_nongrav_eci``.
 
 Solar radiation pressure (optional, ``srp``: :class:`fgnav.ephemerides.CannonballSrp`): cannonball model
-with a cylindrical Earth shadow. Drag and SRP are the non-gravitational (specific) forces, returned as
-``a_nongrav_eci``.
+with a cylindrical Earth shadow. Orbit burns (optional, ``burns``: :class:`fgnav.thrust.Burn`): constant thrust
+over windows, integrated piecewise between the burn edges. Drag, SRP and thrust are the non-gravitational
+(specific) forces, returned as ``a_nongrav_eci``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +42,7 @@ from scipy.interpolate import CubicSpline
 
 from fgnav import ephemerides as _eph
 from fgnav import gravity as _gravity
+from fgnav import thrust as _thrust
 from fgnav.constants import (
     ERA_RATE_NOMINAL,
     FLATTENING_WGS84,
@@ -222,6 +224,7 @@ def propagate_truth(
     third_body: bool = False,
     srp: _eph.CannonballSrp | Mapping | None = None,
     sun_moon: _eph.SunMoonTable | None = None,
+    burns: Sequence[_thrust.Burn] = (),
 ) -> OrbitTruth:
     """Propagate the truth orbit from (r0_eci, v0_eci) at t = 0 (``epoch_gps_s``) to the times ``t_out``.
 
@@ -233,7 +236,10 @@ def propagate_truth(
     ``frames.EarthOrientation`` covering [0, max(t_out)] (built here when needed and not given);
     ``third_body`` adds the Sun and Moon attractions; ``srp`` a :class:`fgnav.ephemerides.CannonballSrp` or a
     mapping {"cr_area_over_mass": C_R A/m in m^2/kg}, or None; ``sun_moon`` an existing
-    :class:`fgnav.ephemerides.SunMoonTable` covering [0, max(t_out)] (built here when needed and not given).
+    :class:`fgnav.ephemerides.SunMoonTable` covering [0, max(t_out)] (built here when needed and not given);
+    ``burns`` constant-thrust windows (:class:`fgnav.thrust.Burn`): the run is integrated piecewise between their
+    edges (each piece a fresh DOP853 start, so no step straddles a thrust discontinuity) and their acceleration
+    is part of ``a_eci`` and ``a_nongrav_eci`` on [start_s, end_s).
 
     Returns :class:`OrbitTruth` at ``t_out``.
     """
@@ -275,6 +281,7 @@ def propagate_truth(
                               f"[0, {t_end}] s")
 
     n_rhs = 0
+    thrusting: list[_thrust.Burn] = []
 
     def accel_one(t: float, r: np.ndarray) -> np.ndarray:
         if rotation is None:
@@ -295,16 +302,29 @@ def propagate_truth(
                 a = a + _third_body_one(r, sun, GM_SUN) + _third_body_one(r, moon, GM_MOON)
             if srp is not None:
                 a = a + srp.accel(r, sun)
+        for burn in thrusting:
+            a = a + burn.accel_eci(r[None], y[None, 3:])[0]
         return np.concatenate((y[3:], a))
 
     y0 = np.concatenate((r0, v0))
     atol_vec = np.array([atol] * 3 + [atol * 1e-3] * 3)
     if t_end > 0.0:
-        sol = solve_ivp(rhs, (0.0, t_end), y0, method="DOP853", rtol=rtol, atol=atol_vec, dense_output=True)
-        if not sol.success:
-            raise RuntimeError(f"propagate_truth: integration failed: {sol.message}")
-        states = sol.sol(t_eval).T
-        n_steps = int(sol.t.size - 1)
+        # one piece without burns; else pieces between burn edges, each output time in the piece it opens
+        edges = np.concatenate(([0.0], _thrust.burn_edges(burns, t_end), [t_end]))
+        piece = np.clip(np.searchsorted(edges, t_eval, side="right") - 1, 0, edges.size - 2)
+        states = np.empty((t_eval.size, 6))
+        n_steps = 0
+        y_start = y0
+        for k in range(edges.size - 1):
+            thrusting[:] = _thrust.active_burns(burns, edges[k], edges[k + 1])
+            sol = solve_ivp(rhs, (edges[k], edges[k + 1]), y_start, method="DOP853", rtol=rtol, atol=atol_vec,
+                            dense_output=True)
+            if not sol.success:
+                raise RuntimeError(f"propagate_truth: integration failed: {sol.message}")
+            here = piece == k
+            states[here] = sol.sol(t_eval[here]).T
+            n_steps += int(sol.t.size - 1)
+            y_start = sol.y[:, -1]
         # The dense output at exactly t = 0 is the initial state; keep it bit-exact.
         states[t_eval == 0.0] = y0
     else:
@@ -318,6 +338,8 @@ def propagate_truth(
     else:
         a_grav = _field_accel_at_outputs(field_model, rotation, t_eval, r_eci, gm, pole_eci)
     a_nongrav = np.zeros_like(r_eci) if drag is None else drag.accel(r_eci, v_eci, pole_eci)
+    if burns:
+        a_nongrav = a_nongrav + _thrust.thrust_accel_eci(burns, t_eval, r_eci, v_eci)
     if sun_moon is not None:
         if third_body:
             a_grav = a_grav + _smooth_at_outputs(t_eval, r_eci, lambda tc, rc: _third_body_many(sun_moon, tc, rc))
@@ -336,6 +358,7 @@ def propagate_truth(
         "drag": None if drag is None else drag.__dict__.copy(),
         "third_body": bool(third_body),
         "srp": None if srp is None else srp.__dict__.copy(),
+        "burns": len(burns),
     }
     return OrbitTruth(t_eval.copy(), r_eci, v_eci, a_grav + a_nongrav, a_nongrav, int(epoch_gps_s), info)
 

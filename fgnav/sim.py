@@ -33,6 +33,7 @@ from fgnav.runlog import GnssLog, ImuLog, InitialState, ObsLog, RunLog, StarLog,
 
 # Child-stream slots of the run's SeedSequence. Append new sources at the end; never reorder.
 _STREAM_INITIAL, _STREAM_IMU, _STREAM_STAR, _STREAM_GNSS, _STREAM_STAR_IMAGE, _STREAM_OBS, _STREAM_OBS_CLOCK = range(7)
+_STREAM_BURN = 7  # the burns' magnitude errors, one standard normal per [[burn]] in table order
 _N_STREAMS = 8
 
 
@@ -89,7 +90,7 @@ def _star_spec(sc: Scenario):
     q_bs = att.rotmat_to_quat(att.euler_rpy_to_rotmat(np.asarray(s.mount_rpy)))
     return StarTrackerSpec(
         rate_hz=s.rate_hz, sigma_cross=s.sigma_cross, sigma_roll=s.sigma_roll, q_bs=q_bs,
-        sun_exclusion=s.sun_exclusion, earth_exclusion=s.earth_exclusion,
+        sun_exclusion=s.sun_exclusion, earth_exclusion=s.earth_exclusion, max_rate=s.max_rate,
     )
 
 
@@ -135,6 +136,7 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     n_imu = int(round(duration * imu_rate))
     t_imu = np.arange(n_imu + 1) / imu_rate
     earth = EarthOrientation(epoch, -1.0, duration + 1.0)
+    burns, burn_truth = _burns(sc, np.random.default_rng(streams[_STREAM_BURN]))
     orbit = propagate_truth(epoch, np.asarray(sc.orbit.r0_eci), np.asarray(sc.orbit.v0_eci), t_imu,
                             gravity=sc.orbit.gravity, degree=sc.orbit.gravity_degree,
                             # The scenario's ballistic coefficient is m / (C_D A) in kg/m^2; the drag model takes
@@ -143,12 +145,16 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
                                   if sc.orbit.drag else None), earth=earth,
                             third_body=sc.orbit.third_body,
                             srp=({"cr_area_over_mass": sc.orbit.srp_cr_area_over_mass}
-                                 if sc.orbit.srp_cr_area_over_mass > 0 else None))
+                                 if sc.orbit.srp_cr_area_over_mass > 0 else None), burns=burns)
     stage["orbit"] = time.perf_counter() - t0
     bar.step("attitude")
 
     t1 = time.perf_counter()
-    q_ib, w_ib_b = att.lvlh_hold(orbit.r_eci, orbit.v_eci, orbit.a_eci, np.asarray(sc.attitude.offset_rpy))
+    if sc.attitude.mode == "lvlh" and not sc.slews:
+        q_ib, w_ib_b = att.lvlh_hold(orbit.r_eci, orbit.v_eci, orbit.a_eci, np.asarray(sc.attitude.offset_rpy))
+        slew_truth = None
+    else:
+        q_ib, w_ib_b, slew_truth = _truth_attitude(sc, t_imu, orbit)
     stage["attitude"] = time.perf_counter() - t1
     bar.step("imu")
 
@@ -174,6 +180,8 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
             from fgnav.starimage.tracker import simulate_star_images
 
             keep = ~_in_windows(t_star, sc.outage_windows("star_tracker"))
+            if star_spec.max_rate:
+                keep &= np.linalg.norm(w_ib_b[idx], axis=-1) <= star_spec.max_rate
             camera = StarCameraSpec.from_config(sc.star_camera, star_spec.q_bs)
             images = simulate_star_images(t_star[keep], q_ib[idx[keep]], orbit.r_eci[idx[keep]], camera,
                                           np.random.default_rng(streams[_STREAM_STAR_IMAGE]), epoch)
@@ -186,7 +194,7 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
         else:
             t_meas, q_meas = simulate_star_tracker(
                 t_star, q_ib[idx], star_spec, np.random.default_rng(streams[_STREAM_STAR]),
-                r_eci=orbit.r_eci[idx], epoch_gps_s=epoch)
+                r_eci=orbit.r_eci[idx], epoch_gps_s=epoch, w_ib_b=w_ib_b[idx])
             keep = ~_in_windows(t_meas, sc.outage_windows("star_tracker"))
             t_meas, q_meas = t_meas[keep], q_meas[keep]
             star_cov = None
@@ -231,7 +239,7 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     truth = Truth(t=t_imu, r_eci=orbit.r_eci, v_eci=orbit.v_eci, q_ib=q_ib, w_ib_b=w_ib_b,
                   gyro_bias=zeros if imu is None else imu.gyro_bias,
                   accel_bias=zeros if imu is None else imu.accel_bias, clock_bias=clock_bias,
-                  clock_drift=clock_drift, extra=phase_truth or {})
+                  clock_drift=clock_drift, extra={**(phase_truth or {}), **burn_truth, **(slew_truth or {})})
     imu_log = None
     if imu is not None:
         imu_spec_log = runlog.ImuSpec(
@@ -255,6 +263,42 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
         wall_time_s=time.perf_counter() - t0, stage_times_s=stage)
     bar.close()
     return log, summary
+
+
+def _burns(sc: Scenario, rng: np.random.Generator):
+    """The scenario's [[burn]] tables as thrust windows, each magnitude scaled by (1 + e), e ~ N(0, sigma^2)
+    drawn from the burn stream in table order; with the /truth/burns table (start_s, end_s, delta_v_mps)."""
+    from fgnav.thrust import Burn
+
+    z = rng.standard_normal(len(sc.burns))
+    burns = [Burn(b.start_s, b.start_s + b.duration_s,
+                  tuple((1.0 + b.magnitude_error_sigma * z_k) * np.asarray(b.accel)), b.frame)
+             for b, z_k in zip(sc.burns, z, strict=True)]
+    if not burns:
+        return [], {}
+    return burns, {"burns": {"start_s": np.array([b.start_s for b in burns]),
+                             "end_s": np.array([b.end_s for b in burns]),
+                             "delta_v_mps": np.array([b.delta_v_mps for b in burns])}}
+
+
+def _truth_attitude(sc: Scenario, t: np.ndarray, orbit):
+    """The [attitude] profile with the [[slew]] tables flown on it: (q_ib, w_ib_b, /truth/slews table or None)."""
+    from fgnav.attitude_profiles import SlewRequest, apply_slews, attitude_profile
+
+    a = sc.attitude
+
+    def profile(mode: str, q_inertial=None):
+        return attitude_profile(mode, t, orbit.r_eci, orbit.v_eci, orbit.a_eci, sc.epoch_gps_s, a.offset_rpy,
+                                q_inertial if q_inertial is not None else a.inertial_q_ib, a.sun_axis_b)
+
+    q, w = profile(a.mode)
+    if not sc.slews:
+        return q, w, None
+    requests = [SlewRequest(s.start_s, s.target, s.max_rate, s.max_accel, where=s.where) for s in sc.slews]
+    q, w, plans = apply_slews(t, q, w, requests, [profile(s.target, s.target_q_ib) for s in sc.slews])
+    return q, w, {"slews": {"start_s": np.array([p.t_start for p in plans]),
+                            "end_s": np.array([p.t_end for p in plans]),
+                            "angle_rad": np.array([p.angle for p in plans])}}
 
 
 def _gnss_spec(sc: Scenario):

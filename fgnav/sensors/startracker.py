@@ -17,7 +17,8 @@ boresight is within ``sun_exclusion`` (rad) of the Sun direction, or within ``ea
 Earth's limb (or points at the Earth), the limb being the edge of a sphere of radius
 ``earth_radius_m + limb_height_m`` seen from r_eci (``angle_above_earth_limb``, also used by the
 star-image camera). The Sun direction is given, or computed from the run epoch
-(``fgnav.ephemerides.sun_direction_j2000``).
+(``fgnav.ephemerides.sun_direction_j2000``). Rate limit (optional, ``max_rate`` rad/s; 0 or None: off): no
+frame while the body rate |w_ib^b| exceeds it (star images smear and identification fails during slews).
 
 Random numbers: one child stream of the given generator's seed sequence (child 0: attitude noise);
 noise is drawn for every decimated epoch before exclusion, so exclusion settings never change the noise
@@ -53,6 +54,7 @@ class StarTrackerSpec:
     earth_exclusion: float | None = None  # rad above the Earth's limb; 0 or None: off
     earth_radius_m: float = RADIUS_WGS84
     limb_height_m: float = 0.0  # e.g. 50e3 to keep the bright atmosphere out
+    max_rate: float | None = None  # rad/s: no frame while |w_ib^b| exceeds it; 0 or None: off
 
     def __post_init__(self) -> None:
         for name in ("rate_hz",):
@@ -61,6 +63,8 @@ class StarTrackerSpec:
         for name in ("sigma_cross", "sigma_roll", "earth_radius_m", "limb_height_m"):
             if not getattr(self, name) >= 0:
                 raise FgnavInputError(f"StarTrackerSpec: field {name} must be >= 0, got {getattr(self, name)!r}")
+        if self.max_rate is not None and not self.max_rate >= 0:
+            raise FgnavInputError(f"StarTrackerSpec: field max_rate must be >= 0 rad/s, got {self.max_rate!r}")
         for name in ("sun_exclusion", "earth_exclusion"):
             value = getattr(self, name)
             if value is not None and not 0 <= value <= np.pi:
@@ -147,12 +151,14 @@ def simulate_star_tracker(
     r_eci: ArrayLike | None = None,
     sun_dir_eci: ArrayLike | None = None,
     epoch_gps_s: int | None = None,
+    w_ib_b: ArrayLike | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Measured body attitudes at the tracker rate: returns (t_kept (S,), q_ib_meas (S,4)).
 
     ``t_star`` (N,) and ``q_ib_true`` (N,4) give the truth (e.g. at the IMU rate); ``r_eci`` (N,3) m and
     ``sun_dir_eci`` (N,3) or (3,) are needed only for the exclusion tests; without ``sun_dir_eci`` the Sun
-    direction is computed from ``epoch_gps_s`` (run epoch, GPS s). Model in the module docstring.
+    direction is computed from ``epoch_gps_s`` (run epoch, GPS s); ``w_ib_b`` (N,3) rad/s the true body rate,
+    needed only for the rate limit. Model in the module docstring.
     """
     t = np.asarray(t_star, dtype=np.float64)
     q = np.asarray(q_ib_true, dtype=np.float64)
@@ -178,5 +184,9 @@ def simulate_star_tracker(
         sun = sun_direction_j2000(epoch_gps_s, t[idx])
     r_sel = None if r_eci is None else np.asarray(r_eci, dtype=np.float64)[idx]
     keep = exclusion_mask(boresight_eci(q_true, q_bs), spec, r_sel, sun)
+    if spec.max_rate:
+        if w_ib_b is None:
+            raise FgnavInputError("startracker: max_rate is set but no body rate w_ib_b was given")
+        keep &= np.linalg.norm(np.asarray(w_ib_b, dtype=np.float64)[idx], axis=-1) <= spec.max_rate
     return t[idx][keep], q_meas[keep]
 
