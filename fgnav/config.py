@@ -455,6 +455,10 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         _fail(path, "[attitude].sun_axis_b", [0.0, 0.0, 0.0], "must be a non-zero vector")
     slews = _slew_tables(path, raw, run.duration_s)
     burns = _burn_tables(path, raw, run.duration_s)
+    obs, gnss = sections["observations"], sections["gnss"]
+    if obs.enabled and any(gnss.lever_arm_b) and (sections["attitude"].mode != "lvlh" or slews):
+        _fail(path, "[gnss].lever_arm_m", list(gnss.lever_arm_b), "the /obs records name the LVLH hold as their "
+              "attitude model: an antenna offset needs [attitude] mode = 'lvlh' and no [[slew]]")
     return Scenario(path=path, text=text, epoch_gps_s=epoch, outages=tuple(outages), slews=slews, burns=burns,
                     **sections)
 

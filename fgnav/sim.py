@@ -2,18 +2,24 @@
 
 A run is a pure function of (scenario, seed): one ``numpy.random.SeedSequence`` per run, and every
 stochastic source draws from its own child stream (fixed slots below), so adding a sensor never changes
-another sensor's noise. Order of work: truth orbit (20x20 field), truth attitude (LVLH hold), IMU (eq. 9),
-star tracker, GNSS receiver (eqs. 1-2), GNSS observation records (dual-frequency code, carrier
-phase with arcs, slips and wind-up, Doppler, C/N0: :mod:`fgnav.gnss.observables`; the phase's arcs, slips
-and wind-up go to ``/truth``), outages (rows removed), the navigation system's initial estimate.
+another sensor's noise. Order of work: the burns' magnitude errors, truth orbit (20x20 field, the
+``[[burn]]`` thrust integrated piecewise between burn edges: :mod:`fgnav.thrust`), truth attitude (the
+``[attitude]`` profile, LVLH hold, inertial or Sun pointing, with the ``[[slew]]`` eigen-axis turns:
+:mod:`fgnav.attitude_profiles`), IMU (eq. 9; the thrust is sensed, f_b = R_bi a_nongrav), star tracker (no
+frame while |w| exceeds ``[star_tracker].max_rate_deg_per_s``), GNSS receiver (eqs. 1-2), GNSS observation
+records (dual-frequency code, carrier phase with arcs, slips and wind-up, Doppler, C/N0:
+:mod:`fgnav.gnss.observables`; the phase's arcs, slips and wind-up go to ``/truth``), outages (rows removed),
+the navigation system's initial estimate.
 
 Sensors are switched off by leaving their table out or ``enabled = false``. With an IMU the truth is
 sampled at the IMU rate; without one (a free-flying GPS-only satellite) at ``[run].truth_rate_hz``. The
 run log gets ``/gnss`` (single-frequency pseudoranges) when the IMU estimators need it (an IMU, or no
 observation records) and ``/obs`` with ``/gnss/products`` (zero antenna offsets, the drawn P1-C1 biases,
 the P1-P2 biases of the broadcast T_GD) when ``[gnss.observations]`` is on. The simulated attitude is the
-LVLH hold (body z nadir, y against the orbit normal) plus the scenario's fixed offset: ``/obs`` names it
-``attitude_model = "lvlh"`` (exact when ``[attitude].offset_rpy_deg`` is zero).
+LVLH hold (body z nadir, y against the orbit normal) plus the scenario's fixed offset by default: ``/obs`` names
+it ``attitude_model = "lvlh"`` (exact when ``[attitude].offset_rpy_deg`` is zero and nothing slews). Burns and
+slews are written to ``/truth/burns`` (start_s, end_s, delta_v_mps) and ``/truth/slews`` (start_s, end_s,
+angle_rad).
 """
 
 from __future__ import annotations

@@ -414,3 +414,14 @@ def test_bad_attitude_and_star_keys_are_refused(tmp_path, attitude, star, messag
     path = write_scenario(tmp_path, attitude=attitude, star=star, name="bad.toml")
     with pytest.raises(FgnavInputError, match=r"bad\.toml: .*" + message):
         load_scenario(path)
+
+
+def test_observation_records_with_an_antenna_offset_need_the_lvlh_hold(tmp_path):
+    """/obs names the LVLH hold as its attitude model (the antenna offset is turned by it): refused otherwise."""
+    path = write_scenario(tmp_path, attitude='mode = "sun"', name="obs.toml")
+    path.write_text(path.read_text().replace("[gnss]\nenabled = false",
+                                             "[gnss]\nlever_arm_m = [0.0, 0.0, -1.0]\n\n[gnss.observations]\n"))
+    with pytest.raises(FgnavInputError, match=r"obs\.toml: \[gnss\]\.lever_arm_m .*mode = 'lvlh'"):
+        load_scenario(path)
+    path.write_text(path.read_text().replace('mode = "sun"', 'mode = "lvlh"'))
+    assert load_scenario(path).observations.enabled
