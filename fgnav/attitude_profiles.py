@@ -168,9 +168,11 @@ def plan_slew(t: np.ndarray, q_now: np.ndarray, q_target: np.ndarray, start_s: f
     if i0 >= t.size - 1:
         raise FgnavInputError(f"{where}.start_s = {start_s!r}: starts at or after the run's end ({t[-1]:g} s)")
     q0 = q_now[i0]
-    phi = quat_to_rotvec(quat_multiply(quat_conjugate(q0), q_target[i0:]))
+    # any turn (at most pi) fits within T_min(pi): search no further than that
+    i_max = int(np.searchsorted(t, t[i0] + float(minimum_slew_time(np.pi, max_rate, max_accel)) + 1e-9)) + 2
+    phi = quat_to_rotvec(quat_multiply(quat_conjugate(q0), q_target[i0:i_max]))
     angle = np.linalg.norm(phi, axis=-1)
-    fits = np.flatnonzero(t[i0:] - t[i0] >= minimum_slew_time(angle, max_rate, max_accel) * (1.0 + 1e-12))
+    fits = np.flatnonzero(t[i0:i_max] - t[i0] >= minimum_slew_time(angle, max_rate, max_accel) * (1.0 + 1e-12))
     if fits.size == 0:
         raise FgnavInputError(f"{where}.start_s = {start_s!r}: the slew onto its target does not end before the run's "
                               f"end ({t[-1]:g} s)")

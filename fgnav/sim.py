@@ -292,10 +292,14 @@ def _truth_attitude(sc: Scenario, t: np.ndarray, orbit):
     from fgnav.attitude_profiles import SlewRequest, apply_slews, attitude_profile
 
     a = sc.attitude
+    made = {}
 
     def profile(mode: str, q_inertial=None):
-        return attitude_profile(mode, t, orbit.r_eci, orbit.v_eci, orbit.a_eci, sc.epoch_gps_s, a.offset_rpy,
-                                q_inertial if q_inertial is not None else a.inertial_q_ib, a.sun_axis_b)
+        q_inertial = q_inertial if q_inertial is not None else a.inertial_q_ib
+        if (mode, q_inertial) not in made:
+            made[mode, q_inertial] = attitude_profile(mode, t, orbit.r_eci, orbit.v_eci, orbit.a_eci, sc.epoch_gps_s,
+                                                      a.offset_rpy, q_inertial, a.sun_axis_b)
+        return made[mode, q_inertial]
 
     q, w = profile(a.mode)
     if not sc.slews:
