@@ -18,6 +18,7 @@ from fgnav.ephemerides import sun_position_j2000
 from fgnav.errors import FgnavInputError
 from fgnav.frames import rot_j2000_to_lvlh
 from fgnav.orbit import propagate_truth
+from fgnav.runlog import read_runlog, write_runlog
 from fgnav.sensors.imu import ImuSpec, simulate_imu
 from fgnav.sim import build_runlog
 from fgnav.timescales import gps_seconds_from_iso
@@ -120,6 +121,14 @@ def test_burn_energy_equals_thrust_work(burn_run):
     burns = tr.extra["burns"]
     assert burns["start_s"][0] == 100.0 and burns["end_s"][0] == 250.0
     assert burns["delta_v_mps"][0] == pytest.approx(np.linalg.norm(thrust) * 150.0, rel=1e-12)
+
+
+def test_manoeuvre_truth_tables_are_written_to_the_run_log(burn_run, slew_run, tmp_path):
+    back = read_runlog(write_runlog(tmp_path / "burn.h5", burn_run)).truth.extra["burns"]
+    assert back["start_s"].tolist() == [100.0] and back["end_s"].tolist() == [250.0]
+    assert back["delta_v_mps"][0] == burn_run.truth.extra["burns"]["delta_v_mps"][0]
+    slews = read_runlog(write_runlog(tmp_path / "slew.h5", slew_run)).truth.extra["slews"]
+    np.testing.assert_array_equal(slews["end_s"], slew_run.truth.extra["slews"]["end_s"])
 
 
 def test_accelerometer_senses_the_burn(burn_run):
@@ -310,6 +319,14 @@ def test_slew_rate_matches_the_quaternion_derivative(slew_run):
     assert err[~near_edge].max() <= 0.5 * DEG * 0.01 / 4 * (1 + 1e-6)
     # at the ends the rate steps by the profile's own rate (the LVLH orbit rate ~1.1e-3 rad/s, ~0 for sun/inertial)
     assert err[near_edge].max() <= 0.5 * 1.2e-3
+
+
+@pytest.mark.parametrize(("sun_axis", "frames"), [("[0.0, 0.0, 1.0]", False), ("[0.0, 0.0, -1.0]", True)])
+def test_sun_exclusion_follows_the_boresight(tmp_path, sun_axis, frames):
+    """The tracker's boresight is body +z: pointing +z at the Sun blinds it (30 deg cone), -z leaves it clear."""
+    path = write_scenario(tmp_path, attitude=f'mode = "sun"\nsun_axis_b = {sun_axis}', star="sun_exclusion_deg = 30.0",
+                          duration=30.0)
+    assert len(simulate(path).star.t) == (31 if frames else 0)
 
 
 def test_star_tracker_drops_frames_while_the_body_turns_fast(slew_run):
