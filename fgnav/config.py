@@ -181,6 +181,26 @@ OBSERVATION_SIGNALS = ("C1", "P1", "P2", "D1", "D2", "S1", "S2", "L1", "L2")
 _OUTAGE_KEYS = {"start_s": Key("float", min=0), "end_s": Key("float", min=0),
                 "sensors": Key("strlist", default=("gnss", "star_tracker"))}
 _OUTAGE_SENSORS = ("gnss", "star_tracker")
+#: [[fault]] tables (simulated measurement faults, applied by fgnav.faults): the keys every table has, then each
+#: type's own keys. The order of FAULT_KEYS is the order of the int codes (fgnav.faults.FAULT_TYPES).
+_FAULT_COMMON_KEYS = {"type": Key("str"), "start_s": Key("float", min=0), "end_s": Key("float", min=0)}
+_RATE = Key("float", min=0, max=1.0)
+FAULT_KEYS: dict[str, dict[str, Key]] = {
+    "pseudorange_outlier": {"rate": _RATE, "size_sigma": Key("float", positive=True),
+                            "prn": Key("int", default=0, min=0, max=32)},
+    "satellite_clock": {"prn": Key("int", min=1, max=32), "jump_m": Key("float", default=0.0),
+                        "ramp_mps": Key("float", default=0.0)},
+    "ephemeris": {"prn": Key("int", min=1, max=32), "error_ric_m": Key("vec3", si_name="error_ric")},
+    "receiver_clock_jump": {"size_m": Key("float", default=299792.458)},
+    "star_misidentification": {"rate": _RATE, "angle_deg": Key("float", positive=True, max=math.pi, scale=DEG,
+                                                               si_name="angle")},
+    "star_bias": {"bias_arcsec": Key("vec3", scale=ARCSEC, si_name="bias_s")},
+    "imu_spike": {"rate": _RATE, "gyro_deg_per_s": Key("float", default=0.0, min=0, scale=DEG, si_name="gyro"),
+                  "accel_mps2": Key("float", default=0.0, min=0, si_name="accel")},
+    "imu_saturation": {"gyro_range_deg_per_s": Key("float", default=0.0, min=0, scale=DEG, si_name="gyro_range"),
+                       "accel_range_mps2": Key("float", default=0.0, min=0, si_name="accel_range")},
+    "gap": {"sensors": Key("strlist", default=("gnss", "star_tracker"))},
+}
 
 
 def _si_name(key: str, spec: Key) -> str:
@@ -211,6 +231,22 @@ class Outage:
 
 
 @dataclass(frozen=True)
+class Fault:
+    """One [[fault]] table: its index in the file, type, window [start_s, end_s) and own keys in SI by field name."""
+
+    index: int
+    type: str
+    start_s: float
+    end_s: float
+    values: dict = field(default_factory=dict)
+
+    @property
+    def prn(self) -> int:
+        """The satellite the fault hits (0: every satellite, or not a GNSS fault)."""
+        return int(self.values.get("prn", 0))
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario, all quantities in SI units."""
 
@@ -227,6 +263,7 @@ class Scenario:
     star_camera: Section
     outages: tuple[Outage, ...]
     observations: Section
+    faults: tuple[Fault, ...] = ()
 
     @property
     def writes_gnss_pseudoranges(self) -> bool:
@@ -369,7 +406,7 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
 
     path = Path(path)
     text, raw = read_toml(path, "scenario")
-    valid_top = set(_SCHEMA) | {"outage"}
+    valid_top = set(_SCHEMA) | {"outage", "fault"}
     valid_top.discard("gnss.observations")
     for key, value in raw.items():
         if key not in valid_top:
@@ -423,12 +460,98 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         if vals["end_s"] > run.duration_s:
             _fail(path, f"{where}.end_s", item["end_s"], f"ends after the run ([run].duration_s = {run.duration_s:g})")
         outages.append(Outage(vals["start_s"], vals["end_s"], vals["sensors"]))
-    return Scenario(path=path, text=text, epoch_gps_s=epoch, outages=tuple(outages), **sections)
+    faults = _fault_tables(path, raw.get("fault", []), sections)
+    return Scenario(path=path, text=text, epoch_gps_s=epoch, outages=tuple(outages), faults=faults, **sections)
+
+
+def _fault_tables(path: Path, raw_faults, sections: dict[str, Section]) -> tuple[Fault, ...]:
+    """The validated [[fault]] tables: known type and keys, bounds, a window inside the run, sensors that exist."""
+    if not isinstance(raw_faults, list):
+        _fail(path, "[[fault]]", raw_faults, "expected an array of tables [[fault]]")
+    out = []
+    for i, item in enumerate(raw_faults):
+        where = f"[[fault]][{i}]"
+        if not isinstance(item, dict):
+            _fail(path, where, item, "expected a table")
+        if "type" not in item:
+            raise FgnavInputError(f"{path}: missing key {where}.type (one of {', '.join(FAULT_KEYS)})")
+        kind = convert_value(path, f"{where}.type", Key("str", choices=tuple(FAULT_KEYS)), item["type"])
+        schema = {**_FAULT_COMMON_KEYS, **FAULT_KEYS[kind]}
+        if kind == "receiver_clock_jump":  # an instant: end_s, when given, must equal start_s
+            schema["end_s"] = Key("float", default=item.get("start_s", 0.0), min=0)
+        for key, value in item.items():
+            if key not in schema:
+                refuse_unknown_key(path, f"{where}.{key}", value, schema)
+        vals = {}
+        for key, spec in schema.items():
+            if key in item:
+                vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, item[key])
+            elif spec.default is None:
+                raise FgnavInputError(f"{path}: missing key {where}.{key} ({kind})")
+            else:
+                vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, spec.default)
+        fault = Fault(i, kind, vals.pop("start_s"), vals.pop("end_s"), {k: v for k, v in vals.items() if k != "type"})
+        _check_fault(path, where, item, fault, sections)
+        out.append(fault)
+    return tuple(out)
+
+
+#: The sensor each [[fault]] type corrupts (a gap names its own), and the pairs of keys that must not both be zero.
+_FAULT_SENSOR = {"pseudorange_outlier": "gnss", "satellite_clock": "gnss", "ephemeris": "gnss",
+                 "receiver_clock_jump": "gnss", "star_misidentification": "star_tracker", "star_bias": "star_tracker",
+                 "imu_spike": "imu", "imu_saturation": "imu"}
+_FAULT_NONZERO = {"satellite_clock": (("jump_m", "jump_m"), ("ramp_mps", "ramp_mps")),
+                  "imu_spike": (("gyro_deg_per_s", "gyro"), ("accel_mps2", "accel")),
+                  "imu_saturation": (("gyro_range_deg_per_s", "gyro_range"), ("accel_range_mps2", "accel_range"))}
+
+
+def _check_fault(path: Path, where: str, item: dict, fault: Fault, sections: dict[str, Section]) -> None:
+    """Cross-key rules of one [[fault]] table: its window, a non-zero effect, and sensors able to carry it."""
+    duration = sections["run"].duration_s
+    v = fault.values
+    if fault.type == "receiver_clock_jump":
+        if fault.end_s != fault.start_s:
+            _fail(path, f"{where}.end_s", item["end_s"], "a receiver clock jump is an instant: leave end_s out "
+                  f"or make it start_s = {item['start_s']!r}")
+        if not fault.start_s < duration:
+            _fail(path, f"{where}.start_s", item["start_s"], f"is not inside the run ([run].duration_s = {duration:g})")
+        if v["size_m"] == 0.0:
+            _fail(path, f"{where}.size_m", item["size_m"], "a jump of zero changes nothing")
+    else:
+        if fault.end_s <= fault.start_s:
+            _fail(path, f"{where}.end_s", item["end_s"], f"must be after start_s = {item['start_s']!r}")
+        if fault.end_s > duration:
+            _fail(path, f"{where}.end_s", item["end_s"], f"ends after the run ([run].duration_s = {duration:g})")
+    if fault.type in _FAULT_NONZERO:
+        (key_a, si_a), (key_b, si_b) = _FAULT_NONZERO[fault.type]
+        if v[si_a] == 0.0 and v[si_b] == 0.0:
+            _fail(path, f"{where}.{key_a}", item.get(key_a, 0.0), f"and {key_b} are both zero: the fault does nothing")
+    sensors = v["sensors"] if fault.type == "gap" else (_FAULT_SENSOR[fault.type],)
+    for sensor in sensors:
+        if sensor == "imu" and fault.type == "gap":
+            _fail(path, f"{where}.sensors", sensor, "IMU gaps are not simulated: the estimators need a uniform "
+                  "IMU grid (gap sensors: gnss, star_tracker)")
+        if sensor not in _FAULT_SENSOR.values():
+            _fail(path, f"{where}.sensors", sensor, "unknown sensor (valid: gnss, star_tracker)")
+        gnss, imu, star, obs = (sections[n] for n in ("gnss", "imu", "star_tracker", "observations"))
+        if sensor == "gnss" and not (gnss.enabled and (imu.enabled or not obs.enabled)):
+            _fail(path, f"{where}.type", fault.type, "needs the /gnss pseudoranges ([gnss] on, with an [imu] or "
+                  "without [gnss.observations])")
+        if fault.type == "receiver_clock_jump" and obs.enabled:
+            _fail(path, f"{where}.type", fault.type, "the /obs records of [gnss.observations] would not carry the "
+                  "jump of the truth clock: switch them off for this fault")
+        if sensor == "star_tracker" and not (star.enabled and star.model == "quaternion"):
+            _fail(path, f"{where}.type", fault.type, "needs the quaternion star tracker ([star_tracker] on, "
+                  "model = \"quaternion\")")
+        if sensor == "imu" and not imu.enabled:
+            _fail(path, f"{where}.type", fault.type, "needs the [imu]")
 
 
 def scenario_keys() -> dict[str, list[str]]:
     """All valid keys by section (for documentation and error hints)."""
-    return {name: list(schema) for name, schema in _SCHEMA.items()} | {"outage": list(_OUTAGE_KEYS)}
+    fault_keys = list(dict.fromkeys([*_FAULT_COMMON_KEYS, *(k for keys in FAULT_KEYS.values() for k in keys)]))
+    return {name: list(schema) for name, schema in _SCHEMA.items()} | {"outage": list(_OUTAGE_KEYS),
+                                                                        "fault": fault_keys}
 
 
 def scenario_text_with(path: str | os.PathLike, overrides: dict[str, object] | None = None,
@@ -460,8 +583,9 @@ def scenario_text_with(path: str | os.PathLike, overrides: dict[str, object] | N
         if not key:
             raw[section] = value
             continue
-        if section == "outage":
-            _fail(path, f"override {dotted!r}", value, "the [[outage]] list is replaced whole: override 'outage'")
+        if section in ("outage", "fault"):
+            _fail(path, f"override {dotted!r}", value,
+                  f"the [[{section}]] list is replaced whole: override '{section}'")
         if key not in valid[section]:
             refuse_unknown_key(path, f"[{section}].{key}", value, valid[section])
         raw.setdefault(section, {})[key] = value

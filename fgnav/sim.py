@@ -3,7 +3,8 @@
 A run is a pure function of (scenario, seed): one ``numpy.random.SeedSequence`` per run, and every
 stochastic source draws from its own child stream (fixed slots below), so adding a sensor never changes
 another sensor's noise. Order of work: truth orbit (20x20 field), truth attitude (LVLH hold), IMU (eq. 9),
-star tracker, GNSS receiver (eqs. 1-2), GNSS observation records (dual-frequency code, carrier
+star tracker, GNSS receiver (eqs. 1-2), each followed by the scenario's [[fault]] tables of that sensor
+(:mod:`fgnav.faults`), GNSS observation records (dual-frequency code, carrier
 phase with arcs, slips and wind-up, Doppler, C/N0: :mod:`fgnav.gnss.observables`; the phase's arcs, slips
 and wind-up go to ``/truth``), outages (rows removed), the navigation system's initial estimate.
 
@@ -26,13 +27,14 @@ from pathlib import Path
 import numpy as np
 
 from fgnav import attitude as att
-from fgnav import runlog
+from fgnav import faults, runlog
 from fgnav.config import Scenario, load_scenario
 from fgnav.errors import FgnavInputError
 from fgnav.runlog import GnssLog, ImuLog, InitialState, ObsLog, RunLog, StarLog, StarVectorLog, Truth, write_runlog
 
 # Child-stream slots of the run's SeedSequence. Append new sources at the end; never reorder.
 _STREAM_INITIAL, _STREAM_IMU, _STREAM_STAR, _STREAM_GNSS, _STREAM_STAR_IMAGE, _STREAM_OBS, _STREAM_OBS_CLOCK = range(7)
+_STREAM_FAULTS = 7  # [[fault]] tables: table i draws from child i of this stream (fgnav.faults)
 _N_STREAMS = 8
 
 
@@ -131,6 +133,8 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     stage = {}
     t0 = time.perf_counter()
     bar = _Progress(progress, ["orbit", "attitude", "imu", "star", "gnss", "obs", "write"])
+    fault_rngs = faults.fault_generators(streams[_STREAM_FAULTS], sc.faults)
+    fault_rows = []
 
     n_imu = int(round(duration * imu_rate))
     t_imu = np.arange(n_imu + 1) / imu_rate
@@ -158,6 +162,8 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
         rot_bi = np.swapaxes(att.quat_to_rotmat(q_ib), 1, 2)
         f_b = np.einsum("nij,nj->ni", rot_bi, orbit.a_nongrav_eci)
         imu = simulate_imu(t_imu, w_ib_b, f_b, _imu_spec(sc), np.random.default_rng(streams[_STREAM_IMU]))
+        imu, rows = faults.corrupt_imu(sc.faults, t_imu, imu, fault_rngs)
+        fault_rows += rows
     stage["imu"] = time.perf_counter() - t1
     bar.step("star")
 
@@ -189,6 +195,8 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
                 r_eci=orbit.r_eci[idx], epoch_gps_s=epoch)
             keep = ~_in_windows(t_meas, sc.outage_windows("star_tracker"))
             t_meas, q_meas = t_meas[keep], q_meas[keep]
+            t_meas, q_meas, rows = faults.corrupt_star(sc.faults, t_meas, q_meas, star_spec.q_bs, fault_rngs)
+            fault_rows += rows
             star_cov = None
             sigma_cross, sigma_roll = sc.star_tracker.sigma_cross, sc.star_tracker.sigma_roll
         star_log = StarLog(
@@ -203,7 +211,7 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     source, source_name = resolve_constellation(sc, epoch) if sc.gnss.enabled else (None, "")
     gnss_log, clock_bias, clock_drift, sats_in_view = _simulate_gnss(
         sc, epoch, t_imu, imu_rate, orbit, q_ib, w_ib_b, earth, source, source_name,
-        np.random.default_rng(streams[_STREAM_GNSS]))
+        np.random.default_rng(streams[_STREAM_GNSS]), fault_rngs, fault_rows)
     stage["gnss"] = time.perf_counter() - t1
     bar.step("obs")
 
@@ -231,7 +239,7 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     truth = Truth(t=t_imu, r_eci=orbit.r_eci, v_eci=orbit.v_eci, q_ib=q_ib, w_ib_b=w_ib_b,
                   gyro_bias=zeros if imu is None else imu.gyro_bias,
                   accel_bias=zeros if imu is None else imu.accel_bias, clock_bias=clock_bias,
-                  clock_drift=clock_drift, extra=phase_truth or {})
+                  clock_drift=clock_drift, extra={**(phase_truth or {}), **faults.truth_tables(sc.faults, fault_rows)})
     imu_log = None
     if imu is not None:
         imu_spec_log = runlog.ImuSpec(
@@ -270,9 +278,11 @@ def _gnss_spec(sc: Scenario):
     )
 
 
-def _simulate_gnss(sc, epoch, t_imu, grid_rate, orbit, q_ib, w_ib_b, earth, source, source_name, rng):
-    """Run the receiver model; returns the /gnss log (None when not written), the truth clock at the truth
-    times and the (min, mean, max) satellites in view."""
+def _simulate_gnss(sc, epoch, t_imu, grid_rate, orbit, q_ib, w_ib_b, earth, source, source_name, rng, fault_rngs,
+                   fault_rows):
+    """Run the receiver model and the pseudorange faults (their rows appended to ``fault_rows``); returns the
+    /gnss log (None when not written), the truth clock at the truth times (with the receiver clock jumps) and
+    the (min, mean, max) satellites in view."""
     n = len(t_imu)
     if not sc.writes_gnss_pseudoranges:
         return None, np.zeros(n), np.zeros(n), (0.0, 0.0, 0.0)
@@ -284,6 +294,8 @@ def _simulate_gnss(sc, epoch, t_imu, grid_rate, orbit, q_ib, w_ib_b, earth, sour
     keep = ~_in_windows(t_epochs, sc.outage_windows("gnss"))
     out = simulate_gnss(epoch, t_imu, orbit.r_eci, orbit.v_eci, q_ib, t_epochs, spec, source, earth, rng,
                         keep_mask=keep, w_ib_b=w_ib_b)
+    out, rows = faults.corrupt_gnss(sc.faults, out, g.pseudorange_sigma, t_imu, orbit.r_eci, fault_rngs)
+    fault_rows += rows
     gnss = GnssLog(
         t=out["t"], prn=out["prn"], pseudorange=out["pseudorange"], pseudorange_rate=out["pseudorange_rate"],
         sat_pos_eci=out["sat_pos_eci"], sat_clock=out["sat_clock"],
@@ -298,7 +310,7 @@ def _simulate_gnss(sc, epoch, t_imu, grid_rate, orbit, q_ib, w_ib_b, earth, sour
         stats = (float(np.min(n_view)), float(np.mean(n_view)), float(np.max(n_view)))
     else:
         stats = (0.0, 0.0, 0.0)
-    return gnss, out["clock_bias"], out["clock_drift"], stats
+    return gnss, faults.with_clock_jumps(sc.faults, t_imu, out["clock_bias"]), out["clock_drift"], stats
 
 
 def _ephemeris_datasets(source, source_name: str):

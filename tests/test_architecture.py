@@ -28,7 +28,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "scenario configuration": ("fgnav.config",),
     "file formats": ("fgnav.runlog", "fgnav.estimate"),
     "measurement preparation": ("fgnav.gnssobs",),
-    "simulation": ("fgnav.sim", "fgnav.sensors", "fgnav.starimage"),
+    "simulation": ("fgnav.sim", "fgnav.faults", "fgnav.sensors", "fgnav.starimage"),
     "reference filter": ("fgnav.baselines",),
     "smoother": ("fgnav.smoother",),
     "navigation configuration": ("fgnav.navconfig",),
