@@ -15,7 +15,8 @@ Types (codes: the index in :data:`FAULT_TYPES`):
 - ``ephemeris``: the broadcast orbit of ``prn`` is off by ``error_ric_m`` = broadcast - true (radial, in-track,
   cross-track of the satellite's own r, v); the logged satellite position stays the broadcast one, the signal
   leaves the true one, so the pseudorange changes by -u . dr_J2000 with u the unit line of sight from the
-  true receiver position to the logged satellite position (first order; the second is |dr|^2 / (2 rho) < 1 mm).
+  true receiver position to the logged satellite position (first order; the second order,
+  |dr|^2 / (2 rho), is 0.25 mm for a 100 m error).
 - ``receiver_clock_jump``: at ``start_s`` the receiver clock steps by ``size_m`` (default 1 ms of light
   travel): the truth clock bias includes it, so every later pseudorange grows by it and the rates do not.
   Listed in ``/truth/clock_jumps``, not in ``/truth/fault_rows`` (the measurements stay true to the truth).
