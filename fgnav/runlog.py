@@ -496,9 +496,12 @@ class Truth:
 
 
 def _extra_units(name: str) -> str:
-    """Units of a /truth extra column by its name: times in s, cycles, else 1."""
-    if name == "t" or name.startswith("t_"):
+    """Units of a /truth extra column by its name: times in s (``t``, ``t_*``, ``*_s``), ``*_m`` in m, cycles,
+    else 1 (``fault_rows/error`` mixes units by row kind: see fgnav.faults)."""
+    if name == "t" or name.startswith("t_") or name.endswith("_s"):
         return "s"
+    if name.endswith("_m"):
+        return "m"
     return "cycles" if name.endswith("_cycles") or name in ("dn1", "dn2") else "1"
 
 

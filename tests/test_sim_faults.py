@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import h5py
 import numpy as np
 import pytest
 from scenario_cuts import SCENARIOS
@@ -331,7 +332,12 @@ def test_fault_truth_round_trips_through_the_run_log(tmp_path, steady_prn):
                            "jump_m": 5.0},
                           {"type": "receiver_clock_jump", "start_s": 60.0},
                           {"type": "imu_spike", "start_s": 0.0, "end_s": 5.0, "rate": 0.1, "accel_mps2": 0.1}])
-    back = read_runlog(write_runlog(tmp_path / "run.h5", log))
+    path = write_runlog(tmp_path / "run.h5", log)
+    back = read_runlog(path)
+    with h5py.File(path, "r") as h5:
+        units = {name: h5[f"truth/{name}"].attrs["units"] for name in (
+            "clock_jumps/t", "clock_jumps/size_m", "fault_windows/start_s", "fault_windows/end_s", "fault_rows/t")}
+    assert set(units.values()) == {"s", "m"} and units["clock_jumps/size_m"] == "m", units
     for table in ("fault_rows", "fault_windows", "clock_jumps"):
         for column, value in log.truth.extra[table].items():
             assert np.array_equal(back.truth.extra[table][column], value), (table, column)
