@@ -431,3 +431,15 @@ def test_good_tables_parse_to_si(tmp_path):
     assert bias.index == 0 and bias.values["bias_s"] == pytest.approx(tuple(np.array([1.0, 2.0, 3.0]) * ARCSEC))
     assert (jump.start_s, jump.end_s, jump.values["size_m"]) == (12.0, 12.0, C_MS)
     assert spike.values["gyro"] == pytest.approx(DEG) and spike.values["accel"] == 0.0 and spike.prn == 0
+
+
+def test_receiver_clock_jump_is_found_by_the_detector(tmp_path):
+    """The receiver's own detector (fgnav.gnss.clock_jumps) finds the simulated 1 ms jump at the first epoch
+    after it, with its size within the pseudorange noise of an epoch's median."""
+    from fgnav.gnss.clock_jumps import detect_clock_jumps
+
+    log = _run(tmp_path, [{"type": "receiver_clock_jump", "start_s": 45.5}])
+    found = detect_clock_jumps(log.gnss.t, log.gnss.prn, log.gnss.pseudorange, log.gnss.pseudorange_rate)
+    assert found.t.tolist() == [46.0]
+    assert found.size_m[0] == pytest.approx(C_MS, abs=4 * 15.0 * math.sqrt(2))
+    assert log.truth.extra["clock_jumps"]["t"].tolist() == [45.5]
