@@ -49,7 +49,10 @@ def _timeline(log, results, tables: list[dict]) -> str | None:
     y_labels = []
     for j in range(n_win):
         start, end = float(win["start_s"][j]), float(win["end_s"][j])
-        ax.plot([start, max(end, start + 1.0)], [j, j], lw=6, color="tab:red", solid_capstyle="butt")
+        if end - start < 1.0:  # an instant (a receiver clock jump)
+            ax.plot([start], [j], "D", ms=6, color="tab:red")
+        else:
+            ax.plot([start, end], [j, j], lw=6, color="tab:red", solid_capstyle="butt")
         y_labels.append(_label(tables, int(win["fault"][j]), int(win["prn"][j])))
     if isinstance(jumps, dict):
         for tj in np.atleast_1d(jumps["t"]):
