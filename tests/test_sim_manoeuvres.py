@@ -442,3 +442,15 @@ def test_observation_records_with_an_antenna_offset_need_the_lvlh_hold(tmp_path)
         load_scenario(path)
     path.write_text(path.read_text().replace('mode = "sun"', 'mode = "lvlh"'))
     assert load_scenario(path).observations.enabled
+
+
+def test_the_burn_stream_slot_keeps_the_earlier_slots_streams():
+    """The burn slot was appended (9 children instead of 8): spawn(n) children are prefix-stable, so every
+    earlier slot draws exactly what it drew before."""
+    from fgnav import sim
+
+    assert sim._STREAM_BURN == sim._N_STREAMS - 1 == 8
+    old = np.random.SeedSequence(7).spawn(8)
+    new = np.random.SeedSequence(7).spawn(sim._N_STREAMS)
+    for a, b in zip(old, new[:8], strict=True):
+        assert np.array_equal(np.random.default_rng(a).standard_normal(5), np.random.default_rng(b).standard_normal(5))
