@@ -353,6 +353,19 @@ def test_a_star_tracker_bias_jump_is_flagged_not_silently_absorbed(run450, jump_
         assert np.abs(np.mean(dth[late, 0]) / ARCSEC + jump_arcsec) < 0.2 * jump_arcsec
 
 
+def test_iterating_the_filter_changes_nothing_measurable_on_the_paper_orbit(run450, fault_free):
+    """Three relinearisations of every GNSS and star update against one: the pseudorange's curvature over a
+    metre-level state error (|dr|^2 / 2 rho ~ 1e-7 m) and the Log map over arcseconds leave the solution where it
+    was, and every row keeps its status."""
+    log = read_runlog(run450)
+    one = fault_free[1]["ekf-robust"]
+    three = run_ekf(log, dataclasses.replace(EkfRobustOptions(), iterations=3), method="ekf-robust")["ekf-robust"]
+    np.testing.assert_array_equal(three.monitor["meas_status"], one.monitor["meas_status"])
+    assert np.max(np.abs(three.r_eci - one.r_eci)) < 1e-3
+    assert np.max(np.abs(three.v_eci - one.v_eci)) < 1e-5
+    assert np.max(np.abs(att.attitude_error_body(one.q_ib, three.q_ib))) < 0.01 * ARCSEC
+
+
 # ---- the methods ----
 
 def test_the_robust_methods_run_from_one_section_and_say_their_options(run450, tmp_path):
