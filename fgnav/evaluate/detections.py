@@ -9,7 +9,8 @@ pseudorange rate, star frame):
 - missed: a corrupted row used with a weight of at least ``REJECT_WEIGHT``, split into all of them and the
   *significant* ones, whose error is at least ``significant_sigma`` times the measurement's sigma (a
   satellite clock ramp starts below the noise: its first rows cannot be found and do no harm);
-- false detection: a clean row not used; ``false_epoch_fraction`` is the fraction of measurement epochs with
+- false detection: a clean row not used (for a rate, ``false_with_faulty_pseudorange`` counts those left out
+  with their satellite's faulty pseudorange); ``false_epoch_fraction`` is the fraction of measurement epochs with
   at least one (the fault-free rate a user signs off).
 
 Receiver clock jumps are matched separately: ``/truth/clock_jumps`` against the estimate's attributes
@@ -87,8 +88,14 @@ def _kind_summary(log, faults: dict, mon: dict, kind: int, significant_sigma: fl
     false_rows = ~faulty & not_used
     epochs = np.unique(t[processed])
     false_epochs = np.unique(t[false_rows])
+    with_satellite = 0
+    if kind == int(MeasKind.PSEUDORANGE_RATE):
+        # a clean rate left out at a time its satellite's pseudorange was faulty: excluded with its satellite
+        pr = faults["kind"].astype(int) == int(MeasKind.PSEUDORANGE)
+        with_satellite = int(np.isin(keys[false_rows], _row_keys(faults["t"][pr], faults["prn"][pr])).sum())
     return {
         "n_rows": int(processed.sum()),
+        "false_with_faulty_pseudorange": with_satellite,
         "n_faulty": int((faulty & processed).sum()),
         "n_faulty_significant": int((significant & processed).sum()),
         "true": int((faulty & not_used).sum()),
