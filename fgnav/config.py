@@ -31,7 +31,7 @@ PPM = 1e-6
 class Key:
     """How one TOML key is checked and converted: its kind, default, unit scale and bounds."""
 
-    kind: str  # "float", "int", "str", "bool", "vec3", "windows", "strlist"
+    kind: str  # "float", "int", "str", "bool", "vec3", "quat", "windows", "strlist"
     default: object = None  # None: required
     scale: float = 1.0  # multiply the TOML value by this to get SI
     min: float | None = None  # inclusive lower bound (after scaling)
@@ -64,8 +64,12 @@ _SCHEMA: dict[str, dict[str, Key]] = {
                                                 si_name="ballistic_coefficient"),
     },
     "attitude": {
-        "mode": Key("str", default="lvlh", choices=("lvlh",)),
+        "mode": Key("str", default="lvlh", choices=("lvlh", "inertial", "sun")),
         "offset_rpy_deg": Key("vec3", default=(0.0, 0.0, 0.0), scale=DEG, si_name="offset_rpy"),
+        # inertial mode: the fixed J2000 attitude [w, x, y, z]; not given: the LVLH + offset attitude at t = 0
+        "inertial_q_ib": Key("quat", default=()),
+        # sun mode: the body axis pointed at the Sun (secondary: body x toward the orbit normal; attitude_profiles)
+        "sun_axis_b": Key("vec3", default=(0.0, 0.0, -1.0)),
     },
     "imu": {
         "enabled": Key("bool", default=True),
@@ -146,6 +150,8 @@ _SCHEMA: dict[str, dict[str, Key]] = {
         "sun_exclusion_deg": Key("float", default=0.0, min=0, max=180.0, scale=DEG, si_name="sun_exclusion"),
         "earth_exclusion_deg": Key("float", default=0.0, min=0, max=180.0, scale=DEG,
                                     si_name="earth_exclusion"),
+        # no frame while the body rate |w| exceeds it; 0: no limit
+        "max_rate_deg_per_s": Key("float", default=0.0, min=0, scale=DEG, si_name="max_rate"),
     },
     "initial_error": {
         "position_sigma_m": Key("float", positive=True, si_name="position_sigma"),
@@ -181,6 +187,36 @@ OBSERVATION_SIGNALS = ("C1", "P1", "P2", "D1", "D2", "S1", "S2", "L1", "L2")
 _OUTAGE_KEYS = {"start_s": Key("float", min=0), "end_s": Key("float", min=0),
                 "sensors": Key("strlist", default=("gnss", "star_tracker"))}
 _OUTAGE_SENSORS = ("gnss", "star_tracker")
+#: [[slew]]: eigen-axis slews onto a target attitude profile (fgnav.attitude_profiles)
+_SLEW_KEYS = {"start_s": Key("float", min=0), "target": Key("str", choices=("lvlh", "inertial", "sun")),
+              "target_q_ib": Key("quat", default=()),
+              "max_rate_deg_per_s": Key("float", default=1.0, positive=True, scale=DEG, si_name="max_rate"),
+              "max_accel_deg_per_s2": Key("float", default=0.1, positive=True, scale=DEG, si_name="max_accel")}
+#: [[burn]]: constant-thrust orbit burns (fgnav.thrust)
+_BURN_KEYS = {"start_s": Key("float", min=0), "duration_s": Key("float", positive=True),
+              "accel_mps2": Key("vec3", si_name="accel"),
+              "frame": Key("str", default="lvlh", choices=("lvlh", "j2000")),
+              "magnitude_error_sigma": Key("float", default=0.0, min=0)}
+#: [[fault]] tables (simulated measurement faults, applied by fgnav.faults): the keys every table has, then each
+#: type's own keys. The order of FAULT_KEYS is the order of the int codes (fgnav.faults.FAULT_TYPES).
+_FAULT_COMMON_KEYS = {"type": Key("str"), "start_s": Key("float", min=0), "end_s": Key("float", min=0)}
+_RATE = Key("float", min=0, max=1.0)
+FAULT_KEYS: dict[str, dict[str, Key]] = {
+    "pseudorange_outlier": {"rate": _RATE, "size_sigma": Key("float", positive=True),
+                            "prn": Key("int", default=0, min=0, max=32)},
+    "satellite_clock": {"prn": Key("int", min=1, max=32), "jump_m": Key("float", default=0.0),
+                        "ramp_mps": Key("float", default=0.0)},
+    "ephemeris": {"prn": Key("int", min=1, max=32), "error_ric_m": Key("vec3", si_name="error_ric")},
+    "receiver_clock_jump": {"size_m": Key("float", default=299792.458)},
+    "star_misidentification": {"rate": _RATE, "angle_deg": Key("float", positive=True, max=math.pi, scale=DEG,
+                                                               si_name="angle")},
+    "star_bias": {"bias_arcsec": Key("vec3", scale=ARCSEC, si_name="bias_s")},
+    "imu_spike": {"rate": _RATE, "gyro_deg_per_s": Key("float", default=0.0, min=0, scale=DEG, si_name="gyro"),
+                  "accel_mps2": Key("float", default=0.0, min=0, si_name="accel")},
+    "imu_saturation": {"gyro_range_deg_per_s": Key("float", default=0.0, min=0, scale=DEG, si_name="gyro_range"),
+                       "accel_range_mps2": Key("float", default=0.0, min=0, si_name="accel_range")},
+    "gap": {"sensors": Key("strlist", default=("gnss", "star_tracker"))},
+}
 
 
 def _si_name(key: str, spec: Key) -> str:
@@ -211,6 +247,22 @@ class Outage:
 
 
 @dataclass(frozen=True)
+class Fault:
+    """One [[fault]] table: its index in the file, type, window [start_s, end_s) and own keys in SI by field name."""
+
+    index: int
+    type: str
+    start_s: float
+    end_s: float
+    values: dict = field(default_factory=dict)
+
+    @property
+    def prn(self) -> int:
+        """The satellite the fault hits (0: every satellite, or not a GNSS fault)."""
+        return int(self.values.get("prn", 0))
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario, all quantities in SI units."""
 
@@ -227,6 +279,9 @@ class Scenario:
     star_camera: Section
     outages: tuple[Outage, ...]
     observations: Section
+    slews: tuple[Section, ...] = ()
+    burns: tuple[Section, ...] = ()
+    faults: tuple[Fault, ...] = ()
 
     @property
     def writes_gnss_pseudoranges(self) -> bool:
@@ -275,6 +330,16 @@ def convert_value(path: Path, where: str, spec: Key, value):
                 or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)):
             _fail(path, where, value, "expected a list of 3 numbers")
         return tuple(float(v) * spec.scale for v in value)
+    elif kind == "quat":
+        if value == ():  # the default of an optional quaternion: not given
+            return None
+        if (not isinstance(value, list | tuple) or len(value) != 4
+                or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)):
+            _fail(path, where, value, "expected a quaternion [w, x, y, z] of 4 numbers")
+        norm = math.sqrt(sum(float(v) ** 2 for v in value))
+        if not (math.isfinite(norm) and abs(norm - 1.0) < 1e-6):
+            _fail(path, where, value, "expected a unit quaternion [w, x, y, z] (norm 1 within 1e-6)")
+        return tuple(float(v) / norm for v in value)
     elif kind == "strlist":
         if not isinstance(value, list | tuple) or any(not isinstance(v, str) for v in value):
             _fail(path, where, value, "expected a list of strings")
@@ -369,7 +434,7 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
 
     path = Path(path)
     text, raw = read_toml(path, "scenario")
-    valid_top = set(_SCHEMA) | {"outage"}
+    valid_top = set(_SCHEMA) | {"outage", "slew", "burn", "fault"}
     valid_top.discard("gnss.observations")
     for key, value in raw.items():
         if key not in valid_top:
@@ -423,12 +488,164 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         if vals["end_s"] > run.duration_s:
             _fail(path, f"{where}.end_s", item["end_s"], f"ends after the run ([run].duration_s = {run.duration_s:g})")
         outages.append(Outage(vals["start_s"], vals["end_s"], vals["sensors"]))
-    return Scenario(path=path, text=text, epoch_gps_s=epoch, outages=tuple(outages), **sections)
+    if sections["attitude"].values["sun_axis_b"] == (0.0, 0.0, 0.0):
+        _fail(path, "[attitude].sun_axis_b", [0.0, 0.0, 0.0], "must be a non-zero vector")
+    slews = _slew_tables(path, raw, run.duration_s)
+    burns = _burn_tables(path, raw, run.duration_s)
+    obs, gnss = sections["observations"], sections["gnss"]
+    if obs.enabled and any(gnss.lever_arm_b) and (sections["attitude"].mode != "lvlh" or slews):
+        _fail(path, "[gnss].lever_arm_m", list(gnss.lever_arm_b), "the /obs records name the LVLH hold as their "
+              "attitude model: an antenna offset needs [attitude] mode = 'lvlh' and no [[slew]]")
+    faults = _fault_tables(path, raw.get("fault", []), sections)
+    return Scenario(path=path, text=text, epoch_gps_s=epoch, outages=tuple(outages), slews=slews, burns=burns,
+                    faults=faults, **sections)
+
+
+def _table_array(path: Path, raw: dict, name: str, keys: dict[str, Key]) -> list[tuple[str, dict, dict]]:
+    """(where, raw table, SI values) of each table of the array ``[[name]]``, every key checked against ``keys``."""
+    items = raw.get(name, [])
+    if not isinstance(items, list):
+        _fail(path, f"[[{name}]]", items, f"expected an array of tables [[{name}]]")
+    out = []
+    for i, item in enumerate(items):
+        where = f"[[{name}]][{i}]"
+        if not isinstance(item, dict):
+            _fail(path, where, item, "expected a table")
+        for key, value in item.items():
+            if key not in keys:
+                refuse_unknown_key(path, f"{where}.{key}", value, keys)
+        vals = {}
+        for key, spec in keys.items():
+            if key in item:
+                vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, item[key])
+            elif spec.default is None:
+                raise FgnavInputError(f"{path}: missing key {where}.{key}")
+            else:
+                vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, spec.default)
+        out.append((where, item, vals))
+    return out
+
+
+def _slew_tables(path: Path, raw: dict, duration_s: float) -> tuple[Section, ...]:
+    """[[slew]] tables in time order, starting inside the run; an inertial target needs its target_q_ib.
+    (Whether a slew lands before the next one starts and before the run ends is known once the orbit is flown:
+    the simulator refuses it, naming the table.)"""
+    out = []
+    for where, item, vals in _table_array(path, raw, "slew", _SLEW_KEYS):
+        if vals["start_s"] >= duration_s:
+            _fail(path, f"{where}.start_s", item["start_s"],
+                  f"starts after the run ([run].duration_s = {duration_s:g})")
+        if out and vals["start_s"] <= out[-1].start_s:
+            _fail(path, f"{where}.start_s", item["start_s"],
+                  f"slews must be in time order (the previous one starts at {out[-1].start_s:g} s)")
+        if vals["target"] == "inertial" and vals["target_q_ib"] is None:
+            raise FgnavInputError(f"{path}: missing key {where}.target_q_ib (needed with target = 'inertial')")
+        if vals["target"] != "inertial" and vals["target_q_ib"] is not None:
+            _fail(path, f"{where}.target_q_ib", item["target_q_ib"], f"only for target = 'inertial' (not "
+                  f"{vals['target']!r})")
+        out.append(Section(where, {**vals, "where": f"{path}: {where}"}))
+    return tuple(out)
+
+
+def _burn_tables(path: Path, raw: dict, duration_s: float) -> tuple[Section, ...]:
+    """[[burn]] tables, each ending inside the run (overlapping burns add up)."""
+    out = []
+    for where, item, vals in _table_array(path, raw, "burn", _BURN_KEYS):
+        if vals["start_s"] + vals["duration_s"] > duration_s:
+            _fail(path, f"{where}.duration_s", item["duration_s"],
+                  f"the burn from {vals['start_s']:g} s ends after the run ([run].duration_s = {duration_s:g})")
+        out.append(Section(where, vals))
+    return tuple(out)
+
+
+def _fault_tables(path: Path, raw_faults, sections: dict[str, Section]) -> tuple[Fault, ...]:
+    """The validated [[fault]] tables: known type and keys, bounds, a window inside the run, sensors that exist."""
+    if not isinstance(raw_faults, list):
+        _fail(path, "[[fault]]", raw_faults, "expected an array of tables [[fault]]")
+    out = []
+    for i, item in enumerate(raw_faults):
+        where = f"[[fault]][{i}]"
+        if not isinstance(item, dict):
+            _fail(path, where, item, "expected a table")
+        if "type" not in item:
+            raise FgnavInputError(f"{path}: missing key {where}.type (one of {', '.join(FAULT_KEYS)})")
+        kind = convert_value(path, f"{where}.type", Key("str", choices=tuple(FAULT_KEYS)), item["type"])
+        schema = {**_FAULT_COMMON_KEYS, **FAULT_KEYS[kind]}
+        if kind == "receiver_clock_jump":  # an instant: end_s, when given, must equal start_s
+            schema["end_s"] = Key("float", default=item.get("start_s", 0.0), min=0)
+        for key, value in item.items():
+            if key not in schema:
+                refuse_unknown_key(path, f"{where}.{key}", value, schema)
+        vals = {}
+        for key, spec in schema.items():
+            if key in item:
+                vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, item[key])
+            elif spec.default is None:
+                raise FgnavInputError(f"{path}: missing key {where}.{key} ({kind})")
+            else:
+                vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, spec.default)
+        fault = Fault(i, kind, vals.pop("start_s"), vals.pop("end_s"), {k: v for k, v in vals.items() if k != "type"})
+        _check_fault(path, where, item, fault, sections)
+        out.append(fault)
+    return tuple(out)
+
+
+#: The sensor each [[fault]] type corrupts (a gap names its own), and the pairs of keys that must not both be zero.
+_FAULT_SENSOR = {"pseudorange_outlier": "gnss", "satellite_clock": "gnss", "ephemeris": "gnss",
+                 "receiver_clock_jump": "gnss", "star_misidentification": "star_tracker", "star_bias": "star_tracker",
+                 "imu_spike": "imu", "imu_saturation": "imu"}
+_FAULT_NONZERO = {"satellite_clock": (("jump_m", "jump_m"), ("ramp_mps", "ramp_mps")),
+                  "imu_spike": (("gyro_deg_per_s", "gyro"), ("accel_mps2", "accel")),
+                  "imu_saturation": (("gyro_range_deg_per_s", "gyro_range"), ("accel_range_mps2", "accel_range"))}
+
+
+def _check_fault(path: Path, where: str, item: dict, fault: Fault, sections: dict[str, Section]) -> None:
+    """Cross-key rules of one [[fault]] table: its window, a non-zero effect, and sensors able to carry it."""
+    duration = sections["run"].duration_s
+    v = fault.values
+    if fault.type == "receiver_clock_jump":
+        if fault.end_s != fault.start_s:
+            _fail(path, f"{where}.end_s", item["end_s"], "a receiver clock jump is an instant: leave end_s out "
+                  f"or make it start_s = {item['start_s']!r}")
+        if not fault.start_s < duration:
+            _fail(path, f"{where}.start_s", item["start_s"], f"is not inside the run ([run].duration_s = {duration:g})")
+        if v["size_m"] == 0.0:
+            _fail(path, f"{where}.size_m", item["size_m"], "a jump of zero changes nothing")
+    else:
+        if fault.end_s <= fault.start_s:
+            _fail(path, f"{where}.end_s", item["end_s"], f"must be after start_s = {item['start_s']!r}")
+        if fault.end_s > duration:
+            _fail(path, f"{where}.end_s", item["end_s"], f"ends after the run ([run].duration_s = {duration:g})")
+    if fault.type in _FAULT_NONZERO:
+        (key_a, si_a), (key_b, si_b) = _FAULT_NONZERO[fault.type]
+        if v[si_a] == 0.0 and v[si_b] == 0.0:
+            _fail(path, f"{where}.{key_a}", item.get(key_a, 0.0), f"and {key_b} are both zero: the fault does nothing")
+    sensors = v["sensors"] if fault.type == "gap" else (_FAULT_SENSOR[fault.type],)
+    for sensor in sensors:
+        if sensor == "imu" and fault.type == "gap":
+            _fail(path, f"{where}.sensors", sensor, "IMU gaps are not simulated: the estimators need a uniform "
+                  "IMU grid (gap sensors: gnss, star_tracker)")
+        if sensor not in _FAULT_SENSOR.values():
+            _fail(path, f"{where}.sensors", sensor, "unknown sensor (valid: gnss, star_tracker)")
+        gnss, imu, star, obs = (sections[n] for n in ("gnss", "imu", "star_tracker", "observations"))
+        if sensor == "gnss" and not (gnss.enabled and (imu.enabled or not obs.enabled)):
+            _fail(path, f"{where}.type", fault.type, "needs the /gnss pseudoranges ([gnss] on, with an [imu] or "
+                  "without [gnss.observations])")
+        if fault.type == "receiver_clock_jump" and obs.enabled:
+            _fail(path, f"{where}.type", fault.type, "the /obs records of [gnss.observations] would not carry the "
+                  "jump of the truth clock: switch them off for this fault")
+        if sensor == "star_tracker" and not (star.enabled and star.model == "quaternion"):
+            _fail(path, f"{where}.type", fault.type, "needs the quaternion star tracker ([star_tracker] on, "
+                  "model = \"quaternion\")")
+        if sensor == "imu" and not imu.enabled:
+            _fail(path, f"{where}.type", fault.type, "needs the [imu]")
 
 
 def scenario_keys() -> dict[str, list[str]]:
     """All valid keys by section (for documentation and error hints)."""
-    return {name: list(schema) for name, schema in _SCHEMA.items()} | {"outage": list(_OUTAGE_KEYS)}
+    fault_keys = list(dict.fromkeys([*_FAULT_COMMON_KEYS, *(k for keys in FAULT_KEYS.values() for k in keys)]))
+    return {name: list(schema) for name, schema in _SCHEMA.items()} | {
+        "outage": list(_OUTAGE_KEYS), "slew": list(_SLEW_KEYS), "burn": list(_BURN_KEYS), "fault": fault_keys}
 
 
 def scenario_text_with(path: str | os.PathLike, overrides: dict[str, object] | None = None,
@@ -460,8 +677,9 @@ def scenario_text_with(path: str | os.PathLike, overrides: dict[str, object] | N
         if not key:
             raw[section] = value
             continue
-        if section == "outage":
-            _fail(path, f"override {dotted!r}", value, "the [[outage]] list is replaced whole: override 'outage'")
+        if section in ("outage", "slew", "burn", "fault"):
+            _fail(path, f"override {dotted!r}", value,
+                  f"the [[{section}]] list is replaced whole: override '{section}'")
         if key not in valid[section]:
             refuse_unknown_key(path, f"[{section}].{key}", value, valid[section])
         raw.setdefault(section, {})[key] = value

@@ -2,18 +2,25 @@
 
 A run is a pure function of (scenario, seed): one ``numpy.random.SeedSequence`` per run, and every
 stochastic source draws from its own child stream (fixed slots below), so adding a sensor never changes
-another sensor's noise. Order of work: truth orbit (20x20 field), truth attitude (LVLH hold), IMU (eq. 9),
-star tracker, GNSS receiver (eqs. 1-2), GNSS observation records (dual-frequency code, carrier
-phase with arcs, slips and wind-up, Doppler, C/N0: :mod:`fgnav.gnss.observables`; the phase's arcs, slips
-and wind-up go to ``/truth``), outages (rows removed), the navigation system's initial estimate.
+another sensor's noise. Order of work: the burns' magnitude errors, truth orbit (20x20 field, the
+``[[burn]]`` thrust integrated piecewise between burn edges: :mod:`fgnav.thrust`), truth attitude (the
+``[attitude]`` profile, LVLH hold, inertial or Sun pointing, with the ``[[slew]]`` eigen-axis turns:
+:mod:`fgnav.attitude_profiles`), IMU (eq. 9; the thrust is sensed, f_b = R_bi a_nongrav), star tracker (no
+frame while |w| exceeds ``[star_tracker].max_rate_deg_per_s``), GNSS receiver (eqs. 1-2), each sensor followed
+by the scenario's [[fault]] tables of that sensor (:mod:`fgnav.faults`), GNSS observation records
+(dual-frequency code, carrier phase with arcs, slips and wind-up, Doppler, C/N0: :mod:`fgnav.gnss.observables`;
+the phase's arcs, slips and wind-up go to ``/truth``), outages (rows removed), the navigation system's initial
+estimate.
 
 Sensors are switched off by leaving their table out or ``enabled = false``. With an IMU the truth is
 sampled at the IMU rate; without one (a free-flying GPS-only satellite) at ``[run].truth_rate_hz``. The
 run log gets ``/gnss`` (single-frequency pseudoranges) when the IMU estimators need it (an IMU, or no
 observation records) and ``/obs`` with ``/gnss/products`` (zero antenna offsets, the drawn P1-C1 biases,
 the P1-P2 biases of the broadcast T_GD) when ``[gnss.observations]`` is on. The simulated attitude is the
-LVLH hold (body z nadir, y against the orbit normal) plus the scenario's fixed offset: ``/obs`` names it
-``attitude_model = "lvlh"`` (exact when ``[attitude].offset_rpy_deg`` is zero).
+LVLH hold (body z nadir, y against the orbit normal) plus the scenario's fixed offset by default: ``/obs`` names
+it ``attitude_model = "lvlh"`` (exact when ``[attitude].offset_rpy_deg`` is zero and nothing slews). Burns and
+slews are written to ``/truth/burns`` (start_s, end_s, delta_v_mps) and ``/truth/slews`` (start_s, end_s,
+angle_rad).
 """
 
 from __future__ import annotations
@@ -26,14 +33,16 @@ from pathlib import Path
 import numpy as np
 
 from fgnav import attitude as att
-from fgnav import runlog
+from fgnav import faults, runlog
 from fgnav.config import Scenario, load_scenario
 from fgnav.errors import FgnavInputError
 from fgnav.runlog import GnssLog, ImuLog, InitialState, ObsLog, RunLog, StarLog, StarVectorLog, Truth, write_runlog
 
 # Child-stream slots of the run's SeedSequence. Append new sources at the end; never reorder.
 _STREAM_INITIAL, _STREAM_IMU, _STREAM_STAR, _STREAM_GNSS, _STREAM_STAR_IMAGE, _STREAM_OBS, _STREAM_OBS_CLOCK = range(7)
-_N_STREAMS = 8
+_STREAM_FAULTS = 7  # [[fault]] tables: table i draws from child i of this stream (fgnav.faults)
+_STREAM_BURN = 8  # the burns' magnitude errors, one standard normal per [[burn]] in table order
+_N_STREAMS = 9  # spawn(n) children are prefix-stable: growing n keeps the earlier slots' streams
 
 
 @dataclass
@@ -89,7 +98,7 @@ def _star_spec(sc: Scenario):
     q_bs = att.rotmat_to_quat(att.euler_rpy_to_rotmat(np.asarray(s.mount_rpy)))
     return StarTrackerSpec(
         rate_hz=s.rate_hz, sigma_cross=s.sigma_cross, sigma_roll=s.sigma_roll, q_bs=q_bs,
-        sun_exclusion=s.sun_exclusion, earth_exclusion=s.earth_exclusion,
+        sun_exclusion=s.sun_exclusion, earth_exclusion=s.earth_exclusion, max_rate=s.max_rate,
     )
 
 
@@ -131,10 +140,13 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     stage = {}
     t0 = time.perf_counter()
     bar = _Progress(progress, ["orbit", "attitude", "imu", "star", "gnss", "obs", "write"])
+    fault_rngs = faults.fault_generators(streams[_STREAM_FAULTS], sc.faults)
+    fault_rows = []
 
     n_imu = int(round(duration * imu_rate))
     t_imu = np.arange(n_imu + 1) / imu_rate
     earth = EarthOrientation(epoch, -1.0, duration + 1.0)
+    burns, burn_truth = _burns(sc, np.random.default_rng(streams[_STREAM_BURN]))
     orbit = propagate_truth(epoch, np.asarray(sc.orbit.r0_eci), np.asarray(sc.orbit.v0_eci), t_imu,
                             gravity=sc.orbit.gravity, degree=sc.orbit.gravity_degree,
                             # The scenario's ballistic coefficient is m / (C_D A) in kg/m^2; the drag model takes
@@ -143,12 +155,16 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
                                   if sc.orbit.drag else None), earth=earth,
                             third_body=sc.orbit.third_body,
                             srp=({"cr_area_over_mass": sc.orbit.srp_cr_area_over_mass}
-                                 if sc.orbit.srp_cr_area_over_mass > 0 else None))
+                                 if sc.orbit.srp_cr_area_over_mass > 0 else None), burns=burns)
     stage["orbit"] = time.perf_counter() - t0
     bar.step("attitude")
 
     t1 = time.perf_counter()
-    q_ib, w_ib_b = att.lvlh_hold(orbit.r_eci, orbit.v_eci, orbit.a_eci, np.asarray(sc.attitude.offset_rpy))
+    if sc.attitude.mode == "lvlh" and not sc.slews:
+        q_ib, w_ib_b = att.lvlh_hold(orbit.r_eci, orbit.v_eci, orbit.a_eci, np.asarray(sc.attitude.offset_rpy))
+        slew_truth = None
+    else:
+        q_ib, w_ib_b, slew_truth = _truth_attitude(sc, t_imu, orbit)
     stage["attitude"] = time.perf_counter() - t1
     bar.step("imu")
 
@@ -158,6 +174,8 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
         rot_bi = np.swapaxes(att.quat_to_rotmat(q_ib), 1, 2)
         f_b = np.einsum("nij,nj->ni", rot_bi, orbit.a_nongrav_eci)
         imu = simulate_imu(t_imu, w_ib_b, f_b, _imu_spec(sc), np.random.default_rng(streams[_STREAM_IMU]))
+        imu, rows = faults.corrupt_imu(sc.faults, t_imu, imu, fault_rngs)
+        fault_rows += rows
     stage["imu"] = time.perf_counter() - t1
     bar.step("star")
 
@@ -174,6 +192,8 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
             from fgnav.starimage.tracker import simulate_star_images
 
             keep = ~_in_windows(t_star, sc.outage_windows("star_tracker"))
+            if star_spec.max_rate:
+                keep &= np.linalg.norm(w_ib_b[idx], axis=-1) <= star_spec.max_rate
             camera = StarCameraSpec.from_config(sc.star_camera, star_spec.q_bs)
             images = simulate_star_images(t_star[keep], q_ib[idx[keep]], orbit.r_eci[idx[keep]], camera,
                                           np.random.default_rng(streams[_STREAM_STAR_IMAGE]), epoch)
@@ -186,9 +206,11 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
         else:
             t_meas, q_meas = simulate_star_tracker(
                 t_star, q_ib[idx], star_spec, np.random.default_rng(streams[_STREAM_STAR]),
-                r_eci=orbit.r_eci[idx], epoch_gps_s=epoch)
+                r_eci=orbit.r_eci[idx], epoch_gps_s=epoch, w_ib_b=w_ib_b[idx])
             keep = ~_in_windows(t_meas, sc.outage_windows("star_tracker"))
             t_meas, q_meas = t_meas[keep], q_meas[keep]
+            t_meas, q_meas, rows = faults.corrupt_star(sc.faults, t_meas, q_meas, star_spec.q_bs, fault_rngs)
+            fault_rows += rows
             star_cov = None
             sigma_cross, sigma_roll = sc.star_tracker.sigma_cross, sc.star_tracker.sigma_roll
         star_log = StarLog(
@@ -203,7 +225,7 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     source, source_name = resolve_constellation(sc, epoch) if sc.gnss.enabled else (None, "")
     gnss_log, clock_bias, clock_drift, sats_in_view = _simulate_gnss(
         sc, epoch, t_imu, imu_rate, orbit, q_ib, w_ib_b, earth, source, source_name,
-        np.random.default_rng(streams[_STREAM_GNSS]))
+        np.random.default_rng(streams[_STREAM_GNSS]), fault_rngs, fault_rows)
     stage["gnss"] = time.perf_counter() - t1
     bar.step("obs")
 
@@ -231,7 +253,8 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     truth = Truth(t=t_imu, r_eci=orbit.r_eci, v_eci=orbit.v_eci, q_ib=q_ib, w_ib_b=w_ib_b,
                   gyro_bias=zeros if imu is None else imu.gyro_bias,
                   accel_bias=zeros if imu is None else imu.accel_bias, clock_bias=clock_bias,
-                  clock_drift=clock_drift, extra=phase_truth or {})
+                  clock_drift=clock_drift, extra={**(phase_truth or {}), **faults.truth_tables(sc.faults, fault_rows),
+                                                  **burn_truth, **(slew_truth or {})})
     imu_log = None
     if imu is not None:
         imu_spec_log = runlog.ImuSpec(
@@ -257,6 +280,46 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     return log, summary
 
 
+def _burns(sc: Scenario, rng: np.random.Generator):
+    """The scenario's [[burn]] tables as thrust windows, each magnitude scaled by (1 + e), e ~ N(0, sigma^2)
+    drawn from the burn stream in table order; with the /truth/burns table (start_s, end_s, delta_v_mps)."""
+    from fgnav.thrust import Burn
+
+    z = rng.standard_normal(len(sc.burns))
+    burns = [Burn(b.start_s, b.start_s + b.duration_s,
+                  tuple((1.0 + b.magnitude_error_sigma * z_k) * np.asarray(b.accel)), b.frame)
+             for b, z_k in zip(sc.burns, z, strict=True)]
+    if not burns:
+        return [], {}
+    return burns, {"burns": {"start_s": np.array([b.start_s for b in burns]),
+                             "end_s": np.array([b.end_s for b in burns]),
+                             "delta_v_mps": np.array([b.delta_v_mps for b in burns])}}
+
+
+def _truth_attitude(sc: Scenario, t: np.ndarray, orbit):
+    """The [attitude] profile with the [[slew]] tables flown on it: (q_ib, w_ib_b, /truth/slews table or None)."""
+    from fgnav.attitude_profiles import SlewRequest, apply_slews, attitude_profile
+
+    a = sc.attitude
+    made = {}
+
+    def profile(mode: str, q_inertial=None):
+        q_inertial = q_inertial if q_inertial is not None else a.inertial_q_ib
+        if (mode, q_inertial) not in made:
+            made[mode, q_inertial] = attitude_profile(mode, t, orbit.r_eci, orbit.v_eci, orbit.a_eci, sc.epoch_gps_s,
+                                                      a.offset_rpy, q_inertial, a.sun_axis_b)
+        return made[mode, q_inertial]
+
+    q, w = profile(a.mode)
+    if not sc.slews:
+        return q, w, None
+    requests = [SlewRequest(s.start_s, s.target, s.max_rate, s.max_accel, where=s.where) for s in sc.slews]
+    q, w, plans = apply_slews(t, q, w, requests, [profile(s.target, s.target_q_ib) for s in sc.slews])
+    return q, w, {"slews": {"start_s": np.array([p.t_start for p in plans]),
+                            "end_s": np.array([p.t_end for p in plans]),
+                            "angle_rad": np.array([p.angle for p in plans])}}
+
+
 def _gnss_spec(sc: Scenario):
     """The receiver model's parameters from the scenario's [gnss] table."""
     from fgnav.gnss.receiver import GnssSpec
@@ -270,9 +333,11 @@ def _gnss_spec(sc: Scenario):
     )
 
 
-def _simulate_gnss(sc, epoch, t_imu, grid_rate, orbit, q_ib, w_ib_b, earth, source, source_name, rng):
-    """Run the receiver model; returns the /gnss log (None when not written), the truth clock at the truth
-    times and the (min, mean, max) satellites in view."""
+def _simulate_gnss(sc, epoch, t_imu, grid_rate, orbit, q_ib, w_ib_b, earth, source, source_name, rng, fault_rngs,
+                   fault_rows):
+    """Run the receiver model and the pseudorange faults (their rows appended to ``fault_rows``); returns the
+    /gnss log (None when not written), the truth clock at the truth times (with the receiver clock jumps) and
+    the (min, mean, max) satellites in view."""
     n = len(t_imu)
     if not sc.writes_gnss_pseudoranges:
         return None, np.zeros(n), np.zeros(n), (0.0, 0.0, 0.0)
@@ -284,6 +349,8 @@ def _simulate_gnss(sc, epoch, t_imu, grid_rate, orbit, q_ib, w_ib_b, earth, sour
     keep = ~_in_windows(t_epochs, sc.outage_windows("gnss"))
     out = simulate_gnss(epoch, t_imu, orbit.r_eci, orbit.v_eci, q_ib, t_epochs, spec, source, earth, rng,
                         keep_mask=keep, w_ib_b=w_ib_b)
+    out, rows = faults.corrupt_gnss(sc.faults, out, g.pseudorange_sigma, t_imu, orbit.r_eci, fault_rngs)
+    fault_rows += rows
     gnss = GnssLog(
         t=out["t"], prn=out["prn"], pseudorange=out["pseudorange"], pseudorange_rate=out["pseudorange_rate"],
         sat_pos_eci=out["sat_pos_eci"], sat_clock=out["sat_clock"],
@@ -298,7 +365,7 @@ def _simulate_gnss(sc, epoch, t_imu, grid_rate, orbit, q_ib, w_ib_b, earth, sour
         stats = (float(np.min(n_view)), float(np.mean(n_view)), float(np.max(n_view)))
     else:
         stats = (0.0, 0.0, 0.0)
-    return gnss, out["clock_bias"], out["clock_drift"], stats
+    return gnss, faults.with_clock_jumps(sc.faults, t_imu, out["clock_bias"]), out["clock_drift"], stats
 
 
 def _ephemeris_datasets(source, source_name: str):
