@@ -270,3 +270,32 @@ def test_cold_start_converges_to_the_warm_solution(warm_and_cold, method):
     assert np.max(np.abs(c.r_eci - w.r_eci) / w.sigma_r) < 1.0
     assert np.max(np.abs(c.v_eci - w.v_eci) / w.sigma_v) < 1.0
     assert np.max(np.abs(attitude_error_body(w.q_ib, c.q_ib)) / w.sigma_att) < 1.0
+
+
+def test_gnc_leaves_out_the_rates_of_a_failing_satellite_clock(tmp_path, clean):
+    """A satellite clock failure (100 m, then 1 m/s: 5 rate sigmas) on PRN 7 over 100-250 s, injected by the
+    simulator (same seed, so the same noise as the clean run): GNC rejects its pseudoranges and, with them, its
+    rates (GATED), so the ramp does not pull the velocity; the position error stays within 1.5x of the
+    fault-free plain run."""
+    from fgnav.sim import simulate_to_file
+
+    log_clean, ref = clean
+    path = cut_scenario(tmp_path, "lu2011_continuous", 300.0)
+    text = scenario_text_with(path, {"fault": [{"type": "satellite_clock", "start_s": 100.0, "end_s": 250.0,
+                                                "prn": 7, "jump_m": 100.0, "ramp_mps": 1.0}]})
+    path.write_text(text)
+    run, _ = simulate_to_file(path, tmp_path / "clock.h5")
+    log = read_runlog(run)
+    est = run_batch(log, SmootherOptions(robust="gnc"))["batch"]
+    m = est.monitor
+    window = (m["meas_prn"] == 7) & (m["meas_t"] >= 100.0) & (m["meas_t"] < 250.0)
+    rate = m["meas_kind"] == MeasKind.PSEUDORANGE_RATE
+    rho = m["meas_kind"] == MeasKind.PSEUDORANGE
+    assert np.all(m["meas_status"][window & rho] == MeasStatus.DOWNWEIGHTED)
+    assert np.all(m["meas_status"][window & rate] == MeasStatus.GATED)
+    assert est.attrs["gnc_rates_excluded"] >= 150
+    # outside the failure only GNC's own tail rejections take rates out (under 1 % of them)
+    assert np.mean(m["meas_status"][rate & ~window] == MeasStatus.GATED) < 0.01
+    e_ref = _rms(state_errors(ref, log_clean)[0])
+    e = _rms(state_errors(est, log)[0])
+    assert e < 1.5 * e_ref, f"position RMS {e:.2f} m against {e_ref:.2f} m fault-free"

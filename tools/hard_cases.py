@@ -70,7 +70,12 @@ def _figures(result: dict) -> dict:
     return out
 
 
-def run_one(case: str, seed: int, variant: str, methods: tuple[str, ...], config: str | None) -> dict:
+#: Methods that read their own configuration file (``--config-incremental``) instead of ``--config``.
+INCREMENTAL = ("isam2", "isam2-online", "fixedlag")
+
+
+def run_one(case: str, seed: int, variant: str, methods: tuple[str, ...], config: str | None,
+            config_incremental: str | None = None) -> dict:
     """Simulate one case and seed (``variant`` "faulted" as written, "fault_free" without [[fault]]) and run
     and evaluate every method; returns the figures."""
     from fgnav.config import load_scenario, scenario_text_with
@@ -92,11 +97,12 @@ def run_one(case: str, seed: int, variant: str, methods: tuple[str, ...], config
         t_sim = time.perf_counter() - t0
         log = read_runlog(runlog_path)
         cfg = as_nav_config(config)
+        cfg_inc = as_nav_config(config_incremental) if config_incremental else cfg
         out = {"case": case, "seed": seed, "variant": variant, "simulate_s": t_sim, "methods": {}}
         for run, wanted in plan_runs(list(methods)).items():
             t1 = time.perf_counter()
             try:
-                ests = run_estimates(run, runlog_path, cfg)
+                ests = run_estimates(run, runlog_path, cfg_inc if run in INCREMENTAL else cfg)
             except Exception as exc:  # a method that fails is a figure too
                 for name in wanted:
                     out["methods"][name] = {"error": f"{type(exc).__name__}: {exc}"}
@@ -177,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="1-5")
     ap.add_argument("--methods", default=",".join(DEFAULT_METHODS))
     ap.add_argument("--config", default=str(HARD / "nav_hard.toml"))
+    ap.add_argument("--config-incremental", default=str(HARD / "nav_hard_incremental.toml"))
     ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("-o", "--output", default=None)
     args = ap.parse_args(argv)
@@ -187,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     runs = []
     with ProcessPoolExecutor(max_workers=max(args.jobs, 1)) as pool:
-        futures = {pool.submit(run_one, c, s, v, methods, args.config): (c, s, v) for c, s, v in tasks}
+        futures = {pool.submit(run_one, c, s, v, methods, args.config, args.config_incremental): (c, s, v)
+                   for c, s, v in tasks}
         for fut in as_completed(futures):
             c, s, v = futures[fut]
             run = fut.result()
@@ -197,7 +205,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{m} {v_:.3g} m" if isinstance(v_, float) else f"{m} -" for m, v_ in figs.items()),
                 file=sys.stderr, flush=True)
     doc = {"cases": summarise(runs, methods), "runs": sorted(runs, key=lambda r: (r["case"], r["seed"], r["variant"])),
-           "methods": list(methods), "config": args.config, "wall_time_s": time.perf_counter() - t0,
+           "methods": list(methods), "config": args.config,
+           "config_incremental": args.config_incremental, "wall_time_s": time.perf_counter() - t0,
            "jobs": args.jobs}
     text = json.dumps(doc, indent=1, default=float)
     if args.output:

@@ -154,6 +154,22 @@ def _outlier_factors(cache: GraphCache, weights: dict) -> np.ndarray:
     return np.concatenate(drop) if drop else np.zeros(0, dtype=int)
 
 
+def _exclude_rates_of_rejected(problem: Problem, cache: GraphCache, weights: dict) -> int:
+    """Leave out the pseudorange rate of every GNSS row whose pseudorange GNC rejected (per satellite and
+    epoch: a satellite clock failing by a ramp is wrong in both, and its rate alone, 5 sigma off for minutes,
+    would pull the velocity); the GNSS factors of those keyframes are rebuilt by the next outer iteration.
+    Returns the number of rates left out."""
+    if problem.gnss is None or "pseudorange" not in weights:
+        return 0
+    rows = problem.gnss_used[weights["pseudorange"] < OUTLIER_WEIGHT]
+    rows = rows[np.isfinite(problem.gnss.pseudorange_rate[rows]) & ~problem.rate_excluded[rows]]
+    if not len(rows):
+        return 0
+    problem.rate_excluded[rows] = True
+    cache.gnss_r[np.unique(problem.gnss.k[rows])] = np.inf
+    return int(len(rows))
+
+
 def _weights_by_kind(problem: Problem, cache: GraphCache, w: np.ndarray) -> dict:
     """GNC weights of the candidates (in the order of ``cache.candidates``) as one array per kind over its rows."""
     sizes = {"pseudorange": len(problem.gnss_used),
@@ -200,6 +216,8 @@ def solve_batch(
             weights = _weights_by_kind(problem, cache, w)
             info["gnc_weights"] = weights
             graph = without_factors(graph, _outlier_factors(cache, weights))
+            rates_dropped = _exclude_rates_of_rejected(problem, cache, weights)
+            info["gnc_rates_excluded"] = rates_dropped
         else:
             if weights is not None:
                 graph = without_factors(graph, _outlier_factors(cache, weights))
@@ -216,7 +234,7 @@ def solve_batch(
             print(f"batch outer {it}: max position change {step:.3f} m, error {graph.error(result):.1f}, "
                   f"build {t1 - t0:.1f} s ({cache.rebuilt_imu} IMU factors, {cache.rebuilt_gnss_epochs} GNSS "
                   f"epochs), solve {t2 - t1:.1f} s")
-        if step < opt.outer_tol_m and it >= gnc_at:
+        if step < opt.outer_tol_m and it >= gnc_at and not (it == gnc_at and info.get("gnc_rates_excluded")):
             break
     return state, graph, values, info
 
@@ -275,6 +293,7 @@ def run_batch(log_or_path, options: SmootherOptions | None = None, *, progress: 
             w = info["gnc_weights"]
             attrs["gnc_outer_iteration"] = gnc_outer_iteration(problem.options.outer_iterations)
             attrs["gnc_rejected"] = int(sum(int(np.sum(v < OUTLIER_WEIGHT)) for v in w.values()))
+            attrs["gnc_rates_excluded"] = int(info.get("gnc_rates_excluded", 0))
         return {"batch": make_estimate(problem, state, "batch", cov, t_end - t_start, attrs, monitor)}
     finally:
         if live is not None:

@@ -141,6 +141,9 @@ class Problem:
         if self.gnss is not None and opt.clock_jumps:
             self.gnss, self.clock_jumps = remove_clock_jumps(self.gnss, opt.clock_jump_threshold_m)
         self._jump_intervals = self._clock_jump_intervals()
+        #: GNSS rows whose pseudorange rate is left out (a satellite whose pseudorange the robust solve rejected
+        #: at that epoch: a failing satellite clock's ramp is in its rate too), set by the batch GNC pass
+        self.rate_excluded = None if self.gnss is None else np.zeros(len(self.gnss), dtype=bool)
         if self.gnss is not None:
             if self.gnss_model is None:
                 if self.earth is None:
@@ -321,7 +324,7 @@ class Problem:
         out = pseudorange_factors(k_all, g.pseudorange[idx], sats, self.rot_itrf_j2000_key, g.lever_arm_b, noise)
         keys = list(k_all)
         if opt.use_pseudorange_rate:
-            rates = g.pseudorange_rate[idx]
+            rates = np.where(self.rate_excluded[idx], np.nan, g.pseudorange_rate[idx])
             finite = np.flatnonzero(np.isfinite(rates))
             if len(finite):
                 resid, h_v = rate_linearisation(

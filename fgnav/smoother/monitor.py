@@ -82,9 +82,11 @@ def _gnss_rows(problem: Problem, state: State, rows: _Rows, n_used: np.ndarray, 
     np.add.at(n_rej, g.k[status == int(MeasStatus.DOWNWEIGHTED)], 1)
     rows.add(g.t, g.prn, MeasKind.PSEUDORANGE, status, (res_rho / g.pseudorange_sigma) ** 2, res_rho, weight)
     rate_used = used & np.isfinite(g.pseudorange_rate) & opt.use_pseudorange_rate
-    rows.add(g.t, g.prn, MeasKind.PSEUDORANGE_RATE,
-             np.where(rate_used, int(MeasStatus.USED), int(MeasStatus.UNUSED)),
-             (res_rate / g.pseudorange_rate_sigma) ** 2, res_rate, rate_used.astype(float))
+    excluded = rate_used & problem.rate_excluded
+    rate_status = np.where(excluded, int(MeasStatus.GATED),
+                           np.where(rate_used, int(MeasStatus.USED), int(MeasStatus.UNUSED)))
+    rows.add(g.t, g.prn, MeasKind.PSEUDORANGE_RATE, rate_status,
+             (res_rate / g.pseudorange_rate_sigma) ** 2, res_rate, (rate_used & ~excluded).astype(float))
 
 
 def _star_weights(problem: Problem, kind: str, nis: np.ndarray, gnc: dict | None) -> np.ndarray:
