@@ -254,7 +254,7 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
                   gyro_bias=zeros if imu is None else imu.gyro_bias,
                   accel_bias=zeros if imu is None else imu.accel_bias, clock_bias=clock_bias,
                   clock_drift=clock_drift, extra={**(phase_truth or {}), **faults.truth_tables(sc.faults, fault_rows),
-                                                  **burn_truth, **(slew_truth or {})})
+                                                  **burn_truth, **(slew_truth or {}), **_imu_calibration_truth(imu)})
     imu_log = None
     if imu is not None:
         imu_spec_log = runlog.ImuSpec(
@@ -416,6 +416,15 @@ def _simulate_observations(sc, epoch, t_truth, orbit, q_ib, w_ib_b, clock_bias, 
                   "phase_arcs": int(out["phase_truth"]["phase_arcs"]["prn"].size),
                   "cycle_slips": int(out["phase_truth"]["phase_slips"]["t"].size)})})
     return obs, products, out["clock_bias_truth"], out["phase_truth"]
+
+
+def _imu_calibration_truth(imu) -> dict:
+    """The scale/misalignment matrices I + S + M the IMU was simulated with (eq. 9): /truth/imu_calibration
+    ``gyro_k`` and ``accel_k`` (3,3); nothing without an IMU."""
+    if imu is None:
+        return {}
+    return {"imu_calibration": {"gyro_k": np.asarray(imu.gyro_matrix, float),
+                                "accel_k": np.asarray(imu.accel_matrix, float)}}
 
 
 def _initial_estimate(sc, orbit, q_ib, clock_bias, clock_drift, rng) -> InitialState:

@@ -24,9 +24,8 @@ from fgnav.baselines.ekf.model import (
     BG_IDX,
     CB_IDX,
     CD_IDX,
+    MISALIGNMENT_PAIRS,
     R_IDX,
-    STATE_ORDER,
-    STATE_ORDER_EMPIRICAL,
     TH_IDX,
     V_IDX,
 )
@@ -49,8 +48,32 @@ def _estimate(method: str, hist: FilterHistory, sel: np.ndarray, states: dict, P
         sigma_r=sig[:, R_IDX], sigma_v=sig[:, V_IDX], sigma_att=sig[:, TH_IDX],
         cov_r=P[:, R_IDX, R_IDX], cov_v=P[:, V_IDX, V_IDX], cov_att=P[:, TH_IDX, TH_IDX],
         cov=P if store_cov else None,
-        state_order=(STATE_ORDER if P.shape[1] == 17 else STATE_ORDER_EMPIRICAL) if store_cov else None,
+        state_order=hist.state_order if store_cov else None,
         run_log=path, wall_time_s=wall, attrs=attrs, monitor=monitor)
+
+
+_ARCSEC_PER_RAD = 180.0 * 3600.0 / np.pi
+
+
+def _calibration_attrs(hist: FilterHistory, e: int, dx: np.ndarray, P: np.ndarray) -> dict:
+    """The gyro calibration at epoch ``e`` (the nominal K there moved by the error state ``dx``, covariance P):
+    ``gyro_scale_ppm`` (3,), ``gyro_misalignment_arcsec`` (6, K_ij in ``gyro_misalignment_order``) and their
+    sigmas; empty when the filter did not estimate it."""
+    if hist.kg is None:
+        return {}
+    attrs = {}
+    K = hist.kg[e]
+    if hist.scale_idx is not None:
+        i = hist.scale_idx
+        attrs["gyro_scale_ppm"] = (np.diag(K) + dx[i]) * 1e6
+        attrs["gyro_scale_sigma_ppm"] = np.sqrt(np.diag(P)[i]) * 1e6
+    if hist.misalignment_idx is not None:
+        i = hist.misalignment_idx
+        rows, cols = np.array(MISALIGNMENT_PAIRS).T
+        attrs["gyro_misalignment_arcsec"] = (K[rows, cols] + dx[i]) * _ARCSEC_PER_RAD
+        attrs["gyro_misalignment_sigma_arcsec"] = np.sqrt(np.diag(P)[i]) * _ARCSEC_PER_RAD
+        attrs["gyro_misalignment_order"] = "xy,xz,yx,yz,zx,zy"
+    return attrs
 
 
 def _output_monitor(hist: FilterHistory, sel: np.ndarray, P_out: np.ndarray) -> dict[str, np.ndarray]:
@@ -132,6 +155,9 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
                   "empirical_accel_sigma": opts.empirical_accel_sigma,
                   "empirical_accel_tau_s": opts.empirical_accel_tau_s, "star_coupling": hist.star_coupling,
                   "attitude_error": "body-frame right perturbation R_true = R_est Exp(dtheta)"})
+    if hist.kg is not None:
+        attrs.update({"gyro_scale_sigma": opts.gyro_scale_sigma,
+                      "gyro_misalignment_sigma": opts.gyro_misalignment_sigma})
     if opts.block_gnss or opts.clock_jumps or clock_jumps is not None:
         attrs.update({"raim": opts.raim, "raim_false_alarm": opts.raim_false_alarm,
                       "raim_min_sats": opts.raim_min_sats, "clock_jumps": opts.clock_jumps,
@@ -142,7 +168,8 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     path = str(log_or_path if not isinstance(log_or_path, RunLog) else log_or_path.path)
     rts_name = f"{method}-rts"
     ekf = _estimate(method, hist, sel, states, P_out, log.epoch_gps_s, path, t_filter, opts.store_cov,
-                    dict(attrs), monitor)
+                    {**attrs, **_calibration_attrs(hist, -1, np.zeros(hist.dx.shape[1]), hist.P_post[-1])},
+                    monitor)
     if not rts:
         return {method: ekf}
 
@@ -154,5 +181,6 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     monitor_s.update({"cov_min_eig": min_eig_s, "cov_condition": cond_s,
                       "cov_asymmetry": np.zeros(len(sel))})
     smoothed = _estimate(rts_name, hist, sel, states_s, Ps_out, log.epoch_gps_s, path,
-                         time.perf_counter() - start, opts.store_cov, dict(attrs), monitor_s)
+                         time.perf_counter() - start, opts.store_cov,
+                         {**attrs, **_calibration_attrs(hist, 0, s[0], Ps[0])}, monitor_s)
     return {method: ekf, rts_name: smoothed}

@@ -1,10 +1,11 @@
 """The closed-loop error-state EKF of Lu, Yang, Zhou (2011) as one object: predict, update, feedback.
 
-Nominal state x = (r, v, q_ib, b_g, b_a, clock bias, clock drift[, empirical acceleration]) propagated by the
-strapdown mechanization (:mod:`fgnav.ins`) at the IMU rate; error state dx (:mod:`fgnav.baselines.ekf.model`) with
-covariance P. One epoch is ``predict(k)`` (mechanization and covariance over the IMU samples up to k),
-any number of ``update`` calls (each measurement against the error state accumulated so far, P of the
-moment) and ``feedback()`` (dx injected into the nominal state and reset to zero).
+Nominal state x = (r, v, q_ib, b_g, b_a, clock bias, clock drift[, empirical acceleration][, gyro calibration
+K, applied as w = (I + K)^-1 (w_meas - b_g)]) propagated by the strapdown mechanization (:mod:`fgnav.ins`) at
+the IMU rate; error state dx (:mod:`fgnav.baselines.ekf.model`) with covariance P. One epoch is ``predict(k)``
+(mechanization and covariance over the IMU samples up to k), any number of ``update`` calls (each measurement
+against the error state accumulated so far, P of the moment) and ``feedback()`` (dx injected into the nominal
+state and reset to zero).
 
 Over an epoch span (<= ``cov_step_s``, 1 s) F is nearly constant (|F dt| <= 2.4e-6 for the gravity gradient,
 1e-3 for the body rate), so F at the mid-span state with the third-order Van Loan expansion
@@ -63,28 +64,32 @@ class NominalState:
     gyro_now: np.ndarray
     gravity: object
     n_state: int
+    gyro_inverse: np.ndarray | None = None
 
     @property
     def w_now(self) -> np.ndarray:
-        """Bias-corrected body rate (rad/s)."""
-        return self.gyro_now - self.bg
+        """Bias-corrected body rate (rad/s), with the gyro calibration ``gyro_inverse`` = (I + K)^-1 if any."""
+        w = self.gyro_now - self.bg
+        return w if self.gyro_inverse is None else self.gyro_inverse @ w
 
 
-def initial_covariance(ini, n_state: int, empirical_sigma: float) -> np.ndarray:
+def initial_covariance(ini, noise: model.NoiseModel) -> np.ndarray:
     """Diagonal P0 from the run log's initial sigmas (``/initial``), empirical accelerations at their
-    stationary sigma."""
+    stationary sigma, gyro calibration states at their prior sigmas."""
     return np.diag(np.concatenate([np.asarray(ini.sigma_r, float) ** 2, np.asarray(ini.sigma_v, float) ** 2,
                                    np.asarray(ini.sigma_att, float) ** 2, np.asarray(ini.sigma_gyro_bias, float) ** 2,
                                    np.asarray(ini.sigma_accel_bias, float) ** 2,
                                    [float(ini.sigma_clock_bias) ** 2, float(ini.sigma_clock_drift) ** 2],
-                                   np.full(n_state - model.N_STATE, empirical_sigma**2)]))
+                                   np.full(noise.n_core - model.N_STATE, noise.empirical_sigma**2),
+                                   noise.calibration_prior_var]))
 
 
 class ErrorStateEkf:
     """Closed-loop error-state EKF on an IMU sample grid (t_imu (N,), uniform step dt; gyro, accel (N,3)).
 
     Public state after each call: ``t`` (s) and ``k`` (IMU index) of the epoch, nominal ``r``, ``v`` (J2000),
-    ``q`` (q_ib), ``bg``, ``ba``, ``cb``, ``cd``, ``ea``; ``P`` and the accumulated ``dx``; from the last
+    ``q`` (q_ib), ``bg``, ``ba``, ``cb``, ``cd``, ``ea``, the gyro calibration ``kg`` (K of eq. 9, 3x3, zero
+    unless estimated); ``P`` and the accumulated ``dx``; from the last
     ``predict`` ``phi`` and ``P_prior``; from the last ``feedback`` ``correction`` (the injected dx) and
     ``asymmetry`` (max|P - P^T| / max|P| before symmetrising).
     """
@@ -95,7 +100,8 @@ class ErrorStateEkf:
         self.gravity = gravity
         self.noise = noise
         self.n_state = noise.n_state
-        self.empirical = self.n_state > model.N_STATE
+        self.empirical = noise.empirical_sigma > 0
+        self.calibrated = noise.n_calibration > 0
         self._qc = model.noise_covariance_rate(np.eye(3), noise)
         self._eye = np.eye(self.n_state)
         self.k = 0
@@ -108,7 +114,9 @@ class ErrorStateEkf:
         self.cb = float(initial.clock_bias)
         self.cd = float(initial.clock_drift)
         self.ea = np.zeros(3)
-        self.P = initial_covariance(initial, self.n_state, noise.empirical_sigma)
+        self.kg = np.zeros((3, 3))
+        self._kg_inverse = np.eye(3)
+        self.P = initial_covariance(initial, noise)
         self.P_prior = self.P
         self.phi = self._eye
         self.dx = np.zeros(self.n_state)
@@ -118,8 +126,14 @@ class ErrorStateEkf:
 
     @property
     def w_now(self) -> np.ndarray:
-        """Bias-corrected body rate at the epoch (rad/s)."""
-        return self.gyro[self.k] - self.bg
+        """Bias-corrected (and, with the calibration states, calibration-corrected) body rate at the epoch (rad/s)."""
+        w = self.gyro[self.k] - self.bg
+        return self._kg_inverse @ w if self.calibrated else w
+
+    @property
+    def gyro_inverse(self) -> np.ndarray | None:
+        """(I + K)^-1 of the nominal gyro calibration, None when it is not estimated."""
+        return self._kg_inverse if self.calibrated else None
 
     def predict(self, k: int) -> None:
         """Mechanize from the current IMU sample to sample k and propagate P over the span (eqs. 11-15):
@@ -130,13 +144,17 @@ class ErrorStateEkf:
             self.P_prior = self.P
             return
         gyro, accel, noise = self.gyro[k0:k + 1], self.accel[k0:k + 1], self.noise
+        bias = self.bg
+        if self.calibrated:  # w = (I + K)^-1 (w_meas - b_g), applied to the samples before the mechanization
+            gyro, bias = (gyro - self.bg) @ self._kg_inverse.T, None
         traj = ins.propagate(ins.InsState(self.r, self.v, self.q), gyro, accel, self.dt, self.gravity,
-                             gyro_bias=self.bg, accel_bias=self.ba,
+                             gyro_bias=bias, accel_bias=self.ba,
                              extra_accel_eci=self.ea if self.empirical else None, n_iter=1)
         span = (k - k0) * self.dt
         m = (k - k0) // 2
+        w_mean = gyro.mean(axis=0) if self.calibrated else gyro.mean(axis=0) - self.bg
         F = model.error_dynamics(att.quat_to_rotmat(traj.q_ib[m]), accel.mean(axis=0) - self.ba,
-                                 gyro.mean(axis=0) - self.bg, self.gravity.gradient(traj.r_eci[m]), noise)
+                                 w_mean, self.gravity.gradient(traj.r_eci[m]), noise)
         self.phi, Qd = model.discretize(F, self._qc, span)
         self.P = self.phi @ self.P @ self.phi.T + Qd
         self.P_prior = self.P
@@ -169,11 +187,18 @@ class ErrorStateEkf:
         ``None``: the nominal state itself."""
         if eta is None:
             return NominalState(self.t, self.r, self.v, self.q, self.bg, self.cb, self.cd, self.gyro[self.k],
-                                self.gravity, self.n_state)
+                                self.gravity, self.n_state, self.gyro_inverse)
         q = att.quat_multiply(self.q, att.quat_from_rotvec(eta[TH_IDX]))
+        inverse = np.linalg.inv(np.eye(3) + self.kg + self._calibration(eta)) if self.calibrated else None
         return NominalState(self.t, self.r + eta[R_IDX], self.v + eta[V_IDX], q / np.linalg.norm(q),
                             self.bg + eta[BG_IDX], self.cb + eta[CB_IDX], self.cd + eta[CD_IDX], self.gyro[self.k],
-                            self.gravity, self.n_state)
+                            self.gravity, self.n_state, inverse)
+
+    def _calibration(self, dx: np.ndarray) -> np.ndarray:
+        """dK (3,3) held by the calibration states of an error state."""
+        noise = self.noise
+        return model.gyro_calibration_matrix(None if noise.scale_idx is None else dx[noise.scale_idx],
+                                             None if noise.misalignment_idx is None else dx[noise.misalignment_idx])
 
     def set_update(self, dx: np.ndarray, P: np.ndarray) -> None:
         """Take a block update computed outside (:func:`iterated_update`): the new accumulated dx and P+."""
@@ -193,7 +218,7 @@ class ErrorStateEkf:
 
     def feedback(self) -> None:
         """Symmetrise P, inject the accumulated error state into the nominal state (r += dr, v += dv,
-        q <- q (x) Exp(dtheta), biases, clock, empirical accelerations) and reset it to zero."""
+        q <- q (x) Exp(dtheta), biases, clock, empirical accelerations, K += dK) and reset it to zero."""
         P = self.P
         self.asymmetry = np.max(np.abs(P - P.T)) / np.max(np.abs(P))
         self.P = 0.5 * (P + P.T)
@@ -209,6 +234,9 @@ class ErrorStateEkf:
             self.cd += dx[CD_IDX]
             if self.empirical:
                 self.ea = self.ea + dx[EA_IDX]
+            if self.calibrated:
+                self.kg = self.kg + self._calibration(dx)
+                self._kg_inverse = np.linalg.inv(np.eye(3) + self.kg)
         self.correction = dx
         self.dx = np.zeros(self.n_state)
         self._corrected = False

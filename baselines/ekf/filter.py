@@ -68,6 +68,11 @@ class EkfOptions:
     state (IEKF); ``robust = "huber"`` inflates each GNSS row's variance by 1 / w, w = min(1, k / |nu / sqrt(S)|)
     with k = ``robust_k``. The per-row gate at ``gate_probability`` (1e-5 outside per row, about 1e-4 per
     epoch of ~10 satellites) stays the local test; ``raim_false_alarm`` is the global test's per epoch.
+
+    Gyro calibration (off by default): ``gyro_scale_sigma`` (dimensionless) and ``gyro_misalignment_sigma``
+    (rad), 1-sigma priors of the scale factors and the six misalignments of eq. 9, estimated as random
+    constants appended to the error state when > 0 (:mod:`fgnav.baselines.ekf.model`). They are seen through
+    slews: in an attitude hold the bias states absorb them.
     """
 
     gravity_degree: int = 2
@@ -93,6 +98,8 @@ class EkfOptions:
     iterations: int = 1
     robust: str | None = None
     robust_k: float = 2.0
+    gyro_scale_sigma: float = 0.0
+    gyro_misalignment_sigma: float = 0.0
 
     @property
     def block_gnss(self) -> bool:
@@ -135,6 +142,10 @@ class FilterHistory:
     phi: np.ndarray
     dx: np.ndarray
     ea: np.ndarray
+    kg: np.ndarray | None = None
+    state_order: str = model.STATE_ORDER
+    scale_idx: slice | None = None
+    misalignment_idx: slice | None = None
     monitor: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
     star_coupling: str = "none"
@@ -143,21 +154,29 @@ class FilterHistory:
 
 
 class HistoryRecorder(FilterObserver):
-    """Stores every epoch's nominal state, covariances, transition and correction (:class:`FilterHistory`)."""
+    """Stores every epoch's nominal state, covariances, transition and correction (:class:`FilterHistory`);
+    the gyro calibration K (E,3,3) only when the filter estimates it."""
 
-    def __init__(self, t_imu: np.ndarray, epoch_k: np.ndarray, n_state: int):
-        n = len(epoch_k)
+    def __init__(self, t_imu: np.ndarray, epoch_k: np.ndarray, noise: model.NoiseModel):
+        n, n_state = len(epoch_k), noise.n_state
+        self.calibrated = noise.n_calibration > 0
         self.history = FilterHistory(
             t=t_imu[epoch_k].copy(), k=epoch_k, r=np.empty((n, 3)), v=np.empty((n, 3)), q=np.empty((n, 4)),
             bg=np.empty((n, 3)), ba=np.empty((n, 3)), cb=np.empty(n), cd=np.empty(n),
             P_prior=np.empty((n, n_state, n_state)), P_post=np.empty((n, n_state, n_state)),
-            phi=np.empty((n, n_state, n_state)), dx=np.zeros((n, n_state)), ea=np.zeros((n, 3)))
+            phi=np.empty((n, n_state, n_state)), dx=np.zeros((n, n_state)), ea=np.zeros((n, 3)),
+            kg=np.zeros((n, 3, 3)) if self.calibrated else None,
+            state_order=model.state_order(noise.empirical_sigma > 0, noise.scale_idx is not None,
+                                          noise.misalignment_idx is not None),
+            scale_idx=noise.scale_idx, misalignment_idx=noise.misalignment_idx)
 
     def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
         h = self.history
         h.phi[e], h.P_prior[e], h.dx[e], h.P_post[e] = ekf.phi, ekf.P_prior, ekf.correction, ekf.P
         h.r[e], h.v[e], h.q[e], h.bg[e], h.ba[e] = ekf.r, ekf.v, ekf.q, ekf.bg, ekf.ba
         h.cb[e], h.cd[e], h.ea[e] = ekf.cb, ekf.cd, ekf.ea
+        if self.calibrated:
+            h.kg[e] = ekf.kg
 
 
 class _RunMeasurements:
@@ -311,13 +330,14 @@ def run_filter(log, options: EkfOptions, progress: bool = False,
     dt = _imu_grid(log)
     imu = log.imu
     noise = model.noise_psd(imu.spec, log.gnss.spec if log.gnss is not None else None, dt, options.gravity_psd,
-                            options.empirical_accel_sigma, options.empirical_accel_tau_s)
+                            options.empirical_accel_sigma, options.empirical_accel_tau_s,
+                            options.gyro_scale_sigma, options.gyro_misalignment_sigma)
     ekf = ErrorStateEkf(log.initial, imu.t, imu.gyro, imu.accel, dt,
                         EstimatorGravity(log.epoch_gps_s, degree=options.gravity_degree), noise)
     meas = _RunMeasurements(log, options, imu.t, clock_jumps)
     schedule = meas.schedule(imu.t, dt)
     gates = {dof: float(chi2.ppf(options.gate_probability, dof)) for dof in (1, 2, 3)}
-    history, monitor = HistoryRecorder(imu.t, schedule.k, ekf.n_state), MonitorArrays(meas.kinds)
+    history, monitor = HistoryRecorder(imu.t, schedule.k, noise), MonitorArrays(meas.kinds)
     bar = ProgressBar(imu.t[0], imu.t[-1], len(schedule.k)) if progress else FilterObserver()
     watchers = (history, monitor, bar, *observers)
     try:

@@ -24,6 +24,19 @@ Optionally (``empirical_sigma > 0``) three empirical accelerations ea (J2000, m/
 Gauss-Markov with stationary sigma and correlation time tau, entering dv' = ... + ea: the usual model of
 unmodelled forces in spaceborne GPS navigation filters, here the gravity field beyond J2 (a correlated
 acceleration that a white process represents only over one time scale).
+
+Optionally the gyro calibration of eq. 9, w_meas = (I + K) w + b + n with K = S + M (S diagonal scale factors,
+M zero-diagonal misalignments), is estimated as random constants appended after those: three scale factors
+ds (``gyro_scale_sigma > 0``) and the six misalignments dm_ij, i != j, in row order xy, xz, yx, yz, zx, zy
+(``gyro_misalignment_sigma > 0``). The mechanization applies the nominal K to the bias-corrected samples,
+w = (I + K)^-1 (w_meas - b_g); to first order the calibration error enters the attitude like the bias:
+
+    dtheta' = -[w x] dtheta - db_g - dK w - n_g,   dK w = diag(w) ds + sum_{i != j} e_i w_j dm_ij
+    ds' = 0,   dm' = 0
+
+All six misalignments are carried: each one is seen by the attitude once the body turns about the axis of its
+column j (w_j != 0), so a hold (orbit rate about the pitch axis alone) observes the two of the pitch column and
+slews about other axes the rest; the prior bounds those not yet seen.
 """
 
 from __future__ import annotations
@@ -53,6 +66,46 @@ STATE_ORDER = ("dr_x,dr_y,dr_z,dv_x,dv_y,dv_z,dtheta_x,dtheta_y,dtheta_z,bg_x,bg
 """Covariance state order (SI: m, m/s, rad body-frame right perturbation, rad/s, m/s^2, m, m/s)."""
 STATE_ORDER_EMPIRICAL = STATE_ORDER + ",ea_x,ea_y,ea_z"
 """State order with the empirical accelerations (J2000, m/s^2) appended."""
+MISALIGNMENT_PAIRS = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
+"""(row i, column j) of the six gyro misalignment states, in state order (K_ij: body rate j sensed on axis i)."""
+_AXES = "xyz"
+
+
+def state_order(empirical: bool, scale: bool = False, misalignment: bool = False) -> str:
+    """Covariance state order of a filter layout: :data:`STATE_ORDER`, then ea (J2000, m/s^2), gyro scale
+    factors sg (dimensionless) and misalignments mg_ij (rad) when present."""
+    order = STATE_ORDER_EMPIRICAL if empirical else STATE_ORDER
+    if scale:
+        order += "".join(f",sg_{a}" for a in _AXES)
+    if misalignment:
+        order += "".join(f",mg_{_AXES[i]}{_AXES[j]}" for i, j in MISALIGNMENT_PAIRS)
+    return order
+
+
+def gyro_calibration_matrix(scale: np.ndarray | None, misalignment: np.ndarray | None) -> np.ndarray:
+    """K = S + M (3,3) of eq. 9 from the scale factors (3,) and misalignments (6,) in :data:`MISALIGNMENT_PAIRS`
+    order (None: zero)."""
+    K = np.zeros((3, 3))
+    if scale is not None:
+        K[np.diag_indices(3)] = scale
+    if misalignment is not None:
+        rows, cols = np.array(MISALIGNMENT_PAIRS).T
+        K[rows, cols] = misalignment
+    return K
+
+
+def calibration_columns(w_b: np.ndarray, scale: bool, misalignment: bool) -> np.ndarray:
+    """d(dK w)/d(calibration states) (3, 3 scale + 6 misalignment columns as present): diag(w) for the scale
+    factors, w_j e_i for misalignment (i, j)."""
+    blocks = []
+    if scale:
+        blocks.append(np.diag(w_b))
+    if misalignment:
+        rows, cols = np.array(MISALIGNMENT_PAIRS).T
+        m = np.zeros((3, 6))
+        m[rows, np.arange(6)] = np.asarray(w_b, float)[cols]
+        blocks.append(m)
+    return np.hstack(blocks) if blocks else np.zeros((3, 0))
 
 
 
@@ -77,21 +130,57 @@ class NoiseModel:
     gravity_psd: float
     empirical_sigma: float = 0.0
     empirical_tau_s: float = 300.0
+    gyro_scale_sigma: float = 0.0
+    gyro_misalignment_sigma: float = 0.0
+
+    @property
+    def n_core(self) -> int:
+        """17, or 20 with empirical accelerations (empirical_sigma > 0): the states before the gyro calibration."""
+        return N_STATE + 3 if self.empirical_sigma > 0 else N_STATE
+
+    @property
+    def n_calibration(self) -> int:
+        """Gyro calibration states: 3 scale factors (gyro_scale_sigma > 0) + 6 misalignments (> 0)."""
+        return 3 * (self.gyro_scale_sigma > 0) + 6 * (self.gyro_misalignment_sigma > 0)
 
     @property
     def n_state(self) -> int:
-        """17, or 20 with empirical accelerations (empirical_sigma > 0)."""
-        return N_STATE + 3 if self.empirical_sigma > 0 else N_STATE
+        """17 or 20 (empirical accelerations), plus the gyro calibration states."""
+        return self.n_core + self.n_calibration
+
+    @property
+    def calibration_idx(self) -> slice:
+        """Columns of the gyro calibration states (scale factors first, then misalignments; empty if none)."""
+        return slice(self.n_core, self.n_state)
+
+    @property
+    def scale_idx(self) -> slice | None:
+        """Columns of the gyro scale factors, or None."""
+        return slice(self.n_core, self.n_core + 3) if self.gyro_scale_sigma > 0 else None
+
+    @property
+    def misalignment_idx(self) -> slice | None:
+        """Columns of the gyro misalignments, or None."""
+        return slice(self.n_state - 6, self.n_state) if self.gyro_misalignment_sigma > 0 else None
+
+    @property
+    def calibration_prior_var(self) -> np.ndarray:
+        """Prior variances of the gyro calibration states (n_calibration,)."""
+        return np.concatenate([np.full(3 if self.gyro_scale_sigma > 0 else 0, self.gyro_scale_sigma**2),
+                               np.full(6 if self.gyro_misalignment_sigma > 0 else 0,
+                                       self.gyro_misalignment_sigma**2)])
 
 
 def noise_psd(imu: ImuSpec, gnss: GnssSpec | None, dt: float, gravity_psd: float, empirical_sigma: float = 0.0,
-              empirical_tau_s: float = 300.0) -> NoiseModel:
+              empirical_tau_s: float = 300.0, gyro_scale_sigma: float = 0.0,
+              gyro_misalignment_sigma: float = 0.0) -> NoiseModel:
     """Process noise from the run log's sensor specs: per-sample sigmas -> PSD = sigma^2 dt (eq. 15).
 
     A first-order Markov bias b' = -b/tau + w with stationary sigma_b has drive PSD 2 sigma_b^2 / tau; the
     optional empirical acceleration (J2000, stationary sigma, correlation time tau) likewise. The receiver
     clock (eq. 2) is driven by the GNSS spec's q_bias, q_drift and beta; a log without GNSS has no receiver,
-    and its clock states stay at their initial values and sigmas (no drive).
+    and its clock states stay at their initial values and sigmas (no drive). The gyro calibration states, when
+    their prior sigmas are > 0, are random constants (no drive).
     """
     gyro_tau = imu.gyro_bias_tau_s
     accel_tau = imu.accel_bias_tau_s
@@ -108,14 +197,17 @@ def noise_psd(imu: ImuSpec, gnss: GnssSpec | None, dt: float, gravity_psd: float
         gravity_psd=float(gravity_psd),
         empirical_sigma=float(empirical_sigma),
         empirical_tau_s=float(empirical_tau_s),
+        gyro_scale_sigma=float(gyro_scale_sigma),
+        gyro_misalignment_sigma=float(gyro_misalignment_sigma),
     )
 
 
 def error_dynamics(rot_ib: np.ndarray, f_b: np.ndarray, w_b: np.ndarray, grav_gradient: np.ndarray,
                    noise: NoiseModel) -> np.ndarray:
     """F (17,17) of eq. 13 for the body-frame attitude error, at attitude R(q_ib), specific force f_b,
-    body rate w_b (bias-corrected) and gravity gradient E = dg/dr (J2000, 1/s^2); (20,20) with the
-    empirical accelerations (dv' += ea, ea' = -ea / tau)."""
+    body rate w_b (bias- and calibration-corrected) and gravity gradient E = dg/dr (J2000, 1/s^2); (20,20) with
+    the empirical accelerations (dv' += ea, ea' = -ea / tau); the gyro calibration states, when present, enter
+    dtheta' through -d(dK w)/d(states) (:func:`calibration_columns`) and are constant."""
     n = noise.n_state
     F = np.zeros((n, n))
     F[R_IDX, V_IDX] = np.eye(3)
@@ -128,9 +220,12 @@ def error_dynamics(rot_ib: np.ndarray, f_b: np.ndarray, w_b: np.ndarray, grav_gr
     F[BA_IDX, BA_IDX] = -np.eye(3) / noise.accel_bias_tau_s
     F[CB_IDX, CD_IDX] = 1.0
     F[CD_IDX, CD_IDX] = -noise.clock_beta
-    if n > N_STATE:
+    if noise.empirical_sigma > 0:
         F[V_IDX, EA_IDX] = np.eye(3)
         F[EA_IDX, EA_IDX] = -np.eye(3) / noise.empirical_tau_s
+    if noise.n_calibration:
+        F[TH_IDX, noise.calibration_idx] = -calibration_columns(w_b, noise.gyro_scale_sigma > 0,
+                                                                noise.gyro_misalignment_sigma > 0)
     return F
 
 
@@ -147,7 +242,7 @@ def noise_covariance_rate(rot_ib: np.ndarray, noise: NoiseModel) -> np.ndarray:
     Qc[BA_IDX, BA_IDX] = np.eye(3) * noise.accel_bias_psd
     Qc[CB_IDX, CB_IDX] = noise.clock_q_bias
     Qc[CD_IDX, CD_IDX] = noise.clock_q_drift
-    if noise.n_state > N_STATE:
+    if noise.empirical_sigma > 0:
         Qc[EA_IDX, EA_IDX] = np.eye(3) * 2.0 * noise.empirical_sigma**2 / noise.empirical_tau_s
     return Qc
 
