@@ -130,7 +130,10 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     monitors at every filter epoch; closed when the run ends, also on error. Robust options (``raim``,
     ``clock_jumps``, ``iterations``, ``robust``: :class:`EkfOptions`) are in the attributes, with the clock
     jumps applied in ``clock_jump_t`` (s) and ``clock_jump_m`` (m); ``clock_jumps``: jumps to apply
-    (``t``, ``size_m``) instead of detecting them.
+    (``t``, ``size_m``) instead of detecting them. ``gyro_scale_sigma`` (dimensionless) and
+    ``gyro_misalignment_sigma`` (rad), 0 by default, estimate the gyro scale factors and misalignments: the
+    estimate then carries ``gyro_scale_ppm``, ``gyro_misalignment_arcsec`` (``gyro_misalignment_order``)
+    and their ``*_sigma_*`` (the filter's at its last epoch; the RTS pass's smoothed values at its first).
     """
     opts = options if options is not None else EkfOptions()
     view = LiveView(live) if live is not None else None
