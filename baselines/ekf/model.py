@@ -36,7 +36,9 @@ w = (I + K)^-1 (w_meas - b_g); to first order the calibration error enters the a
 
 All six misalignments are carried: each one is seen by the attitude once the body turns about the axis of its
 column j (w_j != 0), so a hold (orbit rate about the pitch axis alone) observes the two of the pitch column and
-slews about other axes the rest; the prior bounds those not yet seen.
+slews about other axes the rest; the prior bounds those not yet seen. The measurements see the calibration
+through the attitude alone: its share of the antenna's lever-arm velocity, R (dK w x l), is |dK| |w| |l| (5 um/s
+for 300 ppm at 1 deg/s and 1 m) against a 0.2 m/s pseudorange rate, and its row of H is left at zero.
 """
 
 from __future__ import annotations
