@@ -24,7 +24,8 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "foundation": ("fgnav.errors", "fgnav.atomic", "fgnav.h5io"),  # and the package itself, ``fgnav``
     "shared models": ("fgnav.constants", "fgnav.timescales", "fgnav.frames", "fgnav.gravity", "fgnav.orbit",
                       "fgnav.attitude", "fgnav.ephemerides", "fgnav.attitude_determination", "fgnav.gnss",
-                      "fgnav.ins", "fgnav.orbitdet", "fgnav.attitude_profiles", "fgnav.thrust"),
+                      "fgnav.ins", "fgnav.orbitdet", "fgnav.attitude_profiles", "fgnav.thrust",
+                      "fgnav.imu_spikes"),
     "scenario configuration": ("fgnav.config",),
     "file formats": ("fgnav.runlog", "fgnav.estimate"),
     "measurement preparation": ("fgnav.gnssobs",),

@@ -26,6 +26,7 @@ from fgnav.baselines.ekf.robust_update import gnss_block_update, innovation_cloc
 from fgnav.baselines.ekf.schedule import EpochSchedule, schedule_epochs
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import MeasKind, MeasStatus
+from fgnav.imu_spikes import despike
 from fgnav.sensors.startracker import star_tracker_covariance_body
 
 _JUMP_GAP_S = 10.0
@@ -68,6 +69,8 @@ class EkfOptions:
     state (IEKF); ``robust = "huber"`` inflates each GNSS row's variance by 1 / w, w = min(1, k / |nu / sqrt(S)|)
     with k = ``robust_k``. The per-row gate at ``gate_probability`` (1e-5 outside per row, about 1e-4 per
     epoch of ~10 satellites) stays the local test; ``raim_false_alarm`` is the global test's per epoch.
+        ``imu_despike_sigma``: replace single-sample IMU spikes larger than this many noise sigmas against both
+    neighbours (:mod:`fgnav.imu_spikes`; 0: off).
     """
 
     gravity_degree: int = 2
@@ -93,6 +96,7 @@ class EkfOptions:
     iterations: int = 1
     robust: str | None = None
     robust_k: float = 2.0
+    imu_despike_sigma: float = 0.0
 
     @property
     def block_gnss(self) -> bool:
@@ -115,6 +119,7 @@ class EkfRobustOptions(EkfOptions):
     clock_jumps: bool = True
     iterations: int = 1
     robust: str | None = "huber"
+    imu_despike_sigma: float = 20.0
 
 
 @dataclass
@@ -312,7 +317,11 @@ def run_filter(log, options: EkfOptions, progress: bool = False,
     imu = log.imu
     noise = model.noise_psd(imu.spec, log.gnss.spec if log.gnss is not None else None, dt, options.gravity_psd,
                             options.empirical_accel_sigma, options.empirical_accel_tau_s)
-    ekf = ErrorStateEkf(log.initial, imu.t, imu.gyro, imu.accel, dt,
+    gyro, accel = imu.gyro, imu.accel
+    if options.imu_despike_sigma > 0:
+        gyro = despike(gyro, imu.spec.gyro_noise_sigma, options.imu_despike_sigma)[0]
+        accel = despike(accel, imu.spec.accel_noise_sigma, options.imu_despike_sigma, imu.spec.accel_resolution)[0]
+    ekf = ErrorStateEkf(log.initial, imu.t, gyro, accel, dt,
                         EstimatorGravity(log.epoch_gps_s, degree=options.gravity_degree), noise)
     meas = _RunMeasurements(log, options, imu.t, clock_jumps)
     schedule = meas.schedule(imu.t, dt)

@@ -18,6 +18,7 @@ import numpy as np
 
 from fgnav.attitude import quat_to_rotmat
 from fgnav.errors import FgnavInputError
+from fgnav.imu_spikes import despike
 from fgnav.smoother.association import (
     KeyframeGrid,
     associate_gnss,
@@ -120,6 +121,10 @@ class Problem:
         self.t_imu = np.asarray(imu.t, dtype=float)
         self.gyro = np.asarray(imu.gyro, dtype=float)
         self.accel = np.asarray(imu.accel, dtype=float)
+        if opt.imu_despike_sigma > 0:
+            self.gyro = despike(self.gyro, imu.spec.gyro_noise_sigma, opt.imu_despike_sigma)[0]
+            self.accel = despike(self.accel, imu.spec.accel_noise_sigma, opt.imu_despike_sigma,
+                                 imu.spec.accel_resolution)[0]
         self.grid = KeyframeGrid.over(self.t_imu, opt.keyframe_interval_s, str(log.path))
         self.t_key = self.grid.t
         self.seg = segment_imu(self.t_imu, self.t_key)

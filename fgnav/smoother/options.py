@@ -24,6 +24,8 @@ class SmootherOptions:
     ``star_robust_k`` sigmas of the whitened residual norm.
     clock_jumps: detect receiver clock jumps (``fgnav.gnss.clock_jumps``, threshold ``clock_jump_threshold_m``)
     and take them out of the pseudoranges; the output clock gets them back.
+    imu_despike_sigma: replace single-sample IMU spikes larger than this many noise sigmas against both
+    neighbours (``fgnav.imu_spikes``; 0: off).
     gravity_degree: zonal degree of the estimator gravity (fgnav.gravity.EstimatorGravity).
     gravity_mode: "variation" (default) | "midpoint" | "start" | "zero" (see preintegration).
     accel_extra_psd: white acceleration density (m/s^2)^2/Hz added to the accelerometer noise.
@@ -55,6 +57,7 @@ class SmootherOptions:
     star_robust_k: float = 3.0
     clock_jumps: bool = True
     clock_jump_threshold_m: float = 1000.0
+    imu_despike_sigma: float = 0.0
     gravity_degree: int = 2
     gravity_mode: str = "variation"
     accel_extra_psd: float = 0.0
