@@ -149,6 +149,9 @@ class Problem:
         #: GNSS rows whose pseudorange rate is left out (a satellite whose pseudorange the robust solve rejected
         #: at that epoch: a failing satellite clock's ramp is in its rate too), set by the batch GNC pass
         self.rate_excluded = None if self.gnss is None else np.zeros(len(self.gnss), dtype=bool)
+        #: GNSS rows whose pseudorange an online gate left out of the graph (the incremental smoothers'
+        #: ``reject_sigma``); reported GATED by the monitor
+        self.pseudorange_gated = None if self.gnss is None else np.zeros(len(self.gnss), dtype=bool)
         if self.gnss is not None:
             if self.gnss_model is None:
                 if self.earth is None:

@@ -35,7 +35,7 @@ from fgnav.attitude import rotmat_to_quat
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate
 from fgnav.smoother.batch import load_problem, qr_marginals
-from fgnav.smoother.factors import G, V, X
+from fgnav.smoother.factors import C_LIGHT, G, V, X
 from fgnav.smoother.graph import Problem
 from fgnav.smoother.monitor import measurement_monitor
 from fgnav.smoother.options import FixedLagOptions, Isam2Options, SmootherOptions
@@ -52,7 +52,8 @@ from fgnav.smoother.state import (
 )
 from fgnav.smoother.transmit import TransmitStateCache
 
-__all__ = ["run_isam2", "run_fixedlag", "isam2_params", "threshold_map", "IncrementalSmoother", "LAG_BLOCK"]
+__all__ = ["run_isam2", "run_fixedlag", "isam2_params", "threshold_map", "screen_gnss_rows", "IncrementalSmoother",
+           "LAG_BLOCK"]
 
 LAG_BLOCK = 10  # keyframes read out and marginalised together by the fixed-lag smoother
 REFRESH_WINDOW = 1000  # keyframes back from the newest that a running refresh checks
@@ -104,6 +105,39 @@ def isam2_params(relinearize_skip: int = 10, wildfire: float = 0.05, relinearize
     params.enableRelinearization = relinearize
     params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(wildfire))
     return params
+
+
+MIN_SCREEN_ROWS = 3  # an epoch's median is a clock estimate robust to one faulty row only from 3 rows
+
+
+def screen_gnss_rows(rho_res: np.ndarray, rate_res: np.ndarray, los: np.ndarray, cov_r: np.ndarray,
+                     cov_v: np.ndarray, sigma_rho: float, sigma_rate: float,
+                     reject_sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Chi-square (1 dof) gate on one epoch's GNSS rows against the prediction; returns (rejected, z_rho, z_rate).
+
+    ``rho_res``, ``rate_res`` (M,): measured minus predicted pseudorange (m) and rate (m/s, NaN: none);
+    ``los`` (M,3) unit lines of sight; ``cov_r``, ``cov_v`` (3,3) the predicted position and velocity
+    covariance (J2000). The receiver clock (bias and drift) is taken out as the epoch's median residual,
+    so that a clock error or jump is common to all rows and no row's fault:
+    z_i = (e_i - median(e)) / sqrt(u_i^T P u_i + sigma^2). A row is rejected when |z_rho| or |z_rate| exceeds
+    ``reject_sigma`` (a failing satellite clock's ramp is in both). Nothing is rejected with fewer than
+    ``MIN_SCREEN_ROWS`` rows, nor when more than half would be: then the prediction is what is off."""
+    n = len(rho_res)
+    z_rho = np.zeros(n)
+    z_rate = np.zeros(n)
+    rejected = np.zeros(n, dtype=bool)
+    if n < MIN_SCREEN_ROWS:
+        return rejected, z_rho, z_rate
+    var_rho = np.einsum("ni,ij,nj->n", los, cov_r, los) + sigma_rho**2
+    z_rho = (rho_res - np.median(rho_res)) / np.sqrt(var_rho)
+    finite = np.isfinite(rate_res)
+    if finite.sum() >= MIN_SCREEN_ROWS:
+        var_rate = np.einsum("ni,ij,nj->n", los, cov_v, los) + sigma_rate**2
+        z_rate = np.where(finite, (rate_res - np.median(rate_res[finite])) / np.sqrt(var_rate), 0.0)
+    rejected = (np.abs(z_rho) > reject_sigma) | (np.abs(z_rate) > reject_sigma)
+    if 2 * rejected.sum() > n:
+        rejected[:] = False
+    return rejected, z_rho, z_rate
 
 
 class Isam2Backend:
@@ -222,7 +256,7 @@ class IncrementalSmoother:
 
     def __init__(self, problem: Problem, lag_s: float | None, refresh_every: int, running_rebuild_m: float | None,
                  correction_check_m: float | None, online_covariance: bool, marginalise: bool = True,
-                 live=None, progress: bool = False) -> None:
+                 live=None, progress: bool = False, reject_sigma: float = 0.0) -> None:
         opt = problem.options
         self.problem = problem
         n_key = len(problem.t_key)
@@ -283,6 +317,8 @@ class IncrementalSmoother:
         self.n_refreshed = self.n_restarts = 0
         self.refresh_due = False
         self.last_refresh = 0
+        self.reject_sigma = reject_sigma
+        self.n_screen_rejected = 0  # GNSS rows the online gate left out
 
     # ---- one keyframe ---------------------------------------------------------------------------
     def _predict(self, k: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
@@ -327,7 +363,11 @@ class IncrementalSmoother:
         """The pseudoranges (and rates) and star factors of keyframe k."""
         pb = self.problem
         if len(self.gnss_by_key[k]):
-            for f in pb.gnss_factors(self.online, self.transmit.states(k, self.online), self.gnss_by_key[k])[0]:
+            sats = self.transmit.states(k, self.online)
+            if self.reject_sigma > 0:
+                sats = self._screen(k, sats)
+        if len(self.gnss_by_key[k]):
+            for f in pb.gnss_factors(self.online, sats, self.gnss_by_key[k])[0]:
                 graph.add(f)
             self.gnss_r_built[k] = self.online.path.r[k]
         if self.star_by_key is not None:
@@ -340,6 +380,47 @@ class IncrementalSmoother:
             select[self.vec_by_key[k]] = True
             for f in pb.star_vector_factors(select)[0]:
                 graph.add(f)
+
+    def _predicted_covariance(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Position and velocity covariance (J2000) of keyframe k's prediction: the marginal of keyframe k-1
+        after its update carried over the interval, P_r + dt (P_rv + P_vr) + dt^2 P_v and P_v (the IMU noise of
+        one interval and the attitude coupling, < 1e-6 m^2 here, left out); keyframe 0: the /initial sigmas."""
+        if k == 0:
+            ini = self.problem.runlog.initial
+            return np.diag(np.ravel(ini.sigma_r) ** 2), np.diag(np.ravel(ini.sigma_v) ** 2)
+        joint = self.backend.tree.jointMarginalCovariance([X(k - 1), V(k - 1)])
+        rot = self.online.path.rot[k - 1]
+        p_r = rot @ joint.at(X(k - 1), X(k - 1))[3:, 3:] @ rot.T
+        p_rv = rot @ joint.at(X(k - 1), V(k - 1))[3:, :]
+        p_v = joint.at(V(k - 1), V(k - 1))
+        dt = float(self.problem.t_key[k] - self.problem.t_key[k - 1])
+        return p_r + dt * (p_rv + p_rv.T) + dt**2 * p_v, p_v
+
+    def _screen(self, k: int, sats):
+        """Leave keyframe k's GNSS rows that fail :func:`screen_gnss_rows` at the prediction out of the graph
+        (``gnss_by_key[k]`` keeps the rest; ``Problem.pseudorange_gated`` and ``rate_excluded`` mark them);
+        returns the transmit states of the rows kept."""
+        pb, online = self.problem, self.online
+        rows = self.gnss_by_key[k]
+        idx = pb.gnss_used[rows]
+        g = pb.gnss
+        kk = np.full(len(rows), k)
+        r_ant = pb.antenna_positions(online, kk)
+        rho, rate = pb.gnss_model.predict(r_ant, online.path.v[kk], online.clock_bias_s[kk] * C_LIGHT,
+                                          online.clock_drift[kk] * C_LIGHT, sats)
+        rate_meas = g.pseudorange_rate[idx] if pb.options.use_pseudorange_rate else np.full(len(idx), np.nan)
+        los = sats.sat_pos_eci - r_ant
+        los /= np.linalg.norm(los, axis=1, keepdims=True)
+        cov_r, cov_v = self._predicted_covariance(k)
+        rejected, _, _ = screen_gnss_rows(g.pseudorange[idx] - rho, rate_meas - rate, los, cov_r, cov_v,
+                                          g.pseudorange_sigma, g.pseudorange_rate_sigma, self.reject_sigma)
+        if not rejected.any():
+            return sats
+        pb.pseudorange_gated[idx[rejected]] = True
+        pb.rate_excluded[idx[rejected & np.isfinite(g.pseudorange_rate[idx])]] = True
+        self.n_screen_rejected += int(rejected.sum())
+        self.gnss_by_key[k] = rows[~rejected]
+        return sats.subset(~rejected)
 
     def _stamp(self, k: int) -> float:
         """Fixed-lag timestamp of keyframe k's variables: the time of the first keyframe of its read-out block."""
@@ -558,7 +639,7 @@ def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2O
         problem = _problem(log_or_path, options)
         sm = IncrementalSmoother(problem, None, isam2.refresh_every, isam2.running_rebuild_m,
                                  isam2.correction_check_m, isam2.online_covariance, live=live,
-                                 progress=progress).run()
+                                 progress=progress, reject_sigma=isam2.reject_sigma).run()
         t_loop = time.perf_counter()
         final = sm.online.copy()
         values = sm.backend.estimate()
@@ -579,6 +660,8 @@ def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2O
                      gnss_epochs_rebuilt=sm.n_gnss_rebuilt,
                      time_updates_s=t_loop - t_start, time_marginals_s=t_end - t_loop,
                      factorization="QR", **star_attrs(problem))
+        if isam2.reject_sigma > 0:
+            attrs["gnss_rows_gated"] = sm.n_screen_rejected
         final_est = make_estimate(problem, final, "isam2", cov, t_end - t_start, attrs, monitor)
         mon_online = measurement_monitor(problem, sm.online)
         online_cov = None
@@ -608,7 +691,8 @@ def run_fixedlag(log_or_path, options: SmootherOptions | None = None, fixedlag: 
         problem = _problem(log_or_path, options)
         sm = IncrementalSmoother(problem, fixedlag.lag_s, fixedlag.refresh_every, fixedlag.running_rebuild_m,
                                  fixedlag.correction_check_m, online_covariance=False,
-                                 marginalise=fixedlag.marginalise, live=live, progress=progress).run()
+                                 marginalise=fixedlag.marginalise, live=live, progress=progress,
+                                 reject_sigma=fixedlag.reject_sigma).run()
         n_key = len(problem.t_key)
         out = sm.online.copy()
         cov_pose = np.full((n_key, 6, 6), np.nan)
@@ -629,6 +713,8 @@ def run_fixedlag(log_or_path, options: SmootherOptions | None = None, fixedlag: 
         attrs = dict(_latency_attrs(sm.latency), lag_s=float(fixedlag.lag_s),
                      keyframe_interval_s=problem.options.keyframe_interval_s, imu_factors_refreshed=sm.n_refreshed,
                      **star_attrs(problem))
+        if fixedlag.reject_sigma > 0:
+            attrs["gnss_rows_gated"] = sm.n_screen_rejected
         return {"fixedlag": make_estimate(problem, out, "fixedlag", cov, t_end - t_start, attrs, monitor)}
     finally:
         if live is not None:

@@ -4,8 +4,9 @@ and the status of every measurement, and per-keyframe counts.
 A pseudorange in the graph under a robust loss gets the loss's weight at its final whitened residual
 e = (measured - predicted) / sigma: Huber w = min(1, k / |e|), Cauchy w = 1 / (1 + (e / k)^2) (GTSAM's
 ``mEstimator.weight``); without a loss w = 1. A weight below ``REJECT_WEIGHT`` marks it DOWNWEIGHTED and
-counts it in ``n_gnss_rejected`` (the smoother has no gate of its own for GNSS); rows it did not put in
-the graph (off the keyframes, not finite) are UNUSED, with weight 0. Star attitudes and directions under
+counts it in ``n_gnss_rejected``; rows it did not put in the graph (off the keyframes, not finite) are
+UNUSED, with weight 0; rows the incremental smoothers' online gate left out (``Problem.pseudorange_gated``,
+their rates in ``Problem.rate_excluded``) are GATED, with weight 0. Star attitudes and directions under
 ``star_robust`` get that loss's weight at their whitened residual norm sqrt(NIS). With ``robust = "gnc"`` every
 pseudorange and star row gets the weight GNC finally gave it (0 or 1: truncated least squares) instead.
 """
@@ -78,6 +79,9 @@ def _gnss_rows(problem: Problem, state: State, rows: _Rows, n_used: np.ndarray, 
         weight[used] = (gnc["pseudorange"] if gnc is not None
                         else robust_weights(res_rho[used] / g.pseudorange_sigma, opt.robust, opt.robust_k))
         status[used] = np.where(weight[used] < REJECT_WEIGHT, int(MeasStatus.DOWNWEIGHTED), int(MeasStatus.USED))
+        gated = used & problem.pseudorange_gated
+        status[gated] = int(MeasStatus.GATED)
+        weight[gated] = 0.0
     np.add.at(n_used, g.k[status == int(MeasStatus.USED)], 1)
     np.add.at(n_rej, g.k[status == int(MeasStatus.DOWNWEIGHTED)], 1)
     rows.add(g.t, g.prn, MeasKind.PSEUDORANGE, status, (res_rho / g.pseudorange_sigma) ** 2, res_rho, weight)

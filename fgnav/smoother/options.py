@@ -92,25 +92,41 @@ class Isam2Options:
     prediction (GPS back after an outage) brings the next check forward. Both None: the default for the
     gravity model, inf with gravity variables (the factors hardly depend on the path: nothing is rebuilt
     while running), else 10 m (2.4e-5 m/s^2 of gravity). online_covariance: marginal covariance of the
-    newest keyframe at every update (the ``isam2-online`` sigmas)."""
+    newest keyframe at every update (the ``isam2-online`` sigmas). reject_sigma: online rejection of GNSS
+    rows before they enter (``fgnav.smoother.online_rejection``): a row whose pseudorange or rate, less the
+    epoch's median (the receiver clock), is more than this many predicted sigmas off is left out, pseudorange
+    and rate together (0: off)."""
 
     refresh_every: int = 500
     running_rebuild_m: float | None = None
     correction_check_m: float | None = None
     online_covariance: bool = True
+    reject_sigma: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_reject_sigma("isam2", self.reject_sigma)
 
 
 @dataclass
 class FixedLagOptions:
     """Fixed lag only. lag_s: smoother window (s); refresh_every, running_rebuild_m, correction_check_m: as
     :class:`Isam2Options`; marginalise: False keeps every keyframe in the window (the exact reference of the
-    same read-out)."""
+    same read-out); reject_sigma: as :class:`Isam2Options`."""
 
     lag_s: float = 60.0
     refresh_every: int = 500
     running_rebuild_m: float | None = None
     correction_check_m: float | None = None
     marginalise: bool = True
+    reject_sigma: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_reject_sigma("fixedlag", self.reject_sigma)
+
+
+def _check_reject_sigma(section: str, value: float) -> None:
+    if not value >= 0.0:
+        raise FgnavInputError(f"[{section}] reject_sigma = {value!r}: use 0 (off) or a positive number of sigmas")
 
 
 def options_from_kwargs(opts: dict, *classes: type) -> tuple:
