@@ -22,6 +22,12 @@ ISAM2 runs with QR factorisation, a relinearisation threshold for every key lett
 rotation, whose errors stay < 5e-4 rad), and a wildfire threshold of 0.05. The fixed-lag smoother
 marginalises its old end once per read-out block of ``LAG_BLOCK`` keyframes and reads each block with a
 full back-substitution of the window (the wildfire cut-off leaves centimetre-stale deltas there).
+
+With ``reject_sigma`` > 0 (``[isam2]``, ``[fixedlag]``) each keyframe's GNSS rows are gated before they enter
+(:func:`screen_gnss_rows`, as a flight smoother would): residuals at the prediction, the receiver clock taken
+out as the epoch's median, against the previous keyframe's marginal carried over the interval plus the
+measurement variance; a row failing in pseudorange or rate is left out whole and reported GATED. A rejected
+row never comes back (the binary decision of the batch smoother's graduated non-convexity, made online).
 """
 
 from __future__ import annotations
