@@ -7,7 +7,7 @@ own fault-free run. The summary per case gives, over the seeds, the median and w
 faulted / fault-free, the false exclusions of the fault-free runs, and the ratio of the graph's maximum
 position error to the best filter-smoother's (``ekf-robust-rts``, else ``ekf-robust``).
 
-    python tools/hard_cases.py --seeds 1-5 --jobs 2 -o docs/hard_cases.json
+    python tools/hard_cases.py --seeds 1-5 --control-seeds 1-2 --jobs 2 --runs-dir out/hard -o docs/hard_cases.json
     python tools/hard_cases.py --cases faulty_sky --seeds 1 --methods ekf,ekf-robust,batch -o /tmp/x.json
 
 Run ``python ../shared/bench/native_chain.py`` beside it when quoting its times.
@@ -140,7 +140,8 @@ def summarise(runs: list[dict], methods: tuple[str, ...]) -> dict:
         for m in methods:
             ms: dict = {}
             for window in ("all", "signal_steady", "outage"):
-                for key in ("pos_rms_m", "pos_max_m", "vel_rms_mps", "att_rms_rad", "nees_pos"):
+                for key in ("pos_rms_m", "pos_max_m", "vel_rms_mps", "vel_max_mps", "att_rms_rad", "att_max_rad",
+                            "nees_pos"):
                     ms[f"{window}.{key}"] = _stats([_get(r, m, window, key) for r in faulted.values()])
             if clean:
                 for key in ("pos_rms_m", "pos_max_m"):
@@ -167,8 +168,9 @@ def summarise(runs: list[dict], methods: tuple[str, ...]) -> dict:
                 break
             ratios = [_get(r, g, "all", "pos_max_m") / _get(r, best[0], "all", "pos_max_m") for r in faulted.values()]
             summ[f"{g}_over_{best[0]}.pos_max_m"] = _stats(ratios)
-            ratios = [_get(r, g, "all", "pos_rms_m") / _get(r, best[0], "all", "pos_rms_m") for r in faulted.values()]
-            summ[f"{g}_over_{best[0]}.pos_rms_m"] = _stats(ratios)
+            for key in ("pos_rms_m", "vel_max_mps", "att_max_rad", "att_rms_rad"):
+                ratios = [_get(r, g, "all", key) / _get(r, best[0], "all", key) for r in faulted.values()]
+                summ[f"{g}_over_{best[0]}.{key}"] = _stats(ratios)
         cases[case] = summ
     return cases
 
@@ -184,15 +186,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", default=",".join(DEFAULT_METHODS))
     ap.add_argument("--config", default=str(HARD / "nav_hard.toml"))
     ap.add_argument("--config-incremental", default=str(HARD / "nav_hard_incremental.toml"))
+    ap.add_argument("--control-seeds", default=None, help="seeds of the paper controls (default: --seeds)")
+    ap.add_argument("--runs-dir", default=None, help="keep one file per finished run here and resume from them")
     ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("-o", "--output", default=None)
     args = ap.parse_args(argv)
     cases = [c for c in args.cases.split(",") if c]
     methods = tuple(m for m in args.methods.split(",") if m)
-    tasks = [(c, s, v) for c in cases for s in _seeds(args.seeds)
+    control_seeds = _seeds(args.control_seeds) if args.control_seeds else _seeds(args.seeds)
+    tasks = [(c, s, v) for c in cases for s in (control_seeds if c in CONTROLS else _seeds(args.seeds))
              for v in (("faulted", "fault_free") if _has_faults(c) else ("faulted",))]
     t0 = time.perf_counter()
+    # one file per finished run: a killed suite resumes where it stopped with the same command
+    run_dir = Path(args.runs_dir) if args.runs_dir else None
     runs = []
+    if run_dir is not None:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        done = {(r["case"], r["seed"], r["variant"]): r for r in
+                (json.loads(f.read_text(encoding="utf-8")) for f in sorted(run_dir.glob("*.json")))}
+        runs = [done[t] for t in tasks if t in done]
+        tasks = [t for t in tasks if t not in done]
     with ProcessPoolExecutor(max_workers=max(args.jobs, 1)) as pool:
         futures = {pool.submit(run_one, c, s, v, methods, args.config, args.config_incremental): (c, s, v)
                    for c, s, v in tasks}
@@ -200,6 +213,11 @@ def main(argv: list[str] | None = None) -> int:
             c, s, v = futures[fut]
             run = fut.result()
             runs.append(run)
+            if run_dir is not None:
+                out_run = run_dir / f"{c}_{s}_{v}.json"
+                tmp_run = out_run.with_name(out_run.name + ".tmp")
+                tmp_run.write_text(json.dumps(run, default=float), encoding="utf-8")
+                os.replace(tmp_run, out_run)
             figs = {m: (run["methods"][m].get("all") or {}).get("pos_max_m") for m in methods}
             print(f"{c} seed {s} {v}: max 3-D position error " + ", ".join(
                 f"{m} {v_:.3g} m" if isinstance(v_, float) else f"{m} -" for m, v_ in figs.items()),
