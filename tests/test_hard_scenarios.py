@@ -14,9 +14,19 @@ from fgnav.sim import build_runlog
 HARD = Path(__file__).resolve().parents[1] / "scenarios" / "hard"
 
 
-@pytest.mark.parametrize("path", sorted(HARD.glob("*.toml")), ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", sorted(p for p in HARD.glob("*.toml") if not p.name.startswith("nav_")),
+                         ids=lambda p: p.stem)
 def test_every_hard_scenario_loads(path):
     assert load_scenario(path).run.duration_s > 0
+
+
+def test_the_hard_estimator_configurations_load_and_say_what_they_promise():
+    from fgnav.navconfig import as_nav_config
+
+    main = as_nav_config(HARD / "nav_hard.toml")
+    assert main.options("smoother").robust == "gnc"
+    incremental = as_nav_config(HARD / "nav_hard_incremental.toml")
+    assert incremental.options("isam2").reject_sigma > 0 and incremental.options("fixedlag").reject_sigma > 0
 
 
 def test_cold_start_starts_10_km_10_mps_10_deg_off_per_axis_and_stars_from_300_s():
