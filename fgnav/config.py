@@ -501,6 +501,23 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
                     faults=faults, **sections)
 
 
+def _table_values(path: Path, where: str, item: dict, keys: dict[str, Key], what: str = "") -> dict:
+    """SI values by field name of one table of an array of tables: unknown keys refused, defaults filled in,
+    a missing required key named (with ``what`` after it)."""
+    for key, value in item.items():
+        if key not in keys:
+            refuse_unknown_key(path, f"{where}.{key}", value, keys)
+    vals = {}
+    for key, spec in keys.items():
+        if key in item:
+            vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, item[key])
+        elif spec.default is None:
+            raise FgnavInputError(f"{path}: missing key {where}.{key}{what}")
+        else:
+            vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, spec.default)
+    return vals
+
+
 def _table_array(path: Path, raw: dict, name: str, keys: dict[str, Key]) -> list[tuple[str, dict, dict]]:
     """(where, raw table, SI values) of each table of the array ``[[name]]``, every key checked against ``keys``."""
     items = raw.get(name, [])
@@ -511,18 +528,7 @@ def _table_array(path: Path, raw: dict, name: str, keys: dict[str, Key]) -> list
         where = f"[[{name}]][{i}]"
         if not isinstance(item, dict):
             _fail(path, where, item, "expected a table")
-        for key, value in item.items():
-            if key not in keys:
-                refuse_unknown_key(path, f"{where}.{key}", value, keys)
-        vals = {}
-        for key, spec in keys.items():
-            if key in item:
-                vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, item[key])
-            elif spec.default is None:
-                raise FgnavInputError(f"{path}: missing key {where}.{key}")
-            else:
-                vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, spec.default)
-        out.append((where, item, vals))
+        out.append((where, item, _table_values(path, where, item, keys)))
     return out
 
 
@@ -573,17 +579,7 @@ def _fault_tables(path: Path, raw_faults, sections: dict[str, Section]) -> tuple
         schema = {**_FAULT_COMMON_KEYS, **FAULT_KEYS[kind]}
         if kind == "receiver_clock_jump":  # an instant: end_s, when given, must equal start_s
             schema["end_s"] = Key("float", default=item.get("start_s", 0.0), min=0)
-        for key, value in item.items():
-            if key not in schema:
-                refuse_unknown_key(path, f"{where}.{key}", value, schema)
-        vals = {}
-        for key, spec in schema.items():
-            if key in item:
-                vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, item[key])
-            elif spec.default is None:
-                raise FgnavInputError(f"{path}: missing key {where}.{key} ({kind})")
-            else:
-                vals[_si_name(key, spec)] = convert_value(path, f"{where}.{key}", spec, spec.default)
+        vals = _table_values(path, where, item, schema, f" ({kind})")
         fault = Fault(i, kind, vals.pop("start_s"), vals.pop("end_s"), {k: v for k, v in vals.items() if k != "type"})
         _check_fault(path, where, item, fault, sections)
         out.append(fault)
