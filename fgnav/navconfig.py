@@ -53,6 +53,7 @@ BOUNDS: dict[str, dict[str, Key]] = {
         "empirical_accel_sigma": _NON_NEGATIVE, "empirical_accel_tau_s": _POSITIVE,
         "raim_false_alarm": _PROBABILITY, "raim_min_sats": _COUNT, "iterations": _COUNT,
         "robust": Key("str", choices=("huber",)), "robust_k": _POSITIVE, "imu_despike_sigma": _NON_NEGATIVE,
+        "star_lockout_reset_s": _NON_NEGATIVE,
         "gyro_scale_sigma": _NON_NEGATIVE, "gyro_misalignment_sigma": _NON_NEGATIVE,
     },
     "smoother": {

@@ -332,7 +332,9 @@ def test_a_misidentified_star_frame_is_gated(run450, fault_free):
 @pytest.mark.parametrize("jump_arcsec", [300.0, 100.0])
 def test_a_star_tracker_bias_jump_is_flagged_not_silently_absorbed(run450, jump_arcsec):
     """A bias step of the star tracker about body x (cross-boresight, 20 arcsec noise) at 250 s. 300 arcsec:
-    every later frame is GATED and the attitude stays on the gyro (within 10 arcsec after 250 s). 100 arcsec:
+    every frame is GATED for ``star_lockout_reset_s`` (60 s) while the attitude stays on the gyro (within 10
+    arcsec), then the filter widens its attitude covariance, takes the tracker back (one reset in the
+    attributes) and ends on the biased attitude: a permanent step is a new attitude reference. 100 arcsec:
     the first frames are GATED (the step is seen), then, as the attitude variance grows on the gyro alone, the
     biased frames pass the gate and the filter takes the bias: the monitors show the gated frames at the step,
     but the estimate ends on the biased attitude (no state can tell a constant star bias from the attitude)."""
@@ -346,8 +348,12 @@ def test_a_star_tracker_bias_jump_is_flagged_not_silently_absorbed(run450, jump_
     late = est.t >= 350.0
     assert len(t) and t.min() <= 252.0 and np.all(t >= 250.0)
     if jump_arcsec >= 300.0:
-        assert np.array_equal(t, st.t[after])
-        assert np.max(np.abs(dth[late, 0])) < 10 * ARCSEC
+        reset = np.atleast_1d(est.attrs["star_reset_t"])
+        assert reset.size == 1 and 309.0 <= reset[0] <= 311.0
+        assert np.array_equal(t, st.t[after & (st.t < reset[0])])
+        held = (est.t >= 250.0) & (est.t < reset[0])
+        assert np.max(np.abs(dth[held, 0])) < 10 * ARCSEC
+        assert np.abs(np.mean(dth[est.t >= 400.0, 0]) / ARCSEC + jump_arcsec) < 0.2 * jump_arcsec
     else:
         assert len(t) < 60 and t.max() < 310.0
         assert np.abs(np.mean(dth[late, 0]) / ARCSEC + jump_arcsec) < 0.2 * jump_arcsec

@@ -67,21 +67,24 @@ def test_imu_spikes_are_absorbed(tmp_path, clean):
     assert _rms(dth[30:]) < 2.0 * att_ref
 
 
-@pytest.mark.xfail(strict=True, reason="a clipped gyro is not detected: the attitude drifts by 0.12 deg in 10 s, "
-                   "the star gate (attitude sigma a few arcsec) refuses every later frame and the filter never "
-                   "takes the star tracker back (measured 430 arcsec of pitch error to the end of the run)")
-def test_gyro_saturation_is_pulled_back_by_the_star_tracker(tmp_path, clean):
+def test_gyro_saturation_is_recovered_by_taking_the_star_tracker_back(tmp_path, clean):
     """The gyro clipped at 0.05 deg/s for 10 s while the body turns at the orbit rate (0.062 deg/s about y): the
-    attitude drifts by 0.12 deg; a filter that knew the samples were clipped would widen its attitude
-    covariance and take the star frames back, ending at the fault-free level."""
+    attitude drifts by 0.12 deg (450 arcsec) and the star gate (attitude sigma a few arcsec) refuses every later
+    frame; without ``star_lockout_reset_s`` it would never take them back (430 arcsec of pitch error to the end
+    of the run, measured). After 60 s of refused frames ekf-robust widens its attitude covariance and takes the
+    tracker back: from then on the attitude is at the fault-free level, and the reset is in the attributes."""
     _, _, _, att_ref = clean
     log, est = _run(tmp_path, "saturation", [{"type": "imu_saturation", "start_s": 100.0, "end_s": 110.0,
                                              "gyro_range_deg_per_s": 0.05}])
     _, _, dth = state_errors(est, log)
+    reset = np.atleast_1d(est.attrs["star_reset_t"])
+    assert reset.size == 1 and 160.0 <= reset[0] <= 175.0
     late = est.t >= 200.0
     assert _rms(dth[late]) < 2.0 * att_ref
     star = est.monitor["meas_kind"] == MeasKind.STAR
-    assert np.all(est.monitor["meas_status"][star] != MeasStatus.UNUSED)
+    gated = est.monitor["meas_status"][star] == MeasStatus.GATED
+    t_star = est.monitor["meas_t"][star]
+    assert np.all(~gated[t_star > reset[0]])
 
 
 def test_large_star_bias_is_gated_and_the_attitude_stays_on_the_gyros(tmp_path, clean):

@@ -166,6 +166,8 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
                       "raim_min_sats": opts.raim_min_sats, "clock_jumps": opts.clock_jumps,
                       "iterations": opts.iterations, "robust": opts.robust or "none", "robust_k": opts.robust_k,
                       "clock_jump_t": hist.clock_jump_t, "clock_jump_m": hist.clock_jump_m})
+    if opts.star_lockout_reset_s > 0:
+        attrs.update({"star_lockout_reset_s": opts.star_lockout_reset_s, "star_reset_t": hist.star_reset_t})
     states = {"r": hist.r[sel], "v": hist.v[sel], "q": hist.q[sel], "bg": hist.bg[sel], "ba": hist.ba[sel],
               "cb": hist.cb[sel], "cd": hist.cd[sel]}
     path = str(log_or_path if not isinstance(log_or_path, RunLog) else log_or_path.path)

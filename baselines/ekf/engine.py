@@ -216,6 +216,17 @@ class ErrorStateEkf:
         self.P = P
         self.P_prior = P
 
+    def add_attitude_variance(self, cov: np.ndarray) -> None:
+        """Widen the attitude error covariance by ``cov`` (3, 3): a reset that lets the star tracker back in
+        after the filter has refused it too long, counted as process noise of the epoch (also in ``P_prior``,
+        for the RTS pass)."""
+        P = self.P.copy()
+        P[TH_IDX, TH_IDX] += cov
+        self.P = P
+        prior = self.P_prior.copy()
+        prior[TH_IDX, TH_IDX] += cov
+        self.P_prior = prior
+
     def feedback(self) -> None:
         """Symmetrise P, inject the accumulated error state into the nominal state (r += dr, v += dv,
         q <- q (x) Exp(dtheta), biases, clock, empirical accelerations, K += dK) and reset it to zero."""

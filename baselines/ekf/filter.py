@@ -69,7 +69,11 @@ class EkfOptions:
     state (IEKF); ``robust = "huber"`` inflates each GNSS row's variance by 1 / w, w = min(1, k / |nu / sqrt(S)|)
     with k = ``robust_k``. The per-row gate at ``gate_probability`` (1e-5 outside per row, about 1e-4 per
     epoch of ~10 satellites) stays the local test; ``raim_false_alarm`` is the global test's per epoch.
-        ``imu_despike_sigma``: replace single-sample IMU spikes larger than this many noise sigmas against both
+        ``star_lockout_reset_s``: when every star frame has been gated for this long (s), widen the attitude
+    covariance by the frame's innovation (nu nu^T) and take the frame: the filter trusts the tracker again
+    instead of refusing it for ever after its own attitude went wrong (a clipped gyro, a missed gyro fault);
+    a star-tracker fault shorter than this stays refused (0: never).
+    ``imu_despike_sigma``: replace single-sample IMU spikes larger than this many noise sigmas against both
     neighbours (:mod:`fgnav.imu_spikes`; 0: off).
 
     Gyro calibration (off by default): ``gyro_scale_sigma`` (dimensionless) and ``gyro_misalignment_sigma``
@@ -102,6 +106,7 @@ class EkfOptions:
     robust: str | None = None
     robust_k: float = 2.0
     imu_despike_sigma: float = 0.0
+    star_lockout_reset_s: float = 0.0
     gyro_scale_sigma: float = 0.0
     gyro_misalignment_sigma: float = 0.0
 
@@ -127,6 +132,7 @@ class EkfRobustOptions(EkfOptions):
     iterations: int = 1
     robust: str | None = "huber"
     imu_despike_sigma: float = 20.0
+    star_lockout_reset_s: float = 60.0
 
 
 @dataclass
@@ -156,6 +162,7 @@ class FilterHistory:
     star_coupling: str = "none"
     clock_jump_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     clock_jump_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    star_reset_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 class HistoryRecorder(FilterObserver):
@@ -214,6 +221,26 @@ class _RunMeasurements:
             self.jump_at = self._clock_jumps(log, clock_jumps)
         self.applied_jumps: list[tuple[float, float]] = []
         self._last_gnss_t = -np.inf
+        self.star_resets: list[float] = []
+        self._star_gated_since: float | None = None
+
+    def _star_lockout(self, ekf: ErrorStateEkf, record: MeasurementRecord, m: Measurement, t_s: float,
+                      gates: dict[int, float]) -> MeasurementRecord:
+        """The star frame's record, or, when every frame has been gated for ``star_lockout_reset_s``, the record
+        of the same frame taken after widening the attitude covariance by its innovation nu nu^T."""
+        if record.status != MeasStatus.GATED:
+            self._star_gated_since = None
+            return record
+        if self._star_gated_since is None:
+            self._star_gated_since = t_s
+        reset_after = self.options.star_lockout_reset_s
+        if not reset_after > 0 or t_s - self._star_gated_since < reset_after:
+            return record
+        nu = np.asarray(m.y, float) - m.H @ ekf.dx[m.cols]
+        ekf.add_attitude_variance(np.outer(nu, nu))
+        self.star_resets.append(t_s)
+        self._star_gated_since = None
+        return _apply(ekf, m, True, gates)
 
     def _clock_jumps(self, log, jumps) -> dict[int, tuple[float, float]]:
         """{GNSS epoch index: (jump, its sigma) (m)} of the jumps given (``t``, ``size_m``, optional
@@ -289,10 +316,11 @@ class _RunMeasurements:
             t_s, q_s = self.star.t[si], self.star.q_ib[si]
             m = star_quaternion(ekf, t_s, q_s, noise)
             if opts.iterations > 1 and np.all(np.isfinite(m.y)):
-                yield iterated_star_update(ekf, m, lambda state, t_s=t_s, q_s=q_s, noise=noise:
-                                           star_quaternion(state, t_s, q_s, noise), opts.iterations, gates[3])
+                record = iterated_star_update(ekf, m, lambda state, t_s=t_s, q_s=q_s, noise=noise:
+                                              star_quaternion(state, t_s, q_s, noise), opts.iterations, gates[3])
             else:
-                yield _apply(ekf, m, True, gates)
+                record = _apply(ekf, m, True, gates)
+            yield self._star_lockout(ekf, record, m, float(t_s), gates)
         vec = self.vectors
         for vi in schedule.vectors_at.get(k, ()):
             rows = slice(self.vector_bounds[vi], self.vector_bounds[vi + 1])
@@ -364,4 +392,5 @@ def run_filter(log, options: EkfOptions, progress: bool = False,
     hist.counts, hist.monitor, hist.star_coupling = monitor.counts, monitor.arrays(), meas.star_coupling
     jumps = np.array(meas.applied_jumps, float).reshape(-1, 2)
     hist.clock_jump_t, hist.clock_jump_m = jumps[:, 0], jumps[:, 1]
+    hist.star_reset_t = np.asarray(meas.star_resets, float)
     return hist
