@@ -222,9 +222,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{c} seed {s} {v}: max 3-D position error " + ", ".join(
                 f"{m} {v_:.3g} m" if isinstance(v_, float) else f"{m} -" for m, v_ in figs.items()),
                 file=sys.stderr, flush=True)
+    def shown(path: str) -> str:
+        return os.path.relpath(path, ROOT) if Path(path).is_absolute() else path
+
     doc = {"cases": summarise(runs, methods), "runs": sorted(runs, key=lambda r: (r["case"], r["seed"], r["variant"])),
-           "methods": list(methods), "config": args.config,
-           "config_incremental": args.config_incremental, "wall_time_s": time.perf_counter() - t0,
+           "methods": list(methods), "config": shown(args.config),
+           "config_incremental": shown(args.config_incremental), "wall_time_s": time.perf_counter() - t0,
            "jobs": args.jobs}
     text = json.dumps(doc, indent=1, default=float)
     if args.output:
