@@ -30,3 +30,18 @@ def state_errors(est, log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     tr = log.truth
     k = np.searchsorted(tr.t, est.t - 1e-9)
     return est.r_eci - tr.r_eci[k], est.v_eci - tr.v_eci[k], att.attitude_error_body(tr.q_ib[k], est.q_ib)
+
+
+def rms3(x: np.ndarray) -> float:
+    """RMS of the norms of the rows of x (N, 3): a 3-D RMS error."""
+    return float(np.sqrt(np.mean(np.sum(x**2, axis=1))))
+
+
+def add_pseudorange_outliers(log, fraction: float, n_sigma: float, seed: int = 0) -> np.ndarray:
+    """Add +-n_sigma pseudorange sigmas to a random ``fraction`` of the read log's pseudoranges; the faulty rows."""
+    rng = np.random.default_rng(seed)
+    g = log.gnss
+    bad = rng.random(len(g.t)) < fraction
+    size = n_sigma * float(g.spec.pseudorange_sigma) * rng.choice([-1.0, 1.0], len(g.t))
+    g.pseudorange = g.pseudorange + np.where(bad, size, 0.0)
+    return bad

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scenario_cuts import cut_scenario, state_errors
+from scenario_cuts import cut_scenario, rms3, state_errors
 
 from fgnav.config import scenario_text_with
 from fgnav.estimate import MeasKind, MeasStatus
@@ -14,10 +14,6 @@ from fgnav.evaluate.detections import detection_summary
 from fgnav.methods import run_estimates
 from fgnav.runlog import read_runlog
 from fgnav.sim import simulate_to_file
-
-
-def _rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.sum(x**2, axis=1))))
 
 
 def _run(tmp_path, name: str, faults: list[dict]):
@@ -33,7 +29,7 @@ def _run(tmp_path, name: str, faults: list[dict]):
 def clean(tmp_path_factory):
     log, est = _run(tmp_path_factory.mktemp("clean"), "clean", [])
     dr, _, dth = state_errors(est, log)
-    return log, est, _rms(dr[30:]), _rms(dth[30:])
+    return log, est, rms3(dr[30:]), rms3(dth[30:])
 
 
 def test_fault_free_run_has_no_false_exclusion_epochs_above_the_rate(clean):
@@ -52,7 +48,7 @@ def test_bad_ephemeris_broadcast_as_healthy_is_excluded(tmp_path, clean):
     det = detection_summary(log, est)["pseudorange"]
     assert det["n_faulty_significant"] > 100
     assert det["missed_significant"] == 0
-    assert _rms(state_errors(est, log)[0][30:]) < 2.0 * pos_ref
+    assert rms3(state_errors(est, log)[0][30:]) < 2.0 * pos_ref
 
 
 def test_imu_spikes_are_absorbed(tmp_path, clean):
@@ -63,8 +59,8 @@ def test_imu_spikes_are_absorbed(tmp_path, clean):
     log, est = _run(tmp_path, "spikes", [{"type": "imu_spike", "start_s": 0.0, "end_s": 300.0, "rate": 0.001,
                                          "gyro_deg_per_s": 1.0, "accel_mps2": 0.5}])
     dr, _, dth = state_errors(est, log)
-    assert _rms(dr[30:]) < 2.0 * pos_ref
-    assert _rms(dth[30:]) < 2.0 * att_ref
+    assert rms3(dr[30:]) < 2.0 * pos_ref
+    assert rms3(dth[30:]) < 2.0 * att_ref
 
 
 def test_gyro_saturation_is_recovered_by_taking_the_star_tracker_back(tmp_path, clean):
@@ -80,7 +76,7 @@ def test_gyro_saturation_is_recovered_by_taking_the_star_tracker_back(tmp_path, 
     reset = np.atleast_1d(est.attrs["star_reset_t"])
     assert reset.size == 1 and 160.0 <= reset[0] <= 175.0
     late = est.t >= 200.0
-    assert _rms(dth[late]) < 2.0 * att_ref
+    assert rms3(dth[late]) < 2.0 * att_ref
     star = est.monitor["meas_kind"] == MeasKind.STAR
     gated = est.monitor["meas_status"][star] == MeasStatus.GATED
     t_star = est.monitor["meas_t"][star]
@@ -96,11 +92,11 @@ def test_large_star_bias_is_gated_and_the_attitude_stays_on_the_gyros(tmp_path, 
     det = detection_summary(log, est)["star"]
     assert det["n_faulty"] == 60 and det["missed"] == 0
     _, _, dth = state_errors(est, log)
-    assert _rms(dth[30:]) < 2.0 * att_ref
+    assert rms3(dth[30:]) < 2.0 * att_ref
 
 
 def test_a_gnss_gap_is_a_gap(tmp_path, clean):
     _, _, pos_ref, _ = clean
     log, est = _run(tmp_path, "gap", [{"type": "gap", "start_s": 100.0, "end_s": 160.0, "sensors": ["gnss"]}])
     assert not np.any((log.gnss.t >= 100.0) & (log.gnss.t < 160.0))
-    assert _rms(state_errors(est, log)[0][30:]) < 2.0 * pos_ref
+    assert rms3(state_errors(est, log)[0][30:]) < 2.0 * pos_ref

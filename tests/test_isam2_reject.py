@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scenario_cuts import cut_scenario, state_errors
+from scenario_cuts import add_pseudorange_outliers, cut_scenario, rms3, state_errors
 
 from fgnav.config import scenario_text_with
 from fgnav.errors import FgnavInputError
@@ -38,23 +38,9 @@ def clean(run_path):
     return log, run_isam2(log)["isam2"]
 
 
-def _rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.sum(x**2, axis=1))))
-
-
 def _rows(est, kind: MeasKind) -> np.ndarray:
     m = est.monitor
     return m["meas_status"][m["meas_kind"] == kind]
-
-
-def _outliers(log, fraction: float, n_sigma: float, seed: int = 0) -> np.ndarray:
-    """Add +-n_sigma pseudorange sigmas to a random ``fraction`` of the pseudoranges; the faulty rows."""
-    rng = np.random.default_rng(seed)
-    g = log.gnss
-    bad = rng.random(len(g.t)) < fraction
-    size = n_sigma * float(g.spec.pseudorange_sigma) * rng.choice([-1.0, 1.0], len(g.t))
-    g.pseudorange = g.pseudorange + np.where(bad, size, 0.0)
-    return bad
 
 
 def test_gate_takes_the_clock_out_and_finds_one_faulty_row():
@@ -92,7 +78,7 @@ def test_online_rejection_of_pseudorange_outliers(run_path, clean):
     clean rows are, and the position error stays within 1.5x the fault-free run, final and online."""
     log_clean, ref = clean
     log = read_runlog(run_path)
-    bad = _outliers(log, 0.05, 10.0)
+    bad = add_pseudorange_outliers(log, 0.05, 10.0)
     out = run_isam2(log, SmootherOptions(robust="huber"), REJECT)
     est = out["isam2"]
     status = _rows(est, MeasKind.PSEUDORANGE)
@@ -100,12 +86,12 @@ def test_online_rejection_of_pseudorange_outliers(run_path, clean):
     assert np.all(status[bad] == MeasStatus.GATED) and np.all(rate[bad] == MeasStatus.GATED)
     assert np.mean(status[~bad] == MeasStatus.GATED) < 0.01
     assert est.attrs["gnss_rows_gated"] == np.sum(status == MeasStatus.GATED)
-    e_ref = _rms(state_errors(ref, log_clean)[0])
-    e = _rms(state_errors(est, log)[0])
+    e_ref = rms3(state_errors(ref, log_clean)[0])
+    e = rms3(state_errors(est, log)[0])
     assert e < 1.5 * e_ref, f"position RMS {e:.2f} m against {e_ref:.2f} m fault-free"
     online_ref = run_isam2(log_clean)["isam2-online"]
-    e_on = _rms(state_errors(out["isam2-online"], log)[0])
-    assert e_on < 1.5 * _rms(state_errors(online_ref, log_clean)[0])
+    e_on = rms3(state_errors(out["isam2-online"], log)[0])
+    assert e_on < 1.5 * rms3(state_errors(online_ref, log_clean)[0])
 
 
 def test_online_rejection_of_a_failing_satellite_clock(tmp_path, clean):
@@ -130,8 +116,8 @@ def test_online_rejection_of_a_failing_satellite_clock(tmp_path, clean):
     assert np.all(m["meas_status"][window & rho] == MeasStatus.GATED)
     assert np.all(m["meas_status"][window & rate] == MeasStatus.GATED)
     assert np.mean(m["meas_status"][rho & ~window] == MeasStatus.GATED) < 0.01
-    e_ref = _rms(state_errors(ref, log_clean)[0])
-    e = _rms(state_errors(est, log)[0])
+    e_ref = rms3(state_errors(ref, log_clean)[0])
+    e = rms3(state_errors(est, log)[0])
     assert e < 1.5 * e_ref, f"position RMS {e:.2f} m against {e_ref:.2f} m fault-free"
 
 

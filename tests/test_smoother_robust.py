@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scenario_cuts import SCENARIOS, cut_scenario, state_errors
+from scenario_cuts import SCENARIOS, add_pseudorange_outliers, cut_scenario, rms3, state_errors
 
 from fgnav.attitude import attitude_error_body, quat_to_rotmat, rotmat_to_quat
 from fgnav.config import scenario_text_with
@@ -39,24 +39,10 @@ def clean(run_path):
     return log, run_batch(log)["batch"]
 
 
-def _rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.sum(x**2, axis=1))))
-
-
 def _pseudorange_rows(est) -> tuple[np.ndarray, np.ndarray]:
     m = est.monitor
     rho = m["meas_kind"] == MeasKind.PSEUDORANGE
     return m["meas_status"][rho], m["meas_weight"][rho]
-
-
-def _outliers(log, fraction: float, n_sigma: float, seed: int = 0) -> np.ndarray:
-    """Add +-n_sigma pseudorange sigmas to a random ``fraction`` of the pseudoranges; the faulty rows."""
-    rng = np.random.default_rng(seed)
-    g = log.gnss
-    bad = rng.random(len(g.t)) < fraction
-    size = n_sigma * float(g.spec.pseudorange_sigma) * rng.choice([-1.0, 1.0], len(g.t))
-    g.pseudorange = g.pseudorange + np.where(bad, size, 0.0)
-    return bad
 
 
 def _misidentified_frames(log, fraction: float, angle_deg: float, seed: int = 1) -> np.ndarray:
@@ -100,17 +86,17 @@ def test_gnc_rejects_pseudorange_outliers(run_path, clean):
     under 1 % of the clean rows, and its position error stays within 1.5x the fault-free plain run (measured
     1.05x) while plain least squares degrades (measured 1.6x)."""
     log_clean, ref = clean
-    e_ref = _rms(state_errors(ref, log_clean)[0])
+    e_ref = rms3(state_errors(ref, log_clean)[0])
     log = read_runlog(run_path)
-    bad = _outliers(log, 0.05, 10.0)
+    bad = add_pseudorange_outliers(log, 0.05, 10.0)
     gnc = run_batch(log, SmootherOptions(robust="gnc"))["batch"]
     plain = run_batch(log)["batch"]
     status, weight = _pseudorange_rows(gnc)
     assert np.all(status[bad] == MeasStatus.DOWNWEIGHTED) and np.all(weight[bad] < 1e-3)
     assert np.mean(status[~bad] == MeasStatus.DOWNWEIGHTED) < 0.01
     assert gnc.monitor["n_gnss_rejected"].sum() == np.sum(status == MeasStatus.DOWNWEIGHTED)
-    e_gnc = _rms(state_errors(gnc, log)[0])
-    e_plain = _rms(state_errors(plain, log)[0])
+    e_gnc = rms3(state_errors(gnc, log)[0])
+    e_plain = rms3(state_errors(plain, log)[0])
     assert e_gnc < 1.5 * e_ref, f"GNC position RMS {e_gnc:.2f} m against {e_ref:.2f} m fault-free"
     assert e_plain > 1.3 * e_ref, f"plain {e_plain:.2f} m: the faults should matter ({e_ref:.2f} m fault-free)"
 
@@ -131,15 +117,15 @@ def test_neighbour_screening_gates_isolated_misidentified_frames(run_path, clean
     GATED alone (no good frame lost); the attitude error stays at its fault-free level. Without the
     screening plain least squares is pulled by arcminutes."""
     log_clean, ref = clean
-    a_ref = _rms(state_errors(ref, log_clean)[2])
+    a_ref = rms3(state_errors(ref, log_clean)[2])
     log = read_runlog(run_path)
     bad = _misidentified_frames(log, 0.02, 5.0)
     est = run_batch(log)["batch"]
     m = est.monitor
     star = m["meas_kind"] == MeasKind.STAR
     np.testing.assert_array_equal(m["meas_status"][star] == MeasStatus.GATED, bad)
-    assert _rms(state_errors(est, log)[2]) < 1.1 * a_ref
-    a_plain = _rms(state_errors(run_batch(log, SmootherOptions(star_screen=False))["batch"], log)[2])
+    assert rms3(state_errors(est, log)[2]) < 1.1 * a_ref
+    a_plain = rms3(state_errors(run_batch(log, SmootherOptions(star_screen=False))["batch"], log)[2])
     assert a_plain > 5 * a_ref, f"unscreened attitude RMS {a_plain * 206265:.1f} as: the faults should pull it"
 
 
@@ -150,7 +136,7 @@ def test_misidentified_star_frames_are_downweighted(run_path, clean, how):
     test would keep the inner ones): GNC and a Huber star loss mark every one DOWNWEIGHTED and keep the
     attitude error at its fault-free level (RMS within 1.25x)."""
     log_clean, ref = clean
-    a_ref = _rms(state_errors(ref, log_clean)[2])
+    a_ref = rms3(state_errors(ref, log_clean)[2])
     log = read_runlog(run_path)
     bad = _misidentified_frames(log, 0.02, 5.0) | _misidentified_window(log, 200, 4, 5.0)
     assert bad.sum() >= 7
@@ -163,7 +149,7 @@ def test_misidentified_star_frames_are_downweighted(run_path, clean, how):
     assert np.all(m["meas_weight"][star][bad] < REJECT_WEIGHT)
     assert np.mean(m["meas_status"][star][~bad] == MeasStatus.DOWNWEIGHTED) < 0.01
     assert m["n_star_rejected"].sum() == np.sum(m["meas_status"][star] == MeasStatus.DOWNWEIGHTED)
-    a_est = _rms(state_errors(est, log)[2])
+    a_est = rms3(state_errors(est, log)[2])
     assert a_est < 1.25 * a_ref, f"{how}: attitude RMS {a_est * 206265:.1f} as, fault-free {a_ref * 206265:.1f} as"
 
 
@@ -217,14 +203,14 @@ def test_incremental_huber_star_loss_rejects_misidentified_frames(run_path, meth
     runner = run_isam2 if method == "isam2" else run_fixedlag
     opts = SmootherOptions(robust="huber", star_robust="huber", star_screen=False)
     log_clean = read_runlog(run_path)
-    a_ref = _rms(state_errors(runner(log_clean, opts)[method], log_clean)[2])
+    a_ref = rms3(state_errors(runner(log_clean, opts)[method], log_clean)[2])
     log = read_runlog(run_path)
     bad = _misidentified_frames(log, 0.02, 5.0)
     est = runner(log, opts)[method]
     m = est.monitor
     star = m["meas_kind"] == MeasKind.STAR
     assert np.all(m["meas_status"][star][bad] == MeasStatus.DOWNWEIGHTED)
-    a_est = _rms(state_errors(est, log)[2])
+    a_est = rms3(state_errors(est, log)[2])
     assert a_est < 1.25 * a_ref, f"attitude RMS {a_est * 206265:.1f} as, fault-free {a_ref * 206265:.1f} as"
 
 
@@ -296,6 +282,6 @@ def test_gnc_leaves_out_the_rates_of_a_failing_satellite_clock(tmp_path, clean):
     assert est.attrs["gnc_rates_excluded"] >= 150
     # outside the failure only GNC's own tail rejections take rates out (under 1 % of them)
     assert np.mean(m["meas_status"][rate & ~window] == MeasStatus.GATED) < 0.01
-    e_ref = _rms(state_errors(ref, log_clean)[0])
-    e = _rms(state_errors(est, log)[0])
+    e_ref = rms3(state_errors(ref, log_clean)[0])
+    e = rms3(state_errors(est, log)[0])
     assert e < 1.5 * e_ref, f"position RMS {e:.2f} m against {e_ref:.2f} m fault-free"
