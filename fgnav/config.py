@@ -18,6 +18,7 @@ from pathlib import Path
 
 import tomli_w
 
+from fgnav.campaign_table import CampaignSettings, campaign_settings
 from fgnav.errors import FgnavInputError
 
 DEG = math.pi / 180.0
@@ -282,6 +283,7 @@ class Scenario:
     slews: tuple[Section, ...] = ()
     burns: tuple[Section, ...] = ()
     faults: tuple[Fault, ...] = ()
+    campaign: CampaignSettings | None = None
 
     @property
     def writes_gnss_pseudoranges(self) -> bool:
@@ -434,7 +436,7 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
 
     path = Path(path)
     text, raw = read_toml(path, "scenario")
-    valid_top = set(_SCHEMA) | {"outage", "slew", "burn", "fault"}
+    valid_top = set(_SCHEMA) | {"outage", "slew", "burn", "fault", "campaign"}
     valid_top.discard("gnss.observations")
     for key, value in raw.items():
         if key not in valid_top:
@@ -497,8 +499,9 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         _fail(path, "[gnss].lever_arm_m", list(gnss.lever_arm_b), "the /obs records name the LVLH hold as their "
               "attitude model: an antenna offset needs [attitude] mode = 'lvlh' and no [[slew]]")
     faults = _fault_tables(path, raw.get("fault", []), sections)
+    campaign = campaign_settings(path, raw, scenario_keys(), _SCHEMA)
     return Scenario(path=path, text=text, epoch_gps_s=epoch, outages=tuple(outages), slews=slews, burns=burns,
-                    faults=faults, **sections)
+                    faults=faults, campaign=campaign, **sections)
 
 
 def _table_values(path: Path, where: str, item: dict, keys: dict[str, Key], what: str = "") -> dict:
@@ -641,7 +644,8 @@ def scenario_keys() -> dict[str, list[str]]:
     """All valid keys by section (for documentation and error hints)."""
     fault_keys = list(dict.fromkeys([*_FAULT_COMMON_KEYS, *(k for keys in FAULT_KEYS.values() for k in keys)]))
     return {name: list(schema) for name, schema in _SCHEMA.items()} | {
-        "outage": list(_OUTAGE_KEYS), "slew": list(_SLEW_KEYS), "burn": list(_BURN_KEYS), "fault": fault_keys}
+        "outage": list(_OUTAGE_KEYS), "slew": list(_SLEW_KEYS), "burn": list(_BURN_KEYS), "fault": fault_keys,
+        "campaign": ["seed", "grid_s", "dispersion"]}
 
 
 def scenario_text_with(path: str | os.PathLike, overrides: dict[str, object] | None = None,
