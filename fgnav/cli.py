@@ -1,4 +1,5 @@
-"""Command line: ``fgnav simulate | estimate | compare | evaluate | regress | info | export | view | bench``.
+"""Command line: ``fgnav simulate | import | estimate | compare | campaign | campaign-report | evaluate | regress |
+info | export | view | bench``.
 
 Thin: parses, calls the library. Progress bars only when stderr is a terminal; otherwise one line per stage.
 Exit codes: 0 done, 1 ``regress`` found a figure worse than its baseline, 2 bad input (one-line error).
@@ -165,6 +166,51 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _cmd_campaign(args) -> int:
+    from fgnav.campaign.engine import CampaignInterrupted, run_campaign
+    from fgnav.campaign.report import write_campaign_report
+
+    methods = [m.strip() for m in (args.methods or "ekf,batch").split(",") if m.strip()]
+    bad = [m for m in methods if m not in REGISTRY]
+    if bad or not methods:
+        raise FgnavInputError(f"--methods {args.methods!r}: valid methods are {', '.join(REGISTRY)}")
+    if args.runs is None and args.only is None:
+        raise FgnavInputError("campaign: give --runs N (indices 0..N-1) or --only 3,17,42")
+    if args.runs is not None and args.runs < 1:
+        raise FgnavInputError(f"--runs {args.runs}: expected at least 1 run")
+    if args.workers is not None and args.workers < 1:
+        raise FgnavInputError(f"--workers {args.workers}: expected at least 1 worker process")
+    if args.scheduler and args.workers:
+        raise FgnavInputError("--scheduler and --workers: the scheduler's workers do the work; give one of them")
+    if not Path(args.scenario).is_file():
+        raise FgnavInputError(f"{args.scenario}: scenario file not found")
+    runs = _parse_seeds(args.only) if args.only else args.runs
+    try:
+        outcome = run_campaign(args.scenario, args.output, runs, methods, _nav_config(args),
+                               scheduler=args.scheduler, workers=args.workers, budget=args.budget, keep=args.keep,
+                               progress=not args.quiet)
+    except CampaignInterrupted:
+        print(f"fgnav: campaign interrupted; finished runs are in {args.output}/runs, the same command resumes",
+              file=sys.stderr)
+        return 130
+    summary = write_campaign_report(args.output)
+    print(f"{args.output}: {len(outcome.computed)} runs computed, {len(outcome.skipped)} already there, "
+          f"{len(outcome.failed)} failed ({outcome.wall_time_s:.0f} s); report {Path(args.output) / 'report.html'}")
+    for m, e in summary["methods"].items():
+        a = e["anees"]
+        print(f"  {m}: ANEES " + ", ".join(f"{b} {a[b]['value']:.2f} [{a[b]['lower95']:.2f}, {a[b]['upper95']:.2f}]"
+                                          for b in ("pos", "vel", "att") if a.get(b, {}).get("value") is not None))
+    return 1 if outcome.failed else 0
+
+
+def _cmd_campaign_report(args) -> int:
+    from fgnav.campaign.report import write_campaign_report
+
+    summary = write_campaign_report(args.folder)
+    print(f"{Path(args.folder) / 'report.html'}, {Path(args.folder) / 'summary.json'}: {summary['n_runs']} runs")
+    return 0
+
+
 def _reference(args):
     """The ``--reference`` of compare / evaluate as a ReferenceSpec (None without it)."""
     from fgnav.evaluate.compare import ReferenceSpec
@@ -318,6 +364,28 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reference(c)
     c.add_argument("-q", "--quiet", action="store_true")
     c.set_defaults(func=_cmd_compare)
+
+    cp = sub.add_parser("campaign", help="Monte Carlo campaign on dask.distributed -> DIR/runs, summary.json, "
+                        "report.html")
+    cp.add_argument("scenario", help="scenario TOML (its [campaign] table: seed, grid_s, [[campaign.dispersion]])")
+    cp.add_argument("--runs", type=int, default=None, help="runs 0..N-1 (a finished run is never recomputed)")
+    cp.add_argument("--only", default=None, metavar="INDICES", help="only these run indices, e.g. 3,17,40-45")
+    cp.add_argument("--methods", default=None, help="comma list of methods (default: ekf,batch)")
+    _add_config(cp)
+    cp.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                    help="an existing dask scheduler (started with `dask scheduler` and `dask worker`)")
+    cp.add_argument("--workers", type=int, default=None,
+                    help="worker processes of the local cluster (default: the cores available)")
+    cp.add_argument("--budget", action="store_true",
+                    help="error budget: every error source alone, all together and none, per run")
+    cp.add_argument("--keep", action="store_true", help="keep each run's run log and estimates in DIR/kept")
+    cp.add_argument("-o", "--output", required=True, metavar="DIR")
+    cp.add_argument("-q", "--quiet", action="store_true")
+    cp.set_defaults(func=_cmd_campaign)
+
+    cr = sub.add_parser("campaign-report", help="campaign run files -> summary.json, report.html")
+    cr.add_argument("folder", metavar="DIR")
+    cr.set_defaults(func=_cmd_campaign_report)
 
     ev = sub.add_parser("evaluate", help="run log and estimate files -> metrics.json (nothing is re-run)")
     ev.add_argument("run_log")

@@ -26,7 +26,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
                       "fgnav.attitude", "fgnav.ephemerides", "fgnav.attitude_determination", "fgnav.gnss",
                       "fgnav.ins", "fgnav.orbitdet", "fgnav.attitude_profiles", "fgnav.thrust",
                       "fgnav.imu_spikes"),
-    "scenario configuration": ("fgnav.config",),
+    "scenario configuration": ("fgnav.config", "fgnav.campaign_table"),
     "file formats": ("fgnav.runlog", "fgnav.estimate"),
     "measurement preparation": ("fgnav.gnssobs",),
     "simulation": ("fgnav.sim", "fgnav.faults", "fgnav.sensors", "fgnav.starimage"),
@@ -36,7 +36,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "evaluation": ("fgnav.evaluate",),
     "file tools": ("fgnav.export", "fgnav.fileinfo"),
     "method registry": ("fgnav.methods",),
-    "orchestration": ("fgnav.pipeline", "fgnav.benchmark", "fgnav.importer", "fgnav.recipe"),
+    "orchestration": ("fgnav.pipeline", "fgnav.benchmark", "fgnav.importer", "fgnav.recipe", "fgnav.campaign"),
     "command line": ("fgnav.cli", "fgnav.__main__"),
 }
 
