@@ -48,7 +48,8 @@ def _run_files(tmp_path, errs: np.ndarray, var: np.ndarray) -> None:
                   "nees_pos": float(nees.mean()), "nees_vel": float(nees.mean()), "nees_att": float(nees.mean())}
         metrics = {"all": window, "nees": {b: nees_summary(nees) for b in ("pos", "vel", "att")}}
         write_run_file(tmp_path / "runs" / f"run_{i:05d}.h5",
-                       {"attrs": {"index": i, "case": "", "wall_time_s": 0.1}, "grid_t": t,
+                       {"attrs": {"index": i, "case": "", "wall_time_s": 0.1, "star_gaps": [[20.0, 40.0]],
+                                  "gnss_gaps": [[30.0, 35.0]]}, "grid_t": t,
                         "methods": {"kf": {"series": series, "metrics": metrics}}})
 
 
@@ -65,6 +66,7 @@ def test_tuned_filter_inside_and_mistuned_outside(tmp_path):
     _run_files(tmp_path / "tuned", errs, var)
     runs = load_campaign_runs(tmp_path / "tuned")
     doc, series = campaign_statistics(runs)
+    t = np.arange(STEPS) * DT
     a = doc["methods"]["kf"]["anees"]["pos"]
     assert a["n_runs"] == 200 and a["within"], a
     assert abs(a["value"] - 3.0) < 0.15
@@ -75,6 +77,12 @@ def test_tuned_filter_inside_and_mistuned_outside(tmp_path):
     assert np.all(np.abs(ratio - 1.0) < 4 * np.sqrt(1.0 / (2 * 3 * 200)))
     w = doc["methods"]["kf"]["windows"]["all"]
     assert w["anees_pos"]["within"]
+    gap = doc["methods"]["kf"]["windows"]["star_only_outage"]  # 20-30 s and 35-40 s of every run
+    assert gap["nees_pos"]["n"] == 200 and gap["anees_pos"]["within"]
+    in_gap = (t >= 20) & (t < 40) & ~((t >= 30) & (t < 35))
+    own = [np.mean(np.sum(e[in_gap] ** 2, axis=1) / var[in_gap]) for e in errs]
+    assert gap["anees_pos"]["value"] == pytest.approx(np.mean(own))
+    assert "gnss_only_outage" not in doc["methods"]["kf"]["windows"]  # 5 s: shorter than a gap window's minimum
     n_bad = len(doc["methods"]["kf"]["inconsistent_runs"])
     assert n_bad <= 200 * 0.05 + 4 * np.sqrt(200 * 0.05)  # about 5 % of consistent runs break 95 % bounds
 

@@ -98,6 +98,8 @@ def _windows_html(method: str, windows: dict) -> str:
     rows = []
     for window, table in windows.items():
         for fig in ("pos_rms_m", "vel_rms_mps", "att_rms_rad", "nees_pos", "nees_vel", "nees_att"):
+            if fig not in table:
+                continue
             s = table[fig]
             rows.append(f"<tr><th>{window}</th><th>{fig}</th>" + "".join(
                 f"<td>{fmt(s[k])}</td>" for k in ("median", "p95", "max", "mean")) + f"<td>{s['n']}</td></tr>")

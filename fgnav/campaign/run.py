@@ -104,11 +104,14 @@ def execute_run(job: RunJob) -> dict:
         grid = np.arange(0.0, duration + 0.5 * job.grid_s, job.grid_s)
         grid = grid[grid <= duration + 1e-9]
         methods: dict = {}
+        gaps: dict = {}
         for run, wanted in plan_runs(list(job.methods)).items():
             ests = run_estimates(run, runlog_path, job.config)
             for method in wanted:
                 est = ests[method]
-                metrics, err, _ = evaluate_estimate(log, est, str(runlog_path), method)
+                metrics, err, win = evaluate_estimate(log, est, str(runlog_path), method)
+                gaps = {"gnss_gaps": [list(iv) for iv in win.gnss_gaps],
+                        "star_gaps": [list(iv) for iv in win.star_gaps]}
                 metrics["detections"] = detection_summary(log, est)
                 methods[method] = {"series": grid_series(err, grid), "metrics": metrics}
                 if job.keep_dir:
@@ -118,7 +121,7 @@ def execute_run(job: RunJob) -> dict:
     methods = {m: methods[m] for m in job.methods}
     attrs = {"index": job.index, "case": job.case or "", "sim_seed": job.sim_seed, "draws": job.draws,
              "methods": list(job.methods), "wall_time_s": time.perf_counter() - start, "simulate_s": sim_s,
-             "host": socket.gethostname(), "pid": os.getpid(), "duration_s": duration}
+             "host": socket.gethostname(), "pid": os.getpid(), "duration_s": duration, **gaps}
     return {"attrs": attrs, "grid_t": grid, "methods": methods}
 
 

@@ -26,6 +26,10 @@ WINDOW_FIGURES = {"pos_rms_m": ("pos_rms_m", 3), "vel_rms_mps": ("vel_rms_mps", 
                   "pos_max_m": ("pos_max_m", 3), "nees_pos": ("nees_pos", None), "nees_vel": ("nees_vel", None),
                   "nees_att": ("nees_att", None)}
 WINDOW_NAMES = ("all", "signal", "outage", "after_outage")
+#: Windows of one sensor out while the other works, from the series and each run's sensor gaps (s, at least
+#: MIN_GAP_S long): a star-tracker gap under GNSS, a GNSS gap under the star tracker.
+GAP_WINDOWS = {"star_only_outage": ("star_gaps", "gnss_gaps"), "gnss_only_outage": ("gnss_gaps", "star_gaps")}
+MIN_GAP_S = 10.0
 
 
 def anees_bounds(n_runs: int | np.ndarray, dof: int = 3, alpha: float = 0.05) -> tuple:
@@ -112,6 +116,46 @@ def window_tables(runs: list[dict], method: str) -> dict:
     return out
 
 
+def _in_gaps(t: np.ndarray, gaps) -> np.ndarray:
+    mask = np.zeros(t.shape, dtype=bool)
+    for a, b in gaps or []:
+        mask |= (t >= a) & (t < b)
+    return mask
+
+
+def gap_window_tables(runs: list[dict], method: str) -> dict:
+    """:data:`GAP_WINDOWS` from the series: per run the 3-D error RMS and mean NEES over its grid times in the
+    window, then their spread over runs and the window's ANEES with its N-run bounds (as :func:`window_tables`)."""
+    out = {}
+    for window, (out_key, in_key) in GAP_WINDOWS.items():
+        per_run: dict[str, list] = {}
+        for r in runs:
+            t = r["grid_t"]
+            long_gaps = [g for g in r["attrs"].get(out_key, []) if g[1] - g[0] >= MIN_GAP_S]
+            mask = _in_gaps(t, long_gaps) & ~_in_gaps(t, r["attrs"].get(in_key, []))
+            s = r["methods"][method]["series"]
+            if not np.any(mask):
+                continue
+            for block, unit in (("pos", "m"), ("vel", "mps"), ("att", "rad")):
+                e = s[f"err_{block}"][mask]
+                e = e[np.all(np.isfinite(e), axis=1)]
+                per_run.setdefault(f"{block}_rms_{unit}", []).append(
+                    float(np.sqrt(np.mean(np.sum(e**2, axis=1)))) if e.size else None)
+                nees = s[f"nees_{block}"][mask]
+                nees = nees[np.isfinite(nees)]
+                per_run.setdefault(f"nees_{block}", []).append(float(nees.mean()) if nees.size else None)
+        if not per_run:
+            continue
+        table = {name: _spread([v for v in vals if v is not None]) for name, vals in per_run.items()}
+        for block in BLOCKS:
+            st = table[f"nees_{block}"]
+            lo, hi = anees_bounds(st["n"]) if st["n"] else (None, None)
+            table[f"anees_{block}"] = {"value": st["mean"], "lower95": lo, "upper95": hi,
+                                       "within": None if st["mean"] is None else bool(lo <= st["mean"] <= hi)}
+        out[window] = table
+    return out
+
+
 def overall_anees(series: dict) -> dict:
     """Per block: mean over time of ANEES(t), the N-run bounds (N: the median runs per time), and the share of
     times inside their bounds."""
@@ -167,7 +211,7 @@ def campaign_statistics(runs: list[dict]) -> tuple[dict, dict]:
         doc["methods"][m] = {
             "n_runs": len(have),
             "anees": overall_anees(s),
-            "windows": window_tables(have, m),
+            "windows": window_tables(have, m) | gap_window_tables(have, m),
             "inconsistent_runs": inconsistent_runs(have, m),
             "final": {f"rms_{b}": _finite(s[f"rms_{b}"][-1]) for b in BLOCKS}
             | {f"sigma_{b}": _finite(s[f"sigma_{b}"][-1]) for b in BLOCKS},
