@@ -5,8 +5,10 @@ star tracker alone (GNSS kept) does not appear there. This reads the run logs an
 ``DIR/seed_*/`` and reports, per method, over the star-tracker gaps of each run (``fgnav.evaluate.metrics``
 windows, the same gap rule):
 
-- the attitude NEES e^T P^-1 e (3 dof) averaged over the gap, then over seeds (``nees_att_gap``), and the
-  same over the whole run (``nees_att_all``);
+- the attitude NEES e^T P^-1 e (3 dof) averaged over the gap, then over seeds (``nees_att_gap``), with the
+  effective sample size of each seed's gap series (``fgnav.evaluate.consistency``: a dead-reckoned gap is worth
+  one or two independent samples, so one seed's gap NEES ranges widely) and the 95 % bounds of the seed mean for
+  their sum; the same over the whole run (``nees_att_all``);
 - at the end of the gap, where the seeds' errors are independent draws: the mean NEES over seeds with its
   two-sided 95 % bounds chi2.ppf([0.025, 0.975], 3 N) / N, and per axis (roll, pitch, yaw) the mean of
   e_i^2 / P_ii with bounds chi2.ppf(., N) / N (``*_end``);
@@ -32,6 +34,7 @@ from scipy.stats import chi2
 
 from fgnav.attitude import attitude_error_body
 from fgnav.estimate import read_estimate
+from fgnav.evaluate.consistency import effective_samples, nees_bounds_effective
 from fgnav.evaluate.metrics import match_times, measurement_windows
 from fgnav.runlog import read_runlog
 
@@ -75,6 +78,7 @@ def seed_figures(run_dir: Path, method: str) -> dict | None:
     seen = (np.asarray(k_gyro, float) - np.eye(3)) @ log.truth.w_ib_b[i_t[start]]
     bias_sig = _bias_sigma(est, i_e[start])
     return {"gap": (a, b), "nees_gap": float(np.mean(nees[inside])), "nees_all": float(np.mean(nees)),
+            "n_eff_gap": effective_samples(nees[inside]),
             "nees_end": float(nees[end]), "e_end": e[end], "var_end": np.diag(P[end]),
             "rms_gap": np.sqrt(np.mean(e[inside] ** 2, axis=0)), "rms_all": np.sqrt(np.mean(e ** 2, axis=0)),
             "bias_err": bias_err, "bias_err_seen": bias_err - seen, "bias_sigma": bias_sig}
@@ -94,6 +98,10 @@ def method_summary(root: Path, method: str) -> dict | None:
     out = {
         "seeds": n, "gap_s": list(runs[0]["gap"]),
         "nees_att_gap": float(np.mean([r["nees_gap"] for r in runs])),
+        "nees_att_gap_per_seed": [r["nees_gap"] for r in runs],
+        "n_eff_gap_per_seed": [r["n_eff_gap"] for r in runs],
+        # the seed mean of the gap averages: bounds for the seeds' effective samples together
+        "nees_att_gap_bounds": list(nees_bounds_effective(float(np.sum([r["n_eff_gap"] for r in runs])))),
         "nees_att_all": float(np.mean([r["nees_all"] for r in runs])),
         "nees_att_end": float(np.mean([r["nees_end"] for r in runs])),
         "nees_att_end_bounds": (chi2.ppf([0.025, 0.975], 3 * n) / n).tolist(),
