@@ -9,7 +9,8 @@ the Markov bias and white noise of eq. 9) and are integrated as rotations by the
 model (:mod:`fgnav.baselines.ekf.model`, process noise from the run log's ``ImuSpec``) and the smoother's GTSAM
 preintegration (:class:`fgnav.smoother.preintegration.ImuNoise`) must predict the spread of the errors over
 the runs: mean NEES within its chi-square(3 N) / N bounds and each axis's variance within chi-square(N) / N
-(two-sided 99.9 %).
+(two-sided 99.9 %). A last test checks, through a simulated run log, that the specs the estimators read are the
+noise the simulator drew (gyro white noise, star-tracker errors with the boresight as yaw).
 """
 
 import functools
@@ -17,13 +18,17 @@ import functools
 import gtsam
 import numpy as np
 import pytest
+from scenario_cuts import cut_scenario
 from scipy.stats import chi2
 from sensor_specs import imu_spec
 
 from fgnav import attitude as att
 from fgnav.baselines.ekf import model
+from fgnav.config import load_scenario
 from fgnav.sensors.imu import ImuSpec as SimImuSpec
 from fgnav.sensors.imu import simulate_imu
+from fgnav.sensors.startracker import star_tracker_covariance_body
+from fgnav.sim import build_runlog
 from fgnav.smoother.preintegration import ImuNoise, make_params
 
 DEG_PER_H = np.radians(1.0) / 3600.0
@@ -125,3 +130,31 @@ def test_smoother_preintegration_predicts_angle_random_walk_spread():
         pim.integrateMeasurement(np.zeros(3), ORBIT_RATE, dt)
     cov = np.asarray(pim.preintMeasCov())[:3, :3]  # rotation block, body frame of the end (right perturbation)
     _assert_predicts(_dead_reckoning_errors("angle_random_walk"), cov, "smoother preintegration, angle random walk")
+
+
+def test_run_log_gives_the_estimators_the_simulated_gyro_and_star_noise(tmp_path):
+    """What the estimators read (the run log's IMU and star specs) is what the simulator drew: on a 300 s cut of
+    scenarios/leo420_star_outage.toml, the gyro samples minus (I + S + M) w_true and the true bias scatter with
+    the spec's per-sample sigma (30,000 samples per axis: within 3 %), and the star frames' body-frame errors with
+    the covariance both estimators build from the star spec (``star_tracker_covariance_body``; each axis's
+    variance within chi-square(N) / N, 99.9 %)."""
+    sc = load_scenario(cut_scenario(tmp_path, "leo420_star_outage", 300.0))
+    log, _ = build_runlog(sc)
+    tr, imu, star = log.truth, log.imu, log.star
+    assert imu.spec.gyro_noise_sigma == pytest.approx(sc.imu.gyro_noise_sigma, rel=1e-12)
+    assert imu.spec.gyro_bias_sigma == pytest.approx(sc.imu.gyro_bias_sigma, rel=1e-12)
+    assert imu.spec.gyro_bias_tau_s == pytest.approx(sc.imu.gyro_bias_tau_s, rel=1e-12)
+    k_gyro = tr.extra["imu_calibration"]["gyro_k"]
+    white = imu.gyro - tr.w_ib_b @ k_gyro.T - tr.gyro_bias
+    ratio = white.std(axis=0) / imu.spec.gyro_noise_sigma
+    assert np.all(np.abs(ratio - 1.0) < 0.03), f"gyro white noise / spec sigma per axis {np.round(ratio, 4)}"
+
+    i_t = np.searchsorted(tr.t, star.t - 1e-9)
+    e = att.attitude_error_body(tr.q_ib[i_t], star.q_ib)
+    cov = star_tracker_covariance_body(star.spec.q_bs, star.spec.sigma_cross, star.spec.sigma_roll)
+    n = len(e)
+    var_ratio = np.mean(e**2, axis=0) / np.diag(cov)
+    lo, hi = chi2.ppf([0.0005, 0.9995], n) / n
+    assert np.all((var_ratio > lo) & (var_ratio < hi)), (
+        f"star error variance / estimator model per axis {np.round(var_ratio, 2)} outside [{lo:.2f}, {hi:.2f}]")
+    assert np.sqrt(cov[2, 2]) == pytest.approx(sc.star_tracker.sigma_roll, rel=1e-9), "yaw is the boresight"
