@@ -2,13 +2,13 @@
 
 The ``outage`` window of metrics.json is the time when GNSS and the star tracker are both out, so a gap of the
 star tracker alone (GNSS kept) does not appear there. This reads the run logs and estimate files of
-``DIR/seed_*/`` and reports, per method, over the star-tracker gaps of each run (``fgnav.evaluate.metrics``
-windows, the same gap rule):
+``DIR/seed_*/`` and reports, per method, over the first star-tracker gap of each run that is 60 s or longer and
+starts after the run's start (``fgnav.evaluate.metrics`` windows, the same gap rule; GNSS may be in or out):
 
 - the attitude NEES e^T P^-1 e (3 dof) averaged over the gap, then over seeds (``nees_att_gap``), with the
   effective sample size of each seed's gap series (``fgnav.evaluate.consistency``: a dead-reckoned gap is worth
-  one or two independent samples, so one seed's gap NEES ranges widely) and the 95 % bounds of the seed mean for
-  their sum; the same over the whole run (``nees_att_all``);
+  a few independent samples, 3-4 over 600 s, so one seed's gap NEES ranges widely) and the 95 % bounds of the
+  seed mean for their sum; the same over the whole run (``nees_att_all``);
 - at the end of the gap, where the seeds' errors are independent draws: the mean NEES over seeds with its
   two-sided 95 % bounds chi2.ppf([0.025, 0.975], 3 N) / N, and per axis (roll, pitch, yaw) the mean of
   e_i^2 / P_ii with bounds chi2.ppf(., N) / N (``*_end``);
