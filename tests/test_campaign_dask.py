@@ -169,7 +169,7 @@ def test_error_budget_sources_add_up(scenario, tmp_path):
 
     run_campaign(scenario, tmp_path / "b", 2, ["ekf"], workers=2, budget=True, progress=False)
     budget = write_campaign_report(tmp_path / "b")["budget"]
-    assert budget["cases"] == {c: 2 for c in budget["cases"]} and len(budget["cases"]) == 11
+    assert budget["cases"] == {c: 2 for c in budget["cases"]} and len(budget["cases"]) == 12
     ekf = budget["methods"]["ekf"]
     for block, residual in ekf["superposition_residual"].items():
         assert residual < 0.01, (block, residual)

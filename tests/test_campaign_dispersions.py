@@ -2,6 +2,7 @@
 and the orbit elements they rewrite."""
 
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -134,3 +135,24 @@ def test_orbit_elements_keep_the_orbit_shape():
     a2, e2, i2 = _elements(np.array(orbit["r0_km"]) * 1e3, np.array(orbit["v0_mps"]))
     assert i2 == pytest.approx(51.6, abs=1e-9)
     assert a2 == pytest.approx(a1, rel=1e-12) and e2 == pytest.approx(e1, abs=1e-12)
+
+
+CAMPAIGNS = Path(__file__).resolve().parents[1] / "scenarios" / "campaigns"
+
+
+@pytest.mark.parametrize("path", sorted(CAMPAIGNS.glob("*.toml")), ids=lambda p: p.stem)
+def test_shipped_campaign_scenarios_draw_valid_runs(path):
+    """Every run of the shipped campaigns loads as a scenario, with its orbit inside the drawn ranges."""
+    from fgnav.campaign.engine import campaign_jobs
+    from fgnav.navconfig import NavConfig
+
+    jobs, manifest = campaign_jobs(path, 12, ["ekf"], NavConfig())
+    assert len(jobs) == 12 and manifest["campaign_seed"] == load_scenario(path).campaign.seed
+    ranges = {d.target: d.params for d in load_scenario(path).campaign.dispersions}
+    for job in jobs:
+        orbit = tomllib.loads(job.scenario_text)["orbit"]
+        a, _, incl = _elements(np.array(orbit["r0_km"]) * 1e3, np.array(orbit["v0_mps"]))
+        lo, hi = ranges["orbit.altitude_km"]
+        assert lo - 1e-6 <= (a - RADIUS_WGS84) / 1e3 <= hi + 1e-6
+        lo, hi = ranges["orbit.inclination_deg"]
+        assert lo - 1e-9 <= incl <= hi + 1e-9

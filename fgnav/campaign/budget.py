@@ -33,6 +33,8 @@ SOURCES: dict[str, tuple[tuple[str, str], ...]] = {
     "pseudorange_noise": (("gnss", "pseudorange_sigma_m"), ("gnss", "pseudorange_rate_sigma_mps")),
     "clock": (("gnss", "clock_h0"), ("gnss", "clock_h_minus2")),
     "star_noise": (("star_tracker", "noise_cross_arcsec"), ("star_tracker", "noise_roll_arcsec")),
+    "imu_calibration": (("imu", "gyro_scale_sigma_ppm"), ("imu", "gyro_misalignment_sigma_arcsec"),
+                        ("imu", "accel_scale_sigma_ppm"), ("imu", "accel_misalignment_sigma_arcsec")),
     "gravity_model": (),
     "initial_error": (("initial_error", "position_sigma_m"), ("initial_error", "velocity_sigma_mps"),
                       ("initial_error", "attitude_sigma_deg"), ("initial_error", "clock_bias_sigma_m"),
