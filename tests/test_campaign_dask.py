@@ -149,7 +149,7 @@ def test_failed_runs_are_recorded_and_retried_once(scenario, tmp_path, monkeypat
 
     (tmp_path / "count").mkdir()
     monkeypatch.setattr(run_module, "execute_run", _flaky(str(tmp_path / "count")))
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster:
         outcome = run_campaign(scenario, tmp_path / "out", 4, ["ekf"], scheduler=cluster.scheduler_address,
                                progress=False)
     assert sorted(outcome.computed) == [0, 1, 3]

@@ -141,7 +141,7 @@ def _client(scheduler: str | None, workers: int | None):
     from fgnav.pipeline import default_jobs
 
     n = int(workers or default_jobs())
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
     return Client(cluster), cluster, n
 
 

@@ -158,8 +158,9 @@ def read_run_file(path: str | os.PathLike) -> dict:
             if fmt != RUN_FORMAT:
                 raise FgnavInputError(f"{path}: root attribute 'format' is {fmt!r}, expected {RUN_FORMAT!r}")
             attrs = json.loads(h5.attrs["run"])
+            order = [m for m in attrs.get("methods", []) if m in h5] or [m for m in h5 if m != "grid_t"]
             methods = {m: {"series": {n: h5[m][n][()] for n in SERIES}, "metrics": json.loads(h5[m].attrs["metrics"])}
-                       for m in h5 if m != "grid_t"}
+                       for m in order}  # in the campaign's order (HDF5 lists groups by name)
             return {"attrs": attrs, "grid_t": h5["grid_t"][()], "methods": methods}
     except (OSError, KeyError) as exc:
         raise FgnavInputError(f"{path}: not a readable campaign run file ({exc})") from None
