@@ -25,7 +25,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "shared models": ("fgnav.constants", "fgnav.timescales", "fgnav.frames", "fgnav.gravity", "fgnav.orbit",
                       "fgnav.attitude", "fgnav.ephemerides", "fgnav.attitude_determination", "fgnav.gnss",
                       "fgnav.ins", "fgnav.orbitdet", "fgnav.attitude_profiles", "fgnav.thrust",
-                      "fgnav.imu_spikes"),
+                      "fgnav.imu_spikes", "fgnav.gravity_error"),
     "scenario configuration": ("fgnav.config",),
     "file formats": ("fgnav.runlog", "fgnav.estimate"),
     "measurement preparation": ("fgnav.gnssobs",),

@@ -237,30 +237,3 @@ def test_star_tracker_noise_in_body_frame_matches_sensor_model():
     C = np.cov(z.T)
     scale = np.sqrt(np.outer(np.diag(R_body), np.diag(R_body)))
     assert np.max(np.abs(C - R_body) / scale) < 0.05, f"sample covariance {C} vs model {R_body}"
-
-
-def test_empirical_acceleration_defaults_match_field_beyond_j2():
-    """EGM2008 20x20 minus the estimators' J2 along the paper's orbit (6000 s): per-axis RMS within 25 % of
-    the default empirical-acceleration sigma, 1/e correlation times bracketing the default tau."""
-    from scipy.integrate import solve_ivp
-
-    from fgnav.baselines.ekf.filter import DEFAULT_EMPIRICAL_SIGMA, DEFAULT_EMPIRICAL_TAU_S
-    from fgnav.frames import EarthOrientation
-    from fgnav.gravity import SphericalHarmonicGravity
-
-    j2 = EstimatorGravity(EPOCH)
-    t = np.arange(0.0, 6001.0, 2.0)
-    sol = solve_ivp(lambda _, y: np.concatenate([y[3:], j2.accel(y[:3])]), (0, t[-1]), np.concatenate([R0, V0]),
-                    method="DOP853", t_eval=t, rtol=1e-10, atol=1e-4)
-    r = sol.y[:3].T
-    rot = EarthOrientation(EPOCH, -10.0, 6010.0).r_itrf_to_j2000(t)
-    a20 = np.einsum("nij,nj->ni", rot, SphericalHarmonicGravity(20, 20).accel(np.einsum("nji,nj->ni", rot, r)))
-    d = a20 - j2.accel(r)
-    rms = np.sqrt(np.mean(d**2, axis=0))
-    assert abs(np.mean(rms) / DEFAULT_EMPIRICAL_SIGMA - 1) < 0.25, f"per-axis RMS {rms} vs {DEFAULT_EMPIRICAL_SIGMA}"
-    taus = []
-    for i in range(3):
-        x = d[:, i] - d[:, i].mean()
-        ac = np.correlate(x, x, "full")[len(x) - 1:]
-        taus.append(2.0 * np.argmax(ac / ac[0] < np.exp(-1)))
-    assert min(taus) < DEFAULT_EMPIRICAL_TAU_S < max(taus), f"1/e times {taus} s vs tau {DEFAULT_EMPIRICAL_TAU_S}"

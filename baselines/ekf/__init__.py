@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from fgnav import attitude as att
-from fgnav.baselines.ekf.filter import EkfOptions, EkfRobustOptions, FilterHistory, run_filter
+from fgnav.baselines.ekf.filter import EkfOptions, EkfRobustOptions, FilterHistory, run_filter, with_empirical_accel
 from fgnav.baselines.ekf.model import (
     BA_IDX,
     BG_IDX,
@@ -114,8 +114,10 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     Returns ``{"ekf": ...}`` or ``{"ekf": ..., "ekf-rts": ...}`` (``method`` names them: ``"ekf-robust"`` gives
     ``ekf-robust`` and ``ekf-robust-rts``). ``log_or_path``: a :class:`fgnav.runlog.RunLog`
     already read, or its path. Options (:class:`EkfOptions`, defaults when None): ``gravity_degree`` (2 = J2),
-    ``empirical_accel_sigma`` (m/s^2, 7e-5; 0 gives the paper's 17-state filter) and ``empirical_accel_tau_s``
-    (300 s): Gauss-Markov empirical accelerations for the field beyond J2; ``gravity_psd`` (m^2/s^3, 1e-8,
+    ``empirical_accel_sigma`` (m/s^2; 0 gives the paper's 17-state filter) and ``empirical_accel_tau_s``
+    (s): Gauss-Markov empirical accelerations for the field beyond ``gravity_degree``, derived from the orbit of
+    the initial estimate when unset (:func:`fgnav.baselines.ekf.filter.with_empirical_accel`; the attributes
+    hold the values used); ``gravity_psd`` (m^2/s^3, 1e-8,
     white acceleration on dv), ``light_time_block_s`` (10 s), ``gate_probability`` (chi-square gate,
     0.99999), ``cov_step_s`` (longest covariance step, 1 s), ``output_step_s`` (1 s), ``use_pseudorange``,
     ``use_pseudorange_rate``, ``use_star``, ``use_star_vectors`` (one 2-dof direction update per star from
@@ -140,6 +142,7 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     start = time.perf_counter()
     try:
         log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
+        opts = with_empirical_accel(opts, log)
         hist = run_filter(log, opts, progress=progress, observers=(view,) if view is not None else (),
                           clock_jumps=clock_jumps)
     finally:

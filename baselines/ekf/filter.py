@@ -13,7 +13,7 @@ vector mode a single misidentified star is gated on its own instead of biasing t
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.stats import chi2
@@ -26,24 +26,15 @@ from fgnav.baselines.ekf.robust_update import gnss_block_update, innovation_cloc
 from fgnav.baselines.ekf.schedule import EpochSchedule, schedule_epochs
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import MeasKind, MeasStatus
+from fgnav.gravity_error import gravity_error_statistics
 from fgnav.imu_spikes import despike
 from fgnav.sensors.startracker import star_tracker_covariance_body
 
 _JUMP_GAP_S = 10.0
 """Longest GNSS gap (s) across which the log's clock-jump detector compares epochs (its ``max_gap_s``)."""
-DEFAULT_EMPIRICAL_SIGMA = 7.0e-5
-"""Stationary sigma (m/s^2 per J2000 axis) of the empirical accelerations: the gravity field beyond J2.
-
-Measured along the paper's 561 km, 98 deg orbit over 6000 s: EGM2008 20x20 minus the estimators' J2 field
-has an RMS of (7.0, 8.5, 6.3)e-5 m/s^2 per J2000 axis (1.3e-4 in 3-D, max 1.7e-4); the degree-2 sectorial
-and degree-3/4 zonal terms alone give several 1e-5 (checked in tests/test_ekf_model.py).
-"""
-DEFAULT_EMPIRICAL_TAU_S = 300.0
-"""Correlation time (s) of the empirical accelerations: the measured 1/e autocorrelation times of that
-difference are 230, 570 and 210 s per axis."""
 DEFAULT_GRAVITY_PSD = 1.0e-8
 """White acceleration PSD (m^2/s^3) on dv beside the empirical accelerations: the faster part of the field
-mismatch that a single 300 s Markov process misses, of the order of the accelerometer white noise
+mismatch that one Markov process of a few hundred seconds misses, of the order of the accelerometer white noise
 (9.6e-9 for 100 ug per 100 Hz sample).
 
 Without empirical accelerations (``empirical_accel_sigma=0``, the paper's 17 states) use about 1e-7: a white
@@ -73,6 +64,9 @@ class EkfOptions:
     covariance by the frame's innovation (nu nu^T) and take the frame: the filter trusts the tracker again
     instead of refusing it for ever after its own attitude went wrong (a clipped gyro, a missed gyro fault);
     a star-tracker fault shorter than this stays refused (0: never).
+    ``empirical_accel_sigma`` (m/s^2 per J2000 axis; 0: the paper's 17 states) and ``empirical_accel_tau_s`` (s):
+    the Gauss-Markov empirical accelerations standing for the field beyond the filter's ``gravity_degree``;
+    unset (None), each is derived from the run's initial state (:func:`with_empirical_accel`).
     ``imu_despike_sigma``: replace single-sample IMU spikes larger than this many noise sigmas against both
     neighbours (:mod:`fgnav.imu_spikes`; 0: off).
 
@@ -96,8 +90,8 @@ class EkfOptions:
     pseudorange_rate_sigma: float | None = None
     store_cov: bool = True
     light_time_block_s: float = 10.0
-    empirical_accel_sigma: float = DEFAULT_EMPIRICAL_SIGMA
-    empirical_accel_tau_s: float = DEFAULT_EMPIRICAL_TAU_S
+    empirical_accel_sigma: float | None = None
+    empirical_accel_tau_s: float | None = None
     raim: bool = False
     raim_false_alarm: float = 1.0e-5
     raim_min_sats: int = 4
@@ -133,6 +127,20 @@ class EkfRobustOptions(EkfOptions):
     robust: str | None = "huber"
     imu_despike_sigma: float = 20.0
     star_lockout_reset_s: float = 60.0
+
+
+def with_empirical_accel(options: EkfOptions, log) -> EkfOptions:
+    """``options`` with ``empirical_accel_sigma`` / ``empirical_accel_tau_s`` derived where unset (None): the
+    pooled J2000 sigma and 1/e time of the field beyond ``gravity_degree`` along the orbit predicted from the
+    run log's initial estimate (:func:`fgnav.gravity_error.gravity_error_statistics`); set values are kept."""
+    if options.empirical_accel_sigma is not None and options.empirical_accel_tau_s is not None:
+        return options
+    stats = gravity_error_statistics(log.epoch_gps_s, log.initial.r_eci, log.initial.v_eci, options.gravity_degree)
+    return replace(options,
+                   empirical_accel_sigma=stats.sigma if options.empirical_accel_sigma is None
+                   else options.empirical_accel_sigma,
+                   empirical_accel_tau_s=stats.tau_s if options.empirical_accel_tau_s is None
+                   else options.empirical_accel_tau_s)
 
 
 @dataclass
@@ -362,6 +370,7 @@ def run_filter(log, options: EkfOptions, progress: bool = False,
 
     dt = _imu_grid(log)
     imu = log.imu
+    options = with_empirical_accel(options, log)
     noise = model.noise_psd(imu.spec, log.gnss.spec if log.gnss is not None else None, dt, options.gravity_psd,
                             options.empirical_accel_sigma, options.empirical_accel_tau_s,
                             options.gyro_scale_sigma, options.gyro_misalignment_sigma)

@@ -46,7 +46,7 @@ from fgnav.smoother.measurement_factors import (
     star_attitude_factors,
     star_direction_factors,
 )
-from fgnav.smoother.options import SmootherOptions
+from fgnav.smoother.options import SmootherOptions, with_gravity_error
 from fgnav.smoother.preintegration import (
     ImuNoise,
     KeyframePath,
@@ -114,9 +114,10 @@ class Problem:
     t_key: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
-        log, opt = self.runlog, self.options
+        log = self.runlog
         if log.imu is None or len(log.imu.t) < 2:
             raise FgnavInputError(f"{log.path}: /imu is missing or empty; the smoother needs an IMU")
+        self.options = opt = with_gravity_error(self.options, log)
         imu = log.imu
         self.t_imu = np.asarray(imu.t, dtype=float)
         self.gyro = np.asarray(imu.gyro, dtype=float)

@@ -6,9 +6,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from fgnav.errors import FgnavInputError
+from fgnav.gravity_error import gravity_error_statistics
 
 
 @dataclass
@@ -34,9 +35,9 @@ class SmootherOptions:
     coupling is in the graph and the model error is a Gauss-Markov acceleration in J2000. If False, gravity
     is a constant of each IMU factor, refreshed by outer iterations, and the model error is folded into
     the accelerometer-bias process noise.
-    gravity_error_sigma, gravity_error_tau_s: the estimator gravity's error against the real field:
-    measured J2 against EGM2008 20x20 along the paper's orbit, 7e-5 m/s^2 rms per axis with a 1/e
-    correlation time of 230 s. star_max_offset_s: star measurements farther than this from a keyframe are
+    gravity_error_sigma, gravity_error_tau_s: the estimator gravity's error against the real field (m/s^2 per
+    J2000 axis, s); unset (None), each is derived from the orbit of the run's initial estimate
+    (:func:`with_gravity_error`). star_max_offset_s: star measurements farther than this from a keyframe are
     not used (default half an interval). imu_rebuild_m: between outer iterations (and in the incremental
     smoothers' final pass, with gravity variables) rebuild an IMU factor when an end point of its interval
     moved this far (default 50 m with gravity variables, 3 m without).
@@ -61,8 +62,8 @@ class SmootherOptions:
     gravity_degree: int = 2
     gravity_mode: str = "variation"
     accel_extra_psd: float = 0.0
-    gravity_error_sigma: float = 7e-5
-    gravity_error_tau_s: float = 230.0
+    gravity_error_sigma: float | None = None
+    gravity_error_tau_s: float | None = None
     gravity_variables: bool = True
     star_max_offset_s: float | None = None
     use_star_vectors: bool = False
@@ -82,6 +83,20 @@ class SmootherOptions:
             # with gravity variables an IMU factor depends on the path only through the gravity variation
             # inside its interval (second order: < 2e-7 m/s^2 for 50 m); without, through gravity itself
             self.imu_rebuild_m = 50.0 if self.gravity_variables else 3.0
+
+
+def with_gravity_error(options: SmootherOptions, log) -> SmootherOptions:
+    """``options`` with ``gravity_error_sigma`` / ``gravity_error_tau_s`` derived where unset (None): the pooled
+    J2000 sigma and 1/e time of the field beyond ``gravity_degree`` along the orbit predicted from the run log's
+    initial estimate (:func:`fgnav.gravity_error.gravity_error_statistics`); set values are kept."""
+    if options.gravity_error_sigma is not None and options.gravity_error_tau_s is not None:
+        return options
+    stats = gravity_error_statistics(log.epoch_gps_s, log.initial.r_eci, log.initial.v_eci, options.gravity_degree)
+    return replace(options,
+                   gravity_error_sigma=stats.sigma if options.gravity_error_sigma is None
+                   else options.gravity_error_sigma,
+                   gravity_error_tau_s=stats.tau_s if options.gravity_error_tau_s is None
+                   else options.gravity_error_tau_s)
 
 
 @dataclass

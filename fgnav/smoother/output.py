@@ -63,9 +63,11 @@ def make_estimate(problem: Problem, state: State, method: str, cov: CovarianceBl
                   ks=None) -> Estimate:
     """Estimate of keyframes ``ks`` (default all) of ``state``; without a receiver clock (no GNSS) the clock
     columns are NaN. The clock includes the detected receiver clock jumps that the pseudoranges had taken out
-    (``Problem.clock_jumps``, also in the attributes ``clock_jump_t`` s and ``clock_jump_m``)."""
+    (``Problem.clock_jumps``, also in the attributes ``clock_jump_t`` s and ``clock_jump_m``). The attributes
+    carry the gravity-error sigma and tau the graph used (``gravity_error_sigma``, ``gravity_error_tau_s``)."""
     ks = np.arange(len(problem.t_key)) if ks is None else np.asarray(ks)
-    attrs = dict(attrs or {})
+    attrs = {"gravity_error_sigma": float(problem.options.gravity_error_sigma),
+             "gravity_error_tau_s": float(problem.options.gravity_error_tau_s), **(attrs or {})}
     if problem.clock_jumps is not None:
         attrs["clock_jump_t"] = np.asarray(problem.clock_jumps.t, dtype=float)
         attrs["clock_jump_m"] = np.asarray(problem.clock_jumps.size_m, dtype=float)
