@@ -42,7 +42,7 @@ def _omitted_field(estimator_degree: int, reference_degree: int = 20) -> Spheric
 def test_paper_orbit_statistics_match_the_field_measured_along_a_dop853_orbit():
     """One RK4 revolution at 10 s against the measurement behind the old constants (J2 orbit by DOP853 at 2 s
     over the 6000 s run, EGM2008 20x20 minus J2, autocorrelation by np.correlate): per-axis (7.0, 8.6, 6.3)e-5
-    m/s^2, 1/e times 230-650 s. Pooled sigma within 10 %, pooled tau within 15 %; the per-axis RMS within 10 %."""
+    m/s^2, 1/e times 210-650 s. Pooled sigma within 10 %, pooled tau within 15 %; the per-axis RMS within 10 %."""
     from scipy.integrate import solve_ivp
 
     from fgnav.frames import EarthOrientation
