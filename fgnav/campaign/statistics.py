@@ -94,6 +94,17 @@ def _spread(values: list) -> dict:
             "p95": float(np.percentile(v, 95)), "max": float(v.max())}
 
 
+def _with_anees(table: dict) -> dict:
+    """A window's table with, per block, the ANEES (mean over runs of the runs' window NEES) and its N-run
+    bounds."""
+    for block in BLOCKS:
+        st = table[f"nees_{block}"]
+        lo, hi = anees_bounds(st["n"]) if st["n"] else (None, None)
+        table[f"anees_{block}"] = {"value": st["mean"], "lower95": lo, "upper95": hi,
+                                   "within": None if st["mean"] is None else bool(lo <= st["mean"] <= hi)}
+    return table
+
+
 def window_tables(runs: list[dict], method: str) -> dict:
     """Per window: the spread over runs (mean, median, 95th percentile, max) of each :data:`WINDOW_FIGURES`,
     and the window's ANEES (mean over runs of each run's window NEES) with its N-run bounds."""
@@ -107,12 +118,7 @@ def window_tables(runs: list[dict], method: str) -> dict:
             vals = [w.get(key) if idx is None else (w.get(key) or [None] * 4)[idx]
                     for w in per_run if w.get("n_samples")]
             table[name] = _spread([v for v in vals if v is not None])
-        for block in BLOCKS:
-            s = table[f"nees_{block}"]
-            lo, hi = anees_bounds(s["n"]) if s["n"] else (None, None)
-            table[f"anees_{block}"] = {"value": s["mean"], "lower95": lo, "upper95": hi,
-                                       "within": None if s["mean"] is None else bool(lo <= s["mean"] <= hi)}
-        out[window] = table
+        out[window] = _with_anees(table)
     return out
 
 
@@ -147,12 +153,7 @@ def gap_window_tables(runs: list[dict], method: str) -> dict:
         if not per_run:
             continue
         table = {name: _spread([v for v in vals if v is not None]) for name, vals in per_run.items()}
-        for block in BLOCKS:
-            st = table[f"nees_{block}"]
-            lo, hi = anees_bounds(st["n"]) if st["n"] else (None, None)
-            table[f"anees_{block}"] = {"value": st["mean"], "lower95": lo, "upper95": hi,
-                                       "within": None if st["mean"] is None else bool(lo <= st["mean"] <= hi)}
-        out[window] = table
+        out[window] = _with_anees(table)
     return out
 
 
