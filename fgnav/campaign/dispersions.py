@@ -37,7 +37,8 @@ def _schema_default(table: str, key: str):
     return None if spec is None else spec.default
 
 
-def _section(raw: dict, table: str) -> dict:
+def section_of(raw: dict, table: str) -> dict:
+    """The table of section ``table`` (``gnss.observations`` nested in ``gnss``), created when absent."""
     if table == "gnss.observations":
         return raw.setdefault("gnss", {}).setdefault("observations", {})
     return raw.setdefault(table, {})
@@ -110,9 +111,9 @@ def draw_dispersions(raw: dict, settings: CampaignSettings, rng: np.random.Gener
                 item[d.key] = value
         elif d.table == "orbit" and d.key in ("altitude_km", "inclination_deg"):
             value = _draw_value(d, None, rng)
-            set_orbit_element(_section(out, "orbit"), d.key, value)
+            set_orbit_element(section_of(out, "orbit"), d.key, value)
         else:
-            section = _section(out, d.table)
+            section = section_of(out, d.table)
             value = _draw_value(d, section.get(d.key, _schema_default(d.table, d.key)), rng)
             section[d.key] = value
         drawn[d.target] = value
@@ -134,11 +135,6 @@ def read_scenario_tables(path: str | os.PathLike) -> dict:
         raise FgnavInputError(f"{path}: cannot read scenario ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         raise FgnavInputError(f"{path}: not valid TOML ({exc})") from None
-
-
-def section_of(tables: dict, name: str) -> dict:
-    """The table of section ``name`` (``gnss.observations`` nested in ``gnss``), created when absent."""
-    return _section(tables, name)
 
 
 def run_scenario_tables(raw: dict, settings: CampaignSettings, campaign_seed: int, index: int,
