@@ -286,9 +286,13 @@ def _cmd_view(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from fgnav.benchmark import run_benchmarks
+    from fgnav.benchmark import run_benchmarks, run_scaling
 
-    result = run_benchmarks(parts=args.parts.split(",") if args.parts else None, output=args.output)
+    parts = args.parts.split(",") if args.parts else None
+    if args.durations:
+        result = run_scaling([float(d) for d in args.durations.split(",")], parts, args.output)
+    else:
+        result = run_benchmarks(parts=parts, output=args.output)
     print(json.dumps(result, indent=2))
     return 0
 
@@ -419,7 +423,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=_cmd_view)
 
     b = sub.add_parser("bench", help="timing benchmarks, JSON out")
-    b.add_argument("--parts", default=None, help="comma list: simulate,ekf,ekf-rts,batch,isam2,fixedlag,star")
+    b.add_argument("--parts", default=None, help="comma list: simulate,ekf,ekf-rts,batch,isam2,fixedlag")
+    b.add_argument("--durations", default=None, metavar="S,S,...",
+                   help="run lengths (s): the parts at each and their time and memory fitted as a power of it")
     b.add_argument("-o", "--output", default=None)
     b.set_defaults(func=_cmd_bench)
     return p

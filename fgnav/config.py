@@ -52,6 +52,9 @@ _SCHEMA: dict[str, dict[str, Key]] = {
         "seed": Key("int", default=1, min=0),
         # the truth sampling of a run without an IMU (with one, the truth is on the IMU grid)
         "truth_rate_hz": Key("float", default=1.0, positive=True),
+        # with an IMU: write the truth every this many seconds, a multiple of the IMU step (0: every IMU sample).
+        # A day at 100 Hz holds 1.5 GB of truth on the IMU grid; estimates are compared at their output times.
+        "truth_step_s": Key("float", default=0.0, min=0),
     },
     "orbit": {
         "r0_km": Key("vec3", scale=1e3, si_name="r0_eci"),

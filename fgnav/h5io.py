@@ -8,6 +8,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import h5py
+import hdf5plugin  # registers the Blosc filter with HDF5 (compressed run-log datasets: storage_options)
 import numpy as np
 
 from fgnav.atomic import replacing
@@ -24,13 +25,74 @@ def atomic_h5(path: str | os.PathLike) -> Iterator[h5py.File]:
         yield h5
 
 
-def write_dataset(group: h5py.Group, name: str, value, units: str) -> None:
-    """Write one dataset with its ``units`` attribute.
+#: Datasets of at least this many bytes are chunked along their first (time) axis and compressed.
+COMPRESS_MIN_BYTES = 1 << 16
+#: Target bytes of one chunk: a time window read decompresses at most one chunk beyond it at each end.
+CHUNK_BYTES = 1 << 18
 
-    Uncompressed: IMU noise does not compress (gzip saves 40% of a 6000 s run log and costs 4x the write time).
-    """
-    ds = group.create_dataset(name, data=np.asarray(value))
+
+def storage_options(value: np.ndarray) -> dict:
+    """Chunking and compression of one dataset: small ones contiguous; larger ones in chunks of at most
+    :data:`CHUNK_BYTES` of whole rows (a power of two of them), compressed by Blosc (LZ4 with bit shuffle, ~0.5 GB/s each way on one core).
+
+    What it pays, measured on the 1500 s paper run log: time columns and integer columns shrink to 3-6 %, noisy
+    float64 samples to 68-88 % (their mantissas are noise), smooth truth columns to 53-72 %. Lossless: every
+    value reads back bit for bit."""
+    if value.nbytes < COMPRESS_MIN_BYTES or value.ndim == 0 or value.dtype.kind not in "fiub":
+        return {}
+    row_bytes = max(1, value.nbytes // max(1, len(value)))
+    # a power of two of rows: the bit shuffle works on blocks of 8 elements and leaves a chunk of any other
+    # length unshuffled (a 100 Hz time column then keeps 52 % of its size instead of 3 %)
+    rows = 1 << int(np.log2(max(8, min(len(value), CHUNK_BYTES // row_bytes))))
+    return {"chunks": (rows, *value.shape[1:]),
+            **hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.BITSHUFFLE)}
+
+
+def write_dataset(group: h5py.Group, name: str, value, units: str, compress: bool = False) -> None:
+    """Write one dataset with its ``units`` attribute; ``compress``: chunked by time and compressed when large
+    (:func:`storage_options`, the run log's sensor and truth columns)."""
+    value = np.asarray(value)
+    ds = group.create_dataset(name, data=value, **(storage_options(value) if compress else {}))
     ds.attrs["units"] = units
+
+
+def time_rows(t: h5py.Dataset, window: tuple[float, float] | None) -> slice:
+    """The rows of a sorted time dataset with ``t0 <= t < t1`` (all rows when ``window`` is None), found by
+    bisection on the file: about 2 log2(N) single values are read, each from one (cached) chunk."""
+    n = len(t)
+    if window is None:
+        return slice(0, n)
+    t0, t1 = window
+
+    def first_at_or_after(x: float) -> int:
+        lo, hi = 0, n
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if t[mid] < x:
+                lo = mid + 1
+            else:
+                hi = mid
+        return lo
+
+    return slice(first_at_or_after(t0), first_at_or_after(t1))
+
+
+def write_counts(group: h5py.Group, name: str, value: np.ndarray, lsb: float, units: str) -> bool:
+    """Write a quantised float column as int32 counts of ``lsb`` (read back by :func:`read_array` as
+    ``lsb * counts``, the float the quantiser computed: bit for bit) when every value is such a multiple and
+    the counts fit; returns False, writing nothing, otherwise. A 10 ug accelerometer's counts compress to a
+    tenth of its float64 samples."""
+    value = np.asarray(value, dtype=np.float64)
+    if not lsb > 0 or value.size == 0:
+        return False
+    counts = np.round(value / lsb)
+    if np.max(np.abs(counts)) >= 2**31 or not np.array_equal(lsb * counts, value):
+        return False
+    counts = counts.astype(np.int32)
+    ds = group.create_dataset(name, data=counts, **storage_options(counts))
+    ds.attrs["units"] = units
+    ds.attrs["lsb"] = float(lsb)
+    return True
 
 
 def write_attrs(obj: h5py.Group, attrs: dict) -> None:
@@ -93,15 +155,22 @@ def read_array(
     shape_text: str = "",
     required: bool = True,
     finite: bool = True,
+    rows: slice | None = None,
 ) -> np.ndarray | None:
     """Read ``group/name`` as a numpy array, with a clear error naming the file and dataset when it is bad.
 
-    ``finite``: refuse NaN and infinite values (off where NaN means "not computed", e.g. a covariance)."""
+    ``finite``: refuse NaN and infinite values (off where NaN means "not computed", e.g. a covariance).
+    ``rows``: read only these rows (a time window, :func:`time_rows`); the shape check sees the rows read.
+    An integer dataset with an ``lsb`` attribute holds counts of that unit and is returned as ``lsb * counts``
+    (a quantised sensor stored exactly: :func:`write_counts`)."""
     if name not in group:
         if required:
             raise FgnavInputError(f"{path}: dataset '{group.name.rstrip('/')}/{name}' is missing")
         return None
-    arr = group[name][()]
+    ds = group[name]
+    arr = ds[()] if rows is None or ds.ndim == 0 else ds[rows]
+    if arr.dtype.kind in "iu" and "lsb" in ds.attrs:
+        arr = float(ds.attrs["lsb"]) * arr.astype(np.float64)
     if shape_check is not None and not shape_check(arr.shape):
         raise FgnavInputError(
             f"{path}: dataset '{group.name.rstrip('/')}/{name}' has shape {arr.shape}, expected {shape_text}"

@@ -25,6 +25,12 @@ Every time dataset ``t`` is float64 seconds since ``epoch_gps_s``. Groups, all o
 
 Measurements are absent where a sensor is out; nothing marks an outage but the missing rows.
 
+Storage (:func:`fgnav.h5io.storage_options`): the columns of the sensor groups and of ``/truth`` are chunked by
+time and compressed losslessly with Blosc (LZ4, bit shuffle; readers need the ``hdf5plugin`` filters, which
+``fgnav.h5io`` registers); a quantised accelerometer is stored as int32 counts with the resolution in the
+dataset's ``lsb`` attribute (:func:`fgnav.h5io.write_counts`). ``read_runlog(path, window=(t0, t1))`` reads the
+rows of one time window only.
+
 Each group is a typed record (:class:`ImuLog`, :class:`GnssLog`, :class:`ObsLog`, :class:`StarLog`,
 :class:`StarVectorLog`)
 whose ``read`` checks it once (shapes, units, sorted time, complete and bounded sensor specification,
@@ -43,7 +49,16 @@ import h5py
 import numpy as np
 
 from fgnav.errors import FgnavInputError
-from fgnav.h5io import atomic_h5, open_checked, read_array, read_attrs, write_attrs, write_dataset
+from fgnav.h5io import (
+    atomic_h5,
+    open_checked,
+    read_array,
+    read_attrs,
+    time_rows,
+    write_attrs,
+    write_counts,
+    write_dataset,
+)
 
 FORMAT = "fgnav-runlog"
 VERSION = 1
@@ -204,20 +219,26 @@ class ImuLog(_SensorGroup):
     info: dict = field(default_factory=dict)
 
     @classmethod
-    def read(cls, path: Path, g: h5py.Group) -> ImuLog:
-        """Read and check ``/imu``: shapes, time sorted, the spec complete."""
-        t = _read_time(path, g, "imu")
+    def read(cls, path: Path, g: h5py.Group, window: tuple[float, float] | None = None) -> ImuLog:
+        """Read and check ``/imu`` (the samples in ``window`` [t0, t1) only, when given): shapes, time sorted,
+        the spec complete."""
+        rows = time_rows(g["t"], window) if "t" in g else None
+        t = _read_time(path, g, "imu", rows)
         n = (len(t), 3)
         attrs = read_attrs(g)
         spec = _spec_from_attrs(ImuSpec, path, "imu", attrs)
-        return cls(t=t, gyro=read_array(path, g, "gyro", lambda s: s == n, str(n)),
-                   accel=read_array(path, g, "accel", lambda s: s == n, str(n)), spec=spec,
+        return cls(t=t, gyro=read_array(path, g, "gyro", lambda s: s == n, str(n), rows=rows),
+                   accel=read_array(path, g, "accel", lambda s: s == n, str(n), rows=rows), spec=spec,
                    info=_info(attrs, ImuSpec))
 
     def write(self, g: h5py.Group) -> None:
+        """Write ``/imu``, compressed by time; a quantised accelerometer's samples as exact counts of its
+        resolution (:func:`fgnav.h5io.write_counts`)."""
         write_attrs(g, self.file_attrs())
-        for name in ("t", "gyro", "accel"):
-            write_dataset(g, name, getattr(self, name), UNITS[name])
+        write_dataset(g, "t", self.t, UNITS["t"], compress=True)
+        write_dataset(g, "gyro", self.gyro, UNITS["gyro"], compress=True)
+        if not write_counts(g, "accel", self.accel, float(self.spec.accel_resolution), UNITS["accel"]):
+            write_dataset(g, "accel", self.accel, UNITS["accel"], compress=True)
 
 
 @dataclass
@@ -234,20 +255,22 @@ class GnssLog(_SensorGroup):
     info: dict = field(default_factory=dict)
 
     @classmethod
-    def read(cls, path: Path, g: h5py.Group) -> GnssLog:
-        """Read and check ``/gnss``: one length for every column, time sorted, the spec complete."""
-        t = _read_time(path, g, "gnss")
+    def read(cls, path: Path, g: h5py.Group, window: tuple[float, float] | None = None) -> GnssLog:
+        """Read and check ``/gnss`` (the rows in ``window`` only, when given): one length for every column,
+        time sorted, the spec complete."""
+        rows = time_rows(g["t"], window)
+        t = _read_time(path, g, "gnss", rows)
         m1 = lambda s: s == (len(t),)  # noqa: E731
         attrs = read_attrs(g)
         return cls(
             t=t,
-            prn=read_array(path, g, "prn", m1, f"({len(t)},)").astype(np.int64),
-            pseudorange=read_array(path, g, "pseudorange", m1, f"({len(t)},)"),
-            pseudorange_rate=read_array(path, g, "pseudorange_rate", m1, f"({len(t)},)"),
+            prn=read_array(path, g, "prn", m1, f"({len(t)},)", rows=rows).astype(np.int64),
+            pseudorange=read_array(path, g, "pseudorange", m1, f"({len(t)},)", rows=rows),
+            pseudorange_rate=read_array(path, g, "pseudorange_rate", m1, f"({len(t)},)", rows=rows),
             spec=_spec_from_attrs(GnssSpec, path, "gnss", attrs),
             sat_pos_eci=read_array(path, g, "sat_pos_eci", lambda s: s == (len(t), 3), f"({len(t)}, 3)",
-                                   required=False),
-            sat_clock=read_array(path, g, "sat_clock", m1, f"({len(t)},)", required=False),
+                                   required=False, rows=rows),
+            sat_clock=read_array(path, g, "sat_clock", m1, f"({len(t)},)", required=False, rows=rows),
             info=_info(attrs, GnssSpec),
         )
 
@@ -256,7 +279,7 @@ class GnssLog(_SensorGroup):
         for name in ("t", "prn", "pseudorange", "pseudorange_rate", "sat_pos_eci", "sat_clock"):
             value = getattr(self, name)
             if value is not None:
-                write_dataset(g, name, value, UNITS[name])
+                write_dataset(g, name, value, UNITS[name], compress=True)
 
 
 OBS_UNITS = {"C": "m", "P": "m", "L": "cycles", "D": "Hz", "S": "dB-Hz"}
@@ -302,9 +325,11 @@ class ObsLog(_SensorGroup):
         return self.system == ord("G")
 
     @classmethod
-    def read(cls, path: Path, g: h5py.Group) -> ObsLog:
-        """Read and check ``/obs``: one length for every column, time sorted, known attitude model and tags."""
-        t = _read_time(path, g, "obs")
+    def read(cls, path: Path, g: h5py.Group, window: tuple[float, float] | None = None) -> ObsLog:
+        """Read and check ``/obs`` (the rows in ``window`` only, when given): one length for every column,
+        time sorted, known attitude model and tags."""
+        rows = time_rows(g["t"], window) if "t" in g else None
+        t = _read_time(path, g, "obs", rows)
         shape = (len(t),)
         m1 = lambda s: s == shape  # noqa: E731
         attrs = read_attrs(g)
@@ -314,11 +339,12 @@ class ObsLog(_SensorGroup):
             if sub in g:
                 for code in g[sub]:
                     # an observation absent from the file is NaN (values); flags are always finite
-                    columns[sub][code] = read_array(path, g[sub], code, m1, str(shape), finite=sub != "values")
+                    columns[sub][code] = read_array(path, g[sub], code, m1, str(shape), finite=sub != "values",
+                                                    rows=rows)
         try:
-            return cls(t=t, t_tag=read_array(path, g, "t_tag", m1, str(shape)),
-                       system=read_array(path, g, "system", m1, str(shape)).astype(np.uint8),
-                       prn=read_array(path, g, "prn", m1, str(shape)).astype(np.int64),
+            return cls(t=t, t_tag=read_array(path, g, "t_tag", m1, str(shape), rows=rows),
+                       system=read_array(path, g, "system", m1, str(shape), rows=rows).astype(np.uint8),
+                       prn=read_array(path, g, "prn", m1, str(shape), rows=rows).astype(np.int64),
                        values={k: v.astype(float) for k, v in columns["values"].items()},
                        lli={k: v.astype(np.int8) for k, v in columns["lli"].items()},
                        ssi={k: v.astype(np.int8) for k, v in columns["ssi"].items()},
@@ -330,19 +356,19 @@ class ObsLog(_SensorGroup):
 
     def write(self, g: h5py.Group) -> None:
         write_attrs(g, self.file_attrs())
-        write_dataset(g, "t", self.t, "s")
-        write_dataset(g, "t_tag", self.t_tag, "s")
-        write_dataset(g, "system", self.system.astype(np.uint8), "ASCII")
-        write_dataset(g, "prn", self.prn.astype(np.int16), "1")
+        write_dataset(g, "t", self.t, "s", compress=True)
+        write_dataset(g, "t_tag", self.t_tag, "s", compress=True)
+        write_dataset(g, "system", self.system.astype(np.uint8), "ASCII", compress=True)
+        write_dataset(g, "prn", self.prn.astype(np.int16), "1", compress=True)
         for sub, table in (("values", self.values), ("lli", self.lli), ("ssi", self.ssi)):
             sg = g.create_group(sub)
             for code, column in table.items():
-                write_dataset(sg, code, column, obs_units(code) if sub == "values" else "1")
+                write_dataset(sg, code, column, obs_units(code) if sub == "values" else "1", compress=True)
 
 
-def _read_time(path: Path, g: h5py.Group, group: str) -> np.ndarray:
-    """A group's ``t`` (1-D, finite, sorted in time)."""
-    t = read_array(path, g, "t", _col, "(N,)")
+def _read_time(path: Path, g: h5py.Group, group: str, rows: slice | None = None) -> np.ndarray:
+    """A group's ``t`` (1-D, finite, sorted in time; ``rows`` of it only, when given)."""
+    t = read_array(path, g, "t", _col, "(N,)", rows=rows)
     _check_times(path, group, t)
     return t
 
@@ -370,22 +396,25 @@ class StarLog(_SensorGroup):
     info: dict = field(default_factory=dict)
 
     @classmethod
-    def read(cls, path: Path, g: h5py.Group) -> StarLog:
-        """Read and check ``/star``: shapes, time sorted, covariances positive definite, the spec complete."""
-        t = _read_time(path, g, "star")
-        cov = read_array(path, g, "cov", lambda s: s == (len(t), 3, 3), f"({len(t)}, 3, 3)", required=False)
+    def read(cls, path: Path, g: h5py.Group, window: tuple[float, float] | None = None) -> StarLog:
+        """Read and check ``/star`` (the frames in ``window`` only, when given): shapes, time sorted,
+        covariances positive definite, the spec complete."""
+        rows = time_rows(g["t"], window) if "t" in g else None
+        t = _read_time(path, g, "star", rows)
+        cov = read_array(path, g, "cov", lambda s: s == (len(t), 3, 3), f"({len(t)}, 3, 3)", required=False,
+                         rows=rows)
         if cov is not None:
             cov = _checked_covariances(path, "/star/cov", cov)
         attrs = read_attrs(g)
-        return cls(t=t, q_ib=read_array(path, g, "q_ib", lambda s: s == (len(t), 4), f"({len(t)}, 4)"),
+        return cls(t=t, q_ib=read_array(path, g, "q_ib", lambda s: s == (len(t), 4), f"({len(t)}, 4)", rows=rows),
                    spec=_spec_from_attrs(StarSpec, path, "star", attrs), cov=cov, info=_info(attrs, StarSpec))
 
     def write(self, g: h5py.Group) -> None:
         write_attrs(g, self.file_attrs())
-        write_dataset(g, "t", self.t, "s")
-        write_dataset(g, "q_ib", self.q_ib, "1")
+        write_dataset(g, "t", self.t, "s", compress=True)
+        write_dataset(g, "q_ib", self.q_ib, "1", compress=True)
         if self.cov is not None:
-            write_dataset(g, "cov", self.cov, "rad^2")
+            write_dataset(g, "cov", self.cov, "rad^2", compress=True)
 
 
 @dataclass
@@ -448,7 +477,7 @@ class StarVectorLog:
 
     def write(self, g: h5py.Group) -> None:
         for name in ("t", "frame", "body", "catalog", "sigma", "hip"):
-            write_dataset(g, name, getattr(self, name), UNITS.get(name, "1"))
+            write_dataset(g, name, getattr(self, name), UNITS.get(name, "1"), compress=True)
 
 
 def _info(attrs: dict, spec_cls) -> dict:
@@ -579,16 +608,16 @@ def write_runlog(path: str | os.PathLike, log: RunLog) -> Path:
             log.star_vectors.write(h5.create_group("star_vectors"))
         if log.truth is not None:
             g = h5.create_group("truth")
-            write_dataset(g, "t", log.truth.t, "s")
+            write_dataset(g, "t", log.truth.t, "s", compress=True)
             for name in _TRUTH_FIELDS:
-                write_dataset(g, name, getattr(log.truth, name), UNITS[name])
+                write_dataset(g, name, getattr(log.truth, name), UNITS[name], compress=True)
             for name, value in log.truth.extra.items():
                 if isinstance(value, dict):
                     sub = g.create_group(name)
                     for column, data in value.items():
-                        write_dataset(sub, column, data, _extra_units(column))
+                        write_dataset(sub, column, data, _extra_units(column), compress=True)
                 else:
-                    write_dataset(g, name, value, _extra_units(name))
+                    write_dataset(g, name, value, _extra_units(name), compress=True)
     return path
 
 
@@ -598,8 +627,14 @@ def _check_times(path: Path, group: str, t: np.ndarray) -> None:
         raise FgnavInputError(f"{path}: dataset '/{group}/t' is not sorted in time (row {k + 1}: {t[k + 1]!r})")
 
 
-def read_runlog(path: str | os.PathLike, load_truth: bool = True) -> RunLog:
-    """Read and check a run log; raises FgnavInputError naming the file and dataset on any defect."""
+def read_runlog(path: str | os.PathLike, load_truth: bool = True,
+                window: tuple[float, float] | None = None) -> RunLog:
+    """Read and check a run log; raises FgnavInputError naming the file and dataset on any defect.
+
+    ``window`` (t0, t1) s: only the rows of the time series (``/imu``, ``/gnss``, ``/obs``, ``/star``,
+    ``/star_vectors``, ``/truth``) with t0 <= t < t1 are read from the file (:func:`fgnav.h5io.time_rows`);
+    tables without time (ephemeris, products, ``/initial``) whole, and the truth's per-row extras are left out.
+    Estimators that stream a long log read it window by window (:func:`log_span`)."""
     path = Path(path)
     with open_checked(path, FORMAT, (VERSION,)) as h5:
         attrs = read_attrs(h5)
@@ -622,13 +657,13 @@ def read_runlog(path: str | os.PathLike, load_truth: bool = True) -> RunLog:
         log = RunLog(epoch_gps_s=epoch, initial=InitialState(**values), attrs=attrs, path=path)
 
         if "imu" in h5:
-            log.imu = ImuLog.read(path, h5["imu"])
+            log.imu = ImuLog.read(path, h5["imu"], window)
         if "obs" in h5:
-            log.obs = ObsLog.read(path, h5["obs"])
+            log.obs = ObsLog.read(path, h5["obs"], window)
         if "gnss" in h5:
             g = h5["gnss"]
             if "t" in g:
-                log.gnss = GnssLog.read(path, g)
+                log.gnss = GnssLog.read(path, g, window)
             if "ephemeris" in g:
                 log.ephemeris = {k: v[()] for k, v in g["ephemeris"].items()}
                 log.ephemeris_attrs = read_attrs(g["ephemeris"])
@@ -639,25 +674,39 @@ def read_runlog(path: str | os.PathLike, load_truth: bool = True) -> RunLog:
             if "clock" in g:
                 log.clock_tables = {k: v[()] for k, v in g["clock"].items()}
         if "star" in h5:
-            log.star = StarLog.read(path, h5["star"])
+            log.star = StarLog.read(path, h5["star"], window)
         if "star_vectors" in h5:
-            log.star_vectors = StarVectorLog.from_arrays(path, {k: v[()] for k, v in h5["star_vectors"].items()})
+            g = h5["star_vectors"]
+            rows = time_rows(g["t"], window) if "t" in g else slice(None)
+            log.star_vectors = StarVectorLog.from_arrays(path, {k: v[rows] for k, v in g.items()})
         if load_truth and "truth" in h5:
             g = h5["truth"]
-            t = read_array(path, g, "t", _col, "(N,)")
+            rows = time_rows(g["t"], window) if "t" in g else None
+            t = read_array(path, g, "t", _col, "(N,)", rows=rows)
             fields = {"t": t}
             for name in _TRUTH_FIELDS:
                 width = {"q_ib": 4, "clock_bias": 0, "clock_drift": 0}.get(name, 3)
                 shape = (len(t),) if width == 0 else (len(t), width)
-                fields[name] = read_array(path, g, name, lambda s, shape=shape: s == shape, str(shape))
+                fields[name] = read_array(path, g, name, lambda s, shape=shape: s == shape, str(shape), rows=rows)
             extra = {}
             for name in g:
-                if name == "t" or name in _TRUTH_FIELDS:
+                if name == "t" or name in _TRUTH_FIELDS or window is not None:
                     continue
                 item = g[name]
                 extra[name] = ({k: v[()] for k, v in item.items()} if isinstance(item, h5py.Group) else item[()])
             log.truth = Truth(**fields, extra=extra)
     return log
+
+
+def log_span(path: str | os.PathLike) -> tuple[float, float]:
+    """First and last time of the run log's time series (``/imu``, else ``/gnss``, ``/obs``, ``/star``), read from
+    the file without loading the series: the span a windowed reader walks."""
+    with open_checked(Path(path), FORMAT, (VERSION,)) as h5:
+        for group in ("imu", "gnss", "obs", "star"):
+            if group in h5 and "t" in h5[group] and len(h5[group]["t"]):
+                t = h5[group]["t"]
+                return float(t[0]), float(t[-1])
+    raise FgnavInputError(f"{path}: no time series (/imu, /gnss, /obs or /star) to read")
 
 
 def has_group(path: str | os.PathLike, group: str) -> bool:

@@ -13,7 +13,7 @@ the phase's arcs, slips and wind-up go to ``/truth``), outages (rows removed), t
 estimate.
 
 Sensors are switched off by leaving their table out or ``enabled = false``. With an IMU the truth is
-sampled at the IMU rate; without one (a free-flying GPS-only satellite) at ``[run].truth_rate_hz``. The
+sampled at the IMU rate (or every ``[run].truth_step_s``); without one (a free-flying GPS-only satellite) at ``[run].truth_rate_hz``. The
 run log gets ``/gnss`` (single-frequency pseudoranges) when the IMU estimators need it (an IMU, or no
 observation records) and ``/obs`` with ``/gnss/products`` (zero antenna offsets, the drawn P1-C1 biases,
 the P1-P2 biases of the broadcast T_GD) when ``[gnss.observations]`` is on. The simulated attitude is the
@@ -250,10 +250,11 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     initial = _initial_estimate(sc, orbit, q_ib, clock_bias, clock_drift,
                                 np.random.default_rng(streams[_STREAM_INITIAL]))
     zeros = np.zeros((len(t_imu), 3))
-    truth = Truth(t=t_imu, r_eci=orbit.r_eci, v_eci=orbit.v_eci, q_ib=q_ib, w_ib_b=w_ib_b,
-                  gyro_bias=zeros if imu is None else imu.gyro_bias,
-                  accel_bias=zeros if imu is None else imu.accel_bias, clock_bias=clock_bias,
-                  clock_drift=clock_drift, extra={**(phase_truth or {}), **faults.truth_tables(sc.faults, fault_rows),
+    every = _truth_rows(sc, imu_rate, len(t_imu))
+    truth = Truth(t=t_imu[every], r_eci=orbit.r_eci[every], v_eci=orbit.v_eci[every], q_ib=q_ib[every],
+                  w_ib_b=w_ib_b[every], gyro_bias=(zeros if imu is None else imu.gyro_bias)[every],
+                  accel_bias=(zeros if imu is None else imu.accel_bias)[every], clock_bias=clock_bias[every],
+                  clock_drift=clock_drift[every], extra={**(phase_truth or {}), **faults.truth_tables(sc.faults, fault_rows),
                                                   **burn_truth, **(slew_truth or {}), **_imu_calibration_truth(imu)})
     imu_log = None
     if imu is not None:
@@ -278,6 +279,22 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
         wall_time_s=time.perf_counter() - t0, stage_times_s=stage)
     bar.close()
     return log, summary
+
+
+def _truth_rows(sc: Scenario, grid_rate_hz: float, n: int) -> slice:
+    """The samples of the simulation grid written as truth: all, or every ``[run].truth_step_s`` (a whole number
+    of grid steps, else an error naming the key), always including the last."""
+    step = sc.run.truth_step_s
+    if not step > 0 or not sc.imu.enabled:
+        return slice(None)
+    m = int(round(step * grid_rate_hz))
+    if m < 1 or abs(m / grid_rate_hz - step) > 1e-9 * max(step, 1.0):
+        raise FgnavInputError(f"{sc.path}: [run].truth_step_s = {step!r}: must be a whole number of IMU steps "
+                              f"(1/{grid_rate_hz:g} s)")
+    if (n - 1) % m:
+        raise FgnavInputError(f"{sc.path}: [run].truth_step_s = {step!r}: must divide [run].duration_s = "
+                              f"{sc.run.duration_s!r}")
+    return slice(None, None, m)
 
 
 def _burns(sc: Scenario, rng: np.random.Generator):

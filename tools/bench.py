@@ -1,7 +1,12 @@
 """Benchmark: time and peak memory of simulation, every estimator and the star-image pipeline on the 6000 s
-paper scenario, and the real-data path on the GRACE-B day (JSON out).
+paper scenario, and the real-data path on the GRACE-B day (JSON out), beside the native GTSAM anchor
+``../shared/bench/native_chain.py`` run before and after them (ratios in ``anchor_ratios``).
 
 Usage: python tools/bench.py [-o bench.json] [--parts simulate,ekf,ekf-rts,batch,isam2,fixedlag,star,grace]
+       python tools/bench.py --durations 1500,6000,24000 [--parts ...] [-o scaling.json]
+
+``--durations``: the package parts at each run length (the paper scenario with ``run.duration_s`` set), and the
+fit of their time and peak memory as a power of the duration (``fit``).
 """
 
 import argparse
@@ -9,17 +14,26 @@ import json
 import sys
 from pathlib import Path
 
-from fgnav.benchmark import PARTS, run_benchmarks
+from fgnav.benchmark import PARTS, run_benchmarks, run_scaling
 
-EXTRA_PARTS = {"star": [sys.executable, str(Path(__file__).resolve().parent / "bench_star.py")],
-               "grace": [sys.executable, str(Path(__file__).resolve().parent / "bench_grace.py")]}
+TOOLS = Path(__file__).resolve().parent
+EXTRA_PARTS = {"star": [sys.executable, str(TOOLS / "bench_star.py")],
+               "grace": [sys.executable, str(TOOLS / "bench_grace.py")]}
+ANCHOR = TOOLS.parents[1] / "shared" / "bench" / "native_chain.py"
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("-o", "--output", default="bench.json")
-    p.add_argument("--parts", default=",".join((*PARTS, *EXTRA_PARTS)))
+    p.add_argument("--parts", default=None, help="comma list (default: all)")
+    p.add_argument("--durations", default=None, help="comma list of run lengths in seconds")
+    p.add_argument("--no-anchor", action="store_true", help="skip the native GTSAM anchor")
     args = p.parse_args()
-    parts = args.parts.split(",")
-    result = run_benchmarks([x for x in parts if x not in EXTRA_PARTS], args.output,
-                            extra_parts={k: v for k, v in EXTRA_PARTS.items() if k in parts})
+    anchor = None if args.no_anchor or not ANCHOR.is_file() else [sys.executable, str(ANCHOR)]
+    if args.durations:
+        parts = args.parts.split(",") if args.parts else list(PARTS)
+        result = run_scaling([float(d) for d in args.durations.split(",")], parts, args.output, anchor=anchor)
+    else:
+        parts = args.parts.split(",") if args.parts else [*PARTS, *EXTRA_PARTS]
+        result = run_benchmarks([x for x in parts if x not in EXTRA_PARTS], args.output,
+                                extra_parts={k: v for k, v in EXTRA_PARTS.items() if k in parts}, anchor=anchor)
     print(json.dumps(result, indent=2))
