@@ -33,7 +33,8 @@ CHUNK_BYTES = 1 << 18
 
 def storage_options(value: np.ndarray) -> dict:
     """Chunking and compression of one dataset: small ones contiguous; larger ones in chunks of at most
-    :data:`CHUNK_BYTES` of whole rows (a power of two of them), compressed by Blosc (LZ4 with bit shuffle, ~0.5 GB/s each way on one core).
+    :data:`CHUNK_BYTES` of whole rows (a power of two of them), compressed by Blosc (LZ4 with bit shuffle,
+    ~0.5 GB/s each way on one core).
 
     What it pays, measured on the 1500 s paper run log: time columns and integer columns shrink to 3-6 %, noisy
     float64 samples to 68-88 % (their mantissas are noise), smooth truth columns to 53-72 %. Lossless: every

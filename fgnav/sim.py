@@ -12,15 +12,14 @@ by the scenario's [[fault]] tables of that sensor (:mod:`fgnav.faults`), GNSS ob
 the phase's arcs, slips and wind-up go to ``/truth``), outages (rows removed), the navigation system's initial
 estimate.
 
-Sensors are switched off by leaving their table out or ``enabled = false``. With an IMU the truth is
-sampled at the IMU rate (or every ``[run].truth_step_s``); without one (a free-flying GPS-only satellite) at ``[run].truth_rate_hz``. The
-run log gets ``/gnss`` (single-frequency pseudoranges) when the IMU estimators need it (an IMU, or no
-observation records) and ``/obs`` with ``/gnss/products`` (zero antenna offsets, the drawn P1-C1 biases,
-the P1-P2 biases of the broadcast T_GD) when ``[gnss.observations]`` is on. The simulated attitude is the
-LVLH hold (body z nadir, y against the orbit normal) plus the scenario's fixed offset by default: ``/obs`` names
-it ``attitude_model = "lvlh"`` (exact when ``[attitude].offset_rpy_deg`` is zero and nothing slews). Burns and
-slews are written to ``/truth/burns`` (start_s, end_s, delta_v_mps) and ``/truth/slews`` (start_s, end_s,
-angle_rad).
+Sensors are switched off by leaving their table out or ``enabled = false``. With an IMU the truth is sampled at the
+IMU rate (or every ``[run].truth_step_s``); without one (a free-flying GPS-only satellite) at
+``[run].truth_rate_hz``. The run log gets ``/gnss`` (single-frequency pseudoranges) when the IMU estimators need it
+(an IMU, or no observation records) and ``/obs`` with ``/gnss/products`` (zero antenna offsets, the drawn P1-C1
+biases, the P1-P2 biases of the broadcast T_GD) when ``[gnss.observations]`` is on. The simulated attitude is the
+LVLH hold (body z nadir, y against the orbit normal) plus the scenario's fixed offset by default: ``/obs`` names it
+``attitude_model = "lvlh"`` (exact when ``[attitude].offset_rpy_deg`` is zero and nothing slews). Burns and slews
+are written to ``/truth/burns`` (start_s, end_s, delta_v_mps) and ``/truth/slews`` (start_s, end_s, angle_rad).
 """
 
 from __future__ import annotations
@@ -254,8 +253,9 @@ def build_runlog(sc: Scenario, seed: int | None = None, progress: bool = False) 
     truth = Truth(t=t_imu[every], r_eci=orbit.r_eci[every], v_eci=orbit.v_eci[every], q_ib=q_ib[every],
                   w_ib_b=w_ib_b[every], gyro_bias=(zeros if imu is None else imu.gyro_bias)[every],
                   accel_bias=(zeros if imu is None else imu.accel_bias)[every], clock_bias=clock_bias[every],
-                  clock_drift=clock_drift[every], extra={**(phase_truth or {}), **faults.truth_tables(sc.faults, fault_rows),
-                                                  **burn_truth, **(slew_truth or {}), **_imu_calibration_truth(imu)})
+                  clock_drift=clock_drift[every],
+                  extra={**(phase_truth or {}), **faults.truth_tables(sc.faults, fault_rows), **burn_truth,
+                         **(slew_truth or {}), **_imu_calibration_truth(imu)})
     imu_log = None
     if imu is not None:
         imu_spec_log = runlog.ImuSpec(

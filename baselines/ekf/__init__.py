@@ -31,6 +31,7 @@ from fgnav.baselines.ekf.model import (
 )
 from fgnav.baselines.ekf.observers import LiveView, covariance_health
 from fgnav.baselines.ekf.rts import rts_smooth
+from fgnav.baselines.ekf.stream import needs_streaming, stream_filter
 from fgnav.estimate import Estimate
 from fgnav.runlog import RunLog, read_runlog
 
@@ -107,6 +108,11 @@ def _smoothed_states(states: dict, s_out: np.ndarray) -> dict:
     return states_s
 
 
+def _streamed_options(path, opts: EkfOptions) -> EkfOptions:
+    """The options with the derived empirical accelerations of the log at ``path`` (read: its initial state)."""
+    return with_empirical_accel(opts, read_runlog(path, load_truth=False, window=(-np.inf, -np.inf)))
+
+
 def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None = None, *, rts: bool = False,
             progress: bool = False, live=None, method: str = "ekf", clock_jumps=None) -> dict[str, Estimate]:
     """Run the EKF (and with ``rts=True`` its RTS smoother) on a run log; outputs every ``output_step_s``.
@@ -141,10 +147,16 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     view = LiveView(live) if live is not None else None
     start = time.perf_counter()
     try:
-        log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
-        opts = with_empirical_accel(opts, log)
-        hist = run_filter(log, opts, progress=progress, observers=(view,) if view is not None else (),
-                          clock_jumps=clock_jumps)
+        if not isinstance(log_or_path, RunLog) and not rts and needs_streaming(log_or_path, opts.stream_window_s):
+            hist, epoch_gps_s = stream_filter(log_or_path, opts, opts.stream_window_s, clock_jumps,
+                                              observers=(view,) if view is not None else (), progress=progress)
+            opts = _streamed_options(log_or_path, opts)
+        else:
+            log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
+            epoch_gps_s = log.epoch_gps_s
+            opts = with_empirical_accel(opts, log)
+            hist = run_filter(log, opts, progress=progress, observers=(view,) if view is not None else (),
+                              clock_jumps=clock_jumps)
     finally:
         if view is not None:
             view.close()
@@ -175,7 +187,7 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
               "cb": hist.cb[sel], "cd": hist.cd[sel]}
     path = str(log_or_path if not isinstance(log_or_path, RunLog) else log_or_path.path)
     rts_name = f"{method}-rts"
-    ekf = _estimate(method, hist, sel, states, P_out, log.epoch_gps_s, path, t_filter, opts.store_cov,
+    ekf = _estimate(method, hist, sel, states, P_out, epoch_gps_s, path, t_filter, opts.store_cov,
                     {**attrs, **_calibration_attrs(hist, -1, np.zeros(hist.dx.shape[1]), hist.P_post[-1])},
                     monitor)
     if not rts:
@@ -188,7 +200,7 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     monitor_s = dict(monitor)
     monitor_s.update({"cov_min_eig": min_eig_s, "cov_condition": cond_s,
                       "cov_asymmetry": np.zeros(len(sel))})
-    smoothed = _estimate(rts_name, hist, sel, states_s, Ps_out, log.epoch_gps_s, path,
+    smoothed = _estimate(rts_name, hist, sel, states_s, Ps_out, epoch_gps_s, path,
                          time.perf_counter() - start, opts.store_cov,
                          {**attrs, **_calibration_attrs(hist, 0, s[0], Ps[0])}, monitor_s)
     return {method: ekf, rts_name: smoothed}

@@ -124,6 +124,13 @@ class ErrorStateEkf:
         self.asymmetry = 0.0
         self._corrected = False
 
+    def rebase(self, t_imu: np.ndarray, gyro: np.ndarray, accel: np.ndarray, k: int) -> None:
+        """Continue on another window of the IMU samples (a long log read in windows): the filter's current
+        sample is ``k`` of the new arrays (the same time and sample as before)."""
+        if abs(t_imu[k] - self.t) > 1e-6 * self.dt or not np.array_equal(gyro[k], self.gyro[self.k]):
+            raise ValueError(f"IMU window starts its sample {k} at t = {t_imu[k]!r} s, the filter is at {self.t!r} s")
+        self.t_imu, self.gyro, self.accel, self.k = t_imu, gyro, accel, k
+
     @property
     def w_now(self) -> np.ndarray:
         """Bias-corrected (and, with the calibration states, calibration-corrected) body rate at the epoch (rad/s)."""

@@ -67,6 +67,9 @@ class EkfOptions:
     ``empirical_accel_sigma`` (m/s^2 per J2000 axis; 0: the paper's 17 states) and ``empirical_accel_tau_s`` (s):
     the Gauss-Markov empirical accelerations standing for the field beyond the filter's ``gravity_degree``;
     unset (None), each is derived from the run's initial state (:func:`with_empirical_accel`).
+    ``stream_window_s``: a run log file longer than this (s) is read and filtered window by window of this length
+    (:mod:`fgnav.baselines.ekf.stream`: memory bounded by the window; 0: always whole); the RTS smoother reads
+    the log whole.
     ``imu_despike_sigma``: replace single-sample IMU spikes larger than this many noise sigmas against both
     neighbours (:mod:`fgnav.imu_spikes`; 0: off).
 
@@ -103,6 +106,7 @@ class EkfOptions:
     star_lockout_reset_s: float = 0.0
     gyro_scale_sigma: float = 0.0
     gyro_misalignment_sigma: float = 0.0
+    stream_window_s: float = 7200.0
 
     @property
     def block_gnss(self) -> bool:
@@ -283,12 +287,20 @@ class _RunMeasurements:
             return "quaternion_cov" if self.star_cov is not None else "quaternion"
         return "none"
 
-    def schedule(self, t_imu: np.ndarray, dt: float) -> EpochSchedule:
+    def schedule(self, t_imu: np.ndarray, dt: float, k_offset: int = 0) -> EpochSchedule:
         none = np.zeros(0)
         return schedule_epochs(t_imu, dt, self.gnss.t_unique if self.gnss is not None else none,
                                self.star.t if self.star is not None else none,
                                self.vector_t if self.vectors is not None else none,
-                               self.options.output_step_s, self.options.cov_step_s)
+                               self.options.output_step_s, self.options.cov_step_s, k_offset)
+
+    def carry_over(self, previous: _RunMeasurements) -> None:
+        """Continue the online state of the previous window's measurements: the last GNSS time (the clock-jump
+        gap test), the star-lockout clock, and the jumps and resets applied so far."""
+        self._last_gnss_t = previous._last_gnss_t
+        self._star_gated_since = previous._star_gated_since
+        self.applied_jumps = previous.applied_jumps
+        self.star_resets = previous.star_resets
 
     def records(self, ekf: ErrorStateEkf, schedule: EpochSchedule, gates: dict[int, float]):
         """Update the filter with the measurements of its current epoch in update order (GNSS, star, star
@@ -359,35 +371,64 @@ def _imu_grid(log) -> float:
     return dt
 
 
-def run_filter(log, options: EkfOptions, progress: bool = False,
-               observers: tuple[FilterObserver, ...] = (), clock_jumps=None) -> FilterHistory:
-    """Run the EKF over a read run log (:class:`fgnav.runlog.RunLog`); returns the epoch history.
+class FilterLoop:
+    """The filter over a run, window by window (one window: the whole log, :func:`run_filter`).
 
-    ``observers`` see every measurement and epoch (e.g. :class:`fgnav.baselines.ekf.observers.LiveView`); the
-    caller closes them. ``clock_jumps``: receiver clock jumps to apply (``t``, ``size_m``, as
-    :class:`fgnav.gnss.clock_jumps.ClockJumps`) instead of those detected with ``options.clock_jumps``."""
-    from fgnav.gravity import EstimatorGravity
+    A window is a run log read for [t_a, t_b) (``fgnav.runlog.read_runlog(..., window=...)``) whose IMU samples
+    start at or before the filter's current sample; :meth:`run_window` runs the epochs of the run's schedule
+    with IMU index in [first, stop) of that window and the measurements mapped to them. What the filter carries
+    between windows (state, covariance, the online clock-jump, star-lockout and GNSS-gap state) stays in this
+    object, so a run in windows follows the same epochs, measurements and arithmetic as the whole run (the
+    light-time blocks of ``light_time_block_s`` restart at a window's first GNSS epoch: < 1e-5 m)."""
 
-    dt = _imu_grid(log)
-    imu = log.imu
-    options = with_empirical_accel(options, log)
-    noise = model.noise_psd(imu.spec, log.gnss.spec if log.gnss is not None else None, dt, options.gravity_psd,
-                            options.empirical_accel_sigma, options.empirical_accel_tau_s,
-                            options.gyro_scale_sigma, options.gyro_misalignment_sigma)
-    gyro, accel = imu.gyro, imu.accel
-    if options.imu_despike_sigma > 0:
-        gyro = despike(gyro, imu.spec.gyro_noise_sigma, options.imu_despike_sigma)[0]
-        accel = despike(accel, imu.spec.accel_noise_sigma, options.imu_despike_sigma, imu.spec.accel_resolution)[0]
-    ekf = ErrorStateEkf(log.initial, imu.t, gyro, accel, dt,
-                        EstimatorGravity(log.epoch_gps_s, degree=options.gravity_degree), noise)
-    meas = _RunMeasurements(log, options, imu.t, clock_jumps)
-    schedule = meas.schedule(imu.t, dt)
-    gates = {dof: float(chi2.ppf(options.gate_probability, dof)) for dof in (1, 2, 3)}
-    history, monitor = HistoryRecorder(imu.t, schedule.k, noise), MonitorArrays(meas.kinds)
-    bar = ProgressBar(imu.t[0], imu.t[-1], len(schedule.k)) if progress else FilterObserver()
-    watchers = (history, monitor, bar, *observers)
-    try:
-        for e, k in enumerate(schedule.k):
+    def __init__(self, log, options: EkfOptions, clock_jumps=None, observers: tuple[FilterObserver, ...] = ()):
+        from fgnav.gravity import EstimatorGravity
+
+        self.dt = _imu_grid(log)
+        imu = log.imu
+        self.options = options = with_empirical_accel(options, log)
+        self.noise = model.noise_psd(imu.spec, log.gnss.spec if log.gnss is not None else None, self.dt,
+                                     options.gravity_psd, options.empirical_accel_sigma, options.empirical_accel_tau_s,
+                                     options.gyro_scale_sigma, options.gyro_misalignment_sigma)
+        self.gravity = EstimatorGravity(log.epoch_gps_s, degree=options.gravity_degree)
+        self.gates = {dof: float(chi2.ppf(options.gate_probability, dof)) for dof in (1, 2, 3)}
+        self.clock_jumps = clock_jumps
+        self.observers = observers
+        self.ekf: ErrorStateEkf | None = None
+        self.meas: _RunMeasurements | None = None
+        self.counts: dict[str, int] = {}
+
+    def _imu(self, imu) -> tuple[np.ndarray, np.ndarray]:
+        gyro, accel, opts = imu.gyro, imu.accel, self.options
+        if opts.imu_despike_sigma > 0:
+            gyro = despike(gyro, imu.spec.gyro_noise_sigma, opts.imu_despike_sigma)[0]
+            accel = despike(accel, imu.spec.accel_noise_sigma, opts.imu_despike_sigma, imu.spec.accel_resolution)[0]
+        return gyro, accel
+
+    def run_window(self, log, first: int = 0, stop: int | None = None, k_offset: int = 0, imu_from: int = 0,
+                   bar: FilterObserver | None = None) -> tuple[FilterHistory, MonitorArrays]:
+        """Run the epochs with IMU index in [first, stop) of the window's samples (``stop`` None: through the last
+        sample). The window's samples are ``log.imu``'s from ``imu_from`` on (the samples before it only serve
+        the despiking of the first ones); ``k_offset`` is the run's index of sample ``imu_from``. After the first
+        window, the samples must start at the filter's current sample."""
+        imu = log.imu
+        gyro, accel = self._imu(imu)
+        t_imu, gyro, accel = imu.t[imu_from:], gyro[imu_from:], accel[imu_from:]
+        stop = len(t_imu) if stop is None else stop
+        if self.ekf is None:
+            self.ekf = ErrorStateEkf(log.initial, t_imu, gyro, accel, self.dt, self.gravity, self.noise)
+        else:
+            self.ekf.rebase(t_imu, gyro, accel, 0)
+        meas = _RunMeasurements(log, self.options, t_imu, self.clock_jumps)
+        if self.meas is not None:
+            meas.carry_over(self.meas)
+        self.meas = meas
+        schedule = meas.schedule(t_imu, self.dt, k_offset)
+        epochs = schedule.k[(schedule.k >= first) & (schedule.k < stop)]
+        history, monitor = HistoryRecorder(t_imu, epochs, self.noise), MonitorArrays(meas.kinds)
+        watchers = (history, monitor, *((bar,) if bar is not None else ()), *self.observers)
+        ekf, gates = self.ekf, self.gates
+        for e, k in enumerate(epochs):
             ekf.predict(int(k))
             for record in meas.records(ekf, schedule, gates):
                 for w in watchers:
@@ -395,11 +436,35 @@ def run_filter(log, options: EkfOptions, progress: bool = False,
             ekf.feedback()
             for w in watchers:
                 w.on_epoch(e, ekf)
+        hist = history.history
+        for key, value in monitor.counts.items():
+            self.counts[key] = self.counts.get(key, 0) + value
+        hist.counts, hist.monitor, hist.star_coupling = monitor.counts, monitor.arrays(), meas.star_coupling
+        return hist, monitor
+
+    def finish(self, hist: FilterHistory) -> FilterHistory:
+        """``hist`` with the run's counts and its applied clock jumps and star resets (after the last window)."""
+        meas = self.meas
+        hist.counts = dict(self.counts)
+        jumps = np.array(meas.applied_jumps, float).reshape(-1, 2)
+        hist.clock_jump_t, hist.clock_jump_m = jumps[:, 0], jumps[:, 1]
+        hist.star_reset_t = np.asarray(meas.star_resets, float)
+        return hist
+
+
+def run_filter(log, options: EkfOptions, progress: bool = False,
+               observers: tuple[FilterObserver, ...] = (), clock_jumps=None) -> FilterHistory:
+    """Run the EKF over a read run log (:class:`fgnav.runlog.RunLog`); returns the epoch history.
+
+    ``observers`` see every measurement and epoch (e.g. :class:`fgnav.baselines.ekf.observers.LiveView`); the
+    caller closes them. ``clock_jumps``: receiver clock jumps to apply (``t``, ``size_m``, as
+    :class:`fgnav.gnss.clock_jumps.ClockJumps`) instead of those detected with ``options.clock_jumps``."""
+    loop = FilterLoop(log, options, clock_jumps, observers)
+    t = log.imu.t
+    bar = ProgressBar(t[0], t[-1], len(t)) if progress else None
+    try:
+        hist, _ = loop.run_window(log, bar=bar)
     finally:
-        bar.close()
-    hist = history.history
-    hist.counts, hist.monitor, hist.star_coupling = monitor.counts, monitor.arrays(), meas.star_coupling
-    jumps = np.array(meas.applied_jumps, float).reshape(-1, 2)
-    hist.clock_jump_t, hist.clock_jump_m = jumps[:, 0], jumps[:, 1]
-    hist.star_reset_t = np.asarray(meas.star_resets, float)
-    return hist
+        if bar is not None:
+            bar.close()
+    return loop.finish(hist)

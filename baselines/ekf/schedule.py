@@ -41,9 +41,12 @@ def _grouped(k: np.ndarray) -> dict[int, list[int]]:
 
 
 def schedule_epochs(t_imu: np.ndarray, dt: float, gnss_t: np.ndarray, star_t: np.ndarray, vectors_t: np.ndarray,
-                    output_step_s: float, cov_step_s: float) -> EpochSchedule:
+                    output_step_s: float, cov_step_s: float, k_offset: int = 0) -> EpochSchedule:
     """Epochs of a run: IMU times ``t_imu`` (uniform step ``dt``), GNSS receive times, star-tracker frame
-    times and star-direction frame times (each sorted; empty when the sensor is not used)."""
+    times and star-direction frame times (each sorted; empty when the sensor is not used).
+
+    ``k_offset``: the run's index of ``t_imu[0]`` when ``t_imu`` is a window of a longer run (the longest-step
+    epochs stay on the run's grid of ``cov_step_s``; the window's first and last samples are epochs)."""
     n_imu = len(t_imu)
     epochs_k = [np.array([0])]
 
@@ -61,6 +64,6 @@ def schedule_epochs(t_imu: np.ndarray, dt: float, gnss_t: np.ndarray, star_t: np
     k_out, off_out = imu_sample_before(t_imu, t_out, dt)
     epochs_k.append(k_out[(k_out >= 0) & (np.abs(off_out) < 1e-6 * dt)])
     step = max(1, int(round(cov_step_s / dt)))
-    epochs_k.append(np.arange(0, n_imu, step))
+    epochs_k.append(np.arange((-k_offset) % step, n_imu, step))
     epochs_k.append(np.array([n_imu - 1]))
     return EpochSchedule(np.unique(np.concatenate(epochs_k)), _grouped(gnss_k), _grouped(star_k), _grouped(vec_k))
