@@ -628,13 +628,14 @@ def _check_times(path: Path, group: str, t: np.ndarray) -> None:
 
 
 def read_runlog(path: str | os.PathLike, load_truth: bool = True,
-                window: tuple[float, float] | None = None) -> RunLog:
+                window: tuple[float, float] | None = None, imu_samples: bool = True) -> RunLog:
     """Read and check a run log; raises FgnavInputError naming the file and dataset on any defect.
 
     ``window`` (t0, t1) s: only the rows of the time series (``/imu``, ``/gnss``, ``/obs``, ``/star``,
     ``/star_vectors``, ``/truth``) with t0 <= t < t1 are read from the file (:func:`fgnav.h5io.time_rows`);
     tables without time (ephemeris, products, ``/initial``) whole, and the truth's per-row extras are left out.
-    Estimators that stream a long log read it window by window (:func:`log_span`)."""
+    Estimators that stream a long log read it window by window (:func:`log_span`). ``imu_samples=False``: the
+    ``/imu`` record holds its specification and no sample (a reader that takes the samples window by window)."""
     path = Path(path)
     with open_checked(path, FORMAT, (VERSION,)) as h5:
         attrs = read_attrs(h5)
@@ -657,7 +658,7 @@ def read_runlog(path: str | os.PathLike, load_truth: bool = True,
         log = RunLog(epoch_gps_s=epoch, initial=InitialState(**values), attrs=attrs, path=path)
 
         if "imu" in h5:
-            log.imu = ImuLog.read(path, h5["imu"], window)
+            log.imu = ImuLog.read(path, h5["imu"], window if imu_samples else (-np.inf, -np.inf))
         if "obs" in h5:
             log.obs = ObsLog.read(path, h5["obs"], window)
         if "gnss" in h5:

@@ -34,12 +34,32 @@ GNSS_REBUILD_M = 20.0  # receiver motion that rebuilds a GNSS epoch's factors (s
 GNC_OUTER_ITERATION = 1  # outer iteration that runs GNC with robust = "gnc" (see solve_batch)
 
 
-def load_problem(log_or_path, options: SmootherOptions | None = None) -> Problem:
-    """A run log (already read, or a path to read) bound to smoother options (default options if None)."""
-    from fgnav.runlog import read_runlog
+def load_problem(log_or_path, options: SmootherOptions | None = None, stream_window_s: float = 0.0) -> Problem:
+    """A run log (already read, or a path to read) bound to smoother options (default options if None).
 
-    log = read_runlog(log_or_path, load_truth=False) if isinstance(log_or_path, (str, os.PathLike)) else log_or_path
-    return Problem(log, SmootherOptions() if options is None else options)
+    ``stream_window_s`` > 0: a file longer than that keeps its IMU on the file, read window by window
+    (:class:`fgnav.smoother.imu_stream.StreamedImu`, for the incremental smoothers)."""
+    from fgnav.runlog import log_span, read_runlog
+
+    options = SmootherOptions() if options is None else options
+    if not isinstance(log_or_path, (str, os.PathLike)):
+        return Problem(log_or_path, options)
+    if stream_window_s > 0 and has_imu(log_or_path):
+        t0, t1 = log_span(log_or_path)
+        if t1 - t0 > stream_window_s:
+            from fgnav.smoother.imu_stream import StreamedImu
+
+            log = read_runlog(log_or_path, load_truth=False, imu_samples=False)
+            stream = StreamedImu(log_or_path, log.imu.spec, stream_window_s, options.imu_despike_sigma)
+            return Problem(log, options, imu_stream=stream)
+    return Problem(read_runlog(log_or_path, load_truth=False), options)
+
+
+def has_imu(path) -> bool:
+    """The run log at ``path`` has an ``/imu`` group."""
+    from fgnav.runlog import has_group
+
+    return has_group(path, "imu")
 
 
 def lm_params(max_iterations: int = 30) -> gtsam.LevenbergMarquardtParams:

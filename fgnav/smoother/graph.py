@@ -111,24 +111,33 @@ class Problem:
     gravity: object = None
     gnss_model: object = None
     earth: object = None
+    #: the IMU read from the file window by window (:mod:`fgnav.smoother.imu_stream`; ``runlog.imu`` then holds
+    #: the specification only); None: ``runlog.imu`` holds every sample
+    imu_stream: object = None
     t_key: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         log = self.runlog
-        if log.imu is None or len(log.imu.t) < 2:
+        stream = self.imu_stream
+        if log.imu is None or (stream is None and len(log.imu.t) < 2):
             raise FgnavInputError(f"{log.path}: /imu is missing or empty; the smoother needs an IMU")
         self.options = opt = with_gravity_error(self.options, log)
         imu = log.imu
-        self.t_imu = np.asarray(imu.t, dtype=float)
-        self.gyro = np.asarray(imu.gyro, dtype=float)
-        self.accel = np.asarray(imu.accel, dtype=float)
-        if opt.imu_despike_sigma > 0:
-            self.gyro = despike(self.gyro, imu.spec.gyro_noise_sigma, opt.imu_despike_sigma)[0]
-            self.accel = despike(self.accel, imu.spec.accel_noise_sigma, opt.imu_despike_sigma,
-                                 imu.spec.accel_resolution)[0]
-        self.grid = KeyframeGrid.over(self.t_imu, opt.keyframe_interval_s, str(log.path))
+        if stream is None:
+            self.t_imu = np.asarray(imu.t, dtype=float)
+            self.gyro = np.asarray(imu.gyro, dtype=float)
+            self.accel = np.asarray(imu.accel, dtype=float)
+            if opt.imu_despike_sigma > 0:
+                self.gyro = despike(self.gyro, imu.spec.gyro_noise_sigma, opt.imu_despike_sigma)[0]
+                self.accel = despike(self.accel, imu.spec.accel_noise_sigma, opt.imu_despike_sigma,
+                                     imu.spec.accel_resolution)[0]
+            span = self.t_imu
+        else:
+            self.t_imu = None
+            span = np.array([stream.t_first, stream.t_last])
+        self.grid = KeyframeGrid.over(span, opt.keyframe_interval_s, str(log.path))
         self.t_key = self.grid.t
-        self.seg = segment_imu(self.t_imu, self.t_key)
+        self.seg = segment_imu(self.t_imu, self.t_key) if stream is None else None
         spec = imu.spec
         self.noise = ImuNoise.from_sample_sigmas(
             float(spec.gyro_noise_sigma), float(spec.accel_noise_sigma), float(spec.rate_hz),
@@ -164,8 +173,15 @@ class Problem:
             self.rot_itrf_j2000_key = np.asarray(self.gnss_model.earth.r_itrf_to_j2000(self.t_key))
         max_off = opt.star_max_offset_s
         max_off = 0.5 * opt.keyframe_interval_s + 1e-9 if max_off is None else max_off
-        transport = functools.partial(gyro_transport, self.gyro, self.seg, self.t_key,
-                                      np.asarray(log.initial.gyro_bias, dtype=float))
+        bias0 = np.asarray(log.initial.gyro_bias, dtype=float)
+        self._scan = None
+        if stream is None:
+            transport = functools.partial(gyro_transport, self.gyro, self.seg, self.t_key, bias0)
+        else:
+            times = [self.t_key] + [x.t for x in (log.star, log.star_vectors) if x is not None]
+            self._scan = stream.scan(self.t_key, np.unique(np.concatenate(times)), log.initial, self.gravity)
+            transport = functools.partial(self._scan.transport, self.t_key, bias0)
+            self.ensure_imu(0, 1)
         self.star_vectors = associate_star_vectors(
             log.star_vectors, self.grid, max_off, transport, opt.star_gate_probability,
         ) if opt.use_star_vectors else None
@@ -175,6 +191,14 @@ class Problem:
             float(np.max(np.asarray(log.initial.sigma_gyro_bias, dtype=float))))
         self._zero = None
         self._process: dict[float, tuple] = {}  # interval length -> (keys, blocks) of the 0 -> 1 factor
+
+    def ensure_imu(self, k_lo: int, k_hi: int) -> None:
+        """Hold the IMU samples of keyframe intervals [k_lo, k_hi) in ``gyro``, ``accel`` and ``seg`` (a no-op
+        when every sample is held; with ``imu_stream``, loads the window from the file when needed)."""
+        stream = self.imu_stream
+        if stream is not None:
+            stream.ensure(k_lo, k_hi)
+            self.gyro, self.accel, self.seg = stream.gyro, stream.accel, stream.seg
 
     def _clock_jump_intervals(self) -> dict[int, float]:
         """Interval k (keyframes k -> k+1) holding each detected clock jump -> the jump's 1-sigma (m)."""
@@ -212,16 +236,20 @@ class Problem:
 
         ini = self.runlog.initial
         n_key = len(self.t_key)
-        dt = float(np.median(np.diff(self.t_imu)))
-        traj = ins.propagate(ins.InsState(np.ravel(ini.r_eci), np.ravel(ini.v_eci), np.ravel(ini.q_ib)), self.gyro,
-                             self.accel, dt, self.gravity, gyro_bias=np.ravel(ini.gyro_bias),
-                             accel_bias=np.ravel(ini.accel_bias))
-        t_samples = self.t_imu[0] + dt * np.arange(len(traj))
-        r = np.stack([np.interp(self.t_key, t_samples, traj.r_eci[:, i]) for i in range(3)], axis=1)
-        v = np.stack([np.interp(self.t_key, t_samples, traj.v_eci[:, i]) for i in range(3)], axis=1)
-        near = np.clip(np.searchsorted(t_samples, self.t_key - 0.5 * dt), 0, len(traj) - 1)
+        if self._scan is not None:  # the same strapdown, run window by window over the file
+            r, v, q = self._scan.r, self._scan.v, self._scan.q
+        else:
+            dt = float(np.median(np.diff(self.t_imu)))
+            traj = ins.propagate(ins.InsState(np.ravel(ini.r_eci), np.ravel(ini.v_eci), np.ravel(ini.q_ib)),
+                                 self.gyro, self.accel, dt, self.gravity, gyro_bias=np.ravel(ini.gyro_bias),
+                                 accel_bias=np.ravel(ini.accel_bias))
+            t_samples = self.t_imu[0] + dt * np.arange(len(traj))
+            r = np.stack([np.interp(self.t_key, t_samples, traj.r_eci[:, i]) for i in range(3)], axis=1)
+            v = np.stack([np.interp(self.t_key, t_samples, traj.v_eci[:, i]) for i in range(3)], axis=1)
+            near = np.clip(np.searchsorted(t_samples, self.t_key - 0.5 * dt), 0, len(traj) - 1)
+            q = traj.q_ib[near]
         path = KeyframePath(
-            t=self.t_key.copy(), r=r, v=v, rot=quat_to_rotmat(traj.q_ib[near]),
+            t=self.t_key.copy(), r=r, v=v, rot=quat_to_rotmat(q),
             gyro_bias=np.tile(np.ravel(ini.gyro_bias), (n_key, 1)),
             accel_bias=np.tile(np.ravel(ini.accel_bias), (n_key, 1)),
         )
@@ -262,6 +290,7 @@ class Problem:
 
     def interval_imu_factor(self, state: State, k: int):
         """The IMU factor of interval k alone, with gravity along keyframes k and k+1 of ``state``."""
+        self.ensure_imu(int(k), int(k) + 1)
         pim = preintegrate_interval(self.gyro, self.accel, self.seg, state.path, k, self.gravity, self.noise,
                                     state.bias[k], self.options.gravity_mode)
         return self.imu_factor(int(k), pim)
@@ -270,7 +299,7 @@ class Problem:
         """IMU factor per keyframe interval with gravity along ``state`` (see preintegration)."""
         if intervals is None:
             intervals = range(len(self.t_key) - 1)
-        elif len(intervals) < 0.2 * (len(self.t_key) - 1):
+        if self.imu_stream is not None or len(intervals) < 0.2 * (len(self.t_key) - 1):
             return [self.interval_imu_factor(state, k) for k in intervals]
         g_nav, dg_body = gravity_inputs(state.path, self.seg, self.gravity, self.options.gravity_mode)
         pims = preintegrate(self.gyro, self.accel, self.seg, g_nav, dg_body, self.noise, state.bias, intervals)

@@ -335,6 +335,7 @@ class IncrementalSmoother:
         pims: list = []
         self.bias_rows[k - 1, :3] = online.path.accel_bias[k - 1]  # [accel, gyro] rows kept up to date
         self.bias_rows[k - 1, 3:] = online.path.gyro_bias[k - 1]
+        pb.ensure_imu(k - 1, k)
         propagate(pb.gyro, pb.accel, pb.seg, pb.t_key, online.path.r[k - 1], online.path.v[k - 1],
                   online.path.rot[k - 1], self.bias_rows, pb.gravity, pb.noise, mode=opt.gravity_mode, start=k - 1,
                   path=online.path, stop=k, pims=pims)
@@ -628,10 +629,10 @@ def _latency_attrs(latency: np.ndarray) -> dict:
             "latency_max_ms": float(np.max(ms)), "latency_total_s": float(np.sum(latency))}
 
 
-def _problem(log_or_path, options: SmootherOptions | None) -> Problem:
+def _problem(log_or_path, options: SmootherOptions | None, stream_window_s: float = 0.0) -> Problem:
     if isinstance(log_or_path, Problem):
         return log_or_path
-    return load_problem(log_or_path, options)
+    return load_problem(log_or_path, options, stream_window_s)
 
 
 def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2Options | None = None, *,
@@ -694,7 +695,7 @@ def run_fixedlag(log_or_path, options: SmootherOptions | None = None, fixedlag: 
     try:
         fixedlag = FixedLagOptions() if fixedlag is None else fixedlag
         t_start = time.perf_counter()
-        problem = _problem(log_or_path, options)
+        problem = _problem(log_or_path, options, fixedlag.stream_window_s)
         sm = IncrementalSmoother(problem, fixedlag.lag_s, fixedlag.refresh_every, fixedlag.running_rebuild_m,
                                  fixedlag.correction_check_m, online_covariance=False,
                                  marginalise=fixedlag.marginalise, live=live, progress=progress,

@@ -126,7 +126,9 @@ class Isam2Options:
 class FixedLagOptions:
     """Fixed lag only. lag_s: smoother window (s); refresh_every, running_rebuild_m, correction_check_m: as
     :class:`Isam2Options`; marginalise: False keeps every keyframe in the window (the exact reference of the
-    same read-out); reject_sigma: as :class:`Isam2Options`."""
+    same read-out); reject_sigma: as :class:`Isam2Options`; stream_window_s: a run log file longer than this (s)
+    has its IMU read window by window of this length (:mod:`fgnav.smoother.imu_stream`: memory bounded by the
+    window; 0: always whole)."""
 
     lag_s: float = 60.0
     refresh_every: int = 500
@@ -134,6 +136,7 @@ class FixedLagOptions:
     correction_check_m: float | None = None
     marginalise: bool = True
     reject_sigma: float = 0.0
+    stream_window_s: float = 7200.0
 
     def __post_init__(self) -> None:
         _check_reject_sigma("fixedlag", self.reject_sigma)
