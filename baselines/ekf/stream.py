@@ -120,24 +120,24 @@ def stream_filter(path: str | os.PathLike, options: EkfOptions, window_s: float,
     loop = outputs = None
     epoch = 0
     bar = None
+    head = read_runlog(path, load_truth=False, window=(-np.inf, -np.inf), imu_samples=False)
+    dt = 1.0 / float(head.imu.spec.rate_hz)
+    tol = 1e-6 * dt  # a measurement belongs to the IMU sample at or before t + 1e-6 dt (ekf.schedule)
     try:
-        tol = 0.0
         for j, b_lo in enumerate([t_first, *bounds]):
             last = j == len(bounds)
             b_hi = np.inf if last else bounds[j]
-            # a measurement belongs to the IMU sample at or before t + 1e-6 dt (fgnav.baselines.ekf.schedule)
-            log = read_runlog(path, load_truth=False, window=(-np.inf if j == 0 else b_lo - tol, b_hi - tol))
+            log = read_runlog(path, load_truth=False, window=(-np.inf if j == 0 else b_lo - tol, b_hi - tol),
+                              imu_samples=False)
+            t_cur = t_first if loop is None else float(loop.ekf.t)
+            margin = (1.5 if options.imu_despike_sigma > 0 else 0.5) * dt
+            log.imu = _read_imu(path, (t_cur - margin, b_hi + margin))
             if loop is None:
                 loop = FilterLoop(log, options, jumps, observers)
                 outputs = _Outputs(step)
                 epoch = log.epoch_gps_s
                 if progress:
                     bar = ProgressBar(t_first, t_last, 0)
-            dt = loop.dt
-            tol = 1e-6 * dt
-            t_cur = t_first if loop.ekf is None else float(loop.ekf.t)
-            margin = (1.5 if options.imu_despike_sigma > 0 else 0.5) * dt
-            log.imu = _read_imu(path, (t_cur - margin, b_hi + margin))
             t_imu = log.imu.t
             imu_from = int(np.searchsorted(t_imu, t_cur - 0.5 * dt))
             k_offset = int(round((t_imu[imu_from] - t_first) / dt))
