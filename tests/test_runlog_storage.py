@@ -147,3 +147,12 @@ def test_a_truth_step_off_the_imu_grid_is_refused(tmp_path):
         simulate_to_file(_scenario(tmp_path, 60.0, "truth_step_s = 0.015"), tmp_path / "x.h5")
     with pytest.raises(FgnavInputError, match=r"must divide \[run\].duration_s"):
         simulate_to_file(_scenario(tmp_path, 60.0, "truth_step_s = 7.0"), tmp_path / "y.h5")
+
+
+def test_the_day_scenario_is_the_paper_outage_scenario_over_a_day_with_the_truth_every_second():
+    from fgnav.config import load_scenario
+
+    day, paper = load_scenario(SCENARIOS / "lu2011_day.toml"), load_scenario(SCENARIOS / "lu2011_outage.toml")
+    assert day.run.duration_s == 86400.0 and day.run.truth_step_s == 1.0 and paper.run.truth_step_s == 0.0
+    assert day.outage_windows("gnss") == paper.outage_windows("gnss")
+    assert (day.imu.rate_hz, tuple(day.orbit.r0_eci)) == (paper.imu.rate_hz, tuple(paper.orbit.r0_eci))

@@ -4,6 +4,7 @@ paper scenario, and the real-data path on the GRACE-B day (JSON out), beside the
 
 Usage: python tools/bench.py [-o bench.json] [--parts simulate,ekf,ekf-rts,batch,isam2,fixedlag,star,grace]
        python tools/bench.py --durations 1500,6000,24000 [--parts ...] [-o scaling.json]
+       python tools/bench.py --scenario scenarios/lu2011_day.toml --parts ekf,fixedlag,batch [-o day.json]
 
 ``--durations``: the package parts at each run length (the paper scenario with ``run.duration_s`` set), and the
 fit of their time and peak memory as a power of the duration (``fit``).
@@ -14,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from fgnav.benchmark import PARTS, run_benchmarks, run_scaling
+from fgnav.benchmark import PARTS, SCENARIO, run_benchmarks, run_scaling
 
 TOOLS = Path(__file__).resolve().parent
 EXTRA_PARTS = {"star": [sys.executable, str(TOOLS / "bench_star.py")],
@@ -26,14 +27,16 @@ if __name__ == "__main__":
     p.add_argument("-o", "--output", default="bench.json")
     p.add_argument("--parts", default=None, help="comma list (default: all)")
     p.add_argument("--durations", default=None, help="comma list of run lengths in seconds")
+    p.add_argument("--scenario", default=None, help="scenario TOML (default: the paper's 6000 s outage scenario)")
     p.add_argument("--no-anchor", action="store_true", help="skip the native GTSAM anchor")
     args = p.parse_args()
     anchor = None if args.no_anchor or not ANCHOR.is_file() else [sys.executable, str(ANCHOR)]
+    scenario = Path(args.scenario) if args.scenario else SCENARIO
     if args.durations:
         parts = args.parts.split(",") if args.parts else list(PARTS)
-        result = run_scaling([float(d) for d in args.durations.split(",")], parts, args.output, anchor=anchor)
+        result = run_scaling([float(d) for d in args.durations.split(",")], parts, args.output, scenario, anchor)
     else:
         parts = args.parts.split(",") if args.parts else [*PARTS, *EXTRA_PARTS]
-        result = run_benchmarks([x for x in parts if x not in EXTRA_PARTS], args.output,
+        result = run_benchmarks([x for x in parts if x not in EXTRA_PARTS], args.output, scenario,
                                 extra_parts={k: v for k, v in EXTRA_PARTS.items() if k in parts}, anchor=anchor)
     print(json.dumps(result, indent=2))
