@@ -52,3 +52,42 @@ def test_a_scenario_of_another_duration_keeps_the_outages_inside_it(tmp_path):
         sc = load_scenario(path)
         assert sc.run.duration_s == d
         assert sc.outage_windows("gnss") == expect
+
+
+def test_a_batch_run_that_would_not_fit_is_refused_up_front_naming_what_it_needs(tmp_path, monkeypatch):
+    from fgnav.smoother import memory
+    from fgnav.smoother.memory import batch_memory_bytes, check_batch_memory
+    from fgnav.smoother.options import SmootherOptions
+    path = _imu_only_log(tmp_path / "run.h5", 600.0)
+    need = check_batch_memory(path, 1.0)
+    assert need == pytest.approx(batch_memory_bytes(601, 60001))
+    monkeypatch.setattr(memory, "available_bytes", lambda: 0.5 * need)
+    with pytest.raises(FgnavInputError, match=r"run\.h5: the batch smoother over 0\.2 h \(601 keyframes, 60001 IMU "
+                                              r"samples\) needs about [\d.]+ GB of memory; [\d.]+ GB available now"):
+        check_batch_memory(path, 1.0)
+    with pytest.raises(FgnavInputError, match=r"memory_limit_gb = 0\.1"):
+        check_batch_memory(path, 1.0, limit_gb=0.1)
+    from fgnav.smoother import run_batch
+
+    with pytest.raises(FgnavInputError, match="needs about"):  # before reading the log
+        run_batch(path, SmootherOptions(memory_limit_gb=0.1))
+    # a day of the paper scenario fits this machine's 24 GB; the model grows linearly with the run
+    day = batch_memory_bytes(86401, 8640001)
+    assert 8e9 < day < 0.9 * 24e9
+    assert batch_memory_bytes(2 * 6001, 2 * 600001) - batch_memory_bytes(6001, 600001) == pytest.approx(
+        batch_memory_bytes(6001, 600001) - memory.BASE_BYTES)
+
+
+def _imu_only_log(path, duration_s: float):
+    """A run log of ``duration_s`` of 100 Hz IMU zeros and an initial state (what the memory check reads)."""
+    from fgnav.runlog import ImuLog, InitialState, RunLog, write_runlog
+    from tests.sensor_specs import IMU_SPEC
+
+    n = int(duration_s * 100) + 1
+    initial = InitialState(
+        r_eci=np.array([6938.0e3, 0.0, 0.0]), v_eci=np.array([0.0, 0.0, 7500.0]), q_ib=np.array([1.0, 0, 0, 0]),
+        gyro_bias=np.zeros(3), accel_bias=np.zeros(3), clock_bias=0.0, clock_drift=0.0, sigma_r=np.ones(3),
+        sigma_v=np.ones(3), sigma_att=np.ones(3), sigma_gyro_bias=np.ones(3), sigma_accel_bias=np.ones(3),
+        sigma_clock_bias=1.0, sigma_clock_drift=1.0)
+    imu = ImuLog(t=np.arange(n) / 100.0, gyro=np.zeros((n, 3)), accel=np.zeros((n, 3)), spec=IMU_SPEC)
+    return write_runlog(path, RunLog(epoch_gps_s=1325037600, initial=initial, imu=imu))

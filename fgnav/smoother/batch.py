@@ -23,6 +23,7 @@ from fgnav.estimate import Estimate
 from fgnav.smoother.factors import V, X
 from fgnav.smoother.gnc import OUTLIER_WEIGHT, gnc_solve, without_factors
 from fgnav.smoother.graph import Problem
+from fgnav.smoother.memory import check_batch_memory
 from fgnav.smoother.monitor import measurement_monitor
 from fgnav.smoother.options import SmootherOptions
 from fgnav.smoother.output import covariance_blocks, covariance_health, make_estimate, star_attrs
@@ -284,6 +285,9 @@ def run_batch(log_or_path, options: SmootherOptions | None = None, *, progress: 
     has no intermediate estimate: a ``live`` logger is only closed."""
     try:
         t_start = time.perf_counter()
+        if isinstance(log_or_path, (str, os.PathLike)):
+            opts = SmootherOptions() if options is None else options
+            check_batch_memory(log_or_path, opts.keyframe_interval_s, opts.memory_limit_gb)
         problem = log_or_path if isinstance(log_or_path, Problem) else load_problem(log_or_path, options)
         t_load = time.perf_counter()
         state, graph, values, info = solve_batch(problem, progress)

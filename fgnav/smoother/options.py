@@ -46,6 +46,8 @@ class SmootherOptions:
     star_gate_probability: chi-square acceptance probability of the star screenings (2 dof per star direction
     against its frame; 3 dof per star attitude against its neighbours through the gyro, with ``star_screen``).
     star_screen: screen the star attitudes against their neighbours (``association.screen_star_neighbours``).
+    memory_limit_gb: the batch smoother refuses a run whose estimated peak memory exceeds 90 % of this
+    (``fgnav.smoother.memory``; 0: the memory available when it starts).
     """
 
     keyframe_interval_s: float = 1.0
@@ -73,6 +75,7 @@ class SmootherOptions:
     lm_max_iterations: int = 30
     imu_rebuild_m: float | None = None
     covariance: bool = True
+    memory_limit_gb: float = 0.0
 
     def __post_init__(self) -> None:
         if self.robust not in (None, "huber", "cauchy", "gnc"):
