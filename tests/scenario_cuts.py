@@ -11,10 +11,11 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 
 
 def cut_scenario(tmp_path: Path, name: str, duration_s: float, outages=(), seed: int | None = None,
-                 file_name: str = "short.toml") -> Path:
+                 file_name: str = "short.toml", overrides: dict | None = None) -> Path:
     """``scenarios/<name>.toml`` without its [[outage]] tables, cut to ``duration_s``, with ``outages`` (start, end)
-    for GNSS and star tracker, and optionally another seed; written to ``tmp_path / file_name``."""
-    overrides: dict[str, object] = {"run.duration_s": float(duration_s)}
+    for GNSS and star tracker, optionally another seed and further ``overrides`` (``config.scenario_text_with``:
+    ``"run.truth_step_s": 1.0``, ``"fault": [{...}]``); written to ``tmp_path / file_name``."""
+    overrides = {"run.duration_s": float(duration_s), **(overrides or {})}
     if seed is not None:
         overrides["run.seed"] = int(seed)
     if outages:

@@ -9,31 +9,13 @@ import pytest
 from fgnav.baselines.ekf import EkfOptions, EkfRobustOptions, run_ekf
 from fgnav.baselines.ekf.stream import fold_onto_outputs, needs_streaming
 from fgnav.sim import simulate_to_file
+from tests.scenario_cuts import cut_scenario
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
-
-FAULTS = """
-[[fault]]
-type = "receiver_clock_jump"
-start_s = 240.0
-end_s = 240.0
-size_m = 299792.458
-
-[[fault]]
-type = "pseudorange_outlier"
-start_s = 0.0
-end_s = 400.0
-rate = 0.05
-size_sigma = 10.0
-prn = 0
-
-[[fault]]
-type = "star_misidentification"
-start_s = 0.0
-end_s = 400.0
-rate = 0.05
-angle_deg = 5.0
-"""
+FAULTS = [
+    {"type": "receiver_clock_jump", "start_s": 240.0, "end_s": 240.0, "size_m": 299792.458},
+    {"type": "pseudorange_outlier", "start_s": 0.0, "end_s": 400.0, "rate": 0.05, "size_sigma": 10.0, "prn": 0},
+    {"type": "star_misidentification", "start_s": 0.0, "end_s": 400.0, "rate": 0.05, "angle_deg": 5.0},
+]
 
 
 @pytest.fixture(scope="module")
@@ -41,13 +23,8 @@ def faulty_log(tmp_path_factory) -> Path:
     """400 s of the paper's outage scenario, an outage at 100-160 s, a receiver clock jump at 240 s (right on a
     window cut), pseudorange outliers and misidentified star frames."""
     tmp = tmp_path_factory.mktemp("stream")
-    text = (SCENARIOS / "lu2011_outage.toml").read_text()
-    head, _, _ = text.partition("# Table 2")
-    head = head.replace("duration_s = 6000.0", "duration_s = 400.0")
-    path = tmp / "s.toml"
-    path.write_text(head + '[[outage]]\nstart_s = 100.0\nend_s = 160.0\nsensors = ["gnss", "star_tracker"]\n' + FAULTS)
     out = tmp / "run.h5"
-    simulate_to_file(path, out)
+    simulate_to_file(cut_scenario(tmp, "lu2011_outage", 400.0, [(100.0, 160.0)], overrides={"fault": FAULTS}), out)
     return out
 
 

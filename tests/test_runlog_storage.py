@@ -11,18 +11,15 @@ from fgnav.errors import FgnavInputError
 from fgnav.h5io import CHUNK_BYTES, storage_options, time_rows, write_counts, write_dataset
 from fgnav.runlog import log_span, read_runlog
 from fgnav.sim import simulate_to_file
+from tests.scenario_cuts import cut_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 
 
-def _scenario(tmp_path: Path, duration: float, extra_run: str = "") -> Path:
-    text = (SCENARIOS / "lu2011_outage.toml").read_text()
-    head, _, _ = text.partition("# Table 2")
-    head = head.replace("duration_s = 6000.0", f"duration_s = {duration}\n{extra_run}")
-    path = tmp_path / f"s{int(duration)}.toml"
-    outage = f'[[outage]]\nstart_s = {duration / 3}\nend_s = {duration / 2}\nsensors = ["gnss", "star_tracker"]\n'
-    path.write_text(head + "\n" + outage)
-    return path
+def _scenario(tmp_path: Path, duration: float, truth_step_s: float | None = None) -> Path:
+    extra = {} if truth_step_s is None else {"run.truth_step_s": truth_step_s}
+    return cut_scenario(tmp_path, "lu2011_outage", duration, [(duration / 3, duration / 2)],
+                        file_name=f"s{int(duration)}_{truth_step_s}.toml", overrides=extra)
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +28,7 @@ def logs(tmp_path_factory):
     full = tmp / "full.h5"
     coarse = tmp / "coarse.h5"
     simulate_to_file(_scenario(tmp, 300.0), full)
-    simulate_to_file(_scenario(tmp, 300.0, "truth_step_s = 1.0"), coarse)
+    simulate_to_file(_scenario(tmp, 300.0, 1.0), coarse)
     return full, coarse
 
 
@@ -144,9 +141,9 @@ def test_truth_at_a_coarser_step_is_the_full_truth_at_those_times(logs):
 
 def test_a_truth_step_off_the_imu_grid_is_refused(tmp_path):
     with pytest.raises(FgnavInputError, match=r"truth_step_s = 0\.015"):
-        simulate_to_file(_scenario(tmp_path, 60.0, "truth_step_s = 0.015"), tmp_path / "x.h5")
+        simulate_to_file(_scenario(tmp_path, 60.0, 0.015), tmp_path / "x.h5")
     with pytest.raises(FgnavInputError, match=r"must divide \[run\].duration_s"):
-        simulate_to_file(_scenario(tmp_path, 60.0, "truth_step_s = 7.0"), tmp_path / "y.h5")
+        simulate_to_file(_scenario(tmp_path, 60.0, 7.0), tmp_path / "y.h5")
 
 
 def test_the_day_scenario_is_the_paper_outage_scenario_over_a_day_with_the_truth_every_second():

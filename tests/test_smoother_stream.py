@@ -14,31 +14,18 @@ from fgnav.smoother.imu_stream import OffsetArray
 from fgnav.smoother.incremental import run_fixedlag
 from fgnav.smoother.options import FixedLagOptions, SmootherOptions
 from fgnav.smoother.preintegration import segment_imu
+from tests.scenario_cuts import cut_scenario
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
-
-SPIKES = """
-[[fault]]
-type = "imu_spike"
-start_s = 0.0
-end_s = 400.0
-rate = 0.002
-gyro_deg_per_s = 0.5
-accel_mps2 = 0.02
-"""
+SPIKES = [{"type": "imu_spike", "start_s": 0.0, "end_s": 400.0, "rate": 0.002, "gyro_deg_per_s": 0.5,
+           "accel_mps2": 0.02}]
 
 
 @pytest.fixture(scope="module")
 def run_log(tmp_path_factory) -> Path:
     """400 s of the paper's outage scenario with an outage at 100-160 s and IMU spikes (for the despiking)."""
     tmp = tmp_path_factory.mktemp("lagstream")
-    text = (SCENARIOS / "lu2011_outage.toml").read_text()
-    head, _, _ = text.partition("# Table 2")
-    path = tmp / "s.toml"
-    path.write_text(head.replace("duration_s = 6000.0", "duration_s = 400.0")
-                    + '[[outage]]\nstart_s = 100.0\nend_s = 160.0\nsensors = ["gnss", "star_tracker"]\n' + SPIKES)
     out = tmp / "run.h5"
-    simulate_to_file(path, out)
+    simulate_to_file(cut_scenario(tmp, "lu2011_outage", 400.0, [(100.0, 160.0)], overrides={"fault": SPIKES}), out)
     return out
 
 
