@@ -104,11 +104,12 @@ class StreamedImu:
 
     # ---- reading ----------------------------------------------------------------------------------
     def _samples(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-        """Despiked samples with t0 <= t <= t1 (global index of the first), read with one sample of margin."""
+        """Despiked samples from the one at or before t0 to t1 (global index of the first), read with a margin that
+        gives each kept sample both neighbours."""
         from fgnav.h5io import open_checked
         from fgnav.runlog import FORMAT, VERSION, ImuLog
 
-        margin = 1.5 * self.dt
+        margin = 2.5 * self.dt
         with open_checked(self.path, FORMAT, (VERSION,)) as h5:
             imu = ImuLog.read(self.path, h5["imu"], (t0 - margin, t1 + margin))
         t, gyro, accel = imu.t, imu.gyro, imu.accel
