@@ -699,6 +699,15 @@ def read_runlog(path: str | os.PathLike, load_truth: bool = True,
     return log
 
 
+def read_imu_window(path: str | os.PathLike, window: tuple[float, float]) -> ImuLog:
+    """The ``/imu`` samples of the run log at ``path`` with t0 <= t < t1 only (checked as :meth:`ImuLog.read`)."""
+    path = Path(path)
+    with open_checked(path, FORMAT, (VERSION,)) as h5:
+        if "imu" not in h5:
+            raise FgnavInputError(f"{path}: group '/imu' is missing")
+        return ImuLog.read(path, h5["imu"], window)
+
+
 def log_span(path: str | os.PathLike) -> tuple[float, float]:
     """First and last time of the run log's time series (``/imu``, else ``/gnss``, ``/obs``, ``/star``), read from
     the file without loading the series: the span a windowed reader walks."""

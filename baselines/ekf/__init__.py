@@ -108,11 +108,6 @@ def _smoothed_states(states: dict, s_out: np.ndarray) -> dict:
     return states_s
 
 
-def _streamed_options(path, opts: EkfOptions) -> EkfOptions:
-    """The options with the derived empirical accelerations of the log at ``path`` (read: its initial state)."""
-    return with_empirical_accel(opts, read_runlog(path, load_truth=False, window=(-np.inf, -np.inf)))
-
-
 def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None = None, *, rts: bool = False,
             progress: bool = False, live=None, method: str = "ekf", clock_jumps=None) -> dict[str, Estimate]:
     """Run the EKF (and with ``rts=True`` its RTS smoother) on a run log; outputs every ``output_step_s``.
@@ -148,9 +143,9 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     start = time.perf_counter()
     try:
         if not isinstance(log_or_path, RunLog) and not rts and needs_streaming(log_or_path, opts.stream_window_s):
-            hist, epoch_gps_s = stream_filter(log_or_path, opts, opts.stream_window_s, clock_jumps,
-                                              observers=(view,) if view is not None else (), progress=progress)
-            opts = _streamed_options(log_or_path, opts)
+            hist, epoch_gps_s, opts = stream_filter(log_or_path, opts, opts.stream_window_s, clock_jumps,
+                                                    observers=(view,) if view is not None else (),
+                                                    progress=progress)
         else:
             log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
             epoch_gps_s = log.epoch_gps_s

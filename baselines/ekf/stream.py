@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import os
 
-import h5py
 import numpy as np
 
 from fgnav.baselines.ekf.filter import EkfOptions, FilterHistory, FilterLoop
 from fgnav.baselines.ekf.observers import FilterObserver, ProgressBar
-from fgnav.runlog import GnssLog, ImuLog, log_span, read_runlog
+from fgnav.runlog import GnssLog, has_group, log_span, read_imu_window, read_runlog
 
 __all__ = ["stream_filter", "output_epochs", "fold_onto_outputs"]
 
@@ -61,14 +60,6 @@ def _clock_jumps(path: str | os.PathLike, options: EkfOptions, clock_jumps):
     return detect_clock_jumps(g.t, g.prn, g.pseudorange, g.pseudorange_rate)
 
 
-def _read_imu(path: str | os.PathLike, window: tuple[float, float]) -> ImuLog:
-    from fgnav.h5io import open_checked
-    from fgnav.runlog import FORMAT, VERSION
-
-    with open_checked(path, FORMAT, (VERSION,)) as h5:
-        return ImuLog.read(os.fspath(path), h5["imu"], window)
-
-
 class _Outputs:
     """The output epochs of the windows so far, joined into one history (outputs only)."""
 
@@ -108,10 +99,11 @@ class _Outputs:
 
 
 def stream_filter(path: str | os.PathLike, options: EkfOptions, window_s: float, clock_jumps=None,
-                  observers: tuple[FilterObserver, ...] = (), progress: bool = False) -> tuple[FilterHistory, int]:
+                  observers: tuple[FilterObserver, ...] = (),
+                  progress: bool = False) -> tuple[FilterHistory, int, EkfOptions]:
     """Run the filter over the run log at ``path`` in windows of about ``window_s`` s; returns the history at the
-    output epochs only (``P_prior`` and ``phi`` stand in for ``P_post``: there is no RTS pass) and the log's
-    ``epoch_gps_s``."""
+    output epochs only (``P_prior`` and ``phi`` stand in for ``P_post``: there is no RTS pass), the log's
+    ``epoch_gps_s`` and the options as run (the derived empirical accelerations filled in)."""
     t_first, t_last = log_span(path)
     step = options.output_step_s
     window_s = max(step, round(window_s / step) * step)
@@ -131,7 +123,7 @@ def stream_filter(path: str | os.PathLike, options: EkfOptions, window_s: float,
                               imu_samples=False)
             t_cur = t_first if loop is None else float(loop.ekf.t)
             margin = (1.5 if options.imu_despike_sigma > 0 else 0.5) * dt
-            log.imu = _read_imu(path, (t_cur - margin, b_hi + margin))
+            log.imu = read_imu_window(path, (t_cur - margin, b_hi + margin))
             if loop is None:
                 loop = FilterLoop(log, options, jumps, observers)
                 outputs = _Outputs(step)
@@ -148,15 +140,12 @@ def stream_filter(path: str | os.PathLike, options: EkfOptions, window_s: float,
     finally:
         if bar is not None:
             bar.close()
-    return loop.finish(outputs.joined()), epoch
+    return loop.finish(outputs.joined()), epoch, loop.options
 
 
 def needs_streaming(path: str | os.PathLike, window_s: float) -> bool:
     """True for a run log longer than ``window_s`` (> 0) with IMU samples."""
-    if not window_s > 0:
+    if not window_s > 0 or not has_group(path, "imu"):
         return False
-    with h5py.File(path, "r") as h5:
-        if "imu" not in h5:
-            return False
     t0, t1 = log_span(path)
     return t1 - t0 > window_s

@@ -40,12 +40,12 @@ def load_problem(log_or_path, options: SmootherOptions | None = None, stream_win
 
     ``stream_window_s`` > 0: a file longer than that keeps its IMU on the file, read window by window
     (:class:`fgnav.smoother.imu_stream.StreamedImu`, for the incremental smoothers)."""
-    from fgnav.runlog import log_span, read_runlog
+    from fgnav.runlog import has_group, log_span, read_runlog
 
     options = SmootherOptions() if options is None else options
     if not isinstance(log_or_path, (str, os.PathLike)):
         return Problem(log_or_path, options)
-    if stream_window_s > 0 and has_imu(log_or_path):
+    if stream_window_s > 0 and has_group(log_or_path, "imu"):
         t0, t1 = log_span(log_or_path)
         if t1 - t0 > stream_window_s:
             from fgnav.smoother.imu_stream import StreamedImu
@@ -55,12 +55,6 @@ def load_problem(log_or_path, options: SmootherOptions | None = None, stream_win
             return Problem(log, options, imu_stream=stream)
     return Problem(read_runlog(log_or_path, load_truth=False), options)
 
-
-def has_imu(path) -> bool:
-    """The run log at ``path`` has an ``/imu`` group."""
-    from fgnav.runlog import has_group
-
-    return has_group(path, "imu")
 
 
 def lm_params(max_iterations: int = 30) -> gtsam.LevenbergMarquardtParams:

@@ -106,12 +106,10 @@ class StreamedImu:
     def _samples(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         """Despiked samples from the one at or before t0 to t1 (global index of the first), read with a margin that
         gives each kept sample both neighbours."""
-        from fgnav.h5io import open_checked
-        from fgnav.runlog import FORMAT, VERSION, ImuLog
+        from fgnav.runlog import read_imu_window
 
         margin = 2.5 * self.dt
-        with open_checked(self.path, FORMAT, (VERSION,)) as h5:
-            imu = ImuLog.read(self.path, h5["imu"], (t0 - margin, t1 + margin))
+        imu = read_imu_window(self.path, (t0 - margin, t1 + margin))
         t, gyro, accel = imu.t, imu.gyro, imu.accel
         if len(t) > 1 and np.max(np.abs(np.diff(t) - self.dt)) > 1e-6 * self.dt:
             k = int(np.argmax(np.abs(np.diff(t) - self.dt)))
