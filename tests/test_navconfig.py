@@ -101,5 +101,5 @@ def test_resolved_json_holds_the_values_used(tmp_path):
     cfg = NavConfig().with_values("smoother", {"keyframe_interval_s": 5.0}, "test")
     doc = json.loads(cfg.resolved_json(("smoother", "isam2")))
     assert doc["smoother"]["keyframe_interval_s"] == 5.0
-    assert doc["smoother"]["imu_rebuild_m"] == 50.0, "derived defaults are written as resolved"
+    assert doc["smoother"]["imu_rebuild_m"] == 10_000.0, "derived defaults are written as resolved"
     assert set(doc) == {"smoother", "isam2"}

@@ -9,7 +9,7 @@ k right after its update, with its marginal covariance: what a flight computer w
 With gravity variables (the default) each interval's gravity is a variable tied to the model by the
 gradient, so the factors stay valid when the estimate moves (second-order error 5e-9 m/s^2 for 100 m)
 and nothing is rebuilt while running; at the end (:meth:`IncrementalSmoother.finish`) the IMU factors
-whose path moved by more than ``imu_rebuild_m`` (50 m) are rebuilt and everything is relinearised once by
+whose path moved by more than ``imu_rebuild_m`` (10 km) are rebuilt and everything is relinearised once by
 a restart. Without gravity variables, IMU factors whose end points moved by more than
 ``running_rebuild_m`` (10 m) are rebuilt (:meth:`IncrementalSmoother.refresh`) every ``refresh_every``
 keyframes and soon after an update corrected the newest keyframe by more than ``correction_check_m``

@@ -11,6 +11,15 @@ from dataclasses import dataclass, replace
 from fgnav.errors import FgnavInputError
 from fgnav.gravity_error import gravity_error_statistics
 
+#: Default ``imu_rebuild_m`` with gravity variables. An IMU factor then depends on the path only through the
+#: gravity variation about its interval's midpoint, dg(t) = Gamma (r(t) - r_mid). Moving the path by dr changes
+#: it by (dr . grad Gamma)(r(t) - r_mid), |grad Gamma| ~ 6 mu / r^4 = 1.1e-12 /(m s^2) at 7000 km: odd about
+#: the midpoint, so the preintegrated velocity is unchanged to first order and the position changes by
+#: ~ |grad Gamma| dr |v| h^3 / 12 = 7e-6 m for 10 km at 7.6 km/s and h = 1 s, an eighth of the position sigma of
+#: the accelerometer white noise over the interval (5.7e-5 m for the paper IMU). Measured: the 6000 s paper
+#: outage run solved without any rebuild after a 5.2 km first step equals the fully rebuilt one to 8e-5 m.
+IMU_REBUILD_GRAVITY_VARIABLES_M = 10_000.0
+
 
 @dataclass
 class SmootherOptions:
@@ -40,7 +49,7 @@ class SmootherOptions:
     (:func:`with_gravity_error`). star_max_offset_s: star measurements farther than this from a keyframe are
     not used (default half an interval). imu_rebuild_m: between outer iterations (and in the incremental
     smoothers' final pass, with gravity variables) rebuild an IMU factor when an end point of its interval
-    moved this far (default 50 m with gravity variables, 3 m without).
+    moved this far (default 10 km with gravity variables, 3 m without).
     use_star_vectors: one direction factor per star from /star_vectors instead of the /star attitudes
     (when the log has them). use_star_cov: star attitudes with the per-frame /star/cov when present.
     star_gate_probability: chi-square acceptance probability of the star screenings (2 dof per star direction
@@ -83,9 +92,7 @@ class SmootherOptions:
         if self.star_robust not in (None, "huber", "cauchy"):
             raise FgnavInputError(f"smoother option star_robust={self.star_robust!r}: use None, 'huber' or 'cauchy'")
         if self.imu_rebuild_m is None:
-            # with gravity variables an IMU factor depends on the path only through the gravity variation
-            # inside its interval (second order: < 2e-7 m/s^2 for 50 m); without, through gravity itself
-            self.imu_rebuild_m = 50.0 if self.gravity_variables else 3.0
+            self.imu_rebuild_m = IMU_REBUILD_GRAVITY_VARIABLES_M if self.gravity_variables else 3.0
 
 
 def with_gravity_error(options: SmootherOptions, log) -> SmootherOptions:
