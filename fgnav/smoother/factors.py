@@ -29,6 +29,7 @@ __all__ = [
     "D",
     "G",
     "gravity_tie_factor",
+    "gravity_tie_factors",
     "bias_markov_factor",
     "bias_markov_discrete",
     "clock_factor",
@@ -119,6 +120,58 @@ def gravity_tie_factor(
     return _linear(gtsam.JacobianFactor(cond), linpoint)
 
 
+FEW_TIE_INTERVALS = 8  # below this many intervals gravity_tie_factors builds them one by one
+
+
+def gravity_tie_factors(
+    ks: np.ndarray,
+    g_now: np.ndarray,
+    g_model: np.ndarray,
+    grad: np.ndarray,
+    rot: np.ndarray,
+    sigma: float,
+    phi: float,
+    linpoint: gtsam.Values,
+) -> list[gtsam.LinearContainerFactor]:
+    """:func:`gravity_tie_factor` of every interval in ``ks``, with the run-wide arrays ``g_now``, ``g_model``
+    (K-1,3), ``grad`` (K-1,3,3) per interval and ``rot`` (K,3,3) per keyframe (only the rows around ``ks`` are
+    read). The Jacobian blocks of all intervals are formed at once; only the GTSAM objects are made one by one
+    (for a few intervals, as in the incremental smoothers, the per-interval form is cheaper: 50 against 150 us)."""
+    ks = np.asarray(ks, dtype=int)
+    if len(ks) < FEW_TIE_INTERVALS:
+        out = []
+        for k in ks.tolist():
+            lo = max(k - 1, 0)
+            out.append(gravity_tie_factor(k, g_now[[lo, k]], g_model[[lo, k]], grad[[lo, k]], rot[[lo, k, k + 1]],
+                                          sigma, phi, linpoint))
+        return out
+    lo = np.maximum(ks - 1, 0)
+    first = ks == 0
+    s = np.where(first, 1.0 / sigma, 1.0 / (sigma * np.sqrt(-np.expm1(2.0 * np.log(phi)))))
+    ph = np.where(first, 0.0, phi)[:, None, None]
+    half_now = 0.5 * grad[ks]
+    half_prev = 0.5 * ph * grad[lo]
+    blocks = np.zeros((3, len(ks), 3, 6))  # pose blocks of keyframes k+1, k, k-1 (rotation columns zero)
+    blocks[0, :, :, 3:] = -half_now @ rot[ks + 1]
+    blocks[1, :, :, 3:] = (-half_now + half_prev) @ rot[ks]
+    blocks[2, :, :, 3:] = half_prev @ rot[lo]
+    blocks *= s[None, :, None, None]
+    resid = (g_now[ks] - g_model[ks]) - ph[:, :, 0] * (g_now[lo] - g_model[lo])
+    rhs = -s[:, None] * resid
+    eye = s[:, None, None] * np.eye(3)
+    unit = gtsam.noiseModel.Unit.Create(3)
+    out = []
+    for i, k in enumerate(ks.tolist()):
+        if k == 0:
+            terms = [(G(0), eye[i]), (X(0), blocks[1, i]), (X(1), blocks[0, i])]
+        else:
+            terms = [(G(k), eye[i]), (G(k - 1), -phi * eye[i]), (X(k + 1), blocks[0, i]), (X(k), blocks[1, i]),
+                     (X(k - 1), blocks[2, i])]
+        cond = gtsam.GaussianConditional(terms, 1, rhs[i], unit)
+        out.append(_linear(gtsam.JacobianFactor(cond), linpoint))
+    return out
+
+
 def _linear(factor: gtsam.GaussianFactor, linpoint: gtsam.Values) -> gtsam.LinearContainerFactor:
     return gtsam.LinearContainerFactor(factor, linpoint)
 
@@ -156,8 +209,8 @@ def bias_markov_factor(
     jf = gtsam.JacobianFactor(B(k_i), -phi, B(k_j), np.eye(6), np.zeros(6), gtsam.noiseModel.Diagonal.Sigmas(sigmas))
     lin = gtsam.Values()
     zero = gtsam.imuBias.ConstantBias()
-    lin.insert(B(k_i), zero)
-    lin.insert(B(k_j), zero)
+    lin.insert(B(k_i), constant_bias=zero)
+    lin.insert(B(k_j), constant_bias=zero)
     return _linear(jf, lin)
 
 
@@ -197,7 +250,7 @@ def clock_factor(
     cond = gtsam.GaussianConditional(terms, 1, np.zeros(2), gtsam.noiseModel.Unit.Create(2))
     lin = gtsam.Values()
     for key in (C(k_i), D(k_i), C(k_j), D(k_j)):
-        lin.insert(key, 0.0)
+        lin.insert(key, c=0.0)
     return _linear(gtsam.JacobianFactor(cond), lin)
 
 
@@ -254,9 +307,9 @@ def zero_linpoint(n_key: int) -> gtsam.Values:
     values = gtsam.Values()
     zero = gtsam.imuBias.ConstantBias()
     for k in range(n_key):
-        values.insert(B(k), zero)
-        values.insert(C(k), 0.0)
-        values.insert(D(k), 0.0)
+        values.insert(B(k), constant_bias=zero)
+        values.insert(C(k), c=0.0)
+        values.insert(D(k), c=0.0)
     return values
 
 
@@ -309,8 +362,8 @@ def pseudorange_rate_factor(
     jf = gtsam.JacobianFactor(V(k), a_v, D(k), a_d, np.array([residual_mps / sigma_mps]),
                               gtsam.noiseModel.Unit.Create(1))
     lin = gtsam.Values()
-    lin.insert(V(k), np.asarray(v_lin, dtype=float))
-    lin.insert(D(k), float(drift_lin_s_s))
+    lin.insert(V(k), vector=np.asarray(v_lin, dtype=float))
+    lin.insert(D(k), c=float(drift_lin_s_s))
     return _linear(jf, lin)
 
 

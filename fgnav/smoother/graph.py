@@ -34,7 +34,7 @@ from fgnav.smoother.factors import (
     G,
     V,
     X,
-    gravity_tie_factor,
+    gravity_tie_factors,
     process_factor,
     zero_linpoint,
 )
@@ -321,7 +321,7 @@ class Problem:
 
     def gravity_factors(self, state: State, linpoint: gtsam.Values, intervals=None,
                         model: tuple[np.ndarray, np.ndarray] | None = None) -> list:
-        """Gravity tie factors (``factors.gravity_tie_factor``) of the intervals, linearised at ``state``
+        """Gravity tie factors (``factors.gravity_tie_factors``) of the intervals, linearised at ``state``
         (``linpoint`` the same state as Values; ``model`` the model gravity/gradient of all intervals)."""
         n_int = len(self.t_key) - 1
         ks = np.arange(n_int) if intervals is None else np.asarray(intervals, dtype=int)
@@ -335,12 +335,8 @@ class Problem:
             g_model, grad = model
         opt = self.options
         phi = float(np.exp(-opt.keyframe_interval_s / opt.gravity_error_tau_s))
-        out = []
-        for k in ks:
-            lo = max(k - 1, 0)
-            out.append(gravity_tie_factor(int(k), state.gravity[[lo, k]], g_model[[lo, k]], grad[[lo, k]],
-                                          state.path.rot[[lo, k, k + 1]], opt.gravity_error_sigma, phi, linpoint))
-        return out
+        return gravity_tie_factors(ks, state.gravity, g_model, grad, state.path.rot, opt.gravity_error_sigma, phi,
+                                   linpoint)
 
     def gnss_factors(self, state: State, sats=None, rows: np.ndarray | None = None,
                      linpoint: gtsam.Values | None = None) -> tuple[list, np.ndarray]:
@@ -371,8 +367,8 @@ class Problem:
                 if linpoint is None:
                     linpoint = gtsam.Values()
                     for k in np.unique(k_all[finite]):
-                        linpoint.insert(V(int(k)), state.path.v[k])
-                        linpoint.insert(D(int(k)), float(state.clock_drift[k]))
+                        linpoint.insert(V(int(k)), vector=state.path.v[k])
+                        linpoint.insert(D(int(k)), c=float(state.clock_drift[k]))
                 factors, rate_keys = pseudorange_rate_factor_blocks(k_all[finite], resid[finite], h_v[finite],
                                                                     g.pseudorange_rate_sigma, linpoint)
                 out += factors

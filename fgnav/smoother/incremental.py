@@ -360,7 +360,7 @@ class IncrementalSmoother:
             values.insertPoint3(G(k - 1), online.gravity[k - 1])
             lin = gtsam.Values()
             for j in range(max(k - 2, 0), k + 1):
-                lin.insert(X(j), gtsam.Pose3(gtsam.Rot3(online.path.rot[j]), online.path.r[j]))
+                lin.insert(X(j), pose3=gtsam.Pose3(gtsam.Rot3(online.path.rot[j]), online.path.r[j]))
             for j in range(max(k - 2, 0), k):
                 lin.insertPoint3(G(j), online.gravity[j])
             for f in pb.gravity_factors(online, lin, [k - 1], model=(self.g_model, self.grad_model)):

@@ -4,6 +4,10 @@ Keys (``fgnav.smoother.factors``): ``x`` Pose3 (body -> J2000, position in J2000
 (J2000, m/s), ``b`` ``imuBias.ConstantBias`` [accel m/s^2, gyro rad/s], ``c``/``d`` receiver clock bias (s)
 and drift (s/s), ``g`` gravity variable of an interval (J2000, m/s^2). A run without GNSS carries no clock
 (``State.clock_bias_s`` is None): the clock is unobservable there and no factor would use it.
+
+Values are inserted with the keyword of their type (``c=`` double, ``constant_bias=``, ``pose3=``, ``vector=``):
+the Python ``Values.insert`` has 46 overloads tried in order and a double is the last, so a positional double or
+bias costs ~37 us against ~11 us by keyword (measured); a run inserts tens of thousands.
 """
 
 from __future__ import annotations
@@ -61,12 +65,12 @@ def insert_keyframes(values: gtsam.Values, state: State, ks) -> None:
     """Insert the variables of keyframes ``ks`` of ``state`` into ``values``."""
     p = state.path
     for k in ks:
-        values.insert(X(k), gtsam.Pose3(gtsam.Rot3(p.rot[k]), p.r[k]))
-        values.insert(V(k), p.v[k])
-        values.insert(B(k), gtsam.imuBias.ConstantBias(p.accel_bias[k], p.gyro_bias[k]))
+        values.insert(X(k), pose3=gtsam.Pose3(gtsam.Rot3(p.rot[k]), p.r[k]))
+        values.insert(V(k), vector=p.v[k])
+        values.insert(B(k), constant_bias=gtsam.imuBias.ConstantBias(p.accel_bias[k], p.gyro_bias[k]))
         if state.has_clock:
-            values.insert(C(k), float(state.clock_bias_s[k]))
-            values.insert(D(k), float(state.clock_drift[k]))
+            values.insert(C(k), c=float(state.clock_bias_s[k]))
+            values.insert(D(k), c=float(state.clock_drift[k]))
 
 
 def state_values(state: State) -> gtsam.Values:
@@ -119,10 +123,10 @@ def write_row(state: State, k: int, row: tuple) -> None:
 def latest_keyframe(solver, k: int, clock: bool) -> gtsam.Values:
     """Keyframe k's variables from an ISAM2 or fixed-lag smoother, without computing the whole solution."""
     values = gtsam.Values()
-    values.insert(X(k), solver.calculateEstimatePose3(X(k)))
-    values.insert(V(k), solver.calculateEstimateVector(V(k)))
-    values.insert(B(k), solver.calculateEstimateConstantBias(B(k)))
+    values.insert(X(k), pose3=solver.calculateEstimatePose3(X(k)))
+    values.insert(V(k), vector=solver.calculateEstimateVector(V(k)))
+    values.insert(B(k), constant_bias=solver.calculateEstimateConstantBias(B(k)))
     if clock:
-        values.insert(C(k), solver.calculateEstimateDouble(C(k)))
-        values.insert(D(k), solver.calculateEstimateDouble(D(k)))
+        values.insert(C(k), c=solver.calculateEstimateDouble(C(k)))
+        values.insert(D(k), c=solver.calculateEstimateDouble(D(k)))
     return values
