@@ -19,7 +19,8 @@ chain's path-shaped Bayes tree).
 
 ISAM2 runs with QR factorisation, a relinearisation threshold for every key letter
 (:func:`threshold_map`), relinearisation only with robust losses (the factors are linear but for
-rotation, whose errors stay < 5e-4 rad), and a wildfire threshold of 0.05. The fixed-lag smoother
+rotation, whose errors stay < 5e-4 rad), and back-substitution below the replaced cliques only when it
+relinearises (:func:`isam2_params`); every full estimate is read exactly. The fixed-lag smoother
 marginalises its old end once per read-out block of ``LAG_BLOCK`` keyframes and reads each block with a
 full back-substitution of the window (the wildfire cut-off leaves centimetre-stale deltas there).
 
@@ -99,17 +100,27 @@ def threshold_map() -> gtsam.ISAM2ThresholdMap:
     return tm
 
 
-def isam2_params(relinearize_skip: int = 10, wildfire: float = 0.05, relinearize: bool = True) -> gtsam.ISAM2Params:
+#: Wildfire threshold of the back-substitution when ISAM2 relinearises (robust losses; tangent units m, m/s, rad)
+WILDFIRE_RELINEARISING = 0.05
+
+
+def isam2_params(relinearize_skip: int = 10, relinearize: bool = True) -> gtsam.ISAM2Params:
     """ISAM2 parameters: QR factorisation, per-letter relinearisation thresholds, relinearisation checked
-    every ``relinearize_skip`` updates, and a wildfire threshold of 0.05 (tangent units: m, m/s, rad):
-    the back-substitution stops descending the tree where the solution changes less than that, which
-    keeps calculateEstimate of the latest keyframe from walking the whole chain every update."""
+    every ``relinearize_skip`` updates.
+
+    Back-substitution (wildfire threshold): ISAM2 re-solves the cliques an update replaced (the newest keyframe is
+    at the root, so always among them) and descends further only where the solution moved more than the
+    threshold. With relinearisation (robust losses) the deltas below decide what is relinearised: threshold
+    ``WILDFIRE_RELINEARISING``. Without, nothing between two exact read-outs (``estimate(exact=True)``: the
+    restarts and the final estimates) reads a delta below the replaced cliques, so the descent is skipped
+    (infinite threshold): the online estimate is bit for bit the same and each update ~30 % cheaper (measured on
+    the 1500 s paper run: median 4.0 -> 2.8 ms)."""
     params = gtsam.ISAM2Params()
     params.setFactorization("QR")
     params.setRelinearizeThreshold(threshold_map())
     params.relinearizeSkip = relinearize_skip
     params.enableRelinearization = relinearize
-    params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(wildfire))
+    params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(WILDFIRE_RELINEARISING if relinearize else np.inf))
     return params
 
 
@@ -529,7 +540,7 @@ class IncrementalSmoother:
         Returns (restarted, rebuilt intervals, factor indices to remove)."""
         self.refresh_due = False
         self.last_refresh = k
-        current = self.backend.estimate()
+        current = self.backend.estimate(exact=True)
         lo = 0 if k == self.n_key - 1 else max(0, k - REFRESH_WINDOW)
         cur = self._current_state(current, lo, k)
         cand = self._moved(cur, lo, k - 1, self.running_rebuild_m)
@@ -565,7 +576,7 @@ class IncrementalSmoother:
         opt = self.problem.options
         limit = opt.imu_rebuild_m if opt.gravity_variables else FINAL_REBUILD_NO_GRAVITY_VARIABLES_M
         for _ in range(FINISH_MAX_RESTARTS):
-            current = self.backend.estimate()
+            current = self.backend.estimate(exact=True)
             cur = self._current_state(current, 0, self.n_key)
             cand = self._moved(cur, 0, self.n_key - 1, limit)
             refresh_graph = self._rebuild(cur, cand)
@@ -574,7 +585,7 @@ class IncrementalSmoother:
                                                      [int(self.imu_index[i]) for i in cand] + gnss_remove,
                                                      gnss_graph, current, gtsam.Values(), self.imu_index)
             self.n_restarts += 1
-            after = self._current_state(self.backend.estimate(), 0, self.n_key)
+            after = self._current_state(self.backend.estimate(exact=True), 0, self.n_key)
             self.finish_moves.append(float(np.max(np.linalg.norm(after.path.r - cur.path.r, axis=1))))
             if self.finish_moves[-1] <= FINISH_RELINEARISE_M:
                 break
@@ -649,7 +660,7 @@ def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2O
                                  progress=progress, reject_sigma=isam2.reject_sigma).run()
         t_loop = time.perf_counter()
         final = sm.online.copy()
-        values = sm.backend.estimate()
+        values = sm.backend.estimate(exact=True)
         ks = np.arange(len(problem.t_key))
         read_keyframes(values, final, ks)
         monitor = measurement_monitor(problem, final)
@@ -704,7 +715,7 @@ def run_fixedlag(log_or_path, options: SmootherOptions | None = None, fixedlag: 
         out = sm.online.copy()
         cov_pose = np.full((n_key, 6, 6), np.nan)
         cov_vel = np.full((n_key, 3, 3), np.nan)
-        values = sm.backend.estimate()
+        values = sm.backend.estimate(exact=True)
         for k in range(n_key):
             if k in sm.lag_rows:
                 row, cov_pose[k], cov_vel[k] = sm.lag_rows.pop(k)
