@@ -47,7 +47,7 @@ from fgnav.smoother.graph import Problem
 from fgnav.smoother.monitor import measurement_monitor
 from fgnav.smoother.options import FixedLagOptions, Isam2Options, SmootherOptions
 from fgnav.smoother.output import CovarianceBlocks, covariance_blocks, covariance_health, make_estimate, star_attrs
-from fgnav.smoother.preintegration import propagate
+from fgnav.smoother.preintegration import block_view, gravity_inputs, hermite_positions, preintegrate, propagate
 from fgnav.smoother.state import (
     State,
     insert_keyframes,
@@ -63,6 +63,7 @@ __all__ = ["run_isam2", "run_fixedlag", "isam2_params", "threshold_map", "screen
            "LAG_BLOCK"]
 
 LAG_BLOCK = 10  # keyframes read out and marginalised together by the fixed-lag smoother
+PIM_BLOCK = 200  # IMU intervals preintegrated at once along the initial guess (see IncrementalSmoother._block_pim)
 REFRESH_WINDOW = 1000  # keyframes back from the newest that a running refresh checks
 REFRESH_MIN_GAP = 60  # keyframes between a correction-triggered refresh and the previous one
 FINAL_REBUILD_NO_GRAVITY_VARIABLES_M = 1.0  # final-pass rebuild distance without gravity variables
@@ -321,6 +322,7 @@ class IncrementalSmoother:
         self.gnss_r_built = np.full((n_key, 3), np.nan)  # position each keyframe's GNSS factors were built at
         self.n_gnss_rebuilt = 0  # keyframes whose GNSS factors the final pass rebuilt
         self.imu_r_used = np.zeros((n_key - 1, 2, 3))
+        self._pims: dict[int, tuple] = {}  # interval -> (preintegration, navigation gravity) of the current block
         grid = problem.grid
         used_k = problem.gnss.k[problem.gnss_used] if problem.gnss is not None else np.zeros(0, dtype=int)
         self.gnss_by_key = grid.rows_by_keyframe(used_k)
@@ -347,9 +349,15 @@ class IncrementalSmoother:
         self.bias_rows[k - 1, :3] = online.path.accel_bias[k - 1]  # [accel, gyro] rows kept up to date
         self.bias_rows[k - 1, 3:] = online.path.gyro_bias[k - 1]
         pb.ensure_imu(k - 1, k)
-        propagate(pb.gyro, pb.accel, pb.seg, pb.t_key, online.path.r[k - 1], online.path.v[k - 1],
-                  online.path.rot[k - 1], self.bias_rows, pb.gravity, pb.noise, mode=opt.gravity_mode, start=k - 1,
-                  path=online.path, stop=k, pims=pims)
+        guess_r = self.guess.path.r
+        if opt.gravity_variables and np.linalg.norm(online.path.r[k - 1] - guess_r[k - 1]) <= opt.imu_rebuild_m:
+            pims.append(self._predict_block_pim(k))
+            self.imu_r_used[k - 1] = guess_r[k - 1 : k + 1]
+        else:
+            propagate(pb.gyro, pb.accel, pb.seg, pb.t_key, online.path.r[k - 1], online.path.v[k - 1],
+                      online.path.rot[k - 1], self.bias_rows, pb.gravity, pb.noise, mode=opt.gravity_mode,
+                      start=k - 1, path=online.path, stop=k, pims=pims)
+            self.imu_r_used[k - 1] = online.path.r[k - 1 : k + 1]
         online.path.gyro_bias[k] = online.path.gyro_bias[k - 1]
         online.path.accel_bias[k] = online.path.accel_bias[k - 1]
         if online.has_clock:
@@ -359,7 +367,6 @@ class IncrementalSmoother:
             if len(self.gnss_by_key[k]):
                 online.clock_bias_s[k] = self.guess.clock_bias_s[k]  # single-epoch least-squares clock
         graph.add(pb.imu_factor(k - 1, pims[0]))
-        self.imu_r_used[k - 1] = online.path.r[k - 1 : k + 1]
         for f in pb.process_factors(k - 1):
             graph.add(f)
         if opt.gravity_variables:
@@ -376,6 +383,45 @@ class IncrementalSmoother:
                 lin.insertPoint3(G(j), online.gravity[j])
             for f in pb.gravity_factors(online, lin, [k - 1], model=(self.g_model, self.grad_model)):
                 graph.add(f)
+
+    def _block_pim(self, i: int) -> tuple[gtsam.PreintegratedImuMeasurements, np.ndarray]:
+        """Interval i's preintegration and its navigation gravity, from a block of ``PIM_BLOCK`` intervals
+        preintegrated at once along the initial guess (gravity variation and bias estimate of the guess): with
+        gravity variables a factor depends on the path only to second order (``SmootherOptions.imu_rebuild_m``),
+        and :meth:`_predict` takes this path only while the estimate is within that distance of the guess."""
+        if i not in self._pims:
+            pb = self.problem
+            k1 = min(i + PIM_BLOCK, self.n_key - 1)
+            pb.ensure_imu(i, k1)
+            local, seg = block_view(self.guess.path, pb.seg, i, k1)
+            g_nav, dg_body = gravity_inputs(local, seg, pb.gravity, pb.options.gravity_mode)
+            bias = np.hstack([local.accel_bias, local.gyro_bias])
+            pims = preintegrate(pb.gyro, pb.accel, seg, g_nav, dg_body, pb.noise, bias)
+            self._pims = {i + j: (pim, g_nav[j]) for j, pim in enumerate(pims)}
+        return self._pims.pop(i)
+
+    def _predict_block_pim(self, k: int) -> gtsam.PreintegratedImuMeasurements:
+        """Keyframe k predicted from the latest estimate of k-1 through interval k-1's block preintegration
+        (:meth:`_block_pim`), with the gravity at the interval's midpoint along the free-fall guess from k-1 (as
+        :func:`fgnav.smoother.preintegration.propagate`): gravity enters the prediction linearly, so the
+        prediction with the block's own gravity g_b is corrected by (g - g_b) h^2 / 2 and (g - g_b) h.
+        Returns the preintegration (for the interval's factor)."""
+        pb, path = self.problem, self.online.path
+        pim, g_block = self._block_pim(k - 1)
+        h = float(pb.t_key[k] - pb.t_key[k - 1])
+        g0 = np.asarray(pb.gravity.accel(path.r[k - 1]), dtype=float).reshape(3)
+        path.r[k] = path.r[k - 1] + path.v[k - 1] * h + 0.5 * g0 * h * h
+        path.v[k] = path.v[k - 1] + g0 * h
+        t_mid = np.array([0.5 * (pb.t_key[k - 1] + pb.t_key[k])])
+        g_mid = np.asarray(pb.gravity.accel(hermite_positions(path, np.array([k - 1]), t_mid)), dtype=float)
+        dg = g_mid.reshape(3) - g_block
+        b = self.bias_rows[k - 1]
+        nxt = pim.predict(gtsam.NavState(gtsam.Rot3(path.rot[k - 1]), path.r[k - 1], path.v[k - 1]),
+                          gtsam.imuBias.ConstantBias(b[:3], b[3:]))
+        path.r[k] = nxt.position() + 0.5 * dg * h * h
+        path.v[k] = nxt.velocity() + dg * h
+        path.rot[k] = nxt.attitude().matrix()
+        return pim
 
     def _measurements(self, k: int, graph: gtsam.NonlinearFactorGraph) -> None:
         """The pseudoranges (and rates) and star factors of keyframe k."""

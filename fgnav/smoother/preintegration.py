@@ -260,6 +260,18 @@ def interval_view(path: KeyframePath, seg: ImuSegments, k: int) -> tuple[Keyfram
     return local, local_seg
 
 
+def block_view(path: KeyframePath, seg: ImuSegments, k0: int, k1: int) -> tuple[KeyframePath, ImuSegments]:
+    """Keyframes k0..k1 of ``path`` and the IMU segments of intervals k0..k1-1 as a path and segments of their own
+    (intervals renumbered from 0; sample indices kept, so the same gyro/accel arrays serve)."""
+    js = slice(int(seg.first[k0]), int(seg.first[k1]))
+    local = KeyframePath(path.t[k0 : k1 + 1], path.r[k0 : k1 + 1], path.v[k0 : k1 + 1], path.rot[k0 : k1 + 1],
+                         path.gyro_bias[k0 : k1 + 1], path.accel_bias[k0 : k1 + 1])
+    first = np.asarray(seg.first[k0 : k1 + 1]) - int(seg.first[k0])
+    local_seg = ImuSegments(t_start=seg.t_start[js], dt=seg.dt[js], sample=seg.sample[js],
+                            interval=np.asarray(seg.interval[js]) - k0, first=first)
+    return local, local_seg
+
+
 def preintegrate_interval(
     gyro: np.ndarray,
     accel: np.ndarray,
