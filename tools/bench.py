@@ -1,8 +1,9 @@
 """Benchmark: time and peak memory of simulation, every estimator and the star-image pipeline on the 6000 s
-paper scenario, and the real-data path on the GRACE-B day (JSON out), beside the native GTSAM anchor
+paper scenario, the real-data path on the GRACE-B day and GTSAM's own ISAM2 update time on a plain chain
+against its length (JSON out), beside the native GTSAM anchor
 ``../shared/bench/native_chain.py`` run before and after them (ratios in ``anchor_ratios``).
 
-Usage: python tools/bench.py [-o bench.json] [--parts simulate,ekf,ekf-rts,batch,isam2,fixedlag,star,grace]
+Usage: python tools/bench.py [-o bench.json] [--parts simulate,ekf,ekf-rts,batch,isam2,fixedlag,star,grace,isam2_chain]
        python tools/bench.py --durations 1500,6000,24000 [--parts ...] [-o scaling.json]
        python tools/bench.py --scenario scenarios/lu2011_day.toml --parts ekf,fixedlag,batch [-o day.json]
 
@@ -19,7 +20,8 @@ from fgnav.benchmark import PARTS, SCENARIO, run_benchmarks, run_scaling
 
 TOOLS = Path(__file__).resolve().parent
 EXTRA_PARTS = {"star": [sys.executable, str(TOOLS / "bench_star.py")],
-               "grace": [sys.executable, str(TOOLS / "bench_grace.py")]}
+               "grace": [sys.executable, str(TOOLS / "bench_grace.py")],
+               "isam2_chain": [sys.executable, str(TOOLS / "bench_isam2_chain.py")]}
 ANCHOR = TOOLS.parents[1] / "shared" / "bench" / "native_chain.py"
 
 if __name__ == "__main__":
