@@ -20,6 +20,7 @@ import gtsam
 import numpy as np
 
 from fgnav.estimate import Estimate
+from fgnav.smoother.deep_stack import call_with_deep_stack
 from fgnav.smoother.factors import V, X
 from fgnav.smoother.gnc import OUTLIER_WEIGHT, gnc_solve, without_factors
 from fgnav.smoother.graph import Problem
@@ -288,13 +289,14 @@ def run_batch(log_or_path, options: SmootherOptions | None = None, *, progress: 
             check_batch_memory(log_or_path, opts.keyframe_interval_s, opts.memory_limit_gb)
         problem = log_or_path if isinstance(log_or_path, Problem) else load_problem(log_or_path, options)
         t_load = time.perf_counter()
-        state, graph, values, info = solve_batch(problem, progress)
+        n_key = len(problem.t_key)
+        state, graph, values, info = call_with_deep_stack(n_key, solve_batch, problem, progress)
         t_solved = time.perf_counter()
         ks = np.arange(len(problem.t_key))
         monitor = measurement_monitor(problem, state, info.get("gnc_weights"))
         cov = None
         if problem.options.covariance:
-            cov_pose, cov_vel = qr_marginals(graph, values, ks)
+            cov_pose, cov_vel = call_with_deep_stack(n_key, qr_marginals, graph, values, ks)
             cov = covariance_blocks(state.path.rot[ks], cov_pose, cov_vel)
             monitor.update(covariance_health(cov_pose))
         t_end = time.perf_counter()

@@ -42,6 +42,7 @@ from fgnav.attitude import rotmat_to_quat
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate
 from fgnav.smoother.batch import load_problem, qr_marginals
+from fgnav.smoother.deep_stack import call_with_deep_stack
 from fgnav.smoother.factors import C_LIGHT, G, V, X
 from fgnav.smoother.graph import Problem
 from fgnav.smoother.monitor import measurement_monitor
@@ -703,7 +704,9 @@ def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2O
         problem = _problem(log_or_path, options)
         sm = IncrementalSmoother(problem, None, isam2.refresh_every, isam2.running_rebuild_m,
                                  isam2.correction_check_m, isam2.online_covariance, live=live,
-                                 progress=progress, reject_sigma=isam2.reject_sigma).run()
+                                 progress=progress, reject_sigma=isam2.reject_sigma)
+        n_key = len(problem.t_key)
+        call_with_deep_stack(n_key, sm.run)  # the restarts re-eliminate the whole run (fgnav.smoother.deep_stack)
         t_loop = time.perf_counter()
         final = sm.online.copy()
         values = sm.backend.estimate(exact=True)
@@ -714,7 +717,7 @@ def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2O
         if problem.options.covariance:
             # marginals from a fresh QR elimination of the final factors: the incremental tree of a chain is a
             # path, where each old marginal costs O(N)
-            cov_pose, cov_vel = qr_marginals(sm.backend.live_factors(), values, ks)
+            cov_pose, cov_vel = call_with_deep_stack(n_key, qr_marginals, sm.backend.live_factors(), values, ks)
             cov = covariance_blocks(final.path.rot, cov_pose, cov_vel)
             monitor.update(covariance_health(cov_pose))
         t_end = time.perf_counter()
