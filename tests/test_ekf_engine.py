@@ -95,3 +95,25 @@ def test_gate_returns_status_and_nis(dof):
             assert np.array_equal(ekf.P, P_before) and np.array_equal(ekf.dx, dx_before), "gated update changed P"
         else:
             assert not np.array_equal(ekf.dx, dx_before), "used update left dx unchanged"
+
+
+@pytest.mark.parametrize("outliers", [(), (0,), (3,), (2, 3, 7), (0, 1, 2, 3, 4, 5, 6, 7, 8, 9)])
+def test_an_epoch_of_scalar_rows_at_once_equals_the_rows_one_after_the_other(outliers):
+    """Ten uncorrelated scalar rows through ``update_rows`` give each row the status, NIS and innovation of the
+    scalar updates taken in order (each against the state the rows before it left) and the same dx and P, with
+    outliers gated at the start, in the middle, in a run and everywhere."""
+    rng = np.random.default_rng(11)
+    one_by_one, at_once = _filter(rng), _filter(np.random.default_rng(11))
+    m = 10
+    H = rng.standard_normal((m, N_STATE))
+    R = rng.uniform(0.2, 2.0, m)
+    y = rng.standard_normal(m) * np.sqrt(np.einsum("ij,jk,ik->i", H, at_once.P, H) + R)
+    y[list(outliers)] += 1e3 * np.sqrt(np.diag(H @ at_once.P @ H.T) + R)[list(outliers)]
+    gate = float(chi2.ppf(0.99999, 1))
+    expected = [one_by_one.update(float(y[j]), H[j], float(R[j]), gate) for j in range(m)]
+    got = at_once.update_rows(y, H, R, gate)
+    assert [int(e.status) for e in expected] == list(got.status)
+    np.testing.assert_allclose(got.nis, [e.nis for e in expected], rtol=1e-9)
+    np.testing.assert_allclose(got.innovation, [e.innovation for e in expected], rtol=1e-9)
+    np.testing.assert_allclose(at_once.dx, one_by_one.dx, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(at_once.P, one_by_one.P, rtol=1e-9, atol=1e-12 * np.max(np.abs(one_by_one.P)))

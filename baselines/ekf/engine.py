@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from scipy.linalg import cho_solve, solve_triangular
 
 from fgnav import attitude as att
 from fgnav import ins
@@ -34,6 +35,15 @@ class UpdateResult(NamedTuple):
     status: MeasStatus
     nis: float
     innovation: float | np.ndarray
+
+
+class RowResults(NamedTuple):
+    """What :func:`sequential_scalar_updates` did, per row: status (USED or GATED, as ints), the NIS
+    nu_j^2 / S_j and the innovation nu_j, each against the state left by the rows before it."""
+
+    status: np.ndarray
+    nis: np.ndarray
+    innovation: np.ndarray
 
 
 class IteratedResult(NamedTuple):
@@ -189,6 +199,15 @@ class ErrorStateEkf:
             self._corrected = True
         return result
 
+    def update_rows(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, gate: float) -> RowResults:
+        """The scalar updates of the rows y (m,), H (m, n), variances R (m,), in order, through
+        :func:`sequential_scalar_updates` (the same as :meth:`update` row after row)."""
+        result, P = sequential_scalar_updates(self.P, self.dx, y, H, R, gate, self._eye)
+        if P is not self.P:
+            self.P = P
+            self._corrected = True
+        return result
+
     def nominal(self, eta: np.ndarray | None = None) -> NominalState:
         """The nominal state moved by the error state ``eta`` (r + dr, v + dv, q Exp(dtheta), biases, clock);
         ``None``: the nominal state itself."""
@@ -305,6 +324,77 @@ def gated_joseph_update(P: np.ndarray, dx: np.ndarray, y, H: np.ndarray, R, gate
     A = _identity_minus(eye, gain @ H, cols)
     noise = R * (gain @ gain.T) if isotropic else gain @ R @ gain.T
     return UpdateResult(MeasStatus.USED, nis, nu), A @ P @ A.T + noise
+
+
+def _innovations(P: np.ndarray, dx: np.ndarray, y: np.ndarray, H: np.ndarray,
+                 R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Innovations nu = y - H dx (m,), P H^T (n, m) and S = H P H^T + diag(R) (m, m) of uncorrelated rows."""
+    pht = P @ H.T
+    S = H @ pht
+    S[np.diag_indices_from(S)] += R
+    return y - H @ dx, pht, S
+
+
+def _leading_failures(nis: np.ndarray, gate: float) -> int:
+    """How many rows at the front fail the gate (NIS > gate or not finite)."""
+    passes = nis <= gate
+    return int(np.argmax(passes)) if passes.any() else len(nis)
+
+
+def _block_joseph(P: np.ndarray, dx: np.ndarray, C: np.ndarray, pht: np.ndarray, nu: np.ndarray, H: np.ndarray,
+                  R: np.ndarray, eye: np.ndarray) -> np.ndarray:
+    """Block update of uncorrelated rows with S = C C^T: K = P H^T S^-1, dx += K nu (in place), and
+    P+ = (I - K H) P (I - K H)^T + K diag(R) K^T (Joseph)."""
+    gain = cho_solve((C, True), pht.T, check_finite=False).T
+    dx += gain @ nu
+    A = eye - gain @ H
+    return A @ P @ A.T + (gain * R) @ gain.T
+
+
+def sequential_scalar_updates(P: np.ndarray, dx: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
+                              gate: float, eye: np.ndarray) -> tuple[RowResults, np.ndarray]:
+    """The gated scalar Joseph updates (:func:`gated_joseph_update`) of the uncorrelated rows y_j, h_j, R_j
+    (y (m,), H (m, n) on the whole error state, variances R (m,)) one after the other, computed per block.
+
+    Row j, taken after the rows before it, sees the innovation and variance conditioned on them: with the
+    Cholesky factorisation S = H P H^T + diag(R) = C C^T over those rows and w = C^-1 (y - H dx),
+    nu_j|<j = C_jj w_j, S_j|<j = C_jj^2 and NIS_j = w_j^2. So the rows up to the first one with NIS_j > ``gate``
+    (or not finite) enter one block Joseph update, K = P H^T S^-1, dx += K nu (in place),
+    P+ = (I - K H) P (I - K H)^T + K diag(R) K^T, which for a linear model at a fixed linearisation point is the
+    posterior of the scalar updates one after the other (Bierman 1977, ch. 2), here equal to rounding. That
+    row is GATED, and the rows after it start again from the updated state; rows failing on that state before
+    any row passes are gated on their own NIS nu_j^2 / S_jj without a factorisation. Returns the rows'
+    results and P+ (``P`` itself when every row is gated).
+    """
+    m = len(y)
+    status = np.full(m, int(MeasStatus.USED))
+    nis = np.empty(m)
+    innovation = np.empty(m)
+    rows = np.arange(m)
+    while len(rows):
+        nu, pht, S = _innovations(P, dx, y[rows], H[rows], R[rows])
+        marginal = nu * nu / np.diag(S)
+        lead = _leading_failures(marginal, gate)
+        gated = rows[:lead]
+        status[gated], nis[gated], innovation[gated] = int(MeasStatus.GATED), marginal[:lead], nu[:lead]
+        if lead == len(rows):
+            break
+        rows, nu, pht, S = rows[lead:], nu[lead:], pht[:, lead:], S[lead:, lead:]
+        C = np.linalg.cholesky(S)
+        w = solve_triangular(C, nu, lower=True, check_finite=False)
+        z2 = w * w
+        fails = ~(z2 <= gate)
+        n_ok = int(np.argmax(fails)) if fails.any() else len(rows)
+        seen = slice(0, min(n_ok + 1, len(rows)))
+        nis[rows[seen]], innovation[rows[seen]] = z2[seen], w[seen] * np.diag(C)[seen]
+        if n_ok:
+            used = slice(0, n_ok)
+            P = _block_joseph(P, dx, C[used, used], pht[:, used], nu[used], H[rows[used]], R[rows[used]], eye)
+        if n_ok == len(rows):
+            break
+        status[rows[n_ok]] = int(MeasStatus.GATED)
+        rows = rows[n_ok + 1:]
+    return RowResults(status, nis, innovation), P
 
 
 def iterated_update(P: np.ndarray, dx0: np.ndarray, linearise: Callable[[np.ndarray | None], tuple],

@@ -4,7 +4,8 @@ For each filter epoch (:mod:`fgnav.baselines.ekf.schedule`): predict (mechanizat
 :class:`fgnav.baselines.ekf.engine.ErrorStateEkf`), the measurement updates of that epoch in the order GNSS (each
 pseudorange, then each pseudorange rate, scalar), star tracker (one 3-dof quaternion per frame, or one 2-dof
 direction per identified star with ``use_star_vectors``), each through the filter's one chi-square gated
-Joseph update (models: :mod:`fgnav.baselines.ekf.measurements`), then the closed-loop feedback, then the observers
+Joseph update (models: :mod:`fgnav.baselines.ekf.measurements`; the scalar GNSS rows of an epoch computed as one
+block, :func:`fgnav.baselines.ekf.engine.sequential_scalar_updates`), then the closed-loop feedback, then the observers
 record (:mod:`fgnav.baselines.ekf.observers`: history for the output and the RTS smoother, monitors, live view).
 
 The stars of one frame carry the same information as the frame's Wahba solution with its covariance, but in
@@ -20,7 +21,14 @@ from scipy.stats import chi2
 
 from fgnav.baselines.ekf import model
 from fgnav.baselines.ekf.engine import ErrorStateEkf
-from fgnav.baselines.ekf.measurements import GnssMeasurements, Measurement, gnss_epoch, star_directions, star_quaternion
+from fgnav.baselines.ekf.measurements import (
+    GnssMeasurements,
+    MeasMeta,
+    Measurement,
+    gnss_rows,
+    star_directions,
+    star_quaternion,
+)
 from fgnav.baselines.ekf.observers import FilterObserver, MeasurementRecord, MonitorArrays, ProgressBar
 from fgnav.baselines.ekf.robust_update import gnss_block_update, innovation_clock_jump, iterated_star_update
 from fgnav.baselines.ekf.schedule import EpochSchedule, schedule_epochs
@@ -326,11 +334,7 @@ class _RunMeasurements:
             if opts.block_gnss:
                 yield from gnss_block_update(ekf, self.gnss, gi, opts, gates[1])
                 continue
-            pseudoranges, rates = gnss_epoch(ekf, self.gnss, gi, opts.light_time_block_s)
-            for m in pseudoranges:
-                yield _apply(ekf, m, opts.use_pseudorange, gates)
-            for m in rates:
-                yield _apply(ekf, m, opts.use_pseudorange_rate, gates)
+            yield from _gnss_scalar_updates(ekf, self.gnss, gi, opts, gates[1])
         for si in schedule.star_at.get(k, ()):
             noise = self.star_noise if self.star_cov is None else self.star_cov[si]
             t_s, q_s = self.star.t[si], self.star.q_ib[si]
@@ -347,6 +351,26 @@ class _RunMeasurements:
             for m in star_directions(ekf, self.vector_t[vi], vec.catalog[rows], vec.body[rows],
                                      self.vector_var[rows], vec.hip[rows]):
                 yield _apply(ekf, m, True, gates)
+
+
+def _gnss_scalar_updates(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, options: EkfOptions,
+                         gate: float) -> list[MeasurementRecord]:
+    """Receive epoch ``gi`` as scalar gated updates, each pseudorange then each pseudorange rate, in one call of
+    :meth:`ErrorStateEkf.update_rows`; the monitor rows in that order (UNUSED: option off or non-finite)."""
+    rows = gnss_rows(ekf, gnss, gi, options.light_time_block_s)
+    m = len(rows.prn)
+    y = np.concatenate([rows.y_rho, rows.y_rate])
+    usable = np.isfinite(y) & np.repeat([options.use_pseudorange, options.use_pseudorange_rate], m)
+    variance = np.repeat([gnss.var_rho, gnss.var_rate], m)
+    result = ekf.update_rows(y[usable], np.vstack([rows.H_rho, rows.H_rate])[usable], variance[usable], gate)
+    status = np.full(2 * m, int(MeasStatus.UNUSED))
+    nis = np.full(2 * m, np.nan)
+    innovation = np.full(2 * m, np.nan)
+    status[usable], nis[usable], innovation[usable] = result
+    kinds = (MeasKind.PSEUDORANGE, MeasKind.PSEUDORANGE_RATE)
+    return [MeasurementRecord(MeasMeta(rows.t, kinds[j // m], int(rows.prn[j % m])), MeasStatus(int(status[j])),
+                              float(nis[j]), float(innovation[j]), 1.0 if status[j] == MeasStatus.USED else 0.0)
+            for j in range(2 * m)]
 
 
 def _apply(ekf: ErrorStateEkf, meas: Measurement, use: bool, gates: dict[int, float]) -> MeasurementRecord:

@@ -139,19 +139,6 @@ def gnss_rows(ekf: ErrorStateEkf | NominalState, gnss: GnssMeasurements, gi: int
     return GnssRows(t_m, gnss.prn[a:b], gnss.rho[a:b] - rho, H_rho, gnss.rate[a:b] - rho_rate, H_rate)
 
 
-def gnss_epoch(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int,
-               block_s: float) -> tuple[list[Measurement], list[Measurement]]:
-    """Pseudoranges and pseudorange rates of receive epoch ``gi`` (one scalar measurement per satellite),
-    predicted from the filter's nominal state at its current epoch (``ekf``: r, v, q, cb, cd, w_now, t)."""
-    rows = gnss_rows(ekf, gnss, gi, block_s)
-    t_m, prn = rows.t, rows.prn
-    pseudoranges = [Measurement(rows.y_rho[j], rows.H_rho[j], gnss.var_rho,
-                                MeasMeta(t_m, MeasKind.PSEUDORANGE, int(prn[j]))) for j in range(len(prn))]
-    rates = [Measurement(rows.y_rate[j], rows.H_rate[j], gnss.var_rate,
-                         MeasMeta(t_m, MeasKind.PSEUDORANGE_RATE, int(prn[j]))) for j in range(len(prn))]
-    return pseudoranges, rates
-
-
 def _attitude_at(ekf: ErrorStateEkf | NominalState, t_meas: float) -> np.ndarray:
     """Nominal q_ib carried from the epoch to t_meas with the current body rate: q Exp(w off)."""
     off = float(t_meas - ekf.t)
