@@ -8,6 +8,7 @@ rotation vectors (..., 3), matrices (..., 3, 3).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -47,6 +48,31 @@ def quat_multiply(p: ArrayLike, q: ArrayLike) -> np.ndarray:
         ],
         axis=-1,
     )
+
+
+def quat_multiply_one(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product p (x) q of two quaternions (4,): :func:`quat_multiply` in scalar arithmetic (the same
+    result, without the overhead of array operations on four numbers)."""
+    pw, px, py, pz = p.tolist()
+    qw, qx, qy, qz = q.tolist()
+    return np.array((pw * qw - px * qx - py * qy - pz * qz,
+                     pw * qx + px * qw + py * qz - pz * qy,
+                     pw * qy - px * qz + py * qw + pz * qx,
+                     pw * qz + px * qy - py * qx + pz * qw))
+
+
+def quat_to_rotmat_one(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3,3) of one quaternion (4,), normalised first: :func:`quat_to_rotmat` in scalar
+    arithmetic (equal to rounding)."""
+    w, x, y, z = q.tolist()
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    return np.array(((1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)),
+                     (2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)),
+                     (2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy))))
 
 
 def quat_to_rotmat(q: ArrayLike) -> np.ndarray:
@@ -279,6 +305,19 @@ def lvlh_hold(
     r_ib = np.swapaxes(c_li, -1, -2) @ r_lb
     w_ib_b = np.einsum("nji,nj->ni", r_lb, omega_l) + w_slew
     return quat_sign_continuous(rotmat_to_quat(r_ib)), w_ib_b
+
+
+def cross_one(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two vectors (3,): ``np.cross`` in scalar arithmetic (the same result)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+
+
+def skew_one(v: np.ndarray) -> np.ndarray:
+    """The cross-product matrix (3,3) of one vector (3,): :func:`skew` in scalar arithmetic."""
+    x, y, z = v.tolist()
+    return np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)))
 
 
 def skew(v: ArrayLike) -> np.ndarray:

@@ -245,14 +245,21 @@ class ZonalGravity:
         return accel, grad
 
     # ---------------------------------------------------------------- vectorised path
-    def _scalars_many(self, r: np.ndarray) -> tuple[np.ndarray, ...]:
+    _SCALARS = (("v", 1), ("al", 2), ("be", 3), ("ga", 3), ("de", 4), ("ep", 5))
+    """The closed-form scalars (V, alpha, beta, gamma, delta, eps) and the power of 1/r of each."""
+
+    def _scalars_many(self, r: np.ndarray, names: tuple[str, ...] = ("v", "al", "be", "ga", "de", "ep")
+                      ) -> tuple[np.ndarray, ...]:
+        """The scalars ``names`` (:data:`_SCALARS`) at the points r (N,3), in that order."""
         rn = np.sqrt(np.einsum("ij,ij->i", r, r))
         q = 1.0 / rn
         u = (r @ self.pole) * q
         upow = u[:, None] ** np.arange(self._kmax + 1)
         spow = (self.radius * q)[:, None] ** self._degrees
         out = []
-        for name, qp in (("v", 1), ("al", 2), ("be", 3), ("ga", 3), ("de", 4), ("ep", 5)):
+        for name, qp in self._SCALARS:
+            if name not in names:
+                continue
             poly = np.einsum("in,nk,ik->i", spow, self._tables[name], upow)
             out.append(self.gm * q**qp * poly)
         return tuple(out)
@@ -263,7 +270,7 @@ class ZonalGravity:
         pts, single = _as_positions(r, "r")
         if single:
             return self._scalars_one(*pts[0].tolist())[0]
-        return self._scalars_many(pts)[0]
+        return self._scalars_many(pts, ("v",))[0]
 
     def accel(self, r) -> np.ndarray:
         """Gravitational acceleration g = grad V (m/s^2) at r (m), (3,) or (N,3), same frame as r."""
@@ -272,7 +279,7 @@ class ZonalGravity:
         pts, single = _as_positions(r, "r")
         if single:
             return self._accel_one(*pts[0].tolist())
-        _, alpha, beta, _, _, _ = self._scalars_many(pts)
+        alpha, beta = self._scalars_many(pts, ("al", "be"))
         return alpha[:, None] * self.pole + beta[:, None] * pts
 
     def gradient(self, r) -> np.ndarray:

@@ -17,6 +17,11 @@ The scheme is implicit in g(r_k+1); :func:`propagate` solves it by fixed-point (
 blocks of samples with all gravity evaluations vectorised: the first guess is a constant-acceleration arc,
 whose error over a 2 s block is about (1/6) |dg/dt| h^3 ~ 1e-2 m, and each pass multiplies the error by
 about |dg/dr| T^2 / 2 ~ 5e-6, so two passes reach the implicit solution to far below a micrometre.
+
+:func:`propagate_short` is the same scheme for one short block (the EKF's epoch span, about a hundred
+samples, one Picard pass) written with few array operations: the quaternion and cross products as
+contractions of stacked rows. It equals :func:`propagate` to rounding (the products are summed in
+another order).
 """
 
 from __future__ import annotations
@@ -143,6 +148,90 @@ def _translate_block(r0, v0, f_i, dt, gravity, n_iter):
         dr = np.cumsum(dt * v[:-1] + dt * dt * (2 * a[:-1] + a[1:]) / 6.0, axis=0)
         r = np.concatenate([r0[None], r0 + dr])
     return r, v
+
+
+# -- one short block with few array operations ------------------------------------------------------------
+
+def _hamilton_structure() -> np.ndarray:
+    """C (16, 4) with (p (x) q)_i = sum_jk p_j q_k C[4 j + k, i]: the Hamilton product as one contraction."""
+    C = np.zeros((4, 4, 4))
+    for i, row in enumerate((((0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, -1)),
+                             ((0, 1, 1), (1, 0, 1), (2, 3, 1), (3, 2, -1)),
+                             ((0, 2, 1), (1, 3, -1), (2, 0, 1), (3, 1, 1)),
+                             ((0, 3, 1), (1, 2, 1), (2, 1, -1), (3, 0, 1)))):
+        for j, k, sign in row:
+            C[j, k, i] = sign
+    return C.reshape(16, 4)
+
+
+_HAMILTON = _hamilton_structure()
+_NEXT = np.array([1, 2, 0])
+_PREV = np.array([2, 0, 1])
+
+
+def _products(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton products p_k (x) q_k of quaternion rows (n,4) (p may be one quaternion (4,))."""
+    return (p[..., :, None] * q[..., None, :]).reshape(-1, 16) @ _HAMILTON
+
+
+def _crosses(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products a_k x b_k of rows (n,3) (either may be one vector (3,))."""
+    return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
+
+
+def _unit_rows(x: np.ndarray) -> np.ndarray:
+    """Rows of x divided by their norms."""
+    return x / np.sqrt(np.einsum("ij,ij->i", x, x))[:, None]
+
+
+def _increment_quaternions(gyro: np.ndarray, dt: float) -> np.ndarray:
+    """Exp(phi_k) (n-1, 4) of the rotation increments of :func:`rotation_increments`:
+    [cos(|phi|/2), sin(|phi|/2) phi / |phi|], with sin(a/2)/a = 1/2 - a^2/48 below 1e-4 rad."""
+    w0, w1 = gyro[:-1], gyro[1:]
+    phi = 0.5 * dt * (w0 + w1) + (dt * dt / 12.0) * _crosses(w0, w1)
+    angle2 = np.einsum("ij,ij->i", phi, phi)
+    angle = np.sqrt(angle2)
+    small = angle < 1e-4
+    scale = np.where(small, 0.5 - angle2 / 48.0, np.sin(0.5 * angle) / np.where(small, 1.0, angle))
+    dq = np.empty((len(phi), 4))
+    dq[:, 0] = np.cos(0.5 * angle)
+    dq[:, 1:] = scale[:, None] * phi
+    return dq
+
+
+def _attitudes_short(q0: np.ndarray, gyro: np.ndarray, dt: float) -> np.ndarray:
+    """q_ib (n,4) at the samples of ``gyro`` from q0: q_k = q0 (x) dq_0 (x) ... (x) dq_k-1, normalised; the
+    products by an inclusive scan (log2(n) passes)."""
+    scan = _increment_quaternions(gyro, dt)
+    shift = 1
+    while shift < len(scan):
+        scan[shift:] = _products(scan[:-shift], scan[shift:])
+        shift *= 2
+    q = np.empty((len(gyro), 4))
+    q[0] = q0
+    q[1:] = _products(q0, scan)
+    return _unit_rows(q)
+
+
+def _rotated(q: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """R(q_k) x_k for unit quaternion rows (n,4), vectors (n,3): x + w t + v x t, t = 2 v x x."""
+    vec = q[:, 1:]
+    t = 2.0 * _crosses(vec, x)
+    return x + q[:, :1] * t + _crosses(vec, t)
+
+
+def propagate_short(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: float, gravity: GravityModel,
+                    extra_accel_eci: np.ndarray | None = None) -> InsTrajectory:
+    """Strapdown states at every sample of one short block of bias-corrected samples ``gyro``/``accel``
+    (n,3), n >= 2, the first being ``state``: the equations of the module docstring, one Picard pass on
+    gravity (as :func:`propagate` with ``n_iter=1`` and one block, to rounding). ``extra_accel_eci``
+    (m/s^2, J2000) is added to the rotated specific force."""
+    q = _attitudes_short(np.asarray(state.q_ib, float), gyro, dt)
+    f_i = _rotated(q, accel)
+    if extra_accel_eci is not None:
+        f_i += extra_accel_eci
+    r, v = _translate_block(state.r_eci, state.v_eci, f_i, dt, gravity, 1)
+    return InsTrajectory(r, v, q)
 
 
 def propagate(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: float,

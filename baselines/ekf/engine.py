@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg import cho_solve, solve_triangular
+from scipy.linalg import lapack
 
 from fgnav import attitude as att
 from fgnav import ins
@@ -160,18 +160,17 @@ class ErrorStateEkf:
             self.phi = self._eye
             self.P_prior = self.P
             return
-        gyro, accel, noise = self.gyro[k0:k + 1], self.accel[k0:k + 1], self.noise
-        bias = self.bg
+        noise = self.noise
+        gyro = self.gyro[k0:k + 1] - self.bg
         if self.calibrated:  # w = (I + K)^-1 (w_meas - b_g), applied to the samples before the mechanization
-            gyro, bias = (gyro - self.bg) @ self._kg_inverse.T, None
-        traj = ins.propagate(ins.InsState(self.r, self.v, self.q), gyro, accel, self.dt, self.gravity,
-                             gyro_bias=bias, accel_bias=self.ba,
-                             extra_accel_eci=self.ea if self.empirical else None, n_iter=1)
+            gyro = gyro @ self._kg_inverse.T
+        accel = self.accel[k0:k + 1] - self.ba
+        traj = ins.propagate_short(ins.InsState(self.r, self.v, self.q), gyro, accel, self.dt, self.gravity,
+                                   self.ea if self.empirical else None)
         span = (k - k0) * self.dt
         m = (k - k0) // 2
-        w_mean = gyro.mean(axis=0) if self.calibrated else gyro.mean(axis=0) - self.bg
-        F = model.error_dynamics(att.quat_to_rotmat(traj.q_ib[m]), accel.mean(axis=0) - self.ba,
-                                 w_mean, self.gravity.gradient(traj.r_eci[m]), noise)
+        F = model.error_dynamics(att.quat_to_rotmat(traj.q_ib[m]), accel.mean(axis=0), gyro.mean(axis=0),
+                                 self.gravity.gradient(traj.r_eci[m]), noise)
         self.phi, Qd = model.discretize(F, self._qc, span)
         self.P = self.phi @ self.P @ self.phi.T + Qd
         self.P_prior = self.P
@@ -341,14 +340,24 @@ def _leading_failures(nis: np.ndarray, gate: float) -> int:
     return int(np.argmax(passes)) if passes.any() else len(nis)
 
 
-def _block_joseph(P: np.ndarray, dx: np.ndarray, C: np.ndarray, pht: np.ndarray, nu: np.ndarray, H: np.ndarray,
+def _block_joseph(P: np.ndarray, dx: np.ndarray, C_inv: np.ndarray, pht: np.ndarray, nu: np.ndarray, H: np.ndarray,
                   R: np.ndarray, eye: np.ndarray) -> np.ndarray:
-    """Block update of uncorrelated rows with S = C C^T: K = P H^T S^-1, dx += K nu (in place), and
-    P+ = (I - K H) P (I - K H)^T + K diag(R) K^T (Joseph)."""
-    gain = cho_solve((C, True), pht.T, check_finite=False).T
+    """Block update of uncorrelated rows with S^-1 = C^-T C^-1 (``C_inv`` = C^-1): K = P H^T S^-1,
+    dx += K nu (in place), and P+ = (I - K H) P (I - K H)^T + K diag(R) K^T (Joseph)."""
+    gain = (pht @ C_inv.T) @ C_inv
     dx += gain @ nu
     A = eye - gain @ H
     return A @ P @ A.T + (gain * R) @ gain.T
+
+
+def _inverse_cholesky(S: np.ndarray) -> np.ndarray:
+    """C^-1 (lower triangular) of the Cholesky factor S = C C^T of a positive-definite S (LAPACK potrf, trtri)."""
+    C, info = lapack.dpotrf(S, lower=1, clean=1)
+    if info == 0:
+        C, info = lapack.dtrtri(C, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"innovation covariance not positive definite (LAPACK info {info})")
+    return C
 
 
 def sequential_scalar_updates(P: np.ndarray, dx: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
@@ -358,13 +367,13 @@ def sequential_scalar_updates(P: np.ndarray, dx: np.ndarray, y: np.ndarray, H: n
 
     Row j, taken after the rows before it, sees the innovation and variance conditioned on them: with the
     Cholesky factorisation S = H P H^T + diag(R) = C C^T over those rows and w = C^-1 (y - H dx),
-    nu_j|<j = C_jj w_j, S_j|<j = C_jj^2 and NIS_j = w_j^2. So the rows up to the first one with NIS_j > ``gate``
-    (or not finite) enter one block Joseph update, K = P H^T S^-1, dx += K nu (in place),
-    P+ = (I - K H) P (I - K H)^T + K diag(R) K^T, which for a linear model at a fixed linearisation point is the
-    posterior of the scalar updates one after the other (Bierman 1977, ch. 2), here equal to rounding. That
-    row is GATED, and the rows after it start again from the updated state; rows failing on that state before
-    any row passes are gated on their own NIS nu_j^2 / S_jj without a factorisation. Returns the rows'
-    results and P+ (``P`` itself when every row is gated).
+    nu_j|<j = w_j / (C^-1)_jj, S_j|<j = C_jj^2 = (C^-1)_jj^-2 and NIS_j = w_j^2. So the rows up to the first
+    one with NIS_j > ``gate`` (or not finite) enter one block Joseph update, K = P H^T S^-1, dx += K nu (in
+    place), P+ = (I - K H) P (I - K H)^T + K diag(R) K^T, which for a linear model at a fixed linearisation
+    point is the posterior of the scalar updates one after the other (Bierman 1977, ch. 2), here equal to
+    rounding. That row is GATED, and the rows after it start again from the updated state; rows failing on
+    that state before any row passes are gated on their own NIS nu_j^2 / S_jj without a factorisation.
+    Returns the rows' results and P+ (``P`` itself when every row is gated).
     """
     m = len(y)
     status = np.full(m, int(MeasStatus.USED))
@@ -380,16 +389,16 @@ def sequential_scalar_updates(P: np.ndarray, dx: np.ndarray, y: np.ndarray, H: n
         if lead == len(rows):
             break
         rows, nu, pht, S = rows[lead:], nu[lead:], pht[:, lead:], S[lead:, lead:]
-        C = np.linalg.cholesky(S)
-        w = solve_triangular(C, nu, lower=True, check_finite=False)
+        C_inv = _inverse_cholesky(S)
+        w = C_inv @ nu
         z2 = w * w
         fails = ~(z2 <= gate)
         n_ok = int(np.argmax(fails)) if fails.any() else len(rows)
         seen = slice(0, min(n_ok + 1, len(rows)))
-        nis[rows[seen]], innovation[rows[seen]] = z2[seen], w[seen] * np.diag(C)[seen]
+        nis[rows[seen]], innovation[rows[seen]] = z2[seen], w[seen] / np.diag(C_inv)[seen]
         if n_ok:
             used = slice(0, n_ok)
-            P = _block_joseph(P, dx, C[used, used], pht[:, used], nu[used], H[rows[used]], R[rows[used]], eye)
+            P = _block_joseph(P, dx, C_inv[used, used], pht[:, used], nu[used], H[rows[used]], R[rows[used]], eye)
         if n_ok == len(rows):
             break
         status[rows[n_ok]] = int(MeasStatus.GATED)

@@ -353,6 +353,10 @@ class _RunMeasurements:
                 yield _apply(ekf, m, True, gates)
 
 
+_STATUS = {int(s): s for s in MeasStatus}
+_GNSS_KINDS = (MeasKind.PSEUDORANGE, MeasKind.PSEUDORANGE_RATE)
+
+
 def _gnss_scalar_updates(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, options: EkfOptions,
                          gate: float) -> list[MeasurementRecord]:
     """Receive epoch ``gi`` as scalar gated updates, each pseudorange then each pseudorange rate, in one call of
@@ -360,17 +364,20 @@ def _gnss_scalar_updates(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, op
     rows = gnss_rows(ekf, gnss, gi, options.light_time_block_s)
     m = len(rows.prn)
     y = np.concatenate([rows.y_rho, rows.y_rate])
-    usable = np.isfinite(y) & np.repeat([options.use_pseudorange, options.use_pseudorange_rate], m)
+    usable = np.isfinite(y)
+    usable[:m] &= options.use_pseudorange
+    usable[m:] &= options.use_pseudorange_rate
     variance = np.repeat([gnss.var_rho, gnss.var_rate], m)
     result = ekf.update_rows(y[usable], np.vstack([rows.H_rho, rows.H_rate])[usable], variance[usable], gate)
     status = np.full(2 * m, int(MeasStatus.UNUSED))
     nis = np.full(2 * m, np.nan)
     innovation = np.full(2 * m, np.nan)
     status[usable], nis[usable], innovation[usable] = result
-    kinds = (MeasKind.PSEUDORANGE, MeasKind.PSEUDORANGE_RATE)
-    return [MeasurementRecord(MeasMeta(rows.t, kinds[j // m], int(rows.prn[j % m])), MeasStatus(int(status[j])),
-                              float(nis[j]), float(innovation[j]), 1.0 if status[j] == MeasStatus.USED else 0.0)
-            for j in range(2 * m)]
+    prns = rows.prn.tolist()
+    metas = [MeasMeta(rows.t, kind, prn) for kind in _GNSS_KINDS for prn in prns]
+    used = MeasStatus.USED
+    return [MeasurementRecord(meta, _STATUS[code], value, nu, 1.0 if code == used else 0.0)
+            for meta, code, value, nu in zip(metas, status.tolist(), nis.tolist(), innovation.tolist(), strict=True)]
 
 
 def _apply(ekf: ErrorStateEkf, meas: Measurement, use: bool, gates: dict[int, float]) -> MeasurementRecord:

@@ -120,16 +120,14 @@ def gnss_rows(ekf: ErrorStateEkf | NominalState, gnss: GnssMeasurements, gi: int
     a, b = gnss.bounds[gi], gnss.bounds[gi + 1]
     t_m = gnss.t_unique[gi]
     off = float(t_m - ekf.t)
-    rot = att.quat_to_rotmat(ekf.q)
+    rot = att.quat_to_rotmat_one(ekf.q)
     g_now = ekf.gravity.accel(ekf.r)
     r_m = ekf.r + ekf.v * off + 0.5 * g_now * off * off
     v_m = ekf.v + g_now * off
     w_now = ekf.w_now
     r_ant, v_ant = model.antenna_state(r_m, v_m, rot, w_now, gnss.lever)
-    nsat = b - a
     sats = gnss.transmit_states(gi, r_ant, v_ant, g_now, block_s)
-    rho, rho_rate, los = predict_pseudorange(np.broadcast_to(r_ant, (nsat, 3)), np.broadcast_to(v_ant, (nsat, 3)),
-                                             ekf.cb + ekf.cd * off, ekf.cd, sats)
+    rho, rho_rate, los = predict_pseudorange(r_ant, v_ant, ekf.cb + ekf.cd * off, ekf.cd, sats)
     rng = np.linalg.norm(sats.sat_pos_eci - r_ant, axis=1)
     H_rho, H_rate = model.pseudorange_jacobians(los, rng, sats.sat_vel_eci, v_ant, rot, w_now, gnss.lever,
                                                 ekf.n_state)

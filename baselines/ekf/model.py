@@ -47,7 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fgnav.attitude import skew
+from fgnav.attitude import cross_one, skew, skew_one
 from fgnav.constants import SPEED_OF_LIGHT
 from fgnav.runlog import GnssSpec, ImuSpec
 
@@ -291,7 +291,7 @@ def discretize(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np
 def antenna_state(r_eci: np.ndarray, v_eci: np.ndarray, rot_ib: np.ndarray, w_b: np.ndarray,
                   lever_arm_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Antenna phase-centre position and velocity in J2000: r + R l, v + R (w x l)."""
-    return r_eci + rot_ib @ lever_arm_b, v_eci + rot_ib @ np.cross(w_b, lever_arm_b)
+    return r_eci + rot_ib @ lever_arm_b, v_eci + rot_ib @ cross_one(w_b, lever_arm_b)
 
 
 def pseudorange_jacobians(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci: np.ndarray,
@@ -308,8 +308,8 @@ def pseudorange_jacobians(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci
     """
     u = np.asarray(los_unit, float)
     m = len(u)
-    lx = skew(lever_arm_b)
-    wl = np.cross(w_b, lever_arm_b)
+    lx = skew_one(lever_arm_b)
+    wl = cross_one(w_b, lever_arm_b)
     k = 1.0 / (1.0 + np.einsum("ij,ij->i", u, sat_vel_eci) / SPEED_OF_LIGHT)
     d_rant_dtheta = -rot_ib @ lx  # (3,3)
     H_rho = np.zeros((m, n_state))
@@ -321,7 +321,7 @@ def pseudorange_jacobians(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci
     H_rate = np.zeros((m, n_state))
     H_rate[:, R_IDX] = d_rate_dr
     H_rate[:, V_IDX] = -u
-    H_rate[:, TH_IDX] = d_rate_dr @ d_rant_dtheta + u @ (rot_ib @ skew(wl))
+    H_rate[:, TH_IDX] = d_rate_dr @ d_rant_dtheta + u @ (rot_ib @ skew_one(wl))
     H_rate[:, BG_IDX] = -u @ (rot_ib @ lx)
     H_rate[:, :CB_IDX] *= k[:, None]
     H_rate[:, CD_IDX] = 1.0
