@@ -75,6 +75,15 @@ def quat_to_rotmat_one(q: np.ndarray) -> np.ndarray:
                      (2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy))))
 
 
+def quat_from_rotvec_one(phi: np.ndarray) -> np.ndarray:
+    """Exp map of one rotation vector (3,): :func:`quat_from_rotvec` in scalar arithmetic (equal to rounding)."""
+    x, y, z = phi.tolist()
+    angle = math.sqrt(x * x + y * y + z * z)
+    half = 0.5 * angle
+    scale = 0.5 - angle * angle / 48.0 if angle < _SMALL_ANGLE else math.sin(half) / angle
+    return np.array((math.cos(half), scale * x, scale * y, scale * z))
+
+
 def quat_to_rotmat(q: ArrayLike) -> np.ndarray:
     """Rotation matrix (..., 3, 3) of unit quaternion(s): v' = R v = q (x) [0, v] (x) q*."""
     w, x, y, z = np.moveaxis(quat_normalize(q), -1, 0)
@@ -148,6 +157,23 @@ def quat_to_rotvec(q: ArrayLike) -> np.ndarray:
     small = vnorm < 0.5 * _SMALL_ANGLE
     scale = np.where(small, 2.0 / w * (1.0 - vnorm**2 / (3.0 * w * w)), angle / np.where(small, 1.0, vnorm))
     return scale * v
+
+
+def quat_to_rotvec_one(q: np.ndarray) -> np.ndarray:
+    """Log map of one quaternion (4,): :func:`quat_to_rotvec` in scalar arithmetic (equal to rounding; NaN
+    for a zero or non-finite quaternion)."""
+    w, x, y, z = q.tolist()
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    if not 0.0 < norm < math.inf:
+        return np.full(3, np.nan)
+    w, x, y, z = (w / norm, x / norm, y / norm, z / norm) if w >= 0 else (-w / norm, -x / norm, -y / norm, -z / norm)
+    w = min(w, 1.0)
+    vnorm = math.sqrt(x * x + y * y + z * z)
+    if vnorm < 0.5 * _SMALL_ANGLE:
+        scale = 2.0 / w * (1.0 - vnorm**2 / (3.0 * w * w))
+    else:
+        scale = 2.0 * math.atan2(vnorm, w) / vnorm
+    return np.array((scale * x, scale * y, scale * z))
 
 
 def rotmat_from_rotvec(phi: ArrayLike) -> np.ndarray:

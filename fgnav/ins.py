@@ -26,12 +26,13 @@ another order).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
-from fgnav.attitude import quat_from_rotvec, quat_multiply, quat_to_rotmat
+from fgnav.attitude import quat_from_rotvec, quat_multiply, quat_multiply_one, quat_to_rotmat
 
 
 class GravityModel(Protocol):
@@ -201,15 +202,16 @@ def _increment_quaternions(gyro: np.ndarray, dt: float) -> np.ndarray:
 
 def _attitudes_short(q0: np.ndarray, gyro: np.ndarray, dt: float) -> np.ndarray:
     """q_ib (n,4) at the samples of ``gyro`` from q0: q_k = q0 (x) dq_0 (x) ... (x) dq_k-1, normalised; the
-    products by an inclusive scan (log2(n) passes)."""
+    products by an inclusive scan (log2(n) passes) seeded with q0 (x) dq_0."""
     scan = _increment_quaternions(gyro, dt)
+    scan[0] = quat_multiply_one(q0, scan[0])
     shift = 1
     while shift < len(scan):
         scan[shift:] = _products(scan[:-shift], scan[shift:])
         shift *= 2
     q = np.empty((len(gyro), 4))
     q[0] = q0
-    q[1:] = _products(q0, scan)
+    q[1:] = scan
     return _unit_rows(q)
 
 
@@ -220,18 +222,52 @@ def _rotated(q: np.ndarray, x: np.ndarray) -> np.ndarray:
     return x + q[:, :1] * t + _crosses(vec, t)
 
 
+@functools.lru_cache(maxsize=8)
+def _block_weights(n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The linear maps of one block of n samples (read only): T (n,3) with rows [1, t_k, t_k^2 / 2] (the
+    constant-acceleration first guess r_k = r_0 + v_0 t_k + g_0 t_k^2 / 2), and W (3, n) with
+    [v_n-1 - v_0, r_m - r_0 - v_0 t_m, r_n-1 - r_0 - v_0 t_n-1] = W a for the accelerations a_k (n,3) at the
+    samples, m = (n-1) // 2: the trapezoid v_k+1 = v_k + h (a_k + a_k+1) / 2 and r_k+1 = r_k + h v_k +
+    h^2 (2 a_k + a_k+1) / 6 of the module docstring summed in closed form."""
+    tk = dt * np.arange(n)
+    first_guess = np.stack([np.ones(n), tk, 0.5 * tk * tk], axis=1)
+    impulses = np.eye(n)  # column j: the response to a unit acceleration at sample j
+    dv = np.cumsum(0.5 * dt * (impulses[:-1] + impulses[1:]), axis=0)
+    v = np.vstack([np.zeros(n), dv])
+    r = np.vstack([np.zeros(n), np.cumsum(dt * v[:-1] + dt * dt * (2 * impulses[:-1] + impulses[1:]) / 6.0, axis=0)])
+    weights = np.stack([v[-1], r[(n - 1) // 2], r[-1]])
+    first_guess.flags.writeable = weights.flags.writeable = False
+    return first_guess, weights
+
+
+@dataclass
+class BlockEnd:
+    """What one short block gives (:func:`propagate_short`): the state at its last sample (``end``), the
+    position ``r_mid`` and attitude ``q_mid`` at its middle sample (n-1) // 2."""
+
+    end: InsState
+    r_mid: np.ndarray
+    q_mid: np.ndarray
+
+
 def propagate_short(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: float, gravity: GravityModel,
-                    extra_accel_eci: np.ndarray | None = None) -> InsTrajectory:
-    """Strapdown states at every sample of one short block of bias-corrected samples ``gyro``/``accel``
-    (n,3), n >= 2, the first being ``state``: the equations of the module docstring, one Picard pass on
-    gravity (as :func:`propagate` with ``n_iter=1`` and one block, to rounding). ``extra_accel_eci``
-    (m/s^2, J2000) is added to the rotated specific force."""
+                    extra_accel_eci: np.ndarray | None = None) -> BlockEnd:
+    """The strapdown over one short block of bias-corrected samples ``gyro``/``accel`` (n,3), n >= 2, from
+    ``state`` at the first: the equations of the module docstring with one Picard pass on gravity (as
+    :func:`propagate` with ``n_iter=1`` and one block, to rounding), the position and velocity sums in
+    closed form (:func:`_block_weights`). ``extra_accel_eci`` (m/s^2, J2000) is added to the rotated
+    specific force. Returns the last and middle states (:class:`BlockEnd`)."""
+    n = len(gyro)
     q = _attitudes_short(np.asarray(state.q_ib, float), gyro, dt)
-    f_i = _rotated(q, accel)
+    first_guess, weights = _block_weights(n, dt)
+    r0, v0 = state.r_eci, state.v_eci
+    a = _rotated(q, accel) + np.asarray(gravity.accel(first_guess @ np.stack([r0, v0, gravity.accel(r0)])))
     if extra_accel_eci is not None:
-        f_i += extra_accel_eci
-    r, v = _translate_block(state.r_eci, state.v_eci, f_i, dt, gravity, 1)
-    return InsTrajectory(r, v, q)
+        a += extra_accel_eci
+    dv, dr_mid, dr_end = weights @ a
+    m = (n - 1) // 2
+    end = InsState(r0 + v0 * ((n - 1) * dt) + dr_end, v0 + dv, q[-1])
+    return BlockEnd(end, r0 + v0 * (m * dt) + dr_mid, q[m])
 
 
 def propagate(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: float,

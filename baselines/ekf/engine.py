@@ -14,6 +14,7 @@ Over an epoch span (<= ``cov_step_s``, 1 s) F is nearly constant (|F dt| <= 2.4e
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -165,18 +166,16 @@ class ErrorStateEkf:
         if self.calibrated:  # w = (I + K)^-1 (w_meas - b_g), applied to the samples before the mechanization
             gyro = gyro @ self._kg_inverse.T
         accel = self.accel[k0:k + 1] - self.ba
-        traj = ins.propagate_short(ins.InsState(self.r, self.v, self.q), gyro, accel, self.dt, self.gravity,
+        block = ins.propagate_short(ins.InsState(self.r, self.v, self.q), gyro, accel, self.dt, self.gravity,
                                    self.ea if self.empirical else None)
         span = (k - k0) * self.dt
-        m = (k - k0) // 2
-        F = model.error_dynamics(att.quat_to_rotmat(traj.q_ib[m]), accel.mean(axis=0), gyro.mean(axis=0),
-                                 self.gravity.gradient(traj.r_eci[m]), noise)
+        n = len(gyro)
+        F = model.error_dynamics(att.quat_to_rotmat_one(block.q_mid), np.add.reduce(accel) / n,
+                                 np.add.reduce(gyro) / n, self.gravity.gradient(block.r_mid), noise)
         self.phi, Qd = model.discretize(F, self._qc, span)
         self.P = self.phi @ self.P @ self.phi.T + Qd
         self.P_prior = self.P
-        self.r = traj.r_eci[-1].copy()
-        self.v = traj.v_eci[-1].copy()
-        self.q = traj.q_ib[-1].copy()
+        self.r, self.v, self.q = block.end.r_eci, block.end.v_eci, block.end.q_ib.copy()
         self.bg = self.bg * np.exp(-span / noise.gyro_bias_tau_s)
         self.ba = self.ba * np.exp(-span / noise.accel_bias_tau_s)
         if self.empirical:
@@ -262,8 +261,8 @@ class ErrorStateEkf:
         if self._corrected:
             self.r = self.r + dx[R_IDX]
             self.v = self.v + dx[V_IDX]
-            q = att.quat_multiply(self.q, att.quat_from_rotvec(dx[TH_IDX]))
-            self.q = q / np.linalg.norm(q)
+            q = att.quat_multiply_one(self.q, att.quat_from_rotvec_one(dx[TH_IDX]))
+            self.q = q / math.sqrt(q @ q)
             self.bg = self.bg + dx[BG_IDX]
             self.ba = self.ba + dx[BA_IDX]
             self.cb += dx[CB_IDX]

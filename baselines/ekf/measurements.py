@@ -122,8 +122,9 @@ def gnss_rows(ekf: ErrorStateEkf | NominalState, gnss: GnssMeasurements, gi: int
     off = float(t_m - ekf.t)
     rot = att.quat_to_rotmat_one(ekf.q)
     g_now = ekf.gravity.accel(ekf.r)
-    r_m = ekf.r + ekf.v * off + 0.5 * g_now * off * off
-    v_m = ekf.v + g_now * off
+    r_m, v_m = ekf.r, ekf.v
+    if off != 0.0:
+        r_m, v_m = r_m + v_m * off + 0.5 * g_now * off * off, v_m + g_now * off
     w_now = ekf.w_now
     r_ant, v_ant = model.antenna_state(r_m, v_m, rot, w_now, gnss.lever)
     sats = gnss.transmit_states(gi, r_ant, v_ant, g_now, block_s)
@@ -150,7 +151,7 @@ def star_quaternion(ekf: ErrorStateEkf | NominalState, t_meas: float, q_meas: np
                     noise_body: np.ndarray) -> Measurement:
     """Star-tracker attitude q_ib at t_meas with its body-frame noise covariance (3,3), rad^2:
     y = Log(q_pred^-1 q_meas), H = I on dtheta (R_true = R_est Exp(dtheta))."""
-    z = att.quat_to_rotvec(att.quat_multiply(att.quat_conjugate(_attitude_at(ekf, t_meas)), q_meas))
+    z = att.quat_to_rotvec_one(att.quat_multiply_one(att.quat_conjugate(_attitude_at(ekf, t_meas)), q_meas))
     return Measurement(z, _EYE3, noise_body, MeasMeta(t_meas, MeasKind.STAR, 0), TH_IDX)
 
 

@@ -43,11 +43,12 @@ for 300 ppm at 1 deg/s and 1 m) against a 0.2 m/s pseudorange rate, and its row 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
-from fgnav.attitude import cross_one, skew, skew_one
+from fgnav.attitude import cross_one, skew_one
 from fgnav.constants import SPEED_OF_LIGHT
 from fgnav.runlog import GnssSpec, ImuSpec
 
@@ -204,19 +205,13 @@ def noise_psd(imu: ImuSpec, gnss: GnssSpec | None, dt: float, gravity_psd: float
     )
 
 
-def error_dynamics(rot_ib: np.ndarray, f_b: np.ndarray, w_b: np.ndarray, grav_gradient: np.ndarray,
-                   noise: NoiseModel) -> np.ndarray:
-    """F (17,17) of eq. 13 for the body-frame attitude error, at attitude R(q_ib), specific force f_b,
-    body rate w_b (bias- and calibration-corrected) and gravity gradient E = dg/dr (J2000, 1/s^2); (20,20) with
-    the empirical accelerations (dv' += ea, ea' = -ea / tau); the gyro calibration states, when present, enter
-    dtheta' through -d(dK w)/d(states) (:func:`calibration_columns`) and are constant."""
+@functools.lru_cache(maxsize=8)
+def _constant_dynamics(noise: NoiseModel) -> np.ndarray:
+    """The entries of F (:func:`error_dynamics`) that do not depend on the state: dr' = dv, dtheta' = -db_g,
+    the Markov biases, the clock and the empirical accelerations (read only; copy before filling)."""
     n = noise.n_state
     F = np.zeros((n, n))
     F[R_IDX, V_IDX] = np.eye(3)
-    F[V_IDX, R_IDX] = grav_gradient
-    F[V_IDX, TH_IDX] = -rot_ib @ skew(f_b)
-    F[V_IDX, BA_IDX] = -rot_ib
-    F[TH_IDX, TH_IDX] = -skew(w_b)
     F[TH_IDX, BG_IDX] = -np.eye(3)
     F[BG_IDX, BG_IDX] = -np.eye(3) / noise.gyro_bias_tau_s
     F[BA_IDX, BA_IDX] = -np.eye(3) / noise.accel_bias_tau_s
@@ -225,6 +220,21 @@ def error_dynamics(rot_ib: np.ndarray, f_b: np.ndarray, w_b: np.ndarray, grav_gr
     if noise.empirical_sigma > 0:
         F[V_IDX, EA_IDX] = np.eye(3)
         F[EA_IDX, EA_IDX] = -np.eye(3) / noise.empirical_tau_s
+    F.flags.writeable = False
+    return F
+
+
+def error_dynamics(rot_ib: np.ndarray, f_b: np.ndarray, w_b: np.ndarray, grav_gradient: np.ndarray,
+                   noise: NoiseModel) -> np.ndarray:
+    """F (17,17) of eq. 13 for the body-frame attitude error, at attitude R(q_ib), specific force f_b,
+    body rate w_b (bias- and calibration-corrected) and gravity gradient E = dg/dr (J2000, 1/s^2); (20,20) with
+    the empirical accelerations (dv' += ea, ea' = -ea / tau); the gyro calibration states, when present, enter
+    dtheta' through -d(dK w)/d(states) (:func:`calibration_columns`) and are constant."""
+    F = _constant_dynamics(noise).copy()
+    F[V_IDX, R_IDX] = grav_gradient
+    F[V_IDX, TH_IDX] = -rot_ib @ skew_one(np.asarray(f_b, float))
+    F[V_IDX, BA_IDX] = -rot_ib
+    F[TH_IDX, TH_IDX] = -skew_one(np.asarray(w_b, float))
     if noise.n_calibration:
         F[TH_IDX, noise.calibration_idx] = -calibration_columns(w_b, noise.gyro_scale_sigma > 0,
                                                                 noise.gyro_misalignment_sigma > 0)
@@ -266,6 +276,14 @@ def _clock_block(q_bias: float, q_drift: float, beta: float, dt: float) -> tuple
     return phi, np.array([[q11, q12], [q12, q22]])
 
 
+@functools.lru_cache(maxsize=4)
+def _identity(n: int) -> np.ndarray:
+    """I (n, n), read only."""
+    eye = np.eye(n)
+    eye.flags.writeable = False
+    return eye
+
+
 def discretize(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Transition Phi and discrete process noise Qd over dt for constant F and Qc.
 
@@ -277,10 +295,11 @@ def discretize(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np
     """
     Fdt = F * dt
     F2 = Fdt @ Fdt
-    phi = np.eye(len(F)) + Fdt + F2 / 2.0 + (F2 @ Fdt) / 6.0
+    phi = _identity(len(F)) + Fdt + F2 / 2.0 + (F2 @ Fdt) / 6.0
     FQ = F @ Qc
     FQFt = FQ @ F.T
-    Qd = Qc * dt + (FQ + FQ.T) * (dt * dt / 2.0) + (F @ FQ + 2.0 * FQFt + (F @ FQ).T) * (dt**3 / 6.0)
+    FFQ = F @ FQ
+    Qd = Qc * dt + (FQ + FQ.T) * (dt * dt / 2.0) + (FFQ + 2.0 * FQFt + FFQ.T) * (dt**3 / 6.0)
     c = slice(CB_IDX, CD_IDX + 1)
     phi[c, c], Qd[c, c] = _clock_block(Qc[CB_IDX, CB_IDX], Qc[CD_IDX, CD_IDX], -F[CD_IDX, CD_IDX], dt)
     return phi, 0.5 * (Qd + Qd.T)

@@ -204,7 +204,8 @@ def predict_pseudorange(
     los = d / rng[:, None]
     v_sat = sats.sat_vel_eci
     u_vs = np.einsum("ni,ni->n", los, v_sat)
-    geo_rate = (u_vs - np.einsum("ni,ni->n", los, np.broadcast_to(v_rx, d.shape))) / (1.0 + u_vs / SPEED_OF_LIGHT)
+    u_vrx = np.einsum("ni,ni->n", los, v_rx) if v_rx.ndim == 2 else np.einsum("ni,i->n", los, v_rx)
+    geo_rate = (u_vs - u_vrx) / (1.0 + u_vs / SPEED_OF_LIGHT)
     rho = rng + sats.path_delay_m + clock_bias_m - sats.sat_clock_m
     rho_rate = geo_rate + clock_drift_mps - sats.sat_clock_rate_mps * (1.0 - geo_rate / SPEED_OF_LIGHT)
     return rho, rho_rate, los
