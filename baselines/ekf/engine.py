@@ -329,14 +329,15 @@ def _innovations(P: np.ndarray, dx: np.ndarray, y: np.ndarray, H: np.ndarray,
     """Innovations nu = y - H dx (m,), P H^T (n, m) and S = H P H^T + diag(R) (m, m) of uncorrelated rows."""
     pht = P @ H.T
     S = H @ pht
-    S[np.diag_indices_from(S)] += R
+    S.flat[::len(S) + 1] += R
     return y - H @ dx, pht, S
 
 
 def _leading_failures(nis: np.ndarray, gate: float) -> int:
     """How many rows at the front fail the gate (NIS > gate or not finite)."""
     passes = nis <= gate
-    return int(np.argmax(passes)) if passes.any() else len(nis)
+    first = int(passes.argmax())
+    return first if passes[first] else len(nis)
 
 
 def _block_joseph(P: np.ndarray, dx: np.ndarray, C_inv: np.ndarray, pht: np.ndarray, nu: np.ndarray, H: np.ndarray,
@@ -381,20 +382,22 @@ def sequential_scalar_updates(P: np.ndarray, dx: np.ndarray, y: np.ndarray, H: n
     rows = np.arange(m)
     while len(rows):
         nu, pht, S = _innovations(P, dx, y[rows], H[rows], R[rows])
-        marginal = nu * nu / np.diag(S)
+        marginal = nu * nu / S.diagonal()
         lead = _leading_failures(marginal, gate)
-        gated = rows[:lead]
-        status[gated], nis[gated], innovation[gated] = int(MeasStatus.GATED), marginal[:lead], nu[:lead]
-        if lead == len(rows):
-            break
-        rows, nu, pht, S = rows[lead:], nu[lead:], pht[:, lead:], S[lead:, lead:]
+        if lead:
+            gated = rows[:lead]
+            status[gated], nis[gated], innovation[gated] = int(MeasStatus.GATED), marginal[:lead], nu[:lead]
+            if lead == len(rows):
+                break
+            rows, nu, pht, S = rows[lead:], nu[lead:], pht[:, lead:], S[lead:, lead:]
         C_inv = _inverse_cholesky(S)
         w = C_inv @ nu
         z2 = w * w
         fails = ~(z2 <= gate)
-        n_ok = int(np.argmax(fails)) if fails.any() else len(rows)
+        n_ok = int(fails.argmax())
+        n_ok = n_ok if fails[n_ok] else len(rows)
         seen = slice(0, min(n_ok + 1, len(rows)))
-        nis[rows[seen]], innovation[rows[seen]] = z2[seen], w[seen] / np.diag(C_inv)[seen]
+        nis[rows[seen]], innovation[rows[seen]] = z2[seen], w[seen] / C_inv.diagonal()[seen]
         if n_ok:
             used = slice(0, n_ok)
             P = _block_joseph(P, dx, C_inv[used, used], pht[:, used], nu[used], H[rows[used]], R[rows[used]], eye)

@@ -329,11 +329,12 @@ def pseudorange_jacobians(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci
     m = len(u)
     lx = skew_one(lever_arm_b)
     wl = cross_one(w_b, lever_arm_b)
-    k = 1.0 / (1.0 + np.einsum("ij,ij->i", u, sat_vel_eci) / SPEED_OF_LIGHT)
+    k = (1.0 / (1.0 + np.einsum("ij,ij->i", u, sat_vel_eci) / SPEED_OF_LIGHT))[:, None]
     d_rant_dtheta = -rot_ib @ lx  # (3,3)
     H_rho = np.zeros((m, n_state))
-    H_rho[:, R_IDX] = -u * k[:, None]
-    H_rho[:, TH_IDX] = (-u * k[:, None]) @ d_rant_dtheta
+    d_rho_dr = -u * k
+    H_rho[:, R_IDX] = d_rho_dr
+    H_rho[:, TH_IDX] = d_rho_dr @ d_rant_dtheta
     H_rho[:, CB_IDX] = 1.0
     v_rel = sat_vel_eci - v_ant_eci
     d_rate_dr = -(v_rel - u * np.einsum("ij,ij->i", u, v_rel)[:, None]) / np.asarray(range_m, float)[:, None]
@@ -342,6 +343,6 @@ def pseudorange_jacobians(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci
     H_rate[:, V_IDX] = -u
     H_rate[:, TH_IDX] = d_rate_dr @ d_rant_dtheta + u @ (rot_ib @ skew_one(wl))
     H_rate[:, BG_IDX] = -u @ (rot_ib @ lx)
-    H_rate[:, :CB_IDX] *= k[:, None]
+    H_rate[:, :CB_IDX] *= k
     H_rate[:, CD_IDX] = 1.0
     return H_rho, H_rate

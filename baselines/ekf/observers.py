@@ -21,6 +21,11 @@ if TYPE_CHECKING:
 KIND_NAMES = {MeasKind.PSEUDORANGE: "pseudorange", MeasKind.PSEUDORANGE_RATE: "pseudorange_rate",
               MeasKind.STAR: "star", MeasKind.STAR_VECTOR: "star_vector"}
 """Attribute stem of each kind's counts (``n_<stem>_used``, ``n_<stem>_rejected``)."""
+_USED_KEY = {kind: f"{stem}_used" for kind, stem in KIND_NAMES.items()}
+_REJECTED_KEY = {kind: f"{stem}_rejected" for kind, stem in KIND_NAMES.items()}
+_USED, _PSEUDORANGE = MeasStatus.USED, MeasKind.PSEUDORANGE
+_REJECTED = (MeasStatus.GATED, MeasStatus.DOWNWEIGHTED)
+_STAR_KINDS = (MeasKind.STAR, MeasKind.STAR_VECTOR)
 
 
 class MeasurementRecord(NamedTuple):
@@ -65,10 +70,10 @@ class EpochTally:
     def add(self, rec: MeasurementRecord) -> None:
         self.nis.append(rec.nis)
         kind, status = rec.meta.kind, rec.status
-        if kind == MeasKind.PSEUDORANGE:
-            self.n_gnss_used += int(status == MeasStatus.USED)
-            self.n_gnss_rejected += int(status in (MeasStatus.GATED, MeasStatus.DOWNWEIGHTED))
-        elif kind in (MeasKind.STAR, MeasKind.STAR_VECTOR) and status == MeasStatus.USED:
+        if kind == _PSEUDORANGE:
+            self.n_gnss_used += status == _USED
+            self.n_gnss_rejected += status in _REJECTED
+        elif kind in _STAR_KINDS and status == _USED:
             self.star_used = 1
 
 
@@ -84,10 +89,11 @@ class MonitorArrays(FilterObserver):
     def on_measurement(self, record: MeasurementRecord) -> None:
         self.rows.append(record)
         self._tally.add(record)
-        if record.status == MeasStatus.USED:
-            self.counts[KIND_NAMES[record.meta.kind] + "_used"] += 1
-        elif record.status in (MeasStatus.GATED, MeasStatus.DOWNWEIGHTED):
-            self.counts[KIND_NAMES[record.meta.kind] + "_rejected"] += 1
+        status = record.status
+        if status == _USED:
+            self.counts[_USED_KEY[record.meta.kind]] += 1
+        elif status in _REJECTED:
+            self.counts[_REJECTED_KEY[record.meta.kind]] += 1
 
     def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
         tally = self._tally
