@@ -27,21 +27,34 @@ def rts_smooth(hist: FilterHistory) -> tuple[np.ndarray, np.ndarray]:
     return rts_corrections(hist.P_prior, hist.P_post, hist.phi, hist.dx)
 
 
+_CHUNK = 1024
+"""Epochs whose smoother gains are computed together (bounds the memory of a long run's gains)."""
+
+
+def _gains(P_prior_next: np.ndarray, P_post: np.ndarray, phi_next: np.ndarray) -> np.ndarray:
+    """C_e = P+_e Phi_e+1^T (P-_e+1)^-1 for a stack of epochs (K,n,n), solved on the correlation-scaled
+    prior D P-_e+1 D, D = diag(P-_e+1)^-1/2 (the gains do not depend on the recursion)."""
+    d = 1.0 / np.sqrt(np.einsum("eii->ei", P_prior_next))
+    Pn = P_prior_next * d[:, :, None] * d[:, None, :]
+    X = (phi_next @ P_post) * d[:, :, None]
+    return np.swapaxes(np.linalg.solve(Pn, X) * d[:, :, None], 1, 2)
+
+
 def rts_corrections(P_prior: np.ndarray, P_post: np.ndarray, phi: np.ndarray,
                     dx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The recursion of the module docstring on a closed-loop filter's stored arrays (E epochs): priors and
-    posteriors (E,n,n), transitions phi[e] from epoch e-1 to e (E,n,n), corrections fed back (E,n)."""
+    posteriors (E,n,n), transitions phi[e] from epoch e-1 to e (E,n,n), corrections fed back (E,n). The
+    gains C_e are computed per chunk of epochs (:func:`_gains`), the recursion epoch by epoch."""
     n = len(P_post)
     s = np.zeros_like(dx)
     Ps = np.empty_like(P_post)
     Ps[-1] = P_post[-1]
-    for e in range(n - 2, -1, -1):
-        Pp = P_prior[e + 1]
-        d = 1.0 / np.sqrt(np.diag(Pp))
-        Pn = Pp * d[:, None] * d[None, :]
-        X = (phi[e + 1] @ P_post[e]) * d[:, None]
-        C = (np.linalg.solve(Pn, X) * d[:, None]).T
-        s[e] = C @ (dx[e + 1] + s[e + 1])
-        M = P_post[e] + C @ (Ps[e + 1] - Pp) @ C.T
-        Ps[e] = 0.5 * (M + M.T)
+    for stop in range(n - 1, 0, -_CHUNK):
+        start = max(0, stop - _CHUNK)
+        gains = _gains(P_prior[start + 1:stop + 1], P_post[start:stop], phi[start + 1:stop + 1])
+        for e in range(stop - 1, start - 1, -1):
+            C = gains[e - start]
+            s[e] = C @ (dx[e + 1] + s[e + 1])
+            M = P_post[e] + C @ (Ps[e + 1] - P_prior[e + 1]) @ C.T
+            Ps[e] = 0.5 * (M + M.T)
     return s, Ps
