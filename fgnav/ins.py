@@ -193,7 +193,9 @@ def _increment_quaternions(gyro: np.ndarray, dt: float) -> np.ndarray:
     angle2 = np.einsum("ij,ij->i", phi, phi)
     angle = np.sqrt(angle2)
     small = angle < 1e-4
-    scale = np.where(small, 0.5 - angle2 / 48.0, np.sin(0.5 * angle) / np.where(small, 1.0, angle))
+    scale = 0.5 - angle2 / 48.0  # every increment of a slow rotation (1e-4 rad per sample is 0.6 rad/s at 100 Hz)
+    if not small.all():
+        scale = np.where(small, scale, np.sin(0.5 * angle) / np.where(small, 1.0, angle))
     dq = np.empty((len(phi), 4))
     dq[:, 0] = np.cos(0.5 * angle)
     dq[:, 1:] = scale[:, None] * phi

@@ -368,11 +368,15 @@ def _gnss_scalar_updates(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, op
     usable[:m] &= options.use_pseudorange
     usable[m:] &= options.use_pseudorange_rate
     variance = np.repeat([gnss.var_rho, gnss.var_rate], m)
-    result = ekf.update_rows(y[usable], np.vstack([rows.H_rho, rows.H_rate])[usable], variance[usable], gate)
-    status = np.full(2 * m, int(MeasStatus.UNUSED))
-    nis = np.full(2 * m, np.nan)
-    innovation = np.full(2 * m, np.nan)
-    status[usable], nis[usable], innovation[usable] = result
+    H = np.vstack([rows.H_rho, rows.H_rate])
+    if usable.all():
+        status, nis, innovation = ekf.update_rows(y, H, variance, gate)
+    else:
+        result = ekf.update_rows(y[usable], H[usable], variance[usable], gate)
+        status = np.full(2 * m, int(MeasStatus.UNUSED))
+        nis = np.full(2 * m, np.nan)
+        innovation = np.full(2 * m, np.nan)
+        status[usable], nis[usable], innovation[usable] = result
     prns = rows.prn.tolist()
     metas = [MeasMeta(rows.t, kind, prn) for kind in _GNSS_KINDS for prn in prns]
     used = MeasStatus.USED
