@@ -20,8 +20,9 @@ about |dg/dr| T^2 / 2 ~ 5e-6, so two passes reach the implicit solution to far b
 
 :func:`propagate_short` is the same scheme for one short block (the EKF's epoch span, about a hundred
 samples, one Picard pass) written with few array operations: the quaternion and cross products as
-contractions of stacked rows. It equals :func:`propagate` to rounding (the products are summed in
-another order).
+contractions of stacked rows, the velocity and position sums as one product with precomputed weights,
+and only the states the filter needs (last and middle sample). It equals :func:`propagate` to rounding
+(the same terms summed in another order).
 """
 
 from __future__ import annotations
@@ -263,7 +264,8 @@ def propagate_short(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: fl
     q = _attitudes_short(np.asarray(state.q_ib, float), gyro, dt)
     first_guess, weights = _block_weights(n, dt)
     r0, v0 = state.r_eci, state.v_eci
-    a = _rotated(q, accel) + np.asarray(gravity.accel(first_guess @ np.stack([r0, v0, gravity.accel(r0)])))
+    g0 = np.asarray(gravity.accel(r0)).reshape(3)
+    a = _rotated(q, accel) + np.asarray(gravity.accel(first_guess @ np.stack([r0, v0, g0]))).reshape(n, 3)
     if extra_accel_eci is not None:
         a += extra_accel_eci
     dv, dr_mid, dr_end = weights @ a

@@ -124,3 +124,28 @@ def test_biases_are_subtracted():
                            gyro_bias=bg, accel_bias=ba)
     assert np.max(np.abs(ref.r_eci - biased.r_eci)) < 1e-9
     assert np.max(np.abs(ref.q_ib - biased.q_ib)) < 1e-14
+
+
+@pytest.mark.parametrize("rate_scale", [1.0, 50.0])
+def test_short_block_path_equals_the_block_propagation(rate_scale):
+    """propagate_short (the EKF's epoch span) gives the last and middle states of propagate with one Picard
+    pass to rounding, with an extra inertial acceleration, for the truth slew and one 50 times faster (rotation
+    increments above the 1e-4 rad series threshold)."""
+    dt = 0.01
+    n = 101
+    t = np.arange(n) * dt
+    q_true, w_true = _truth_attitude(t)
+    w = rate_scale * w_true
+    rng = np.random.default_rng(4)
+    f_body = 1e-3 * rng.standard_normal((n, 3))
+    extra = np.array([2e-6, -1e-6, 3e-6])
+    grav = PointMassJ2()
+    start = ins.InsState(R0, V0, q_true[0])
+    traj = ins.propagate(start, w, f_body, dt, grav, extra_accel_eci=extra, n_iter=1)
+    block = ins.propagate_short(start, w, f_body, dt, grav, extra)
+    m = (n - 1) // 2
+    assert np.linalg.norm(block.end.r_eci - traj.r_eci[-1]) < 1e-8, "end position (m)"
+    assert np.linalg.norm(block.r_mid - traj.r_eci[m]) < 1e-8, "middle position (m)"
+    assert np.linalg.norm(block.end.v_eci - traj.v_eci[-1]) < 1e-11, "end velocity (m/s)"
+    assert _angle_between(block.end.q_ib[None], traj.q_ib[-1:])[0] < 1e-14, "end attitude (rad)"
+    assert _angle_between(block.q_mid[None], traj.q_ib[m:m + 1])[0] < 1e-14, "middle attitude (rad)"
