@@ -8,6 +8,7 @@ rotation vectors (..., 3), matrices (..., 3, 3).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -47,6 +48,40 @@ def quat_multiply(p: ArrayLike, q: ArrayLike) -> np.ndarray:
         ],
         axis=-1,
     )
+
+
+def quat_multiply_one(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product p (x) q of two quaternions (4,): :func:`quat_multiply` in scalar arithmetic (the same
+    result, without the overhead of array operations on four numbers)."""
+    pw, px, py, pz = p.tolist()
+    qw, qx, qy, qz = q.tolist()
+    return np.array((pw * qw - px * qx - py * qy - pz * qz,
+                     pw * qx + px * qw + py * qz - pz * qy,
+                     pw * qy - px * qz + py * qw + pz * qx,
+                     pw * qz + px * qy - py * qx + pz * qw))
+
+
+def quat_to_rotmat_one(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3,3) of one quaternion (4,), normalised first: :func:`quat_to_rotmat` in scalar
+    arithmetic (equal to rounding)."""
+    w, x, y, z = q.tolist()
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    return np.array(((1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)),
+                     (2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)),
+                     (2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy))))
+
+
+def quat_from_rotvec_one(phi: np.ndarray) -> np.ndarray:
+    """Exp map of one rotation vector (3,): :func:`quat_from_rotvec` in scalar arithmetic (equal to rounding)."""
+    x, y, z = phi.tolist()
+    angle = math.sqrt(x * x + y * y + z * z)
+    half = 0.5 * angle
+    scale = 0.5 - angle * angle / 48.0 if angle < _SMALL_ANGLE else math.sin(half) / angle
+    return np.array((math.cos(half), scale * x, scale * y, scale * z))
 
 
 def quat_to_rotmat(q: ArrayLike) -> np.ndarray:
@@ -122,6 +157,23 @@ def quat_to_rotvec(q: ArrayLike) -> np.ndarray:
     small = vnorm < 0.5 * _SMALL_ANGLE
     scale = np.where(small, 2.0 / w * (1.0 - vnorm**2 / (3.0 * w * w)), angle / np.where(small, 1.0, vnorm))
     return scale * v
+
+
+def quat_to_rotvec_one(q: np.ndarray) -> np.ndarray:
+    """Log map of one quaternion (4,): :func:`quat_to_rotvec` in scalar arithmetic (equal to rounding; NaN
+    for a zero or non-finite quaternion)."""
+    w, x, y, z = q.tolist()
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    if not 0.0 < norm < math.inf:
+        return np.full(3, np.nan)
+    w, x, y, z = (w / norm, x / norm, y / norm, z / norm) if w >= 0 else (-w / norm, -x / norm, -y / norm, -z / norm)
+    w = min(w, 1.0)
+    vnorm = math.sqrt(x * x + y * y + z * z)
+    if vnorm < 0.5 * _SMALL_ANGLE:
+        scale = 2.0 / w * (1.0 - vnorm**2 / (3.0 * w * w))
+    else:
+        scale = 2.0 * math.atan2(vnorm, w) / vnorm
+    return np.array((scale * x, scale * y, scale * z))
 
 
 def rotmat_from_rotvec(phi: ArrayLike) -> np.ndarray:
@@ -279,6 +331,19 @@ def lvlh_hold(
     r_ib = np.swapaxes(c_li, -1, -2) @ r_lb
     w_ib_b = np.einsum("nji,nj->ni", r_lb, omega_l) + w_slew
     return quat_sign_continuous(rotmat_to_quat(r_ib)), w_ib_b
+
+
+def cross_one(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two vectors (3,): ``np.cross`` in scalar arithmetic (the same result)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+
+
+def skew_one(v: np.ndarray) -> np.ndarray:
+    """The cross-product matrix (3,3) of one vector (3,): :func:`skew` in scalar arithmetic."""
+    x, y, z = v.tolist()
+    return np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)))
 
 
 def skew(v: ArrayLike) -> np.ndarray:

@@ -17,16 +17,23 @@ The scheme is implicit in g(r_k+1); :func:`propagate` solves it by fixed-point (
 blocks of samples with all gravity evaluations vectorised: the first guess is a constant-acceleration arc,
 whose error over a 2 s block is about (1/6) |dg/dt| h^3 ~ 1e-2 m, and each pass multiplies the error by
 about |dg/dr| T^2 / 2 ~ 5e-6, so two passes reach the implicit solution to far below a micrometre.
+
+:func:`propagate_short` is the same scheme for one short block (the EKF's epoch span, about a hundred
+samples, one Picard pass) written with few array operations: the quaternion and cross products as
+contractions of stacked rows, the velocity and position sums as one product with precomputed weights,
+and only the states the filter needs (last and middle sample). It equals :func:`propagate` to rounding
+(the same terms summed in another order).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
-from fgnav.attitude import quat_from_rotvec, quat_multiply, quat_to_rotmat
+from fgnav.attitude import quat_from_rotvec, quat_multiply, quat_multiply_one, quat_to_rotmat
 
 
 class GravityModel(Protocol):
@@ -143,6 +150,128 @@ def _translate_block(r0, v0, f_i, dt, gravity, n_iter):
         dr = np.cumsum(dt * v[:-1] + dt * dt * (2 * a[:-1] + a[1:]) / 6.0, axis=0)
         r = np.concatenate([r0[None], r0 + dr])
     return r, v
+
+
+# -- one short block with few array operations ------------------------------------------------------------
+
+def _hamilton_structure() -> np.ndarray:
+    """C (16, 4) with (p (x) q)_i = sum_jk p_j q_k C[4 j + k, i]: the Hamilton product as one contraction."""
+    C = np.zeros((4, 4, 4))
+    for i, row in enumerate((((0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, -1)),
+                             ((0, 1, 1), (1, 0, 1), (2, 3, 1), (3, 2, -1)),
+                             ((0, 2, 1), (1, 3, -1), (2, 0, 1), (3, 1, 1)),
+                             ((0, 3, 1), (1, 2, 1), (2, 1, -1), (3, 0, 1)))):
+        for j, k, sign in row:
+            C[j, k, i] = sign
+    return C.reshape(16, 4)
+
+
+_HAMILTON = _hamilton_structure()
+_NEXT = np.array([1, 2, 0])
+_PREV = np.array([2, 0, 1])
+
+
+def _products(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton products p_k (x) q_k of quaternion rows (n,4) (p may be one quaternion (4,))."""
+    return (p[..., :, None] * q[..., None, :]).reshape(-1, 16) @ _HAMILTON
+
+
+def _crosses(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products a_k x b_k of rows (n,3) (either may be one vector (3,))."""
+    return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
+
+
+def _unit_rows(x: np.ndarray) -> np.ndarray:
+    """Rows of x divided by their norms."""
+    return x / np.sqrt(np.einsum("ij,ij->i", x, x))[:, None]
+
+
+def _increment_quaternions(gyro: np.ndarray, dt: float) -> np.ndarray:
+    """Exp(phi_k) (n-1, 4) of the rotation increments of :func:`rotation_increments`:
+    [cos(|phi|/2), sin(|phi|/2) phi / |phi|], with sin(a/2)/a = 1/2 - a^2/48 below 1e-4 rad."""
+    w0, w1 = gyro[:-1], gyro[1:]
+    phi = 0.5 * dt * (w0 + w1) + (dt * dt / 12.0) * _crosses(w0, w1)
+    angle2 = np.einsum("ij,ij->i", phi, phi)
+    angle = np.sqrt(angle2)
+    small = angle < 1e-4
+    scale = 0.5 - angle2 / 48.0  # every increment of a slow rotation (1e-4 rad per sample is 0.6 rad/s at 100 Hz)
+    if not small.all():
+        scale = np.where(small, scale, np.sin(0.5 * angle) / np.where(small, 1.0, angle))
+    dq = np.empty((len(phi), 4))
+    dq[:, 0] = np.cos(0.5 * angle)
+    dq[:, 1:] = scale[:, None] * phi
+    return dq
+
+
+def _attitudes_short(q0: np.ndarray, gyro: np.ndarray, dt: float) -> np.ndarray:
+    """q_ib (n,4) at the samples of ``gyro`` from q0: q_k = q0 (x) dq_0 (x) ... (x) dq_k-1, normalised; the
+    products by an inclusive scan (log2(n) passes) seeded with q0 (x) dq_0."""
+    scan = _increment_quaternions(gyro, dt)
+    scan[0] = quat_multiply_one(q0, scan[0])
+    shift = 1
+    while shift < len(scan):
+        scan[shift:] = _products(scan[:-shift], scan[shift:])
+        shift *= 2
+    q = np.empty((len(gyro), 4))
+    q[0] = q0
+    q[1:] = scan
+    return _unit_rows(q)
+
+
+def _rotated(q: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """R(q_k) x_k for unit quaternion rows (n,4), vectors (n,3): x + w t + v x t, t = 2 v x x."""
+    vec = q[:, 1:]
+    t = 2.0 * _crosses(vec, x)
+    return x + q[:, :1] * t + _crosses(vec, t)
+
+
+@functools.lru_cache(maxsize=8)
+def _block_weights(n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The linear maps of one block of n samples (read only): T (n,3) with rows [1, t_k, t_k^2 / 2] (the
+    constant-acceleration first guess r_k = r_0 + v_0 t_k + g_0 t_k^2 / 2), and W (3, n) with
+    [v_n-1 - v_0, r_m - r_0 - v_0 t_m, r_n-1 - r_0 - v_0 t_n-1] = W a for the accelerations a_k (n,3) at the
+    samples, m = (n-1) // 2: the trapezoid v_k+1 = v_k + h (a_k + a_k+1) / 2 and r_k+1 = r_k + h v_k +
+    h^2 (2 a_k + a_k+1) / 6 of the module docstring summed in closed form."""
+    tk = dt * np.arange(n)
+    first_guess = np.stack([np.ones(n), tk, 0.5 * tk * tk], axis=1)
+    impulses = np.eye(n)  # column j: the response to a unit acceleration at sample j
+    dv = np.cumsum(0.5 * dt * (impulses[:-1] + impulses[1:]), axis=0)
+    v = np.vstack([np.zeros(n), dv])
+    r = np.vstack([np.zeros(n), np.cumsum(dt * v[:-1] + dt * dt * (2 * impulses[:-1] + impulses[1:]) / 6.0, axis=0)])
+    weights = np.stack([v[-1], r[(n - 1) // 2], r[-1]])
+    first_guess.flags.writeable = weights.flags.writeable = False
+    return first_guess, weights
+
+
+@dataclass
+class BlockEnd:
+    """What one short block gives (:func:`propagate_short`): the state at its last sample (``end``), the
+    position ``r_mid`` and attitude ``q_mid`` at its middle sample (n-1) // 2."""
+
+    end: InsState
+    r_mid: np.ndarray
+    q_mid: np.ndarray
+
+
+def propagate_short(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: float, gravity: GravityModel,
+                    extra_accel_eci: np.ndarray | None = None) -> BlockEnd:
+    """The strapdown over one short block of bias-corrected samples ``gyro``/``accel`` (n,3), n >= 2, from
+    ``state`` at the first: the equations of the module docstring with one Picard pass on gravity (as
+    :func:`propagate` with ``n_iter=1`` and one block, to rounding), the position and velocity sums in
+    closed form (:func:`_block_weights`). ``extra_accel_eci`` (m/s^2, J2000) is added to the rotated
+    specific force. Returns the last and middle states (:class:`BlockEnd`)."""
+    n = len(gyro)
+    q = _attitudes_short(np.asarray(state.q_ib, float), gyro, dt)
+    first_guess, weights = _block_weights(n, dt)
+    r0, v0 = state.r_eci, state.v_eci
+    g0 = np.asarray(gravity.accel(r0)).reshape(3)
+    a = _rotated(q, accel) + np.asarray(gravity.accel(first_guess @ np.stack([r0, v0, g0]))).reshape(n, 3)
+    if extra_accel_eci is not None:
+        a += extra_accel_eci
+    dv, dr_mid, dr_end = weights @ a
+    m = (n - 1) // 2
+    end = InsState(r0 + v0 * ((n - 1) * dt) + dr_end, v0 + dv, q[-1])
+    return BlockEnd(end, r0 + v0 * (m * dt) + dr_mid, q[m])
 
 
 def propagate(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: float,

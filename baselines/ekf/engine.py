@@ -14,11 +14,13 @@ Over an epoch span (<= ``cov_step_s``, 1 s) F is nearly constant (|F dt| <= 2.4e
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from scipy.linalg import lapack
 
 from fgnav import attitude as att
 from fgnav import ins
@@ -34,6 +36,15 @@ class UpdateResult(NamedTuple):
     status: MeasStatus
     nis: float
     innovation: float | np.ndarray
+
+
+class RowResults(NamedTuple):
+    """What :func:`sequential_scalar_updates` did, per row: status (USED or GATED, as ints), the NIS
+    nu_j^2 / S_j and the innovation nu_j, each against the state left by the rows before it."""
+
+    status: np.ndarray
+    nis: np.ndarray
+    innovation: np.ndarray
 
 
 class IteratedResult(NamedTuple):
@@ -150,24 +161,21 @@ class ErrorStateEkf:
             self.phi = self._eye
             self.P_prior = self.P
             return
-        gyro, accel, noise = self.gyro[k0:k + 1], self.accel[k0:k + 1], self.noise
-        bias = self.bg
+        noise = self.noise
+        gyro = self.gyro[k0:k + 1] - self.bg
         if self.calibrated:  # w = (I + K)^-1 (w_meas - b_g), applied to the samples before the mechanization
-            gyro, bias = (gyro - self.bg) @ self._kg_inverse.T, None
-        traj = ins.propagate(ins.InsState(self.r, self.v, self.q), gyro, accel, self.dt, self.gravity,
-                             gyro_bias=bias, accel_bias=self.ba,
-                             extra_accel_eci=self.ea if self.empirical else None, n_iter=1)
+            gyro = gyro @ self._kg_inverse.T
+        accel = self.accel[k0:k + 1] - self.ba
+        block = ins.propagate_short(ins.InsState(self.r, self.v, self.q), gyro, accel, self.dt, self.gravity,
+                                   self.ea if self.empirical else None)
         span = (k - k0) * self.dt
-        m = (k - k0) // 2
-        w_mean = gyro.mean(axis=0) if self.calibrated else gyro.mean(axis=0) - self.bg
-        F = model.error_dynamics(att.quat_to_rotmat(traj.q_ib[m]), accel.mean(axis=0) - self.ba,
-                                 w_mean, self.gravity.gradient(traj.r_eci[m]), noise)
+        n = len(gyro)
+        F = model.error_dynamics(att.quat_to_rotmat_one(block.q_mid), np.add.reduce(accel) / n,
+                                 np.add.reduce(gyro) / n, self.gravity.gradient(block.r_mid), noise)
         self.phi, Qd = model.discretize(F, self._qc, span)
         self.P = self.phi @ self.P @ self.phi.T + Qd
         self.P_prior = self.P
-        self.r = traj.r_eci[-1].copy()
-        self.v = traj.v_eci[-1].copy()
-        self.q = traj.q_ib[-1].copy()
+        self.r, self.v, self.q = block.end.r_eci, block.end.v_eci, block.end.q_ib.copy()
         self.bg = self.bg * np.exp(-span / noise.gyro_bias_tau_s)
         self.ba = self.ba * np.exp(-span / noise.accel_bias_tau_s)
         if self.empirical:
@@ -185,6 +193,15 @@ class ErrorStateEkf:
         """One measurement update of this filter through :func:`gated_joseph_update` (its docstring says how)."""
         result, P = gated_joseph_update(self.P, self.dx, y, H, R, gate, cols, self._eye)
         if result.status == MeasStatus.USED:
+            self.P = P
+            self._corrected = True
+        return result
+
+    def update_rows(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, gate: float) -> RowResults:
+        """The scalar updates of the rows y (m,), H (m, n), variances R (m,), in order, through
+        :func:`sequential_scalar_updates` (the same as :meth:`update` row after row)."""
+        result, P = sequential_scalar_updates(self.P, self.dx, y, H, R, gate, self._eye)
+        if P is not self.P:
             self.P = P
             self._corrected = True
         return result
@@ -244,8 +261,8 @@ class ErrorStateEkf:
         if self._corrected:
             self.r = self.r + dx[R_IDX]
             self.v = self.v + dx[V_IDX]
-            q = att.quat_multiply(self.q, att.quat_from_rotvec(dx[TH_IDX]))
-            self.q = q / np.linalg.norm(q)
+            q = att.quat_multiply_one(self.q, att.quat_from_rotvec_one(dx[TH_IDX]))
+            self.q = q / math.sqrt(q @ q)
             self.bg = self.bg + dx[BG_IDX]
             self.ba = self.ba + dx[BA_IDX]
             self.cb += dx[CB_IDX]
@@ -305,6 +322,90 @@ def gated_joseph_update(P: np.ndarray, dx: np.ndarray, y, H: np.ndarray, R, gate
     A = _identity_minus(eye, gain @ H, cols)
     noise = R * (gain @ gain.T) if isotropic else gain @ R @ gain.T
     return UpdateResult(MeasStatus.USED, nis, nu), A @ P @ A.T + noise
+
+
+def _innovations(P: np.ndarray, dx: np.ndarray, y: np.ndarray, H: np.ndarray,
+                 R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Innovations nu = y - H dx (m,), P H^T (n, m) and S = H P H^T + diag(R) (m, m) of uncorrelated rows."""
+    pht = P @ H.T
+    S = H @ pht
+    S.flat[::len(S) + 1] += R
+    return y - H @ dx, pht, S
+
+
+def _leading_failures(nis: np.ndarray, gate: float) -> int:
+    """How many rows at the front fail the gate (NIS > gate or not finite)."""
+    passes = nis <= gate
+    first = int(passes.argmax())
+    return first if passes[first] else len(nis)
+
+
+def _block_joseph(P: np.ndarray, dx: np.ndarray, C_inv: np.ndarray, pht: np.ndarray, nu: np.ndarray, H: np.ndarray,
+                  R: np.ndarray, eye: np.ndarray) -> np.ndarray:
+    """Block update of uncorrelated rows with S^-1 = C^-T C^-1 (``C_inv`` = C^-1): K = P H^T S^-1,
+    dx += K nu (in place), and P+ = (I - K H) P (I - K H)^T + K diag(R) K^T (Joseph)."""
+    gain = (pht @ C_inv.T) @ C_inv
+    dx += gain @ nu
+    A = eye - gain @ H
+    return A @ P @ A.T + (gain * R) @ gain.T
+
+
+def _inverse_cholesky(S: np.ndarray) -> np.ndarray:
+    """C^-1 (lower triangular) of the Cholesky factor S = C C^T of a positive-definite S (LAPACK potrf, trtri)."""
+    C, info = lapack.dpotrf(S, lower=1, clean=1)
+    if info == 0:
+        C, info = lapack.dtrtri(C, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"innovation covariance not positive definite (LAPACK info {info})")
+    return C
+
+
+def sequential_scalar_updates(P: np.ndarray, dx: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
+                              gate: float, eye: np.ndarray) -> tuple[RowResults, np.ndarray]:
+    """The gated scalar Joseph updates (:func:`gated_joseph_update`) of the uncorrelated rows y_j, h_j, R_j
+    (y (m,), H (m, n) on the whole error state, variances R (m,)) one after the other, computed per block.
+
+    Row j, taken after the rows before it, sees the innovation and variance conditioned on them: with the
+    Cholesky factorisation S = H P H^T + diag(R) = C C^T over those rows and w = C^-1 (y - H dx),
+    nu_j|<j = w_j / (C^-1)_jj, S_j|<j = C_jj^2 = (C^-1)_jj^-2 and NIS_j = w_j^2. So the rows up to the first
+    one with NIS_j > ``gate`` (or not finite) enter one block Joseph update, K = P H^T S^-1, dx += K nu (in
+    place), P+ = (I - K H) P (I - K H)^T + K diag(R) K^T, which for a linear model at a fixed linearisation
+    point is the posterior of the scalar updates one after the other (Bierman 1977, ch. 2), here equal to
+    rounding. That row is GATED, and the rows after it start again from the updated state; rows failing on
+    that state before any row passes are gated on their own NIS nu_j^2 / S_jj without a factorisation.
+    Returns the rows' results and P+ (``P`` itself when every row is gated).
+    """
+    m = len(y)
+    status = np.full(m, int(MeasStatus.USED))
+    nis = np.empty(m)
+    innovation = np.empty(m)
+    rows = np.arange(m)
+    while len(rows):
+        nu, pht, S = _innovations(P, dx, y[rows], H[rows], R[rows])
+        marginal = nu * nu / S.diagonal()
+        lead = _leading_failures(marginal, gate)
+        if lead:
+            gated = rows[:lead]
+            status[gated], nis[gated], innovation[gated] = int(MeasStatus.GATED), marginal[:lead], nu[:lead]
+            if lead == len(rows):
+                break
+            rows, nu, pht, S = rows[lead:], nu[lead:], pht[:, lead:], S[lead:, lead:]
+        C_inv = _inverse_cholesky(S)
+        w = C_inv @ nu
+        z2 = w * w
+        fails = ~(z2 <= gate)
+        n_ok = int(fails.argmax())
+        n_ok = n_ok if fails[n_ok] else len(rows)
+        seen = slice(0, min(n_ok + 1, len(rows)))
+        nis[rows[seen]], innovation[rows[seen]] = z2[seen], w[seen] / C_inv.diagonal()[seen]
+        if n_ok:
+            used = slice(0, n_ok)
+            P = _block_joseph(P, dx, C_inv[used, used], pht[:, used], nu[used], H[rows[used]], R[rows[used]], eye)
+        if n_ok == len(rows):
+            break
+        status[rows[n_ok]] = int(MeasStatus.GATED)
+        rows = rows[n_ok + 1:]
+    return RowResults(status, nis, innovation), P
 
 
 def iterated_update(P: np.ndarray, dx0: np.ndarray, linearise: Callable[[np.ndarray | None], tuple],

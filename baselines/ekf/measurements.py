@@ -120,16 +120,15 @@ def gnss_rows(ekf: ErrorStateEkf | NominalState, gnss: GnssMeasurements, gi: int
     a, b = gnss.bounds[gi], gnss.bounds[gi + 1]
     t_m = gnss.t_unique[gi]
     off = float(t_m - ekf.t)
-    rot = att.quat_to_rotmat(ekf.q)
+    rot = att.quat_to_rotmat_one(ekf.q)
     g_now = ekf.gravity.accel(ekf.r)
-    r_m = ekf.r + ekf.v * off + 0.5 * g_now * off * off
-    v_m = ekf.v + g_now * off
+    r_m, v_m = ekf.r, ekf.v
+    if off != 0.0:
+        r_m, v_m = r_m + v_m * off + 0.5 * g_now * off * off, v_m + g_now * off
     w_now = ekf.w_now
     r_ant, v_ant = model.antenna_state(r_m, v_m, rot, w_now, gnss.lever)
-    nsat = b - a
     sats = gnss.transmit_states(gi, r_ant, v_ant, g_now, block_s)
-    rho, rho_rate, los = predict_pseudorange(np.broadcast_to(r_ant, (nsat, 3)), np.broadcast_to(v_ant, (nsat, 3)),
-                                             ekf.cb + ekf.cd * off, ekf.cd, sats)
+    rho, rho_rate, los = predict_pseudorange(r_ant, v_ant, ekf.cb + ekf.cd * off, ekf.cd, sats)
     rng = np.linalg.norm(sats.sat_pos_eci - r_ant, axis=1)
     H_rho, H_rate = model.pseudorange_jacobians(los, rng, sats.sat_vel_eci, v_ant, rot, w_now, gnss.lever,
                                                 ekf.n_state)
@@ -137,19 +136,6 @@ def gnss_rows(ekf: ErrorStateEkf | NominalState, gnss: GnssMeasurements, gi: int
         H_rho[:, V_IDX] += H_rho[:, R_IDX] * off
         H_rho[:, CD_IDX] += off
     return GnssRows(t_m, gnss.prn[a:b], gnss.rho[a:b] - rho, H_rho, gnss.rate[a:b] - rho_rate, H_rate)
-
-
-def gnss_epoch(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int,
-               block_s: float) -> tuple[list[Measurement], list[Measurement]]:
-    """Pseudoranges and pseudorange rates of receive epoch ``gi`` (one scalar measurement per satellite),
-    predicted from the filter's nominal state at its current epoch (``ekf``: r, v, q, cb, cd, w_now, t)."""
-    rows = gnss_rows(ekf, gnss, gi, block_s)
-    t_m, prn = rows.t, rows.prn
-    pseudoranges = [Measurement(rows.y_rho[j], rows.H_rho[j], gnss.var_rho,
-                                MeasMeta(t_m, MeasKind.PSEUDORANGE, int(prn[j]))) for j in range(len(prn))]
-    rates = [Measurement(rows.y_rate[j], rows.H_rate[j], gnss.var_rate,
-                         MeasMeta(t_m, MeasKind.PSEUDORANGE_RATE, int(prn[j]))) for j in range(len(prn))]
-    return pseudoranges, rates
 
 
 def _attitude_at(ekf: ErrorStateEkf | NominalState, t_meas: float) -> np.ndarray:
@@ -165,7 +151,7 @@ def star_quaternion(ekf: ErrorStateEkf | NominalState, t_meas: float, q_meas: np
                     noise_body: np.ndarray) -> Measurement:
     """Star-tracker attitude q_ib at t_meas with its body-frame noise covariance (3,3), rad^2:
     y = Log(q_pred^-1 q_meas), H = I on dtheta (R_true = R_est Exp(dtheta))."""
-    z = att.quat_to_rotvec(att.quat_multiply(att.quat_conjugate(_attitude_at(ekf, t_meas)), q_meas))
+    z = att.quat_to_rotvec_one(att.quat_multiply_one(att.quat_conjugate(_attitude_at(ekf, t_meas)), q_meas))
     return Measurement(z, _EYE3, noise_body, MeasMeta(t_meas, MeasKind.STAR, 0), TH_IDX)
 
 
