@@ -293,7 +293,7 @@ class ZonalGravity:
         pts, single = _as_positions(r, "r")
         if single:
             return self._accel_gradient_one(*pts[0].tolist())
-        _, alpha, beta, gamma, delta, eps = self._scalars_many(pts)
+        alpha, beta, gamma, delta, eps = self._scalars_many(pts, ("al", "be", "ga", "de", "ep"))
         p = self.pole
         accel = alpha[:, None] * p + beta[:, None] * pts
         xp = pts[:, :, None] * p[None, None, :]
