@@ -166,14 +166,22 @@ class ProgressBar(FilterObserver):
         self.bar.close()
 
 
+HEALTH_CHUNK = 4096  # covariances per pass of covariance_health
+
+
 def covariance_health(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per covariance (N,n,n): smallest eigenvalue (SI, mixed units) and the condition number of the
     correlation matrix D^-1/2 P D^-1/2 (the raw condition number mixes units from 1e-14 rad^2/s^2 to 1e6 m^2
-    and says nothing). The asymmetry max|P - P^T| / max|P| is measured in the filter before symmetrising."""
-    Ps = 0.5 * (P + np.swapaxes(P, 1, 2))
-    min_eig = np.linalg.eigvalsh(Ps)[:, 0]
-    d = 1.0 / np.sqrt(np.clip(np.einsum("nii->ni", Ps), 1e-300, None))
-    corr = Ps * d[:, :, None] * d[:, None, :]
-    ev = np.linalg.eigvalsh(corr)
-    cond = ev[:, -1] / np.clip(ev[:, 0], 1e-300, None)
+    and says nothing). The asymmetry max|P - P^T| / max|P| is measured in the filter before symmetrising.
+    Computed ``HEALTH_CHUNK`` covariances at a time: a day's outputs at once held four copies of them (1 GB)."""
+    n = len(P)
+    min_eig, cond = np.empty(n), np.empty(n)
+    for a in range(0, n, HEALTH_CHUNK):
+        b = min(a + HEALTH_CHUNK, n)
+        Ps = 0.5 * (P[a:b] + np.swapaxes(P[a:b], 1, 2))
+        min_eig[a:b] = np.linalg.eigvalsh(Ps)[:, 0]
+        d = 1.0 / np.sqrt(np.clip(np.einsum("nii->ni", Ps), 1e-300, None))
+        corr = Ps * d[:, :, None] * d[:, None, :]
+        ev = np.linalg.eigvalsh(corr)
+        cond[a:b] = ev[:, -1] / np.clip(ev[:, 0], 1e-300, None)
     return min_eig, cond
