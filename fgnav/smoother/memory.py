@@ -6,10 +6,11 @@ memory grows with the keyframes and the IMU samples. Peak resident memory is mod
     M = BASE_BYTES + PER_KEYFRAME_BYTES * n_keyframes + PER_SAMPLE_BYTES * n_imu_samples
 
 with coefficients for the paper scenario's kind of run (1 s keyframes, 100 Hz IMU, 9-15 satellites per epoch),
-set so that the 6000 s run's measured peak (1.05 GB, docs/benchmark.json) is met with 12 % to spare; the
-peaks of ``python tools/bench.py --durations`` check the growth. A run that needs more than the limit
-(``[smoother] memory_limit_gb``, or the memory available when it starts) is refused with what it would need;
-the fixed-lag smoother reads a long log window by window instead.
+set above the measured peaks of ``python tools/bench.py --durations 1500,6000,24000`` (0.42, 1.12, 4.03 GB,
+docs/scaling.json) and of the day (14.1 GB, docs/day.json): 162 kB per keyframe between 6000 s and a day,
+modelled as 171 kB, so the estimate is 7-33 % above each measured peak (tests/test_benchmark.py checks it).
+A run that needs more than the limit (``[smoother] memory_limit_gb``, or the memory available when it starts) is
+refused with what it would need; the fixed-lag smoother reads a long log window by window instead.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ __all__ = ["batch_memory_bytes", "check_batch_memory", "available_bytes"]
 BASE_BYTES = 300e6
 #: Per keyframe: the factors of one interval and epoch (IMU, gravity tie, process, ~9 pseudoranges and rates,
 #: a star frame), their Jacobians in the linearised graph, the multifrontal QR elimination and its marginals
-PER_KEYFRAME_BYTES = 120e3
+PER_KEYFRAME_BYTES = 145e3
 #: Per IMU sample: the samples, despiked copies, segments and the strapdown initial guess (float64 rows)
 PER_SAMPLE_BYTES = 260.0
 #: The estimate is refused above this share of the limit (fragmentation, the allocator's slack)
