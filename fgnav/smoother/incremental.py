@@ -113,7 +113,7 @@ def isam2_params(relinearize_skip: int = 10, relinearize: bool = True) -> gtsam.
     Back-substitution (wildfire threshold): ISAM2 re-solves the cliques an update replaced (the newest keyframe is
     at the root, so always among them) and descends further only where the solution moved more than the
     threshold. With relinearisation (robust losses) the deltas below decide what is relinearised: threshold
-    ``WILDFIRE_RELINEARISING``. Without, nothing between two exact read-outs (``estimate(exact=True)``: the
+    ``WILDFIRE_RELINEARISING``. Without, nothing between two exact read-outs (``estimate()``: the
     restarts and the final estimates) reads a delta below the replaced cliques, so the descent is skipped
     (infinite threshold): the online estimate is bit for bit the same and each update ~30 % cheaper (measured on
     the 1500 s paper run: median 4.0 -> 2.8 ms)."""
@@ -214,9 +214,10 @@ class Isam2Backend:
     def extra_iteration(self) -> None:
         self.isam.update()
 
-    def estimate(self, exact: bool = False) -> gtsam.Values:
-        """Current estimate; ``exact`` back-substitutes through the whole tree (no wildfire cut-off)."""
-        return self.isam.calculateBestEstimate() if exact else self.isam.calculateEstimate()
+    def estimate(self) -> gtsam.Values:
+        """Current estimate of every variable, back-substituted through the whole tree (no wildfire cut-off:
+        see :func:`isam2_params`)."""
+        return self.isam.calculateBestEstimate()
 
     def marginal(self, key: int) -> np.ndarray:
         return self.isam.marginalCovariance(key)
@@ -254,10 +255,10 @@ class FixedLagBackend(Isam2Backend):
     def extra_iteration(self) -> None:
         self.smoother.update()
 
-    def estimate(self, exact: bool = False) -> gtsam.Values:
-        """Current estimate; ``exact`` back-substitutes through the whole window (the wildfire cut-off's
-        stale deltas reach centimetres at the old end of a fixed-lag window)."""
-        return self.tree.calculateBestEstimate() if exact else self.smoother.calculateEstimate()
+    def estimate(self) -> gtsam.Values:
+        """Current estimate of the window, back-substituted through all of it (the wildfire cut-off's stale
+        deltas reach centimetres at the old end of a fixed-lag window)."""
+        return self.tree.calculateBestEstimate()
 
     def marginal(self, key: int) -> np.ndarray:
         return self.smoother.marginalCovariance(key)
@@ -541,7 +542,7 @@ class IncrementalSmoother:
         r_predicted = online.path.r[k].copy()
         lag_keys = self.lag_keys
         read_out = lag_keys is not None and k >= lag_keys and (k - lag_keys) % LAG_BLOCK == LAG_BLOCK - 1
-        window = backend.estimate(exact=True) if read_out else None  # the fixed-lag window is small
+        window = backend.estimate() if read_out else None  # the fixed-lag window is small
         latest = window if window is not None else latest_keyframe(backend.solver, k, online.has_clock)
         read_keyframes(latest, online, [k])
         if np.linalg.norm(online.path.r[k] - r_predicted) > self.correction_check_m:
@@ -587,7 +588,7 @@ class IncrementalSmoother:
         Returns (restarted, rebuilt intervals, factor indices to remove)."""
         self.refresh_due = False
         self.last_refresh = k
-        current = self.backend.estimate(exact=True)
+        current = self.backend.estimate()
         lo = 0 if k == self.n_key - 1 else max(0, k - REFRESH_WINDOW)
         cur = self._current_state(current, lo, k)
         cand = self._moved(cur, lo, k - 1, self.running_rebuild_m)
@@ -623,7 +624,7 @@ class IncrementalSmoother:
         opt = self.problem.options
         limit = opt.imu_rebuild_m if opt.gravity_variables else FINAL_REBUILD_NO_GRAVITY_VARIABLES_M
         for _ in range(FINISH_MAX_RESTARTS):
-            current = self.backend.estimate(exact=True)
+            current = self.backend.estimate()
             cur = self._current_state(current, 0, self.n_key)
             cand = self._moved(cur, 0, self.n_key - 1, limit)
             refresh_graph = self._rebuild(cur, cand)
@@ -632,7 +633,7 @@ class IncrementalSmoother:
                                                      [int(self.imu_index[i]) for i in cand] + gnss_remove,
                                                      gnss_graph, current, gtsam.Values(), self.imu_index)
             self.n_restarts += 1
-            after = self._current_state(self.backend.estimate(exact=True), 0, self.n_key)
+            after = self._current_state(self.backend.estimate(), 0, self.n_key)
             self.finish_moves.append(float(np.max(np.linalg.norm(after.path.r - cur.path.r, axis=1))))
             if self.finish_moves[-1] <= FINISH_RELINEARISE_M:
                 break
@@ -709,7 +710,7 @@ def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2O
         call_with_deep_stack(n_key, sm.run)  # the restarts re-eliminate the whole run (fgnav.smoother.deep_stack)
         t_loop = time.perf_counter()
         final = sm.online.copy()
-        values = sm.backend.estimate(exact=True)
+        values = sm.backend.estimate()
         ks = np.arange(len(problem.t_key))
         read_keyframes(values, final, ks)
         monitor = measurement_monitor(problem, final)
@@ -764,7 +765,7 @@ def run_fixedlag(log_or_path, options: SmootherOptions | None = None, fixedlag: 
         out = sm.online.copy()
         cov_pose = np.full((n_key, 6, 6), np.nan)
         cov_vel = np.full((n_key, 3, 3), np.nan)
-        values = sm.backend.estimate(exact=True)
+        values = sm.backend.estimate()
         for k in range(n_key):
             if k in sm.lag_rows:
                 row, cov_pose[k], cov_vel[k] = sm.lag_rows.pop(k)

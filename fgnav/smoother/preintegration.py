@@ -251,13 +251,7 @@ def preintegrate(
 
 def interval_view(path: KeyframePath, seg: ImuSegments, k: int) -> tuple[KeyframePath, ImuSegments]:
     """The two-keyframe path and the IMU segments of interval k alone (for one-interval work)."""
-    js = slice(seg.first[k], seg.first[k + 1])
-    local = KeyframePath(path.t[k : k + 2], path.r[k : k + 2], path.v[k : k + 2], path.rot[k : k + 2],
-                         path.gyro_bias[k : k + 2], path.accel_bias[k : k + 2])
-    n = js.stop - js.start
-    local_seg = ImuSegments(t_start=seg.t_start[js], dt=seg.dt[js], sample=seg.sample[js],
-                            interval=np.zeros(n, dtype=int), first=np.array([0, n]))
-    return local, local_seg
+    return block_view(path, seg, k, k + 1)
 
 
 def block_view(path: KeyframePath, seg: ImuSegments, k0: int, k1: int) -> tuple[KeyframePath, ImuSegments]:
