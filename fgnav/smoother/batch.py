@@ -30,7 +30,7 @@ from fgnav.smoother.options import SmootherOptions
 from fgnav.smoother.output import covariance_blocks, covariance_health, make_estimate, star_attrs
 from fgnav.smoother.state import State, read_keyframes, state_values
 
-__all__ = ["run_batch", "solve_batch", "qr_marginals", "load_problem", "build_graph", "GraphCache"]
+__all__ = ["run_batch", "solve_batch", "qr_marginals", "tree_marginals", "load_problem", "build_graph", "GraphCache"]
 
 GNSS_REBUILD_M = 20.0  # receiver motion that rebuilds a GNSS epoch's factors (see build_graph)
 GNC_OUTER_ITERATION = 1  # outer iteration that runs GNC with robust = "gnc" (see solve_batch)
@@ -270,6 +270,12 @@ def qr_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ks) ->
     params.enableRelinearization = False
     isam = gtsam.ISAM2(params)
     isam.update(graph, values)
+    return tree_marginals(isam, ks)
+
+
+def tree_marginals(isam: gtsam.ISAM2, ks) -> tuple[np.ndarray, np.ndarray]:
+    """Pose (K,6,6) and velocity (K,3,3) marginal covariances of keyframes ``ks`` from an ISAM2's Bayes tree, one
+    query per variable (on a COLAMD-ordered chain each costs the depth of the tree, not the run)."""
     cov_pose = np.array([isam.marginalCovariance(X(k)) for k in ks])
     cov_vel = np.array([isam.marginalCovariance(V(k)) for k in ks])
     return cov_pose, cov_vel

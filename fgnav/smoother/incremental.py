@@ -20,7 +20,10 @@ chain's path-shaped Bayes tree).
 ISAM2 runs with QR factorisation, a relinearisation threshold for every key letter
 (:func:`threshold_map`), relinearisation only with robust losses (the factors are linear but for
 rotation, whose errors stay < 5e-4 rad), and back-substitution below the replaced cliques only when it
-relinearises (:func:`isam2_params`); every full estimate is read exactly. The fixed-lag smoother
+relinearises (:func:`isam2_params`); every full estimate is read exactly. When nothing relinearises or is rebuilt
+while running, iSAM2's updates run on a bounded window, where marginalising is exact, and every factor is kept
+for the final restart (:class:`WindowedIsam2Backend`): the same online estimate at a cost per update that does
+not grow with the run. The fixed-lag smoother
 marginalises its old end once per read-out block of ``LAG_BLOCK`` keyframes and reads each block with a
 full back-substitution of the window (the wildfire cut-off leaves centimetre-stale deltas there).
 
@@ -41,7 +44,7 @@ import numpy as np
 from fgnav.attitude import rotmat_to_quat
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate
-from fgnav.smoother.batch import load_problem, qr_marginals
+from fgnav.smoother.batch import load_problem, tree_marginals
 from fgnav.smoother.deep_stack import call_with_deep_stack
 from fgnav.smoother.factors import C_LIGHT, G, V, X
 from fgnav.smoother.graph import Problem
@@ -159,6 +162,38 @@ def screen_gnss_rows(rho_res: np.ndarray, rate_res: np.ndarray, los: np.ndarray,
     return rejected, z_rho, z_rate
 
 
+def restart_isam2(params: gtsam.ISAM2Params, old: gtsam.NonlinearFactorGraph, refresh_graph, rebuilt, remove,
+                  step_graph, current, step_values, imu_index) -> tuple[gtsam.ISAM2, np.ndarray, int]:
+    """A fresh ISAM2 holding the factors of ``old`` (those at the indices ``remove`` left out, the IMU factors of
+    the ``rebuilt`` intervals swapped for ``refresh_graph``) plus ``step_graph``, linearised at ``current`` and
+    ``step_values``. Returns (the ISAM2, the new factor index of every interval's IMU factor, the index of the
+    first factor of ``step_graph``)."""
+    removed = set(remove)
+    remap = np.full(old.size(), -1, dtype=int)
+    graph = gtsam.NonlinearFactorGraph()
+    for i in range(old.size()):
+        if i not in removed and old.exists(i):
+            remap[i] = graph.size()
+            graph.add(old.at(i))
+    new_index = np.where(imu_index >= 0, remap[np.maximum(imu_index, 0)], -1)
+    for j, i in enumerate(rebuilt):
+        new_index[i] = graph.size()
+        graph.add(refresh_graph.at(j))
+    first_step = graph.size()
+    for i in range(step_graph.size()):
+        graph.add(step_graph.at(i))
+    values = gtsam.Values(current)
+    values.insert(step_values)
+    isam = gtsam.ISAM2(params)
+    # the latest keyframe's variables at the root (eliminated last), the rest ordered by COLAMD below
+    # them, so that the next incremental updates touch only the top of the tree
+    groups = gtsam.KeyGroupMap()
+    for key in step_values.keys():
+        groups.insert2(key, 1)
+    isam.update(graph, values, [], groups)
+    return isam, new_index, first_step
+
+
 class Isam2Backend:
     """ISAM2 over the whole run: updates, restarts (re-elimination from scratch) and read-outs."""
 
@@ -166,6 +201,7 @@ class Isam2Backend:
         self.params = params
         self.isam = gtsam.ISAM2(params)
         self.can_restart = True
+        self.restart_step_index = -1
 
     @property
     def tree(self) -> gtsam.ISAM2:
@@ -180,35 +216,15 @@ class Isam2Backend:
     def update(self, graph, values, stamps: dict, remove: list[int]) -> list[int]:
         return list(self.isam.update(graph, values, remove).getNewFactorsIndices())
 
+    def factors(self) -> gtsam.NonlinearFactorGraph:
+        """Every factor of the run by the index :meth:`update` returned for it (removed slots empty)."""
+        return self.isam.getFactorsUnsafe()
+
     def restart(self, refresh_graph, rebuilt, remove, step_graph, current, step_values, imu_index) -> np.ndarray:
-        """Replace the ISAM2 by a fresh one holding every factor (the IMU factors of ``rebuilt`` intervals
-        swapped for ``refresh_graph``) plus this step's factors, linearised at ``current``; returns the new
-        factor index of every interval's IMU factor."""
-        old = self.isam.getFactorsUnsafe()
-        removed = set(remove)
-        remap = np.full(old.size(), -1, dtype=int)
-        graph = gtsam.NonlinearFactorGraph()
-        for i in range(old.size()):
-            if i not in removed and old.exists(i):
-                remap[i] = graph.size()
-                graph.add(old.at(i))
-        new_index = np.where(imu_index >= 0, remap[np.maximum(imu_index, 0)], -1)
-        for j, i in enumerate(rebuilt):
-            new_index[i] = graph.size()
-            graph.add(refresh_graph.at(j))
-        first_step = graph.size()
-        for i in range(step_graph.size()):
-            graph.add(step_graph.at(i))
-        values = gtsam.Values(current)
-        values.insert(step_values)
-        self.isam = gtsam.ISAM2(self.params)
-        # the latest keyframe's variables at the root (eliminated last), the rest ordered by COLAMD below
-        # them, so that the next incremental updates touch only the top of the tree
-        groups = gtsam.KeyGroupMap()
-        for key in step_values.keys():
-            groups.insert2(key, 1)
-        self.isam.update(graph, values, [], groups)
-        self.restart_step_index = first_step
+        """Replace the ISAM2 by a fresh one holding every factor (:func:`restart_isam2`); returns the new factor
+        index of every interval's IMU factor."""
+        self.isam, new_index, self.restart_step_index = restart_isam2(
+            self.params, self.factors(), refresh_graph, rebuilt, remove, step_graph, current, step_values, imu_index)
         return new_index
 
     def extra_iteration(self) -> None:
@@ -221,15 +237,6 @@ class Isam2Backend:
 
     def marginal(self, key: int) -> np.ndarray:
         return self.isam.marginalCovariance(key)
-
-    def live_factors(self) -> gtsam.NonlinearFactorGraph:
-        """The factors currently in the ISAM2 (removed slots skipped)."""
-        graph = self.isam.getFactorsUnsafe()
-        out = gtsam.NonlinearFactorGraph()
-        for i in range(graph.size()):
-            if graph.exists(i):
-                out.add(graph.at(i))
-        return out
 
 
 class FixedLagBackend(Isam2Backend):
@@ -263,6 +270,99 @@ class FixedLagBackend(Isam2Backend):
     def marginal(self, key: int) -> np.ndarray:
         return self.smoother.marginalCovariance(key)
 
+    def factors(self) -> gtsam.NonlinearFactorGraph:
+        return self.tree.getFactorsUnsafe()
+
+
+class WindowedIsam2Backend:
+    """iSAM2 whose updates run on a window of the newest ``window_s`` seconds, every factor kept for the restarts.
+
+    Without relinearisation every factor stays linearised where it entered, so iSAM2 solves one fixed linear
+    least-squares problem, and marginalising the oldest variables of a linear problem is exact (the Schur
+    complement): the newest keyframe's estimate and marginal are those of an ISAM2 over the whole run, to
+    round-off. Each update then costs the window's size, not the run's (an ISAM2 update re-eliminates the top of
+    the tree but, in GTSAM 4.3, walks all of the tree below it: 0.07 ms more per 1000 keyframes,
+    ``tools/bench_isam2_chain.py``). The estimate of a variable as it leaves the window is kept; the first
+    :meth:`restart` (the final pass) builds a full ISAM2 from every factor, linearised at those estimates and
+    the window's, and from then on this backend is that ISAM2."""
+
+    def __init__(self, window_s: float, params: gtsam.ISAM2Params) -> None:
+        self.params = params
+        self.window_s = float(window_s)
+        self.window: FixedLagBackend | None = FixedLagBackend(window_s, params)
+        self.full: Isam2Backend | None = None
+        self.all_factors = gtsam.NonlinearFactorGraph()
+        self.left = gtsam.Values()  # estimates of the variables that left the window, as they left
+        self.keys_by_stamp: dict[float, list[int]] = {}  # the window's variables by fixed-lag timestamp
+        self.newest_stamp = -np.inf
+        self.can_restart = True
+
+    @property
+    def _active(self):
+        return self.full if self.full is not None else self.window
+
+    @property
+    def tree(self) -> gtsam.ISAM2:
+        return self._active.tree
+
+    @property
+    def solver(self):
+        return self._active.solver
+
+    @property
+    def restart_step_index(self) -> int:
+        return self.full.restart_step_index
+
+    def update(self, graph, values, stamps: dict, remove: list[int]) -> list[int]:
+        """Add ``graph`` and ``values`` (variables timestamped by ``stamps``); returns the factors' run-wide
+        indices. Before the window's update, the variables it will marginalise (GTSAM's rule: timestamp older
+        than the newest less ``window_s``) are read from an exact back-substitution of the window."""
+        if self.full is not None:
+            return self.full.update(graph, values, stamps, remove)
+        if remove:
+            raise ValueError("a windowed iSAM2 removes factors only by a restart")
+        first = self.all_factors.size()
+        self.all_factors.push_back(graph)
+        for key, stamp in stamps.items():
+            self.keys_by_stamp.setdefault(stamp, []).append(key)
+        self.newest_stamp = max(self.newest_stamp, max(stamps.values(), default=-np.inf))
+        cut = self.newest_stamp - self.window_s
+        leaving = [s for s in self.keys_by_stamp if s < cut]
+        if leaving:
+            keys = [key for s in leaving for key in self.keys_by_stamp.pop(s)]
+            self.left.insert(self.window.estimate().extract(keys))
+        self.window.update(graph, values, stamps, [])
+        return list(range(first, self.all_factors.size()))
+
+    def factors(self) -> gtsam.NonlinearFactorGraph:
+        return self.full.factors() if self.full is not None else self.all_factors
+
+    def restart(self, refresh_graph, rebuilt, remove, step_graph, current, step_values, imu_index) -> np.ndarray:
+        """A full ISAM2 from every factor (:func:`restart_isam2`); the window is dropped."""
+        if self.full is None:
+            self.full = Isam2Backend(self.params)
+            self.full.isam, new_index, self.full.restart_step_index = restart_isam2(
+                self.params, self.all_factors, refresh_graph, rebuilt, remove, step_graph, current, step_values,
+                imu_index)
+            self.window, self.all_factors, self.left, self.keys_by_stamp = None, None, None, {}
+            return new_index
+        return self.full.restart(refresh_graph, rebuilt, remove, step_graph, current, step_values, imu_index)
+
+    def extra_iteration(self) -> None:
+        self._active.extra_iteration()
+
+    def estimate(self) -> gtsam.Values:
+        """Every variable: the full ISAM2's exact estimate, or before the restart the window's exact estimate
+        beside the estimates of the variables that left it."""
+        if self.full is not None:
+            return self.full.estimate()
+        values = gtsam.Values(self.left)
+        values.insert(self.window.estimate())
+        return values
+
+    def marginal(self, key: int) -> np.ndarray:
+        return self._active.marginal(key)
+
 
 class IncrementalSmoother:
     """The keyframe loop shared by iSAM2 (``lag_s`` None) and the fixed-lag smoother.
@@ -276,7 +376,7 @@ class IncrementalSmoother:
 
     def __init__(self, problem: Problem, lag_s: float | None, refresh_every: int, running_rebuild_m: float | None,
                  correction_check_m: float | None, online_covariance: bool, marginalise: bool = True,
-                 live=None, progress: bool = False, reject_sigma: float = 0.0) -> None:
+                 live=None, progress: bool = False, reject_sigma: float = 0.0, online_window_s: float = 0.0) -> None:
         opt = problem.options
         self.problem = problem
         n_key = len(problem.t_key)
@@ -298,10 +398,18 @@ class IncrementalSmoother:
             raise FgnavInputError("smoother option robust='gnc' is for the batch smoother only (graduated "
                                   "non-convexity re-solves the whole graph); iSAM2 and fixed lag take 'huber' or "
                                   "'cauchy'")
-        params = isam2_params(relinearize=opt.robust is not None or opt.star_robust is not None)
+        relinearize = opt.robust is not None or opt.star_robust is not None
+        params = isam2_params(relinearize=relinearize)
         if lag_s is None:
             self.lag_keys = None
-            self.backend = Isam2Backend(params)
+            # the updates on a bounded window when marginalising is exact: nothing relinearises and nothing is
+            # rebuilt while running (WindowedIsam2Backend); variables leave it a timestamp block (LAG_BLOCK
+            # keyframes) at a time, and the window holds at least one block beside the newest
+            if online_window_s > 0 and not relinearize and np.isinf(self.running_rebuild_m):
+                window_s = max(float(online_window_s), LAG_BLOCK * opt.keyframe_interval_s)
+                self.backend = WindowedIsam2Backend(window_s, params)
+            else:
+                self.backend = Isam2Backend(params)
         else:
             # keyframes are read out in blocks of LAG_BLOCK, each block when its newest keyframe has lag_s of
             # later data, and marginalised together right after (all variables of a block carry the timestamp
@@ -588,6 +696,8 @@ class IncrementalSmoother:
         Returns (restarted, rebuilt intervals, factor indices to remove)."""
         self.refresh_due = False
         self.last_refresh = k
+        if np.isinf(self.running_rebuild_m):
+            return False, [], []  # nothing moves farther than that
         current = self.backend.estimate()
         lo = 0 if k == self.n_key - 1 else max(0, k - REFRESH_WINDOW)
         cur = self._current_state(current, lo, k)
@@ -650,7 +760,7 @@ class IncrementalSmoother:
         ks = set(np.flatnonzero(moved).tolist())
         if not ks:
             return graph, []
-        old = self.backend.tree.getFactorsUnsafe()
+        old = self.backend.factors()
         remove = []
         for i in range(old.size()):
             if not old.exists(i):
@@ -705,7 +815,8 @@ def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2O
         problem = _problem(log_or_path, options)
         sm = IncrementalSmoother(problem, None, isam2.refresh_every, isam2.running_rebuild_m,
                                  isam2.correction_check_m, isam2.online_covariance, live=live,
-                                 progress=progress, reject_sigma=isam2.reject_sigma)
+                                 progress=progress, reject_sigma=isam2.reject_sigma,
+                                 online_window_s=isam2.online_window_s)
         n_key = len(problem.t_key)
         call_with_deep_stack(n_key, sm.run)  # the restarts re-eliminate the whole run (fgnav.smoother.deep_stack)
         t_loop = time.perf_counter()
@@ -716,9 +827,11 @@ def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2O
         monitor = measurement_monitor(problem, final)
         cov = None
         if problem.options.covariance:
-            # marginals from a fresh QR elimination of the final factors: the incremental tree of a chain is a
-            # path, where each old marginal costs O(N)
-            cov_pose, cov_vel = call_with_deep_stack(n_key, qr_marginals, sm.backend.live_factors(), values, ks)
+            # marginals from the Bayes tree of the final restart: every factor eliminated afresh by QR in COLAMD
+            # order (an incrementally grown chain's tree is a path, where each old marginal costs O(N)),
+            # linearised at the estimate before that restart, which moved the keyframes by finish_moves[-1]
+            # (millimetres; a change of the linearisation point by metres changes a sigma by ~1e-7 of itself)
+            cov_pose, cov_vel = call_with_deep_stack(n_key, tree_marginals, sm.backend.tree, ks)
             cov = covariance_blocks(final.path.rot, cov_pose, cov_vel)
             monitor.update(covariance_health(cov_pose))
         t_end = time.perf_counter()

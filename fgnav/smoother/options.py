@@ -120,16 +120,24 @@ class Isam2Options:
     newest keyframe at every update (the ``isam2-online`` sigmas). reject_sigma: online rejection of GNSS
     rows before they enter (``fgnav.smoother.online_rejection``): a row whose pseudorange or rate, less the
     epoch's median (the receiver clock), is more than this many predicted sigmas off is left out, pseudorange
-    and rate together (0: off)."""
+    and rate together (0: off). online_window_s: the updates run on a window of the newest this many seconds
+    when nothing relinearises (no robust loss) and nothing is rebuilt while running (gravity variables): the
+    online estimate is the same, each update costs the window's size instead of the run's, and every factor is
+    kept for the final pass (``fgnav.smoother.incremental.WindowedIsam2Backend``; 0: one ISAM2 over the whole
+    run)."""
 
     refresh_every: int = 500
     running_rebuild_m: float | None = None
     correction_check_m: float | None = None
     online_covariance: bool = True
     reject_sigma: float = 0.0
+    online_window_s: float = 10.0
 
     def __post_init__(self) -> None:
         _check_reject_sigma("isam2", self.reject_sigma)
+        if not self.online_window_s >= 0.0:
+            raise FgnavInputError(f"[isam2] online_window_s = {self.online_window_s!r}: use 0 (one ISAM2 over the "
+                                  "whole run) or a window length in seconds")
 
 
 @dataclass
