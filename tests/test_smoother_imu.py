@@ -151,3 +151,30 @@ def test_gravity_gradient_coupling_is_in_the_graph():
     assert with_vars == pytest.approx(lin_e, rel=0.005), msg
     assert without == pytest.approx(lin_no, rel=0.005), msg
     assert abs(lin_e / lin_no - 1.0) > 0.01, msg
+
+
+def test_hermite_midpoint_form_is_the_cubic_at_the_midpoints_and_fits_a_kepler_arc():
+    """The closed form at s = 1/2 equals the general cubic Hermite interpolation, and on a two-body orbit sampled
+    every 10 s it is within centimetres of the true midpoint (the cubic's error is h^4 |r''''| / 384)."""
+    from fgnav.smoother.preintegration import KeyframePath, hermite_midpoints, hermite_positions
+
+    gm, a = 3.986004418e14, 7.0e6
+    n = np.sqrt(gm / a**3)
+    t = np.arange(0.0, 600.0, 10.0)
+    t_mid = 0.5 * (t[:-1] + t[1:])
+
+    def orbit(tt):
+        return (a * np.stack([np.cos(n * tt), np.sin(n * tt), 0 * tt], axis=1),
+                a * n * np.stack([-np.sin(n * tt), np.cos(n * tt), 0 * tt], axis=1))
+
+    r, v = orbit(t)
+    zeros = np.zeros((len(t), 3))
+    path = KeyframePath(t=t, r=r, v=v, rot=np.tile(np.eye(3), (len(t), 1, 1)), gyro_bias=zeros, accel_bias=zeros)
+    ks = np.arange(len(t) - 1)
+    mid = hermite_midpoints(path, ks)
+    np.testing.assert_allclose(mid, hermite_positions(path, ks, t_mid), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(hermite_midpoints(path, 7), mid[7], rtol=0, atol=0)
+    error = np.linalg.norm(mid - orbit(t_mid)[0], axis=1)
+    bound = 10.0**4 * a * n**4 / 384
+    assert np.max(error) < 1.01 * bound
+    assert np.max(error) > 0.5 * bound  # the bound is the cubic's own error, not a loose one

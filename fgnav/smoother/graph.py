@@ -51,7 +51,7 @@ from fgnav.smoother.preintegration import (
     ImuNoise,
     KeyframePath,
     gravity_inputs,
-    hermite_positions,
+    hermite_midpoints,
     preintegrate,
     preintegrate_interval,
     segment_imu,
@@ -308,8 +308,7 @@ class Problem:
     def gravity_model(self, state: State, intervals=None) -> tuple[np.ndarray, np.ndarray]:
         """Model gravity (n,3) and gradient (n,3,3) at the Hermite midpoints of the intervals of ``state``."""
         ks = np.arange(len(self.t_key) - 1) if intervals is None else np.asarray(intervals)
-        t_mid = 0.5 * (state.path.t[ks] + state.path.t[ks + 1])
-        r_mid = hermite_positions(state.path, ks, t_mid)
+        r_mid = hermite_midpoints(state.path, ks)
         if len(r_mid) <= 4:
             # the incremental smoothers ask for one or two intervals per keyframe: the gravity model's
             # single-point path is ~15x faster than its vectorised one there

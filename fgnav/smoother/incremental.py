@@ -51,7 +51,7 @@ from fgnav.smoother.graph import Problem
 from fgnav.smoother.monitor import measurement_monitor
 from fgnav.smoother.options import FixedLagOptions, Isam2Options, SmootherOptions
 from fgnav.smoother.output import CovarianceBlocks, covariance_blocks, covariance_health, make_estimate, star_attrs
-from fgnav.smoother.preintegration import block_view, gravity_inputs, hermite_positions, preintegrate, propagate
+from fgnav.smoother.preintegration import block_view, gravity_inputs, hermite_midpoints, preintegrate, propagate
 from fgnav.smoother.state import (
     State,
     insert_keyframes,
@@ -522,8 +522,7 @@ class IncrementalSmoother:
         g0 = np.asarray(pb.gravity.accel(path.r[k - 1]), dtype=float).reshape(3)
         path.r[k] = path.r[k - 1] + path.v[k - 1] * h + 0.5 * g0 * h * h
         path.v[k] = path.v[k - 1] + g0 * h
-        t_mid = np.array([0.5 * (pb.t_key[k - 1] + pb.t_key[k])])
-        g_mid = np.asarray(pb.gravity.accel(hermite_positions(path, np.array([k - 1]), t_mid)), dtype=float)
+        g_mid = np.asarray(pb.gravity.accel(hermite_midpoints(path, k - 1)), dtype=float)
         dg = g_mid.reshape(3) - g_block
         b = self.bias_rows[k - 1]
         nxt = pim.predict(gtsam.NavState(gtsam.Rot3(path.rot[k - 1]), path.r[k - 1], path.v[k - 1]),

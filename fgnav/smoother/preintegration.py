@@ -41,6 +41,7 @@ __all__ = [
     "segment_imu",
     "gravity_inputs",
     "preintegrate",
+    "hermite_midpoints",
     "hermite_positions",
     "rotvec_to_rotmat",
     "rotmat_to_rotvec",
@@ -134,6 +135,14 @@ def hermite_positions(path: KeyframePath, interval: np.ndarray, t: np.ndarray) -
     r0, r1 = path.r[interval], path.r[interval + 1]
     v0, v1 = path.v[interval], path.v[interval + 1]
     return h00 * r0 + h10 * h * v0 + h01 * r1 + h11 * h * v1
+
+
+def hermite_midpoints(path: KeyframePath, interval) -> np.ndarray:
+    """:func:`hermite_positions` at the midpoints of the intervals (an int: one interval, (3,)): the cubic Hermite
+    basis at s = 1/2 is (1/2, 1/8, 1/2, -1/8), so r_mid = (r0 + r1) / 2 + h (v0 - v1) / 8."""
+    h = np.asarray(path.t[interval + 1] - path.t[interval])
+    return 0.5 * (path.r[interval] + path.r[interval + 1]) + (0.125 * h)[..., None] * (path.v[interval]
+                                                                                       - path.v[interval + 1])
 
 
 def rotvec_to_rotmat(w: np.ndarray) -> np.ndarray:
