@@ -69,15 +69,37 @@ class InsTrajectory:
 
 # -- attitude integration -------------------------------------------------------------------------------
 
-def _prefix_products(dq: np.ndarray) -> np.ndarray:
-    """Inclusive scan P_k = dq_0 (x) ... (x) dq_k (Hillis-Steele, log2(n) vectorised passes)."""
-    out = dq.copy()
+def _scan_in_place(q: np.ndarray) -> np.ndarray:
+    """Inclusive scan of quaternion products along axis -2 of q (..., n, 4), in place (Hillis-Steele: log2(n)
+    vectorised passes)."""
     shift = 1
-    n = len(out)
+    n = q.shape[-2]
     while shift < n:
-        out[shift:] = quat_multiply(out[:-shift], out[shift:])
+        q[..., shift:, :] = quat_multiply(q[..., :-shift, :], q[..., shift:, :])
         shift *= 2
-    return out
+    return q
+
+
+SCAN_WIDTH = 32  # samples per block of the two-level scan (measured on 600,000 samples: 0.20 s, against 0.54 s)
+
+
+def _prefix_products(dq: np.ndarray) -> np.ndarray:
+    """Inclusive scan P_k = dq_0 (x) ... (x) dq_k in two levels: every block of ``SCAN_WIDTH`` increments scanned
+    at once (log2(SCAN_WIDTH) passes over all of them), the block products scanned, then each block multiplied
+    by the product of the blocks before it. n (5 + 1 + 1) products instead of the one-level scan's n log2(n);
+    the same product up to the association of the factors (1e-13 over 600,000 samples)."""
+    n = len(dq)
+    if n <= SCAN_WIDTH:
+        return _scan_in_place(dq.copy())
+    m = -(-n // SCAN_WIDTH)
+    blocks = np.zeros((m * SCAN_WIDTH, 4))
+    blocks[:, 0] = 1.0  # identity padding after the last increment
+    blocks[:n] = dq
+    blocks = _scan_in_place(blocks.reshape(m, SCAN_WIDTH, 4))
+    before = np.empty((m, 4))
+    before[0] = (1.0, 0.0, 0.0, 0.0)
+    before[1:] = _prefix_products(blocks[:-1, -1])
+    return quat_multiply(before[:, None, :], blocks).reshape(-1, 4)[:n]
 
 
 def rotation_increments(gyro: np.ndarray, dt: float) -> np.ndarray:
@@ -272,6 +294,13 @@ def propagate_short(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: fl
     m = (n - 1) // 2
     end = InsState(r0 + v0 * ((n - 1) * dt) + dr_end, v0 + dv, q[-1])
     return BlockEnd(end, r0 + v0 * (m * dt) + dr_mid, q[m])
+
+
+#: Samples per block of the smoothers' initial-guess strapdown (10 s at 100 Hz). With two Picard passes a 10 s
+#: block is converged on gravity to rounding at the block's scale; over the 6000 s paper run the guess moves by
+#: 9e-5 m against 2 s blocks, while it drifts 5 km from the truth (what the outer iterations correct), and the
+#: guess takes 0.86 s instead of 1.41 s.
+GUESS_BLOCK = 1000
 
 
 def propagate(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: float,

@@ -149,3 +149,19 @@ def test_short_block_path_equals_the_block_propagation(rate_scale):
     assert np.linalg.norm(block.end.v_eci - traj.v_eci[-1]) < 1e-11, "end velocity (m/s)"
     assert _angle_between(block.end.q_ib[None], traj.q_ib[-1:])[0] < 1e-14, "end attitude (rad)"
     assert _angle_between(block.q_mid[None], traj.q_ib[m:m + 1])[0] < 1e-14, "middle attitude (rad)"
+
+
+@pytest.mark.parametrize("n", [1, 2, 31, 32, 33, 1000, 40_000])
+def test_attitude_scan_is_the_sequential_product(n):
+    """The two-level scan (blocks of SCAN_WIDTH, then the blocks' products, recursively for long runs) gives the
+    product of the increments in order, as one multiplication after the other does."""
+    from fgnav.attitude import quat_from_rotvec, quat_multiply_one
+    from fgnav.ins import SCAN_WIDTH, _prefix_products
+
+    assert 40_000 > SCAN_WIDTH**2  # the block products themselves take the two-level path
+    dq = quat_from_rotvec(np.random.default_rng(n).normal(scale=0.05, size=(n, 3)))
+    expected = np.empty_like(dq)
+    expected[0] = dq[0]
+    for k in range(1, n):
+        expected[k] = quat_multiply_one(expected[k - 1], dq[k])
+    np.testing.assert_allclose(_prefix_products(dq), expected, rtol=0, atol=1e-12)

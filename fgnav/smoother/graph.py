@@ -242,7 +242,7 @@ class Problem:
             dt = float(np.median(np.diff(self.t_imu)))
             traj = ins.propagate(ins.InsState(np.ravel(ini.r_eci), np.ravel(ini.v_eci), np.ravel(ini.q_ib)),
                                  self.gyro, self.accel, dt, self.gravity, gyro_bias=np.ravel(ini.gyro_bias),
-                                 accel_bias=np.ravel(ini.accel_bias))
+                                 accel_bias=np.ravel(ini.accel_bias), block=ins.GUESS_BLOCK)
             t_samples = self.t_imu[0] + dt * np.arange(len(traj))
             r = np.stack([np.interp(self.t_key, t_samples, traj.r_eci[:, i]) for i in range(3)], axis=1)
             v = np.stack([np.interp(self.t_key, t_samples, traj.v_eci[:, i]) for i in range(3)], axis=1)

@@ -167,7 +167,8 @@ class StreamedImu:
             cum_q[sel] = np.stack([np.interp(query_t[sel], nodes, cum[:, i]) for i in range(3)], axis=1)
             cum_offset = cum[-1]
             # strapdown guess over the window's samples from the state at its first sample
-            traj = ins.propagate(state, gyro, accel, self.dt, gravity, gyro_bias=bg, accel_bias=ba)
+            traj = ins.propagate(state, gyro, accel, self.dt, gravity, gyro_bias=bg, accel_bias=ba,
+                                 block=ins.GUESS_BLOCK)
             ks = np.arange(a, n_key if last else b)
             for i in range(3):
                 r[ks, i] = np.interp(t_key[ks], t, traj.r_eci[:, i])
