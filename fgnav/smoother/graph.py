@@ -221,10 +221,13 @@ class Problem:
         """The receiver clock is in the graph (only with GNSS rows: unobservable and unused otherwise)."""
         return self.gnss is not None
 
-    @property
+    @functools.cached_property
     def gnss_used(self) -> np.ndarray:
-        """Indices of the GNSS rows in the graph (empty without GNSS)."""
-        return np.zeros(0, dtype=int) if self.gnss is None else np.flatnonzero(self.gnss.used)
+        """Indices of the GNSS rows in the graph (empty without GNSS; read only: the association fixes the used
+        flags when the problem is built, and the incremental smoothers ask for them at every epoch)."""
+        used = np.zeros(0, dtype=int) if self.gnss is None else np.flatnonzero(self.gnss.used)
+        used.flags.writeable = False
+        return used
 
     # ---- initial guess --------------------------------------------------------------------------
     def initial_state(self) -> State:

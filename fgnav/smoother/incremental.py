@@ -57,8 +57,8 @@ from fgnav.smoother.state import (
     insert_keyframes,
     keyframe_keys,
     keyframe_row,
-    latest_keyframe,
     read_keyframes,
+    read_latest_keyframe,
     write_row,
 )
 from fgnav.smoother.transmit import TransmitStateCache
@@ -650,8 +650,10 @@ class IncrementalSmoother:
         lag_keys = self.lag_keys
         read_out = lag_keys is not None and k >= lag_keys and (k - lag_keys) % LAG_BLOCK == LAG_BLOCK - 1
         window = backend.estimate() if read_out else None  # the fixed-lag window is small
-        latest = window if window is not None else latest_keyframe(backend.solver, k, online.has_clock)
-        read_keyframes(latest, online, [k])
+        if window is not None:
+            read_keyframes(window, online, [k])
+        else:
+            read_latest_keyframe(backend.solver, online, k)
         if np.linalg.norm(online.path.r[k] - r_predicted) > self.correction_check_m:
             self.refresh_due = True  # a large correction (GPS back after an outage): re-check gravity soon
         if self.live is not None:

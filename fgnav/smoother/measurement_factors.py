@@ -55,15 +55,14 @@ def rate_linearisation(predict, r: np.ndarray, v: np.ndarray, clock_m: np.ndarra
                        rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Residual (measured - predicted) m/s and H_v = d rate / d v (n,3) of pseudorange rates at (r, v, clock),
     by unit steps in velocity (the rate is linear in v for a fixed line of sight). ``predict``: the GNSS
-    model's ``predict(r, v, clock_m, drift_mps, sats) -> (rho, rate)``."""
-    _, rate0 = predict(r, v, clock_m, drift_mps, sats)
-    h_v = np.zeros((len(r), 3))
-    for i in range(3):
-        dv = np.zeros(3)
-        dv[i] = 1.0
-        _, rate_i = predict(r, v + dv, clock_m, drift_mps, sats)
-        h_v[:, i] = rate_i - rate0
-    return rates - rate0, h_v
+    model's ``predict(r, v, clock_m, drift_mps, sats) -> (rho, rate)``; the four evaluations (at v and at v plus
+    each unit vector) are one call on the rows repeated four times."""
+    n = len(r)
+    steps = np.repeat(np.vstack([np.zeros(3), np.eye(3)]), n, axis=0)
+    rows = np.tile(np.arange(n), 4)
+    _, rate = predict(r[rows], v[rows] + steps, clock_m[rows], drift_mps[rows], sats.subset(rows))
+    rate = rate.reshape(4, n)
+    return rates - rate[0], (rate[1:] - rate[0]).T
 
 
 def pseudorange_rate_factor_blocks(k: np.ndarray, residual: np.ndarray, h_v: np.ndarray, sigma_mps: float,

@@ -20,7 +20,8 @@ import numpy as np
 from fgnav.smoother.factors import B, C, D, G, V, X
 from fgnav.smoother.preintegration import KeyframePath
 
-__all__ = ["State", "insert_keyframes", "state_values", "read_keyframes", "keyframe_row", "latest_keyframe"]
+__all__ = ["State", "insert_keyframes", "state_values", "read_keyframes", "keyframe_row",
+           "read_latest_keyframe"]
 
 
 @dataclass
@@ -120,13 +121,17 @@ def write_row(state: State, k: int, row: tuple) -> None:
         state.clock_bias_s[k], state.clock_drift[k] = row[5:]
 
 
-def latest_keyframe(solver, k: int, clock: bool) -> gtsam.Values:
-    """Keyframe k's variables from an ISAM2 or fixed-lag smoother, without computing the whole solution."""
-    values = gtsam.Values()
-    values.insert(X(k), pose3=solver.calculateEstimatePose3(X(k)))
-    values.insert(V(k), vector=solver.calculateEstimateVector(V(k)))
-    values.insert(B(k), constant_bias=solver.calculateEstimateConstantBias(B(k)))
-    if clock:
-        values.insert(C(k), c=solver.calculateEstimateDouble(C(k)))
-        values.insert(D(k), c=solver.calculateEstimateDouble(D(k)))
-    return values
+def read_latest_keyframe(solver, state: State, k: int) -> None:
+    """Keyframe k's variables from an ISAM2 or fixed-lag smoother into ``state``, in place, without computing
+    the whole solution (as :func:`read_keyframes` of those variables)."""
+    p = state.path
+    pose = solver.calculateEstimatePose3(X(k))
+    p.rot[k] = pose.rotation().matrix()
+    p.r[k] = pose.translation()
+    p.v[k] = solver.calculateEstimateVector(V(k))
+    b = solver.calculateEstimateConstantBias(B(k))
+    p.accel_bias[k] = b.accelerometer()
+    p.gyro_bias[k] = b.gyroscope()
+    if state.has_clock:
+        state.clock_bias_s[k] = solver.calculateEstimateDouble(C(k))
+        state.clock_drift[k] = solver.calculateEstimateDouble(D(k))
