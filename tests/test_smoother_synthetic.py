@@ -17,6 +17,7 @@ from scipy.integrate import solve_ivp
 from sensor_specs import gnss_spec, imu_spec, star_spec
 
 from fgnav.attitude import rotmat_to_quat
+from fgnav.gnss.geometry import TransmitStates
 from fgnav.gravity import EstimatorGravity
 from fgnav.runlog import GnssLog, ImuLog, StarLog
 
@@ -87,9 +88,10 @@ class ExactInertialGnss:
             tau = np.linalg.norm(pos - r_rx_eci, axis=1) / C_LIGHT
         pos, vel = self.sats.pos_vel(prn, t_rx - tau)
         rot = rot_z(OMEGA_E * (t_rx - tau))
-        return SimpleNamespace(sat_pos_eci=pos, sat_vel_eci=vel, tau_s=tau, sat_clock_m=self.sats.clock_m(prn),
-                               sat_clock_rate_mps=np.zeros(len(prn)),
-                               sat_pos_ecef_tx=np.einsum("nji,nj->ni", rot, pos))
+        # fgnav's container of transmit states (rows selectable like the real model's), filled by this model
+        return TransmitStates(sat_pos_eci=pos, sat_vel_eci=vel, sat_pos_ecef_tx=np.einsum("nji,nj->ni", rot, pos),
+                              sat_clock_m=self.sats.clock_m(prn), sat_clock_rate_mps=np.zeros(len(prn)), tau_s=tau,
+                              t_tx=t_rx - tau)
 
     def predict(self, r_rx, v_rx, clock_bias_m, clock_drift_mps, sats):
         d = sats.sat_pos_eci - r_rx
