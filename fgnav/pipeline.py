@@ -20,9 +20,13 @@ Output layout: one seed -> ``OUT/runlog.h5`` (scenario input), ``OUT/est_<method
 from __future__ import annotations
 
 import concurrent.futures as cf
+import heapq
+import itertools
 import multiprocessing
 import os
+import queue
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -102,34 +106,106 @@ class StageLog:
             print(f"[{time.perf_counter() - self.start:7.1f} s] {text}", file=sys.stderr, flush=True)
 
 
+#: Priority key of a simulation: before every estimator run (the runs wait for its run log).
+_SIMULATION_FIRST = (0,)
+
+
+def run_priority(run: str) -> tuple:
+    """Priority key of an estimator run (lower starts first): the longest run first, whatever its input, so
+    that the short runs fill the workers' tails (:attr:`fgnav.methods.MethodSpec.cost`)."""
+    from fgnav.methods import REGISTRY
+
+    return (1, -REGISTRY[run].cost)
+
+
 class _Tasks:
-    """Tasks in worker processes (or inline with one worker), collected as they finish."""
+    """Tasks in worker processes (or inline with one worker), started lowest priority key first with at most
+    ``workers`` in flight, and collected as they finish.
+
+    The queue is held here, not in the executor, because an executor starts its tasks first in first out:
+    held here, a long run submitted late (another input's run log came later) still starts before the short
+    runs already waiting. A feeder thread hands the next task to a worker as soon as one is free, also while
+    the main process is busy evaluating an estimate or writing a report. Tasks submitted before
+    :meth:`start` (or the first :meth:`finished`) all compete in priority order; ties go in submission order.
+    """
 
     def __init__(self, workers: int) -> None:
         self.pool = None
         if workers > 1:
             self.pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-        self.pending: dict[cf.Future, tuple] = {}
+        self.queue: list[tuple] = []  # heap of (priority, sequence, fn, args, tag)
+        self.sequence = itertools.count()
+        self.cond = threading.Condition()
+        self.free = threading.Semaphore(workers)
+        self.results: queue.SimpleQueue = queue.SimpleQueue()
+        self.outstanding = 0
+        self.stopping = False
+        self.feeder: threading.Thread | None = None
 
-    def submit(self, fn, args: tuple, tag: tuple) -> None:
-        if self.pool is not None:
-            fut = self.pool.submit(fn, *args)
-        else:
-            fut = cf.Future()
+    def submit(self, fn, args: tuple, tag: tuple, priority: tuple = _SIMULATION_FIRST) -> None:
+        """Queue ``fn(*args)``; it starts when a worker is free and no queued task has a lower key."""
+        with self.cond:
+            heapq.heappush(self.queue, (priority, next(self.sequence), fn, args, tag))
+            self.outstanding += 1
+            self.cond.notify()
+
+    def start(self) -> None:
+        """Start handing the queued tasks to the workers (inline: they run in :meth:`finished`)."""
+        if self.pool is not None and self.feeder is None:
+            self.feeder = threading.Thread(target=self._feed, name="fgnav-compare-feeder", daemon=True)
+            self.feeder.start()
+
+    def _next(self) -> tuple | None:
+        """The first queued task once a worker is free; None when closing."""
+        self.free.acquire()
+        with self.cond:
+            while not self.queue and not self.stopping:
+                self.cond.wait()
+            return None if self.stopping else heapq.heappop(self.queue)
+
+    def _feed(self) -> None:
+        """Feeder thread: hand each task to the pool when a worker is free; its result goes to ``results``."""
+        while (item := self._next()) is not None:
+            _, _, fn, args, tag = item
             try:
-                fut.set_result(fn(*args))
-            except Exception as exc:  # noqa: BLE001 - reported per task by the caller
+                fut = self.pool.submit(fn, *args)
+            except Exception as exc:  # noqa: BLE001 - a broken pool: the task's failure, reported by the caller
+                fut = cf.Future()
                 fut.set_exception(exc)
-        self.pending[fut] = tag
+            fut.add_done_callback(lambda f, tag=tag: self._done(tag, f))
+
+    def _done(self, tag: tuple, fut: cf.Future) -> None:
+        """Done callback (executor thread): free the worker's slot and pass the result on; takes no lock."""
+        self.free.release()
+        self.results.put((tag, fut))
+
+    def _run_inline(self) -> tuple[tuple, cf.Future]:
+        """Run the first queued task in this process."""
+        _, _, fn, args, tag = heapq.heappop(self.queue)
+        fut: cf.Future = cf.Future()
+        try:
+            fut.set_result(fn(*args))
+        except Exception as exc:  # noqa: BLE001 - reported per task by the caller
+            fut.set_exception(exc)
+        return tag, fut
 
     def finished(self):
         """Yield (tag, future) for every task, as each finishes (also those submitted meanwhile)."""
-        while self.pending:
-            done, _ = cf.wait(list(self.pending), return_when=cf.FIRST_COMPLETED)
-            for fut in done:
-                yield self.pending.pop(fut), fut
+        self.start()
+        while self.outstanding:
+            tag, fut = self._run_inline() if self.pool is None else self.results.get()
+            self.outstanding -= 1
+            yield tag, fut
 
     def close(self) -> None:
+        """Drop the queued tasks, wait for those running, stop the feeder and the workers."""
+        with self.cond:
+            self.stopping = True
+            self.queue.clear()
+            self.cond.notify_all()
+        self.free.release()  # wakes a feeder waiting for a free worker
+        if self.feeder is not None:
+            self.feeder.join()
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=True)
 
@@ -138,7 +214,7 @@ class Comparison:
     """The state of one comparison: the run logs, estimate files and metrics as they arrive."""
 
     def __init__(self, input_path: Path, kind: str, methods: list[str], out: Path, seeds: list[int | None],
-                 config: NavConfig, say: StageLog, reference=None) -> None:
+                 config: NavConfig, say: Callable[[str], None], reference=None) -> None:
         from fgnav.methods import plan_runs
 
         self.input_path, self.kind, self.methods, self.out, self.seeds = input_path, kind, methods, out, seeds
@@ -157,6 +233,8 @@ class Comparison:
         self.errors: dict = {}
         self.subsystems = None
         self.timing: dict = {"simulate_s": {}, "estimators_s": {}, "metrics_s": 0.0}
+        self.unfinished = len(seeds) * len(self.runs)  # estimator runs not yet finished (done or failed)
+        self.doc: dict | None = None  # the metrics document, once the outputs are written
 
     def runlog_of(self, seed):
         from fgnav.runlog import read_runlog
@@ -175,12 +253,12 @@ class Comparison:
         return self.references[seed]
 
     def estimator_tasks(self, seed, runner: EstimateRunner):
-        """(function, arguments, tag) of every estimator run on the run log of ``seed``."""
+        """(function, arguments, tag, priority) of every estimator run on the run log of ``seed``."""
         folder = self.folders[seed]
         folder.mkdir(parents=True, exist_ok=True)
         for run, ms in self.runs.items():
             paths = {m: str(folder / f"est_{m}.h5") for m in ms}
-            yield runner, (run, str(self.runlogs[seed]), paths, self.config), ("est", seed, run)
+            yield runner, (run, str(self.runlogs[seed]), paths, self.config), ("est", seed, run), run_priority(run)
 
     def evaluate_subsystems(self) -> None:
         from fgnav.evaluate.subsystems import evaluate_subsystems
@@ -204,6 +282,7 @@ class Comparison:
         from fgnav.evaluate.compare import evaluate_estimate_file
 
         key = run if not self.multi else f"{run}/seed_{seed}"
+        self.unfinished -= 1
         exc = fut.exception()
         if exc is not None:
             if isinstance(exc, FgnavInputError):
@@ -251,6 +330,33 @@ class Comparison:
             doc["evaluation_window_s"] = list(self.reference_of(first)[1])
         return doc
 
+    def write_outputs(self, write_rrd: bool, t_start: float) -> dict:
+        """Write ``metrics.json``, ``report.html`` and (``write_rrd``) ``recording.rrd`` once every run is done,
+        then let go of the run logs and results held for them; returns the metrics document (also kept as
+        ``doc``), whose ``wall_time_s`` counts from ``t_start`` (the start of the job)."""
+        from fgnav.evaluate.compare import write_comparison
+        from fgnav.evaluate.metrics import write_json_atomic
+
+        self.say(f"metrics of {sum(len(v) for v in self.per_method_seed.values())} estimates "
+                 f"({self.timing['metrics_s']:.1f} s)")
+        doc = self.document()
+        first = self.seeds[0]
+        recording = None
+        if write_rrd:
+            recording = (self.runlogs[first], [self.est_paths[first][m] for m in self.methods
+                                               if m in self.est_paths[first]])
+        self.timing.update(write_comparison(self.out, doc, self.runlog_of(first), self.first_results,
+                                            self.subsystems, recording, self.say))
+        doc["wall_time_s"] = time.perf_counter() - t_start
+        write_json_atomic(self.out / "metrics.json", doc)
+        self.say(f"metrics {self.out / 'metrics.json'}; total {doc['wall_time_s']:.1f} s")
+        self.logs.clear()
+        self.references.clear()
+        self.first_results = []
+        self.subsystems = None
+        self.doc = doc
+        return doc
+
 
 def _checked_methods(methods) -> list[str]:
     from fgnav.methods import REGISTRY
@@ -296,6 +402,51 @@ def _import_recipe(path: Path, out: Path, reference, config, say):
     return runlog, reference, recipe.nav if config is None else config
 
 
+def _prepare(input_path: Path, methods, out: Path, seeds: list[int] | None, config, reference,
+             say: Callable[[str], None]) -> Comparison:
+    """The comparison of one input, checked before any work starts (an import recipe's log imported)."""
+    out.mkdir(parents=True, exist_ok=True)
+    if is_recipe(input_path):
+        input_path, reference, config = _import_recipe(input_path, out, reference, config, say)
+    methods = _checked_methods(default_methods(input_path) if methods is None else methods)
+    kind = input_kind(input_path)
+    if kind == "runlog" and seeds:
+        raise FgnavInputError(f"{input_path}: seeds {seeds} given, but a run log is one realisation (give a scenario)")
+    return Comparison(input_path, kind, methods, out, list(seeds) if seeds else [None], as_nav_config(config), say,
+                      reference)
+
+
+def _prefixed(say: StageLog, name: str | None) -> Callable[[str], None]:
+    """Stage lines of one input, named when the job has several."""
+    if name is None:
+        return say
+    return lambda text: say(f"{name}: {text}")
+
+
+def _compare_all(inputs: list[tuple[Path, Path, str | None]], methods, seeds, jobs, progress: bool, config,
+                 runner: EstimateRunner | None, write_rrd: bool, reference) -> list[Comparison]:
+    """Run the comparisons of ``inputs`` = [(input, output folder, name for the stage lines)] in one pool of
+    workers; each input's outputs are written as soon as its last run is done. Returns the comparisons
+    (``doc``: the metrics document of each; ``errors``: its failed runs)."""
+    say, t_start = StageLog(progress), time.perf_counter()
+    comps = [_prepare(Path(path), methods, Path(out), seeds, config, reference, _prefixed(say, name))
+             for path, out, name in inputs]
+    workers = max(1, min(int(jobs or default_jobs()), sum(len(c.seeds) * len(c.runs) for c in comps)))
+    for comp in comps:
+        comp.say(f"compare {comp.input_path.name}: methods {', '.join(comp.methods)}; seeds {comp.seeds}")
+    say(f"{len(comps)} input(s), {sum(c.unfinished for c in comps)} estimator run(s) on {workers} worker(s)")
+    tasks = _Tasks(workers)
+    try:
+        _run_tasks(comps, tasks, runner or estimate_to_files, lambda comp: comp.write_outputs(write_rrd, t_start))
+    finally:
+        tasks.close()
+    return comps
+
+
+def _failure(errors: dict) -> RuntimeError:
+    return RuntimeError(f"estimators failed (outputs written without them): {errors}")
+
+
 def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, ...] | None,
                 out_dir: str | os.PathLike,
                 seeds: list[int] | None = None, jobs: int | None = None, progress: bool = True,
@@ -313,66 +464,77 @@ def run_compare(input_path: str | os.PathLike, methods: list[str] | tuple[str, .
     signature; for tests). Returns the metrics document (also written to ``OUT/metrics.json``), with
     ``wall_time_s`` of the whole job. Raises RuntimeError after writing the outputs when an estimator failed
     (its error is in ``errors``)."""
-    from fgnav.evaluate.compare import write_comparison
-    from fgnav.evaluate.metrics import write_json_atomic
-
-    say, t_start = StageLog(progress), time.perf_counter()
-    input_path, out = Path(input_path), Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    if is_recipe(input_path):
-        input_path, reference, config = _import_recipe(input_path, out, reference, config, say)
-    methods = _checked_methods(default_methods(input_path) if methods is None else methods)
-    kind = input_kind(input_path)
-    if kind == "runlog" and seeds:
-        raise FgnavInputError(f"{input_path}: seeds {seeds} given, but a run log is one realisation (give a scenario)")
-    comp = Comparison(input_path, kind, methods, out, list(seeds) if seeds else [None], as_nav_config(config), say,
-                      reference)
-    runner = runner or estimate_to_files
-    workers = max(1, min(int(jobs or default_jobs()), len(comp.seeds) * len(comp.runs)))
-    say(f"compare {input_path.name}: methods {', '.join(methods)}; seeds {comp.seeds}; {workers} worker(s)")
-    tasks = _Tasks(workers)
-    try:
-        _run_tasks(comp, tasks, runner)
-    finally:
-        tasks.close()
-    say(f"metrics of {sum(len(v) for v in comp.per_method_seed.values())} estimates ({comp.timing['metrics_s']:.1f} s)")
-    doc = comp.document()
-    first = comp.seeds[0]
-    recording = None
-    if write_rrd:
-        recording = (comp.runlogs[first], [comp.est_paths[first][m] for m in methods if m in comp.est_paths[first]])
-    comp.timing.update(write_comparison(out, doc, comp.runlog_of(first), comp.first_results, comp.subsystems,
-                                        recording, say))
-    doc["wall_time_s"] = time.perf_counter() - t_start
-    write_json_atomic(out / "metrics.json", doc)
-    say(f"metrics {out / 'metrics.json'}; total {doc['wall_time_s']:.1f} s")
+    (comp,) = _compare_all([(Path(input_path), Path(out_dir), None)], methods, seeds, jobs, progress, config,
+                           runner, write_rrd, reference)
     if comp.errors:
-        raise RuntimeError(f"estimators failed (outputs written without them): {comp.errors}")
-    return doc
+        raise _failure(comp.errors)
+    return comp.doc
 
 
-def _run_tasks(comp: Comparison, tasks: _Tasks, runner: EstimateRunner) -> None:
-    """Simulate (or take the run log), start the estimator runs of each run log as it exists, evaluate each
-    estimate as it is written, and the subsystems of the first run log while the workers are busy."""
+def run_compares(inputs: list[str | os.PathLike], methods: list[str] | tuple[str, ...] | None,
+                 out_dir: str | os.PathLike, names: list[str] | None = None,
+                 seeds: list[int] | None = None, jobs: int | None = None, progress: bool = True,
+                 config: NavConfig | str | os.PathLike | None = None, runner: EstimateRunner | None = None,
+                 write_rrd: bool = True, reference=None) -> dict[str, dict]:
+    """:func:`run_compare` of several inputs into ``OUT/<name>/`` each (``names``: default the file stems),
+    then ``OUT/index.html`` and the combined ``OUT/metrics.json`` (:func:`fgnav.evaluate.index.write_index`).
 
-    def start_estimators(seed) -> None:
-        for fn, args, tag in comp.estimator_tasks(seed, runner):
-            tasks.submit(fn, args, tag)
-        if seed == comp.seeds[0]:
-            comp.evaluate_subsystems()
+    All inputs share one pool of ``jobs`` workers: every simulation first, then the estimator runs of every
+    run log, longest first across the inputs, so that no worker waits at the end of one input while another
+    has runs left. Each input's outputs are written as soon as its own runs are done, while the workers go on
+    with the others. Returns {name: metrics document}. An estimator failure is recorded in its input's
+    ``errors``; RuntimeError after every output (the index too) is written. Other arguments: as
+    :func:`run_compare`."""
+    from fgnav.evaluate.index import write_index
 
-    if comp.kind == "runlog":
-        comp.runlogs[None] = comp.input_path
-        start_estimators(None)
-    else:
+    names = [Path(p).stem for p in inputs] if names is None else list(names)
+    if len(names) != len(inputs):
+        raise FgnavInputError(f"compare: {len(inputs)} inputs but {len(names)} names")
+    if len(set(names)) != len(names):
+        raise FgnavInputError(f"compare: inputs must have distinct file names, got {', '.join(map(str, inputs))}")
+    out = Path(out_dir)
+    comps = _compare_all([(Path(p), out / n, n) for p, n in zip(inputs, names, strict=True)], methods, seeds, jobs,
+                         progress, config, runner, write_rrd, reference)
+    write_index(out, names)
+    errors = {n: c.errors for n, c in zip(names, comps, strict=True) if c.errors}
+    if errors:
+        raise _failure(errors)
+    return {n: c.doc for n, c in zip(names, comps, strict=True)}
+
+
+def _run_tasks(comps: list[Comparison], tasks: _Tasks, runner: EstimateRunner,
+               write_up: Callable[[Comparison], None]) -> None:
+    """Simulate (or take the run logs), start the estimator runs of each run log as it exists, evaluate each
+    estimate as it is written and the subsystems of each input's first run log while the workers are busy,
+    and ``write_up`` each comparison as soon as its last run is done."""
+
+    def start_estimators(i: int, seed) -> None:
+        for fn, args, tag, priority in comps[i].estimator_tasks(seed, runner):
+            tasks.submit(fn, args, (i, *tag), priority)
+
+    for i, comp in enumerate(comps):
+        if comp.kind == "runlog":
+            comp.runlogs[None] = comp.input_path
+            start_estimators(i, None)
+            continue
         for s in comp.seeds:
             comp.folders[s].mkdir(parents=True, exist_ok=True)
-            tasks.submit(simulate_task, (str(comp.input_path), str(comp.folders[s] / "runlog.h5"), s), ("sim", s, None))
-    for (what, seed, run), fut in tasks.finished():
+            tasks.submit(simulate_task, (str(comp.input_path), str(comp.folders[s] / "runlog.h5"), s),
+                         (i, "sim", s, None), _SIMULATION_FIRST)
+    tasks.start()
+    for comp in comps:
+        if comp.kind == "runlog":
+            comp.evaluate_subsystems()
+    for (i, what, seed, run), fut in tasks.finished():
+        comp = comps[i]
         if what == "est":
             comp.estimated(seed, run, fut)
+            if comp.unfinished == 0:
+                write_up(comp)
             continue
         if fut.exception() is not None:
             raise fut.exception()
         comp.simulated(seed, fut.result())
-        start_estimators(seed)
+        start_estimators(i, seed)
+        if seed == comp.seeds[0]:
+            comp.evaluate_subsystems()
