@@ -136,7 +136,7 @@ def _cmd_estimate(args) -> int:
 
 
 def _cmd_compare(args) -> int:
-    from fgnav.pipeline import run_compare
+    from fgnav.pipeline import run_compare, run_compares
 
     methods = None if args.methods is None else [m.strip() for m in args.methods.split(",") if m.strip()]
     seeds = _parse_seeds(args.seeds)
@@ -153,14 +153,10 @@ def _cmd_compare(args) -> int:
         print(f"{out / 'report.html'}, {out / 'metrics.json'}: {', '.join(doc['methods'])} "
               f"({time.perf_counter() - start:.0f} s)")
         return 0
-    from fgnav.evaluate.index import write_index
-
+    # several inputs: one pool of workers for all their runs, OUT/<name>/ each, then OUT/index.html
     names = [Path(p).stem for p in args.input]
-    if len(set(names)) != len(names):
-        raise FgnavInputError(f"compare: inputs must have distinct file names, got {', '.join(args.input)}")
-    for path, name in zip(args.input, names, strict=True):
-        run_compare(path, methods, out / name, **common)
-    index = write_index(out, names)
+    run_compares(args.input, methods, out, names, **common)
+    index = out / "index.html"
     print(f"{index}, {out / 'metrics.json'}: {len(names)} inputs x {', '.join(methods or ['default methods'])} "
           f"({time.perf_counter() - start:.0f} s)")
     return 0
