@@ -15,6 +15,13 @@ Flow (the estimators run in worker processes and write estimate files; the evalu
 Output layout: one seed -> ``OUT/runlog.h5`` (scenario input), ``OUT/est_<method>.h5``; several seeds ->
 ``OUT/seed_<s>/runlog.h5`` and ``OUT/seed_<s>/est_<method>.h5``; always ``OUT/metrics.json``,
 ``OUT/report.html``, ``OUT/recording.rrd`` (the report and the recording show the first seed).
+
+Several inputs (:func:`run_compares`, ``fgnav compare A.toml B.toml -o OUT``): the layout above in
+``OUT/<name>/`` for each, then ``OUT/index.html`` and the combined ``OUT/metrics.json``. All inputs share one
+pool of workers: the simulations of every input first, then the estimator runs of every run log, longest
+first across the inputs (a queue held in the main process, so that a long run whose run log came later
+still starts before the short runs waiting). Each input's outputs are written as soon as its own runs are
+done, while the workers go on with the other inputs.
 """
 
 from __future__ import annotations
