@@ -8,8 +8,8 @@ Flow (the estimators run in worker processes and write estimate files; the evalu
    yields ``isam2`` and ``isam2-online``, ``ekf-rts`` yields ``ekf`` too), longest first, in ``jobs`` worker
    processes (default: the cores this process may use), each writing ``est_<method>.h5`` atomically, with
    the options of one navigation configuration (:mod:`fgnav.navconfig`).
-3. Metrics of every estimate as soon as its file exists, and the subsystem evaluations of the first run as
-   soon as it is simulated, in the main process while the workers are busy; aggregation over seeds;
+3. Metrics of every estimate as soon as its file exists, and the subsystem evaluations of the first run
+   once every simulation is collected, in the main process while the workers are busy; aggregation over seeds;
    ``metrics.json``, ``report.html`` and ``recording.rrd`` (:mod:`fgnav.evaluate.compare`).
 
 Output layout: one seed -> ``OUT/runlog.h5`` (scenario input), ``OUT/est_<method>.h5``; several seeds ->
@@ -149,10 +149,14 @@ class _Tasks:
         self.stopping = False
         self.feeder: threading.Thread | None = None
 
-    def submit(self, fn, args: tuple, tag: tuple, priority: tuple = _SIMULATION_FIRST) -> None:
-        """Queue ``fn(*args)``; it starts when a worker is free and no queued task has a lower key."""
+    def submit(self, fn, args: tuple, tag: tuple, priority: tuple = _SIMULATION_FIRST, hold: bool = False) -> None:
+        """Queue ``fn(*args)``; it starts when a worker is free and no queued task has a lower key.
+
+        ``hold``: the task's worker stays taken after it until :meth:`release`. A simulation holds its worker
+        until its estimator runs are queued, so that the worker goes to the longest of all runs then waiting
+        rather than to a shorter one queued earlier."""
         with self.cond:
-            heapq.heappush(self.queue, (priority, next(self.sequence), fn, args, tag))
+            heapq.heappush(self.queue, (priority, next(self.sequence), fn, args, tag, hold))
             self.outstanding += 1
             self.cond.notify()
 
@@ -173,22 +177,27 @@ class _Tasks:
     def _feed(self) -> None:
         """Feeder thread: hand each task to the pool when a worker is free; its result goes to ``results``."""
         while (item := self._next()) is not None:
-            _, _, fn, args, tag = item
+            _, _, fn, args, tag, hold = item
             try:
                 fut = self.pool.submit(fn, *args)
             except Exception as exc:  # noqa: BLE001 - a broken pool: the task's failure, reported by the caller
                 fut = cf.Future()
                 fut.set_exception(exc)
-            fut.add_done_callback(lambda f, tag=tag: self._done(tag, f))
+            fut.add_done_callback(lambda f, tag=tag, hold=hold: self._done(tag, f, hold))
 
-    def _done(self, tag: tuple, fut: cf.Future) -> None:
-        """Done callback (executor thread): free the worker's slot and pass the result on; takes no lock."""
-        self.free.release()
+    def _done(self, tag: tuple, fut: cf.Future, hold: bool) -> None:
+        """Done callback (executor thread): free the worker (unless held) and pass the result on; no lock."""
+        if not hold:
+            self.free.release()
         self.results.put((tag, fut))
+
+    def release(self) -> None:
+        """Free the worker of a finished task submitted with ``hold``."""
+        self.free.release()
 
     def _run_inline(self) -> tuple[tuple, cf.Future]:
         """Run the first queued task in this process."""
-        _, _, fn, args, tag = heapq.heappop(self.queue)
+        _, _, fn, args, tag, _ = heapq.heappop(self.queue)
         fut: cf.Future = cf.Future()
         try:
             fut.set_result(fn(*args))
@@ -513,11 +522,20 @@ def _run_tasks(comps: list[Comparison], tasks: _Tasks, runner: EstimateRunner,
                write_up: Callable[[Comparison], None]) -> None:
     """Simulate (or take the run logs), start the estimator runs of each run log as it exists, evaluate each
     estimate as it is written and the subsystems of each input's first run log while the workers are busy,
-    and ``write_up`` each comparison as soon as its last run is done."""
+    and ``write_up`` each comparison as soon as its last run is done.
+
+    The subsystem evaluations wait until every simulation is collected: meanwhile the main process answers
+    each finished simulation at once, queueing its runs and handing its worker on."""
+    due = [comp for comp in comps if comp.kind == "runlog"]  # subsystem evaluations not yet done
+    simulations = sum(len(comp.seeds) for comp in comps if comp.kind == "scenario")
 
     def start_estimators(i: int, seed) -> None:
         for fn, args, tag, priority in comps[i].estimator_tasks(seed, runner):
             tasks.submit(fn, args, (i, *tag), priority)
+
+    def evaluate_due() -> None:
+        while due and not simulations:
+            due.pop(0).evaluate_subsystems()
 
     for i, comp in enumerate(comps):
         if comp.kind == "runlog":
@@ -527,11 +545,9 @@ def _run_tasks(comps: list[Comparison], tasks: _Tasks, runner: EstimateRunner,
         for s in comp.seeds:
             comp.folders[s].mkdir(parents=True, exist_ok=True)
             tasks.submit(simulate_task, (str(comp.input_path), str(comp.folders[s] / "runlog.h5"), s),
-                         (i, "sim", s, None), _SIMULATION_FIRST)
+                         (i, "sim", s, None), _SIMULATION_FIRST, hold=True)
     tasks.start()
-    for comp in comps:
-        if comp.kind == "runlog":
-            comp.evaluate_subsystems()
+    evaluate_due()
     for (i, what, seed, run), fut in tasks.finished():
         comp = comps[i]
         if what == "est":
@@ -543,5 +559,8 @@ def _run_tasks(comps: list[Comparison], tasks: _Tasks, runner: EstimateRunner,
             raise fut.exception()
         comp.simulated(seed, fut.result())
         start_estimators(i, seed)
+        tasks.release()
+        simulations -= 1
         if seed == comp.seeds[0]:
-            comp.evaluate_subsystems()
+            due.append(comp)
+        evaluate_due()

@@ -139,6 +139,24 @@ def test_a_long_run_submitted_late_starts_before_short_runs_already_waiting(star
     assert order.index("long") < order.index("short-4"), order
 
 
+def test_a_held_worker_goes_to_the_runs_its_result_made_possible(starts):
+    tasks = _Tasks(2)
+    try:
+        tasks.submit(sleep_task, ("sim-a", 0.05), ("sim-a",), hold=True)
+        tasks.submit(sleep_task, ("sim-b", 0.5), ("sim-b",), hold=True)
+        tasks.submit(sleep_task, ("short", 0.05), ("short",), (2,))
+        for (name,), _ in tasks.finished():
+            if name.startswith("sim-"):
+                time.sleep(0.2)  # the main process reads the run log before queueing its runs
+                tasks.submit(sleep_task, (f"long-{name[-1]}", 0.05), (f"long-{name[-1]}",), (1,))
+                tasks.release()
+    finally:
+        tasks.close()
+    order = starts.read_text().split()
+    # a worker freed at once would have started the short run while long-a was not yet queued
+    assert order.index("long-a") < order.index("short"), order
+
+
 def test_shared_pool_outputs_are_those_of_each_input_alone(runlogs, tmp_path, starts, quick_report):
     out = tmp_path / "pool"
     docs = run_compares(runlogs, METHODS, out, jobs=2, progress=False, runner=stand_in_runner)
