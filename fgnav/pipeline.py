@@ -140,7 +140,7 @@ class _Tasks:
         self.pool = None
         if workers > 1:
             self.pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-        self.queue: list[tuple] = []  # heap of (priority, sequence, fn, args, tag)
+        self.queue: list[tuple] = []  # heap of (priority, sequence, fn, args, tag, hold)
         self.sequence = itertools.count()
         self.cond = threading.Condition()
         self.free = threading.Semaphore(workers)
