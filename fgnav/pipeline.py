@@ -125,6 +125,20 @@ def run_priority(run: str) -> tuple:
     return (1, -REGISTRY[run].cost)
 
 
+#: The worker processes' thread limits: one BLAS thread each, as the pool already runs one estimator per core.
+#: OpenBLAS threads of several processes on the same cores wait on each other: on this 2-core machine beside
+#: another process, one 220 x 200 QR took 120-330 ms with the default threads and 1.5 ms with one. A value the
+#: user set is kept.
+WORKER_THREAD_LIMITS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def limit_worker_threads() -> None:
+    """Set :data:`WORKER_THREAD_LIMITS` in this process's environment, which the worker processes it starts
+    inherit (its own BLAS, already loaded, keeps its threads)."""
+    for name, value in WORKER_THREAD_LIMITS.items():
+        os.environ.setdefault(name, value)
+
+
 class _Tasks:
     """Tasks in worker processes (or inline with one worker), started lowest priority key first with at most
     ``workers`` in flight, and collected as they finish.
@@ -139,6 +153,7 @@ class _Tasks:
     def __init__(self, workers: int) -> None:
         self.pool = None
         if workers > 1:
+            limit_worker_threads()
             self.pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
         self.queue: list[tuple] = []  # heap of (priority, sequence, fn, args, tag, hold)
         self.sequence = itertools.count()

@@ -204,3 +204,23 @@ def test_inputs_are_checked_before_any_run_starts(runlogs, tmp_path, starts):
         run_compares([runlogs[0], runlogs[0]], ["ekf"], tmp_path / "out", jobs=1, progress=False,
                      runner=stand_in_runner)
     assert not starts.exists()
+
+
+def blas_threads_setting(_: int) -> str | None:
+    """The worker's OPENBLAS_NUM_THREADS (module level, for spawned workers)."""
+    return os.environ.get("OPENBLAS_NUM_THREADS")
+
+
+@pytest.mark.parametrize("preset", [None, "2"])
+def test_workers_run_one_blas_thread_unless_the_user_set_it(monkeypatch, preset):
+    """The pool runs one estimator per core: each worker gets one BLAS thread, and a value set by the user stays."""
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", preset or "")  # restored after the test, whatever the pool sets
+    if preset is None:
+        monkeypatch.delenv("OPENBLAS_NUM_THREADS")
+    tasks = _Tasks(2)
+    try:
+        tasks.submit(blas_threads_setting, (0,), ("probe", None, None))
+        seen = [fut.result() for _, fut in tasks.finished()]
+    finally:
+        tasks.close()
+    assert seen == ["1" if preset is None else preset]
