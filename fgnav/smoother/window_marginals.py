@@ -20,6 +20,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from fgnav.smoother.factors import V, X
+from fgnav.threads import one_blas_thread
 
 __all__ = ["oldest_block_marginals"]
 
@@ -56,8 +57,9 @@ def oldest_block_marginals(isam: gtsam.ISAM2, block: list[int]) -> tuple[np.ndar
     if a.shape[0] < n:  # ISAM2 could not have solved the window either
         raise ValueError(f"keyframes {block[0]}..{block[-1]}: the window leaves {a.shape[0]} rows on their {n} "
                          "dimensions (not determined)")
-    r_tail = np.linalg.qr(a, mode="r")[n_other:, n_other:]
-    r_inv = solve_triangular(r_tail, np.eye(n - n_other))
+    with one_blas_thread():  # 10 ms per block with one thread, 27 ms with two (fgnav.threads)
+        r_tail = np.linalg.qr(a, mode="r")[n_other:, n_other:]
+        r_inv = solve_triangular(r_tail, np.eye(n - n_other))
     cov = r_inv @ r_inv.T
     m = len(block)
     pose = np.array([cov[6 * i:6 * i + 6, 6 * i:6 * i + 6] for i in range(m)])
