@@ -21,7 +21,7 @@ SOURCE_TREE_ONLY = ("tools", "tests", "scenarios")
 
 #: Layer -> the module prefixes it holds (the longest matching prefix decides).
 LAYERS: dict[str, tuple[str, ...]] = {
-    "foundation": ("fgnav.errors", "fgnav.atomic", "fgnav.h5io"),  # and the package itself, ``fgnav``
+    "foundation": ("fgnav.errors", "fgnav.atomic", "fgnav.h5io", "fgnav.threads"),  # and the package itself, ``fgnav``
     "shared models": ("fgnav.constants", "fgnav.timescales", "fgnav.frames", "fgnav.gravity", "fgnav.orbit",
                       "fgnav.attitude", "fgnav.ephemerides", "fgnav.attitude_determination", "fgnav.gnss",
                       "fgnav.ins", "fgnav.orbitdet", "fgnav.attitude_profiles", "fgnav.thrust",
@@ -45,7 +45,7 @@ _ESTIMATOR_RULE = ("an estimator reads a run log and writes an estimate with sha
                    "sensor simulation, star-image pipeline, evaluation or other estimator)")
 #: Layer -> (the layers it may import, why the others are refused).
 RULES: dict[str, tuple[set[str], str]] = {
-    "foundation": (set(), "errors, atomic writes and HDF5 helpers import nothing of the project"),
+    "foundation": (set(), "errors, atomic writes, HDF5 helpers and BLAS thread limits import nothing of the project"),
     "shared models": ({"foundation"}, "shared models are imported by every stage and import no stage"),
     "scenario configuration": ({"foundation", "shared models"}, "a scenario is read before any stage runs"),
     "file formats": ({"foundation", "shared models"}, "file formats know no stage that writes or reads them"),
