@@ -143,7 +143,9 @@ def test_a_held_worker_goes_to_the_runs_its_result_made_possible(starts):
     tasks = _Tasks(2)
     try:
         tasks.submit(sleep_task, ("sim-a", 0.05), ("sim-a",), hold=True)
-        tasks.submit(sleep_task, ("sim-b", 0.5), ("sim-b",), hold=True)
+        # sim-b keeps the other worker busy long enough that sim-a ends first however late a worker process
+        # starts on a loaded machine (spawned workers have started up to a second apart)
+        tasks.submit(sleep_task, ("sim-b", 3.0), ("sim-b",), hold=True)
         tasks.submit(sleep_task, ("short", 0.05), ("short",), (2,))
         for (name,), _ in tasks.finished():
             if name.startswith("sim-"):
