@@ -21,7 +21,6 @@ from pathlib import Path
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate, write_estimate
 from fgnav.navconfig import NavConfig, as_nav_config, section_keys
-from fgnav.threads import one_blas_thread
 
 #: An adapter: (spec, run-log path, configuration, progress, live logger) -> {method: Estimate}.
 Runner = Callable[["MethodSpec", str, NavConfig, bool, object], dict[str, Estimate]]
@@ -236,8 +235,7 @@ def run_estimates(name: str, runlog_path: str | os.PathLike, config: NavConfig |
     cfg = _method_config(spec, as_nav_config(config))
     path = str(runlog_path)
     start = time.perf_counter()
-    with one_blas_thread():  # small matrices: BLAS threads cost more than they give (fgnav.threads)
-        ests = spec.runner(spec, path, cfg, progress, live)
+    ests = spec.runner(spec, path, cfg, progress, live)
     if spec.use_star_vectors:
         (est,) = ests.values()
         est.method = spec.name

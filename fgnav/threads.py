@@ -1,11 +1,11 @@
-"""One BLAS thread for the estimators.
+"""One BLAS thread where a small dense factorisation sits in a loop.
 
-fgnav's linear algebra is on small matrices (the EKF's 17 x 17 covariance, the fixed-lag block's 220 x 200
-Jacobian, batched 3 x 3 and 6 x 6 blocks); GTSAM itself is single-threaded. OpenBLAS splits such calls over its
-threads, and their hand-offs cost more than the work: on this 2-core machine, quiet, the fixed-lag block
-marginals (:mod:`fgnav.smoother.window_marginals`) took 27 ms with OpenBLAS's two threads and 10 ms with one,
-and a 220 x 200 QR beside another process 120-330 ms against 1.5 ms. Parallel work goes to processes instead
-(``fgnav compare``'s worker pool, the Dask campaigns).
+OpenBLAS splits a 220 x 200 QR over its threads, and their hand-offs cost more than the work: on this 2-core
+machine, quiet, the fixed-lag block marginals (:mod:`fgnav.smoother.window_marginals`, a QR of that size per
+block) took 27 ms with OpenBLAS's two threads and 10 ms with one, and the same QR beside another process
+120-330 ms against 1.5 ms. Elsewhere the second thread is left to BLAS: alone on the machine it makes the
+GRACE-B orbit iSAM2 6 % faster. Worker processes that already fill the cores get one thread each from their
+environment instead (``fgnav.pipeline.WORKER_THREAD_LIMITS``).
 """
 
 from __future__ import annotations
