@@ -12,6 +12,7 @@ Each estimator family is called from one small adapter below; nothing else in fg
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Callable
@@ -21,6 +22,7 @@ from pathlib import Path
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate, write_estimate
 from fgnav.navconfig import NavConfig, as_nav_config, section_keys
+from fgnav.threads import one_blas_thread
 
 #: An adapter: (spec, run-log path, configuration, progress, live logger) -> {method: Estimate}.
 Runner = Callable[["MethodSpec", str, NavConfig, bool, object], dict[str, Estimate]]
@@ -235,7 +237,9 @@ def run_estimates(name: str, runlog_path: str | os.PathLike, config: NavConfig |
     cfg = _method_config(spec, as_nav_config(config))
     path = str(runlog_path)
     start = time.perf_counter()
-    ests = spec.runner(spec, path, cfg, progress, live)
+    # one BLAS thread for the strapdown estimators, two for the free-fall orbit ones (fgnav.threads)
+    with contextlib.nullcontext() if _free_fall(path) else one_blas_thread():
+        ests = spec.runner(spec, path, cfg, progress, live)
     if spec.use_star_vectors:
         (est,) = ests.values()
         est.method = spec.name

@@ -1,11 +1,14 @@
-"""One BLAS thread where a small dense factorisation sits in a loop.
+"""One BLAS thread for the strapdown estimators.
 
-OpenBLAS splits a 220 x 200 QR over its threads, and their hand-offs cost more than the work: on this 2-core
-machine, quiet, the fixed-lag block marginals (:mod:`fgnav.smoother.window_marginals`, a QR of that size per
-block) took 27 ms with OpenBLAS's two threads and 10 ms with one, and the same QR beside another process
-120-330 ms against 1.5 ms. Elsewhere the second thread is left to BLAS: alone on the machine it makes the
-GRACE-B orbit iSAM2 6 % faster. Worker processes that already fill the cores get one thread each from their
-environment instead (``fgnav.pipeline.WORKER_THREAD_LIMITS``).
+Their linear algebra is on small matrices (the EKF's 17 x 17 covariance, the fixed-lag block's 220 x 200
+Jacobian, batched 3 x 3 and 6 x 6 blocks), and GTSAM itself is single-threaded. OpenBLAS splits such calls over
+its threads, whose hand-offs cost more than the work, and its idle thread spins beside the main one. Measured on
+this 2-core machine, the 6000 s paper run, twice each way: `fixedlag` 23 and 26 s with one thread against 35 and
+29 s with two, `isam2` 25 and 22 s against 26 and 31 s, `batch` 20 and 19 s against 22 and 27 s; the fixed-lag
+block marginals (:mod:`fgnav.smoother.window_marginals`) alone 10 ms against 27 ms per block. The free-fall orbit
+estimators keep OpenBLAS's threads: alone on the machine the GRACE-B orbit iSAM2 took 99 s with two and 105 s with
+one. Worker processes that already fill the cores get one thread each from their environment
+(``fgnav.pipeline.WORKER_THREAD_LIMITS``).
 """
 
 from __future__ import annotations
