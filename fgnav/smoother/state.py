@@ -87,18 +87,8 @@ def state_values(state: State) -> gtsam.Values:
 
 def read_keyframes(values: gtsam.Values, state: State, ks) -> None:
     """Copy keyframes ``ks`` (and the gravity variables of intervals ``ks`` present) into ``state``, in place."""
-    p = state.path
     for k in ks:
-        pose = values.atPose3(X(k))
-        p.rot[k] = pose.rotation().matrix()
-        p.r[k] = pose.translation()
-        p.v[k] = values.atVector(V(k))
-        b = values.atConstantBias(B(k))
-        p.accel_bias[k] = b.accelerometer()
-        p.gyro_bias[k] = b.gyroscope()
-        if state.has_clock:
-            state.clock_bias_s[k] = values.atDouble(C(k))
-            state.clock_drift[k] = values.atDouble(D(k))
+        write_row(state, k, keyframe_row(values, k, state.has_clock))
         if state.gravity is not None and k < len(state.gravity) and values.exists(G(k)):
             state.gravity[k] = values.atPoint3(G(k))
 
@@ -124,14 +114,9 @@ def write_row(state: State, k: int, row: tuple) -> None:
 def read_latest_keyframe(solver, state: State, k: int) -> None:
     """Keyframe k's variables from an ISAM2 or fixed-lag smoother into ``state``, in place, without computing
     the whole solution (as :func:`read_keyframes` of those variables)."""
-    p = state.path
     pose = solver.calculateEstimatePose3(X(k))
-    p.rot[k] = pose.rotation().matrix()
-    p.r[k] = pose.translation()
-    p.v[k] = solver.calculateEstimateVector(V(k))
-    b = solver.calculateEstimateConstantBias(B(k))
-    p.accel_bias[k] = b.accelerometer()
-    p.gyro_bias[k] = b.gyroscope()
-    if state.has_clock:
-        state.clock_bias_s[k] = solver.calculateEstimateDouble(C(k))
-        state.clock_drift[k] = solver.calculateEstimateDouble(D(k))
+    bias = solver.calculateEstimateConstantBias(B(k))
+    clock_s = ((solver.calculateEstimateDouble(C(k)), solver.calculateEstimateDouble(D(k))) if state.has_clock
+               else (np.nan, np.nan))
+    write_row(state, k, (pose.rotation().matrix(), pose.translation(), solver.calculateEstimateVector(V(k)),
+                         bias.accelerometer(), bias.gyroscope(), *clock_s))
