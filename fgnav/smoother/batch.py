@@ -29,8 +29,10 @@ from fgnav.smoother.monitor import measurement_monitor
 from fgnav.smoother.options import SmootherOptions
 from fgnav.smoother.output import covariance_blocks, covariance_health, make_estimate, star_attrs
 from fgnav.smoother.state import State, read_keyframes, state_values
+from fgnav.smoother.tree_covariance import eliminate_qr, marginal_covariances
 
-__all__ = ["run_batch", "solve_batch", "qr_marginals", "tree_marginals", "load_problem", "build_graph", "GraphCache"]
+__all__ = ["run_batch", "solve_batch", "qr_marginals", "keyframe_marginals", "tree_marginals", "load_problem",
+           "build_graph", "GraphCache"]
 
 GNSS_REBUILD_M = 20.0  # receiver motion that rebuilds a GNSS epoch's factors (see build_graph)
 GNC_OUTER_ITERATION = 1  # outer iteration that runs GNC with robust = "gnc" (see solve_batch)
@@ -262,15 +264,19 @@ def solve_batch(
 def qr_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ks) -> tuple[np.ndarray, np.ndarray]:
     """Marginal covariances of pose (K,6,6) [rot body, trans body] and velocity (K,3,3) by QR.
 
-    One ISAM2 update with QR factorisation and no relinearisation eliminates the linearised graph at
-    ``values``; each marginal is then read from the Bayes tree."""
-    params = gtsam.ISAM2Params()
-    params.setFactorization("QR")
-    params.relinearizeSkip = 1_000_000
-    params.enableRelinearization = False
-    isam = gtsam.ISAM2(params)
-    isam.update(graph, values)
-    return tree_marginals(isam, ks)
+    The graph linearised at ``values`` is eliminated by QR once, and every marginal is read from the Bayes tree
+    in one pass (:mod:`fgnav.smoother.tree_covariance`)."""
+    tree = eliminate_qr(graph, values)
+    return keyframe_marginals(tree, values, ks)
+
+
+def keyframe_marginals(tree: gtsam.GaussianBayesTree, values: gtsam.Values, ks) -> tuple[np.ndarray, np.ndarray]:
+    """Pose (K,6,6) and velocity (K,3,3) marginal covariances of keyframes ``ks`` from the QR Bayes tree of a graph
+    over ``values``."""
+    ks = [int(k) for k in ks]
+    cov = marginal_covariances(tree, values, [X(k) for k in ks] + [V(k) for k in ks])
+    n = len(ks)
+    return np.array(cov[:n]).reshape(n, 6, 6), np.array(cov[n:]).reshape(n, 3, 3)
 
 
 def tree_marginals(isam: gtsam.ISAM2, ks) -> tuple[np.ndarray, np.ndarray]:
