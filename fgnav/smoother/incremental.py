@@ -9,11 +9,12 @@ k right after its update, with its marginal covariance: what a flight computer w
 With gravity variables (the default) each interval's gravity is a variable tied to the model by the
 gradient, so the factors stay valid when the estimate moves (second-order error 5e-9 m/s^2 for 100 m)
 and nothing is rebuilt while running; at the end (:meth:`IncrementalSmoother.finish`) the IMU factors
-whose path moved by more than ``imu_rebuild_m`` (10 km) are rebuilt and everything is relinearised once by
-a restart. Without gravity variables, IMU factors whose end points moved by more than
-``running_rebuild_m`` (10 m) are rebuilt (:meth:`IncrementalSmoother.refresh`) every ``refresh_every``
-keyframes and soon after an update corrected the newest keyframe by more than ``correction_check_m``
-(GPS back after an outage). iSAM2 rebuilds by restarting: a fresh ISAM2 on all factors with the latest
+whose path moved by more than ``imu_rebuild_m`` (10 km) are rebuilt and everything is relinearised by a
+Gauss-Newton step of the whole run (QR; :class:`SolvedBackend`), repeated while a step moves a keyframe by
+metres. Without gravity variables, IMU factors whose end points moved by more than ``running_rebuild_m``
+(10 m) are rebuilt (:meth:`IncrementalSmoother.refresh`) every ``refresh_every`` keyframes and soon after an
+update corrected the newest keyframe by more than ``correction_check_m`` (GPS back after an outage). While
+running, iSAM2 rebuilds by restarting: a fresh ISAM2 on all factors with the latest
 keyframe at the root (0.05 s per 1000 keyframes, against seconds for removing hundreds of factors from a
 chain's path-shaped Bayes tree).
 
@@ -22,7 +23,7 @@ ISAM2 runs with QR factorisation, a relinearisation threshold for every key lett
 rotation, whose errors stay < 5e-4 rad), and back-substitution below the replaced cliques only when it
 relinearises (:func:`isam2_params`); every full estimate is read exactly. When nothing relinearises or is rebuilt
 while running, iSAM2's updates run on a bounded window, where marginalising is exact, and every factor is kept
-for the final restart (:class:`WindowedIsam2Backend`): the same online estimate at a cost per update that does
+for the final pass (:class:`WindowedIsam2Backend`): the same online estimate at a cost per update that does
 not grow with the run. The fixed-lag smoother
 marginalises its old end once per read-out block of ``LAG_BLOCK`` keyframes and reads each block with a
 full back-substitution of the window (the wildfire cut-off leaves centimetre-stale deltas there).
@@ -44,7 +45,7 @@ import numpy as np
 from fgnav.attitude import rotmat_to_quat
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate
-from fgnav.smoother.batch import load_problem, tree_marginals
+from fgnav.smoother.batch import keyframe_marginals, load_problem
 from fgnav.smoother.deep_stack import call_with_deep_stack
 from fgnav.smoother.factors import C_LIGHT, G, V, X
 from fgnav.smoother.graph import Problem
@@ -62,6 +63,7 @@ from fgnav.smoother.state import (
     write_row,
 )
 from fgnav.smoother.transmit import TransmitStateCache
+from fgnav.smoother.tree_covariance import eliminate_qr
 from fgnav.smoother.window_marginals import oldest_block_marginals
 
 __all__ = ["run_isam2", "run_fixedlag", "isam2_params", "threshold_map", "screen_gnss_rows", "IncrementalSmoother",
@@ -163,12 +165,11 @@ def screen_gnss_rows(rho_res: np.ndarray, rate_res: np.ndarray, los: np.ndarray,
     return rejected, z_rho, z_rate
 
 
-def restart_isam2(params: gtsam.ISAM2Params, old: gtsam.NonlinearFactorGraph, refresh_graph, rebuilt, remove,
-                  step_graph, current, step_values, imu_index) -> tuple[gtsam.ISAM2, np.ndarray, int]:
-    """A fresh ISAM2 holding the factors of ``old`` (those at the indices ``remove`` left out, the IMU factors of
-    the ``rebuilt`` intervals swapped for ``refresh_graph``) plus ``step_graph``, linearised at ``current`` and
-    ``step_values``. Returns (the ISAM2, the new factor index of every interval's IMU factor, the index of the
-    first factor of ``step_graph``)."""
+def assemble_factors(old: gtsam.NonlinearFactorGraph, refresh_graph, rebuilt, remove, step_graph,
+                     imu_index) -> tuple[gtsam.NonlinearFactorGraph, np.ndarray, int]:
+    """The factors of ``old`` (those at the indices ``remove`` left out, the IMU factors of the ``rebuilt``
+    intervals swapped for ``refresh_graph``) followed by ``step_graph``. Returns (the graph, the new factor index
+    of every interval's IMU factor, the index of the first factor of ``step_graph``)."""
     removed = set(remove)
     remap = np.full(old.size(), -1, dtype=int)
     graph = gtsam.NonlinearFactorGraph()
@@ -183,6 +184,15 @@ def restart_isam2(params: gtsam.ISAM2Params, old: gtsam.NonlinearFactorGraph, re
     first_step = graph.size()
     for i in range(step_graph.size()):
         graph.add(step_graph.at(i))
+    return graph, new_index, first_step
+
+
+def restart_isam2(params: gtsam.ISAM2Params, old: gtsam.NonlinearFactorGraph, refresh_graph, rebuilt, remove,
+                  step_graph, current, step_values, imu_index) -> tuple[gtsam.ISAM2, np.ndarray, int]:
+    """A fresh ISAM2 holding :func:`assemble_factors` of the arguments, linearised at ``current`` and
+    ``step_values``. Returns (the ISAM2, the new factor index of every interval's IMU factor, the index of the
+    first factor of ``step_graph``)."""
+    graph, new_index, first_step = assemble_factors(old, refresh_graph, rebuilt, remove, step_graph, imu_index)
     values = gtsam.Values(current)
     values.insert(step_values)
     isam = gtsam.ISAM2(params)
@@ -193,6 +203,42 @@ def restart_isam2(params: gtsam.ISAM2Params, old: gtsam.NonlinearFactorGraph, re
         groups.insert2(key, 1)
     isam.update(graph, values, [], groups)
     return isam, new_index, first_step
+
+
+class SolvedBackend:
+    """The final pass of iSAM2: every factor of the run, their QR elimination at a linearisation point and the
+    Gauss-Newton step from it. This is what a fresh ISAM2 holds after its one update from the same point (the
+    same QR elimination, in the same COLAMD order), without its incremental bookkeeping; every marginal then comes
+    from one pass down the tree (:mod:`fgnav.smoother.tree_covariance`) instead of a query per variable."""
+
+    def __init__(self, graph: gtsam.NonlinearFactorGraph, linearisation: gtsam.Values) -> None:
+        self.graph = graph
+        self.linearisation = linearisation
+        self.bayes_tree: gtsam.GaussianBayesTree | None = eliminate_qr(graph, linearisation)
+        self.values = linearisation.retract(self.bayes_tree.optimize())
+
+    @classmethod
+    def from_factors(cls, old: gtsam.NonlinearFactorGraph, refresh_graph, rebuilt, remove, step_graph,
+                     current: gtsam.Values, imu_index) -> tuple[SolvedBackend, np.ndarray]:
+        """The step from ``current`` on :func:`assemble_factors` of the arguments; returns (it, the new factor
+        index of every interval's IMU factor)."""
+        graph, new_index, _ = assemble_factors(old, refresh_graph, rebuilt, remove, step_graph, imu_index)
+        return cls(graph, current), new_index
+
+    def factors(self) -> gtsam.NonlinearFactorGraph:
+        return self.graph
+
+    def estimate(self) -> gtsam.Values:
+        return self.values
+
+    def keyframe_marginals(self, ks) -> tuple[np.ndarray, np.ndarray]:
+        """Pose (K,6,6) and velocity (K,3,3) marginals of keyframes ``ks`` at the linearisation point; the Bayes
+        tree is released afterwards (call this on the deep-stack thread: its destruction recurses down the tree,
+        fgnav.smoother.deep_stack)."""
+        try:
+            return keyframe_marginals(self.bayes_tree, self.linearisation, ks)
+        finally:
+            self.bayes_tree = None
 
 
 class Isam2Backend:
@@ -276,52 +322,42 @@ class FixedLagBackend(Isam2Backend):
 
 
 class WindowedIsam2Backend:
-    """iSAM2 whose updates run on a window of the newest ``window_s`` seconds, every factor kept for the restarts.
+    """iSAM2 whose updates run on a window of the newest ``window_s`` seconds, every factor kept for the final pass.
 
     Without relinearisation every factor stays linearised where it entered, so iSAM2 solves one fixed linear
     least-squares problem, and marginalising the oldest variables of a linear problem is exact (the Schur
     complement): the newest keyframe's estimate and marginal are those of an ISAM2 over the whole run, to
     round-off. Each update then costs the window's size, not the run's (an ISAM2 update re-eliminates the top of
     the tree but, in GTSAM 4.3, walks all of the tree below it: 0.07 ms more per 1000 keyframes,
-    ``tools/bench_isam2_chain.py``). The estimate of a variable as it leaves the window is kept; the first
-    :meth:`restart` (the final pass) builds a full ISAM2 from every factor, linearised at those estimates and
-    the window's, and from then on this backend is that ISAM2."""
+    ``tools/bench_isam2_chain.py``). The estimate of a variable as it leaves the window is kept; the final pass
+    (:meth:`IncrementalSmoother.finish`) solves every factor from those estimates and the window's. It cannot
+    restart while running (nothing is rebuilt while running when it is used)."""
+
+    can_restart = False
 
     def __init__(self, window_s: float, params: gtsam.ISAM2Params) -> None:
         self.params = params
         self.window_s = float(window_s)
-        self.window: FixedLagBackend | None = FixedLagBackend(window_s, params)
-        self.full: Isam2Backend | None = None
+        self.window = FixedLagBackend(window_s, params)
         self.all_factors = gtsam.NonlinearFactorGraph()
         self.left = gtsam.Values()  # estimates of the variables that left the window, as they left
         self.keys_by_stamp: dict[float, list[int]] = {}  # the window's variables by fixed-lag timestamp
         self.newest_stamp = -np.inf
-        self.can_restart = True
-
-    @property
-    def _active(self):
-        return self.full if self.full is not None else self.window
 
     @property
     def tree(self) -> gtsam.ISAM2:
-        return self._active.tree
+        return self.window.tree
 
     @property
     def solver(self):
-        return self._active.solver
-
-    @property
-    def restart_step_index(self) -> int:
-        return self.full.restart_step_index
+        return self.window.solver
 
     def update(self, graph, values, stamps: dict, remove: list[int]) -> list[int]:
         """Add ``graph`` and ``values`` (variables timestamped by ``stamps``); returns the factors' run-wide
         indices. Before the window's update, the variables it will marginalise (GTSAM's rule: timestamp older
         than the newest less ``window_s``) are read from an exact back-substitution of the window."""
-        if self.full is not None:
-            return self.full.update(graph, values, stamps, remove)
         if remove:
-            raise ValueError("a windowed iSAM2 removes factors only by a restart")
+            raise ValueError("a windowed iSAM2 removes no factors while running")
         first = self.all_factors.size()
         self.all_factors.push_back(graph)
         for key, stamp in stamps.items():
@@ -336,33 +372,16 @@ class WindowedIsam2Backend:
         return list(range(first, self.all_factors.size()))
 
     def factors(self) -> gtsam.NonlinearFactorGraph:
-        return self.full.factors() if self.full is not None else self.all_factors
-
-    def restart(self, refresh_graph, rebuilt, remove, step_graph, current, step_values, imu_index) -> np.ndarray:
-        """A full ISAM2 from every factor (:func:`restart_isam2`); the window is dropped."""
-        if self.full is None:
-            self.full = Isam2Backend(self.params)
-            self.full.isam, new_index, self.full.restart_step_index = restart_isam2(
-                self.params, self.all_factors, refresh_graph, rebuilt, remove, step_graph, current, step_values,
-                imu_index)
-            self.window, self.all_factors, self.left, self.keys_by_stamp = None, None, None, {}
-            return new_index
-        return self.full.restart(refresh_graph, rebuilt, remove, step_graph, current, step_values, imu_index)
-
-    def extra_iteration(self) -> None:
-        self._active.extra_iteration()
+        return self.all_factors
 
     def estimate(self) -> gtsam.Values:
-        """Every variable: the full ISAM2's exact estimate, or before the restart the window's exact estimate
-        beside the estimates of the variables that left it."""
-        if self.full is not None:
-            return self.full.estimate()
+        """Every variable: the window's exact estimate beside the estimates of the variables that left it."""
         values = gtsam.Values(self.left)
         values.insert(self.window.estimate())
         return values
 
     def marginal(self, key: int) -> np.ndarray:
-        return self._active.marginal(key)
+        return self.window.marginal(key)
 
 
 class IncrementalSmoother:
@@ -725,12 +744,13 @@ class IncrementalSmoother:
     def finish(self) -> None:
         """End of the run. iSAM2 (the batch solver's outer iteration): rebuild the IMU factors whose path
         moved by more than ``imu_rebuild_m`` (1 m without gravity variables) and relinearise everything at
-        the current estimate by a restart; repeated (at most ``FINISH_MAX_RESTARTS`` times) while a restart
+        the current estimate by a Gauss-Newton step of the whole run (:class:`SolvedBackend`, what an ISAM2
+        restart would do: the same QR elimination); repeated (at most ``FINISH_MAX_RESTARTS`` times) while a restart
         moved a keyframe by more than ``FINISH_RELINEARISE_M``; the GNSS factors of keyframes that moved more
         than ``FINAL_GNSS_REBUILD_M`` since they were built are rebuilt too. One Gauss-Newton step from a cold start's
         linearisation point (10 km, 10 deg at keyframe 0, where the pose prior and the pseudoranges were
         linearised) leaves metres. Fixed lag: one more iteration."""
-        if not self.backend.can_restart:
+        if self.lag_s is not None:
             self.backend.extra_iteration()
             return
         opt = self.problem.options
@@ -741,9 +761,9 @@ class IncrementalSmoother:
             cand = self._moved(cur, 0, self.n_key - 1, limit)
             refresh_graph = self._rebuild(cur, cand)
             gnss_graph, gnss_remove = self._rebuild_gnss(cur)
-            self.imu_index[:] = self.backend.restart(refresh_graph, [int(i) for i in cand],
-                                                     [int(self.imu_index[i]) for i in cand] + gnss_remove,
-                                                     gnss_graph, current, gtsam.Values(), self.imu_index)
+            self.backend, self.imu_index[:] = SolvedBackend.from_factors(
+                self.backend.factors(), refresh_graph, [int(i) for i in cand],
+                [int(self.imu_index[i]) for i in cand] + gnss_remove, gnss_graph, current, self.imu_index)
             self.n_restarts += 1
             after = self._current_state(self.backend.estimate(), 0, self.n_key)
             self.finish_moves.append(float(np.max(np.linalg.norm(after.path.r - cur.path.r, axis=1))))
@@ -820,20 +840,30 @@ def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2O
                                  progress=progress, reject_sigma=isam2.reject_sigma,
                                  online_window_s=isam2.online_window_s)
         n_key = len(problem.t_key)
-        call_with_deep_stack(n_key, sm.run)  # the restarts re-eliminate the whole run (fgnav.smoother.deep_stack)
-        t_loop = time.perf_counter()
+        ks = np.arange(n_key)
+        times: dict[str, float] = {}
+
+        def run_and_marginals():
+            # the final pass re-eliminates the whole run, and its Bayes tree is released on this thread too
+            # (fgnav.smoother.deep_stack)
+            sm.run()
+            times["loop"] = time.perf_counter()
+            if not problem.options.covariance:
+                sm.backend.bayes_tree = None
+                return None
+            # marginals from the QR elimination of the final pass (every factor, COLAMD order), linearised at the
+            # estimate before its last step, which moved the keyframes by finish_moves[-1] (millimetres; a change
+            # of the linearisation point by metres changes a sigma by ~1e-7 of itself)
+            return sm.backend.keyframe_marginals(ks)
+
+        marginals = call_with_deep_stack(n_key, run_and_marginals)
+        t_loop = times["loop"]
         final = sm.online.copy()
-        values = sm.backend.estimate()
-        ks = np.arange(len(problem.t_key))
-        read_keyframes(values, final, ks)
+        read_keyframes(sm.backend.estimate(), final, ks)
         monitor = measurement_monitor(problem, final)
         cov = None
-        if problem.options.covariance:
-            # marginals from the Bayes tree of the final restart: every factor eliminated afresh by QR in COLAMD
-            # order (an incrementally grown chain's tree is a path, where each old marginal costs O(N)),
-            # linearised at the estimate before that restart, which moved the keyframes by finish_moves[-1]
-            # (millimetres; a change of the linearisation point by metres changes a sigma by ~1e-7 of itself)
-            cov_pose, cov_vel = call_with_deep_stack(n_key, tree_marginals, sm.backend.tree, ks)
+        if marginals is not None:
+            cov_pose, cov_vel = marginals
             cov = covariance_blocks(final.path.rot, cov_pose, cov_vel)
             monitor.update(covariance_health(cov_pose))
         t_end = time.perf_counter()
