@@ -37,7 +37,8 @@ class MethodSpec:
     online: its run produces an estimate at each step while it runs, so it can feed a live viewer.
     cost: relative run time (the longest runs start first). produced_by: the method whose run yields it.
     yields: the methods one run of it produces (runs only). use_star_vectors: the star tracker coupled by its
-    star directions (/star_vectors) instead of its quaternion.
+    star directions (/star_vectors) instead of its quaternion. run_only: a run that is no method of its own: it
+    yields the methods of several runs from one pass (:data:`SHARED_RUNS`).
     """
 
     name: str
@@ -49,6 +50,7 @@ class MethodSpec:
     yields: tuple[str, ...] = ()
     use_star_vectors: bool = False
     free_fall_sections: tuple[str, ...] = ()
+    run_only: bool = False
 
     def sections_for(self, runlog_path: str) -> tuple[str, ...]:
         """The sections a run on this log reads: ``free_fall_sections`` for a log flown on orbit dynamics."""
@@ -137,6 +139,20 @@ def _run_incremental(spec: MethodSpec, runlog_path: str, config: NavConfig, prog
                         live=live)
 
 
+def _run_isam2_and_fixedlag(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool,
+                            live) -> dict[str, Estimate]:
+    if live is not None:
+        live.close()
+    if _free_fall(runlog_path):
+        out = _run_incremental(REGISTRY["isam2"], runlog_path, config, progress, None)
+        out.update(_run_incremental(REGISTRY["fixedlag"], runlog_path, config, progress, None))
+        return out
+    from fgnav.smoother.incremental_pair import run_isam2_and_fixedlag
+
+    return run_isam2_and_fixedlag(runlog_path, config.options("smoother"), config.options("isam2"),
+                                  config.options("fixedlag"), progress=progress)
+
+
 #: A log without an IMU and with GNSS observations is flown on orbit dynamics: the free-fall estimators read
 #: ``[orbit]``, ``[spp]`` (screening), ``[phase]`` and ``[arcs]`` (carrier phase) beside their own section.
 _FREE_FALL = ("orbit", "spp", "phase", "arcs")
@@ -170,6 +186,17 @@ REGISTRY: dict[str, MethodSpec] = {spec.name: spec for spec in (
                free_fall_sections=_FREE_FALL),
 )}
 
+#: Runs that one pass can do together when their options allow it: {(runs): the shared run}. ``isam2`` and
+#: ``fixedlag`` add the same factors at every keyframe (:mod:`fgnav.smoother.incremental_pair`). A shared run is
+#: no method of its own (not in :data:`REGISTRY`).
+SHARED_RUNS: dict[tuple[str, ...], MethodSpec] = {
+    ("isam2", "fixedlag"): MethodSpec(
+        "isam2+fixedlag", _run_isam2_and_fixedlag, ("smoother", "isam2", "fixedlag"), online=False, cost=6,
+        produced_by="isam2+fixedlag", yields=("isam2", "isam2-online", "fixedlag"),
+        free_fall_sections=("isam2", "fixedlag") + _FREE_FALL, run_only=True),
+}
+_SHARED_BY_NAME = {spec.name: spec for spec in SHARED_RUNS.values()}
+
 #: The methods of ``fgnav compare`` by default (the paper's comparison).
 DEFAULT_METHODS = ("ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag")
 #: The default methods for a log flown on orbit dynamics (GNSS observations, no IMU).
@@ -184,11 +211,27 @@ def method_spec(name: str) -> MethodSpec:
         raise FgnavInputError(f"unknown method {name!r}; valid: {', '.join(REGISTRY)}") from None
 
 
-def plan_runs(methods: list[str] | tuple[str, ...]) -> dict[str, list[str]]:
+def run_spec(name: str) -> MethodSpec:
+    """The spec of the run ``name``: a run of :data:`SHARED_RUNS`, or the run that produces method ``name``."""
+    if name in _SHARED_BY_NAME:
+        return _SHARED_BY_NAME[name]
+    return method_spec(method_spec(name).produced_by)
+
+
+def _can_share(runs: tuple[str, ...], config: NavConfig) -> bool:
+    if runs == ("isam2", "fixedlag"):
+        from fgnav.smoother.incremental_pair import shares_pass
+
+        return shares_pass(config.options("smoother"), config.options("isam2"), config.options("fixedlag"))
+    return False
+
+
+def plan_runs(methods: list[str] | tuple[str, ...], config: NavConfig | None = None) -> dict[str, list[str]]:
     """The fewest runs that produce ``methods``: {run: [requested methods it yields]}, longest run first.
 
     A method comes from the largest requested run that yields it (``ekf`` with ``ekf-rts`` requested comes
-    from the ``ekf-rts`` run), else from its own producer."""
+    from the ``ekf-rts`` run), else from its own producer. With ``config`` (a strapdown run log's), runs of
+    :data:`SHARED_RUNS` that its options let share a pass become that one run."""
     specs = [method_spec(m) for m in methods]
     producers = list(dict.fromkeys(spec.produced_by for spec in specs))
     runs: dict[str, list[str]] = {}
@@ -196,7 +239,11 @@ def plan_runs(methods: list[str] | tuple[str, ...]) -> dict[str, list[str]]:
         candidates = [p for p in producers if spec.name in REGISTRY[p].yields]
         run = max(candidates, key=lambda p: len(REGISTRY[p].yields))
         runs.setdefault(run, []).append(spec.name)
-    return dict(sorted(runs.items(), key=lambda kv: -REGISTRY[kv[0]].cost))
+    if config is not None:
+        for group, shared in SHARED_RUNS.items():
+            if all(r in runs for r in group) and _can_share(group, config):
+                runs[shared.name] = [m for r in group for m in runs.pop(r)]
+    return dict(sorted(runs.items(), key=lambda kv: -run_spec(kv[0]).cost))
 
 
 def with_option(name: str, config: NavConfig, option: str, value, label: str | None = None) -> NavConfig:
@@ -228,12 +275,13 @@ def _method_config(spec: MethodSpec, config: NavConfig) -> NavConfig:
 
 def run_estimates(name: str, runlog_path: str | os.PathLike, config: NavConfig | str | os.PathLike | None = None,
                   *, progress: bool = False, live=None) -> dict[str, Estimate]:
-    """Run the run that produces method ``name`` on a run log; returns every estimate it yields.
+    """Run the run that produces method ``name`` (or the shared run ``name``, :data:`SHARED_RUNS`) on a run log;
+    returns every estimate it yields.
 
     ``config``: a loaded :class:`NavConfig`, a navigation TOML path, or None (every default). Each estimate
     gets the attributes ``options`` (JSON of the resolved options of the sections the method read) and
     ``nav_config`` (where they came from)."""
-    spec = method_spec(method_spec(name).produced_by)
+    spec = run_spec(name)
     cfg = _method_config(spec, as_nav_config(config))
     path = str(runlog_path)
     start = time.perf_counter()
@@ -249,7 +297,9 @@ def run_estimates(name: str, runlog_path: str | os.PathLike, config: NavConfig |
         est.run_log = est.run_log or path
         if est.wall_time_s != est.wall_time_s:  # NaN: the estimator did not time itself
             est.wall_time_s = wall
-        est.attrs["options"] = cfg.resolved_json(spec.sections_for(path))
+        # each estimate's own sections (a shared run reads those of all its methods)
+        own = REGISTRY[est.method] if est.method in REGISTRY else spec
+        est.attrs["options"] = cfg.resolved_json(own.sections_for(path))
         est.attrs["nav_config"] = cfg.source
     return ests
 

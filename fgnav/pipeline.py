@@ -5,7 +5,8 @@ Flow (the estimators run in worker processes and write estimate files; the evalu
 1. INPUT a scenario TOML: simulate a run log per seed (:func:`fgnav.sim.simulate_to_file`); INPUT a run
    log: use it.
 2. The fewest estimator runs that give the requested methods (:func:`fgnav.methods.plan_runs`; ``isam2``
-   yields ``isam2`` and ``isam2-online``, ``ekf-rts`` yields ``ekf`` too), longest first, in ``jobs`` worker
+   yields ``isam2`` and ``isam2-online``, ``ekf-rts`` yields ``ekf`` too, and ``isam2`` with ``fixedlag`` come
+   from one shared pass where their options allow it), longest first, in ``jobs`` worker
    processes (default: the cores this process may use), each writing ``est_<method>.h5`` atomically, with
    the options of one navigation configuration (:mod:`fgnav.navconfig`).
 3. Metrics of every estimate as soon as its file exists, and the subsystem evaluations of the first run
@@ -120,9 +121,9 @@ _SIMULATION_FIRST = (0,)
 def run_priority(run: str) -> tuple:
     """Priority key of an estimator run (lower starts first): the longest run first, whatever its input, so
     that the short runs fill the workers' tails (:attr:`fgnav.methods.MethodSpec.cost`)."""
-    from fgnav.methods import REGISTRY
+    from fgnav.methods import run_spec
 
-    return (1, -REGISTRY[run].cost)
+    return (1, -run_spec(run).cost)
 
 
 #: The worker processes' thread limits: one BLAS thread each, as the pool already runs one estimator per core.
@@ -252,7 +253,8 @@ class Comparison:
         self.config, self.say = config, say
         self.reference = reference
         self.references: dict = {}
-        self.runs = plan_runs(methods)
+        # runs that can share a pass do (fgnav.methods.SHARED_RUNS), for the strapdown estimators
+        self.runs = plan_runs(methods, None if flies_free(input_path) else config)
         self.multi = len(seeds) > 1
         self.folders = {s: (out / f"seed_{s}" if self.multi else out) for s in seeds}
         self.runlogs: dict = {}
@@ -404,17 +406,22 @@ def default_methods(input_path: str | os.PathLike) -> tuple[str, ...]:
     (observation records and no IMU, or a scenario that makes one) the receiver's own fix and the
     free-fall estimators (:data:`fgnav.methods.DEFAULT_FREE_FALL_METHODS`)."""
     from fgnav.methods import DEFAULT_FREE_FALL_METHODS, DEFAULT_METHODS
+
+    return DEFAULT_FREE_FALL_METHODS if flies_free(input_path) else DEFAULT_METHODS
+
+
+def flies_free(input_path: str | os.PathLike) -> bool:
+    """True for a GPS-only input: a run log with observation records and no IMU, or a scenario that makes one
+    (the estimators fly it on orbit dynamics)."""
     from fgnav.runlog import has_group
 
     path = Path(input_path)
     if input_kind(path) == "runlog":
-        free_fall = has_group(path, "obs") and not has_group(path, "imu")
-    else:
-        from fgnav.config import load_scenario
+        return has_group(path, "obs") and not has_group(path, "imu")
+    from fgnav.config import load_scenario
 
-        scenario = load_scenario(path)
-        free_fall = scenario.observations.enabled and not scenario.imu.enabled
-    return DEFAULT_FREE_FALL_METHODS if free_fall else DEFAULT_METHODS
+    scenario = load_scenario(path)
+    return scenario.observations.enabled and not scenario.imu.enabled
 
 
 def _import_recipe(path: Path, out: Path, reference, config, say):

@@ -25,8 +25,8 @@ from fgnav.runlog import read_runlog
 METHODS = ["ekf", "ekf-rts", "batch", "isam2", "isam2-online", "fixedlag"]
 #: Position error scale of each input's stand-in estimates (a mix-up of inputs changes the metrics).
 SCALE = {"a": 1.0, "b": 3.0}
-#: The runs of METHODS, longest first (fgnav.methods.plan_runs).
-RUNS = ["isam2", "fixedlag", "batch", "ekf-rts"]
+#: The runs of METHODS, longest first (fgnav.methods.plan_runs: isam2 and fixedlag share a pass by default).
+RUNS = ["isam2+fixedlag", "batch", "ekf-rts"]
 
 
 def _input_name(runlog_path: str) -> str:
@@ -110,7 +110,7 @@ def test_scenario_inputs_simulate_first_then_run_longest_first_across_inputs(tmp
     out = tmp_path / "out"
     docs = run_compares(scenarios, METHODS, out, jobs=1, progress=False, runner=stand_in_runner, write_rrd=False)
     order = starts.read_text().split("\n")[:-1]
-    # one input after the other would give a's four runs, then b's
+    # one input after the other would give a's three runs, then b's
     assert order == [f"{name} {run}" for run in RUNS for name in ("a", "b")], order
     assert set(docs) == {"a", "b"}
     for name in ("a", "b"):

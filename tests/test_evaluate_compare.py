@@ -50,7 +50,8 @@ def test_compare_writes_outputs_and_metrics_layout(runlog_path, tmp_path, jobs):
     for m in methods:
         assert (out / f"est_{m}.h5").exists(), m
     produced = sorted(calls.read_text().split())
-    assert produced == ["batch", "ekf-rts", "fixedlag", "isam2"], f"each producer once: {produced}"
+    # isam2 and fixedlag from one shared pass (fgnav.methods.SHARED_RUNS)
+    assert produced == ["batch", "ekf-rts", "isam2+fixedlag"], f"each producer once: {produced}"
     disk = json.loads((out / "metrics.json").read_text())
     assert set(disk["methods"]) == set(methods)
     for m in methods:

@@ -6,7 +6,7 @@ import pytest
 import test_live
 
 from fgnav.errors import FgnavInputError
-from fgnav.methods import DEFAULT_METHODS, REGISTRY, method_spec, plan_runs, run_method, with_option
+from fgnav.methods import DEFAULT_METHODS, REGISTRY, SHARED_RUNS, method_spec, plan_runs, run_method, with_option
 from fgnav.navconfig import NavConfig, section_keys
 
 #: A simulated 40 s run log (the live-logger tests' fixture).
@@ -14,6 +14,11 @@ short_log = test_live.short_log
 
 
 def test_every_run_yields_its_own_method_and_every_method_has_a_run():
+    for group, spec in SHARED_RUNS.items():  # every method a shared run yields is a method, with its sections
+        assert spec.run_only and spec.name not in REGISTRY and set(spec.yields) == {
+            m for run in group for m in REGISTRY[run].yields}
+        for method in spec.yields:
+            assert set(REGISTRY[method].sections) <= set(spec.sections)
     for name, spec in REGISTRY.items():
         producer = REGISTRY[spec.produced_by]
         assert name in producer.yields, f"{name}: run {spec.produced_by} yields {producer.yields}"
@@ -28,6 +33,18 @@ def test_plan_runs_shares_runs_and_starts_the_longest_first():
     assert plan_runs(["ekf"]) == {"ekf": ["ekf"]}
     assert plan_runs(["isam2-online"]) == {"isam2": ["isam2-online"]}
     assert plan_runs(["ekf-starvec", "ekf"]) == {"ekf-starvec": ["ekf-starvec"], "ekf": ["ekf"]}
+
+
+def test_plan_runs_shares_a_pass_where_the_options_allow():
+    """With a configuration, isam2 and fixedlag come from one pass (fgnav.smoother.incremental_pair) unless an
+    option makes one of them relinearise; the shared run is no method of its own."""
+    assert plan_runs(list(DEFAULT_METHODS), NavConfig()) == {
+        "isam2+fixedlag": ["isam2", "isam2-online", "fixedlag"], "batch": ["batch"], "ekf-rts": ["ekf", "ekf-rts"]}
+    assert plan_runs(["isam2"], NavConfig()) == {"isam2": ["isam2"]}
+    robust = NavConfig().with_values("smoother", {"robust": "huber"}, "robust")
+    assert plan_runs(["isam2", "fixedlag"], robust) == {"isam2": ["isam2"], "fixedlag": ["fixedlag"]}
+    with pytest.raises(FgnavInputError, match="unknown method 'isam2\\+fixedlag'"):
+        method_spec("isam2+fixedlag")
 
 
 def test_unknown_method_lists_the_valid_ones():
@@ -53,8 +70,9 @@ def test_an_option_set_for_a_method_lands_in_its_section():
 
 
 def test_no_option_name_is_in_two_sections_of_one_method():
-    """A command-line override lands in exactly one section (else it would have to be refused as ambiguous)."""
-    for spec in REGISTRY.values():
+    """A command-line override lands in exactly one section of a method (else it would have to be refused as
+    ambiguous); a shared run is no method, it takes each of its methods' options."""
+    for spec in (s for s in REGISTRY.values() if not s.run_only):
         seen: dict[str, str] = {}
         for section in spec.sections:
             for key in section_keys(section):

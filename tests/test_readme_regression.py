@@ -56,6 +56,7 @@ from scipy.stats import chi2
 from fgnav.evaluate.consistency import effective_samples, time_averaged_nees
 from fgnav.evaluate.metrics import NavErrors, evaluate_estimate, nees_samples
 from fgnav.methods import plan_runs, run_estimates
+from fgnav.navconfig import NavConfig
 from fgnav.runlog import read_runlog
 from fgnav.sim import simulate_to_file
 
@@ -153,10 +154,10 @@ def cut_run(tmp_path_factory):
     scenario = cut_scenario(tmp, "lu2011_outage", DURATION_S, outages=OUTAGES, seed=SEED)
     run, _ = simulate_to_file(scenario, tmp / "run.h5")
     log = read_runlog(run)
-    # the four estimator runs (isam2 yields isam2-online, ekf-rts yields ekf) in two processes, the 2-core CI
-    # machine, longest first
+    # the estimator runs as fgnav compare plans them (isam2 and fixedlag in one pass, ekf-rts yields ekf) in two
+    # processes, the 2-core CI machine, longest first
     with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        jobs = [pool.submit(run_estimates, name, run) for name in plan_runs(METHODS)]
+        jobs = [pool.submit(run_estimates, name, run) for name in plan_runs(METHODS, NavConfig())]
         estimates = {m: est for job in jobs for m, est in job.result().items()}
     out = {}
     for method in METHODS:

@@ -66,7 +66,8 @@ from fgnav.smoother.transmit import TransmitStateCache
 from fgnav.smoother.tree_covariance import eliminate_qr
 from fgnav.smoother.window_marginals import oldest_block_marginals
 
-__all__ = ["run_isam2", "run_fixedlag", "isam2_params", "threshold_map", "screen_gnss_rows", "IncrementalSmoother",
+__all__ = ["run_isam2", "run_fixedlag", "isam2_estimates", "fixedlag_estimate", "final_pass_and_marginals",
+           "isam2_params", "threshold_map", "screen_gnss_rows", "IncrementalSmoother",
            "LAG_BLOCK"]
 
 LAG_BLOCK = 10  # keyframes read out and marginalised together by the fixed-lag smoother
@@ -314,6 +315,10 @@ class FixedLagBackend(Isam2Backend):
         deltas reach centimetres at the old end of a fixed-lag window)."""
         return self.tree.calculateBestEstimate()
 
+    def window_estimate(self) -> gtsam.Values:
+        """The estimate of the variables in the window (here: every variable held)."""
+        return self.estimate()
+
     def marginal(self, key: int) -> np.ndarray:
         return self.smoother.marginalCovariance(key)
 
@@ -380,6 +385,13 @@ class WindowedIsam2Backend:
         values.insert(self.window.estimate())
         return values
 
+    def window_estimate(self) -> gtsam.Values:
+        """The window's exact estimate alone."""
+        return self.window.estimate()
+
+    def extra_iteration(self) -> None:
+        self.window.extra_iteration()
+
     def marginal(self, key: int) -> np.ndarray:
         return self.window.marginal(key)
 
@@ -396,7 +408,8 @@ class IncrementalSmoother:
 
     def __init__(self, problem: Problem, lag_s: float | None, refresh_every: int, running_rebuild_m: float | None,
                  correction_check_m: float | None, online_covariance: bool, marginalise: bool = True,
-                 live=None, progress: bool = False, reject_sigma: float = 0.0, online_window_s: float = 0.0) -> None:
+                 live=None, progress: bool = False, reject_sigma: float = 0.0, online_window_s: float = 0.0,
+                 keep_factors: bool = False) -> None:
         opt = problem.options
         self.problem = problem
         n_key = len(problem.t_key)
@@ -441,7 +454,15 @@ class IncrementalSmoother:
             internal_lag = opt.keyframe_interval_s * (LAG_BLOCK * ((LAG_BLOCK - 1 + self.lag_keys) // LAG_BLOCK) + 0.5)
             if not marginalise:
                 internal_lag = 1e12  # the same read-out from a window that keeps every keyframe (reference)
-            self.backend = FixedLagBackend(internal_lag, params)
+            if keep_factors:
+                # every factor and the estimates of the variables leaving the window kept for iSAM2's final pass
+                # (the fixed-lag smoother and iSAM2 in one pass, fgnav.smoother.incremental_pair)
+                if relinearize or not np.isinf(self.running_rebuild_m):
+                    raise ValueError("the fixed-lag window keeps its factors for a final pass only when nothing "
+                                     "relinearises or is rebuilt while running")
+                self.backend = WindowedIsam2Backend(internal_lag, params)
+            else:
+                self.backend = FixedLagBackend(internal_lag, params)
         self.guess = problem.initial_state()  # keyframe 0 and the single-epoch GNSS clocks are used from it
         self.online = self.guess.copy()
         self.bias_rows = np.zeros((n_key, 6))
@@ -468,6 +489,9 @@ class IncrementalSmoother:
         self.last_refresh = 0
         self.reject_sigma = reject_sigma
         self.n_screen_rejected = 0  # GNSS rows the online gate left out
+        self.time_online_covariance_s = 0.0  # the online covariance of each keyframe (isam2-online)
+        self.time_block_marginals_s = 0.0  # the marginals of the fixed-lag read-out blocks
+        self.final_pass_done_at = float("nan")  # perf_counter time at the end of iSAM2's final pass
 
     # ---- one keyframe ---------------------------------------------------------------------------
     def _predict(self, k: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
@@ -652,12 +676,14 @@ class IncrementalSmoother:
         self._read_out(k)
         self.latency[k] = time.perf_counter() - t0
         if self.online_covariance:
+            t_cov = time.perf_counter()
             joint = self.backend.tree.jointMarginalCovariance([X(k), V(k)])
             cov_pose = joint.at(X(k), X(k))
             self.online_cov_pose[k] = cov_pose
             blocks = covariance_blocks(online.path.rot[[k]], cov_pose[None], joint.at(V(k), V(k))[None])
             self.online_cov.cov_r[k], self.online_cov.cov_v[k], self.online_cov.cov_att[k] = (
                 blocks.cov_r[0], blocks.cov_v[0], blocks.cov_att[0])
+            self.time_online_covariance_s += time.perf_counter() - t_cov
         if self.progress and k % 500 == 0:
             print(f"{'fixedlag' if self.lag_s else 'isam2'} keyframe {k}/{self.n_key}: update "
                   f"{self.latency[k] * 1e3:.1f} ms, {self.n_refreshed} IMU factors refreshed, "
@@ -669,7 +695,7 @@ class IncrementalSmoother:
         r_predicted = online.path.r[k].copy()
         lag_keys = self.lag_keys
         read_out = lag_keys is not None and k >= lag_keys and (k - lag_keys) % LAG_BLOCK == LAG_BLOCK - 1
-        window = backend.estimate() if read_out else None  # the fixed-lag window is small
+        window = backend.window_estimate() if read_out else None  # the fixed-lag window is small
         if window is not None:
             read_keyframes(window, online, [k])
         else:
@@ -682,8 +708,10 @@ class IncrementalSmoother:
         if read_out:
             # the block is the oldest of the window: its marginals from an elimination ending on it
             # (fgnav.smoother.window_marginals: 10 ms, against 16 ms for ISAM2's queries down the tree)
+            t_marg = time.perf_counter()
             block = list(range(k - lag_keys - LAG_BLOCK + 1, k - lag_keys + 1))
             marginals = oldest_block_marginals(backend.tree, block)
+            self.time_block_marginals_s += time.perf_counter() - t_marg
             for i, j in enumerate(block):
                 self.lag_rows[j] = (keyframe_row(window, j, online.has_clock), marginals[0][i], marginals[1][i])
 
@@ -753,6 +781,11 @@ class IncrementalSmoother:
         if self.lag_s is not None:
             self.backend.extra_iteration()
             return
+        self.final_pass()
+
+    def final_pass(self) -> None:
+        """iSAM2's end of the run (:meth:`finish`): Gauss-Newton steps of every factor from the current estimate
+        (:class:`SolvedBackend`); the backend is the last step's afterwards."""
         opt = self.problem.options
         limit = opt.imu_rebuild_m if opt.gravity_variables else FINAL_REBUILD_NO_GRAVITY_VARIABLES_M
         for _ in range(FINISH_MAX_RESTARTS):
@@ -826,6 +859,53 @@ def _problem(log_or_path, options: SmootherOptions | None, stream_window_s: floa
     return load_problem(log_or_path, options, stream_window_s)
 
 
+def final_pass_and_marginals(sm: IncrementalSmoother) -> tuple[np.ndarray, np.ndarray] | None:
+    """iSAM2's final pass (:meth:`IncrementalSmoother.final_pass`) and the pose and velocity marginals of every
+    keyframe from its last QR elimination (None without covariance). Run it on the deep stack
+    (:func:`fgnav.smoother.deep_stack.call_with_deep_stack`): the pass re-eliminates the whole run, and its Bayes
+    tree is released here too."""
+    sm.final_pass()
+    sm.final_pass_done_at = time.perf_counter()
+    if not sm.problem.options.covariance:
+        sm.backend.bayes_tree = None
+        return None
+    # linearised at the estimate before the last step, which moved the keyframes by finish_moves[-1] (below
+    # FINISH_RELINEARISE_M; a change of the linearisation point by 2 m changes a sigma by ~1e-5 of itself,
+    # tests/test_incremental_pair.py)
+    return sm.backend.keyframe_marginals(np.arange(sm.n_key))
+
+
+def isam2_estimates(sm: IncrementalSmoother, marginals, isam2: Isam2Options, time_updates_s: float,
+                    time_marginals_s: float, extra_attrs: dict | None = None) -> dict[str, Estimate]:
+    """{"isam2": final smoothed, "isam2-online": online} estimates of a run that ended with
+    :func:`final_pass_and_marginals` (``marginals`` its result); the caller sets their ``wall_time_s``."""
+    problem = sm.problem
+    final = sm.online.copy()
+    read_keyframes(sm.backend.estimate(), final, np.arange(sm.n_key))
+    monitor = measurement_monitor(problem, final)
+    cov = None
+    if marginals is not None:
+        cov_pose, cov_vel = marginals
+        cov = covariance_blocks(final.path.rot, cov_pose, cov_vel)
+        monitor.update(covariance_health(cov_pose))
+    attrs = dict(_latency_attrs(sm.latency), keyframe_interval_s=problem.options.keyframe_interval_s,
+                 imu_factors_refreshed=sm.n_refreshed, isam2_restarts=sm.n_restarts,
+                 finish_max_position_change_m=np.asarray(sm.finish_moves),
+                 gnss_epochs_rebuilt=sm.n_gnss_rebuilt,
+                 time_updates_s=time_updates_s, time_marginals_s=time_marginals_s,
+                 factorization="QR", **star_attrs(problem), **(extra_attrs or {}))
+    if isam2.reject_sigma > 0:
+        attrs["gnss_rows_gated"] = sm.n_screen_rejected
+    final_est = make_estimate(problem, final, "isam2", cov, attrs=attrs, monitor=monitor)
+    mon_online = measurement_monitor(problem, sm.online)
+    online_cov = None
+    if isam2.online_covariance:
+        mon_online.update(covariance_health(np.nan_to_num(sm.online_cov_pose, nan=0.0)))
+        online_cov = sm.online_cov
+    online_est = make_estimate(problem, sm.online, "isam2-online", online_cov, attrs=dict(attrs), monitor=mon_online)
+    return {"isam2": final_est, "isam2-online": online_est}
+
+
 def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2Options | None = None, *,
               progress: bool = False, live=None) -> dict[str, Estimate]:
     """iSAM2 over a run log: {"isam2": final smoothed, "isam2-online": online} estimates.
@@ -839,54 +919,49 @@ def run_isam2(log_or_path, options: SmootherOptions | None = None, isam2: Isam2O
                                  isam2.correction_check_m, isam2.online_covariance, live=live,
                                  progress=progress, reject_sigma=isam2.reject_sigma,
                                  online_window_s=isam2.online_window_s)
-        n_key = len(problem.t_key)
-        ks = np.arange(n_key)
-        times: dict[str, float] = {}
 
-        def run_and_marginals():
-            # the final pass re-eliminates the whole run, and its Bayes tree is released on this thread too
-            # (fgnav.smoother.deep_stack)
-            sm.run()
-            times["loop"] = time.perf_counter()
-            if not problem.options.covariance:
-                sm.backend.bayes_tree = None
-                return None
-            # marginals from the QR elimination of the final pass (every factor, COLAMD order), linearised at the
-            # estimate before its last step, which moved the keyframes by finish_moves[-1] (millimetres; a change
-            # of the linearisation point by metres changes a sigma by ~1e-7 of itself)
-            return sm.backend.keyframe_marginals(ks)
+        def run_all():
+            for k in range(sm.n_key):
+                sm.step(k)
+            return final_pass_and_marginals(sm)
 
-        marginals = call_with_deep_stack(n_key, run_and_marginals)
-        t_loop = times["loop"]
-        final = sm.online.copy()
-        read_keyframes(sm.backend.estimate(), final, ks)
-        monitor = measurement_monitor(problem, final)
-        cov = None
-        if marginals is not None:
-            cov_pose, cov_vel = marginals
-            cov = covariance_blocks(final.path.rot, cov_pose, cov_vel)
-            monitor.update(covariance_health(cov_pose))
-        t_end = time.perf_counter()
-        attrs = dict(_latency_attrs(sm.latency), keyframe_interval_s=problem.options.keyframe_interval_s,
-                     imu_factors_refreshed=sm.n_refreshed, isam2_restarts=sm.n_restarts,
-                     finish_max_position_change_m=np.asarray(sm.finish_moves),
-                     gnss_epochs_rebuilt=sm.n_gnss_rebuilt,
-                     time_updates_s=t_loop - t_start, time_marginals_s=t_end - t_loop,
-                     factorization="QR", **star_attrs(problem))
-        if isam2.reject_sigma > 0:
-            attrs["gnss_rows_gated"] = sm.n_screen_rejected
-        final_est = make_estimate(problem, final, "isam2", cov, t_end - t_start, attrs, monitor)
-        mon_online = measurement_monitor(problem, sm.online)
-        online_cov = None
-        if isam2.online_covariance:
-            mon_online.update(covariance_health(np.nan_to_num(sm.online_cov_pose, nan=0.0)))
-            online_cov = sm.online_cov
-        online_est = make_estimate(problem, sm.online, "isam2-online", online_cov, t_end - t_start, dict(attrs),
-                                   mon_online)
-        return {"isam2": final_est, "isam2-online": online_est}
+        marginals = call_with_deep_stack(sm.n_key, run_all)
+        t_loop, t_marginals = sm.final_pass_done_at, time.perf_counter()
+        out = isam2_estimates(sm, marginals, isam2, t_loop - t_start, t_marginals - t_loop)
+        for est in out.values():
+            est.wall_time_s = time.perf_counter() - t_start
+        return out
     finally:
         if live is not None:
             live.close()
+
+
+def fixedlag_estimate(sm: IncrementalSmoother, fixedlag: FixedLagOptions, wall_s: float,
+                      extra_attrs: dict | None = None) -> Estimate:
+    """The ``fixedlag`` estimate of a finished fixed-lag run: the read-out blocks, and the last window from the
+    window's final solution."""
+    problem, n_key = sm.problem, sm.n_key
+    out = sm.online.copy()
+    cov_pose = np.full((n_key, 6, 6), np.nan)
+    cov_vel = np.full((n_key, 3, 3), np.nan)
+    values = sm.backend.window_estimate()
+    for k in range(n_key):
+        if k in sm.lag_rows:
+            row, cov_pose[k], cov_vel[k] = sm.lag_rows.pop(k)
+            write_row(out, k, row)
+        else:
+            read_keyframes(values, out, [k])
+            cov_pose[k] = sm.backend.marginal(X(k))
+            cov_vel[k] = sm.backend.marginal(V(k))
+    cov = covariance_blocks(out.path.rot, cov_pose, cov_vel)
+    monitor = measurement_monitor(problem, out)
+    monitor.update(covariance_health(cov_pose))
+    attrs = dict(_latency_attrs(sm.latency), lag_s=float(fixedlag.lag_s),
+                 keyframe_interval_s=problem.options.keyframe_interval_s, imu_factors_refreshed=sm.n_refreshed,
+                 **star_attrs(problem), **(extra_attrs or {}))
+    if fixedlag.reject_sigma > 0:
+        attrs["gnss_rows_gated"] = sm.n_screen_rejected
+    return make_estimate(problem, out, "fixedlag", cov, wall_s, attrs, monitor)
 
 
 def run_fixedlag(log_or_path, options: SmootherOptions | None = None, fixedlag: FixedLagOptions | None = None, *,
@@ -906,29 +981,9 @@ def run_fixedlag(log_or_path, options: SmootherOptions | None = None, fixedlag: 
                                  fixedlag.correction_check_m, online_covariance=False,
                                  marginalise=fixedlag.marginalise, live=live, progress=progress,
                                  reject_sigma=fixedlag.reject_sigma).run()
-        n_key = len(problem.t_key)
-        out = sm.online.copy()
-        cov_pose = np.full((n_key, 6, 6), np.nan)
-        cov_vel = np.full((n_key, 3, 3), np.nan)
-        values = sm.backend.estimate()
-        for k in range(n_key):
-            if k in sm.lag_rows:
-                row, cov_pose[k], cov_vel[k] = sm.lag_rows.pop(k)
-                write_row(out, k, row)
-            else:
-                read_keyframes(values, out, [k])
-                cov_pose[k] = sm.backend.marginal(X(k))
-                cov_vel[k] = sm.backend.marginal(V(k))
-        cov = covariance_blocks(out.path.rot, cov_pose, cov_vel)
-        monitor = measurement_monitor(problem, out)
-        monitor.update(covariance_health(cov_pose))
-        t_end = time.perf_counter()
-        attrs = dict(_latency_attrs(sm.latency), lag_s=float(fixedlag.lag_s),
-                     keyframe_interval_s=problem.options.keyframe_interval_s, imu_factors_refreshed=sm.n_refreshed,
-                     **star_attrs(problem))
-        if fixedlag.reject_sigma > 0:
-            attrs["gnss_rows_gated"] = sm.n_screen_rejected
-        return {"fixedlag": make_estimate(problem, out, "fixedlag", cov, t_end - t_start, attrs, monitor)}
+        est = fixedlag_estimate(sm, fixedlag, 0.0)
+        est.wall_time_s = time.perf_counter() - t_start
+        return {"fixedlag": est}
     finally:
         if live is not None:
             live.close()
