@@ -102,6 +102,15 @@ class GnssModel:
         return np.asarray(rho), np.asarray(rate)
 
 
+def _used_rows(used: np.ndarray, select: np.ndarray | None, rows: np.ndarray | None) -> np.ndarray:
+    """Ascending indices of the used rows among all (``select`` None and ``rows`` None), the mask ``select``, or
+    the indices ``rows``."""
+    if rows is not None:
+        rows = np.sort(np.asarray(rows, dtype=int))
+        return rows[used[rows]]
+    return np.flatnonzero(used if select is None else (used & select))
+
+
 @dataclass
 class Problem:
     """A run log bound to smoother options: keyframes, IMU segments, associated measurements, models."""
@@ -377,21 +386,24 @@ class Problem:
                 keys += rate_keys
         return out, np.asarray(keys, dtype=int)
 
-    def star_factors(self, select: np.ndarray | None = None) -> tuple[list, np.ndarray]:
-        """Star-tracker rotation priors (transported to their keyframes) of the used rows (and ``select``)."""
+    def star_factors(self, select: np.ndarray | None = None, rows: np.ndarray | None = None) -> tuple[list, np.ndarray]:
+        """Star-tracker rotation priors (transported to their keyframes) of the used rows (and ``select``, a mask of
+        every row, or ``rows``, the indices of some: the incremental smoothers' keyframe)."""
         s = self.star
         if s is None:
             return [], np.zeros(0, dtype=int)
-        idx = np.flatnonzero(s.used if select is None else (s.used & select))
+        idx = _used_rows(s.used, select, rows)
         opt = self.options
         return star_attitude_factors(s, idx, opt.star_robust, opt.star_robust_k), s.k[idx]
 
-    def star_vector_factors(self, select: np.ndarray | None = None) -> tuple[list, np.ndarray]:
-        """One ``AttitudeFactorPose3`` per used star direction (and ``select``) on the pose of its keyframe."""
+    def star_vector_factors(self, select: np.ndarray | None = None,
+                            rows: np.ndarray | None = None) -> tuple[list, np.ndarray]:
+        """One ``AttitudeFactorPose3`` per used star direction (and ``select`` or ``rows``, as
+        :meth:`star_factors`) on the pose of its keyframe."""
         s = self.star_vectors
         if s is None:
             return [], np.zeros(0, dtype=int)
-        idx = np.flatnonzero(s.used if select is None else (s.used & select))
+        idx = _used_rows(s.used, select, rows)
         opt = self.options
         return star_direction_factors(s, idx, opt.star_robust, opt.star_robust_k), s.k[idx]
 

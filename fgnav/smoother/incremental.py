@@ -348,6 +348,7 @@ class WindowedIsam2Backend:
         self.left = gtsam.Values()  # estimates of the variables that left the window, as they left
         self.keys_by_stamp: dict[float, list[int]] = {}  # the window's variables by fixed-lag timestamp
         self.newest_stamp = -np.inf
+        self._window_values: gtsam.Values | None = None  # the window's estimate since the last update
 
     @property
     def tree(self) -> gtsam.ISAM2:
@@ -372,8 +373,9 @@ class WindowedIsam2Backend:
         leaving = [s for s in self.keys_by_stamp if s < cut]
         if leaving:
             keys = [key for s in leaving for key in self.keys_by_stamp.pop(s)]
-            self.left.insert(self.window.estimate().extract(keys))
+            self.left.insert(self.window_estimate().extract(keys))
         self.window.update(graph, values, stamps, [])
+        self._window_values = None
         return list(range(first, self.all_factors.size()))
 
     def factors(self) -> gtsam.NonlinearFactorGraph:
@@ -382,15 +384,19 @@ class WindowedIsam2Backend:
     def estimate(self) -> gtsam.Values:
         """Every variable: the window's exact estimate beside the estimates of the variables that left it."""
         values = gtsam.Values(self.left)
-        values.insert(self.window.estimate())
+        values.insert(self.window_estimate())
         return values
 
     def window_estimate(self) -> gtsam.Values:
-        """The window's exact estimate alone."""
-        return self.window.estimate()
+        """The window's exact estimate alone (one back-substitution per update: the fixed-lag read-out and the
+        variables leaving at the next update read the same)."""
+        if self._window_values is None:
+            self._window_values = self.window.estimate()
+        return self._window_values
 
     def extra_iteration(self) -> None:
         self.window.extra_iteration()
+        self._window_values = None
 
     def marginal(self, key: int) -> np.ndarray:
         return self.window.marginal(key)
@@ -587,15 +593,11 @@ class IncrementalSmoother:
             for f in pb.gnss_factors(self.online, sats, self.gnss_by_key[k])[0]:
                 graph.add(f)
             self.gnss_r_built[k] = self.online.path.r[k]
-        if self.star_by_key is not None:
-            select = np.zeros(len(pb.star.k), dtype=bool)
-            select[self.star_by_key[k]] = True
-            for f in pb.star_factors(select)[0]:
+        if self.star_by_key is not None and len(self.star_by_key[k]):
+            for f in pb.star_factors(rows=self.star_by_key[k])[0]:
                 graph.add(f)
         if self.vec_by_key is not None and len(self.vec_by_key[k]):
-            select = np.zeros(len(pb.star_vectors.k), dtype=bool)
-            select[self.vec_by_key[k]] = True
-            for f in pb.star_vector_factors(select)[0]:
+            for f in pb.star_vector_factors(rows=self.vec_by_key[k])[0]:
                 graph.add(f)
 
     def _predicted_covariance(self, k: int) -> tuple[np.ndarray, np.ndarray]:

@@ -39,20 +39,18 @@ def oldest_block_marginals(isam: gtsam.ISAM2, block: list[int]) -> tuple[np.ndar
     keys = np.array(theta.keys(), dtype=np.uint64)
     index = (keys & np.uint64((1 << INDEX_BITS) - 1)).astype(np.int64)
     in_block = np.isin(index, block)
-    order = gtsam.Ordering()
     newest_first = np.argsort(-index, kind="stable")
-    for key in keys[newest_first][~in_block[newest_first]].tolist():
-        order.push_back(key)  # every keyframe but the block's, newest first
+    # every keyframe but the block's, newest first
+    order = gtsam.Ordering(keys[newest_first][~in_block[newest_first]].tolist())
     _, rest = linear.eliminatePartialMultifrontal(order, gtsam.EliminateQR)
     dims = theta.dims()
     wanted = [X(j) for j in block] + [V(j) for j in block]
     wanted_set = set(wanted)
     others = [key for key in keys[in_block].tolist() if key not in wanted_set]
-    block_keys = gtsam.Ordering()
-    for key in others + wanted:
-        block_keys.push_back(key)
+    block_keys = gtsam.Ordering(others + wanted)
     n_other = sum(dims[key] for key in others)
-    n = n_other + 6 * len(block) + 3 * len(block)
+    m = len(block)
+    n = n_other + 6 * m + 3 * m
     a, _ = rest.jacobian(block_keys)
     if a.shape[0] < n:  # ISAM2 could not have solved the window either
         raise ValueError(f"keyframes {block[0]}..{block[-1]}: the window leaves {a.shape[0]} rows on their {n} "
@@ -60,8 +58,9 @@ def oldest_block_marginals(isam: gtsam.ISAM2, block: list[int]) -> tuple[np.ndar
     with one_blas_thread():  # 10 ms per block with one thread, 27 ms with two (fgnav.threads)
         r_tail = np.linalg.qr(a, mode="r")[n_other:, n_other:]
         r_inv = solve_triangular(r_tail, np.eye(n - n_other))
-    cov = r_inv @ r_inv.T
-    m = len(block)
-    pose = np.array([cov[6 * i:6 * i + 6, 6 * i:6 * i + 6] for i in range(m)])
-    vel = np.array([cov[6 * m + 3 * i:6 * m + 3 * i + 3, 6 * m + 3 * i:6 * m + 3 * i + 3] for i in range(m)])
+    # only the diagonal blocks of cov = r_inv r_inv^T: each keyframe's rows of r_inv times their transpose
+    rows_pose = r_inv[:6 * m].reshape(m, 6, -1)
+    rows_vel = r_inv[6 * m:].reshape(m, 3, -1)
+    pose = np.einsum("kic,kjc->kij", rows_pose, rows_pose)
+    vel = np.einsum("kic,kjc->kij", rows_vel, rows_vel)
     return pose, vel
