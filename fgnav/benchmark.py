@@ -34,8 +34,10 @@ from fgnav.atomic import write_text_atomic
 from fgnav.errors import FgnavInputError
 
 SCENARIO = Path(__file__).resolve().parent / "data" / "scenarios" / "lu2011_outage.toml"
-#: Parts of the package: the simulation and every estimator run (``fgnav.methods.REGISTRY`` runs).
-PARTS = ("simulate", "ekf", "ekf-rts", "batch", "isam2", "fixedlag")
+#: Parts of the package: the simulation, every estimator run (``fgnav.methods.REGISTRY`` runs) and the shared pass
+#: of ``isam2`` and ``fixedlag`` that ``fgnav compare`` runs (``fgnav.methods.SHARED_RUNS``; the anchor ratios of
+#: those methods come from their own runs when both are measured).
+PARTS = ("simulate", "ekf", "ekf-rts", "batch", "isam2", "fixedlag", "isam2+fixedlag")
 #: Goals as ratios of a method's wall time to the anchor's build + QR solve, measured in the same run.
 ANCHOR_GOALS = {"batch": 1.0, "isam2": 2.0, "fixedlag": 1.5, "ekf-rts": 0.5}
 
