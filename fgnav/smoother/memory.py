@@ -6,9 +6,11 @@ memory grows with the keyframes and the IMU samples. Peak resident memory is mod
     M = BASE_BYTES + PER_KEYFRAME_BYTES * n_keyframes + PER_SAMPLE_BYTES * n_imu_samples
 
 with coefficients for the paper scenario's kind of run (1 s keyframes, 100 Hz IMU, 9-15 satellites per epoch),
-set above the measured peaks of ``python tools/bench.py --durations 1500,6000,24000`` (0.42, 1.12, 4.03 GB,
-docs/scaling.json) and of the day (14.1 GB, docs/day.json): 162 kB per keyframe between 6000 s and a day,
-modelled as 171 kB, so the estimate is 7-33 % above each measured peak (tests/test_benchmark.py checks it).
+set above the measured peaks of ``python tools/bench.py --durations 1500,6000,24000`` (0.30, 0.66, 2.25 GB,
+docs/scaling.json) and of the day (8.0 GB, docs/day.json): 92 kB per second of run between 6000 s and a day
+(keyframe and IMU together), modelled as 98 kB, so the estimate is 9-31 % above each measured peak
+(tests/test_benchmark.py checks it). The peaks are those of the factors, their linearisation and one QR
+elimination (the marginals come from that elimination, ``fgnav.smoother.tree_covariance``).
 A run that needs more than the limit (``[smoother] memory_limit_gb``, or the memory available when it starts) is
 refused with what it would need; the fixed-lag smoother reads a long log window by window instead.
 """
@@ -22,10 +24,10 @@ from fgnav.errors import FgnavInputError
 __all__ = ["batch_memory_bytes", "check_batch_memory", "available_bytes"]
 
 #: Imports, the gravity and ephemeris models and the output (the fixed part of a batch process)
-BASE_BYTES = 300e6
+BASE_BYTES = 250e6
 #: Per keyframe: the factors of one interval and epoch (IMU, gravity tie, process, ~9 pseudoranges and rates,
-#: a star frame), their Jacobians in the linearised graph, the multifrontal QR elimination and its marginals
-PER_KEYFRAME_BYTES = 145e3
+#: a star frame), their Jacobians in the linearised graph and the multifrontal QR elimination
+PER_KEYFRAME_BYTES = 72e3
 #: Per IMU sample: the samples, despiked copies, segments and the strapdown initial guess (float64 rows)
 PER_SAMPLE_BYTES = 260.0
 #: The estimate is refused above this share of the limit (fragmentation, the allocator's slack)
