@@ -87,7 +87,8 @@ def execute_run(job: RunJob) -> dict:
     from fgnav.evaluate.detections import detection_summary
     from fgnav.evaluate.metrics import evaluate_estimate
     from fgnav.methods import plan_runs, run_estimates
-    from fgnav.runlog import write_runlog
+    from fgnav.navconfig import as_nav_config
+    from fgnav.runlog import has_group, write_runlog
 
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="fgnav-run-") as tmp:
@@ -105,8 +106,11 @@ def execute_run(job: RunJob) -> dict:
         grid = grid[grid <= duration + 1e-9]
         methods: dict = {}
         gaps: dict = {}
-        for run, wanted in plan_runs(list(job.methods)).items():
-            ests = run_estimates(run, runlog_path, job.config)
+        config = as_nav_config(job.config)
+        # runs that can share a pass do (fgnav.methods.SHARED_RUNS), on a strapdown log
+        free_fall = has_group(runlog_path, "obs") and not has_group(runlog_path, "imu")
+        for run, wanted in plan_runs(list(job.methods), None if free_fall else config).items():
+            ests = run_estimates(run, runlog_path, config)
             for method in wanted:
                 est = ests[method]
                 metrics, err, win = evaluate_estimate(log, est, str(runlog_path), method)
