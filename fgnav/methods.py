@@ -54,31 +54,31 @@ class MethodSpec:
 
     def sections_for(self, runlog_path: str) -> tuple[str, ...]:
         """The sections a run on this log reads: ``free_fall_sections`` for a log flown on orbit dynamics."""
-        return self.free_fall_sections if self.free_fall_sections and _free_fall(runlog_path) else self.sections
+        return self.free_fall_sections if self.free_fall_sections and free_fall_log(runlog_path) else self.sections
 
     def options(self, config: NavConfig) -> dict[str, object]:
         """The options dataclass of every section this method reads, as configured."""
         return {section: config.options(section) for section in self.sections}
 
 
-def _free_fall(runlog_path: str) -> bool:
+def free_fall_log(runlog_path: str | os.PathLike) -> bool:
     """True for a log the estimators fly on orbit dynamics: GNSS observation records and no IMU."""
     from fgnav.runlog import has_group
 
     return has_group(runlog_path, "obs") and not has_group(runlog_path, "imu")
 
 
-def _refuse_online_free_fall(spec: MethodSpec, runlog_path: str) -> None:
+def _refuse_onlinefree_fall_log(spec: MethodSpec, runlog_path: str) -> None:
     raise FgnavInputError(f"{runlog_path} has GNSS observations and no IMU: method {spec.name} needs a star "
                           f"tracker; use spp, ekf, ekf-rts, batch, isam2, isam2-online or fixedlag")
 
 
 def _run_ekf(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool, live) -> dict[str, Estimate]:
-    if _free_fall(runlog_path):
+    if free_fall_log(runlog_path):
         from fgnav.baselines.ekf.orbit_filter import run_orbit_ekf
 
         if spec.use_star_vectors:
-            _refuse_online_free_fall(spec, runlog_path)
+            _refuse_onlinefree_fall_log(spec, runlog_path)
         if live is not None:
             live.close()
         return run_orbit_ekf(runlog_path, config.options("ekf"), config.options("orbit"), config.options("spp"),
@@ -90,7 +90,7 @@ def _run_ekf(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bo
 
 def _run_ekf_robust(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool,
                     live) -> dict[str, Estimate]:
-    if _free_fall(runlog_path):
+    if free_fall_log(runlog_path):
         raise FgnavInputError(f"{runlog_path} has GNSS observations and no IMU: method {spec.name} is the IMU-coupled "
                               f"filter; use ekf or ekf-rts")
     from fgnav.baselines.ekf import run_ekf
@@ -100,11 +100,11 @@ def _run_ekf_robust(spec: MethodSpec, runlog_path: str, config: NavConfig, progr
 
 
 def _run_batch(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool, live) -> dict[str, Estimate]:
-    if _free_fall(runlog_path):
+    if free_fall_log(runlog_path):
         from fgnav.smoother.orbit_batch import run_orbit_batch
 
         if spec.use_star_vectors:
-            _refuse_online_free_fall(spec, runlog_path)
+            _refuse_onlinefree_fall_log(spec, runlog_path)
         return run_orbit_batch(runlog_path, config.options("orbit"), config.options("smoother"),
                                config.options("spp"), config.options("phase"), config.options("arcs"))
     from fgnav.smoother import run_batch
@@ -120,7 +120,7 @@ def _run_spp(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bo
 
 def _run_incremental(spec: MethodSpec, runlog_path: str, config: NavConfig, progress: bool,
                      live) -> dict[str, Estimate]:
-    if _free_fall(runlog_path):
+    if free_fall_log(runlog_path):
         from fgnav.smoother.orbit_incremental import run_orbit_fixedlag, run_orbit_isam2
 
         if live is not None:
@@ -143,7 +143,7 @@ def _run_isam2_and_fixedlag(spec: MethodSpec, runlog_path: str, config: NavConfi
                             live) -> dict[str, Estimate]:
     if live is not None:
         live.close()
-    if _free_fall(runlog_path):
+    if free_fall_log(runlog_path):
         out = _run_incremental(REGISTRY["isam2"], runlog_path, config, progress, None)
         out.update(_run_incremental(REGISTRY["fixedlag"], runlog_path, config, progress, None))
         return out
@@ -286,7 +286,7 @@ def run_estimates(name: str, runlog_path: str | os.PathLike, config: NavConfig |
     path = str(runlog_path)
     start = time.perf_counter()
     # one BLAS thread for the strapdown estimators, two for the free-fall orbit ones (fgnav.threads)
-    with contextlib.nullcontext() if _free_fall(path) else one_blas_thread():
+    with contextlib.nullcontext() if free_fall_log(path) else one_blas_thread():
         ests = spec.runner(spec, path, cfg, progress, live)
     if spec.use_star_vectors:
         (est,) = ests.values()

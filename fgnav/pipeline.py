@@ -295,10 +295,10 @@ class Comparison:
 
     def evaluate_subsystems(self) -> None:
         from fgnav.evaluate.subsystems import evaluate_subsystems
-        from fgnav.runlog import has_group
+        from fgnav.methods import free_fall_log
 
         path = self.runlogs[self.seeds[0]]
-        if has_group(path, "obs") and not has_group(path, "imu"):
+        if free_fall_log(path):
             return  # a GPS-only log: the receiver alone is the method spp; no subsystem to run
         t0 = time.perf_counter()
         self.subsystems = evaluate_subsystems(self.runlog_of(self.seeds[0]))
@@ -413,11 +413,11 @@ def default_methods(input_path: str | os.PathLike) -> tuple[str, ...]:
 def flies_free(input_path: str | os.PathLike) -> bool:
     """True for a GPS-only input: a run log with observation records and no IMU, or a scenario that makes one
     (the estimators fly it on orbit dynamics)."""
-    from fgnav.runlog import has_group
+    from fgnav.methods import free_fall_log
 
     path = Path(input_path)
     if input_kind(path) == "runlog":
-        return has_group(path, "obs") and not has_group(path, "imu")
+        return free_fall_log(path)
     from fgnav.config import load_scenario
 
     scenario = load_scenario(path)

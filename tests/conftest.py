@@ -32,3 +32,14 @@ def star_image_run(tmp_path_factory) -> Path:
     scenario = cut_scenario(tmp, "lu2011_star_image", STAR_IMAGE_DURATION_S, file_name="img.toml")
     path, _ = simulate_to_file(scenario, tmp / "run.h5")
     return Path(path)
+
+
+@pytest.fixture(scope="session")
+def outage_cut_300s(tmp_path_factory) -> Path:
+    """300 s of the paper's outage scenario with a 60 s outage (100-160 s), simulated once per session; the run-log
+    path (read-only: tests that change it work on a copy)."""
+    from fgnav.sim import simulate_to_file
+
+    tmp = tmp_path_factory.mktemp("outage_cut_300s")
+    path, _ = simulate_to_file(cut_scenario(tmp, "lu2011_outage", 300.0, [(100.0, 160.0)]), tmp / "run.h5")
+    return Path(path)

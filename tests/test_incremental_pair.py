@@ -6,20 +6,15 @@ import numpy as np
 import pytest
 
 from fgnav.runlog import read_runlog
-from fgnav.sim import simulate_to_file
 from fgnav.smoother.incremental import run_fixedlag, run_isam2
 from fgnav.smoother.incremental_pair import run_isam2_and_fixedlag, shares_pass
 from fgnav.smoother.options import FixedLagOptions, Isam2Options, SmootherOptions
-from tests.scenario_cuts import cut_scenario
 
 
 @pytest.fixture(scope="module")
-def run_log(tmp_path_factory) -> Path:
+def run_log(outage_cut_300s) -> Path:
     """300 s of the paper's outage scenario with a 60 s outage (the 70 s window spans it)."""
-    tmp = tmp_path_factory.mktemp("pair")
-    out = tmp / "run.h5"
-    simulate_to_file(cut_scenario(tmp, "lu2011_outage", 300.0, [(100.0, 160.0)]), out)
-    return out
+    return outage_cut_300s
 
 
 @pytest.fixture(scope="module")

@@ -1,17 +1,13 @@
 """Every marginal covariance from one square-root pass down a QR Bayes tree, against independent computations."""
 
-from pathlib import Path
-
 import gtsam
 import numpy as np
 import pytest
 
 from fgnav.runlog import read_runlog
-from fgnav.sim import simulate_to_file
 from fgnav.smoother.batch import keyframe_marginals, load_problem, solve_batch
 from fgnav.smoother.factors import V, X
 from fgnav.smoother.tree_covariance import bayes_tree_covariances, eliminate_qr
-from tests.scenario_cuts import cut_scenario
 
 
 def _random_graph(rng, n: int, scales: np.ndarray, loops: int) -> tuple[gtsam.GaussianFactorGraph, dict[int, int]]:
@@ -86,12 +82,9 @@ def test_missing_key_is_named():
 
 
 @pytest.fixture(scope="module")
-def solved(tmp_path_factory):
+def solved(outage_cut_300s):
     """The batch solution of 300 s of the paper's outage scenario with a 60 s outage."""
-    tmp: Path = tmp_path_factory.mktemp("treecov")
-    out = tmp / "run.h5"
-    simulate_to_file(cut_scenario(tmp, "lu2011_outage", 300.0, [(100.0, 160.0)]), out)
-    problem = load_problem(read_runlog(out))
+    problem = load_problem(read_runlog(outage_cut_300s))
     _, graph, values, _ = solve_batch(problem)
     return problem, graph, values
 

@@ -86,9 +86,9 @@ def execute_run(job: RunJob) -> dict:
     from fgnav.campaign.budget import with_nominal_knowledge
     from fgnav.evaluate.detections import detection_summary
     from fgnav.evaluate.metrics import evaluate_estimate
-    from fgnav.methods import plan_runs, run_estimates
+    from fgnav.methods import free_fall_log, plan_runs, run_estimates
     from fgnav.navconfig import as_nav_config
-    from fgnav.runlog import has_group, write_runlog
+    from fgnav.runlog import write_runlog
 
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="fgnav-run-") as tmp:
@@ -108,8 +108,7 @@ def execute_run(job: RunJob) -> dict:
         gaps: dict = {}
         config = as_nav_config(job.config)
         # runs that can share a pass do (fgnav.methods.SHARED_RUNS), on a strapdown log
-        free_fall = has_group(runlog_path, "obs") and not has_group(runlog_path, "imu")
-        for run, wanted in plan_runs(list(job.methods), None if free_fall else config).items():
+        for run, wanted in plan_runs(list(job.methods), None if free_fall_log(runlog_path) else config).items():
             ests = run_estimates(run, runlog_path, config)
             for method in wanted:
                 est = ests[method]

@@ -31,8 +31,8 @@ from fgnav.smoother.output import covariance_blocks, covariance_health, make_est
 from fgnav.smoother.state import State, read_keyframes, state_values
 from fgnav.smoother.tree_covariance import eliminate_qr, marginal_covariances
 
-__all__ = ["run_batch", "solve_batch", "qr_marginals", "keyframe_marginals", "tree_marginals", "load_problem",
-           "build_graph", "GraphCache"]
+__all__ = ["run_batch", "solve_batch", "qr_marginals", "keyframe_marginals", "load_problem", "build_graph",
+           "GraphCache"]
 
 GNSS_REBUILD_M = 20.0  # receiver motion that rebuilds a GNSS epoch's factors (see build_graph)
 GNC_OUTER_ITERATION = 1  # outer iteration that runs GNC with robust = "gnc" (see solve_batch)
@@ -277,14 +277,6 @@ def keyframe_marginals(tree: gtsam.GaussianBayesTree, values: gtsam.Values, ks) 
     cov = marginal_covariances(tree, values, [X(k) for k in ks] + [V(k) for k in ks])
     n = len(ks)
     return np.array(cov[:n]).reshape(n, 6, 6), np.array(cov[n:]).reshape(n, 3, 3)
-
-
-def tree_marginals(isam: gtsam.ISAM2, ks) -> tuple[np.ndarray, np.ndarray]:
-    """Pose (K,6,6) and velocity (K,3,3) marginal covariances of keyframes ``ks`` from an ISAM2's Bayes tree, one
-    query per variable (on a COLAMD-ordered chain each costs the depth of the tree, not the run)."""
-    cov_pose = np.array([isam.marginalCovariance(X(k)) for k in ks])
-    cov_vel = np.array([isam.marginalCovariance(V(k)) for k in ks])
-    return cov_pose, cov_vel
 
 
 def run_batch(log_or_path, options: SmootherOptions | None = None, *, progress: bool = False,
