@@ -1,10 +1,14 @@
 """Batch smoother: Levenberg-Marquardt over the whole run, with outer gravity/light-time refreshes.
 
-Outer iteration i: build every factor on the current estimate (gravity along the path for the IMU
-factors and the gravity tie factors, satellite transmit states for the receiver positions,
-pseudorange-rate line of sight; only what moved is rebuilt, see :func:`build_graph`), solve with LM
-(multifrontal Cholesky of the damped system, see :func:`lm_params`), take the solution as the new estimate;
-stop when the largest position change is below ``outer_tol_m`` or after ``outer_iterations``. Marginal
+The first estimate is the strapdown run held to single-epoch GNSS fixes (:mod:`fgnav.smoother.guess`). Outer
+iteration i: build every factor on the current estimate (gravity along the path for the IMU factors and the
+gravity tie factors, satellite transmit states for the receiver positions, pseudorange-rate line of sight;
+only what moved is rebuilt, see :func:`build_graph`), solve with LM (multifrontal Cholesky of the damped
+system, see :func:`lm_params`), take the solution as the new estimate; stop when the largest position change
+is below ``outer_tol_m``, when an iteration would rebuild nothing (:func:`_unchanged`: the graph just solved
+stands), or after ``outer_iterations``. On the 6000 s paper outage run the held guess is 17 m (median) from the
+truth at the GNSS keyframes where the free strapdown run is 1.4 km, and the solve takes two outer iterations
+(five LM iterations) instead of three (eight). Marginal
 covariances come from a QR elimination of the final linearisation (one ISAM2 update with QR factorisation),
 not from ``gtsam.Marginals``: the undamped Hessian of a tactical-grade IMU chain spans ~1e19 in these units and its
 Cholesky factorisation breaks down at the first bias variable.
@@ -24,6 +28,7 @@ from fgnav.smoother.deep_stack import call_with_deep_stack
 from fgnav.smoother.factors import V, X
 from fgnav.smoother.gnc import OUTLIER_WEIGHT, gnc_solve, without_factors
 from fgnav.smoother.graph import Problem
+from fgnav.smoother.guess import gnss_held_guess
 from fgnav.smoother.memory import check_batch_memory
 from fgnav.smoother.monitor import measurement_monitor
 from fgnav.smoother.options import SmootherOptions
@@ -220,8 +225,9 @@ def solve_batch(
     than on the INS guess (a cold start's 10 km), and the fixed-weight pass after it rebuilds them on the
     robust solution."""
     opt = problem.options
-    info = {"outer_steps": [], "time_build_s": 0.0, "time_solve_s": 0.0}
-    state = problem.initial_state() if state is None else state
+    info = {"outer_steps": [], "time_build_s": 0.0, "time_solve_s": 0.0, "guess_fixes": 0}
+    if state is None:
+        state, info["guess_fixes"] = gnss_held_guess(problem)
     graph = values = cache = None
     gnc_at = gnc_outer_iteration(opt.outer_iterations) if opt.robust == "gnc" else -1
     weights = None
@@ -229,8 +235,13 @@ def solve_batch(
         t0 = time.perf_counter()
         if values is None:
             values = state_values(state)
+        solved = graph
         graph, cache = build_graph(problem, state, values=values, cache=cache)
         t1 = time.perf_counter()
+        info["time_build_s"] += t1 - t0
+        if it >= (gnc_at + 2 if gnc_at >= 0 else 1) and _unchanged(cache, info["outer_steps"][-1]):
+            graph = solved  # the same factors as the graph just solved: its solution stands
+            break
         lm = lm_params(opt.lm_max_iterations)
         if it == gnc_at:
             idx = np.concatenate([c[0] for c in cache.candidates.values()])
@@ -249,7 +260,6 @@ def solve_batch(
         read_keyframes(result, new, range(len(problem.t_key)))
         step = float(np.max(np.linalg.norm(new.path.r - state.path.r, axis=1)))
         state, values = new, result
-        info["time_build_s"] += t1 - t0
         info["time_solve_s"] += t2 - t1
         info["outer_steps"].append(step)
         if progress:
@@ -259,6 +269,15 @@ def solve_batch(
         if step < opt.outer_tol_m and it >= gnc_at and not (it == gnc_at and info.get("gnc_rates_excluded")):
             break
     return state, graph, values, info
+
+
+def _unchanged(cache: GraphCache, last_step_m: float) -> bool:
+    """True when an outer iteration rebuilt no IMU or GNSS factor after a step below ``GNSS_REBUILD_M``: its
+    graph then differs from the one just solved only in the gravity tie factors, relinearised at points moved
+    by dr < 20 m, i.e. by the second-order term |grad Gamma| dr^2 / 2 < 2.2e-10 m/s^2 (|grad Gamma| = 1.1e-12
+    /(m s^2) at 7000 km, ``fgnav.smoother.options.IMU_REBUILD_GRAVITY_VARIABLES_M``), and solving it again would
+    return the same solution."""
+    return cache.rebuilt_imu == 0 and cache.rebuilt_gnss_epochs == 0 and last_step_m < GNSS_REBUILD_M
 
 
 def qr_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ks) -> tuple[np.ndarray, np.ndarray]:
@@ -308,6 +327,7 @@ def run_batch(log_or_path, options: SmootherOptions | None = None, *, progress: 
             "keyframe_interval_s": problem.options.keyframe_interval_s,
             "outer_iterations": len(info["outer_steps"]),
             "outer_max_position_change_m": np.asarray(info["outer_steps"]),
+            "guess_fixes": int(info["guess_fixes"]),
             "time_load_s": t_load - t_start,
             "time_build_s": info["time_build_s"],
             "time_solve_s": info["time_solve_s"],
