@@ -101,3 +101,17 @@ def test_batch_from_held_guess_ends_at_a_solution_of_its_graph(run):
                    range(len(problem.t_key)))
     move = np.max(np.linalg.norm(again.path.r - state.path.r, axis=1))
     assert move < 1e-3, f"a re-solve of the returned graph moves a keyframe by {move:.4f} m"
+
+
+def test_group_medians_equal_numpy_per_group():
+    """The one-sort medians equal numpy's per group, for groups of odd and even sizes (1..12 rows) given in any
+    order."""
+    from fgnav.smoother.graph import group_medians
+
+    rng = np.random.default_rng(3)
+    sizes = rng.integers(1, 13, 400)
+    group = rng.permutation(np.repeat(np.arange(400) * 7, sizes))
+    x = rng.normal(size=len(group)) * 1e4
+    uniq, med = group_medians(group, x)
+    np.testing.assert_array_equal(uniq, np.arange(400) * 7)
+    np.testing.assert_allclose(med, [np.median(x[group == g]) for g in uniq], rtol=0, atol=1e-9)

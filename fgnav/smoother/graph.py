@@ -102,6 +102,15 @@ class GnssModel:
         return np.asarray(rho), np.asarray(rate)
 
 
+def group_medians(group: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct values of ``group`` (ascending) and the median of ``x`` over each, in one sort: within a
+    group of n sorted values the median is the mean of those at n // 2 and (n - 1) // 2."""
+    order = np.lexsort((x, group))
+    g, xs = group[order], x[order]
+    uniq, start, count = np.unique(g, return_index=True, return_counts=True)
+    return uniq, 0.5 * (xs[start + count // 2] + xs[start + (count - 1) // 2])
+
+
 def _used_rows(used: np.ndarray, select: np.ndarray | None, rows: np.ndarray | None) -> np.ndarray:
     """Ascending indices of the used rows among all (``select`` None and ``rows`` None), the mask ``select``, or
     the indices ``rows``."""
@@ -277,9 +286,7 @@ class Problem:
             keys = self.gnss.k[used]
             rho_pred, _ = self.gnss_model.predict(path.r[keys], path.v[keys], np.zeros(len(used)),
                                                   np.zeros(len(used)), self.sat_states(state))
-            resid = self.gnss.pseudorange[used] - rho_pred
-            uniq = np.unique(keys)
-            med = np.array([np.median(resid[keys == k]) for k in uniq])
+            uniq, med = group_medians(keys, self.gnss.pseudorange[used] - rho_pred)
             state.clock_bias_s = np.interp(np.arange(n_key), uniq, med) / C_LIGHT
         return state
 
