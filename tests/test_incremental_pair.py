@@ -36,9 +36,9 @@ def test_shared_pass_gives_the_estimates_of_the_runs_apart(both, method, tol_m, 
     """The fixed-lag read-outs and iSAM2's online estimates to round-off (exact marginalisation of one linear
     problem, whatever the window), sigmas to 1e-6 of themselves. iSAM2's final estimate to the convergence of its
     final Gauss-Newton steps: they start from the estimates leaving a 70 s window instead of a 10 s one, here
-    2.1 m and 3.7 m from the solution, and both stop after that one step (below FINISH_RELINEARISE_M), which leaves
-    c d^2 (1.5e-5 m and 5e-5 m: a second step of the run alone moves 5e-5 m); position 7e-5 m apart, sigmas 1e-5
-    of themselves (the marginals are linearised before the step)."""
+    2.1 m and 3.7 m from the solution, so the shared pass stops after one step (below FINISH_RELINEARISE_M) and
+    the run alone takes a second (5e-5 m); position 2e-5 m apart, sigmas 1e-5 of themselves (the marginals are
+    linearised before the last step)."""
     shared, apart = both
     a, b = shared[method], apart[method]
     assert a.attrs["shared_pass"] == "isam2+fixedlag" and "shared_pass" not in b.attrs

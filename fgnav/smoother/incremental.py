@@ -76,10 +76,9 @@ REFRESH_WINDOW = 1000  # keyframes back from the newest that a running refresh c
 REFRESH_MIN_GAP = 60  # keyframes between a correction-triggered refresh and the previous one
 FINAL_REBUILD_NO_GRAVITY_VARIABLES_M = 1.0  # final-pass rebuild distance without gravity variables
 # a final restart that moved a keyframe this far is followed by another: Gauss-Newton converges quadratically
-# here, the next move being about c d^2 after a move d with c <= 3.6e-6 /m (cold start: 2011 m, 9.8 m, 2e-5 m; the
-# 6000 s paper outage run: 95.8 m, 5.8 mm; the shared pass on the continuous run: 3.78 m, 2.9e-5 m; a 300 s cut:
-# 3.73 m, 5e-5 m), so a move below 10 m leaves at most 0.4 mm
-FINISH_RELINEARISE_M = 10.0
+# here (cold start: 2011 m, 9.8 m, 2e-5 m; the paper runs' one final restart moves 0.34 m and 0.87 m, and a
+# second one after it would move 6e-5 m)
+FINISH_RELINEARISE_M = 3.0
 FINISH_MAX_RESTARTS = 4  # final restarts at most
 # the final pass rebuilds the GNSS factors of a keyframe built this far from the final estimate: a cold start's
 # first keyframes, built on the INS guess (km off; line-of-sight error 5e-5 rad per km, 0.4 m/s of rate). The
