@@ -11,7 +11,8 @@ Flow (the estimators run in worker processes and write estimate files; the evalu
    the options of one navigation configuration (:mod:`fgnav.navconfig`).
 3. Metrics of every estimate as soon as its file exists, and the subsystem evaluations of the first run
    once every simulation is collected, in the main process while the workers are busy; aggregation over seeds;
-   ``metrics.json``, ``report.html`` and ``recording.rrd`` (:mod:`fgnav.evaluate.compare`).
+   ``metrics.json``, ``report.html`` and ``recording.rrd`` (:mod:`fgnav.evaluate.compare`), the report and the
+   recording drawn side by side by the workers when there is a pool (:meth:`Comparison.output_tasks`).
 
 Output layout: one seed -> ``OUT/runlog.h5`` (scenario input), ``OUT/est_<method>.h5``; several seeds ->
 ``OUT/seed_<s>/runlog.h5`` and ``OUT/seed_<s>/est_<method>.h5``; always ``OUT/metrics.json``,
@@ -116,6 +117,11 @@ class StageLog:
 
 #: Priority key of a simulation: before every estimator run (the runs wait for its run log).
 _SIMULATION_FIRST = (0,)
+
+
+#: Priority key of a comparison's report and recording tasks: among the estimator runs, where one of cost 2
+#: (``ekf-rts``, 7-8 s on a paper run) would be; the report takes 6-7 s there and the recording 2 s.
+WRITE_PRIORITY = (1, -2)
 
 
 def run_priority(run: str) -> tuple:
@@ -267,7 +273,8 @@ class Comparison:
         self.subsystems = None
         self.timing: dict = {"simulate_s": {}, "estimators_s": {}, "metrics_s": 0.0}
         self.unfinished = len(seeds) * len(self.runs)  # estimator runs not yet finished (done or failed)
-        self.doc: dict | None = None  # the metrics document, once the outputs are written
+        self.doc: dict | None = None  # the metrics document, once the outputs are begun
+        self.outputs_pending, self.outputs_timing = 0, {}  # output tasks not yet done, and their times
 
     def runlog_of(self, seed):
         from fgnav.runlog import read_runlog
@@ -363,23 +370,58 @@ class Comparison:
             doc["evaluation_window_s"] = list(self.reference_of(first)[1])
         return doc
 
-    def write_outputs(self, write_rrd: bool, t_start: float) -> dict:
-        """Write ``metrics.json``, ``report.html`` and (``write_rrd``) ``recording.rrd`` once every run is done,
-        then let go of the run logs and results held for them; returns the metrics document (also kept as
-        ``doc``), whose ``wall_time_s`` counts from ``t_start`` (the start of the job)."""
-        from fgnav.evaluate.compare import write_comparison
-        from fgnav.evaluate.metrics import write_json_atomic
-
+    def _begin_outputs(self, write_rrd: bool) -> tuple[dict, tuple | None]:
+        """The metrics document of every finished run and the recording's inputs (None: no recording)."""
         self.say(f"metrics of {sum(len(v) for v in self.per_method_seed.values())} estimates "
                  f"({self.timing['metrics_s']:.1f} s)")
-        doc = self.document()
+        self.doc = self.document()
         first = self.seeds[0]
         recording = None
         if write_rrd:
             recording = (self.runlogs[first], [self.est_paths[first][m] for m in self.methods
                                                if m in self.est_paths[first]])
-        self.timing.update(write_comparison(self.out, doc, self.runlog_of(first), self.first_results,
-                                            self.subsystems, recording, self.say))
+        return self.doc, recording
+
+    def write_outputs(self, write_rrd: bool, t_start: float) -> dict:
+        """Write ``metrics.json``, ``report.html`` and (``write_rrd``) ``recording.rrd`` once every run is done,
+        here, then let go of the run logs and results held for them; returns the metrics document (also kept as
+        ``doc``), whose ``wall_time_s`` counts from ``t_start`` (the start of the job)."""
+        from fgnav.evaluate.compare import write_comparison
+
+        doc, recording = self._begin_outputs(write_rrd)
+        timing = write_comparison(self.out, doc, self.runlog_of(self.seeds[0]), self.first_results,
+                                  self.subsystems, recording, self.say)
+        return self._end_outputs(timing, t_start)
+
+    def output_tasks(self, write_rrd: bool) -> list[tuple]:
+        """(function, arguments) of the worker tasks that draw the report (:func:`write_report_task`) and the
+        recording (:func:`fgnav.evaluate.compare.write_comparison_recording`) side by side; the metrics document
+        is made here, and :meth:`output_written` takes each task's result."""
+        from fgnav.evaluate.compare import write_comparison_recording
+
+        doc, recording = self._begin_outputs(write_rrd)
+        tasks = [(write_report_task, (str(self.out), doc, str(self.runlogs[self.seeds[0]]), self.first_results,
+                                      self.subsystems))]
+        if recording is not None:
+            tasks.append((write_comparison_recording, (str(self.out), recording)))
+        self.outputs_pending, self.outputs_timing = len(tasks), {}
+        return tasks
+
+    def output_written(self, timing: dict, t_start: float) -> dict | None:
+        """One :meth:`output_tasks` task's result (its stage line); after the last, ``metrics.json`` as
+        :meth:`write_outputs` (returns the document; None before the last)."""
+        for key, name in (("report_s", "report.html"), ("recording_s", "recording.rrd")):
+            if key in timing:
+                self.say(f"{name.split('.')[0]} {self.out / name} ({timing[key]:.1f} s)")
+        self.outputs_timing.update(timing)
+        self.outputs_pending -= 1
+        return self._end_outputs(self.outputs_timing, t_start) if self.outputs_pending == 0 else None
+
+    def _end_outputs(self, timing: dict, t_start: float) -> dict:
+        from fgnav.evaluate.metrics import write_json_atomic
+
+        doc = self.doc
+        self.timing.update(timing)
         doc["wall_time_s"] = time.perf_counter() - t_start
         write_json_atomic(self.out / "metrics.json", doc)
         self.say(f"metrics {self.out / 'metrics.json'}; total {doc['wall_time_s']:.1f} s")
@@ -387,8 +429,17 @@ class Comparison:
         self.references.clear()
         self.first_results = []
         self.subsystems = None
-        self.doc = doc
         return doc
+
+
+def write_report_task(out_dir: str, doc: dict, runlog_path: str, results: list, subsystems) -> dict:
+    """A comparison's report in a worker process (:func:`fgnav.evaluate.compare.write_comparison` without the
+    recording, on the run log read again from ``runlog_path``); returns its time {"report_s"}. The main process
+    meanwhile collects the other runs, and the recording is drawn beside it."""
+    from fgnav.evaluate.compare import write_comparison
+    from fgnav.runlog import read_runlog
+
+    return write_comparison(out_dir, doc, read_runlog(runlog_path), results, subsystems, None)
 
 
 def _checked_methods(methods) -> list[str]:
@@ -475,7 +526,7 @@ def _compare_all(inputs: list[tuple[Path, Path, str | None]], methods, seeds, jo
     say(f"{len(comps)} input(s), {sum(c.unfinished for c in comps)} estimator run(s) on {workers} worker(s)")
     tasks = _Tasks(workers)
     try:
-        _run_tasks(comps, tasks, runner or estimate_to_files, lambda comp: comp.write_outputs(write_rrd, t_start))
+        _run_tasks(comps, tasks, runner or estimate_to_files, write_rrd, t_start)
     finally:
         tasks.close()
     return comps
@@ -540,11 +591,12 @@ def run_compares(inputs: list[str | os.PathLike], methods: list[str] | tuple[str
     return {n: c.doc for n, c in zip(names, comps, strict=True)}
 
 
-def _run_tasks(comps: list[Comparison], tasks: _Tasks, runner: EstimateRunner,
-               write_up: Callable[[Comparison], None]) -> None:
+def _run_tasks(comps: list[Comparison], tasks: _Tasks, runner: EstimateRunner, write_rrd: bool,
+               t_start: float) -> None:
     """Simulate (or take the run logs), start the estimator runs of each run log as it exists, evaluate each
     estimate as it is written and the subsystems of each input's first run log while the workers are busy,
-    and ``write_up`` each comparison as soon as its last run is done.
+    and write each comparison's outputs as soon as its last run is done (its report and recording as worker
+    tasks, :data:`WRITE_PRIORITY`, when there is a pool; here otherwise).
 
     The subsystem evaluations wait until every simulation is collected: meanwhile the main process answers
     each finished simulation at once, queueing its runs and handing its worker on."""
@@ -575,7 +627,16 @@ def _run_tasks(comps: list[Comparison], tasks: _Tasks, runner: EstimateRunner,
         if what == "est":
             comp.estimated(seed, run, fut)
             if comp.unfinished == 0:
-                write_up(comp)
+                if tasks.pool is None:
+                    comp.write_outputs(write_rrd, t_start)
+                else:
+                    for fn, args in comp.output_tasks(write_rrd):
+                        tasks.submit(fn, args, (i, "write", None, None), WRITE_PRIORITY)
+            continue
+        if what == "write":
+            if fut.exception() is not None:
+                raise fut.exception()
+            comp.output_written(fut.result(), t_start)
             continue
         if fut.exception() is not None:
             raise fut.exception()

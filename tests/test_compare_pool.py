@@ -70,7 +70,8 @@ def sleep_task(name: str, seconds: float) -> str:
 
 @pytest.fixture
 def quick_report(monkeypatch) -> None:
-    """Report and recording files without their figures (seconds each otherwise)."""
+    """Report and recording files without their figures (seconds each otherwise), for the runs inline
+    (``jobs=1``): with a pool, the workers draw the real ones."""
     import fgnav.evaluate.compare
 
     def write(out_dir, doc, log, results, subsystems, recording_inputs, say=None):
@@ -176,6 +177,9 @@ def test_shared_pool_outputs_are_those_of_each_input_alone(runlogs, tmp_path, st
         assert _without_timing(disk) == json.loads(json.dumps(_without_timing(docs[name])))
         assert _without_timing(disk) == json.loads(json.dumps(_without_timing(alone)))
         assert combined["modes"][name] == disk
+        # with a pool the report and the recording are drawn by the workers (their times reach metrics.json)
+        assert disk["timing_s"]["report_s"] > 0 and disk["timing_s"]["recording_s"] > 0
+        assert "<img" in (folder / "report.html").read_text()  # the real report: the stand-in has no figures
         assert f"{name}/report.html" in page
         np.testing.assert_allclose(disk["methods"]["isam2"]["all"]["pos_rms_m"][0], ERRORS_M["isam2"] * SCALE[name],
                                    rtol=1e-9)

@@ -117,14 +117,23 @@ def write_comparison(out_dir: str | os.PathLike, doc: dict, log: RunLog, results
     if say:
         say(f"report {out / 'report.html'} ({timing['report_s']:.1f} s)")
     if recording_inputs is not None:
-        from fgnav.evaluate.view import write_recording
-
-        t1 = time.perf_counter()
-        write_recording(recording_inputs[0], recording_inputs[1], out / "recording.rrd")
-        timing["recording_s"] = time.perf_counter() - t1
+        timing.update(write_comparison_recording(out, recording_inputs))
         if say:
             say(f"recording {out / 'recording.rrd'} ({timing['recording_s']:.1f} s)")
     return timing
+
+
+def write_comparison_recording(out_dir: str | os.PathLike, recording_inputs: tuple[str | os.PathLike, list]
+                               ) -> dict[str, float]:
+    """Write ``recording.rrd`` of ``recording_inputs`` = (run log, estimate files) into ``out_dir``; returns its
+    time {"recording_s"}."""
+    import time
+
+    from fgnav.evaluate.view import write_recording
+
+    t0 = time.perf_counter()
+    write_recording(recording_inputs[0], recording_inputs[1], Path(out_dir) / "recording.rrd")
+    return {"recording_s": time.perf_counter() - t0}
 
 
 def evaluate_files_to_json(runlog_path: str | os.PathLike, estimate_paths: list[str | os.PathLike],
