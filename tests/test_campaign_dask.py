@@ -74,7 +74,7 @@ def test_scheduler_and_two_workers_on_loopback_survive_a_killed_worker(scenario,
         killed = []
 
         def kill_one(name: str) -> None:
-            if len(finished_runs(tmp_path / "out")) == 5 and not killed:
+            if len(finished_runs(tmp_path / "out")) >= 5 and not killed:  # two may land between calls
                 _stop(procs[1])
                 killed.append(name)
 
