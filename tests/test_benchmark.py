@@ -95,8 +95,9 @@ def _imu_only_log(path, duration_s: float):
 
 def test_batch_memory_model_covers_the_measured_peaks():
     """The model against the batch smoother's measured peak resident memory in the committed benchmark outputs
-    (``tools/bench.py --durations`` -> docs/scaling.json, the day -> docs/day.json): never below a measured peak,
-    and within a factor 1.5 of it (a model far above would refuse runs that fit)."""
+    (``tools/bench.py --durations`` -> docs/scaling.json and docs/scaling_batch.json, the day -> docs/day.json and
+    docs/day_batch.json): never below a measured peak, and within a factor 1.5 of it (a model far above would refuse
+    runs that fit)."""
     import json
     from pathlib import Path
 
@@ -104,13 +105,15 @@ def test_batch_memory_model_covers_the_measured_peaks():
 
     docs = Path(__file__).resolve().parents[1] / "docs"
     points = []
-    scaling = json.loads((docs / "scaling.json").read_text())
-    for duration, run in scaling["runs"].items():
-        if "batch" in run and "peak_rss_mb" in run["batch"]:
-            points.append((float(duration), run["batch"]["peak_rss_mb"] * 2**20))
-    day = json.loads((docs / "day.json").read_text())
-    points.append((86400.0, day["parts"]["batch"]["peak_rss_mb"] * 2**20))
-    assert len(points) >= 4
+    for name in ("scaling.json", "scaling_batch.json"):
+        scaling = json.loads((docs / name).read_text())
+        for duration, run in scaling["runs"].items():
+            if "batch" in run and "peak_rss_mb" in run["batch"]:
+                points.append((float(duration), run["batch"]["peak_rss_mb"] * 2**20))
+    for name in ("day.json", "day_batch.json"):
+        day = json.loads((docs / name).read_text())
+        points.append((86400.0, day["parts"]["batch"]["peak_rss_mb"] * 2**20))
+    assert len(points) >= 8
     for duration, peak in points:
         model = batch_memory_bytes(int(duration) + 1, int(100 * duration) + 1)
         assert peak <= model <= 1.5 * peak, (duration, peak / 1e9, model / 1e9)

@@ -25,7 +25,7 @@ Where each bound comes from:
   This fails if an estimator's errors double at unchanged sigma (NEES x4), and the uncertainty band fails
   if its covariance is 2x wrong: test_bounds_fail_on_halved_accuracy_and_2x_covariance checks both on this
   very run.
-- Outage (README: the smoothers keep 0.04-0.29 of the filter's maximum per seed across the 800 s outage):
+- Outage (README: the smoothers keep 0.04-0.31 of the filter's maximum per seed across the 800 s outage):
   the smoothers' maximum position error inside 900-1300 s is at most 0.3 of the EKF's and at most 5.8 m (the
   README's worst seed over the longer outage); the filter dead-reckons (accelerometer bias 20 ug: 0.5 b t^2 =
   16 m per axis at 1 sigma after 400 s), so its maximum exceeds 5 m; a 60 s fixed lag cannot bridge the
