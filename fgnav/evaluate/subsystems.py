@@ -33,6 +33,7 @@ from fgnav.attitude import (
 )
 from fgnav.errors import FgnavInputError
 from fgnav.evaluate.metrics import error_stats, match_times
+from fgnav.gnss.epoch_lsq import epoch_least_squares
 from fgnav.runlog import RunLog
 
 GPS_MIN_SATELLITES = 4
@@ -156,15 +157,13 @@ def gps_point_solution(log: RunLog, max_iter: int = 10, tol_m: float = 1e-3) -> 
         los = np.where(rows[:, None], los, 0.0)
         resid = np.where(rows, g.pseudorange - rho, 0.0)
         h = np.concatenate([-los, rows[:, None].astype(float)], axis=1)
-        step = _solve_epochs(h, resid, starts, solvable)
+        step = epoch_least_squares(h, resid, starts, solvable)[0]
         x[solvable] += step[solvable]
         if np.nanmax(np.linalg.norm(step[solvable, :3], axis=1), initial=0.0) < tol_m:
             break
     h = np.concatenate([-los, rows[:, None].astype(float)], axis=1)
-    hth = _epoch_sum(h[:, :, None] * h[:, None, :], starts)
-    good = solvable & (np.abs(np.linalg.det(hth)) > 1e-12)
-    dop = np.full((n_e, 4, 4), np.nan)
-    dop[good] = np.linalg.inv(hth[good])
+    _, dop = epoch_least_squares(h, np.zeros(len(h)), starts, solvable)
+    good = np.isfinite(dop[:, 0, 0])
     gdop = np.sqrt(np.trace(dop, axis1=1, axis2=2))
     pdop = np.sqrt(np.trace(dop[:, :3, :3], axis1=1, axis2=2))
     n_used = np.add.reduceat(rows.astype(np.int64), starts)
@@ -178,7 +177,8 @@ def gps_point_solution(log: RunLog, max_iter: int = 10, tol_m: float = 1e-3) -> 
                                            sats)
         los = np.where(rows[:, None], los, 0.0)
         h = np.concatenate([-los, rows[:, None].astype(float)], axis=1)
-        y[solvable] += _solve_epochs(h, np.where(rows, g.pseudorange_rate - rate, 0.0), starts, solvable)[solvable]
+        y[solvable] += epoch_least_squares(h, np.where(rows, g.pseudorange_rate - rate, 0.0), starts,
+                                           solvable)[0][solvable]
 
     x[~good] = np.nan
     y[~good] = np.nan
@@ -201,17 +201,6 @@ def _truth_rate_at(log: RunLog, t: np.ndarray) -> np.ndarray:
     tr = log.truth
     k = np.clip(np.searchsorted(tr.t, t), 0, tr.t.size - 1)
     return tr.w_ib_b[k]
-
-
-def _solve_epochs(h: np.ndarray, resid: np.ndarray, starts: np.ndarray, solvable: np.ndarray) -> np.ndarray:
-    """Per-epoch least-squares step ``(H^T H)^-1 H^T r`` for stacked rows (epochs contiguous from ``starts``)."""
-    hth = _epoch_sum(h[:, :, None] * h[:, None, :], starts)
-    htr = _epoch_sum(h * resid[:, None], starts)
-    step = np.zeros_like(htr)
-    ok = solvable & (np.abs(np.linalg.det(hth)) > 1e-12)
-    step[ok] = np.linalg.solve(hth[ok], htr[ok][..., None])[..., 0]
-    step[~ok] = np.nan
-    return step
 
 
 # ----------------------------------------------------------------------------------------------- CNS alone

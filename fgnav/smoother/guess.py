@@ -28,6 +28,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from fgnav.attitude import rotmat_to_quat
+from fgnav.gnss.epoch_lsq import epoch_least_squares
 from fgnav.smoother.factors import C_LIGHT
 from fgnav.smoother.state import State
 
@@ -55,19 +56,6 @@ class EpochFixes:
     cov_velocity_drift: np.ndarray
     pdop: np.ndarray
     ok: np.ndarray
-
-
-def _epoch_least_squares(h: np.ndarray, y: np.ndarray, starts: np.ndarray, solvable: np.ndarray):
-    """Per-epoch least-squares step (H^T H)^-1 H^T y of rows stacked by epoch (epochs begin at ``starts``) and
-    the inverse normal matrix of each epoch (NaN where not ``solvable``)."""
-    hth = np.add.reduceat(h[:, :, None] * h[:, None, :], starts, axis=0)
-    hty = np.add.reduceat(h * y[:, None], starts, axis=0)
-    inv = np.full_like(hth, np.nan)
-    step = np.full_like(hty, np.nan)
-    ok = solvable & (np.abs(np.linalg.det(hth)) > 1e-12)
-    inv[ok] = np.linalg.inv(hth[ok])
-    step[ok] = np.einsum("nij,nj->ni", inv[ok], hty[ok])
-    return step, inv
 
 
 def epoch_fixes(problem, state: State) -> EpochFixes | None:
@@ -99,7 +87,7 @@ def epoch_fixes(problem, state: State) -> EpochFixes | None:
         rho, _ = problem.gnss_model.predict(x[epoch, :3], np.zeros((len(rows), 3)), x[epoch, 3], zeros, sats)
         los = sats.sat_pos_eci - x[epoch, :3]
         los /= np.linalg.norm(los, axis=1, keepdims=True)
-        step, inv_rho = _epoch_least_squares(np.concatenate([-los, np.ones((len(rows), 1))], axis=1),
+        step, inv_rho = epoch_least_squares(np.concatenate([-los, np.ones((len(rows), 1))], axis=1),
                                              rho_meas - rho, starts, solvable)
         x = np.where(np.isfinite(step), x + step, x)
     rho, _ = problem.gnss_model.predict(x[epoch, :3], np.zeros((len(rows), 3)), x[epoch, 3], zeros, sats)
@@ -110,7 +98,7 @@ def epoch_fixes(problem, state: State) -> EpochFixes | None:
     w = has_rate.astype(float)
     _, rate0 = problem.gnss_model.predict(x[epoch, :3], np.zeros((len(rows), 3)), x[epoch, 3], zeros, sats)
     h_rate = np.concatenate([-los, np.ones((len(rows), 1))], axis=1) * w[:, None]
-    step, inv_rate = _epoch_least_squares(h_rate, np.where(has_rate, rate_meas - rate0, 0.0), starts, rate_ok)
+    step, inv_rate = epoch_least_squares(h_rate, np.where(has_rate, rate_meas - rate0, 0.0), starts, rate_ok)
     y = np.where(np.isfinite(step), step, np.nan)
     _, rate = problem.gnss_model.predict(x[epoch, :3], np.nan_to_num(y[epoch, :3]), x[epoch, 3],
                                          np.nan_to_num(y[epoch, 3]), sats)
