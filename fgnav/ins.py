@@ -296,7 +296,8 @@ def propagate_short(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: fl
     return BlockEnd(end, r0 + v0 * (m * dt) + dr_mid, q[m])
 
 
-#: Samples per block of the smoothers' initial-guess strapdown (10 s at 100 Hz). With two Picard passes a 10 s
+#: Samples per block of the long free strapdown runs: the smoothers' initial guess and the free-inertial
+#: subsystem (10 s at 100 Hz). With two Picard passes a 10 s
 #: block is converged on gravity to rounding at the block's scale; over the 6000 s paper run the guess moves by
 #: 9e-5 m against 2 s blocks, while it drifts 5 km from the truth (what the outer iterations correct), and the
 #: guess takes 0.86 s instead of 1.41 s.

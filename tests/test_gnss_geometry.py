@@ -8,7 +8,13 @@ from scipy.optimize import brentq
 
 from fgnav.frames import EarthOrientation
 from fgnav.gnss.constellation import builtin_constellation
-from fgnav.gnss.geometry import SPEED_OF_LIGHT, predict_pseudorange, transmit_states_eci
+from fgnav.gnss.geometry import (
+    SPEED_OF_LIGHT,
+    light_time_from_starts,
+    predict_pseudorange,
+    satellite_starts,
+    transmit_states_eci,
+)
 
 EPOCH = 1325037600
 C = SPEED_OF_LIGHT
@@ -66,6 +72,21 @@ def test_light_time_matches_exact_root(setup, method):
           f"over {pick.size} rows")
     assert worst_range < 1e-3, f"range vs exact light-time root {worst_range:.2e} m, bound 1 mm"
     assert worst_tau < 1e-11
+
+
+def test_light_time_from_starts_of_all_rows_serves_any_receiver(setup):
+    """The satellites at t_rx - 75 ms evaluated once for every row, then a block of rows seen from receivers
+    moved by 2 km: the exact light-time roots of the moved receivers, as the estimators use them."""
+    earth, source, t, prn, r = setup
+    starts = satellite_starts(source, earth, EPOCH, t, prn)
+    block = slice(t.size // 3, t.size // 3 + 25)
+    moved = r[block] + np.array([1500.0, -1200.0, 600.0])
+    sats = light_time_from_starts(starts.subset(block), moved)
+    for k, row in enumerate(range(block.start, block.stop)):
+        tau, r_sat = _exact_light_time(source, earth, t[row], prn[row], moved[k])
+        assert abs(sats.tau_s[k] - tau) < 1e-11
+        assert np.linalg.norm(sats.sat_pos_eci[k] - r_sat) < 1e-3
+    assert np.array_equal(sats.t_tx, t[block] - sats.tau_s)
 
 
 def test_ecef_range_with_sagnac_equals_the_inertial_range(setup):

@@ -58,6 +58,7 @@ class GnssMeasurements:
 
     def __init__(self, log, earth, sigma_rho: float, sigma_rate: float, lever_arm_b: np.ndarray):
         from fgnav.gnss.ephemeris import BroadcastEphemeris
+        from fgnav.gnss.geometry import satellite_starts
 
         g = log.gnss
         if log.ephemeris is None:
@@ -75,10 +76,14 @@ class GnssMeasurements:
         t_unique, start = np.unique(g.t, return_index=True)
         self.t_unique = t_unique
         self.bounds = np.append(start, len(g.t))
+        self.starts = satellite_starts(self.source, earth, self.epoch, g.t, g.prn)
         self._block = (-1, -1, 0, None)
 
     def transmit_states(self, gi: int, r_ant: np.ndarray, v_ant: np.ndarray, g_now: np.ndarray, block_s: float):
         """Satellite states at transmit time (shared light-time model) for the rows of receive epoch ``gi``.
+
+        The satellites at t_rx - 75 ms (ephemeris and Earth orientation) are evaluated once for the whole log
+        (:func:`fgnav.gnss.geometry.satellite_starts`); only the light time depends on the receiver.
 
         The light-time solution is computed for all epochs within ``block_s`` seconds at once, with the
         antenna position extrapolated from the current one (r + v dt + g dt^2 / 2, about 1.5 m off after
@@ -86,7 +91,7 @@ class GnssMeasurements:
         the satellite by |v_sat| |d| / c = 1.3e-5 |d|: 0.1 mm for 10 m, far below the 15 m noise; the range
         itself is then computed from the actual antenna position by ``predict_pseudorange``.
         """
-        from fgnav.gnss.geometry import transmit_states_eci
+        from fgnav.gnss.geometry import light_time_from_starts
 
         first, last, a0, sats = self._block
         if not first <= gi < last:
@@ -94,7 +99,7 @@ class GnssMeasurements:
             a0, b0 = self.bounds[gi], self.bounds[last]
             ahead = (self.t[a0:b0] - self.t_unique[gi])[:, None]
             r_pred = r_ant + v_ant * ahead + 0.5 * g_now * ahead * ahead
-            sats = transmit_states_eci(self.source, self.earth, self.epoch, self.t[a0:b0], self.prn[a0:b0], r_pred)
+            sats = light_time_from_starts(self.starts.subset(slice(a0, b0)), r_pred)
             self._block = (gi, last, a0, sats)
         rows = slice(self.bounds[gi] - a0, self.bounds[gi + 1] - a0)
         return sats.subset(rows)

@@ -43,6 +43,22 @@ def step(n: int) -> int:
     return max(1, int(math.ceil(n / MAX_POINTS)))
 
 
+def set_margins(fig: Figure, left: float = 0.9, right: float = 0.2, bottom: float = 0.55, top: float = 0.4,
+                hgap: float = 0.15, wgap: float = 0.0) -> None:
+    """Fixed margins around a figure's grid of axes and gaps between them, in inches.
+
+    For figures whose labels are known in advance this replaces ``tight_layout``, which measures every tick
+    label's text (1.5 s of the paper report's 5 s). ``left`` holds the y tick labels and label, ``bottom`` the
+    x tick labels and label, ``top`` the title; ``hgap``/``wgap`` separate rows and columns (matplotlib takes
+    them as fractions of the mean axes height and width)."""
+    w, h = fig.get_size_inches()
+    rows, cols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
+    axes_h = (h - top - bottom - (rows - 1) * hgap) / rows
+    axes_w = (w - left - right - (cols - 1) * wgap) / cols
+    fig.subplots_adjust(left=left / w, right=1.0 - right / w, bottom=bottom / h, top=1.0 - top / h,
+                        hspace=hgap / axes_h, wspace=wgap / axes_w)
+
+
 def png(fig: Figure) -> str:
     """The figure as a PNG ``data:`` URI."""
     FigureCanvasAgg(fig)

@@ -32,6 +32,7 @@ from fgnav.evaluate.embed import CSS as _CSS
 from fgnav.evaluate.embed import color as _color
 from fgnav.evaluate.embed import fmt as _fmt
 from fgnav.evaluate.embed import img as _img
+from fgnav.evaluate.embed import set_margins as _set_margins
 from fgnav.evaluate.embed import step as _step
 from fgnav.evaluate.fault_report import fault_sections
 from fgnav.evaluate.metrics import PAPER_BOUNDS, NavErrors, Windows
@@ -105,7 +106,7 @@ def figure_ground_track(log: RunLog, results: list[MethodResult], windows: Windo
     ax.set_title("Orbit projected on the equatorial plane (fig. 3)")
     ax.legend(loc="upper right", fontsize=7)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
+    _set_margins(fig, left=0.8, right=0.15)
     return _img(fig, "orbit projected on the equatorial plane")
 
 
@@ -164,7 +165,7 @@ def figure_errors(results: list[MethodResult], kind: str, windows: Windows | Non
     axs[0].legend(loc="upper right", fontsize=7, ncol=min(6, len(results)))
     axs[3].legend(loc="upper right", fontsize=7, ncol=min(7, len(results) + 1))
     axs[0].set_title(f"{title}; dashed: +-3 sigma; grey: GNSS and star outage")
-    fig.tight_layout()
+    _set_margins(fig)
     return _img(fig, title)
 
 
@@ -221,7 +222,7 @@ def figure_monitor(results: list[MethodResult], windows: Windows | None) -> str 
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper right", fontsize=6, ncol=3)
     axs[0].set_title("Status monitors (x: rejected or down-weighted measurements)")
-    fig.tight_layout()
+    _set_margins(fig)
     return _img(fig, "status monitors")
 
 
@@ -252,7 +253,7 @@ def figure_gps(sub: Subsystems, windows: Windows | None) -> str | None:
     for ax in axs:
         ax.grid(alpha=0.3)
         _shade(ax, windows)
-    fig.tight_layout()
+    _set_margins(fig)
     return _img(fig, "GPS alone")
 
 
@@ -276,7 +277,7 @@ def figure_cns(sub: Subsystems) -> str | None:
     ax.set_title("CNS alone: star-tracker attitude error, sensor axes (lines: +-3 sigma cross --, roll :)")
     ax.legend(loc="upper right", fontsize=7, ncol=3)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
+    _set_margins(fig)
     return _img(fig, "CNS alone")
 
 
@@ -295,7 +296,7 @@ def figure_sins(sub: Subsystems) -> str | None:
         ax.set_ylabel(label)
         ax.grid(alpha=0.3, which="both")
     axs[1].set_title("SINS alone: free inertial navigation from the initial estimate")
-    fig.tight_layout()
+    _set_margins(fig, left=1.0, wgap=1.15)
     return _img(fig, "SINS alone")
 
 

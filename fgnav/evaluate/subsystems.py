@@ -129,7 +129,7 @@ def gps_point_solution(log: RunLog, max_iter: int = 10, tol_m: float = 1e-3) -> 
         raise FgnavInputError(f"{log.path}: no '/gnss/ephemeris' records for a GPS point solution")
     from fgnav.frames import EarthOrientation
     from fgnav.gnss.ephemeris import BroadcastEphemeris
-    from fgnav.gnss.geometry import predict_pseudorange, transmit_states_eci
+    from fgnav.gnss.geometry import light_time_from_starts, predict_pseudorange, satellite_starts
 
     eph = BroadcastEphemeris.from_datasets(log.ephemeris)
     t_epochs, starts, counts = np.unique(g.t, return_index=True, return_counts=True)
@@ -144,9 +144,10 @@ def gps_point_solution(log: RunLog, max_iter: int = 10, tol_m: float = 1e-3) -> 
     los = np.zeros((g.t.size, 3))
     resid = np.zeros(g.t.size)
     sats = None
+    sats_t0 = satellite_starts(eph, earth, log.epoch_gps_s, g.t, g.prn)  # the receiver-independent part, once
     for iteration in range(max_iter):
         r_rows = x[epoch_of_row, :3]
-        sats = transmit_states_eci(eph, earth, log.epoch_gps_s, g.t, g.prn, r_rows)
+        sats = light_time_from_starts(sats_t0, r_rows)
         if iteration == 0:
             # rows without a usable broadcast record are dropped; an epoch needs 4 usable rows
             rows = rows & sats.valid
@@ -273,8 +274,10 @@ class FreeInertialErrors:
 
 def free_inertial(log: RunLog, sample_s: float = 1.0, duration_s: float | None = None) -> FreeInertialErrors:
     """Strapdown ``fgnav.ins.propagate`` from ``/initial`` (at the first IMU sample, t = 0) with the logged IMU
-    samples, initial bias estimates subtracted, J2 gravity (the estimators' model); errors every ``sample_s``."""
-    from fgnav.ins import InsState, propagate
+    samples, initial bias estimates subtracted, J2 gravity (the estimators' model); errors every ``sample_s``.
+    Blocks of ``fgnav.ins.GUESS_BLOCK`` samples: 9e-5 m from 2 s blocks over the 6000 s paper run, which
+    drifts by kilometres."""
+    from fgnav.ins import GUESS_BLOCK, InsState, propagate
 
     _require_truth(log, "free-inertial solution")
     imu = log.imu
@@ -286,7 +289,8 @@ def free_inertial(log: RunLog, sample_s: float = 1.0, duration_s: float | None =
         n = min(n, int(round(duration_s / dt)) + 1)
     ini = log.initial
     traj = propagate(InsState(ini.r_eci, ini.v_eci, ini.q_ib), imu.gyro[:n], imu.accel[:n], dt,
-                     gyro_bias=ini.gyro_bias, accel_bias=ini.accel_bias, epoch_gps_s=log.epoch_gps_s)
+                     gyro_bias=ini.gyro_bias, accel_bias=ini.accel_bias, epoch_gps_s=log.epoch_gps_s,
+                     block=GUESS_BLOCK)
     step = max(1, int(round(sample_s / dt)))
     k = np.arange(0, n, step)
     t = imu.t[k]

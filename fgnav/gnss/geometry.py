@@ -107,14 +107,14 @@ def transmit_states_eci(
     t_rx = np.atleast_1d(np.asarray(t_rx, dtype=np.float64))
     prn = np.broadcast_to(np.asarray(prn, dtype=np.int64), t_rx.shape)
     r_rx = np.broadcast_to(np.asarray(r_rx_eci, dtype=np.float64), t_rx.shape + (3,))
+    if method == "taylor":
+        return light_time_from_starts(satellite_starts(source, earth, epoch_gps_s, t_rx, prn), r_rx)
+    if method != "iterate":
+        raise ValueError(f"transmit_states_eci: method must be 'taylor' or 'iterate', got {method!r}")
     tau = np.full(t_rx.shape, _TAU_INITIAL_S)
     kwargs = {}
     if hasattr(source, "record_index"):
         kwargs["index"] = source.record_index(prn, epoch_gps_s, t_rx - tau)
-    if method == "taylor":
-        return _transmit_taylor(source, earth, epoch_gps_s, t_rx, prn, r_rx, kwargs)
-    if method != "iterate":
-        raise ValueError(f"transmit_states_eci: method must be 'taylor' or 'iterate', got {method!r}")
 
     for iteration in range(_MAX_ITERATIONS):
         t_tx = t_rx - tau
@@ -148,12 +148,55 @@ def transmit_states_eci(
 
 
 
-def _transmit_taylor(source, earth, epoch_gps_s, t_rx, prn, r_rx, kwargs) -> TransmitStates:
-    """Light time with one ephemeris evaluation at t0 = t_rx - 75 ms and an inertial Taylor expansion."""
+@dataclass
+class SatelliteStarts:
+    """The receiver-independent part of the light-time solution of :func:`transmit_states_eci` (method
+    ``"taylor"``): each row's satellite at t0 = t_rx - 75 ms, in ITRF (``pos0``, ``vel0``, clock ``clock0`` s,
+    ``rate0`` s/s) and in J2000 (``r0``, ``v0``, two-body ``a0``), and its ITRF acceleration ``a_ecef``
+    (two-body, Coriolis, centrifugal). Computed once for all rows, it serves any receiver position:
+    :func:`light_time_from_starts`."""
+
+    t_rx: np.ndarray
+    pos0: np.ndarray
+    vel0: np.ndarray
+    clock0: np.ndarray
+    rate0: np.ndarray
+    r0: np.ndarray
+    v0: np.ndarray
+    a0: np.ndarray
+    a_ecef: np.ndarray
+
+    def subset(self, rows) -> SatelliteStarts:
+        """The starts of the selected rows (slice, boolean mask or index array)."""
+        return SatelliteStarts(*(getattr(self, f)[rows] for f in self.__dataclass_fields__))
+
+
+def satellite_starts(source, earth, epoch_gps_s: int, t_rx: ArrayLike, prn: ArrayLike) -> SatelliteStarts:
+    """The satellites of rows (t_rx, prn) at t0 = t_rx - 75 ms: one ephemeris and one Earth-orientation
+    evaluation per row (``source``, ``earth`` as for :func:`transmit_states_eci`, the broadcast record chosen
+    at t0)."""
+    t_rx = np.atleast_1d(np.asarray(t_rx, dtype=np.float64))
+    prn = np.broadcast_to(np.asarray(prn, dtype=np.int64), t_rx.shape)
     t0 = t_rx - _TAU_INITIAL_S
+    kwargs = {"index": source.record_index(prn, epoch_gps_s, t0)} if hasattr(source, "record_index") else {}
     pos0, vel0, clock0, rate0 = source.sat_state_ecef(prn, epoch_gps_s, t0, **kwargs)
     r0, v0 = earth.itrf_to_j2000(t0, pos0, vel0)
     a0 = -GM_WGS84 * r0 / np.linalg.norm(r0, axis=1, keepdims=True) ** 3
+    # ECEF acceleration: two-body - Coriolis - centrifugal about the ITRF pole (only its s^2 term is used).
+    w = OMEGA_EARTH_WGS84
+    a_ecef = -GM_WGS84 * pos0 / np.linalg.norm(pos0, axis=1, keepdims=True) ** 3
+    a_ecef[:, 0] += 2.0 * w * vel0[:, 1] + w * w * pos0[:, 0]
+    a_ecef[:, 1] += -2.0 * w * vel0[:, 0] + w * w * pos0[:, 1]
+    return SatelliteStarts(t_rx, pos0, vel0, clock0, rate0, r0, v0, a0, a_ecef)
+
+
+def light_time_from_starts(starts: SatelliteStarts, r_rx_eci: ArrayLike) -> TransmitStates:
+    """Transmit states of the rows of ``starts`` seen from J2000 receiver positions ``r_rx_eci`` (M,3) or (3,):
+    the satellite carried along its inertial path from t0 back by s, r(t0 - s) = r0 - v0 s + a0 s^2 / 2, and s
+    solved by Newton iteration from |r(t0 - s) - r_rx| = c (75 ms + s) to 1e-13 s (the method ``"taylor"`` of
+    :func:`transmit_states_eci`)."""
+    r0, v0, a0 = starts.r0, starts.v0, starts.a0
+    r_rx = np.broadcast_to(np.asarray(r_rx_eci, dtype=np.float64), r0.shape)
     s = np.linalg.norm(r0 - r_rx, axis=1) / SPEED_OF_LIGHT - _TAU_INITIAL_S
     for _ in range(_MAX_ITERATIONS + 2):
         r_s = r0 + s[:, None] * (-v0 + 0.5 * s[:, None] * a0)
@@ -166,21 +209,16 @@ def _transmit_taylor(source, earth, epoch_gps_s, t_rx, prn, r_rx, kwargs) -> Tra
             break
     r_sat = r0 + s[:, None] * (-v0 + 0.5 * s[:, None] * a0)
     v_sat = v0 - s[:, None] * a0
-    # ECEF acceleration: two-body - Coriolis - centrifugal about the ITRF pole (only its s^2 term is used).
-    w = OMEGA_EARTH_WGS84
-    a_ecef = -GM_WGS84 * pos0 / np.linalg.norm(pos0, axis=1, keepdims=True) ** 3
-    a_ecef[:, 0] += 2.0 * w * vel0[:, 1] + w * w * pos0[:, 0]
-    a_ecef[:, 1] += -2.0 * w * vel0[:, 0] + w * w * pos0[:, 1]
-    pos_tx = pos0 + s[:, None] * (-vel0 + 0.5 * s[:, None] * a_ecef)
+    pos_tx = starts.pos0 + s[:, None] * (-starts.vel0 + 0.5 * s[:, None] * starts.a_ecef)
     tau = _TAU_INITIAL_S + s
     return TransmitStates(
         sat_pos_eci=r_sat,
         sat_vel_eci=v_sat,
         sat_pos_ecef_tx=pos_tx,
-        sat_clock_m=SPEED_OF_LIGHT * (clock0 - rate0 * s),
-        sat_clock_rate_mps=SPEED_OF_LIGHT * rate0,
+        sat_clock_m=SPEED_OF_LIGHT * (starts.clock0 - starts.rate0 * s),
+        sat_clock_rate_mps=SPEED_OF_LIGHT * starts.rate0,
         tau_s=tau,
-        t_tx=t_rx - tau,
+        t_tx=starts.t_rx - tau,
     )
 
 
