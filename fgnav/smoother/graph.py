@@ -96,6 +96,14 @@ class GnssModel:
         """TransmitStates at receive times t_rx for receiver positions r_rx_eci (M,3)."""
         return self._geometry.transmit_states_eci(self.source, self.earth, self.epoch_gps_s, t_rx, prn, r_rx_eci)
 
+    def starts(self, t_rx: np.ndarray, prn: np.ndarray):
+        """The receiver-independent part of :meth:`states` (``fgnav.gnss.geometry.satellite_starts``)."""
+        return self._geometry.satellite_starts(self.source, self.earth, self.epoch_gps_s, t_rx, prn)
+
+    def states_from_starts(self, starts, r_rx_eci: np.ndarray):
+        """TransmitStates of the rows of ``starts`` for receiver positions r_rx_eci (M,3): :meth:`states`."""
+        return self._geometry.light_time_from_starts(starts, r_rx_eci)
+
     def predict(self, r_rx, v_rx, clock_bias_m, clock_drift_mps, sats):
         """Predicted pseudorange (m) and rate (m/s)."""
         rho, rate, _ = self._geometry.predict_pseudorange(r_rx, v_rx, clock_bias_m, clock_drift_mps, sats)
@@ -208,6 +216,7 @@ class Problem:
             opt.star_gate_probability if opt.star_screen else None,
             float(np.max(np.asarray(log.initial.sigma_gyro_bias, dtype=float))))
         self._zero = None
+        self._sat_starts = None  # fgnav.gnss.geometry.SatelliteStarts of every GNSS row, at the first need
         self._process: dict[float, tuple] = {}  # interval length -> (keys, blocks) of the 0 -> 1 factor
 
     def ensure_imu(self, k_lo: int, k_hi: int) -> None:
@@ -298,8 +307,19 @@ class Problem:
     def sat_states(self, state: State, rows: np.ndarray | None = None):
         """Transmit states of the GNSS rows ``rows`` (default: every used row) for ``state``'s antenna."""
         rows = self.gnss_used if rows is None else rows
-        k = self.gnss.k[rows]
-        return self.gnss_model.states(self.gnss.t[rows], self.gnss.prn[rows], self.antenna_positions(state, k))
+        return self.row_transmit_states(rows, self.antenna_positions(state, self.gnss.k[rows]))
+
+    def row_transmit_states(self, rows: np.ndarray, r_ant: np.ndarray):
+        """Transmit states of the GNSS rows ``rows`` (indices into ``gnss``) for antenna positions r_ant (M,3).
+        The satellites at t_rx - 75 ms (ephemeris, Earth orientation) are evaluated once for every row of the
+        run, at the first call; each call then solves only the light time (bit for bit the same). A model
+        with ``states`` alone (another light-time model) is called on the rows each time."""
+        model = self.gnss_model
+        if not hasattr(model, "starts"):
+            return model.states(self.gnss.t[rows], self.gnss.prn[rows], r_ant)
+        if self._sat_starts is None:
+            self._sat_starts = model.starts(self.gnss.t, self.gnss.prn)
+        return model.states_from_starts(self._sat_starts.subset(rows), r_ant)
 
     def imu_factor(self, k: int, pim: gtsam.PreintegratedImuMeasurements):
         """The IMU factor of interval k (with the interval's gravity variable if enabled)."""

@@ -83,7 +83,7 @@ def epoch_fixes(problem, state: State) -> EpochFixes | None:
     sats = None
     for it in range(_POSITION_ITERATIONS):
         if it in (0, 2):
-            sats = problem.gnss_model.states(g.t[rows], g.prn[rows], x[epoch, :3])
+            sats = problem.row_transmit_states(rows, x[epoch, :3])
         rho, _ = problem.gnss_model.predict(x[epoch, :3], np.zeros((len(rows), 3)), x[epoch, 3], zeros, sats)
         los = sats.sat_pos_eci - x[epoch, :3]
         los /= np.linalg.norm(los, axis=1, keepdims=True)

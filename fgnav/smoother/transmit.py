@@ -12,7 +12,8 @@ __all__ = ["TransmitStateCache"]
 
 class TransmitStateCache:
     """Transmit states of the GNSS rows of upcoming keyframes, solved for blocks in one vectorised call
-    (``fgnav.gnss.geometry.transmit_states_eci`` costs ~1 ms a call, little more for 20 epochs than for one).
+    (the light time from the satellites at t_rx - 75 ms, which :meth:`Problem.row_transmit_states` evaluates
+    once for every row).
 
     The receiver positions of a block are extrapolated from keyframe k's prediction by the Taylor series
     r + v s + g s^2/2 + (G v) s^3/6 (gravity g and gradient G of the estimator model; neglected snap
@@ -48,8 +49,7 @@ class TransmitStateCache:
         r_ant_blk[0] = r_ant
         counts = [len(self.rows_by_key[j]) for j in ks]
         idx = self.used[np.concatenate([self.rows_by_key[j] for j in ks])]
-        g_rows = pb.gnss
-        sats = pb.gnss_model.states(g_rows.t[idx], g_rows.prn[idx], np.repeat(r_ant_blk, counts, axis=0))
+        sats = pb.row_transmit_states(idx, np.repeat(r_ant_blk, counts, axis=0))
         self.cached = {}
         start = 0
         for j, r_j, n in zip(ks, r_ant_blk, counts, strict=True):
