@@ -11,7 +11,7 @@ from test_smoother_synthetic import GRAVITY, make_run
 
 from fgnav.smoother.batch import lm_params, solve_batch
 from fgnav.smoother.graph import Problem
-from fgnav.smoother.guess import epoch_fixes, gnss_held_guess
+from fgnav.smoother.guess import epoch_fixes, gnss_held_guess, smoothed_offsets
 from fgnav.smoother.options import SmootherOptions
 from fgnav.smoother.state import read_keyframes
 
@@ -86,6 +86,38 @@ def test_held_guess_follows_the_fixes_and_bridges_the_outage():
     bound = 4 * sig_r[last] + 4 * sig_v[last] * 80.0
     inside = (truth.t > 120) & (truth.t < 200)
     assert err[inside].max() < bound, f"outage error {err[inside].max():.1f} m against {bound:.1f} m"
+    # the local fits average the fixes' noise: far below the single fixes' errors at the same keyframes
+    err_fix = np.linalg.norm(fx.r_ant[fx.ok] - _antenna(truth, k, log.gnss.spec.lever_arm_b), axis=1)
+    ratio = np.sqrt(np.mean(err[k] ** 2) / np.mean(err_fix**2))
+    print(f"held guess RMS error {ratio:.2f} of the fixes'")
+    assert ratio < 0.4, f"held guess {ratio:.2f} of the fixes' RMS error"
+
+
+def test_smoothed_offsets_recover_a_quadratic_per_stretch():
+    """Noise-free quadratics, a different one on each side of a 50 s gap, are recovered at every row (ends
+    included: their windows shift inside the stretch and never reach across the gap); a two-row stretch is fitted
+    by its line, a single row is kept."""
+    t = np.r_[np.arange(0.0, 300.0), np.arange(350.0, 500.0), 600.0, 601.0, 700.0]
+    y = np.where(t < 320, 3.0 + 0.2 * t - 1e-3 * t**2, -40.0 + 0.05 * (t - 400) + 2e-3 * (t - 400) ** 2)
+    y[-3:] = [5.0, 7.0, -1.0]
+    got = smoothed_offsets(t, np.column_stack([y, -2 * y]), np.linspace(1.0, 2.0, t.size))
+    assert np.allclose(got[:, 0], y, rtol=0, atol=1e-8 * np.max(np.abs(y)))
+    assert np.allclose(got[:, 1], -2 * y, rtol=0, atol=2e-8 * np.max(np.abs(y)))
+
+
+def test_smoothed_offsets_equal_a_weighted_polyfit_of_each_window():
+    """Noisy offsets: each row's value is numpy's weighted quadratic fit of its 2 x 60 + 1 nearest rows of the
+    stretch (shifted inside at the ends), evaluated at the row."""
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0.0, 400.0, 300))
+    y = 10.0 * np.sin(t / 80.0) + rng.normal(0.0, 3.0, t.size)
+    w = rng.uniform(0.5, 2.0, t.size)
+    got = smoothed_offsets(t, y[:, None], w, half_window=60, max_gap_s=1e9)[:, 0]
+    for i in (0, 1, 59, 60, 150, 239, 240, 299):
+        lo = min(max(i - 60, 0), t.size - 121)
+        sel = slice(lo, lo + 121)
+        ref = np.polyval(np.polyfit(t[sel], y[sel], 2, w=np.sqrt(w[sel])), t[i])
+        assert abs(got[i] - ref) < 1e-8, f"row {i}: {got[i]} against {ref}"
 
 
 def test_batch_from_held_guess_ends_at_a_solution_of_its_graph(run):
@@ -95,7 +127,8 @@ def test_batch_from_held_guess_ends_at_a_solution_of_its_graph(run):
     problem = _problem(log, model)
     state, graph, values, info = solve_batch(problem)
     assert info["guess_fixes"] > 200
-    assert len(info["outer_steps"]) < problem.options.outer_iterations
+    # the guess is within the GNSS rebuild distance of the solution: one outer iteration
+    assert len(info["outer_steps"]) == 1, info["outer_steps"]
     again = state.copy()
     read_keyframes(gtsam.LevenbergMarquardtOptimizer(graph, values, lm_params()).optimize(), again,
                    range(len(problem.t_key)))

@@ -6,9 +6,9 @@ gravity tie factors, satellite transmit states for the receiver positions, pseud
 only what moved is rebuilt, see :func:`build_graph`), solve with LM (multifrontal Cholesky of the damped
 system, see :func:`lm_params`), take the solution as the new estimate; stop when the largest position change
 is below ``outer_tol_m``, when an iteration would rebuild nothing (:func:`_unchanged`: the graph just solved
-stands), or after ``outer_iterations``. On the 6000 s paper outage run the held guess is 17 m (median) from the
-truth at the GNSS keyframes where the free strapdown run is 1.4 km, and the solve takes two outer iterations
-(five LM iterations) instead of three (eight). Marginal
+stands), or after ``outer_iterations``. On the 6000 s paper outage run the held guess is 2.3 m (median) from the
+solution at the GNSS keyframes where the free strapdown run is 1.4 km off, and the solve takes one outer
+iteration (three LM iterations; from the raw fixes, 17 m off, it took two, and from the free run three). Marginal
 covariances come from a QR elimination of the final linearisation (one ISAM2 update with QR factorisation),
 not from ``gtsam.Marginals``: the undamped Hessian of a tactical-grade IMU chain spans ~1e19 in these units and its
 Cholesky factorisation breaks down at the first bias variable.
@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from fgnav.constants import GM_WGS84
 from fgnav.estimate import Estimate
 from fgnav.smoother.deep_stack import call_with_deep_stack
 from fgnav.smoother.factors import V, X
@@ -41,6 +42,7 @@ __all__ = ["run_batch", "solve_batch", "qr_marginals", "keyframe_marginals", "lo
 
 GNSS_REBUILD_M = 20.0  # receiver motion that rebuilds a GNSS epoch's factors (see build_graph)
 GNC_OUTER_ITERATION = 1  # outer iteration that runs GNC with robust = "gnc" (see solve_batch)
+GRAVITY_TIE_TOLERANCE = 0.01  # relinearisation change of a gravity tie, in its sigma, that ends the outer loop
 
 
 def load_problem(log_or_path, options: SmootherOptions | None = None, stream_window_s: float = 0.0) -> Problem:
@@ -239,7 +241,8 @@ def solve_batch(
         graph, cache = build_graph(problem, state, values=values, cache=cache)
         t1 = time.perf_counter()
         info["time_build_s"] += t1 - t0
-        if it >= (gnc_at + 2 if gnc_at >= 0 else 1) and _unchanged(cache, info["outer_steps"][-1]):
+        if it >= (gnc_at + 2 if gnc_at >= 0 else 1) and _unchanged(cache, info["outer_steps"][-1],
+                                                                  gravity_tie_step_m(problem, state)):
             graph = solved  # the same factors as the graph just solved: its solution stands
             break
         lm = lm_params(opt.lm_max_iterations)
@@ -271,13 +274,31 @@ def solve_batch(
     return state, graph, values, info
 
 
-def _unchanged(cache: GraphCache, last_step_m: float) -> bool:
-    """True when an outer iteration rebuilt no IMU or GNSS factor after a step below ``GNSS_REBUILD_M``: its
-    graph then differs from the one just solved only in the gravity tie factors, relinearised at points moved
-    by dr < 20 m, i.e. by the second-order term |grad Gamma| dr^2 / 2 < 2.2e-10 m/s^2 (|grad Gamma| = 1.1e-12
-    /(m s^2) at 7000 km, ``fgnav.smoother.options.IMU_REBUILD_GRAVITY_VARIABLES_M``), and solving it again would
-    return the same solution."""
-    return cache.rebuilt_imu == 0 and cache.rebuilt_gnss_epochs == 0 and last_step_m < GNSS_REBUILD_M
+def gravity_tie_step_m(problem: Problem, state: State) -> float:
+    """The largest position step after which the gravity tie factors, relinearised, change by less than
+    ``GRAVITY_TIE_TOLERANCE`` of their sigma per keyframe interval.
+
+    A tie holds the gravity variable of an interval to the model at the path, linearised: relinearising at a
+    point moved by dr changes it by the second-order term |grad Gamma| dr^2 / 2, |grad Gamma| ~ 6 mu / r^4
+    (1.0e-12 /(m s^2) at 6930 km), against the Gauss-Markov step sigma s = sigma_g sqrt(1 - phi^2) (5.7e-6 m/s^2
+    on the paper runs: sigma_g 7.3e-5 m/s^2, tau 332 s, 1 s keyframes). So dr < sqrt(2 tol s / |grad Gamma|):
+    322 m there. Without gravity variables (no ties), ``GNSS_REBUILD_M``."""
+    opt = problem.options
+    if not opt.gravity_variables:
+        return GNSS_REBUILD_M
+    phi = float(np.exp(-opt.keyframe_interval_s / opt.gravity_error_tau_s))
+    step_sigma = opt.gravity_error_sigma * np.sqrt(-np.expm1(2.0 * np.log(phi)))
+    r_min = float(np.min(np.linalg.norm(state.path.r, axis=1)))
+    curvature = 6.0 * GM_WGS84 / r_min**4
+    return max(GNSS_REBUILD_M, float(np.sqrt(2.0 * GRAVITY_TIE_TOLERANCE * step_sigma / curvature)))
+
+
+def _unchanged(cache: GraphCache, last_step_m: float, step_limit_m: float) -> bool:
+    """True when an outer iteration rebuilt no IMU or GNSS factor after a step below ``step_limit_m``
+    (:func:`gravity_tie_step_m`): its graph then differs from the one just solved only in the gravity tie
+    factors, each by less than a hundredth of its sigma, and solving it again would return the same solution
+    (GNSS factors are rebuilt only after a 20 m move, IMU factors after ``imu_rebuild_m``)."""
+    return cache.rebuilt_imu == 0 and cache.rebuilt_gnss_epochs == 0 and last_step_m < step_limit_m
 
 
 def qr_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ks) -> tuple[np.ndarray, np.ndarray]:
