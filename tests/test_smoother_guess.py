@@ -91,33 +91,89 @@ def test_held_guess_follows_the_fixes_and_bridges_the_outage():
     ratio = np.sqrt(np.mean(err[k] ** 2) / np.mean(err_fix**2))
     print(f"held guess RMS error {ratio:.2f} of the fixes'")
     assert ratio < 0.4, f"held guess {ratio:.2f} of the fixes' RMS error"
+    # the attitudes held to the star tracker: its smoothed noise instead of the free run's gyro drift
+    from fgnav.attitude import rotmat_to_rotvec
+
+    att_free = np.linalg.norm(rotmat_to_rotvec(np.einsum("nji,njk->nik", free.path.rot, truth.rot)), axis=1)
+    att_held = np.linalg.norm(rotmat_to_rotvec(np.einsum("nji,njk->nik", held.path.rot, truth.rot)), axis=1)
+    star_sigma = np.sqrt(np.trace(problem.star.cov_body if not problem.star.per_frame_cov
+                                  else np.mean(problem.star.cov_body, axis=0)))
+    print(f"attitude RMS: free {np.sqrt(np.mean(att_free**2)):.2e} rad, held {np.sqrt(np.mean(att_held**2)):.2e} rad, "
+          f"one frame {star_sigma:.2e} rad")
+    assert np.sqrt(np.mean(att_held**2)) < 0.5 * star_sigma
 
 
 def test_smoothed_offsets_recover_a_quadratic_per_stretch():
-    """Noise-free quadratics, a different one on each side of a 50 s gap, are recovered at every row (ends
-    included: their windows shift inside the stretch and never reach across the gap); a two-row stretch is fitted
-    by its line, a single row is kept."""
-    t = np.r_[np.arange(0.0, 300.0), np.arange(350.0, 500.0), 600.0, 601.0, 700.0]
-    y = np.where(t < 320, 3.0 + 0.2 * t - 1e-3 * t**2, -40.0 + 0.05 * (t - 400) + 2e-3 * (t - 400) ** 2)
-    y[-3:] = [5.0, 7.0, -1.0]
-    got = smoothed_offsets(t, np.column_stack([y, -2 * y]), np.linspace(1.0, 2.0, t.size))
-    assert np.allclose(got[:, 0], y, rtol=0, atol=1e-8 * np.max(np.abs(y)))
-    assert np.allclose(got[:, 1], -2 * y, rtol=0, atol=2e-8 * np.max(np.abs(y)))
+    """Noise-free quadratic position offsets, a different one on each side of a 50 s gap, with their derivatives as
+    velocity offsets: values and rates recovered at every row (ends included: the windows shift inside the
+    stretch and never reach across the gap), from positions and velocities together or from positions alone."""
+    t = np.r_[np.arange(0.0, 300.0), np.arange(350.0, 500.0)]
+    first = t < 320
+    y = np.where(first, 3.0 + 0.2 * t - 1e-3 * t**2, -40.0 + 0.05 * (t - 400) + 2e-3 * (t - 400) ** 2)
+    dy = np.where(first, 0.2 - 2e-3 * t, 0.05 + 4e-3 * (t - 400))
+    dr = np.column_stack([y, -2 * y, 0.5 * y])
+    dv = np.column_stack([dy, -2 * dy, 0.5 * dy])
+    w_r = np.linspace(1.0, 2.0, t.size)
+    for w_v in (np.full(t.size, 50.0), np.zeros(t.size)):
+        fit_r, fit_v = smoothed_offsets(t, dr, dv, w_r, w_v)
+        assert np.allclose(fit_r, dr, rtol=0, atol=1e-8 * np.max(np.abs(dr)))
+        assert np.allclose(fit_v, dv, rtol=0, atol=1e-9)
 
 
-def test_smoothed_offsets_equal_a_weighted_polyfit_of_each_window():
-    """Noisy offsets: each row's value is numpy's weighted quadratic fit of its 2 x 60 + 1 nearest rows of the
-    stretch (shifted inside at the ends), evaluated at the row."""
+def test_smoothed_offsets_equal_a_weighted_least_squares_of_each_window():
+    """Noisy offsets: each row's value and rate are those of the weighted least-squares quadratic of its 2 x 60 + 1
+    nearest rows (shifted inside at the ends), fitted to positions and to velocities as its derivative, solved by
+    numpy's lstsq in seconds about the row."""
     rng = np.random.default_rng(3)
     t = np.sort(rng.uniform(0.0, 400.0, 300))
-    y = 10.0 * np.sin(t / 80.0) + rng.normal(0.0, 3.0, t.size)
-    w = rng.uniform(0.5, 2.0, t.size)
-    got = smoothed_offsets(t, y[:, None], w, half_window=60, max_gap_s=1e9)[:, 0]
+    dr = 10.0 * np.sin(t / 80.0)[:, None] + rng.normal(0.0, 3.0, (t.size, 3))
+    dv = (10.0 / 80.0) * np.cos(t / 80.0)[:, None] + rng.normal(0.0, 0.05, (t.size, 3))
+    w_r, w_v = rng.uniform(0.5, 2.0, t.size), rng.uniform(100.0, 400.0, t.size)
+    fit_r, fit_v = smoothed_offsets(t, dr, dv, w_r, w_v, half_window=60, max_gap_s=1e9)
     for i in (0, 1, 59, 60, 150, 239, 240, 299):
         lo = min(max(i - 60, 0), t.size - 121)
         sel = slice(lo, lo + 121)
-        ref = np.polyval(np.polyfit(t[sel], y[sel], 2, w=np.sqrt(w[sel])), t[i])
-        assert abs(got[i] - ref) < 1e-8, f"row {i}: {got[i]} against {ref}"
+        tau = t[sel] - t[i]
+        a = np.vstack([np.column_stack([np.ones(121), tau, tau**2]) * np.sqrt(w_r[sel])[:, None],
+                       np.column_stack([np.zeros(121), np.ones(121), 2 * tau]) * np.sqrt(w_v[sel])[:, None]])
+        b = np.vstack([dr[sel] * np.sqrt(w_r[sel])[:, None], dv[sel] * np.sqrt(w_v[sel])[:, None]])
+        coef = np.linalg.lstsq(a, b, rcond=None)[0]
+        assert np.allclose(fit_r[i], coef[0], rtol=0, atol=1e-8), i
+        assert np.allclose(fit_v[i], coef[1], rtol=0, atol=1e-10), i
+
+
+def test_bridged_offsets_are_exact_for_cubics_and_carry_on_after_the_last_fix():
+    """Offsets f(t) = a t^2 + b t^3 (zero, with zero rate, at the first keyframe where the free run starts) given at
+    sparse fix keyframes with their rates are reproduced at every keyframe up to the last fix (cubic Hermite
+    curves are exact for cubics), with the rates; after the last fix the offset goes on at its rate."""
+    from fgnav.smoother.guess import bridged_offsets
+
+    t_key = np.arange(0.0, 1000.0)
+    coef = np.array([[2e-4, -1e-4, 5e-5], [3e-7, 2e-7, -4e-7]])
+
+    def f(t):
+        return coef[0] * t[:, None] ** 2 + coef[1] * t[:, None] ** 3
+
+    def df(t):
+        return 2 * coef[0] * t[:, None] + 3 * coef[1] * t[:, None] ** 2
+
+    k_fix = np.array([200, 201, 202, 260, 400, 401, 700, 900])
+    out_r, out_v = bridged_offsets(t_key, k_fix, f(t_key[k_fix]), df(t_key[k_fix]))
+    upto = t_key <= 900
+    assert np.allclose(out_r[upto], f(t_key[upto]), rtol=0, atol=1e-9)
+    assert np.allclose(out_v[upto], df(t_key[upto]), rtol=0, atol=1e-11)
+    after = t_key > 900
+    expect = f(t_key[[900]]) + df(t_key[[900]]) * (t_key[after] - 900.0)[:, None]
+    assert np.allclose(out_r[after], expect, rtol=0, atol=1e-9)
+    assert np.allclose(out_v[after], df(t_key[[900]]), rtol=0, atol=1e-12)
+
+
+def test_spaced_rows_keep_each_stretch_ends_and_a_row_per_spacing():
+    from fgnav.smoother.guess import spaced_rows
+
+    t = np.r_[np.arange(0.0, 100.0, 1.0), np.arange(200.0, 231.0, 1.0), 400.0]
+    rows = spaced_rows(t, 30.0, 30.0)
+    assert list(t[rows]) == [0.0, 30.0, 60.0, 90.0, 99.0, 200.0, 230.0, 400.0]
 
 
 def test_batch_from_held_guess_ends_at_a_solution_of_its_graph(run):

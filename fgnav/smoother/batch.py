@@ -6,7 +6,7 @@ gravity tie factors, satellite transmit states for the receiver positions, pseud
 only what moved is rebuilt, see :func:`build_graph`), solve with LM (multifrontal Cholesky of the damped
 system, see :func:`lm_params`), take the solution as the new estimate; stop when the largest position change
 is below ``outer_tol_m``, when an iteration would rebuild nothing (:func:`_unchanged`: the graph just solved
-stands), or after ``outer_iterations``. On the 6000 s paper outage run the held guess is 2.3 m (median) from the
+stands), or after ``outer_iterations``. On the 6000 s paper outage run the held guess is 1.2 m (median) from the
 solution at the GNSS keyframes where the free strapdown run is 1.4 km off, and the solve takes one outer
 iteration (three LM iterations; from the raw fixes, 17 m off, it took two, and from the free run three). Marginal
 covariances come from a QR elimination of the final linearisation (one ISAM2 update with QR factorisation),

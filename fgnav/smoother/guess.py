@@ -17,13 +17,16 @@ satellite then fails the test instead of dragging the guess.
 
 The kept fixes' offsets from the free run (position less the lever arm R l, velocity; the lever arm's rotation
 term, |w x l| < 1e-3 m/s here, left out) are smooth where the fixes are noisy: the free run's drift grows over
-minutes, a fix's error (PDOP x 15 m) is white. So each offset is replaced by a weighted local quadratic fit over
-the 121 nearest fixes of its stretch (:func:`smoothed_offsets`), which keeps 0.16 of the fixes' error: on the
-6000 s paper outage run the guess is 2.3 m (median, 8.3 m at worst) from the batch solution at the GNSS keyframes,
-inside the 20 m GNSS rebuild distance, and the solve takes one outer iteration. A held keyframe takes the free
-run moved by the fitted offsets, and the fix's clock bias and drift; the keyframes after it up to the next are
-propagated from it by the shared strapdown (:func:`fgnav.ins.propagate`, the free run's attitude at the fix and
-the /initial biases). Keyframes before the first fix keep the free run.
+minutes, a fix's error (PDOP x 15 m) is white. So the offsets are fitted by one weighted quadratic per window of
+the 121 nearest fixes of a stretch, to the positions and to the velocities as its derivative
+(:func:`smoothed_offsets`: 0.16 of the fixes' error); the fits are taken every 30 s and joined by cubic Hermite
+curves (:func:`bridged_offsets`), which also bridge the gaps between stretches and the start (from the free run's
+zero offset at /initial); after the last fix the offset goes on at its rate. The guess is the free run moved by
+these offsets: its velocity is the derivative of its position, as the IMU factors tie them. Its attitude is the
+free run's held to the star tracker the same way (its 1e-3 rad gyro drift would couple the first LM step's
+rotation and translation). Clock bias and drift are the fixes'. On the 6000 s paper outage run the guess is
+1.2 m (median, 5.1 m at worst) from the batch solution at the GNSS keyframes, inside the 20 m GNSS rebuild
+distance, and 11 m at worst in the outages; the solve takes one outer iteration.
 """
 
 from __future__ import annotations
@@ -33,13 +36,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from fgnav.attitude import rotmat_to_quat
 from fgnav.gnss.epoch_lsq import epoch_least_squares
 from fgnav.smoother.factors import C_LIGHT
 from fgnav.smoother.state import State
 
-__all__ = ["EpochFixes", "epoch_fixes", "gnss_held_guess", "smoothed_offsets", "FIX_MIN_ROWS", "FIX_FALSE_ALARM",
-           "FIX_MAX_PDOP"]
+__all__ = ["EpochFixes", "epoch_fixes", "gnss_held_guess", "smoothed_offsets", "bridged_offsets", "spaced_rows",
+           "FIX_MIN_ROWS", "FIX_FALSE_ALARM", "FIX_MAX_PDOP"]
 
 FIX_MIN_ROWS = 5  # rows of each kind a fix needs (one redundant row for its residual test)
 FIX_FALSE_ALARM = 1e-3  # false-alarm probability of a fix's residual test
@@ -47,6 +49,7 @@ FIX_MAX_PDOP = 10.0  # weaker geometries (position sigma above 10 x the pseudora
 _POSITION_ITERATIONS = 4  # Gauss-Newton passes from the strapdown guess (transmit states recomputed after two)
 SMOOTH_HALF_WINDOW = 60  # fixes each side of a keyframe in the local fit of the fixes' offsets from the free run
 SMOOTH_MAX_GAP_S = 30.0  # a longer gap between fixes ends a stretch of the local fits
+SMOOTH_NODE_SPACING_S = 30.0  # the local fits taken this far apart and joined by cubic Hermite curves
 
 
 @dataclass
@@ -124,72 +127,139 @@ def epoch_fixes(problem, state: State) -> EpochFixes | None:
                       cov_velocity_drift=g.pseudorange_rate_sigma**2 * inv_rate, pdop=pdop, ok=ok)
 
 
-def smoothed_offsets(t: np.ndarray, offsets: np.ndarray, weights: np.ndarray, half_window: int = SMOOTH_HALF_WINDOW,
-                     max_gap_s: float = SMOOTH_MAX_GAP_S) -> np.ndarray:
-    """Weighted local quadratic fits of ``offsets`` (n, m) at times ``t`` (n,) ascending: row i is the fit's value
-    at t_i over its 2 ``half_window`` + 1 nearest rows (fewer at a stretch's ends, the window then shifted inside
-    it) of the same stretch. A stretch ends where consecutive times are more than ``max_gap_s`` apart; one of
-    fewer than three rows is fitted by a lower degree. ``weights`` (n,): inverse variances."""
-    out = np.empty_like(offsets)
+def smoothed_offsets(t: np.ndarray, dr: np.ndarray, dv: np.ndarray, w_r: np.ndarray, w_v: np.ndarray,
+                     half_window: int = SMOOTH_HALF_WINDOW, max_gap_s: float = SMOOTH_MAX_GAP_S
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets of position ``dr`` (n,3) and velocity ``dv`` (n,3) at times ``t`` (n,) ascending, smoothed by one
+    quadratic per row and axis, d(tau) = a + b tau + c tau^2 about t_i, fitted to the positions (weights ``w_r``,
+    inverse variances) and to the velocities as its derivative b + 2 c tau (weights ``w_v``) over the row's
+    2 ``half_window`` + 1 nearest rows of its stretch (fewer at a stretch's ends, the window then shifted inside
+    it). A stretch ends where consecutive times are more than ``max_gap_s`` apart. Returns the fits' values a and
+    rates b at every row: the velocity is the derivative of the position, as the IMU factors tie them."""
+    out_r, out_v = np.empty_like(dr), np.empty_like(dv)
     breaks = np.flatnonzero(np.diff(t) > max_gap_s) + 1
     for lo, hi in zip(np.r_[0, breaks], np.r_[breaks, len(t)], strict=True):
         n = hi - lo
         width = min(n, 2 * half_window + 1)
-        degree = min(2, width - 1)
         first = np.clip(np.arange(n) - half_window, 0, n - width)
         idx = lo + first[:, None] + np.arange(width)  # (n, width) rows of each point's window
-        tau = (t[idx] - t[lo:hi, None]) / max(1.0, float(t[hi - 1] - t[lo]))  # scaled for the normal equations
-        a = tau[:, :, None] ** np.arange(degree + 1)  # (n, width, degree + 1)
-        wa = weights[idx][:, :, None] * a
-        normal = np.einsum("nla,nlb->nab", wa, a)
-        rhs = np.einsum("nla,nlc->nac", wa, offsets[idx])
-        out[lo:hi] = np.linalg.solve(normal, rhs)[:, 0, :]
-    return out
+        scale = max(1.0, float(t[hi - 1] - t[lo]))  # tau in units of the stretch, for the normal equations
+        tau = (t[idx] - t[lo:hi, None]) / scale
+        one, zero = np.ones_like(tau), np.zeros_like(tau)
+        a_r = np.stack([one, tau, tau * tau], axis=2)  # (n, width, 3): value rows
+        a_v = np.stack([zero, one, 2.0 * tau], axis=2) / scale  # derivative rows (per second)
+        wr, wv = w_r[idx][:, :, None], w_v[idx][:, :, None]
+        normal = np.einsum("nla,nlb->nab", wr * a_r, a_r) + np.einsum("nla,nlb->nab", wv * a_v, a_v)
+        rhs = np.einsum("nla,nlc->nac", wr * a_r, dr[idx]) + np.einsum("nla,nlc->nac", wv * a_v, dv[idx])
+        coef = np.linalg.solve(normal, rhs)  # (n, 3 coefficients, 3 axes)
+        out_r[lo:hi] = coef[:, 0, :]
+        out_v[lo:hi] = coef[:, 1, :] / scale
+    return out_r, out_v
+
+
+def spaced_rows(t: np.ndarray, spacing_s: float, max_gap_s: float) -> np.ndarray:
+    """Indices of rows of ascending times ``t`` about ``spacing_s`` apart: each stretch's first row (a stretch ends
+    where consecutive times are more than ``max_gap_s`` apart), then every row at least ``spacing_s`` after the
+    last one taken, and the stretch's last row."""
+    keep = np.zeros(len(t), dtype=bool)
+    breaks = np.flatnonzero(np.diff(t) > max_gap_s) + 1
+    for lo, hi in zip(np.r_[0, breaks], np.r_[breaks, len(t)], strict=True):
+        keep[lo] = keep[hi - 1] = True
+        bins = np.floor((t[lo:hi] - t[lo]) / spacing_s)
+        keep[lo + np.flatnonzero(np.diff(bins) > 0) + 1] = True
+    return np.flatnonzero(keep)
+
+
+def bridged_offsets(t_key: np.ndarray, k_fix: np.ndarray, dr: np.ndarray, dv: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Position and velocity offsets (K,3) at every keyframe from those at the fix keyframes ``k_fix``: a cubic
+    Hermite curve between consecutive fixes, matching both ends' offsets and rates; from the first keyframe
+    (offset and rate zero: the free run starts at /initial) to the first fix likewise; after the last fix, its
+    offset carried on at its rate. The free run's drift is smooth over a gap, so the cubic leaves only its fourth
+    order, (omega T)^4 / 384 of it for an orbit rate omega: 1.5 m per km of drift across an 800 s outage."""
+    n_key = len(t_key)
+    out_r, out_v = np.zeros((n_key, 3)), np.zeros((n_key, 3))
+    out_r[k_fix], out_v[k_fix] = dr, dv
+    if k_fix[0] > 0:  # the free run's start as a fix of zero offset
+        k_ends, e_r, e_v = np.r_[0, k_fix], np.vstack([np.zeros(3), dr]), np.vstack([np.zeros(3), dv])
+    else:
+        k_ends, e_r, e_v = k_fix, dr, dv
+    rest = np.setdiff1d(np.arange(n_key), k_ends)
+    after = rest > k_ends[-1]
+    if after.any():
+        k = rest[after]
+        out_r[k] = e_r[-1] + e_v[-1] * (t_key[k] - t_key[k_ends[-1]])[:, None]
+        out_v[k] = e_v[-1]
+    k = rest[~after]
+    if len(k):
+        j = np.searchsorted(k_ends, k) - 1  # the end before each keyframe
+        t0, t1 = t_key[k_ends[j]], t_key[k_ends[j + 1]]
+        h = (t1 - t0)[:, None]
+        s = ((t_key[k] - t0) / (t1 - t0))[:, None]
+        p0, m0, p1, m1 = e_r[j], e_v[j], e_r[j + 1], e_v[j + 1]
+        out_r[k] = ((2 * s**3 - 3 * s**2 + 1) * p0 + (s**3 - 2 * s**2 + s) * h * m0
+                    + (-2 * s**3 + 3 * s**2) * p1 + (s**3 - s**2) * h * m1)
+        out_v[k] = ((6 * s**2 - 6 * s) * p0 + (3 * s**2 - 4 * s + 1) * h * m0
+                    + (-6 * s**2 + 6 * s) * p1 + (3 * s**2 - 2 * s) * h * m1) / h
+    return out_r, out_v
+
+
+def _hold_attitude_to_star(problem, state: State) -> None:
+    """Move the guess's attitudes onto the star tracker's: the body-frame rotations from the free run to the used
+    star attitudes at their keyframes, dtheta = Log(R_free^T R_star) (the gyro drift, smooth, plus the tracker's
+    noise), fitted and bridged as the position offsets (no rate observed), R = R_free Exp(dtheta). In place; the
+    free run's attitudes where there is no star tracker.
+
+    LM steps a pose in its tangent space, so a translation step dp taken with a rotation step dtheta lands off the
+    linear prediction by about dtheta x dp / 2, and neighbouring keyframes differently: with the free run's 1e-3 rad
+    attitude error and metre-level position steps that misfit the IMU factors by a few of their sigmas and cost
+    the solve an LM iteration."""
+    from fgnav.attitude import rotmat_from_rotvec, rotmat_to_rotvec
+
+    star = problem.star
+    if star is None or not star.used.any():
+        return
+    rows = np.flatnonzero(star.used)
+    k = star.k[rows]
+    order = np.argsort(k, kind="stable")
+    rows, k = rows[order], k[order]
+    k, first = np.unique(k, return_index=True)  # one frame per keyframe
+    rows = rows[first]
+    rot = state.path.rot
+    d_theta = rotmat_to_rotvec(np.einsum("nji,njk->nik", rot[k], star.rot[rows]))
+    cov = star.cov_body[rows] if star.per_frame_cov else np.broadcast_to(star.cov_body, (len(rows), 3, 3))
+    w = 1.0 / np.trace(cov, axis1=1, axis2=2)
+    t_key = problem.t_key
+    fit, rate = smoothed_offsets(t_key[k], d_theta, np.zeros_like(d_theta), w, np.zeros_like(w))
+    nodes = spaced_rows(t_key[k], SMOOTH_NODE_SPACING_S, SMOOTH_MAX_GAP_S)
+    d_all, _ = bridged_offsets(t_key, k[nodes], fit[nodes], rate[nodes])
+    state.path.rot[:] = np.einsum("nij,njk->nik", rot, rotmat_from_rotvec(d_all))
 
 
 def gnss_held_guess(problem) -> tuple[State, int]:
     """The free strapdown guess held to the kept single-epoch fixes (module docstring); returns the guess and
     the number of keyframes held to a fix. Without GNSS rows, or with the IMU left on the file
     (:mod:`fgnav.smoother.imu_stream`), the free guess."""
-    from fgnav import ins
-
     state = problem.initial_state()
     fixes = epoch_fixes(problem, state) if problem.t_imu is not None else None
     if fixes is None or not fixes.ok.any():
         return state, 0
     path = state.path
-    k_fix = fixes.k[fixes.ok]
+    ok = fixes.ok
+    k_fix = fixes.k[ok]
     t_key = problem.t_key
     lever = np.einsum("nij,j->ni", path.rot[k_fix], problem.gnss.lever_arm_b)
-    offsets = np.concatenate([fixes.r_ant[fixes.ok] - lever - path.r[k_fix], fixes.v[fixes.ok] - path.v[k_fix]],
-                             axis=1)
-    weights = 1.0 / np.trace(fixes.cov_position_clock[fixes.ok, :3, :3], axis1=1, axis2=2)
-    smooth = smoothed_offsets(t_key[k_fix], offsets, weights)
-    path.r[k_fix] += smooth[:, :3]
-    path.v[k_fix] += smooth[:, 3:]
-    state.clock_bias_s[k_fix] = fixes.clock_m[fixes.ok] / C_LIGHT
-    state.clock_drift = np.interp(t_key, t_key[k_fix], fixes.drift_mps[fixes.ok] / C_LIGHT)
-
-    # the keyframes between a fix and the next, propagated from the fix
-    n_key = len(t_key)
-    next_fix = np.r_[k_fix[1:], n_key]
-    t_imu = problem.t_imu
-    dt = float(np.median(np.diff(t_imu)))
-    ini = problem.runlog.initial
-    for k0, k1 in zip(k_fix, next_fix, strict=True):
-        if k1 - k0 < 2:
-            continue
-        j0 = int(np.rint((t_key[k0] - t_imu[0]) / dt))
-        j1 = min(int(np.rint((t_key[k1 - 1] - t_imu[0]) / dt)) + 2, len(t_imu))
-        start = ins.InsState(path.r[k0].copy(), path.v[k0].copy(), rotmat_to_quat(path.rot[k0]))
-        traj = ins.propagate(start, problem.gyro[j0:j1], problem.accel[j0:j1], dt, problem.gravity,
-                             gyro_bias=np.ravel(ini.gyro_bias), accel_bias=np.ravel(ini.accel_bias),
-                             block=ins.GUESS_BLOCK)
-        t_samples = t_imu[0] + dt * (j0 + np.arange(len(traj)))
-        gap = np.arange(k0 + 1, k1)
-        for i in range(3):
-            path.r[gap, i] = np.interp(t_key[gap], t_samples, traj.r_eci[:, i])
-            path.v[gap, i] = np.interp(t_key[gap], t_samples, traj.v_eci[:, i])
+    w_r = 1.0 / np.trace(fixes.cov_position_clock[ok, :3, :3], axis1=1, axis2=2)
+    w_v = 1.0 / np.trace(fixes.cov_velocity_drift[ok, :3, :3], axis1=1, axis2=2)
+    dr, dv = smoothed_offsets(t_key[k_fix], fixes.r_ant[ok] - lever - path.r[k_fix], fixes.v[ok] - path.v[k_fix],
+                              w_r, w_v)
+    nodes = spaced_rows(t_key[k_fix], SMOOTH_NODE_SPACING_S, SMOOTH_MAX_GAP_S)
+    dr_all, dv_all = bridged_offsets(t_key, k_fix[nodes], dr[nodes], dv[nodes])
+    path.r += dr_all
+    path.v += dv_all
+    state.clock_bias_s[k_fix] = fixes.clock_m[ok] / C_LIGHT
+    state.clock_drift = np.interp(t_key, t_key[k_fix], fixes.drift_mps[ok] / C_LIGHT)
+    _hold_attitude_to_star(problem, state)
     if problem.options.gravity_variables:
         state.gravity = problem.gravity_model(state)[0]
     return state, int(len(k_fix))
