@@ -29,6 +29,11 @@ def _antenna(truth, k, lever):
     return truth.r[k] + np.einsum("nij,j->ni", truth.rot[k], lever)
 
 
+def _antenna_at(truth, rows, lever):
+    """The true antenna position at truth rows ``rows``."""
+    return truth.r[rows] + np.einsum("nij,j->ni", truth.rot[rows], lever)
+
+
 def test_fix_errors_match_their_covariance(run):
     """Over the 220 GNSS epochs, the chi-square of each fix's error against its covariance from the stated noise
     (15 m, 0.2 m/s) averages 4 (4 unknowns each) within 4 standard errors of the mean, for [r, b] and [v, d]."""
@@ -166,6 +171,34 @@ def test_bridged_offsets_are_exact_for_cubics_and_carry_on_after_the_last_fix():
     expect = f(t_key[[900]]) + df(t_key[[900]]) * (t_key[after] - 900.0)[:, None]
     assert np.allclose(out_r[after], expect, rtol=0, atol=1e-9)
     assert np.allclose(out_v[after], df(t_key[[900]]), rtol=0, atol=1e-12)
+
+
+def test_fit_windows_span_at_most_two_minutes():
+    """60 fixes each side at 1 s keyframes; at 10 s keyframes 6 (60 would span 20 min, a third of an orbit); never
+    fewer than 2; the cap holds for denser fixes."""
+    from fgnav.smoother.guess import half_window_rows
+
+    assert half_window_rows(np.arange(0.0, 600.0, 1.0)) == 60
+    assert half_window_rows(np.arange(0.0, 6000.0, 10.0)) == 6
+    assert half_window_rows(np.arange(0.0, 6000.0, 100.0)) == 2
+    assert half_window_rows(np.arange(0.0, 60.0, 0.1)) == 60
+
+
+def test_held_guess_at_10_s_keyframes_beats_the_fixes():
+    """With 10 s keyframes the fits take 13 fixes over two minutes: the held guess's RMS error at the fix keyframes is
+    below 0.7 of the fixes' own (about 0.5 expected for a quadratic over 13 points)."""
+    log, truth, model = make_run(duration_s=600.0, gps_outage=None)
+    problem = Problem(log, SmootherOptions(keyframe_interval_s=10.0), gravity=GRAVITY, gnss_model=model)
+    held, n_fix = gnss_held_guess(problem)
+    fx = epoch_fixes(problem, problem.initial_state())
+    k = fx.k[fx.ok]
+    assert n_fix == len(k) > 50
+    k_truth = np.searchsorted(truth.t, problem.t_key[k])
+    err = np.linalg.norm(held.path.r[k] - truth.r[k_truth], axis=1)
+    err_fix = np.linalg.norm(fx.r_ant[fx.ok] - _antenna_at(truth, k_truth, log.gnss.spec.lever_arm_b), axis=1)
+    ratio = np.sqrt(np.mean(err**2) / np.mean(err_fix**2))
+    print(f"10 s keyframes: held guess RMS error {ratio:.2f} of the fixes'")
+    assert ratio < 0.7
 
 
 def test_spaced_rows_keep_each_stretch_ends_and_a_row_per_spacing():

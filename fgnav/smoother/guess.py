@@ -18,15 +18,17 @@ satellite then fails the test instead of dragging the guess.
 The kept fixes' offsets from the free run (position less the lever arm R l, velocity; the lever arm's rotation
 term, |w x l| < 1e-3 m/s here, left out) are smooth where the fixes are noisy: the free run's drift grows over
 minutes, a fix's error (PDOP x 15 m) is white. So the offsets are fitted by one weighted quadratic per window of
-the 121 nearest fixes of a stretch, to the positions and to the velocities as its derivative
-(:func:`smoothed_offsets`: 0.16 of the fixes' error); the fits are taken every 30 s and joined by cubic Hermite
-curves (:func:`bridged_offsets`), which also bridge the gaps between stretches and the start (from the free run's
-zero offset at /initial); after the last fix the offset goes on at its rate. The guess is the free run moved by
-these offsets: its velocity is the derivative of its position, as the IMU factors tie them. Its attitude is the
-free run's held to the star tracker the same way (its 1e-3 rad gyro drift would couple the first LM step's
-rotation and translation). Clock bias and drift are the fixes'. On the 6000 s paper outage run the guess is
-1.2 m (median, 5.1 m at worst) from the batch solution at the GNSS keyframes, inside the 20 m GNSS rebuild
-distance, and 11 m at worst in the outages; the solve takes one outer iteration.
+the 121 nearest fixes of a stretch (at most two minutes of them: :func:`half_window_rows`), to the positions and
+to the velocities as its derivative (:func:`smoothed_offsets`: 0.16 of the fixes' error); the fits are taken
+every 30 s and joined by cubic Hermite curves (:func:`bridged_offsets`), which also bridge the gaps between
+stretches and the start (from the free run's zero offset at /initial); after the last fix the offset goes on at
+its rate. The guess is the free run moved by these offsets: its velocity is the derivative of its position, as
+the IMU factors tie them. Its attitude is the free run's held to the star tracker the same way (its 1e-3 rad gyro
+drift would couple the first LM step's rotation and translation). Clock bias and drift are the fixes'. On the
+6000 s paper outage run the guess is 1.2 m (median, 5.1 m at worst) from the batch solution at the GNSS
+keyframes, inside the 20 m GNSS rebuild distance, and 11 m at worst in the outages; the solve takes one outer
+iteration. With 10 s keyframes (13 fixes per fit) it is 4.7 m (median, 15.5 m at worst) from the truth there,
+against 17 m for the raw fixes.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ FIX_FALSE_ALARM = 1e-3  # false-alarm probability of a fix's residual test
 FIX_MAX_PDOP = 10.0  # weaker geometries (position sigma above 10 x the pseudorange sigma) are not kept
 _POSITION_ITERATIONS = 4  # Gauss-Newton passes from the strapdown guess (transmit states recomputed after two)
 SMOOTH_HALF_WINDOW = 60  # fixes each side of a keyframe in the local fit of the fixes' offsets from the free run
+SMOOTH_HALF_WINDOW_S = 60.0  # ... at most this long: a quadratic follows the free run's drift over two minutes
 SMOOTH_MAX_GAP_S = 30.0  # a longer gap between fixes ends a stretch of the local fits
 SMOOTH_NODE_SPACING_S = 30.0  # the local fits taken this far apart and joined by cubic Hermite curves
 
@@ -157,6 +160,15 @@ def smoothed_offsets(t: np.ndarray, dr: np.ndarray, dv: np.ndarray, w_r: np.ndar
     return out_r, out_v
 
 
+def half_window_rows(t: np.ndarray) -> int:
+    """Rows each side of a local fit (:func:`smoothed_offsets`) for rows at times ``t``: ``SMOOTH_HALF_WINDOW``, or
+    fewer where that many would span more than ``SMOOTH_HALF_WINDOW_S`` at the rows' median spacing (10 s
+    keyframes: 6 rows, where 60 would span 20 min, a third of an orbit, and a quadratic would not follow the drift
+    there)."""
+    spacing = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    return int(max(2, min(SMOOTH_HALF_WINDOW, round(SMOOTH_HALF_WINDOW_S / max(spacing, 1e-9)))))
+
+
 def spaced_rows(t: np.ndarray, spacing_s: float, max_gap_s: float) -> np.ndarray:
     """Indices of rows of ascending times ``t`` about ``spacing_s`` apart: each stretch's first row (a stretch ends
     where consecutive times are more than ``max_gap_s`` apart), then every row at least ``spacing_s`` after the
@@ -230,7 +242,8 @@ def _hold_attitude_to_star(problem, state: State) -> None:
     cov = star.cov_body[rows] if star.per_frame_cov else np.broadcast_to(star.cov_body, (len(rows), 3, 3))
     w = 1.0 / np.trace(cov, axis1=1, axis2=2)
     t_key = problem.t_key
-    fit, rate = smoothed_offsets(t_key[k], d_theta, np.zeros_like(d_theta), w, np.zeros_like(w))
+    fit, rate = smoothed_offsets(t_key[k], d_theta, np.zeros_like(d_theta), w, np.zeros_like(w),
+                                 half_window_rows(t_key[k]))
     nodes = spaced_rows(t_key[k], SMOOTH_NODE_SPACING_S, SMOOTH_MAX_GAP_S)
     d_all, _ = bridged_offsets(t_key, k[nodes], fit[nodes], rate[nodes])
     state.path.rot[:] = np.einsum("nij,njk->nik", rot, rotmat_from_rotvec(d_all))
@@ -252,7 +265,7 @@ def gnss_held_guess(problem) -> tuple[State, int]:
     w_r = 1.0 / np.trace(fixes.cov_position_clock[ok, :3, :3], axis1=1, axis2=2)
     w_v = 1.0 / np.trace(fixes.cov_velocity_drift[ok, :3, :3], axis1=1, axis2=2)
     dr, dv = smoothed_offsets(t_key[k_fix], fixes.r_ant[ok] - lever - path.r[k_fix], fixes.v[ok] - path.v[k_fix],
-                              w_r, w_v)
+                              w_r, w_v, half_window_rows(t_key[k_fix]))
     nodes = spaced_rows(t_key[k_fix], SMOOTH_NODE_SPACING_S, SMOOTH_MAX_GAP_S)
     dr_all, dv_all = bridged_offsets(t_key, k_fix[nodes], dr[nodes], dv[nodes])
     path.r += dr_all
