@@ -63,8 +63,6 @@ class GnssMeasurements:
         g = log.gnss
         if log.ephemeris is None:
             raise FgnavInputError(f"{log.path}: '/gnss/ephemeris' is missing (needed for satellite positions)")
-        self.source = BroadcastEphemeris.from_datasets(log.ephemeris)
-        self.earth = earth
         self.epoch = log.epoch_gps_s
         self.t = g.t
         self.prn = g.prn
@@ -76,7 +74,7 @@ class GnssMeasurements:
         t_unique, start = np.unique(g.t, return_index=True)
         self.t_unique = t_unique
         self.bounds = np.append(start, len(g.t))
-        self.starts = satellite_starts(self.source, earth, self.epoch, g.t, g.prn)
+        self.starts = satellite_starts(BroadcastEphemeris.from_datasets(log.ephemeris), earth, self.epoch, g.t, g.prn)
         self._block = (-1, -1, 0, None)
 
     def transmit_states(self, gi: int, r_ant: np.ndarray, v_ant: np.ndarray, g_now: np.ndarray, block_s: float):

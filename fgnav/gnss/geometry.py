@@ -38,8 +38,16 @@ _TAU_TOLERANCE_S = 1e-12
 _MAX_ITERATIONS = 6
 
 
+class _RowArrays:
+    """A dataclass of per-row arrays: :meth:`subset` takes the same rows of every field."""
+
+    def subset(self, rows):
+        """The selected rows (slice, boolean mask or index array) of every field."""
+        return type(self)(*(getattr(self, f)[rows] for f in self.__dataclass_fields__))
+
+
 @dataclass
-class TransmitStates:
+class TransmitStates(_RowArrays):
     """Satellite states at the transmit times of a set of measurements (M rows).
 
     sat_pos_eci, sat_vel_eci: (M,3) J2000 position (m) and inertial velocity (m/s) at transmit time;
@@ -67,10 +75,6 @@ class TransmitStates:
     def valid(self) -> np.ndarray:
         """Rows with a usable satellite state."""
         return np.isfinite(self.sat_clock_m) & np.isfinite(self.sat_pos_eci[:, 0])
-
-    def subset(self, rows: np.ndarray) -> TransmitStates:
-        """The states of the selected rows (boolean mask or index array)."""
-        return TransmitStates(*(getattr(self, f)[rows] for f in self.__dataclass_fields__))
 
 
 def _rotate(rot: np.ndarray, vec: np.ndarray) -> np.ndarray:
@@ -149,7 +153,7 @@ def transmit_states_eci(
 
 
 @dataclass
-class SatelliteStarts:
+class SatelliteStarts(_RowArrays):
     """The receiver-independent part of the light-time solution of :func:`transmit_states_eci` (method
     ``"taylor"``): each row's satellite at t0 = t_rx - 75 ms, in ITRF (``pos0``, ``vel0``, clock ``clock0`` s,
     ``rate0`` s/s) and in J2000 (``r0``, ``v0``, two-body ``a0``), and its ITRF acceleration ``a_ecef``
@@ -165,10 +169,6 @@ class SatelliteStarts:
     v0: np.ndarray
     a0: np.ndarray
     a_ecef: np.ndarray
-
-    def subset(self, rows) -> SatelliteStarts:
-        """The starts of the selected rows (slice, boolean mask or index array)."""
-        return SatelliteStarts(*(getattr(self, f)[rows] for f in self.__dataclass_fields__))
 
 
 def satellite_starts(source, earth, epoch_gps_s: int, t_rx: ArrayLike, prn: ArrayLike) -> SatelliteStarts:

@@ -119,16 +119,12 @@ def build_graph(problem: Problem, state: State, values: gtsam.Values | None = No
             + [f for k in range(n_key - 1) for f in problem.process_factors(k)] + star,
             n_star=len(star), gnss_rows=[[] for _ in range(n_key)],
         )
-    moved = np.linalg.norm(state.path.r - cache.imu_r, axis=1)
-    redo = np.flatnonzero(np.maximum(moved[:-1], moved[1:]) > problem.options.imu_rebuild_m)
+    redo, rows, moved_g, used_k = _to_rebuild(problem, state, cache)
     if len(redo):
         for k, f in zip(redo, problem.imu_factors(state, redo), strict=True):
             cache.imu[k] = f
         cache.imu_r[redo] = state.path.r[redo]
         cache.imu_r[redo + 1] = state.path.r[redo + 1]
-    moved_g = np.linalg.norm(state.path.r - cache.gnss_r, axis=1) > GNSS_REBUILD_M
-    used_k = problem.gnss.k[problem.gnss_used] if problem.gnss is not None else np.zeros(0, dtype=int)
-    rows = np.flatnonzero(moved_g[used_k])
     if len(rows):
         factors, keys = problem.gnss_factors(state, None, rows, linpoint=values)
         for k in np.unique(used_k[rows]):
@@ -155,6 +151,18 @@ def build_graph(problem: Problem, state: State, values: gtsam.Values | None = No
         for f in problem.gravity_factors(state, values):
             graph.add(f)
     return graph, cache
+
+
+def _to_rebuild(problem: Problem, state: State, cache: GraphCache
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What :func:`build_graph` rebuilds on ``state`` from ``cache``: the IMU intervals with an end point moved by
+    more than ``imu_rebuild_m``, the used GNSS rows of keyframes moved by more than ``GNSS_REBUILD_M``, the
+    keyframes so moved (mask) and the keyframe of every used GNSS row."""
+    moved = np.linalg.norm(state.path.r - cache.imu_r, axis=1)
+    redo = np.flatnonzero(np.maximum(moved[:-1], moved[1:]) > problem.options.imu_rebuild_m)
+    moved_g = np.linalg.norm(state.path.r - cache.gnss_r, axis=1) > GNSS_REBUILD_M
+    used_k = problem.gnss.k[problem.gnss_used] if problem.gnss is not None else np.zeros(0, dtype=int)
+    return redo, np.flatnonzero(moved_g[used_k]), moved_g, used_k
 
 
 def _candidates(problem: Problem, cache: GraphCache, first_gnss: int) -> dict:
@@ -237,14 +245,11 @@ def solve_batch(
         t0 = time.perf_counter()
         if values is None:
             values = state_values(state)
-        solved = graph
+        if it >= (gnc_at + 2 if gnc_at >= 0 else 1) and _unchanged(problem, state, cache, info["outer_steps"][-1]):
+            break  # the graph just solved would be built again: its solution stands
         graph, cache = build_graph(problem, state, values=values, cache=cache)
         t1 = time.perf_counter()
         info["time_build_s"] += t1 - t0
-        if it >= (gnc_at + 2 if gnc_at >= 0 else 1) and _unchanged(cache, info["outer_steps"][-1],
-                                                                  gravity_tie_step_m(problem, state)):
-            graph = solved  # the same factors as the graph just solved: its solution stands
-            break
         lm = lm_params(opt.lm_max_iterations)
         if it == gnc_at:
             idx = np.concatenate([c[0] for c in cache.candidates.values()])
@@ -293,12 +298,13 @@ def gravity_tie_step_m(problem: Problem, state: State) -> float:
     return max(GNSS_REBUILD_M, float(np.sqrt(2.0 * GRAVITY_TIE_TOLERANCE * step_sigma / curvature)))
 
 
-def _unchanged(cache: GraphCache, last_step_m: float, step_limit_m: float) -> bool:
-    """True when an outer iteration rebuilt no IMU or GNSS factor after a step below ``step_limit_m``
-    (:func:`gravity_tie_step_m`): its graph then differs from the one just solved only in the gravity tie
+def _unchanged(problem: Problem, state: State, cache: GraphCache, last_step_m: float) -> bool:
+    """True when an outer iteration on ``state`` would rebuild no IMU or GNSS factor (:func:`_to_rebuild`) after a
+    step below :func:`gravity_tie_step_m`: its graph would differ from the one just solved only in the gravity tie
     factors, each by less than a hundredth of its sigma, and solving it again would return the same solution
     (GNSS factors are rebuilt only after a 20 m move, IMU factors after ``imu_rebuild_m``)."""
-    return cache.rebuilt_imu == 0 and cache.rebuilt_gnss_epochs == 0 and last_step_m < step_limit_m
+    redo, rows, _, _ = _to_rebuild(problem, state, cache)
+    return not len(redo) and not len(rows) and last_step_m < gravity_tie_step_m(problem, state)
 
 
 def qr_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ks) -> tuple[np.ndarray, np.ndarray]:

@@ -43,7 +43,7 @@ from fgnav.smoother.factors import C_LIGHT
 from fgnav.smoother.state import State
 
 __all__ = ["EpochFixes", "epoch_fixes", "gnss_held_guess", "smoothed_offsets", "bridged_offsets", "spaced_rows",
-           "FIX_MIN_ROWS", "FIX_FALSE_ALARM", "FIX_MAX_PDOP"]
+           "keyframe_offsets", "half_window_rows", "FIX_MIN_ROWS", "FIX_FALSE_ALARM", "FIX_MAX_PDOP"]
 
 FIX_MIN_ROWS = 5  # rows of each kind a fix needs (one redundant row for its residual test)
 FIX_FALSE_ALARM = 1e-3  # false-alarm probability of a fix's residual test
@@ -130,6 +130,13 @@ def epoch_fixes(problem, state: State) -> EpochFixes | None:
                       cov_velocity_drift=g.pseudorange_rate_sigma**2 * inv_rate, pdop=pdop, ok=ok)
 
 
+def _stretches(t: np.ndarray, max_gap_s: float) -> list[tuple[int, int]]:
+    """(first, end) row ranges of ascending times ``t`` split where consecutive times are more than ``max_gap_s``
+    apart."""
+    breaks = np.flatnonzero(np.diff(t) > max_gap_s) + 1
+    return list(zip(np.r_[0, breaks].tolist(), np.r_[breaks, len(t)].tolist(), strict=True))
+
+
 def smoothed_offsets(t: np.ndarray, dr: np.ndarray, dv: np.ndarray, w_r: np.ndarray, w_v: np.ndarray,
                      half_window: int = SMOOTH_HALF_WINDOW, max_gap_s: float = SMOOTH_MAX_GAP_S
                      ) -> tuple[np.ndarray, np.ndarray]:
@@ -140,8 +147,7 @@ def smoothed_offsets(t: np.ndarray, dr: np.ndarray, dv: np.ndarray, w_r: np.ndar
     it). A stretch ends where consecutive times are more than ``max_gap_s`` apart. Returns the fits' values a and
     rates b at every row: the velocity is the derivative of the position, as the IMU factors tie them."""
     out_r, out_v = np.empty_like(dr), np.empty_like(dv)
-    breaks = np.flatnonzero(np.diff(t) > max_gap_s) + 1
-    for lo, hi in zip(np.r_[0, breaks], np.r_[breaks, len(t)], strict=True):
+    for lo, hi in _stretches(t, max_gap_s):
         n = hi - lo
         width = min(n, 2 * half_window + 1)
         first = np.clip(np.arange(n) - half_window, 0, n - width)
@@ -174,8 +180,7 @@ def spaced_rows(t: np.ndarray, spacing_s: float, max_gap_s: float) -> np.ndarray
     where consecutive times are more than ``max_gap_s`` apart), then every row at least ``spacing_s`` after the
     last one taken, and the stretch's last row."""
     keep = np.zeros(len(t), dtype=bool)
-    breaks = np.flatnonzero(np.diff(t) > max_gap_s) + 1
-    for lo, hi in zip(np.r_[0, breaks], np.r_[breaks, len(t)], strict=True):
+    for lo, hi in _stretches(t, max_gap_s):
         keep[lo] = keep[hi - 1] = True
         bins = np.floor((t[lo:hi] - t[lo]) / spacing_s)
         keep[lo + np.flatnonzero(np.diff(bins) > 0) + 1] = True
@@ -216,6 +221,17 @@ def bridged_offsets(t_key: np.ndarray, k_fix: np.ndarray, dr: np.ndarray, dv: np
     return out_r, out_v
 
 
+def keyframe_offsets(t_key: np.ndarray, k: np.ndarray, dr: np.ndarray, dv: np.ndarray, w_r: np.ndarray,
+                     w_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets (K,3) and their rates at every keyframe from noisy ones ``dr`` (and rates ``dv``, weights ``w_r``,
+    ``w_v``) at keyframes ``k`` ascending: the local fits (:func:`smoothed_offsets`, :func:`half_window_rows`)
+    taken every ``SMOOTH_NODE_SPACING_S`` (:func:`spaced_rows`) and joined by :func:`bridged_offsets`."""
+    t = t_key[k]
+    fit, rate = smoothed_offsets(t, dr, dv, w_r, w_v, half_window_rows(t))
+    nodes = spaced_rows(t, SMOOTH_NODE_SPACING_S, SMOOTH_MAX_GAP_S)
+    return bridged_offsets(t_key, k[nodes], fit[nodes], rate[nodes])
+
+
 def _hold_attitude_to_star(problem, state: State) -> None:
     """Move the guess's attitudes onto the star tracker's: the body-frame rotations from the free run to the used
     star attitudes at their keyframes, dtheta = Log(R_free^T R_star) (the gyro drift, smooth, plus the tracker's
@@ -241,11 +257,7 @@ def _hold_attitude_to_star(problem, state: State) -> None:
     d_theta = rotmat_to_rotvec(np.einsum("nji,njk->nik", rot[k], star.rot[rows]))
     cov = star.cov_body[rows] if star.per_frame_cov else np.broadcast_to(star.cov_body, (len(rows), 3, 3))
     w = 1.0 / np.trace(cov, axis1=1, axis2=2)
-    t_key = problem.t_key
-    fit, rate = smoothed_offsets(t_key[k], d_theta, np.zeros_like(d_theta), w, np.zeros_like(w),
-                                 half_window_rows(t_key[k]))
-    nodes = spaced_rows(t_key[k], SMOOTH_NODE_SPACING_S, SMOOTH_MAX_GAP_S)
-    d_all, _ = bridged_offsets(t_key, k[nodes], fit[nodes], rate[nodes])
+    d_all, _ = keyframe_offsets(problem.t_key, k, d_theta, np.zeros_like(d_theta), w, np.zeros_like(w))
     state.path.rot[:] = np.einsum("nij,njk->nik", rot, rotmat_from_rotvec(d_all))
 
 
@@ -264,10 +276,8 @@ def gnss_held_guess(problem) -> tuple[State, int]:
     lever = np.einsum("nij,j->ni", path.rot[k_fix], problem.gnss.lever_arm_b)
     w_r = 1.0 / np.trace(fixes.cov_position_clock[ok, :3, :3], axis1=1, axis2=2)
     w_v = 1.0 / np.trace(fixes.cov_velocity_drift[ok, :3, :3], axis1=1, axis2=2)
-    dr, dv = smoothed_offsets(t_key[k_fix], fixes.r_ant[ok] - lever - path.r[k_fix], fixes.v[ok] - path.v[k_fix],
-                              w_r, w_v, half_window_rows(t_key[k_fix]))
-    nodes = spaced_rows(t_key[k_fix], SMOOTH_NODE_SPACING_S, SMOOTH_MAX_GAP_S)
-    dr_all, dv_all = bridged_offsets(t_key, k_fix[nodes], dr[nodes], dv[nodes])
+    dr_all, dv_all = keyframe_offsets(t_key, k_fix, fixes.r_ant[ok] - lever - path.r[k_fix],
+                                      fixes.v[ok] - path.v[k_fix], w_r, w_v)
     path.r += dr_all
     path.v += dv_all
     state.clock_bias_s[k_fix] = fixes.clock_m[ok] / C_LIGHT
