@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from test_smoother_synthetic import GRAVITY, make_run
 
-from fgnav.smoother.batch import lm_params, solve_batch
+from fgnav.smoother.batch import keyframe_marginals, lm_params, qr_marginals, solve_batch
 from fgnav.smoother.graph import Problem
 from fgnav.smoother.guess import epoch_fixes, gnss_held_guess, smoothed_offsets
 from fgnav.smoother.options import SmootherOptions
@@ -211,10 +211,19 @@ def test_spaced_rows_keep_each_stretch_ends_and_a_row_per_spacing():
 
 def test_batch_from_held_guess_ends_at_a_solution_of_its_graph(run):
     """The batch solve from the held guess stops once an outer iteration would rebuild nothing; the graph it
-    returns is the one its values solve: one more LM solve of it moves no keyframe by 1 mm."""
+    returns is the one its values solve: one more LM solve of it moves no keyframe by 1 mm. Its LM solve ends on
+    the QR step whose tree gives the marginals: they equal those of a QR elimination of the returned graph at
+    the returned values to 1e-6 of each sigma."""
     log, truth, model = run
     problem = _problem(log, model)
-    state, graph, values, info = solve_batch(problem)
+    state, graph, values, info = solve_batch(problem, keep_tree=True)
+    ks = np.arange(len(problem.t_key))
+    assert info["tree"] is not None
+    from_tree = keyframe_marginals(info.pop("tree"), values, ks)
+    for got, ref in zip(from_tree, qr_marginals(graph, values, ks), strict=True):
+        sig_got = np.sqrt(np.diagonal(got, axis1=1, axis2=2))
+        sig_ref = np.sqrt(np.diagonal(ref, axis1=1, axis2=2))
+        np.testing.assert_allclose(sig_got, sig_ref, rtol=1e-6)
     assert info["guess_fixes"] > 200
     # the guess is within the GNSS rebuild distance of the solution: one outer iteration
     assert len(info["outer_steps"]) == 1, info["outer_steps"]

@@ -30,6 +30,7 @@ from fgnav.smoother.factors import V, X
 from fgnav.smoother.gnc import OUTLIER_WEIGHT, gnc_solve, without_factors
 from fgnav.smoother.graph import Problem
 from fgnav.smoother.guess import gnss_held_guess
+from fgnav.smoother.lm_qr import solve_lm_with_qr_finish
 from fgnav.smoother.memory import check_batch_memory
 from fgnav.smoother.monitor import measurement_monitor
 from fgnav.smoother.options import SmootherOptions
@@ -222,9 +223,13 @@ def _weights_by_kind(problem: Problem, cache: GraphCache, w: np.ndarray) -> dict
 
 
 def solve_batch(
-    problem: Problem, progress: bool = False, state: State | None = None
+    problem: Problem, progress: bool = False, state: State | None = None, keep_tree: bool = False
 ) -> tuple[State, gtsam.NonlinearFactorGraph, gtsam.Values, dict]:
     """Outer-iterated LM solve; returns (state, final graph, final values, info).
+
+    Each LM solve ends on a QR Gauss-Newton step (:func:`fgnav.smoother.lm_qr.solve_lm_with_qr_finish`);
+    ``keep_tree``: ``info["tree"]`` holds its Bayes tree when it is the final graph's at the final values (else
+    None), for the marginals. Release it on the thread that solved (its destruction recurses down the tree).
 
     With ``robust = "gnc"`` the outer iteration :func:`gnc_outer_iteration` solves by GNC-TLS
     (``fgnav.smoother.gnc``) and the others by LM with the factors GNC rejected left out (their weights fixed
@@ -235,10 +240,10 @@ def solve_batch(
     than on the INS guess (a cold start's 10 km), and the fixed-weight pass after it rebuilds them on the
     robust solution."""
     opt = problem.options
-    info = {"outer_steps": [], "time_build_s": 0.0, "time_solve_s": 0.0, "guess_fixes": 0}
+    info = {"outer_steps": [], "time_build_s": 0.0, "time_solve_s": 0.0, "guess_fixes": 0, "lm_iterations": []}
     if state is None:
         state, info["guess_fixes"] = gnss_held_guess(problem)
-    graph = values = cache = None
+    graph = values = cache = tree = None
     gnc_at = gnc_outer_iteration(opt.outer_iterations) if opt.robust == "gnc" else -1
     weights = None
     for it in range(max(opt.outer_iterations, 1)):
@@ -247,6 +252,7 @@ def solve_batch(
             values = state_values(state)
         if it >= (gnc_at + 2 if gnc_at >= 0 else 1) and _unchanged(problem, state, cache, info["outer_steps"][-1]):
             break  # the graph just solved would be built again: its solution stands
+        tree = None
         graph, cache = build_graph(problem, state, values=values, cache=cache)
         t1 = time.perf_counter()
         info["time_build_s"] += t1 - t0
@@ -262,7 +268,9 @@ def solve_batch(
         else:
             if weights is not None:
                 graph = without_factors(graph, _outlier_factors(cache, weights))
-            result = gtsam.LevenbergMarquardtOptimizer(graph, values, lm).optimize()
+            solved = solve_lm_with_qr_finish(graph, values, lm)
+            result, tree = solved.values, solved.tree
+            info["lm_iterations"].append(solved.iterations)
         t2 = time.perf_counter()
         new = state.copy()
         read_keyframes(result, new, range(len(problem.t_key)))
@@ -276,6 +284,8 @@ def solve_batch(
                   f"epochs), solve {t2 - t1:.1f} s")
         if step < opt.outer_tol_m and it >= gnc_at and not (it == gnc_at and info.get("gnc_rates_excluded")):
             break
+    if keep_tree:
+        info["tree"] = tree
     return state, graph, values, info
 
 
@@ -325,6 +335,22 @@ def keyframe_marginals(tree: gtsam.GaussianBayesTree, values: gtsam.Values, ks) 
     return np.array(cov[:n]).reshape(n, 6, 6), np.array(cov[n:]).reshape(n, 3, 3)
 
 
+def _solve_and_marginals(problem: Problem, progress: bool):
+    """:func:`solve_batch` and, with covariances on, every keyframe's pose and velocity marginals (from the final
+    LM solve's QR tree where it ended on one, else from a QR elimination of the final graph). Run on the deep-stack
+    thread: the Bayes tree is released here."""
+    state, graph, values, info = solve_batch(problem, progress, keep_tree=True)
+    t0 = time.perf_counter()
+    tree = info.pop("tree")
+    marginals = None
+    if problem.options.covariance:
+        ks = np.arange(len(problem.t_key))
+        marginals = (keyframe_marginals(tree, values, ks) if tree is not None else qr_marginals(graph, values, ks))
+    del tree
+    info["time_marginals_s"] = time.perf_counter() - t0
+    return state, graph, values, info, marginals
+
+
 def run_batch(log_or_path, options: SmootherOptions | None = None, *, progress: bool = False,
               live=None) -> dict[str, Estimate]:
     """Batch factor-graph smoother over a whole run log (method ``batch``): {"batch": Estimate}.
@@ -339,15 +365,14 @@ def run_batch(log_or_path, options: SmootherOptions | None = None, *, progress: 
             check_batch_memory(log_or_path, opts.keyframe_interval_s, opts.memory_limit_gb)
         problem = log_or_path if isinstance(log_or_path, Problem) else load_problem(log_or_path, options)
         t_load = time.perf_counter()
-        n_key = len(problem.t_key)
-        state, graph, values, info = call_with_deep_stack(n_key, solve_batch, problem, progress)
+        state, graph, values, info, marginals = call_with_deep_stack(len(problem.t_key), _solve_and_marginals,
+                                                                     problem, progress)
         t_solved = time.perf_counter()
-        ks = np.arange(len(problem.t_key))
         monitor = measurement_monitor(problem, state, info.get("gnc_weights"))
         cov = None
-        if problem.options.covariance:
-            cov_pose, cov_vel = call_with_deep_stack(n_key, qr_marginals, graph, values, ks)
-            cov = covariance_blocks(state.path.rot[ks], cov_pose, cov_vel)
+        if marginals is not None:
+            cov_pose, cov_vel = marginals
+            cov = covariance_blocks(state.path.rot, cov_pose, cov_vel)
             monitor.update(covariance_health(cov_pose))
         t_end = time.perf_counter()
         attrs = {
@@ -358,7 +383,8 @@ def run_batch(log_or_path, options: SmootherOptions | None = None, *, progress: 
             "time_load_s": t_load - t_start,
             "time_build_s": info["time_build_s"],
             "time_solve_s": info["time_solve_s"],
-            "time_marginals_s": t_end - t_solved,
+            "time_marginals_s": info["time_marginals_s"] + t_end - t_solved,
+            "lm_iterations": np.asarray(info["lm_iterations"], dtype=int),
             "gravity_mode": problem.options.gravity_mode,
             "use_pseudorange_rate": int(problem.options.use_pseudorange_rate),
             "final_error": float(graph.error(values)),
