@@ -35,6 +35,7 @@ __all__ = [
     "clock_factor",
     "clock_discrete",
     "pseudorange_factor",
+    "earth_rotation_pose",
     "pseudorange_rate_factor",
     "pseudorange_rate_factors",
     "process_factor",
@@ -329,17 +330,22 @@ def pseudorange_factor(
     transmit time, and the factor's first-order Sagnac term is then exactly the Earth rotation during the
     light time, so the range equals the inertial |r_sat,J2000(t_tx) - r_rx,J2000(t_rx)| (checked against
     ``fgnav.gnss.geometry.predict_pseudorange`` in the tests: < 1e-3 m). Satellite clock in metres here."""
-    ecef_t_nav = gtsam.Pose3(gtsam.Rot3(np.asarray(rot_itrf_to_j2000_rx).T), np.zeros(3))
     return gtsam.PseudorangeFactorArm(
         X(k),
         C(k),
         float(pseudorange_m),
         np.asarray(sat_pos_ecef_tx, dtype=float),
         np.asarray(lever_arm_b, dtype=float),
-        ecef_t_nav,
+        earth_rotation_pose(rot_itrf_to_j2000_rx),
         float(sat_clock_m) / C_LIGHT,
         noise,
     )
+
+
+def earth_rotation_pose(rot_itrf_to_j2000: np.ndarray) -> gtsam.Pose3:
+    """``ecef_T_nav`` of ``PseudorangeFactorArm`` at a receive time: the rotation J2000 -> ITRF (the transpose
+    of ``rot_itrf_to_j2000``), no translation."""
+    return gtsam.Pose3(gtsam.Rot3(np.asarray(rot_itrf_to_j2000).T), np.zeros(3))
 
 
 def pseudorange_rate_factor(

@@ -7,11 +7,13 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from fgnav.constants import SPEED_OF_LIGHT as C_LIGHT
 from fgnav.errors import FgnavInputError
 from fgnav.smoother.association import StarRows, StarVectorRows
 from fgnav.smoother.factors import (
+    C,
     X,
-    pseudorange_factor,
+    earth_rotation_pose,
     pseudorange_rate_factors,
     star_tracker_factor,
 )
@@ -44,11 +46,20 @@ def pseudorange_factors(k: np.ndarray, pseudorange: np.ndarray, sats, rot_itrf_j
                         lever_arm_b: np.ndarray, noise: gtsam.noiseModel.Base) -> list:
     """One ``PseudorangeFactorArm`` per row (keyframe k[j], measured pseudorange[j] m, transmit state j of
     ``sats``; ``rot_itrf_j2000_key`` (K,3,3) the Earth rotation at every keyframe; see
-    ``factors.pseudorange_factor``)."""
-    pos_ecef = np.asarray(sats.sat_pos_ecef_tx)
-    clk = np.asarray(sats.sat_clock_m)
-    return [pseudorange_factor(int(k[j]), pseudorange[j], pos_ecef[j], clk[j], rot_itrf_j2000_key[int(k[j])],
-                               lever_arm_b, noise) for j in range(len(k))]
+    ``factors.pseudorange_factor``). The keys and the Earth rotation pose are made once per keyframe (a Pose3
+    costs as much as the factor)."""
+    k = np.asarray(k, dtype=int)
+    pos_ecef = list(np.asarray(sats.sat_pos_ecef_tx, dtype=float))
+    clk_s = (np.asarray(sats.sat_clock_m, dtype=float) / C_LIGHT).tolist()
+    rho = np.asarray(pseudorange, dtype=float).tolist()
+    lever = np.asarray(lever_arm_b, dtype=float)
+    keys = {int(kk): (X(kk), C(kk), earth_rotation_pose(rot_itrf_j2000_key[kk])) for kk in np.unique(k)}
+    make = gtsam.PseudorangeFactorArm
+    out = []
+    for j, kk in enumerate(k.tolist()):
+        x_key, c_key, earth = keys[kk]
+        out.append(make(x_key, c_key, rho[j], pos_ecef[j], lever, earth, clk_s[j], noise))
+    return out
 
 
 def rate_linearisation(predict, r: np.ndarray, v: np.ndarray, clock_m: np.ndarray, drift_mps: np.ndarray, sats,
