@@ -84,7 +84,10 @@ def detect_clock_jumps(t, prn, pseudorange, pseudorange_rate=None, *, threshold_
     d = np.where(from_second, second, d)
     d[dt > max_gap_s] = np.nan
     found_t, found_size, found_sigma = [], [], []
-    todo = sorted(np.flatnonzero(np.sum(np.isfinite(d), axis=1) >= min_sats).tolist())
+    counted = np.flatnonzero(np.sum(np.isfinite(d), axis=1) >= min_sats)
+    # only rows whose median reaches the threshold can hold a jump; a row changed by the jump before it is tested
+    # again below whatever its first median
+    todo = counted[np.abs(np.nanmedian(d[counted], axis=1)) >= threshold_m].tolist()
     while todo:
         row = todo.pop(0)
         di = d[row][np.isfinite(d[row])]
