@@ -24,6 +24,8 @@ clique, then compressed by a QR (the covariance is unchanged: M M^T = T^T T for 
 
 from __future__ import annotations
 
+import functools
+
 import gtsam
 import numpy as np
 from scipy.linalg import lapack
@@ -45,50 +47,73 @@ def bayes_tree_covariances(tree: gtsam.GaussianBayesTree, dims: dict[int, int],
     """Marginal covariance of each key in ``wanted`` (the tangent-space covariance GTSAM's marginals give),
     from the QR Bayes tree ``tree``; ``dims`` the dimension of every key in it."""
     out: dict[int, np.ndarray] = {}
-    trtri = lapack.dtrtri
+    trtri, geqrf = lapack.dtrtri, lapack.dgeqrf
     stack: list = [(clique, None) for clique in tree.roots()]
     while stack:
         clique, parent = stack.pop()
         cond = clique.conditional()
         keys = cond.keys()
-        r = cond.R()
-        n_frontal_dims = r.shape[0]
-        r_inv, info = trtri(r, lower=0)
+        r_inv, info = trtri(cond.R(), lower=0)
         if info != 0:
             raise np.linalg.LinAlgError(f"a clique of the Bayes tree has a singular R (LAPACK dtrtri info {info})")
-        n_frontal = 0
-        acc = 0
-        while acc < n_frontal_dims:
-            acc += dims[keys[n_frontal]]
+        n_f = r_inv.shape[0]
+        key_dims = [dims[key] for key in keys]
+        n_frontal, acc = 0, 0
+        while acc < n_f:
+            acc += key_dims[n_frontal]
             n_frontal += 1
         if parent is None:
             sqrt = r_inv
         else:
-            parent_rows, parent_sqrt = parent
-            sep = np.vstack([parent_sqrt[parent_rows[key]] for key in keys[n_frontal:]])
+            sep = _separator_rows(parent, keys[n_frontal:])
             n_sep = sep.shape[0]
-            if sep.shape[1] > COMPRESS_WIDTH * (n_sep + n_frontal_dims):
-                sep = np.linalg.qr(sep.T, mode="r").T  # the same covariance, n_sep columns
-            sqrt = np.zeros((n_frontal_dims + n_sep, n_frontal_dims + sep.shape[1]))
-            sqrt[:n_frontal_dims, :n_frontal_dims] = r_inv
-            sqrt[:n_frontal_dims, n_frontal_dims:] = -(r_inv @ (cond.S() @ sep))
-            sqrt[n_frontal_dims:, n_frontal_dims:] = sep
-        rows_of: dict[int, slice] = {}
-        offset = 0
-        for key in keys:
-            rows_of[key] = slice(offset, offset + dims[key])
-            offset += dims[key]
-        for key in keys[:n_frontal]:
+            if sep.shape[1] > COMPRESS_WIDTH * (n_sep + n_f):
+                # the same covariance from the triangle of a QR of sep^T: n_sep columns
+                qr, _, _, _ = geqrf(sep.T)
+                sep = (qr[:n_sep] * _upper_mask(n_sep)).T
+            sqrt = np.empty((n_f + n_sep, n_f + sep.shape[1]))
+            sqrt[:n_f, :n_f] = r_inv
+            sqrt[:n_f, n_f:] = -(r_inv @ (cond.S() @ sep))
+            sqrt[n_f:, :n_f] = 0.0
+            sqrt[n_f:, n_f:] = sep
+        at = 0
+        for key, dim in zip(keys[:n_frontal], key_dims, strict=False):
             if key in wanted:
-                block = sqrt[rows_of[key]]
+                block = sqrt[at:at + dim]
                 out[key] = block @ block.T
-        for i in range(clique.nrChildren()):
-            stack.append((clique[i], (rows_of, sqrt)))
+            at += dim
+        n_children = clique.nrChildren()
+        if n_children:
+            rows_of, at = {}, 0
+            for key, dim in zip(keys, key_dims, strict=True):
+                rows_of[key] = range(at, at + dim)
+                at += dim
+            node = (rows_of, sqrt)
+            for i in range(n_children):
+                stack.append((clique[i], node))
     missing = wanted.difference(out)
     if missing:
         raise KeyError(f"{len(missing)} wanted keys are not in the Bayes tree (first: "
                        f"{gtsam.Symbol(min(missing)).string()})")
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _upper_mask(n: int) -> np.ndarray:
+    """(n, n) ones on and above the diagonal, zeros below (read only)."""
+    mask = np.triu(np.ones((n, n)))
+    mask.flags.writeable = False
+    return mask
+
+
+def _separator_rows(parent: tuple, sep_keys: list) -> np.ndarray:
+    """The rows of the parent's square root (``parent``: the rows of each of its keys and the square root) for the
+    separator ``sep_keys``, in their order."""
+    rows_of, sqrt = parent
+    index: list[int] = []
+    for key in sep_keys:
+        index.extend(rows_of[key])
+    return sqrt[index]
 
 
 def marginal_covariances(tree: gtsam.GaussianBayesTree, values: gtsam.Values, keys) -> list[np.ndarray]:
