@@ -219,6 +219,8 @@ def test_batch_from_held_guess_ends_at_a_solution_of_its_graph(run):
     state, graph, values, info = solve_batch(problem, keep_tree=True)
     ks = np.arange(len(problem.t_key))
     assert info["tree"] is not None
+    # the guess's attitude leaves the first LM step's linear model good to the tolerance: one LM step, the QR one
+    assert info["lm_iterations"] == [2], info["lm_iterations"]
     from_tree = keyframe_marginals(info.pop("tree"), values, ks)
     for got, ref in zip(from_tree, qr_marginals(graph, values, ks), strict=True):
         sig_got = np.sqrt(np.diagonal(got, axis1=1, axis2=2))
@@ -232,6 +234,29 @@ def test_batch_from_held_guess_ends_at_a_solution_of_its_graph(run):
                    range(len(problem.t_key)))
     move = np.max(np.linalg.norm(again.path.r - state.path.r, axis=1))
     assert move < 1e-3, f"a re-solve of the returned graph moves a keyframe by {move:.4f} m"
+
+
+def test_smoothed_attitude_is_the_batch_solution_s(run):
+    """The guess's attitude and gyro bias from the linear attitude smoother (gyro chain, star tracker, priors) equal
+    the batch solution's, which also weighs every translation factor, to 1 % of one star frame's sigma and 1 % of
+    the free run's gyro-bias error (measured: 4e-4 of each)."""
+    from fgnav.attitude import rotmat_to_rotvec
+
+    log, truth, model = run
+    problem = _problem(log, model)
+    guess, _ = gnss_held_guess(problem)
+    free = problem.initial_state()
+    state, _, _, _ = solve_batch(_problem(log, model))
+    att = np.linalg.norm(rotmat_to_rotvec(np.einsum("nji,njk->nik", state.path.rot, guess.path.rot)), axis=1)
+    star_sigma = np.sqrt(np.trace(problem.star.cov_body if not problem.star.per_frame_cov
+                                  else np.mean(problem.star.cov_body, axis=0)))
+    rms = float(np.sqrt(np.mean(att**2)))
+    assert rms < 0.01 * star_sigma, f"attitude {rms:.2e} rad from the solution, one frame {star_sigma:.2e} rad"
+
+    def bias_rms(path):
+        return float(np.sqrt(np.mean(np.sum((state.path.gyro_bias - path.gyro_bias) ** 2, axis=1))))
+
+    assert bias_rms(guess.path) < 0.01 * bias_rms(free.path), (bias_rms(guess.path), bias_rms(free.path))
 
 
 def test_group_medians_equal_numpy_per_group():

@@ -480,29 +480,35 @@ class Problem:
                               (self.gyro_bias_sigma, self.gyro_bias_tau, sigma_a_eff, self.accel_bias_tau), clock,
                               self._zero)
 
-    def prior_factors(self) -> list:
-        """Priors at keyframe 0 from /initial (sigmas floored: an outage at the start must still solve)."""
+    def initial_sigmas(self) -> dict[str, np.ndarray]:
+        """The sigmas (3,) of the priors at keyframe 0, "att", "r", "v", "gyro_bias" and "accel_bias": /initial's,
+        floored (an outage at the start must still solve)."""
         ini = self.runlog.initial
 
         def sig(x, floor):
             # /initial holds positive (3,) sigmas (checked at read); the floor only keeps the priors well posed
             return np.maximum(np.asarray(x, dtype=float), floor)
 
+        return {"att": sig(ini.sigma_att, 1e-6), "r": sig(ini.sigma_r, 1e-3), "v": sig(ini.sigma_v, 1e-6),
+                "gyro_bias": sig(ini.sigma_gyro_bias, 1e-3 * max(self.gyro_bias_sigma, 1e-12)),
+                "accel_bias": sig(ini.sigma_accel_bias, 1e-3 * max(self.accel_bias_sigma, 1e-12))}
+
+    def prior_factors(self) -> list:
+        """Priors at keyframe 0 from /initial (:meth:`initial_sigmas`)."""
+        ini = self.runlog.initial
+        sig = self.initial_sigmas()
         rot0 = quat_to_rotmat(np.asarray(ini.q_ib, dtype=float).reshape(-1, 4))[0]
-        s_att = sig(ini.sigma_att, 1e-6)
-        s_r = sig(ini.sigma_r, 1e-3)
         cov_pose = np.zeros((6, 6))
-        cov_pose[:3, :3] = np.diag(s_att**2)
-        cov_pose[3:, 3:] = rot0.T @ np.diag(s_r**2) @ rot0  # Pose3 translation tangent is in body axes
+        cov_pose[:3, :3] = np.diag(sig["att"] ** 2)
+        cov_pose[3:, 3:] = rot0.T @ np.diag(sig["r"] ** 2) @ rot0  # Pose3 translation tangent is in body axes
         pose0 = gtsam.Pose3(gtsam.Rot3(rot0), np.ravel(ini.r_eci))
-        s_bg = sig(ini.sigma_gyro_bias, 1e-3 * max(self.gyro_bias_sigma, 1e-12))
-        s_ba = sig(ini.sigma_accel_bias, 1e-3 * max(self.accel_bias_sigma, 1e-12))
         bias0 = gtsam.imuBias.ConstantBias(np.ravel(ini.accel_bias), np.ravel(ini.gyro_bias))
         nm = gtsam.noiseModel
         out = [
             gtsam.PriorFactorPose3(X(0), pose0, nm.Gaussian.Covariance(cov_pose)),
-            gtsam.PriorFactorVector(V(0), np.ravel(ini.v_eci), nm.Diagonal.Sigmas(sig(ini.sigma_v, 1e-6))),
-            gtsam.PriorFactorConstantBias(B(0), bias0, nm.Diagonal.Sigmas(np.concatenate([s_ba, s_bg]))),
+            gtsam.PriorFactorVector(V(0), np.ravel(ini.v_eci), nm.Diagonal.Sigmas(sig["v"])),
+            gtsam.PriorFactorConstantBias(B(0), bias0, nm.Diagonal.Sigmas(np.concatenate([sig["accel_bias"],
+                                                                                          sig["gyro_bias"]]))),
         ]
         if self.has_clock:
             s_cb = max(float(ini.sigma_clock_bias), 1e-3) / C_LIGHT

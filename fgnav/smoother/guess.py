@@ -23,8 +23,9 @@ to the velocities as its derivative (:func:`smoothed_offsets`: 0.16 of the fixes
 every 30 s and joined by cubic Hermite curves (:func:`bridged_offsets`), which also bridge the gaps between
 stretches and the start (from the free run's zero offset at /initial); after the last fix the offset goes on at
 its rate. The guess is the free run moved by these offsets: its velocity is the derivative of its position, as
-the IMU factors tie them. Its attitude is the free run's held to the star tracker the same way (its 1e-3 rad gyro
-drift would couple the first LM step's rotation and translation). Clock bias and drift are the fixes'. On the
+the IMU factors tie them. Its attitude and gyro bias are the gyro chain smoothed onto the star tracker
+(:mod:`fgnav.smoother.attitude_guess`: the batch solution's attitude to 4e-8 rad, where an attitude error
+couples the first LM step's rotation and translation). Clock bias and drift are the fixes'. On the
 6000 s paper outage run the guess is 1.2 m (median, 5.1 m at worst) from the batch solution at the GNSS
 keyframes, inside the 20 m GNSS rebuild distance, and 11 m at worst in the outages; the solve takes one outer
 iteration. With 10 s keyframes (13 fixes per fit) it is 4.7 m (median, 15.5 m at worst) from the truth there,
@@ -39,6 +40,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from fgnav.gnss.epoch_lsq import epoch_least_squares
+from fgnav.smoother.attitude_guess import smooth_attitude
 from fgnav.smoother.factors import C_LIGHT
 from fgnav.smoother.state import State
 
@@ -232,35 +234,6 @@ def keyframe_offsets(t_key: np.ndarray, k: np.ndarray, dr: np.ndarray, dv: np.nd
     return bridged_offsets(t_key, k[nodes], fit[nodes], rate[nodes])
 
 
-def _hold_attitude_to_star(problem, state: State) -> None:
-    """Move the guess's attitudes onto the star tracker's: the body-frame rotations from the free run to the used
-    star attitudes at their keyframes, dtheta = Log(R_free^T R_star) (the gyro drift, smooth, plus the tracker's
-    noise), fitted and bridged as the position offsets (no rate observed), R = R_free Exp(dtheta). In place; the
-    free run's attitudes where there is no star tracker.
-
-    LM steps a pose in its tangent space, so a translation step dp taken with a rotation step dtheta lands off the
-    linear prediction by about dtheta x dp / 2, and neighbouring keyframes differently: with the free run's 1e-3 rad
-    attitude error and metre-level position steps that misfit the IMU factors by a few of their sigmas and cost
-    the solve an LM iteration."""
-    from fgnav.attitude import rotmat_from_rotvec, rotmat_to_rotvec
-
-    star = problem.star
-    if star is None or not star.used.any():
-        return
-    rows = np.flatnonzero(star.used)
-    k = star.k[rows]
-    order = np.argsort(k, kind="stable")
-    rows, k = rows[order], k[order]
-    k, first = np.unique(k, return_index=True)  # one frame per keyframe
-    rows = rows[first]
-    rot = state.path.rot
-    d_theta = rotmat_to_rotvec(np.einsum("nji,njk->nik", rot[k], star.rot[rows]))
-    cov = star.cov_body[rows] if star.per_frame_cov else np.broadcast_to(star.cov_body, (len(rows), 3, 3))
-    w = 1.0 / np.trace(cov, axis1=1, axis2=2)
-    d_all, _ = keyframe_offsets(problem.t_key, k, d_theta, np.zeros_like(d_theta), w, np.zeros_like(w))
-    state.path.rot[:] = np.einsum("nij,njk->nik", rot, rotmat_from_rotvec(d_all))
-
-
 def gnss_held_guess(problem) -> tuple[State, int]:
     """The free strapdown guess held to the kept single-epoch fixes (module docstring); returns the guess and
     the number of keyframes held to a fix. Without GNSS rows, or with the IMU left on the file
@@ -282,7 +255,7 @@ def gnss_held_guess(problem) -> tuple[State, int]:
     path.v += dv_all
     state.clock_bias_s[k_fix] = fixes.clock_m[ok] / C_LIGHT
     state.clock_drift = np.interp(t_key, t_key[k_fix], fixes.drift_mps[ok] / C_LIGHT)
-    _hold_attitude_to_star(problem, state)
+    smooth_attitude(problem, state)
     if problem.options.gravity_variables:
         state.gravity = problem.gravity_model(state)[0]
     return state, int(len(k_fix))
