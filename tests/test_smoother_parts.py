@@ -11,7 +11,7 @@ from test_smoother_synthetic import GRAVITY, make_run
 from fgnav.runlog import GnssLog
 from fgnav.smoother.association import KeyframeGrid, associate_gnss
 from fgnav.smoother.batch import build_graph
-from fgnav.smoother.factors import C, D, X
+from fgnav.smoother.factors import B, C, D, X
 from fgnav.smoother.graph import Problem
 from fgnav.smoother.options import SmootherOptions
 from fgnav.smoother.state import read_keyframes, state_values
@@ -39,20 +39,37 @@ def problem():
 
 
 def test_state_values_round_trip(problem):
-    """Every keyframe variable written to Values and read back into a state of zeros gives the same numbers."""
+    """Every keyframe variable written to Values and read back into a state of zeros gives the same numbers; the
+    Values made by retracting the zero point hold the same variables to the last bit."""
     state = problem.initial_state()
     values = state_values(state)
+    retracted = state_values(state, problem.zero_values())
+    assert retracted.size() == values.size()
+    for k in range(len(problem.t_key)):
+        np.testing.assert_array_equal(retracted.atConstantBias(B(k)).vector(), values.atConstantBias(B(k)).vector())
+        assert retracted.atDouble(C(k)) == values.atDouble(C(k)) and retracted.atDouble(D(k)) == values.atDouble(D(k))
+        np.testing.assert_array_equal(retracted.atPose3(X(k)).matrix(), values.atPose3(X(k)).matrix())
     back = state.copy()
     for arr in (back.path.r, back.path.v, back.path.rot, back.path.gyro_bias, back.path.accel_bias,
                 back.clock_bias_s, back.clock_drift, back.gravity):
         arr[...] = 0.0
-    read_keyframes(values, back, range(len(problem.t_key)))
-    for name in ("r", "v", "gyro_bias", "accel_bias"):
-        np.testing.assert_array_equal(getattr(back.path, name), getattr(state.path, name), err_msg=name)
-    np.testing.assert_allclose(back.path.rot, state.path.rot, atol=1e-15)
-    np.testing.assert_array_equal(back.clock_bias_s, state.clock_bias_s)
-    np.testing.assert_array_equal(back.clock_drift, state.clock_drift)
-    np.testing.assert_array_equal(back.gravity, state.gravity)
+    n = len(problem.t_key)
+    # every keyframe as arrays (with and without the zero point for the biases and clocks), and one at a time
+    for ks, zero in ((range(n), problem.zero_values()), (range(n), None), (list(range(n - 1)) + [n - 1], None)):
+        for arr in (back.path.r, back.path.v, back.path.rot, back.path.gyro_bias, back.path.accel_bias,
+                    back.clock_bias_s, back.clock_drift, back.gravity):
+            arr[...] = 0.0
+        if zero is None and isinstance(ks, list):
+            for k in ks:
+                read_keyframes(values, back, [k])
+        else:
+            read_keyframes(values, back, ks, zero)
+        for name in ("r", "v", "gyro_bias", "accel_bias"):
+            np.testing.assert_array_equal(getattr(back.path, name), getattr(state.path, name), err_msg=name)
+        np.testing.assert_allclose(back.path.rot, state.path.rot, atol=1e-15)
+        np.testing.assert_array_equal(back.clock_bias_s, state.clock_bias_s)
+        np.testing.assert_array_equal(back.clock_drift, state.clock_drift)
+        np.testing.assert_array_equal(back.gravity, state.gravity)
 
 
 def test_no_gnss_means_no_clock_in_the_graph():

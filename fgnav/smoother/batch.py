@@ -249,7 +249,7 @@ def solve_batch(
     for it in range(max(opt.outer_iterations, 1)):
         t0 = time.perf_counter()
         if values is None:
-            values = state_values(state)
+            values = state_values(state, problem.zero_values())
         if it >= (gnc_at + 2 if gnc_at >= 0 else 1) and _unchanged(problem, state, cache, info["outer_steps"][-1]):
             break  # the graph just solved would be built again: its solution stands
         tree = None
@@ -273,7 +273,7 @@ def solve_batch(
             info["lm_iterations"].append(solved.iterations)
         t2 = time.perf_counter()
         new = state.copy()
-        read_keyframes(result, new, range(len(problem.t_key)))
+        read_keyframes(result, new, range(len(problem.t_key)), problem.zero_values())
         step = float(np.max(np.linalg.norm(new.path.r - state.path.r, axis=1)))
         state, values = new, result
         info["time_solve_s"] += t2 - t1

@@ -434,14 +434,20 @@ class Problem:
         opt = self.options
         return star_direction_factors(s, idx, opt.star_robust, opt.star_robust_k), s.k[idx]
 
+    def zero_values(self) -> gtsam.Values:
+        """Zero biases, clock biases and drifts for every keyframe (the process factors' linearisation point;
+        :func:`fgnav.smoother.state.read_keyframes` reads a whole estimate against it), made once."""
+        if self._zero is None:
+            self._zero = zero_linpoint(len(self.t_key))
+        return self._zero
+
     def process_factors(self, k: int) -> list:
         """Bias Markov and clock transitions from keyframe k to k+1 (one linear, exact factor).
 
         The factor depends on the interval length only: it is built once per length for keyframes 0 -> 1
         and its blocks reused for k -> k+1 (9 us, against 40 us for building it; GTSAM's
         LinearContainerFactor.rekey would change the keys of the shared inner factor)."""
-        if self._zero is None:
-            self._zero = zero_linpoint(len(self.t_key))
+        zero = self.zero_values()
         dt = float(self.t_key[k + 1] - self.t_key[k])
         if k in self._jump_intervals:
             return [self._jump_process_factor(k, dt, self._jump_intervals[k])]
@@ -455,7 +461,7 @@ class Problem:
         # a key's index is its low bits: key + k is the same letter at keyframe index + k
         cond = gtsam.GaussianConditional([(key + k, blk) for key, blk in zip(keys, blocks, strict=True)], 1,
                                          np.zeros(rows), gtsam.noiseModel.Unit.Create(rows))
-        return [gtsam.LinearContainerFactor(gtsam.JacobianFactor(cond), self._zero)]
+        return [gtsam.LinearContainerFactor(gtsam.JacobianFactor(cond), zero)]
 
     def _jump_process_factor(self, k: int, dt: float, sigma_jump_m: float) -> gtsam.LinearContainerFactor:
         """The process factor of an interval holding a clock jump: the pseudoranges after it are corrected by the
@@ -478,7 +484,7 @@ class Problem:
                                                 self.gnss.clock.q_drift)
         return process_factor(k, k + 1, dt,
                               (self.gyro_bias_sigma, self.gyro_bias_tau, sigma_a_eff, self.accel_bias_tau), clock,
-                              self._zero)
+                              self.zero_values())
 
     def initial_sigmas(self) -> dict[str, np.ndarray]:
         """The sigmas (3,) of the priors at keyframe 0, "att", "r", "v", "gyro_bias" and "accel_bias": /initial's,

@@ -658,7 +658,7 @@ class IncrementalSmoother:
         else:
             self._predict(k, graph, values)
         self._measurements(k, graph)
-        insert_keyframes(values, online, [k])
+        insert_keyframes(values, online, [k], pb.zero_values())
         stamps = {key: self._stamp(k) for key in keyframe_keys(k, online.has_clock)}
         if pb.options.gravity_variables and k > 0:
             stamps[G(k - 1)] = self._stamp(k - 1)
@@ -722,7 +722,7 @@ class IncrementalSmoother:
         """``online`` with keyframes lo..k-1 (those present in ``values``) read from ``values``."""
         cur = self.online.copy()
         cur.gravity = None
-        read_keyframes(values, cur, [i for i in range(lo, k) if values.exists(X(i))])
+        read_keyframes(values, cur, [i for i in range(lo, k) if values.exists(X(i))], self.problem.zero_values())
         return cur
 
     def _rebuild(self, cur: State, intervals: np.ndarray) -> gtsam.NonlinearFactorGraph:
@@ -883,7 +883,7 @@ def isam2_estimates(sm: IncrementalSmoother, marginals, isam2: Isam2Options, tim
     :func:`final_pass_and_marginals` (``marginals`` its result); the caller sets their ``wall_time_s``."""
     problem = sm.problem
     final = sm.online.copy()
-    read_keyframes(sm.backend.estimate(), final, np.arange(sm.n_key))
+    read_keyframes(sm.backend.estimate(), final, np.arange(sm.n_key), sm.problem.zero_values())
     monitor = measurement_monitor(problem, final)
     cov = None
     if marginals is not None:

@@ -5,9 +5,10 @@ Keys (``fgnav.smoother.factors``): ``x`` Pose3 (body -> J2000, position in J2000
 and drift (s/s), ``g`` gravity variable of an interval (J2000, m/s^2). A run without GNSS carries no clock
 (``State.clock_bias_s`` is None): the clock is unobservable there and no factor would use it.
 
-Values are inserted with the keyword of their type (``c=`` double, ``constant_bias=``, ``pose3=``, ``vector=``):
-the Python ``Values.insert`` has 46 overloads tried in order and a double is the last, so a positional double or
-bias costs ~37 us against ~11 us by keyword (measured); a run inserts tens of thousands.
+Values are inserted with the keyword of their type (``pose3=``, ``vector=``): the Python ``Values.insert`` has 46
+overloads tried in order, so a positional value costs more than a keyword one. A bias and a double are the last
+two (~23 us each even by keyword), so with a zero point at hand (:func:`insert_keyframes`) they are made by one
+retraction of it instead; a run inserts tens of thousands.
 """
 
 from __future__ import annotations
@@ -62,31 +63,95 @@ def keyframe_keys(k: int, clock: bool) -> tuple[int, ...]:
     return (X(k), V(k), B(k), C(k), D(k)) if clock else (X(k), V(k), B(k))
 
 
-def insert_keyframes(values: gtsam.Values, state: State, ks) -> None:
-    """Insert the variables of keyframes ``ks`` of ``state`` into ``values``."""
+def insert_keyframes(values: gtsam.Values, state: State, ks, zero: gtsam.Values | None = None) -> None:
+    """Insert the variables of keyframes ``ks`` of ``state`` into ``values``.
+
+    With ``zero`` (a Values holding zero biases and clocks for at least these keyframes,
+    :func:`fgnav.smoother.factors.zero_linpoint`) the biases and clocks are made as ``zero`` retracted by their
+    vectors (exact: the retraction of a vector space adds) and merged in one call: the Python ``Values.insert`` of
+    a bias or a double costs ~23 us (the last of its 46 overloads), the retraction ~5 us for the three."""
     p = state.path
     for k in ks:
         values.insert(X(k), pose3=gtsam.Pose3(gtsam.Rot3(p.rot[k]), p.r[k]))
         values.insert(V(k), vector=p.v[k])
+    if zero is not None:
+        delta = gtsam.VectorValues()
+        keys = []
+        for k in ks:
+            delta.insert(B(k), np.concatenate([p.accel_bias[k], p.gyro_bias[k]]))
+            keys.append(B(k))
+            if state.has_clock:
+                delta.insert(C(k), state.clock_bias_s[k : k + 1])
+                delta.insert(D(k), state.clock_drift[k : k + 1])
+                keys += [C(k), D(k)]
+        values.insert(zero.extract(keys).retract(delta))
+        return
+    for k in ks:
         values.insert(B(k), constant_bias=gtsam.imuBias.ConstantBias(p.accel_bias[k], p.gyro_bias[k]))
         if state.has_clock:
             values.insert(C(k), c=float(state.clock_bias_s[k]))
             values.insert(D(k), c=float(state.clock_drift[k]))
 
 
-def state_values(state: State) -> gtsam.Values:
-    """Every variable of ``state`` as Values (keyframes, then the gravity variables)."""
+def state_values(state: State, zero: gtsam.Values | None = None) -> gtsam.Values:
+    """Every variable of ``state`` as Values (keyframes, then the gravity variables; ``zero``: see
+    :func:`insert_keyframes`)."""
     values = gtsam.Values()
     n_key = len(state.path.t)
-    insert_keyframes(values, state, range(n_key))
+    insert_keyframes(values, state, range(n_key), zero)
     if state.gravity is not None:
         for k in range(n_key - 1):
             values.insertPoint3(G(k), state.gravity[k])
     return values
 
 
-def read_keyframes(values: gtsam.Values, state: State, ks) -> None:
-    """Copy keyframes ``ks`` (and the gravity variables of intervals ``ks`` present) into ``state``, in place."""
+def read_keyframes(values: gtsam.Values, state: State, ks, zero: gtsam.Values | None = None) -> None:
+    """Copy keyframes ``ks`` (and the gravity variables of intervals ``ks`` present) into ``state``, in place.
+
+    Where ``ks`` is every keyframe of ``state`` and ``values`` holds exactly those keyframes, the poses and
+    velocities are read as arrays in one call each (``gtsam.utilities``), and with ``zero``
+    (:func:`fgnav.smoother.factors.zero_linpoint` of as many keyframes: zero biases and clocks) the biases and
+    clocks too, as the tangent vector from it (the same numbers; 15 ms instead of 0.25 s for 6000 keyframes)."""
+    if not _read_every_keyframe(values, state, ks, zero):
+        _read_each_keyframe(values, state, ks)
+
+
+def _read_every_keyframe(values: gtsam.Values, state: State, ks, zero: gtsam.Values | None) -> bool:
+    """The array read of :func:`read_keyframes`; False (nothing read) where it does not apply."""
+    n = len(state.path.t)
+    if (len(ks) != n or int(ks[0]) != 0 or int(ks[-1]) != n - 1
+            or not all(values.exists(key(k)) for key in (X, V, B) for k in (0, n - 1))):
+        return False
+    poses = gtsam.utilities.extractPose3(values)
+    vel = gtsam.utilities.extractVectors(values, "v")
+    if poses.shape[0] != n or vel.shape[0] != n:
+        return False
+    bias = clock = None
+    if zero is not None and state.has_clock and zero.size() == 3 * n and zero.exists(B(n - 1)):
+        tangent = zero.localCoordinates(values.extract(zero.keys())).vector()  # keys in order: b (6 each), c, d
+        bias, clock = tangent[: 6 * n].reshape(n, 6), tangent[6 * n :].reshape(2, n)
+    p = state.path
+    p.rot[:] = poses[:, :9].reshape(n, 3, 3)
+    p.r[:] = poses[:, 9:]
+    p.v[:] = vel
+    if bias is None:
+        for k in range(n):
+            b = values.atConstantBias(B(k))
+            p.accel_bias[k], p.gyro_bias[k] = b.accelerometer(), b.gyroscope()
+        if state.has_clock:
+            state.clock_bias_s[:] = [values.atDouble(C(k)) for k in range(n)]
+            state.clock_drift[:] = [values.atDouble(D(k)) for k in range(n)]
+    else:
+        p.accel_bias[:], p.gyro_bias[:] = bias[:, :3], bias[:, 3:]
+        state.clock_bias_s[:], state.clock_drift[:] = clock
+    if state.gravity is not None:
+        for k in range(len(state.gravity)):
+            if values.exists(G(k)):
+                state.gravity[k] = values.atPoint3(G(k))
+    return True
+
+
+def _read_each_keyframe(values: gtsam.Values, state: State, ks) -> None:
     for k in ks:
         write_row(state, k, keyframe_row(values, k, state.has_clock))
         if state.gravity is not None and k < len(state.gravity) and values.exists(G(k)):
