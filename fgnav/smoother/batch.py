@@ -1,17 +1,19 @@
 """Batch smoother: Levenberg-Marquardt over the whole run, with outer gravity/light-time refreshes.
 
-The first estimate is the strapdown run held to single-epoch GNSS fixes (:mod:`fgnav.smoother.guess`). Outer
-iteration i: build every factor on the current estimate (gravity along the path for the IMU factors and the
-gravity tie factors, satellite transmit states for the receiver positions, pseudorange-rate line of sight;
-only what moved is rebuilt, see :func:`build_graph`), solve with LM (multifrontal Cholesky of the damped
-system, see :func:`lm_params`), take the solution as the new estimate; stop when the largest position change
-is below ``outer_tol_m``, when an iteration would rebuild nothing (:func:`_unchanged`: the graph just solved
+The first estimate is the strapdown run held to single-epoch GNSS fixes, its attitude and gyro bias smoothed onto
+the star tracker (:mod:`fgnav.smoother.guess`). Outer iteration i: build every factor on the current estimate
+(gravity along the path for the IMU factors and the gravity tie factors, satellite transmit states for the
+receiver positions, pseudorange-rate line of sight; only what moved is rebuilt, see :func:`build_graph`), solve
+with LM (multifrontal Cholesky of the damped system, see :func:`lm_params`) ending on a QR Gauss-Newton step
+(:mod:`fgnav.smoother.lm_qr`), take the solution as the new estimate; stop when the largest position change is
+below ``outer_tol_m``, when an iteration would rebuild nothing (:func:`_unchanged`: the graph just solved
 stands), or after ``outer_iterations``. On the 6000 s paper outage run the held guess is 1.2 m (median) from the
 solution at the GNSS keyframes where the free strapdown run is 1.4 km off, and the solve takes one outer
-iteration (three LM iterations; from the raw fixes, 17 m off, it took two, and from the free run three). Marginal
-covariances come from a QR elimination of the final linearisation (one ISAM2 update with QR factorisation),
-not from ``gtsam.Marginals``: the undamped Hessian of a tactical-grade IMU chain spans ~1e19 in these units and its
-Cholesky factorisation breaks down at the first bias variable.
+iteration of one LM step and the QR step (from the raw fixes, 17 m off, it took two outer iterations, from the
+free run three, and with the attitude held to the star tracker by local fits three LM iterations). Marginal
+covariances come from that QR step's Bayes tree (or a QR elimination of the final linearisation where LM
+converged by its own test), not from ``gtsam.Marginals``: the undamped Hessian of a tactical-grade IMU chain spans
+~1e19 in these units and its Cholesky factorisation breaks down at the first bias variable.
 """
 
 from __future__ import annotations
