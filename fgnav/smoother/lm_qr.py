@@ -87,9 +87,12 @@ def solve_lm_with_qr_finish(graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
         if _small(error - error_new, error, params):
             return LmQrResult(x_new, None, None, iterations)
         model = linear.error(x.localCoordinates(x_new))
+        del linear  # the QR step below makes its own linearisation: one whole-run linear graph at a time
         x, error = x_new, error_new
         if abs(error - model) > params.getRelativeErrorTol() * error or iterations >= params.getMaxIterations():
             continue
+        damping = lm.lambda_()
+        del lm  # nor the optimizer's state beside the QR elimination
         tree, step, predicted = gauss_newton_qr(graph, x)
         iterations += 1
         stepped = x.retract(step)
@@ -99,5 +102,5 @@ def solve_lm_with_qr_finish(graph: gtsam.NonlinearFactorGraph, values: gtsam.Val
         del tree
         if error_stepped < error:
             x, error = stepped, error_stepped
-        lm = gtsam.LevenbergMarquardtOptimizer(graph, x, _with_initial_lambda(params, lm.lambda_()))
+        lm = gtsam.LevenbergMarquardtOptimizer(graph, x, _with_initial_lambda(params, damping))
     return LmQrResult(x, None, None, iterations)
