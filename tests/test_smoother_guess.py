@@ -259,6 +259,25 @@ def test_smoothed_attitude_is_the_batch_solution_s(run):
     assert bias_rms(guess.path) < 0.01 * bias_rms(free.path), (bias_rms(guess.path), bias_rms(free.path))
 
 
+def test_smoothed_attitude_with_a_random_constant_gyro_bias(run):
+    """With the gyro bias a random constant (tau infinite, its step variance 1e-30 as in the process factors) the
+    smoother's normal equations, columns scaled to unit norm, still solve: the guess's attitude is within 1 % of a
+    star frame's sigma of the batch solution of the same problem."""
+    from fgnav.attitude import rotmat_to_rotvec
+
+    log, truth, model = run
+    problem = _problem(log, model)
+    problem.gyro_bias_tau = float("inf")
+    guess, _ = gnss_held_guess(problem)
+    solved = _problem(log, model)
+    solved.gyro_bias_tau = float("inf")
+    state, _, _, _ = solve_batch(solved)
+    att = np.linalg.norm(rotmat_to_rotvec(np.einsum("nji,njk->nik", state.path.rot, guess.path.rot)), axis=1)
+    star_sigma = np.sqrt(np.trace(problem.star.cov_body if not problem.star.per_frame_cov
+                                  else np.mean(problem.star.cov_body, axis=0)))
+    assert np.all(np.isfinite(att)) and np.sqrt(np.mean(att**2)) < 0.01 * star_sigma
+
+
 def test_group_medians_equal_numpy_per_group():
     """The one-sort medians equal numpy's per group, for groups of odd and even sizes (1..12 rows) given in any
     order."""
