@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import gtsam
 
+from fgnav.smoother.tree_covariance import eliminate_linear_qr
+
 __all__ = ["LmQrResult", "solve_lm_with_qr_finish", "gauss_newton_qr"]
 
 
@@ -46,7 +48,7 @@ def gauss_newton_qr(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
     """The Gauss-Newton step at ``values`` by QR (COLAMD order, multifrontal): (Bayes tree, step, the linear
     model's predicted cost decrease m(0) - m(step))."""
     linear = graph.linearize(values)
-    tree = linear.eliminateMultifrontal(gtsam.Ordering.ColamdGaussianFactorGraph(linear), gtsam.EliminateQR)
+    tree = eliminate_linear_qr(linear)
     step = tree.optimize()
     return tree, step, float(linear.error(gtsam.VectorValues.Zero(step)) - linear.error(step))
 

@@ -108,10 +108,10 @@ def state_values(state: State, zero: gtsam.Values | None = None) -> gtsam.Values
 def read_keyframes(values: gtsam.Values, state: State, ks, zero: gtsam.Values | None = None) -> None:
     """Copy keyframes ``ks`` (and the gravity variables of intervals ``ks`` present) into ``state``, in place.
 
-    Where ``ks`` is every keyframe of ``state`` and ``values`` holds exactly those keyframes, the poses and
-    velocities are read as arrays in one call each (``gtsam.utilities``), and with ``zero``
-    (:func:`fgnav.smoother.factors.zero_linpoint` of as many keyframes: zero biases and clocks) the biases and
-    clocks too, as the tangent vector from it (the same numbers; 15 ms instead of 0.25 s for 6000 keyframes)."""
+    Where ``ks`` is every keyframe of ``state``, ``values`` holds exactly those keyframes with their clocks and
+    ``zero`` is :func:`fgnav.smoother.factors.zero_linpoint` of as many keyframes (zero biases and clocks), the
+    poses and velocities are read as arrays in one call each (``gtsam.utilities``) and the biases and clocks as the
+    tangent vector from ``zero`` (the same numbers; 15 ms instead of 0.25 s for 6000 keyframes)."""
     if not _read_every_keyframe(values, state, ks, zero):
         _read_each_keyframe(values, state, ks)
 
@@ -119,31 +119,22 @@ def read_keyframes(values: gtsam.Values, state: State, ks, zero: gtsam.Values | 
 def _read_every_keyframe(values: gtsam.Values, state: State, ks, zero: gtsam.Values | None) -> bool:
     """The array read of :func:`read_keyframes`; False (nothing read) where it does not apply."""
     n = len(state.path.t)
-    if (len(ks) != n or int(ks[0]) != 0 or int(ks[-1]) != n - 1
+    if (zero is None or not state.has_clock or zero.size() != 3 * n or not zero.exists(B(n - 1))
+            or len(ks) != n or int(ks[0]) != 0 or int(ks[-1]) != n - 1
             or not all(values.exists(key(k)) for key in (X, V, B) for k in (0, n - 1))):
         return False
     poses = gtsam.utilities.extractPose3(values)
     vel = gtsam.utilities.extractVectors(values, "v")
     if poses.shape[0] != n or vel.shape[0] != n:
         return False
-    bias = clock = None
-    if zero is not None and state.has_clock and zero.size() == 3 * n and zero.exists(B(n - 1)):
-        tangent = zero.localCoordinates(values.extract(zero.keys())).vector()  # keys in order: b (6 each), c, d
-        bias, clock = tangent[: 6 * n].reshape(n, 6), tangent[6 * n :].reshape(2, n)
+    tangent = zero.localCoordinates(values.extract(zero.keys())).vector()  # keys in order: b (6 each), c, d
+    bias, clock = tangent[: 6 * n].reshape(n, 6), tangent[6 * n :].reshape(2, n)
     p = state.path
     p.rot[:] = poses[:, :9].reshape(n, 3, 3)
     p.r[:] = poses[:, 9:]
     p.v[:] = vel
-    if bias is None:
-        for k in range(n):
-            b = values.atConstantBias(B(k))
-            p.accel_bias[k], p.gyro_bias[k] = b.accelerometer(), b.gyroscope()
-        if state.has_clock:
-            state.clock_bias_s[:] = [values.atDouble(C(k)) for k in range(n)]
-            state.clock_drift[:] = [values.atDouble(D(k)) for k in range(n)]
-    else:
-        p.accel_bias[:], p.gyro_bias[:] = bias[:, :3], bias[:, 3:]
-        state.clock_bias_s[:], state.clock_drift[:] = clock
+    p.accel_bias[:], p.gyro_bias[:] = bias[:, :3], bias[:, 3:]
+    state.clock_bias_s[:], state.clock_drift[:] = clock
     if state.gravity is not None:
         for k in range(len(state.gravity)):
             if values.exists(G(k)):

@@ -30,7 +30,7 @@ import gtsam
 import numpy as np
 from scipy.linalg import lapack
 
-__all__ = ["eliminate_qr", "bayes_tree_covariances", "marginal_covariances"]
+__all__ = ["eliminate_qr", "eliminate_linear_qr", "bayes_tree_covariances", "marginal_covariances"]
 
 #: a separator's square root is compressed by QR once it is this many times wider than the clique's rows
 COMPRESS_WIDTH = 2
@@ -38,7 +38,11 @@ COMPRESS_WIDTH = 2
 
 def eliminate_qr(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.GaussianBayesTree:
     """``graph`` linearised at ``values`` and eliminated by QR in COLAMD order (multifrontal)."""
-    linear = graph.linearize(values)
+    return eliminate_linear_qr(graph.linearize(values))
+
+
+def eliminate_linear_qr(linear: gtsam.GaussianFactorGraph) -> gtsam.GaussianBayesTree:
+    """A linear graph eliminated by QR in COLAMD order (multifrontal)."""
     return linear.eliminateMultifrontal(gtsam.Ordering.ColamdGaussianFactorGraph(linear), gtsam.EliminateQR)
 
 
