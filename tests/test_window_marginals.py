@@ -40,3 +40,27 @@ def test_oldest_block_marginals_are_isam2s(run_log, steps):
         np.testing.assert_allclose(pose[i], ref_pose, rtol=0, atol=1e-8 * np.abs(ref_pose).max())
         np.testing.assert_allclose(vel[i], ref_vel, rtol=0, atol=1e-8 * np.abs(ref_vel).max())
         assert np.all(np.linalg.eigvalsh(pose[i]) > 0)
+
+
+def test_chain_read_outs_equal_the_window_elimination(run_log):
+    """The fixed-lag run's block read-outs from the square-root chain (the default where nothing relinearises)
+    against the same run read out by eliminating the window: the same covariances to 1e-8 of their size, the same
+    estimates bit for bit, through the outage and the marginalised blocks."""
+    runs = []
+    for chain in (True, False):
+        sm = IncrementalSmoother(_problem(read_runlog(run_log), None), LAG_S, 500, None, None, False)
+        assert sm.chain is not None
+        if not chain:
+            sm.chain = None
+        for k in range(sm.n_key):
+            sm.step(k)
+        if chain:
+            assert sm.chain is not None  # held for the whole run
+        runs.append(sm.lag_rows)
+    assert runs[0].keys() == runs[1].keys() and len(runs[0]) > 10 * LAG_BLOCK
+    for j, (row, pose, vel) in runs[1].items():
+        row_c, pose_c, vel_c = runs[0][j]
+        for a, b in zip(row_c, row, strict=True):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_allclose(pose_c, pose, rtol=0, atol=1e-8 * np.abs(pose).max())
+        np.testing.assert_allclose(vel_c, vel, rtol=0, atol=1e-8 * np.abs(vel).max())

@@ -46,6 +46,7 @@ from fgnav.attitude import rotmat_to_quat
 from fgnav.errors import FgnavInputError
 from fgnav.estimate import Estimate
 from fgnav.smoother.batch import keyframe_marginals, load_problem
+from fgnav.smoother.chain_marginals import ChainBroken, SquareRootChain
 from fgnav.smoother.deep_stack import call_with_deep_stack
 from fgnav.smoother.factors import C_LIGHT, G, V, X
 from fgnav.smoother.graph import Problem
@@ -439,6 +440,7 @@ class IncrementalSmoother:
                                   "'cauchy'")
         relinearize = opt.robust is not None or opt.star_robust is not None
         params = isam2_params(relinearize=relinearize)
+        self.chain: SquareRootChain | None = None
         if lag_s is None:
             self.lag_keys = None
             # the updates on a bounded window when marginalising is exact: nothing relinearises and nothing is
@@ -469,6 +471,12 @@ class IncrementalSmoother:
                 self.backend = WindowedIsam2Backend(internal_lag, params)
             else:
                 self.backend = FixedLagBackend(internal_lag, params)
+            if marginalise and not relinearize and np.isinf(self.running_rebuild_m):
+                # one linear problem whose steps form a chain: the read-out blocks' marginals from a square-root
+                # filter along it (fgnav.smoother.chain_marginals), the conditionals of the lag and a block kept
+                self.chain = SquareRootChain(self.lag_keys + LAG_BLOCK + 2)
+        self._chain_pending: list[tuple] = []  # (keyframe, factors, variables) of the steps not yet in the chain
+        self._chain_values: list[gtsam.Values] = []  # the variables of the last two steps in it, as they entered
         self.guess = problem.initial_state()  # keyframe 0 and the single-epoch GNSS clocks are used from it
         self.online = self.guess.copy()
         self.bias_rows = np.zeros((n_key, 6))
@@ -675,6 +683,8 @@ class IncrementalSmoother:
                 self.imu_index[k - 1] = new_idx[0]
             for j, i in enumerate(rebuilt):
                 self.imu_index[i] = new_idx[len(new_idx) - len(rebuilt) + j]
+        if self.chain is not None:
+            self._chain_pending.append((k, graph, values))
         self._read_out(k)
         self.latency[k] = time.perf_counter() - t0
         if self.online_covariance:
@@ -690,6 +700,27 @@ class IncrementalSmoother:
             print(f"{'fixedlag' if self.lag_s else 'isam2'} keyframe {k}/{self.n_key}: update "
                   f"{self.latency[k] * 1e3:.1f} ms, {self.n_refreshed} IMU factors refreshed, "
                   f"{self.n_restarts} restarts")
+
+    def _chain_flush(self) -> None:
+        """The keyframe steps since the last read-out into the square-root chain, in one run (their factors
+        linearised where ISAM2 holds them: nothing relinearises, so each variable as it entered; one pass over
+        ten steps runs at half the cost of ten passes between ISAM2 updates). Later steps reach keyframe k's
+        variables and, through the gravity tie, the pose and gravity variable of k-1; the rest is eliminated.
+        A problem that turns out not to be a chain falls back to the window's elimination for every later block."""
+        pending, self._chain_pending = self._chain_pending, []
+        for k, graph, values in pending:
+            lin = gtsam.Values(values)
+            for earlier in self._chain_values:
+                lin.insert(earlier)
+            self._chain_values = [self._chain_values[-1], values] if self._chain_values else [values]
+            keep = set(keyframe_keys(k, self.online.has_clock))
+            if k > 0:
+                keep.update((X(k - 1), G(k - 1)))
+            try:
+                self.chain.add(graph.linearize(lin), lin.dims(), keep)
+            except ChainBroken:
+                self.chain = None
+                return
 
     def _read_out(self, k: int) -> None:
         """Keyframe k's estimate into ``online`` (and the live logger); a fixed-lag block read-out when due."""
@@ -708,11 +739,18 @@ class IncrementalSmoother:
             self.live.log_state(float(pb.t_key[k]), online.path.r[k], online.path.v[k],
                                 rotmat_to_quat(online.path.rot[k]), n_gnss_used=len(self.gnss_by_key[k]))
         if read_out:
-            # the block is the oldest of the window: its marginals from an elimination ending on it
+            # the block is the oldest of the window: its marginals from the square-root chain along the keyframes
+            # (fgnav.smoother.chain_marginals), else from an elimination of the window ending on it
             # (fgnav.smoother.window_marginals: 10 ms, against 16 ms for ISAM2's queries down the tree)
             t_marg = time.perf_counter()
             block = list(range(k - lag_keys - LAG_BLOCK + 1, k - lag_keys + 1))
-            marginals = oldest_block_marginals(backend.tree, block)
+            if self.chain is not None:
+                self._chain_flush()
+            if self.chain is not None:
+                cov = self.chain.covariances([X(j) for j in block] + [V(j) for j in block])
+                marginals = (np.array([cov[X(j)] for j in block]), np.array([cov[V(j)] for j in block]))
+            else:
+                marginals = oldest_block_marginals(backend.tree, block)
             self.time_block_marginals_s += time.perf_counter() - t_marg
             for i, j in enumerate(block):
                 self.lag_rows[j] = (keyframe_row(window, j, online.has_clock), marginals[0][i], marginals[1][i])

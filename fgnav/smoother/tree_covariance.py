@@ -30,7 +30,7 @@ import gtsam
 import numpy as np
 from scipy.linalg import lapack
 
-__all__ = ["eliminate_qr", "eliminate_linear_qr", "bayes_tree_covariances", "marginal_covariances"]
+__all__ = ["eliminate_qr", "eliminate_linear_qr", "bayes_tree_covariances", "marginal_covariances", "upper_mask"]
 
 #: a separator's square root is compressed by QR once it is this many times wider than the clique's rows
 COMPRESS_WIDTH = 2
@@ -74,7 +74,7 @@ def bayes_tree_covariances(tree: gtsam.GaussianBayesTree, dims: dict[int, int],
             if sep.shape[1] > COMPRESS_WIDTH * (n_sep + n_f):
                 # the same covariance from the triangle of a QR of sep^T: n_sep columns
                 qr, _, _, _ = geqrf(sep.T)
-                sep = (qr[:n_sep] * _upper_mask(n_sep)).T
+                sep = (qr[:n_sep] * upper_mask(n_sep)).T
             sqrt = np.empty((n_f + n_sep, n_f + sep.shape[1]))
             sqrt[:n_f, :n_f] = r_inv
             sqrt[:n_f, n_f:] = -(r_inv @ (cond.S() @ sep))
@@ -103,7 +103,7 @@ def bayes_tree_covariances(tree: gtsam.GaussianBayesTree, dims: dict[int, int],
 
 
 @functools.lru_cache(maxsize=64)
-def _upper_mask(n: int) -> np.ndarray:
+def upper_mask(n: int) -> np.ndarray:
     """(n, n) ones on and above the diagonal, zeros below (read only)."""
     mask = np.triu(np.ones((n, n)))
     mask.flags.writeable = False

@@ -1,0 +1,125 @@
+"""The square-root chain's marginals against the inverse of the whole problem's information matrix, and the
+fixed-lag read-outs it gives against the window's own elimination."""
+
+import gtsam
+import numpy as np
+import pytest
+
+from fgnav.smoother.chain_marginals import ChainBroken, SquareRootChain
+from fgnav.smoother.factors import B, C, D, G, V, X
+
+DIMS = {"x": 6, "v": 3, "b": 6, "c": 1, "d": 1, "g": 3}
+
+
+def _dim(key: int) -> int:
+    return DIMS[chr(gtsam.Symbol(key).chr())]
+
+
+def _factor(rng, keys: list[int], rows: int, scale: float = 1.0) -> gtsam.JacobianFactor:
+    """A random whitened factor on ``keys`` (unit noise). Up to three keys by GTSAM's constructors; more through
+    a conditional whose first block (``rows`` = its key's dimension) is a random upper triangle."""
+    blocks = [scale * rng.standard_normal((rows, _dim(key))) for key in keys]
+    b, unit = rng.standard_normal(rows), gtsam.noiseModel.Unit.Create(rows)
+    if len(keys) <= 3:
+        args = [item for pair in zip(keys, blocks, strict=True) for item in pair]
+        return gtsam.JacobianFactor(*args, b, unit)
+    assert rows == _dim(keys[0])
+    blocks[0] = np.triu(blocks[0]) + scale * 3.0 * np.eye(rows)
+    return gtsam.JacobianFactor(gtsam.GaussianConditional(list(zip(keys, blocks, strict=True)), 1, b, unit))
+
+
+def _step_factors(rng, k: int) -> gtsam.GaussianFactorGraph:
+    """Keyframe k's factors with the structure of the strapdown smoothers: IMU (k-1 -> k with the interval's gravity),
+    bias and clock processes, the gravity tie reaching back to the pose of k-2, GNSS rows on keyframe k (every
+    third keyframe none, as in an outage) and a star attitude."""
+    graph = gtsam.GaussianFactorGraph()
+    if k == 0:
+        for key in (X(0), V(0), B(0), C(0), D(0)):
+            graph.add(_factor(rng, [key], _dim(key)))
+    else:
+        graph.add(_factor(rng, [X(k), X(k - 1), V(k - 1), V(k), B(k - 1), G(k - 1)], 6))
+        graph.add(_factor(rng, [V(k), X(k - 1), V(k - 1), B(k - 1), G(k - 1)], 3))
+        graph.add(_factor(rng, [B(k), B(k - 1)], 6))
+        graph.add(_factor(rng, [C(k), C(k - 1), D(k - 1)], 1))
+        graph.add(_factor(rng, [D(k), D(k - 1)], 1))
+        tie = [G(k - 1), X(k - 1), X(k)] + ([G(k - 2), X(k - 2)] if k > 1 else [])
+        graph.add(_factor(rng, tie, 3))
+    if k % 3:
+        for _ in range(8):
+            graph.add(_factor(rng, [C(k), X(k), V(k), D(k)], 1, scale=0.05))
+    graph.add(_factor(rng, [X(k)], 3, scale=10.0))
+    return graph
+
+
+def _keep(k: int) -> set[int]:
+    return {X(k), V(k), B(k), C(k), D(k)} | ({X(k - 1), G(k - 1)} if k else set())
+
+
+def _run_chain(n_steps: int, depth: int, seed: int = 3) -> tuple[SquareRootChain, gtsam.GaussianFactorGraph]:
+    rng = np.random.default_rng(seed)
+    chain, everything = SquareRootChain(depth), gtsam.GaussianFactorGraph()
+    for k in range(n_steps):
+        step = _step_factors(rng, k)
+        chain.add(step, {int(key): _dim(int(key)) for key in step.keyVector()}, _keep(k))
+        everything.push_back(step)
+    return chain, everything
+
+
+def _dense_covariances(graph: gtsam.GaussianFactorGraph, keys: list[int]) -> dict[int, np.ndarray]:
+    """Marginals from the inverse of the whole problem's information matrix (A^T A)."""
+    order = [int(key) for key in graph.keyVector()]
+    a, _ = graph.jacobian(gtsam.Ordering(order))
+    cov = np.linalg.inv(a.T @ a)
+    start = np.cumsum([0] + [_dim(key) for key in order])
+    where = {key: slice(start[i], start[i + 1]) for i, key in enumerate(order)}
+    return {key: cov[where[key], where[key]] for key in keys}
+
+
+def test_marginals_equal_the_inverse_of_the_whole_information_matrix():
+    """Every key still open or eliminated within the kept steps: the same covariance as inverting the information
+    matrix of all 40 steps, to 1e-9 of its size."""
+    n_steps, depth = 40, 12
+    chain, everything = _run_chain(n_steps, depth)
+    wanted = [X(j) for j in range(n_steps - depth, n_steps)] + [V(j) for j in range(n_steps - depth, n_steps)]
+    wanted += [B(n_steps - depth), G(n_steps - 3), C(n_steps - 5), D(n_steps - 1)]
+    got = chain.covariances(wanted)
+    truth = _dense_covariances(everything, wanted)
+    for key in wanted:
+        np.testing.assert_allclose(got[key], truth[key], rtol=0, atol=1e-9 * np.abs(truth[key]).max())
+
+
+def test_marginals_after_the_first_steps():
+    """Before any step has left the kept conditionals (and the first step, which eliminates nothing)."""
+    chain, everything = _run_chain(4, 20)
+    wanted = [X(0), V(0), B(0), X(3), G(2)]
+    got, truth = chain.covariances(wanted), _dense_covariances(everything, wanted)
+    for key in wanted:
+        np.testing.assert_allclose(got[key], truth[key], rtol=0, atol=1e-9 * np.abs(truth[key]).max())
+
+
+def test_a_key_beyond_the_kept_steps_is_refused():
+    chain, _ = _run_chain(30, 5)
+    with pytest.raises(KeyError, match="v20"):
+        chain.covariances([V(20)])
+
+
+def test_a_step_reaching_an_eliminated_variable_breaks_the_chain():
+    """A factor on a variable eliminated steps ago (a chain in another order) is refused, not misread as a new
+    variable."""
+    chain, _ = _run_chain(6, 10)
+    graph = _step_factors(np.random.default_rng(0), 6)
+    graph.add(_factor(np.random.default_rng(1), [V(2), X(6)], 3))
+    with pytest.raises(ChainBroken, match="v2"):
+        chain.add(graph, {int(key): _dim(int(key)) for key in graph.keyVector()}, _keep(6))
+
+
+def test_an_undetermined_step_breaks_the_chain():
+    """A new variable with fewer rows than dimensions (a clock with no factor but a 1-row one) is not eliminated
+    silently."""
+    chain = SquareRootChain(4)
+    graph = gtsam.GaussianFactorGraph()
+    rng = np.random.default_rng(2)
+    graph.add(_factor(rng, [X(0)], 6))
+    graph.add(_factor(rng, [V(0)], 2))
+    with pytest.raises(ChainBroken, match="not determined"):
+        chain.add(graph, {X(0): 6, V(0): 3}, set())
