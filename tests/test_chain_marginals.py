@@ -16,16 +16,22 @@ def _dim(key: int) -> int:
 
 
 def _factor(rng, keys: list[int], rows: int, scale: float = 1.0) -> gtsam.JacobianFactor:
-    """A random whitened factor on ``keys`` (unit noise). Up to three keys by GTSAM's constructors; more through
-    a conditional whose first block (``rows`` = its key's dimension) is a random upper triangle."""
+    """A random whitened measurement on up to three ``keys`` (unit noise)."""
     blocks = [scale * rng.standard_normal((rows, _dim(key))) for key in keys]
-    b, unit = rng.standard_normal(rows), gtsam.noiseModel.Unit.Create(rows)
-    if len(keys) <= 3:
-        args = [item for pair in zip(keys, blocks, strict=True) for item in pair]
-        return gtsam.JacobianFactor(*args, b, unit)
-    assert rows == _dim(keys[0])
-    blocks[0] = np.triu(blocks[0]) + scale * 3.0 * np.eye(rows)
-    return gtsam.JacobianFactor(gtsam.GaussianConditional(list(zip(keys, blocks, strict=True)), 1, b, unit))
+    args = [item for pair in zip(keys, blocks, strict=True) for item in pair]
+    return gtsam.JacobianFactor(*args, rng.standard_normal(rows), gtsam.noiseModel.Unit.Create(rows))
+
+
+def _transition(rng, new: int, old: int | None, others: list[int]) -> gtsam.JacobianFactor:
+    """A tight random transition new ~ old + others (sigma 0.1, as the IMU and process factors hold their
+    keyframes together far more tightly than the measurements hold any one of them)."""
+    n = _dim(new)
+    terms = [(new, 10.0 * (np.eye(n) + 0.01 * np.triu(rng.standard_normal((n, n)))))]
+    if old is not None:
+        terms.append((old, -10.0 * np.eye(n) + 0.1 * rng.standard_normal((n, n))))
+    terms += [(key, 0.3 * rng.standard_normal((n, _dim(key)))) for key in others]
+    return gtsam.JacobianFactor(gtsam.GaussianConditional(terms, 1, rng.standard_normal(n),
+                                                          gtsam.noiseModel.Unit.Create(n)))
 
 
 def _step_factors(rng, k: int) -> gtsam.GaussianFactorGraph:
@@ -37,17 +43,19 @@ def _step_factors(rng, k: int) -> gtsam.GaussianFactorGraph:
         for key in (X(0), V(0), B(0), C(0), D(0)):
             graph.add(_factor(rng, [key], _dim(key)))
     else:
-        graph.add(_factor(rng, [X(k), X(k - 1), V(k - 1), V(k), B(k - 1), G(k - 1)], 6))
-        graph.add(_factor(rng, [V(k), X(k - 1), V(k - 1), B(k - 1), G(k - 1)], 3))
-        graph.add(_factor(rng, [B(k), B(k - 1)], 6))
-        graph.add(_factor(rng, [C(k), C(k - 1), D(k - 1)], 1))
-        graph.add(_factor(rng, [D(k), D(k - 1)], 1))
-        tie = [G(k - 1), X(k - 1), X(k)] + ([G(k - 2), X(k - 2)] if k > 1 else [])
-        graph.add(_factor(rng, tie, 3))
+        graph.add(_transition(rng, X(k), X(k - 1), [V(k - 1), B(k - 1), G(k - 1)]))
+        graph.add(_transition(rng, V(k), V(k - 1), [X(k - 1), B(k - 1), G(k - 1)]))
+        graph.add(_transition(rng, B(k), B(k - 1), []))
+        graph.add(_transition(rng, C(k), C(k - 1), [D(k - 1)]))
+        graph.add(_transition(rng, D(k), D(k - 1), []))
+        if k > 1:
+            graph.add(_transition(rng, G(k - 1), G(k - 2), [X(k - 1), X(k), X(k - 2)]))
+        else:
+            graph.add(_transition(rng, G(0), None, [X(0), X(1)]))
     if k % 3:
         for _ in range(8):
-            graph.add(_factor(rng, [C(k), X(k), V(k), D(k)], 1, scale=0.05))
-    graph.add(_factor(rng, [X(k)], 3, scale=10.0))
+            graph.add(_factor(rng, [C(k), X(k), V(k)], 1, scale=0.05))
+    graph.add(_factor(rng, [X(k)], 3, scale=0.1))
     return graph
 
 
@@ -86,6 +94,19 @@ def test_marginals_equal_the_inverse_of_the_whole_information_matrix():
     truth = _dense_covariances(everything, wanted)
     for key in wanted:
         np.testing.assert_allclose(got[key], truth[key], rtol=0, atol=1e-9 * np.abs(truth[key]).max())
+
+
+def test_marginals_through_composed_groups_of_steps():
+    """Keys thirty steps down: the read-out passes whole groups of steps by their composed maps (built once and
+    reused by the next read-out) and the rest step by step; the same covariances as the inverse."""
+    n_steps, depth = 64, 40
+    chain, everything = _run_chain(n_steps, depth, seed=5)
+    for block in (range(25, 35), range(30, 40)):
+        wanted = [X(j) for j in block] + [V(j) for j in block]
+        got, truth = chain.covariances(wanted), _dense_covariances(everything, wanted)
+        for key in wanted:
+            np.testing.assert_allclose(got[key], truth[key], rtol=0, atol=1e-9 * np.abs(truth[key]).max())
+    assert chain._transfers  # the groups above the keys were passed at once
 
 
 def test_marginals_after_the_first_steps():

@@ -45,6 +45,8 @@ COMPRESS_WIDTH = 2
 #: the step layouts cached (a run's steps repeat a few patterns: with and without GNSS or star rows)
 MAX_LAYOUTS = 256
 INDEX_MASK = (1 << 56) - 1  # gtsam.Symbol: the index in the low 56 bits of a key, the character above
+#: steps whose conditionals are composed into one frontier-to-frontier map for the read-outs that pass them
+GROUP_STEPS = 10
 
 
 class ChainBroken(ValueError):
@@ -62,6 +64,17 @@ class _Conditional:
     r_inv: np.ndarray  # R_E^-1, (n_E, n_E)
     r_inv_s: np.ndarray  # R_E^-1 S_E, (n_E, n_F)
     before: np.ndarray  # rows of [E, F] that make the frontier before the step, in its order
+    step: int  # the step's number in the chain
+
+
+@dataclass(frozen=True)
+class _Transfer:
+    """``GROUP_STEPS`` steps composed: the frontier before the group is x_B = T x_F + C w (w ~ N(0, I)) for the
+    frontier x_F after it; ``eliminated`` the keys its steps eliminate."""
+
+    t: np.ndarray
+    c: np.ndarray
+    eliminated: frozenset[int]
 
 
 def _triangle(a: np.ndarray, n: int) -> np.ndarray:
@@ -90,6 +103,15 @@ class _Layout:
     jacobian_columns: np.ndarray | None
 
 
+def _compressed(sqrt: np.ndarray) -> np.ndarray:
+    """A square root of sqrt sqrt^T with at most ``COMPRESS_WIDTH`` times as many columns as rows: the triangle
+    of a QR of its transpose once it is wider (M M^T = T^T T for M^T = Q T)."""
+    rows = sqrt.shape[0]
+    if sqrt.shape[1] > COMPRESS_WIDTH * rows:
+        return _triangle(sqrt.T, rows).T
+    return sqrt
+
+
 class SquareRootChain:
     """Square-root information filter over a chain of linear steps, keeping the conditionals of the last
     ``depth`` steps for marginal queries (module docstring)."""
@@ -101,6 +123,8 @@ class SquareRootChain:
         self._done: set[int] = set()  # every key eliminated so far (no later step may reach one)
         self.conditionals: deque[_Conditional] = deque(maxlen=int(depth))
         self._layouts: dict[tuple, _Layout] = {}
+        self._transfers: dict[int, _Transfer] = {}  # by the number of the group's newest step
+        self.n_steps = 0
 
     def add(self, linear: gtsam.GaussianFactorGraph, dims, keep) -> None:
         """Add one step's whitened linear factors ``linear`` (``dims``: the dimension of each of their keys), then
@@ -135,7 +159,12 @@ class SquareRootChain:
         elim = tuple(key + ref for key in lay.eliminated)
         offsets = {key + ref: span for key, span in lay.offsets.items()}
         # R_E^-1 S_E: S_E lies above the diagonal; the frontier's triangle without dgeqrf's reflectors below it
-        self.conditionals.append(_Conditional(elim, offsets, r_inv, r_inv @ qr[:n_e, n_e:n_col], lay.before))
+        self.conditionals.append(_Conditional(elim, offsets, r_inv, r_inv @ qr[:n_e, n_e:n_col], lay.before,
+                                              self.n_steps))
+        self.n_steps += 1
+        oldest = self.conditionals[0].step
+        for step in [step for step in self._transfers if step - GROUP_STEPS + 1 < oldest]:
+            del self._transfers[step]
         self.r = qr[n_e:n_col, n_e:n_col] * upper_mask(n_col - n_e)
         self.keys = tuple(key + ref for key in lay.kept)
         self._done.update(elim)
@@ -194,9 +223,16 @@ class SquareRootChain:
                 block = sqrt[at:at + dim]
                 out[key] = block @ block.T
             at += dim
-        for cond in reversed(self.conditionals):
-            if len(out) == len(wanted):
-                break
+        conds = self.conditionals
+        i = len(conds) - 1
+        while i >= 0 and len(out) < len(wanted):
+            cond = conds[i]
+            if cond.step % GROUP_STEPS == GROUP_STEPS - 1 and i >= GROUP_STEPS - 1:
+                transfer = self._transfer(i)
+                if not transfer.eliminated & wanted:  # the whole group at once: x_B = T x_F + C w
+                    sqrt = _compressed(np.hstack([transfer.t @ sqrt, transfer.c]))
+                    i -= GROUP_STEPS
+                    continue
             n_e, n_f = cond.r_inv.shape[0], sqrt.shape[0]
             joint = np.zeros((n_e + n_f, n_e + sqrt.shape[1]))
             joint[:n_e, :n_e] = cond.r_inv
@@ -207,12 +243,35 @@ class SquareRootChain:
                     lo, hi = cond.offsets[key]
                     block = joint[lo:hi]
                     out[key] = block @ block.T
-            sqrt = joint[cond.before]
-            rows = sqrt.shape[0]
-            if sqrt.shape[1] > COMPRESS_WIDTH * rows:
-                sqrt = _triangle(sqrt.T, rows).T
+            sqrt = _compressed(joint[cond.before])
+            i -= 1
         missing = wanted.difference(out)
         if missing:
             raise KeyError(f"{len(missing)} wanted keys are neither open nor in the kept steps (first: "
                            f"{gtsam.Symbol(min(missing)).string()})")
         return out
+
+    def _transfer(self, top: int) -> _Transfer:
+        """The map of the ``GROUP_STEPS`` kept conditionals ending at index ``top`` (cached: the conditionals do
+        not change, and each group is passed by the read-outs of the next lag's worth of steps). Each step maps
+        the frontier after it to the one before it as x_B = P [[-R_E^-1 S_E], [I]] x_F + P [[R_E^-1], [0]] w."""
+        conds = self.conditionals
+        transfer = self._transfers.get(conds[top].step)
+        if transfer is not None:
+            return transfer
+        n_f = conds[top].r_inv_s.shape[1]
+        t, c = np.eye(n_f), np.zeros((n_f, 0))
+        eliminated: set[int] = set()
+        for i in range(top, top - GROUP_STEPS, -1):
+            cond = conds[i]
+            n_e = cond.r_inv.shape[0]
+            t_joint = np.vstack([-(cond.r_inv_s @ t), t])
+            c_joint = np.zeros((n_e + t.shape[0], c.shape[1] + n_e))
+            c_joint[:n_e, :c.shape[1]] = -(cond.r_inv_s @ c)
+            c_joint[:n_e, c.shape[1]:] = cond.r_inv
+            c_joint[n_e:, :c.shape[1]] = c
+            t, c = t_joint[cond.before], _compressed(c_joint[cond.before])
+            eliminated.update(cond.eliminated)
+        transfer = _Transfer(t, c, frozenset(eliminated))
+        self._transfers[conds[top].step] = transfer
+        return transfer
