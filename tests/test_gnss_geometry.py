@@ -12,6 +12,7 @@ from fgnav.gnss.geometry import (
     SPEED_OF_LIGHT,
     light_time_from_starts,
     predict_pseudorange,
+    pseudorange_rate_velocity_jacobian,
     satellite_starts,
     transmit_states_eci,
 )
@@ -159,6 +160,25 @@ def test_line_of_sight_is_minus_the_position_jacobian(setup):
     err = np.max(np.abs(jac + los))
     assert err < 3e-5, f"d rho/d r_rx differs from -los by {err:.1e} (light-time factor ~1e-5), bound 3e-5"
     np.testing.assert_allclose(np.linalg.norm(los, axis=1), 1.0, rtol=1e-12)
+
+
+def test_rate_velocity_jacobian_is_the_slope_of_the_rate(setup):
+    """The rate is linear in the receiver velocity for fixed transmit states: steps of 100 m/s along each axis from
+    an orbital velocity give the analytic d rate / d v to round-off, and its light-time and satellite-clock factor
+    (1e-5 from -u) is resolved."""
+    earth, source, t, prn, r = setup
+    sel = slice(0, 40)
+    sats = transmit_states_eci(source, earth, EPOCH, t[sel], prn[sel], r[sel])
+    v = np.cross([0.0, 0.0, 1.0], r[sel]) / np.linalg.norm(r[sel], axis=1, keepdims=True) * 7.6e3
+    _, rate, los = predict_pseudorange(r[sel], v, 0.0, 0.0, sats)
+    h_v = pseudorange_rate_velocity_jacobian(los, sats)
+    slope = np.empty_like(h_v)
+    for axis in range(3):
+        step = np.zeros(3)
+        step[axis] = 100.0
+        slope[:, axis] = (predict_pseudorange(r[sel], v + step, 0.0, 0.0, sats)[1] - rate) / 100.0
+    np.testing.assert_allclose(h_v, slope, rtol=0, atol=1e-10)
+    assert np.max(np.abs(h_v + los)) > 1e-6  # the factor is there: -u alone is off by more than the tolerance
 
 
 def test_ekf_sized_calls_are_fast(setup):

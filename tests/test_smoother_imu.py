@@ -179,32 +179,3 @@ def test_hermite_midpoint_form_is_the_cubic_at_the_midpoints_and_fits_a_kepler_a
     assert np.max(error) < 1.01 * bound
     assert np.max(error) > 0.5 * bound  # the bound is the cubic's own error, not a loose one
 
-
-def test_rate_linearisation_recovers_a_rate_linear_in_velocity():
-    """For a rate model linear in v (any dependence on position, clock and the transmit state) the unit steps give
-    the exact d rate / d v of every row, and the residual against the model at the linearisation point."""
-    from fgnav.smoother.measurement_factors import rate_linearisation
-
-    rng = np.random.default_rng(3)
-    n = 7
-    los = rng.normal(size=(n, 3))
-    r, v = rng.normal(size=(n, 3)) * 1e6, rng.normal(size=(n, 3)) * 1e3
-    clock, drift = rng.normal(size=n), rng.normal(size=n)
-
-    class Sats:
-        def __init__(self, offset, gain):
-            self.offset, self.gain = offset, gain
-
-        def subset(self, rows):
-            return Sats(self.offset[rows], self.gain[rows])
-
-    sats = Sats(rng.normal(size=n), los)
-
-    def predict(r_, v_, clock_m, drift_mps, s):
-        rate = np.einsum("ij,ij->i", s.gain, v_) + 1e-7 * np.sin(r_[:, 0]) + drift_mps + s.offset
-        return clock_m, rate
-
-    measured = rng.normal(size=n)
-    resid, h_v = rate_linearisation(predict, r, v, clock, drift, sats, measured)
-    np.testing.assert_allclose(h_v, los, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(resid, measured - predict(r, v, clock, drift, sats)[1], rtol=0, atol=1e-12)

@@ -247,3 +247,12 @@ def predict_pseudorange(
     rho = rng + sats.path_delay_m + clock_bias_m - sats.sat_clock_m
     rho_rate = geo_rate + clock_drift_mps - sats.sat_clock_rate_mps * (1.0 - geo_rate / SPEED_OF_LIGHT)
     return rho, rho_rate, los
+
+
+def pseudorange_rate_velocity_jacobian(los: np.ndarray, sats: TransmitStates) -> np.ndarray:
+    """d rho_dot / d v_rx (M,3) of :func:`predict_pseudorange`'s rate, exact for its model: the rate is linear in
+    the receiver velocity for a fixed line of sight u, with slope -u (1 + c dt_sat_dot / c) / (1 + u . v_sat / c)
+    (the light-time factor of the geometric rate, and the satellite clock term's rho_geo_dot / c)."""
+    u_vs = np.einsum("ni,ni->n", los, sats.sat_vel_eci)
+    gain = (1.0 + sats.sat_clock_rate_mps / SPEED_OF_LIGHT) / (1.0 + u_vs / SPEED_OF_LIGHT)
+    return -los * gain[:, None]

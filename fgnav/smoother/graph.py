@@ -109,6 +109,11 @@ class GnssModel:
         rho, rate, _ = self._geometry.predict_pseudorange(r_rx, v_rx, clock_bias_m, clock_drift_mps, sats)
         return np.asarray(rho), np.asarray(rate)
 
+    def rate_and_velocity_jacobian(self, r_rx, v_rx, clock_bias_m, clock_drift_mps, sats):
+        """Predicted pseudorange rate (m/s) and its exact d rate / d v_rx (M,3)."""
+        _, rate, los = self._geometry.predict_pseudorange(r_rx, v_rx, clock_bias_m, clock_drift_mps, sats)
+        return np.asarray(rate), self._geometry.pseudorange_rate_velocity_jacobian(los, sats)
+
 
 def group_medians(group: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The distinct values of ``group`` (ascending) and the median of ``x`` over each, in one sort: within a
@@ -400,7 +405,7 @@ class Problem:
             finite = np.flatnonzero(np.isfinite(rates))
             if len(finite):
                 resid, h_v = rate_linearisation(
-                    self.gnss_model.predict, state.path.r[k_all], state.path.v[k_all],
+                    self.gnss_model.rate_and_velocity_jacobian, state.path.r[k_all], state.path.v[k_all],
                     state.clock_bias_s[k_all] * C_LIGHT, state.clock_drift[k_all] * C_LIGHT, sats, rates)
                 if linpoint is None:
                     linpoint = gtsam.Values()

@@ -590,15 +590,16 @@ class IncrementalSmoother:
         path.rot[k] = nxt.attitude().matrix()
         return pim
 
-    def _measurements(self, k: int, graph: gtsam.NonlinearFactorGraph) -> None:
-        """The pseudoranges (and rates) and star factors of keyframe k."""
+    def _measurements(self, k: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+        """The pseudoranges (and rates) and star factors of keyframe k (``values``: keyframe k's variables at the
+        prediction, the rate factors' linearisation point)."""
         pb = self.problem
         if len(self.gnss_by_key[k]):
             sats = self.transmit.states(k, self.online)
             if self.reject_sigma > 0:
                 sats = self._screen(k, sats)
         if len(self.gnss_by_key[k]):
-            for f in pb.gnss_factors(self.online, sats, self.gnss_by_key[k])[0]:
+            for f in pb.gnss_factors(self.online, sats, self.gnss_by_key[k], linpoint=values)[0]:
                 graph.add(f)
             self.gnss_r_built[k] = self.online.path.r[k]
         if self.star_by_key is not None and len(self.star_by_key[k]):
@@ -665,8 +666,8 @@ class IncrementalSmoother:
                 graph.add(f)
         else:
             self._predict(k, graph, values)
-        self._measurements(k, graph)
         insert_keyframes(values, online, [k], pb.zero_values())
+        self._measurements(k, graph, values)
         stamps = {key: self._stamp(k) for key in keyframe_keys(k, online.has_clock)}
         if pb.options.gravity_variables and k > 0:
             stamps[G(k - 1)] = self._stamp(k - 1)

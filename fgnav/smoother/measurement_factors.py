@@ -62,18 +62,14 @@ def pseudorange_factors(k: np.ndarray, pseudorange: np.ndarray, sats, rot_itrf_j
     return out
 
 
-def rate_linearisation(predict, r: np.ndarray, v: np.ndarray, clock_m: np.ndarray, drift_mps: np.ndarray, sats,
-                       rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Residual (measured - predicted) m/s and H_v = d rate / d v (n,3) of pseudorange rates at (r, v, clock),
-    by unit steps in velocity (the rate is linear in v for a fixed line of sight). ``predict``: the GNSS
-    model's ``predict(r, v, clock_m, drift_mps, sats) -> (rho, rate)``; the four evaluations (at v and at v plus
-    each unit vector) are one call on the rows repeated four times."""
-    n = len(r)
-    steps = np.repeat(np.vstack([np.zeros(3), np.eye(3)]), n, axis=0)
-    rows = np.tile(np.arange(n), 4)
-    _, rate = predict(r[rows], v[rows] + steps, clock_m[rows], drift_mps[rows], sats.subset(rows))
-    rate = rate.reshape(4, n)
-    return rates - rate[0], (rate[1:] - rate[0]).T
+def rate_linearisation(rate_and_jacobian, r: np.ndarray, v: np.ndarray, clock_m: np.ndarray, drift_mps: np.ndarray,
+                       sats, rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Residual (measured - predicted) m/s and H_v = d rate / d v (n,3) of pseudorange rates at (r, v, clock).
+    ``rate_and_jacobian``: the GNSS model's ``rate_and_velocity_jacobian(r, v, clock_m, drift_mps, sats) ->
+    (rate, H_v)``; the rate is linear in v for a fixed line of sight, so H_v is exact
+    (``fgnav.gnss.geometry.pseudorange_rate_velocity_jacobian``)."""
+    rate, h_v = rate_and_jacobian(r, v, clock_m, drift_mps, sats)
+    return rates - rate, h_v
 
 
 def pseudorange_rate_factor_blocks(k: np.ndarray, residual: np.ndarray, h_v: np.ndarray, sigma_mps: float,
