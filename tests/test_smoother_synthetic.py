@@ -101,6 +101,12 @@ class ExactInertialGnss:
         rate = np.einsum("ni,ni->n", u, sats.sat_vel_eci - v_rx) + clock_drift_mps - sats.sat_clock_rate_mps
         return rho, rate
 
+    def rate_and_velocity_jacobian(self, r_rx, v_rx, clock_bias_m, clock_drift_mps, sats):
+        """The rate of :meth:`predict` and its slope in the receiver velocity, -u (no light-time factor here)."""
+        _, rate = self.predict(r_rx, v_rx, clock_bias_m, clock_drift_mps, sats)
+        d = sats.sat_pos_eci - r_rx
+        return rate, -d / np.linalg.norm(d, axis=1)[:, None]
+
 
 def make_run(duration_s: float = 300.0, imu_hz: float = 20.0, seed: int = 1, gps_outage=(120.0, 200.0),
              star_outage=None, q_bias: float = 0.1, q_drift: float = 1e-3):

@@ -140,6 +140,9 @@ class Problem:
     runlog: object
     options: SmootherOptions
     gravity: object = None
+    #: the pseudorange model (:class:`GnssModel` by default): ``states``, ``predict`` and
+    #: ``rate_and_velocity_jacobian`` (and optionally ``starts`` with ``states_from_starts``, see
+    #: :meth:`row_transmit_states`)
     gnss_model: object = None
     earth: object = None
     #: the IMU read from the file window by window (:mod:`fgnav.smoother.imu_stream`; ``runlog.imu`` then holds
