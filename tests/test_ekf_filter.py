@@ -283,3 +283,46 @@ def test_live_logger_receives_every_epoch(nominal_log):
     assert rec.closed and len(rec.states) == len(ekf.t) == len(rec.monitors)
     assert np.allclose(rec.states[-1][1], ekf.sigma_r[-1])
     assert all(m["cov_min_eig"] > 0 for m in rec.monitors)
+
+
+def test_a_block_of_rows_is_monitored_as_its_rows():
+    """An epoch's GNSS rows given at once (the scalar updates' block) and the same rows one by one: the same
+    monitor arrays and counts, and an observer that takes rows sees each of them in order."""
+    from fgnav.baselines.ekf.observers import FilterObserver, MeasurementBlock, MonitorArrays
+
+    status = np.array([MeasStatus.USED, MeasStatus.GATED, MeasStatus.UNUSED, MeasStatus.USED,
+                       MeasStatus.DOWNWEIGHTED, MeasStatus.USED], dtype=int)
+    block = MeasurementBlock(12.0, np.repeat(np.array([MeasKind.PSEUDORANGE, MeasKind.PSEUDORANGE_RATE], np.int8), 3),
+                             np.tile(np.array([3, 17, 30], np.int32), 2), status,
+                             np.array([0.5, 30.0, np.nan, 1.5, 9.0, 0.1]), np.array([1.0, -8.0, np.nan, 0.2, 3.0, 0.0]),
+                             (status == int(MeasStatus.USED)).astype(float))
+    kinds = (MeasKind.PSEUDORANGE, MeasKind.PSEUDORANGE_RATE)
+    whole, rows = MonitorArrays(kinds), MonitorArrays(kinds)
+    whole.on_measurements(block)
+    for record in block.records():
+        rows.on_measurement(record)
+
+    class Epoch:
+        asymmetry = 0.0
+
+    whole.on_epoch(0, Epoch())
+    rows.on_epoch(0, Epoch())
+    assert whole.counts == rows.counts == {"pseudorange_used": 1, "pseudorange_rejected": 1,
+                                           "pseudorange_rate_used": 2, "pseudorange_rate_rejected": 1}
+    a, b = whole.arrays(), rows.arrays()
+    assert a.keys() == b.keys()
+    for key in a:
+        assert a[key].dtype == b[key].dtype
+        np.testing.assert_array_equal(a[key], b[key])
+    assert a["n_gnss_used"].tolist() == [1] and a["n_gnss_rejected"].tolist() == [1]
+
+    class Rows(FilterObserver):
+        def __init__(self):
+            self.seen = []
+
+        def on_measurement(self, record):
+            self.seen.append((int(record.meta.kind), record.meta.prn, int(record.status)))
+
+    watcher = Rows()
+    watcher.on_measurements(block)
+    assert watcher.seen == list(zip(block.kind.tolist(), block.prn.tolist(), block.status.tolist(), strict=True))

@@ -23,13 +23,18 @@ from fgnav.baselines.ekf import model
 from fgnav.baselines.ekf.engine import ErrorStateEkf
 from fgnav.baselines.ekf.measurements import (
     GnssMeasurements,
-    MeasMeta,
     Measurement,
     gnss_rows,
     star_directions,
     star_quaternion,
 )
-from fgnav.baselines.ekf.observers import FilterObserver, MeasurementRecord, MonitorArrays, ProgressBar
+from fgnav.baselines.ekf.observers import (
+    FilterObserver,
+    MeasurementBlock,
+    MeasurementRecord,
+    MonitorArrays,
+    ProgressBar,
+)
 from fgnav.baselines.ekf.robust_update import gnss_block_update, innovation_clock_jump, iterated_star_update
 from fgnav.baselines.ekf.schedule import EpochSchedule, schedule_epochs
 from fgnav.errors import FgnavInputError
@@ -334,7 +339,7 @@ class _RunMeasurements:
             if opts.block_gnss:
                 yield from gnss_block_update(ekf, self.gnss, gi, opts, gates[1])
                 continue
-            yield from _gnss_scalar_updates(ekf, self.gnss, gi, opts, gates[1])
+            yield _gnss_scalar_updates(ekf, self.gnss, gi, opts, gates[1])
         for si in schedule.star_at.get(k, ()):
             noise = self.star_noise if self.star_cov is None else self.star_cov[si]
             t_s, q_s = self.star.t[si], self.star.q_ib[si]
@@ -353,14 +358,14 @@ class _RunMeasurements:
                 yield _apply(ekf, m, True, gates)
 
 
-_STATUS = {int(s): s for s in MeasStatus}
 _GNSS_KINDS = (MeasKind.PSEUDORANGE, MeasKind.PSEUDORANGE_RATE)
 
 
 def _gnss_scalar_updates(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, options: EkfOptions,
-                         gate: float) -> list[MeasurementRecord]:
+                         gate: float) -> MeasurementBlock:
     """Receive epoch ``gi`` as scalar gated updates, each pseudorange then each pseudorange rate, in one call of
-    :meth:`ErrorStateEkf.update_rows`; the monitor rows in that order (UNUSED: option off or non-finite)."""
+    :meth:`ErrorStateEkf.update_rows`; the monitor rows in that order (UNUSED: option off or non-finite), as one
+    block."""
     rows = gnss_rows(ekf, gnss, gi, options.light_time_block_s)
     m = len(rows.prn)
     y = np.concatenate([rows.y_rho, rows.y_rate])
@@ -377,11 +382,10 @@ def _gnss_scalar_updates(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, op
         nis = np.full(2 * m, np.nan)
         innovation = np.full(2 * m, np.nan)
         status[usable], nis[usable], innovation[usable] = result
-    prns = rows.prn.tolist()
-    metas = [MeasMeta(rows.t, kind, prn) for kind in _GNSS_KINDS for prn in prns]
-    used = MeasStatus.USED
-    return [MeasurementRecord(meta, _STATUS[code], value, nu, 1.0 if code == used else 0.0)
-            for meta, code, value, nu in zip(metas, status.tolist(), nis.tolist(), innovation.tolist(), strict=True)]
+    status = np.asarray(status)
+    return MeasurementBlock(float(rows.t), np.repeat(np.array(_GNSS_KINDS, np.int8), m),
+                            np.tile(np.asarray(rows.prn, np.int32), 2), status, np.asarray(nis, float),
+                            np.asarray(innovation, float), (status == int(MeasStatus.USED)).astype(float))
 
 
 def _apply(ekf: ErrorStateEkf, meas: Measurement, use: bool, gates: dict[int, float]) -> MeasurementRecord:
@@ -466,8 +470,12 @@ class FilterLoop:
         for e, k in enumerate(epochs):
             ekf.predict(int(k))
             for record in meas.records(ekf, schedule, gates):
-                for w in watchers:
-                    w.on_measurement(record)
+                if type(record) is MeasurementBlock:
+                    for w in watchers:
+                        w.on_measurements(record)
+                else:
+                    for w in watchers:
+                        w.on_measurement(record)
             ekf.feedback()
             for w in watchers:
                 w.on_epoch(e, ekf)

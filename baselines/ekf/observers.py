@@ -1,8 +1,9 @@
 """What watches the filter run: one observer interface for the monitors, the history, the live viewer and
 the progress bar.
 
-The filter loop calls ``on_measurement(record)`` after every measurement (applied, gated or unused) and
-``on_epoch(e, ekf)`` after every epoch's feedback; whoever creates an observer closes it (``close()``).
+The filter loop calls ``on_measurement(record)`` after every measurement (applied, gated or unused), or
+``on_measurements(block)`` with the rows of one GNSS epoch at once, and ``on_epoch(e, ekf)`` after every epoch's
+feedback; whoever creates an observer closes it (``close()``).
 """
 
 from __future__ import annotations
@@ -40,11 +41,40 @@ class MeasurementRecord(NamedTuple):
     weight: float
 
 
+class MeasurementBlock(NamedTuple):
+    """The monitor rows of one receive epoch at once (time ``t``; per row ``kind``, ``prn``, ``status`` codes,
+    ``nis``, ``residual``, ``weight``, as :class:`MeasurementRecord`): one object per epoch instead of one per
+    row, which the filter's scalar GNSS updates yield."""
+
+    t: float
+    kind: np.ndarray
+    prn: np.ndarray
+    status: np.ndarray
+    nis: np.ndarray
+    residual: np.ndarray
+    weight: np.ndarray
+
+    def records(self) -> list[MeasurementRecord]:
+        """The rows as :class:`MeasurementRecord`, in order."""
+        t = self.t
+        return [MeasurementRecord(MeasMeta(t, MeasKind(kind), prn), MeasStatus(status), nis, res, w)
+                for kind, prn, status, nis, res, w in zip(self.kind.tolist(), self.prn.tolist(),
+                                                          self.status.tolist(), self.nis.tolist(),
+                                                          self.residual.tolist(), self.weight.tolist(), strict=True)]
+
+
 class FilterObserver:
     """Base observer: every hook does nothing."""
 
     def on_measurement(self, record: MeasurementRecord) -> None:
         """After each measurement of the epoch, in the order the filter took them."""
+
+    def on_measurements(self, block: MeasurementBlock) -> None:
+        """After the rows of one receive epoch: each row to :meth:`on_measurement`, in order, where an observer
+        takes rows (an observer may take the block whole instead)."""
+        if type(self).on_measurement is not FilterObserver.on_measurement:
+            for record in block.records():
+                self.on_measurement(record)
 
     def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
         """After the feedback of epoch ``e`` (``ekf``: :class:`fgnav.baselines.ekf.engine.ErrorStateEkf`)."""
@@ -82,7 +112,8 @@ class MonitorArrays(FilterObserver):
 
     def __init__(self, kinds: tuple[MeasKind, ...]):
         self.counts = {f"{KIND_NAMES[k]}_{s}": 0 for k in kinds for s in ("used", "rejected")}
-        self.rows: list[MeasurementRecord] = []
+        self.rows: list[MeasurementRecord] = []  # single rows since the last block
+        self._chunks: list[tuple[np.ndarray, ...]] = []  # every row so far but ``rows``, in order, as arrays
         self.epochs: list[tuple[int, int, int, float]] = []
         self._tally = EpochTally()
 
@@ -95,6 +126,40 @@ class MonitorArrays(FilterObserver):
         elif status in _REJECTED:
             self.counts[_REJECTED_KEY[record.meta.kind]] += 1
 
+    def on_measurements(self, block: MeasurementBlock) -> None:
+        """The epoch's rows as arrays, counted as :meth:`on_measurement` counts them."""
+        self._flush()
+        n = len(block.kind)
+        self._chunks.append((np.full(n, block.t, float), np.asarray(block.prn, np.int32),
+                             np.asarray(block.kind, np.int8), np.asarray(block.status, np.int8),
+                             np.asarray(block.nis, float), np.asarray(block.residual, float),
+                             np.asarray(block.weight, float)))
+        used, rejected = block.status == _USED, np.isin(block.status, _REJECTED)
+        tally = self._tally
+        tally.nis.extend(block.nis.tolist())
+        pseudorange = block.kind == _PSEUDORANGE
+        tally.n_gnss_used += int(np.count_nonzero(used & pseudorange))
+        tally.n_gnss_rejected += int(np.count_nonzero(rejected & pseudorange))
+        if np.any(used & np.isin(block.kind, _STAR_KINDS)):
+            tally.star_used = 1
+        for kind in np.unique(block.kind).tolist():
+            of_kind = block.kind == kind
+            self.counts[_USED_KEY[kind]] += int(np.count_nonzero(used & of_kind))
+            self.counts[_REJECTED_KEY[kind]] += int(np.count_nonzero(rejected & of_kind))
+
+    def _flush(self) -> None:
+        """The single rows since the last block into one chunk of arrays."""
+        rows = self.rows
+        if rows:
+            self._chunks.append((np.array([r.meta.t for r in rows], float),
+                                 np.array([r.meta.prn for r in rows], np.int32),
+                                 np.array([r.meta.kind for r in rows], np.int8),
+                                 np.array([r.status for r in rows], np.int8),
+                                 np.array([r.nis for r in rows], float),
+                                 np.array([r.residual for r in rows], float),
+                                 np.array([r.weight for r in rows], float)))
+            self.rows = []
+
     def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
         tally = self._tally
         self.epochs.append((tally.n_gnss_used, tally.n_gnss_rejected, tally.star_used, ekf.asymmetry))
@@ -104,19 +169,17 @@ class MonitorArrays(FilterObserver):
         """Per epoch ``n_gnss_used``, ``n_gnss_rejected``, ``star_used``, ``cov_asymmetry``; per measurement
         ``meas_t``, ``meas_prn``, ``meas_kind``, ``meas_status``, ``meas_nis``, ``meas_residual``, ``meas_weight``."""
         ep = self.epochs
-        rows = self.rows
+        self._flush()
+        names = ("meas_t", "meas_prn", "meas_kind", "meas_status", "meas_nis", "meas_residual", "meas_weight")
+        types = (float, np.int32, np.int8, np.int8, float, float, float)
+        chunks = self._chunks
         return {
             "n_gnss_used": np.array([x[0] for x in ep], np.int16),
             "n_gnss_rejected": np.array([x[1] for x in ep], np.int16),
             "star_used": np.array([x[2] for x in ep], np.int8),
             "cov_asymmetry": np.array([x[3] for x in ep], float),
-            "meas_t": np.array([r.meta.t for r in rows], float),
-            "meas_prn": np.array([r.meta.prn for r in rows], np.int32),
-            "meas_kind": np.array([r.meta.kind for r in rows], np.int8),
-            "meas_status": np.array([r.status for r in rows], np.int8),
-            "meas_nis": np.array([r.nis for r in rows], float),
-            "meas_residual": np.array([r.residual for r in rows], float),
-            "meas_weight": np.array([r.weight for r in rows], float),
+            **{name: (np.concatenate([c[i] for c in chunks]) if chunks else np.zeros(0, dtype))
+               for i, (name, dtype) in enumerate(zip(names, types, strict=True))},
         }
 
 
