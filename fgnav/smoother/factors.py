@@ -74,6 +74,10 @@ def G(k: int) -> int:  # noqa: N802
     return gtsam.symbol("g", k)
 
 
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
+
+
 def gravity_tie_factor(
     k: int,
     g_now: np.ndarray,
@@ -102,7 +106,7 @@ def gravity_tie_factor(
     if k == 0:
         s = 1.0 / sigma
         terms = [
-            (G(0), s * np.eye(3)),
+            (G(0), s * _EYE3),
             (X(0), s * pose_block(-0.5 * grad[1] @ rot[1])),
             (X(1), s * pose_block(-0.5 * grad[1] @ rot[2])),
         ]
@@ -110,8 +114,8 @@ def gravity_tie_factor(
     else:
         s = 1.0 / (sigma * np.sqrt(-np.expm1(2.0 * np.log(phi))))
         terms = [
-            (G(k), s * np.eye(3)),
-            (G(k - 1), -phi * s * np.eye(3)),
+            (G(k), s * _EYE3),
+            (G(k - 1), -phi * s * _EYE3),
             (X(k + 1), s * pose_block(-0.5 * grad[1] @ rot[2])),
             (X(k), s * pose_block((-0.5 * grad[1] + 0.5 * phi * grad[0]) @ rot[1])),
             (X(k - 1), s * pose_block(0.5 * phi * grad[0] @ rot[0])),

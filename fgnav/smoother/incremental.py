@@ -37,6 +37,7 @@ row never comes back (the binary decision of the batch smoother's graduated non-
 
 from __future__ import annotations
 
+import math
 import time
 
 import gtsam
@@ -518,7 +519,8 @@ class IncrementalSmoother:
         self.bias_rows[k - 1, 3:] = online.path.gyro_bias[k - 1]
         pb.ensure_imu(k - 1, k)
         guess_r = self.guess.path.r
-        if opt.gravity_variables and np.linalg.norm(online.path.r[k - 1] - guess_r[k - 1]) <= opt.imu_rebuild_m:
+        off_guess = online.path.r[k - 1] - guess_r[k - 1]
+        if opt.gravity_variables and math.sqrt(off_guess @ off_guess) <= opt.imu_rebuild_m:
             pims.append(self._predict_block_pim(k))
             self.imu_r_used[k - 1] = guess_r[k - 1 : k + 1]
         else:
@@ -734,7 +736,8 @@ class IncrementalSmoother:
             read_keyframes(window, online, [k])
         else:
             read_latest_keyframe(backend.solver, online, k)
-        if np.linalg.norm(online.path.r[k] - r_predicted) > self.correction_check_m:
+        correction = online.path.r[k] - r_predicted
+        if math.sqrt(correction @ correction) > self.correction_check_m:
             self.refresh_due = True  # a large correction (GPS back after an outage): re-check gravity soon
         if self.live is not None:
             self.live.log_state(float(pb.t_key[k]), online.path.r[k], online.path.v[k],

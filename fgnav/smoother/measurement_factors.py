@@ -76,8 +76,8 @@ def pseudorange_rate_factor_blocks(k: np.ndarray, residual: np.ndarray, h_v: np.
                                    linpoint: gtsam.Values) -> tuple[list, list[int]]:
     """One linear rate factor per run of equal keyframes in ``k`` (``factors.pseudorange_rate_factors``)."""
     out, keys = [], []
-    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
-    for a, b in zip(starts, np.r_[starts[1:], len(k)], strict=True):
+    starts = np.flatnonzero(np.concatenate(([True], k[1:] != k[:-1])))
+    for a, b in zip(starts.tolist(), starts[1:].tolist() + [len(k)], strict=True):
         out.append(pseudorange_rate_factors(int(k[a]), residual[a:b], h_v[a:b], sigma_mps, linpoint))
         keys.append(int(k[a]))
     return out, keys

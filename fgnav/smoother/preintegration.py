@@ -29,6 +29,7 @@ as described above.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import gtsam
@@ -140,6 +141,10 @@ def hermite_positions(path: KeyframePath, interval: np.ndarray, t: np.ndarray) -
 def hermite_midpoints(path: KeyframePath, interval) -> np.ndarray:
     """:func:`hermite_positions` at the midpoints of the intervals (an int: one interval, (3,)): the cubic Hermite
     basis at s = 1/2 is (1/2, 1/8, 1/2, -1/8), so r_mid = (r0 + r1) / 2 + h (v0 - v1) / 8."""
+    if isinstance(interval, int):  # one interval (the incremental smoothers, per keyframe): scalar arithmetic
+        h = float(path.t[interval + 1] - path.t[interval])
+        return 0.5 * (path.r[interval] + path.r[interval + 1]) + (0.125 * h) * (path.v[interval]
+                                                                              - path.v[interval + 1])
     h = np.asarray(path.t[interval + 1] - path.t[interval])
     return 0.5 * (path.r[interval] + path.r[interval + 1]) + (0.125 * h)[..., None] * (path.v[interval]
                                                                                        - path.v[interval + 1])
@@ -219,10 +224,20 @@ def gravity_inputs(
 def make_params(n_gravity: np.ndarray, noise: ImuNoise) -> gtsam.PreintegrationParams:
     """Preintegration parameters for one interval (shared by reference inside GTSAM: one per interval)."""
     params = gtsam.PreintegrationParams(np.asarray(n_gravity, dtype=float))
-    params.setGyroscopeCovariance(noise.gyro_psd * np.eye(3))
-    params.setAccelerometerCovariance(noise.accel_psd * np.eye(3))
-    params.setIntegrationCovariance(noise.integration_psd * np.eye(3))
+    gyro, accel, integration = _noise_covariances(noise.gyro_psd, noise.accel_psd, noise.integration_psd)
+    params.setGyroscopeCovariance(gyro)
+    params.setAccelerometerCovariance(accel)
+    params.setIntegrationCovariance(integration)
     return params
+
+
+@functools.lru_cache(maxsize=16)
+def _noise_covariances(gyro_psd: float, accel_psd: float, integration_psd: float) -> tuple[np.ndarray, ...]:
+    """The three isotropic covariances of :func:`make_params` (read only; GTSAM copies them)."""
+    out = tuple(psd * np.eye(3) for psd in (gyro_psd, accel_psd, integration_psd))
+    for arr in out:
+        arr.flags.writeable = False
+    return out
 
 
 def preintegrate(
