@@ -63,13 +63,20 @@ def _keep(k: int) -> set[int]:
     return {X(k), V(k), B(k), C(k), D(k)} | ({X(k - 1), G(k - 1)} if k else set())
 
 
-def _run_chain(n_steps: int, depth: int, seed: int = 3) -> tuple[SquareRootChain, gtsam.GaussianFactorGraph]:
+def _run_chain(n_steps: int, depth: int, seed: int = 3, per_step: int = 1,
+               group_steps: int = 10) -> tuple[SquareRootChain, gtsam.GaussianFactorGraph]:
+    """The keyframes' factors added ``per_step`` keyframes at a time (a step then eliminates variables it brings
+    in itself)."""
     rng = np.random.default_rng(seed)
-    chain, everything = SquareRootChain(depth), gtsam.GaussianFactorGraph()
+    chain, everything = SquareRootChain(depth, group_steps=group_steps), gtsam.GaussianFactorGraph()
+    step = gtsam.GaussianFactorGraph()
     for k in range(n_steps):
-        step = _step_factors(rng, k)
-        chain.add(step, {int(key): _dim(int(key)) for key in step.keyVector()}, _keep(k))
-        everything.push_back(step)
+        factors = _step_factors(rng, k)
+        everything.push_back(factors)
+        step.push_back(factors)
+        if (k + 1) % per_step == 0 or k == n_steps - 1:
+            chain.add(step, {int(key): _dim(int(key)) for key in step.keyVector()}, _keep(k))
+            step = gtsam.GaussianFactorGraph()
     return chain, everything
 
 
@@ -107,6 +114,16 @@ def test_marginals_through_composed_groups_of_steps():
         for key in wanted:
             np.testing.assert_allclose(got[key], truth[key], rtol=0, atol=1e-9 * np.abs(truth[key]).max())
     assert chain._transfers  # the groups above the keys were passed at once
+
+
+def test_steps_of_two_keyframes_eliminate_their_own_variables():
+    """Two keyframes per step (as the fixed-lag read-outs add them): each step eliminates variables it brings in
+    itself, whose rows reach into the triangle's lower part during its QR; the same covariances as the inverse."""
+    chain, everything = _run_chain(41, 20, seed=4, per_step=2, group_steps=5)
+    wanted = [X(j) for j in range(12, 41)] + [V(j) for j in range(12, 41)] + [B(30), G(31), C(29), D(40)]
+    got, truth = chain.covariances(wanted), _dense_covariances(everything, wanted)
+    for key in wanted:
+        np.testing.assert_allclose(got[key], truth[key], rtol=0, atol=1e-9 * np.abs(truth[key]).max())
 
 
 def test_marginals_after_the_first_steps():

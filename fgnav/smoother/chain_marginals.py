@@ -46,6 +46,7 @@ COMPRESS_WIDTH = 2
 MAX_LAYOUTS = 256
 INDEX_MASK = (1 << 56) - 1  # gtsam.Symbol: the index in the low 56 bits of a key, the character above
 #: steps whose conditionals are composed into one frontier-to-frontier map for the read-outs that pass them
+#: (by default)
 GROUP_STEPS = 10
 
 
@@ -69,7 +70,7 @@ class _Conditional:
 
 @dataclass(frozen=True)
 class _Transfer:
-    """``GROUP_STEPS`` steps composed: the frontier before the group is x_B = T x_F + C w (w ~ N(0, I)) for the
+    """``group_steps`` steps composed: the frontier before the group is x_B = T x_F + C w (w ~ N(0, I)) for the
     frontier x_F after it; ``eliminated`` the keys its steps eliminate."""
 
     t: np.ndarray
@@ -116,13 +117,14 @@ class SquareRootChain:
     """Square-root information filter over a chain of linear steps, keeping the conditionals of the last
     ``depth`` steps for marginal queries (module docstring)."""
 
-    def __init__(self, depth: int) -> None:
+    def __init__(self, depth: int, group_steps: int = GROUP_STEPS) -> None:
         self.keys: tuple[int, ...] = ()
         self.dims: dict[int, int] = {}
         self.r = np.zeros((0, 0))
         self._done: set[int] = set()  # every key eliminated so far (no later step may reach one)
         self.conditionals: deque[_Conditional] = deque(maxlen=int(depth))
         self._layouts: dict[tuple, _Layout] = {}
+        self.group_steps = int(group_steps)
         self._transfers: dict[int, _Transfer] = {}  # by the number of the group's newest step
         self.n_steps = 0
 
@@ -153,7 +155,8 @@ class SquareRootChain:
         qr, _, _, info = lapack.dgeqrf(stacked)
         if info != 0:
             raise ChainBroken(f"a QR of the chain failed (LAPACK dgeqrf info {info})")
-        r_inv, info = lapack.dtrtri(qr[:n_e, :n_e], lower=0) if n_e else (np.zeros((0, 0)), 0)
+        # dtrtri inverts the upper triangle in place and keeps what lies below it: dgeqrf's reflectors, zeroed first
+        r_inv, info = lapack.dtrtri(qr[:n_e, :n_e] * upper_mask(n_e), lower=0) if n_e else (np.zeros((0, 0)), 0)
         if info != 0 or not np.isfinite(r_inv.sum()):
             raise ChainBroken(f"a step's eliminated variables are not determined (LAPACK dtrtri info {info})")
         elim = tuple(key + ref for key in lay.eliminated)
@@ -163,7 +166,7 @@ class SquareRootChain:
                                               self.n_steps))
         self.n_steps += 1
         oldest = self.conditionals[0].step
-        for step in [step for step in self._transfers if step - GROUP_STEPS + 1 < oldest]:
+        for step in [step for step in self._transfers if step - self.group_steps + 1 < oldest]:
             del self._transfers[step]
         self.r = qr[n_e:n_col, n_e:n_col] * upper_mask(n_col - n_e)
         self.keys = tuple(key + ref for key in lay.kept)
@@ -227,11 +230,11 @@ class SquareRootChain:
         i = len(conds) - 1
         while i >= 0 and len(out) < len(wanted):
             cond = conds[i]
-            if cond.step % GROUP_STEPS == GROUP_STEPS - 1 and i >= GROUP_STEPS - 1:
+            if cond.step % self.group_steps == self.group_steps - 1 and i >= self.group_steps - 1:
                 transfer = self._transfer(i)
                 if not transfer.eliminated & wanted:  # the whole group at once: x_B = T x_F + C w
                     sqrt = _compressed(np.hstack([transfer.t @ sqrt, transfer.c]))
-                    i -= GROUP_STEPS
+                    i -= self.group_steps
                     continue
             n_e, n_f = cond.r_inv.shape[0], sqrt.shape[0]
             joint = np.zeros((n_e + n_f, n_e + sqrt.shape[1]))
@@ -252,7 +255,7 @@ class SquareRootChain:
         return out
 
     def _transfer(self, top: int) -> _Transfer:
-        """The map of the ``GROUP_STEPS`` kept conditionals ending at index ``top`` (cached: the conditionals do
+        """The map of the ``group_steps`` kept conditionals ending at index ``top`` (cached: the conditionals do
         not change, and each group is passed by the read-outs of the next lag's worth of steps). Each step maps
         the frontier after it to the one before it as x_B = P [[-R_E^-1 S_E], [I]] x_F + P [[R_E^-1], [0]] w."""
         conds = self.conditionals
@@ -262,7 +265,7 @@ class SquareRootChain:
         n_f = conds[top].r_inv_s.shape[1]
         t, c = np.eye(n_f), np.zeros((n_f, 0))
         eliminated: set[int] = set()
-        for i in range(top, top - GROUP_STEPS, -1):
+        for i in range(top, top - self.group_steps, -1):
             cond = conds[i]
             n_e = cond.r_inv.shape[0]
             t_joint = np.vstack([-(cond.r_inv_s @ t), t])

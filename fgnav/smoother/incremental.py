@@ -73,6 +73,7 @@ __all__ = ["run_isam2", "run_fixedlag", "isam2_estimates", "fixedlag_estimate", 
            "LAG_BLOCK"]
 
 LAG_BLOCK = 10  # keyframes read out and marginalised together by the fixed-lag smoother
+CHAIN_STEP_KEYFRAMES = 2  # keyframes per step of the fixed-lag read-outs' square-root chain
 PIM_BLOCK = 200  # IMU intervals preintegrated at once along the initial guess (see IncrementalSmoother._block_pim)
 REFRESH_WINDOW = 1000  # keyframes back from the newest that a running refresh checks
 REFRESH_MIN_GAP = 60  # keyframes between a correction-triggered refresh and the previous one
@@ -475,9 +476,10 @@ class IncrementalSmoother:
             if marginalise and not relinearize and np.isinf(self.running_rebuild_m):
                 # one linear problem whose steps form a chain: the read-out blocks' marginals from a square-root
                 # filter along it (fgnav.smoother.chain_marginals), the conditionals of the lag and a block kept
-                self.chain = SquareRootChain(self.lag_keys + LAG_BLOCK + 2)
+                self.chain = SquareRootChain((self.lag_keys + LAG_BLOCK) // CHAIN_STEP_KEYFRAMES + 2,
+                                             group_steps=LAG_BLOCK // CHAIN_STEP_KEYFRAMES)
         self._chain_pending: list[tuple] = []  # (keyframe, factors, variables) of the steps not yet in the chain
-        self._chain_values: list[gtsam.Values] = []  # the variables of the last two steps in it, as they entered
+        self._chain_values: list[gtsam.Values] = []  # the variables of the last two keyframes in it, as they entered
         self.guess = problem.initial_state()  # keyframe 0 and the single-epoch GNSS clocks are used from it
         self.online = self.guess.copy()
         self.bias_rows = np.zeros((n_key, 6))
@@ -705,17 +707,25 @@ class IncrementalSmoother:
                   f"{self.n_restarts} restarts")
 
     def _chain_flush(self) -> None:
-        """The keyframe steps since the last read-out into the square-root chain, in one run (their factors
-        linearised where ISAM2 holds them: nothing relinearises, so each variable as it entered; one pass over
-        ten steps runs at half the cost of ten passes between ISAM2 updates). Later steps reach keyframe k's
-        variables and, through the gravity tie, the pose and gravity variable of k-1; the rest is eliminated.
-        A problem that turns out not to be a chain falls back to the window's elimination for every later block."""
+        """The keyframe steps since the last read-out into the square-root chain, in one run and two keyframes per
+        chain step (their factors linearised where ISAM2 holds them: nothing relinearises, so each variable as it
+        entered; one pass over ten keyframes runs at half the cost of ten passes between ISAM2 updates, and a QR
+        of two keyframes' rows costs less than two). Later steps reach the newest keyframe's variables and,
+        through the gravity tie, the pose and gravity variable of the one before; the rest is eliminated. A
+        problem that turns out not to be a chain falls back to the window's elimination for every later block."""
         pending, self._chain_pending = self._chain_pending, []
-        for k, graph, values in pending:
-            lin = gtsam.Values(values)
+        for first in range(0, len(pending), CHAIN_STEP_KEYFRAMES):
+            steps = pending[first:first + CHAIN_STEP_KEYFRAMES]
+            graph = gtsam.NonlinearFactorGraph()
+            lin = gtsam.Values()
+            for _, step_graph, values in steps:
+                graph.push_back(step_graph)
+                lin.insert(values)
             for earlier in self._chain_values:
                 lin.insert(earlier)
-            self._chain_values = [self._chain_values[-1], values] if self._chain_values else [values]
+            self._chain_values = ([self._chain_values[-1]] if self._chain_values else []) + [v for _, _, v in steps]
+            self._chain_values = self._chain_values[-2:]
+            k = steps[-1][0]
             keep = set(keyframe_keys(k, self.online.has_clock))
             if k > 0:
                 keep.update((X(k - 1), G(k - 1)))
