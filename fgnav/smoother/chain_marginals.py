@@ -20,8 +20,11 @@ square-root recursion of :mod:`fgnav.smoother.tree_covariance` on a path:
                [0,       L_F           ]],      Sigma = L L^T,
 
 the rows of the earlier frontier taken from it and compressed by a QR once they are wider than
-``COMPRESS_WIDTH`` times their number. Per keyframe this costs one QR of about 70 x 46 and per read-out one pass
-of small products over the lag, against a linearisation and elimination of the whole window per read-out
+``COMPRESS_WIDTH`` times their number. Runs of ``group_steps`` conditionals are composed into one map from the
+frontier after them to the one before them, x_B = T x_F + C w, built once and used by every later pass that
+crosses them whole. A step may hold several keyframes (the fixed-lag read-outs add two at a time). Per keyframe
+this costs part of one small QR (about 90 x 66 for two keyframes) and per read-out one pass of small products over
+the lag, against a linearisation and elimination of the whole window per read-out
 (:mod:`fgnav.smoother.window_marginals`).
 """
 
