@@ -735,6 +735,16 @@ class IncrementalSmoother:
                 self.chain = None
                 return
 
+    def _chain_block_marginals(self, block: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
+        """Pose (n,6,6) and velocity (n,3,3) marginals of keyframes ``block`` from the square-root chain; None (and
+        no chain from here on) where its frontier turns out undetermined."""
+        try:
+            cov = self.chain.covariances([X(j) for j in block] + [V(j) for j in block])
+        except ChainBroken:
+            self.chain = None
+            return None
+        return np.array([cov[X(j)] for j in block]), np.array([cov[V(j)] for j in block])
+
     def _read_out(self, k: int) -> None:
         """Keyframe k's estimate into ``online`` (and the live logger); a fixed-lag block read-out when due."""
         pb, online, backend = self.problem, self.online, self.backend
@@ -760,10 +770,8 @@ class IncrementalSmoother:
             block = list(range(k - lag_keys - LAG_BLOCK + 1, k - lag_keys + 1))
             if self.chain is not None:
                 self._chain_flush()
-            if self.chain is not None:
-                cov = self.chain.covariances([X(j) for j in block] + [V(j) for j in block])
-                marginals = (np.array([cov[X(j)] for j in block]), np.array([cov[V(j)] for j in block]))
-            else:
+            marginals = self._chain_block_marginals(block) if self.chain is not None else None
+            if marginals is None:
                 marginals = oldest_block_marginals(backend.tree, block)
             self.time_block_marginals_s += time.perf_counter() - t_marg
             for i, j in enumerate(block):
