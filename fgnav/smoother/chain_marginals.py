@@ -30,7 +30,6 @@ the lag, against a linearisation and elimination of the whole window per read-ou
 
 from __future__ import annotations
 
-import dataclasses
 from collections import deque
 from dataclasses import dataclass
 from itertools import accumulate
@@ -45,9 +44,6 @@ __all__ = ["ChainBroken", "SquareRootChain"]
 
 #: the carried rows of a frontier's square root are compressed once they are this many times wider than tall
 COMPRESS_WIDTH = 2
-#: the step layouts cached (a run's steps repeat a few patterns: with and without GNSS or star rows)
-MAX_LAYOUTS = 256
-INDEX_MASK = (1 << 56) - 1  # gtsam.Symbol: the index in the low 56 bits of a key, the character above
 #: steps whose conditionals are composed into one frontier-to-frontier map for the read-outs that pass them
 #: (by default)
 GROUP_STEPS = 10
@@ -92,11 +88,10 @@ def _triangle(a: np.ndarray, n: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class _Layout:
-    """A step's columns: the keys (relative to ``ref``, the step's newest index) eliminated and kept, the span of
-    each eliminated key, the columns of the frontier before the step, and the order and columns of the step's
-    Jacobian (``jacobian_columns`` None when they are all of them, in order)."""
+    """A step's columns: the keys eliminated and kept, the span of each eliminated key, the columns of the frontier
+    before the step, and the order and columns of the step's Jacobian (``jacobian_columns`` None when they are all
+    of them, in order)."""
 
-    ref: int
     n_col: int
     n_e: int
     eliminated: tuple[int, ...]
@@ -126,7 +121,6 @@ class SquareRootChain:
         self.r = np.zeros((0, 0))
         self._done: set[int] = set()  # every key eliminated so far (no later step may reach one)
         self.conditionals: deque[_Conditional] = deque(maxlen=int(depth))
-        self._layouts: dict[tuple, _Layout] = {}
         self.group_steps = int(group_steps)
         self._transfers: dict[int, _Transfer] = {}  # by the number of the group's newest step
         self.n_steps = 0
@@ -143,8 +137,7 @@ class SquareRootChain:
             if key not in self.dims:
                 self.dims[key] = int(dims[key])
         lay = self._layout(step_keys, keep)
-        ref = lay.ref
-        a_step, _ = linear.jacobian(gtsam.Ordering([key + ref for key in lay.jacobian_keys]))
+        a_step, _ = linear.jacobian(gtsam.Ordering(list(lay.jacobian_keys)))
         n_f, n_col, n_e = self.r.shape[0], lay.n_col, lay.n_e
         stacked = np.zeros((n_f + a_step.shape[0], n_col))
         if n_f:
@@ -162,31 +155,23 @@ class SquareRootChain:
         r_inv, info = lapack.dtrtri(qr[:n_e, :n_e] * upper_mask(n_e), lower=0) if n_e else (np.zeros((0, 0)), 0)
         if info != 0 or not np.isfinite(r_inv.sum()):
             raise ChainBroken(f"a step's eliminated variables are not determined (LAPACK dtrtri info {info})")
-        elim = tuple(key + ref for key in lay.eliminated)
-        offsets = {key + ref: span for key, span in lay.offsets.items()}
+        elim = lay.eliminated
         # R_E^-1 S_E: S_E lies above the diagonal; the frontier's triangle without dgeqrf's reflectors below it
-        self.conditionals.append(_Conditional(elim, offsets, r_inv, r_inv @ qr[:n_e, n_e:n_col], lay.before,
+        self.conditionals.append(_Conditional(elim, lay.offsets, r_inv, r_inv @ qr[:n_e, n_e:n_col], lay.before,
                                               self.n_steps))
         self.n_steps += 1
         oldest = self.conditionals[0].step
         for step in [step for step in self._transfers if step - self.group_steps + 1 < oldest]:
             del self._transfers[step]
         self.r = qr[n_e:n_col, n_e:n_col] * upper_mask(n_col - n_e)
-        self.keys = tuple(key + ref for key in lay.kept)
+        self.keys = lay.kept
         self._done.update(elim)
         for key in elim:
             del self.dims[key]
 
     def _layout(self, step_keys: list[int], keep) -> _Layout:
-        """The column layout of a step, [eliminated | kept] in frontier-then-new order, cached by the step's keys
-        relative to its newest index (the steps of a run repeat a few patterns)."""
-        ref = max(key & INDEX_MASK for key in step_keys)
+        """The column layout of a step, [eliminated | kept] in frontier-then-new order."""
         dims = self.dims
-        signature = (tuple(key - ref for key in self.keys), tuple(key - ref for key in step_keys),
-                     frozenset(key - ref for key in keep), tuple(dims[key] for key in step_keys))
-        lay = self._layouts.get(signature)
-        if lay is not None:
-            return dataclasses.replace(lay, ref=ref)
         frontier = set(self.keys)
         all_keys = list(self.keys) + [key for key in step_keys if key not in frontier]
         keep = set(keep)
@@ -203,16 +188,11 @@ class SquareRootChain:
 
         touched = set(step_keys)
         in_layout_order = [key for key in layout if key in touched]
-        lay = _Layout(ref=ref, n_col=starts[-1], n_e=starts[n_elim],
-                      eliminated=tuple(key - ref for key in layout[:n_elim]),
-                      kept=tuple(key - ref for key in layout[n_elim:]),
-                      offsets={key - ref: (starts[i], starts[i + 1]) for i, key in enumerate(layout[:n_elim])},
-                      before=columns(self.keys),
-                      jacobian_keys=tuple(key - ref for key in in_layout_order),
-                      jacobian_columns=None if len(in_layout_order) == len(layout) else columns(in_layout_order))
-        if len(self._layouts) < MAX_LAYOUTS:
-            self._layouts[signature] = lay
-        return lay
+        return _Layout(n_col=starts[-1], n_e=starts[n_elim], eliminated=tuple(layout[:n_elim]),
+                       kept=tuple(layout[n_elim:]),
+                       offsets={key: (starts[i], starts[i + 1]) for i, key in enumerate(layout[:n_elim])},
+                       before=columns(self.keys), jacobian_keys=tuple(in_layout_order),
+                       jacobian_columns=None if len(in_layout_order) == len(layout) else columns(in_layout_order))
 
     def covariances(self, wanted) -> dict[int, np.ndarray]:
         """Marginal covariance of each key in ``wanted``: open in the frontier or eliminated within the kept

@@ -41,7 +41,6 @@ from fgnav.smoother.factors import (
 from fgnav.smoother.measurement_factors import (
     pseudorange_factors,
     pseudorange_rate_factor_blocks,
-    rate_linearisation,
     robust_noise,
     star_attitude_factors,
     star_direction_factors,
@@ -407,9 +406,11 @@ class Problem:
             rates = np.where(self.rate_excluded[idx], np.nan, g.pseudorange_rate[idx])
             finite = np.flatnonzero(np.isfinite(rates))
             if len(finite):
-                resid, h_v = rate_linearisation(
-                    self.gnss_model.rate_and_velocity_jacobian, state.path.r[k_all], state.path.v[k_all],
-                    state.clock_bias_s[k_all] * C_LIGHT, state.clock_drift[k_all] * C_LIGHT, sats, rates)
+                # the rate is linear in v for a fixed line of sight: the model's slope is exact
+                rate, h_v = self.gnss_model.rate_and_velocity_jacobian(
+                    state.path.r[k_all], state.path.v[k_all], state.clock_bias_s[k_all] * C_LIGHT,
+                    state.clock_drift[k_all] * C_LIGHT, sats)
+                resid = rates - rate
                 if linpoint is None:
                     linpoint = gtsam.Values()
                     for k in np.unique(k_all[finite]):

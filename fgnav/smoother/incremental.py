@@ -723,8 +723,7 @@ class IncrementalSmoother:
                 lin.insert(values)
             for earlier in self._chain_values:
                 lin.insert(earlier)
-            self._chain_values = ([self._chain_values[-1]] if self._chain_values else []) + [v for _, _, v in steps]
-            self._chain_values = self._chain_values[-2:]
+            self._chain_values = (self._chain_values + [values for _, _, values in steps])[-2:]
             k = steps[-1][0]
             keep = set(keyframe_keys(k, self.online.has_clock))
             if k > 0:

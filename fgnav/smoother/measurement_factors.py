@@ -18,7 +18,7 @@ from fgnav.smoother.factors import (
     star_tracker_factor,
 )
 
-__all__ = ["robust_noise", "pseudorange_factors", "rate_linearisation", "pseudorange_rate_factor_blocks",
+__all__ = ["robust_noise", "pseudorange_factors", "pseudorange_rate_factor_blocks",
            "star_attitude_factors", "star_direction_factors", "ROBUST_LOSSES"]
 
 ROBUST_LOSSES = (None, "huber", "cauchy", "gnc")
@@ -60,16 +60,6 @@ def pseudorange_factors(k: np.ndarray, pseudorange: np.ndarray, sats, rot_itrf_j
         x_key, c_key, earth = keys[kk]
         out.append(make(x_key, c_key, rho[j], pos_ecef[j], lever, earth, clk_s[j], noise))
     return out
-
-
-def rate_linearisation(rate_and_jacobian, r: np.ndarray, v: np.ndarray, clock_m: np.ndarray, drift_mps: np.ndarray,
-                       sats, rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Residual (measured - predicted) m/s and H_v = d rate / d v (n,3) of pseudorange rates at (r, v, clock).
-    ``rate_and_jacobian``: the GNSS model's ``rate_and_velocity_jacobian(r, v, clock_m, drift_mps, sats) ->
-    (rate, H_v)``; the rate is linear in v for a fixed line of sight, so H_v is exact
-    (``fgnav.gnss.geometry.pseudorange_rate_velocity_jacobian``)."""
-    rate, h_v = rate_and_jacobian(r, v, clock_m, drift_mps, sats)
-    return rates - rate, h_v
 
 
 def pseudorange_rate_factor_blocks(k: np.ndarray, residual: np.ndarray, h_v: np.ndarray, sigma_mps: float,
