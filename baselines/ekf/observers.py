@@ -108,44 +108,35 @@ class EpochTally:
 
 
 class MonitorArrays(FilterObserver):
-    """The estimate's monitor arrays (per epoch and per measurement) and the used/rejected counts per kind."""
+    """The estimate's monitor arrays (per epoch and per measurement) and the used/rejected counts per kind.
+
+    The rows are only stored while the filter runs (a block as its arrays, single rows as records); the per-epoch
+    counts and the counts per kind are reduced from the stored rows once, by :meth:`arrays`, each epoch holding the
+    rows that came before its ``on_epoch``."""
 
     def __init__(self, kinds: tuple[MeasKind, ...]):
-        self.counts = {f"{KIND_NAMES[k]}_{s}": 0 for k in kinds for s in ("used", "rejected")}
+        self.kinds = tuple(kinds)
         self.rows: list[MeasurementRecord] = []  # single rows since the last block
         self._chunks: list[tuple[np.ndarray, ...]] = []  # every row so far but ``rows``, in order, as arrays
-        self.epochs: list[tuple[int, int, int, float]] = []
-        self._tally = EpochTally()
+        self._n_rows = 0
+        self.epochs: list[tuple[int, float]] = []  # (rows before the epoch's end, covariance asymmetry)
+        self._arrays: dict[str, np.ndarray] | None = None
 
     def on_measurement(self, record: MeasurementRecord) -> None:
         self.rows.append(record)
-        self._tally.add(record)
-        status = record.status
-        if status == _USED:
-            self.counts[_USED_KEY[record.meta.kind]] += 1
-        elif status in _REJECTED:
-            self.counts[_REJECTED_KEY[record.meta.kind]] += 1
+        self._n_rows += 1
+        self._arrays = None
 
     def on_measurements(self, block: MeasurementBlock) -> None:
-        """The epoch's rows as arrays, counted as :meth:`on_measurement` counts them."""
+        """The epoch's rows as arrays (counted as :meth:`on_measurement`'s rows are)."""
         self._flush()
         n = len(block.kind)
         self._chunks.append((np.full(n, block.t, float), np.asarray(block.prn, np.int32),
                              np.asarray(block.kind, np.int8), np.asarray(block.status, np.int8),
                              np.asarray(block.nis, float), np.asarray(block.residual, float),
                              np.asarray(block.weight, float)))
-        used, rejected = block.status == _USED, np.isin(block.status, _REJECTED)
-        tally = self._tally
-        tally.nis.extend(block.nis.tolist())
-        pseudorange = block.kind == _PSEUDORANGE
-        tally.n_gnss_used += int(np.count_nonzero(used & pseudorange))
-        tally.n_gnss_rejected += int(np.count_nonzero(rejected & pseudorange))
-        if np.any(used & np.isin(block.kind, _STAR_KINDS)):
-            tally.star_used = 1
-        for kind in np.unique(block.kind).tolist():
-            of_kind = block.kind == kind
-            self.counts[_USED_KEY[kind]] += int(np.count_nonzero(used & of_kind))
-            self.counts[_REJECTED_KEY[kind]] += int(np.count_nonzero(rejected & of_kind))
+        self._n_rows += n
+        self._arrays = None
 
     def _flush(self) -> None:
         """The single rows since the last block into one chunk of arrays."""
@@ -161,26 +152,56 @@ class MonitorArrays(FilterObserver):
             self.rows = []
 
     def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
-        tally = self._tally
-        self.epochs.append((tally.n_gnss_used, tally.n_gnss_rejected, tally.star_used, ekf.asymmetry))
-        tally.reset()
+        self.epochs.append((self._n_rows, ekf.asymmetry))
+        self._arrays = None
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Used and rejected (GATED or DOWNWEIGHTED) rows of each kind (``<stem>_used``, ``<stem>_rejected``, stems
+        of :data:`KIND_NAMES`): the run's kinds, and any other kind that came."""
+        a = self.arrays()
+        kind, status = a["meas_kind"], a["meas_status"]
+        used, rejected = status == _USED, (status == _REJECTED[0]) | (status == _REJECTED[1])
+        present = set(np.unique(kind).tolist())
+        out = {}
+        for k in [*self.kinds, *sorted(present - set(self.kinds))]:
+            of_kind = kind == k
+            out[_USED_KEY[k]] = int(np.count_nonzero(used & of_kind))
+            out[_REJECTED_KEY[k]] = int(np.count_nonzero(rejected & of_kind))
+        return out
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Per epoch ``n_gnss_used``, ``n_gnss_rejected``, ``star_used``, ``cov_asymmetry``; per measurement
         ``meas_t``, ``meas_prn``, ``meas_kind``, ``meas_status``, ``meas_nis``, ``meas_residual``, ``meas_weight``."""
-        ep = self.epochs
+        if self._arrays is not None:
+            return self._arrays
         self._flush()
         names = ("meas_t", "meas_prn", "meas_kind", "meas_status", "meas_nis", "meas_residual", "meas_weight")
         types = (float, np.int32, np.int8, np.int8, float, float, float)
         chunks = self._chunks
-        return {
-            "n_gnss_used": np.array([x[0] for x in ep], np.int16),
-            "n_gnss_rejected": np.array([x[1] for x in ep], np.int16),
-            "star_used": np.array([x[2] for x in ep], np.int8),
-            "cov_asymmetry": np.array([x[3] for x in ep], float),
-            **{name: (np.concatenate([c[i] for c in chunks]) if chunks else np.zeros(0, dtype))
-               for i, (name, dtype) in enumerate(zip(names, types, strict=True))},
+        rows = {name: (np.concatenate([c[i] for c in chunks]) if chunks else np.zeros(0, dtype))
+                for i, (name, dtype) in enumerate(zip(names, types, strict=True))}
+        ends = np.array([x[0] for x in self.epochs], np.int64)
+        n_epochs = len(ends)
+        in_epochs = int(ends[-1]) if n_epochs else 0  # rows after the last epoch's end belong to no epoch
+        kind, status = rows["meas_kind"][:in_epochs], rows["meas_status"][:in_epochs]
+        epoch_of_row = np.repeat(np.arange(n_epochs), np.diff(ends, prepend=0))
+        used = status == _USED
+        pseudorange = kind == _PSEUDORANGE
+        rejected = (status == _REJECTED[0]) | (status == _REJECTED[1])
+        star = (kind == _STAR_KINDS[0]) | (kind == _STAR_KINDS[1])
+
+        def per_epoch(rows_true: np.ndarray) -> np.ndarray:
+            return np.bincount(epoch_of_row[rows_true], minlength=n_epochs)
+
+        self._arrays = {
+            "n_gnss_used": per_epoch(used & pseudorange).astype(np.int16),
+            "n_gnss_rejected": per_epoch(rejected & pseudorange).astype(np.int16),
+            "star_used": (per_epoch(used & star) > 0).astype(np.int8),
+            "cov_asymmetry": np.array([x[1] for x in self.epochs], float),
+            **rows,
         }
+        return self._arrays
 
 
 class LiveView(FilterObserver):
