@@ -89,6 +89,15 @@ def _as_positions(r, name: str) -> tuple[np.ndarray, bool]:
     raise FgnavInputError(f"gravity: {name} must have shape (3,) or (N,3), got shape {arr.shape}")
 
 
+def _powers(x: np.ndarray, kmax: int) -> np.ndarray:
+    """x^0 .. x^kmax (N, kmax + 1) by repeated products."""
+    out = np.empty((len(x), kmax + 1))
+    out[:, 0] = 1.0
+    for j in range(1, kmax + 1):
+        out[:, j] = out[:, j - 1] * x
+    return out
+
+
 class ZonalGravity:
     """Point mass plus zonal harmonics J2..J_degree (degree <= 6), with the analytic gravity gradient.
 
@@ -251,18 +260,35 @@ class ZonalGravity:
     def _scalars_many(self, r: np.ndarray, names: tuple[str, ...] = ("v", "al", "be", "ga", "de", "ep")
                       ) -> tuple[np.ndarray, ...]:
         """The scalars ``names`` (:data:`_SCALARS`) at the points r (N,3), in that order."""
-        rn = np.sqrt(np.einsum("ij,ij->i", r, r))
-        q = 1.0 / rn
+        q = 1.0 / np.sqrt(np.einsum("ij,ij->i", r, r))
         u = (r @ self.pole) * q
-        upow = u[:, None] ** np.arange(self._kmax + 1)
-        spow = (self.radius * q)[:, None] ** self._degrees
+        if self.degree == 2:
+            return self._scalars_many_j2(q, u, names)
+        upow = _powers(u, self._kmax)
+        spow = _powers(self.radius * q, int(self._degrees[-1]))[:, self._degrees]
+        qpow = _powers(q, 5)
         out = []
         for name, qp in self._SCALARS:
             if name not in names:
                 continue
-            poly = ((spow @ self._tables[name]) * upow).sum(axis=1)
-            out.append(self.gm * q**qp * poly)
+            poly = np.einsum("ij,ij->i", spow @ self._tables[name], upow)
+            out.append(self.gm * qpow[:, qp] * poly)
         return tuple(out)
+
+    def _scalars_many_j2(self, q: np.ndarray, u: np.ndarray, names: tuple[str, ...]) -> tuple[np.ndarray, ...]:
+        """The closed-form J2 scalars of :meth:`_scalars_one` at many points (1/r ``q``, pole cosine ``u``)."""
+        gm, k = self.gm, self._k_j2
+        q2 = q * q
+        q3 = q2 * q
+        q5 = q3 * q2
+        u2 = u * u
+        formulas = {"v": lambda: gm * q + 0.5 * k * q3 * (1.0 - 3.0 * u2),
+                    "al": lambda: -3.0 * k * u * q3 * q,
+                    "be": lambda: -gm * q3 + 0.5 * k * q5 * (15.0 * u2 - 3.0),
+                    "ga": lambda: -3.0 * k * q5,
+                    "de": lambda: 15.0 * k * u * q5 * q,
+                    "ep": lambda: 3.0 * gm * q5 + 0.5 * k * q5 * q2 * (15.0 - 105.0 * u2)}
+        return tuple(formulas[name]() for name, _ in self._SCALARS if name in names)
 
     # ---------------------------------------------------------------- public API
     def potential(self, r) -> np.ndarray | float:
