@@ -198,7 +198,7 @@ def _products(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return (p[..., :, None] * q[..., None, :]).reshape(-1, 16) @ _HAMILTON
 
 
-def _crosses(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross products a_k x b_k of rows (n,3) (either may be one vector (3,))."""
     return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
 
@@ -212,7 +212,7 @@ def _increment_quaternions(gyro: np.ndarray, dt: float) -> np.ndarray:
     """Exp(phi_k) (n-1, 4) of the rotation increments of :func:`rotation_increments`:
     [cos(|phi|/2), sin(|phi|/2) phi / |phi|], with sin(a/2)/a = 1/2 - a^2/48 below 1e-4 rad."""
     w0, w1 = gyro[:-1], gyro[1:]
-    phi = 0.5 * dt * (w0 + w1) + (dt * dt / 12.0) * _crosses(w0, w1)
+    phi = 0.5 * dt * (w0 + w1) + (dt * dt / 12.0) * cross_rows(w0, w1)
     angle2 = np.einsum("ij,ij->i", phi, phi)
     angle = np.sqrt(angle2)
     small = angle < 1e-4
@@ -243,12 +243,12 @@ def _attitudes_short(q0: np.ndarray, gyro: np.ndarray, dt: float) -> np.ndarray:
 def _rotated(q: np.ndarray, x: np.ndarray) -> np.ndarray:
     """R(q_k) x_k for unit quaternion rows (n,4), vectors (n,3): x + w t + v x t, t = 2 v x x."""
     vec = q[:, 1:]
-    t = 2.0 * _crosses(vec, x)
-    return x + q[:, :1] * t + _crosses(vec, t)
+    t = 2.0 * cross_rows(vec, x)
+    return x + q[:, :1] * t + cross_rows(vec, t)
 
 
 @functools.lru_cache(maxsize=8)
-def _block_weights(n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def block_weights(n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """The linear maps of one block of n samples (read only): T (n,3) with rows [1, t_k, t_k^2 / 2] (the
     constant-acceleration first guess r_k = r_0 + v_0 t_k + g_0 t_k^2 / 2), and W (3, n) with
     [v_n-1 - v_0, r_m - r_0 - v_0 t_m, r_n-1 - r_0 - v_0 t_n-1] = W a for the accelerations a_k (n,3) at the
@@ -280,11 +280,11 @@ def propagate_short(state: InsState, gyro: np.ndarray, accel: np.ndarray, dt: fl
     """The strapdown over one short block of bias-corrected samples ``gyro``/``accel`` (n,3), n >= 2, from
     ``state`` at the first: the equations of the module docstring with one Picard pass on gravity (as
     :func:`propagate` with ``n_iter=1`` and one block, to rounding), the position and velocity sums in
-    closed form (:func:`_block_weights`). ``extra_accel_eci`` (m/s^2, J2000) is added to the rotated
+    closed form (:func:`block_weights`). ``extra_accel_eci`` (m/s^2, J2000) is added to the rotated
     specific force. Returns the last and middle states (:class:`BlockEnd`)."""
     n = len(gyro)
     q = _attitudes_short(np.asarray(state.q_ib, float), gyro, dt)
-    first_guess, weights = _block_weights(n, dt)
+    first_guess, weights = block_weights(n, dt)
     r0, v0 = state.r_eci, state.v_eci
     g0 = np.asarray(gravity.accel(r0)).reshape(3)
     a = _rotated(q, accel) + np.asarray(gravity.accel(first_guess @ np.stack([r0, v0, g0]))).reshape(n, 3)

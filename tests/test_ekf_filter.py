@@ -326,3 +326,22 @@ def test_a_block_of_rows_is_monitored_as_its_rows():
     watcher = Rows()
     watcher.on_measurements(block)
     assert watcher.seen == list(zip(block.kind.tolist(), block.prn.tolist(), block.status.tolist(), strict=True))
+
+
+def test_spans_made_ahead_equal_the_sample_by_sample_mechanization(nominal_log, nominal_run, monkeypatch):
+    """The filter with its epoch spans' sample terms made ahead (``ErrorStateEkf.plan_spans``, first order in
+    the bias estimates' moves) and with every span mechanized sample by sample: the same measurement decisions,
+    estimates within 0.1 um, 1e-9 m/s and 1e-11 rad, covariances within 1e-9 of their size (the 400 s run, whose
+    bias estimates move by more than the cache's bound while the filter converges)."""
+    from fgnav.baselines.ekf.engine import ErrorStateEkf
+
+    _, planned, planned_rts = nominal_run
+    monkeypatch.setattr(ErrorStateEkf, "plan_spans", lambda self, epochs: None)
+    out = run_ekf(nominal_log, rts=True)
+    for fast, exact in ((planned, out["ekf"]), (planned_rts, out["ekf-rts"])):
+        np.testing.assert_array_equal(fast.monitor["meas_status"], exact.monitor["meas_status"])
+        assert np.max(np.abs(fast.r_eci - exact.r_eci)) < 1e-7
+        assert np.max(np.abs(fast.v_eci - exact.v_eci)) < 1e-9
+        dth = att.quat_to_rotvec(att.quat_multiply(att.quat_conjugate(fast.q_ib), exact.q_ib))
+        assert np.max(np.linalg.norm(dth, axis=1)) < 1e-11
+        assert np.max(np.abs(fast.cov - exact.cov) / np.sqrt(np.einsum("nii,njj->nij", exact.cov, exact.cov))) < 1e-9

@@ -27,6 +27,7 @@ from fgnav import ins
 from fgnav.baselines.ekf import model
 from fgnav.baselines.ekf.model import ALL_STATES, BA_IDX, BG_IDX, CB_IDX, CD_IDX, EA_IDX, R_IDX, TH_IDX, V_IDX
 from fgnav.estimate import MeasStatus
+from fgnav.strapdown_spans import SpanCache, propagate_span
 
 
 class UpdateResult(NamedTuple):
@@ -134,6 +135,15 @@ class ErrorStateEkf:
         self.correction = self.dx
         self.asymmetry = 0.0
         self._corrected = False
+        self._spans: SpanCache | None = None
+
+    def plan_spans(self, epochs: np.ndarray) -> None:
+        """The epochs (IMU sample indices, sorted) the coming ``predict`` calls will reach: the spans between
+        consecutive ones take the terms of their samples made ahead, many spans at once
+        (:class:`fgnav.strapdown_spans.SpanCache`, first order in the bias estimates' moves, which it bounds);
+        any other span, and every span once the gyro calibration K is no longer zero (the terms take
+        w = w_meas - b_g), is mechanized sample by sample."""
+        self._spans = SpanCache(self.gyro, self.accel, self.dt, np.union1d([self.k], epochs))
 
     def rebase(self, t_imu: np.ndarray, gyro: np.ndarray, accel: np.ndarray, k: int) -> None:
         """Continue on another window of the IMU samples (a long log read in windows): the filter's current
@@ -141,6 +151,7 @@ class ErrorStateEkf:
         if abs(t_imu[k] - self.t) > 1e-6 * self.dt or not np.array_equal(gyro[k], self.gyro[self.k]):
             raise ValueError(f"IMU window starts its sample {k} at t = {t_imu[k]!r} s, the filter is at {self.t!r} s")
         self.t_imu, self.gyro, self.accel, self.k = t_imu, gyro, accel, k
+        self._spans = None
 
     @property
     def w_now(self) -> np.ndarray:
@@ -162,16 +173,25 @@ class ErrorStateEkf:
             self.P_prior = self.P
             return
         noise = self.noise
-        gyro = self.gyro[k0:k + 1] - self.bg
-        if self.calibrated:  # w = (I + K)^-1 (w_meas - b_g), applied to the samples before the mechanization
-            gyro = gyro @ self._kg_inverse.T
-        accel = self.accel[k0:k + 1] - self.ba
-        block = ins.propagate_short(ins.InsState(self.r, self.v, self.q), gyro, accel, self.dt, self.gravity,
-                                   self.ea if self.empirical else None)
+        start = ins.InsState(self.r, self.v, self.q)
+        extra = self.ea if self.empirical else None
+        spans = self._spans
+        planned = None if spans is None or (self.calibrated and self.kg.any()) else spans.span(k0, k, self.bg, self.ba)
+        if planned is not None:
+            terms, row, d_g, d_a = planned
+            block = propagate_span(terms, row, start, d_g, d_a, k - k0 + 1, self.dt, self.gravity, extra)
+            accel_mean, gyro_mean = terms.accel_mean[row] - d_a, terms.gyro_mean[row] - d_g
+        else:
+            gyro = self.gyro[k0:k + 1] - self.bg
+            if self.calibrated:  # w = (I + K)^-1 (w_meas - b_g), applied to the samples before the mechanization
+                gyro = gyro @ self._kg_inverse.T
+            accel = self.accel[k0:k + 1] - self.ba
+            block = ins.propagate_short(start, gyro, accel, self.dt, self.gravity, extra)
+            n = len(gyro)
+            accel_mean, gyro_mean = np.add.reduce(accel) / n, np.add.reduce(gyro) / n
         span = (k - k0) * self.dt
-        n = len(gyro)
-        F = model.error_dynamics(att.quat_to_rotmat_one(block.q_mid), np.add.reduce(accel) / n,
-                                 np.add.reduce(gyro) / n, self.gravity.gradient(block.r_mid), noise)
+        F = model.error_dynamics(att.quat_to_rotmat_one(block.q_mid), accel_mean, gyro_mean,
+                                 self.gravity.gradient(block.r_mid), noise)
         self.phi, Qd = model.discretize(F, self._qc, span)
         self.P = self.phi @ self.P @ self.phi.T + Qd
         self.P_prior = self.P

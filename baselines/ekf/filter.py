@@ -467,6 +467,7 @@ class FilterLoop:
         history, monitor = HistoryRecorder(t_imu, epochs, self.noise), MonitorArrays(meas.kinds)
         watchers = (history, monitor, *((bar,) if bar is not None else ()), *self.observers)
         ekf, gates = self.ekf, self.gates
+        ekf.plan_spans(epochs)
         for e, k in enumerate(epochs):
             ekf.predict(int(k))
             for record in meas.records(ekf, schedule, gates):
