@@ -24,7 +24,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "foundation": ("fgnav.errors", "fgnav.atomic", "fgnav.h5io", "fgnav.threads"),  # and the package itself, ``fgnav``
     "shared models": ("fgnav.constants", "fgnav.timescales", "fgnav.frames", "fgnav.gravity", "fgnav.orbit",
                       "fgnav.attitude", "fgnav.ephemerides", "fgnav.attitude_determination", "fgnav.gnss",
-                      "fgnav.ins", "fgnav.orbitdet", "fgnav.attitude_profiles", "fgnav.thrust",
+                      "fgnav.ins", "fgnav.strapdown_spans", "fgnav.orbitdet", "fgnav.attitude_profiles", "fgnav.thrust",
                       "fgnav.imu_spikes", "fgnav.gravity_error"),
     "scenario configuration": ("fgnav.config", "fgnav.campaign_table"),
     "file formats": ("fgnav.runlog", "fgnav.estimate"),
