@@ -290,8 +290,14 @@ def pole_of_date_rotation(epoch_gps_s: int) -> np.ndarray:
     """Rotation (3,3) J2000 -> true equator of date (CIRS: z = CIP, x = CIO) at ``epoch_gps_s``.
 
     For zonal gravity, which depends only on the pole: M = Q^T = C B^T. Neglected: polar motion (the
-    figure axis is within ~0.5" of the CIP) and the pole's drift over a run (< 1e-8 rad per day).
+    figure axis is within ~0.5" of the CIP) and the pole's drift over a run (< 1e-8 rad per day). Each epoch's
+    rotation is computed once per process (every estimator of a run asks for the same one).
     """
+    return _pole_of_date_rotation(int(epoch_gps_s)).copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _pole_of_date_rotation(epoch_gps_s: int) -> np.ndarray:
     parts = _parts_exact(epoch_gps_s, np.zeros(1), None)
     return parts.q_cirs_to_j2000[0].T.copy()
 

@@ -282,13 +282,25 @@ class ZonalGravity:
         q3 = q2 * q
         q5 = q3 * q2
         u2 = u * u
-        formulas = {"v": lambda: gm * q + 0.5 * k * q3 * (1.0 - 3.0 * u2),
-                    "al": lambda: -3.0 * k * u * q3 * q,
-                    "be": lambda: -gm * q3 + 0.5 * k * q5 * (15.0 * u2 - 3.0),
-                    "ga": lambda: -3.0 * k * q5,
-                    "de": lambda: 15.0 * k * u * q5 * q,
-                    "ep": lambda: 3.0 * gm * q5 + 0.5 * k * q5 * q2 * (15.0 - 105.0 * u2)}
-        return tuple(formulas[name]() for name, _ in self._SCALARS if name in names)
+        if names == ("al", "be"):  # the acceleration's pair, without the general dispatch
+            return -3.0 * k * u * q3 * q, -gm * q3 + 0.5 * k * q5 * (15.0 * u2 - 3.0)
+        out = []
+        for name, _ in self._SCALARS:
+            if name not in names:
+                continue
+            if name == "v":
+                out.append(gm * q + 0.5 * k * q3 * (1.0 - 3.0 * u2))
+            elif name == "al":
+                out.append(-3.0 * k * u * q3 * q)
+            elif name == "be":
+                out.append(-gm * q3 + 0.5 * k * q5 * (15.0 * u2 - 3.0))
+            elif name == "ga":
+                out.append(-3.0 * k * q5)
+            elif name == "de":
+                out.append(15.0 * k * u * q5 * q)
+            else:
+                out.append(3.0 * gm * q5 + 0.5 * k * q5 * q2 * (15.0 - 105.0 * u2))
+        return tuple(out)
 
     # ---------------------------------------------------------------- public API
     def potential(self, r) -> np.ndarray | float:

@@ -214,6 +214,8 @@ class SpanCache:
     def __init__(self, gyro: np.ndarray, accel: np.ndarray, dt: float, epochs: np.ndarray):
         self.gyro, self.accel, self.dt = gyro, accel, dt
         self.epochs = np.asarray(epochs, np.int64)
+        self._epoch_list = self.epochs.tolist()
+        self._next = 0
         self._first = self._stop = 0  # spans [first, stop) made
         self._refs = (np.zeros(3), np.zeros(3))
         self._where: list[tuple[SpanTerms, int]] = []
@@ -225,10 +227,13 @@ class SpanCache:
              ) -> tuple[SpanTerms, int, np.ndarray, np.ndarray] | None:
         """(terms, row, d_g, d_a) of the span from sample ``k0`` to ``k``; None when it is not a span between
         consecutive epochs."""
-        epochs = self.epochs
-        s = int(np.searchsorted(epochs, k0))
+        epochs = self._epoch_list
+        s = self._next  # the spans come in order: the one after the last asked for
+        if not (s + 1 < len(epochs) and epochs[s] == k0):
+            s = int(np.searchsorted(self.epochs, k0))
         if s + 1 >= len(epochs) or epochs[s] != k0 or epochs[s + 1] != k:
             return None
+        self._next = s + 1
         span_s = (k - k0) * self.dt
         if self._first <= s < self._stop:
             d_g, d_a = gyro_bias - self._refs[0], accel_bias - self._refs[1]

@@ -115,6 +115,8 @@ class ErrorStateEkf:
         self.empirical = noise.empirical_sigma > 0
         self.calibrated = noise.n_calibration > 0
         self._qc = model.noise_covariance_rate(np.eye(3), noise)
+        diagonal = np.diag(self._qc).copy()
+        self._qc_diagonal = diagonal if np.array_equal(np.diag(diagonal), self._qc) else None
         self._eye = np.eye(self.n_state)
         self.k = 0
         self.t = t_imu[0]
@@ -192,7 +194,7 @@ class ErrorStateEkf:
         span = (k - k0) * self.dt
         F = model.error_dynamics(att.quat_to_rotmat_one(block.q_mid), accel_mean, gyro_mean,
                                  self.gravity.gradient(block.r_mid), noise)
-        self.phi, Qd = model.discretize(F, self._qc, span)
+        self.phi, Qd = model.discretize(F, self._qc, span, self._qc_diagonal)
         self.P = self.phi @ self.P @ self.phi.T + Qd
         self.P_prior = self.P
         self.r, self.v, self.q = block.end.r_eci, block.end.v_eci, block.end.q_ib.copy()

@@ -14,6 +14,7 @@ vector mode a single misidentified star is gated on its own instead of biasing t
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -383,9 +384,18 @@ def _gnss_scalar_updates(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, op
         innovation = np.full(2 * m, np.nan)
         status[usable], nis[usable], innovation[usable] = result
     status = np.asarray(status)
-    return MeasurementBlock(float(rows.t), np.repeat(np.array(_GNSS_KINDS, np.int8), m),
-                            np.tile(np.asarray(rows.prn, np.int32), 2), status, np.asarray(nis, float),
-                            np.asarray(innovation, float), (status == int(MeasStatus.USED)).astype(float))
+    prn = np.asarray(rows.prn, np.int32)
+    return MeasurementBlock(float(rows.t), _gnss_kinds(m), np.concatenate((prn, prn)), status,
+                            np.asarray(nis, float), np.asarray(innovation, float),
+                            (status == int(MeasStatus.USED)).astype(float))
+
+
+@functools.lru_cache(maxsize=64)
+def _gnss_kinds(m: int) -> np.ndarray:
+    """The kinds of an epoch's m pseudorange then m rate rows (read only)."""
+    kinds = np.repeat(np.array(_GNSS_KINDS, np.int8), m)
+    kinds.flags.writeable = False
+    return kinds
 
 
 def _apply(ekf: ErrorStateEkf, meas: Measurement, use: bool, gates: dict[int, float]) -> MeasurementRecord:

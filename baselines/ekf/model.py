@@ -259,8 +259,16 @@ def noise_covariance_rate(rot_ib: np.ndarray, noise: NoiseModel) -> np.ndarray:
     return Qc
 
 
+@functools.lru_cache(maxsize=16)
 def _clock_block(q_bias: float, q_drift: float, beta: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact Phi and Qd (2x2) of the clock model eq. 2 (bias' = drift + w_u, drift' = -beta drift + w_ru)."""
+    """Exact Phi and Qd (2x2) of the clock model eq. 2 (bias' = drift + w_u, drift' = -beta drift + w_ru); the
+    same few spans recur, so the results are kept (read only)."""
+    phi, qd = _clock_block_exact(q_bias, q_drift, beta, dt)
+    phi.flags.writeable = qd.flags.writeable = False
+    return phi, qd
+
+
+def _clock_block_exact(q_bias: float, q_drift: float, beta: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
     x = beta * dt
     if x < 1e-4:  # beta -> 0 limits, relative error < 1e-4 (the closed form cancels below this)
         phi = np.array([[1.0, dt], [0.0, 1.0]])
@@ -284,8 +292,10 @@ def _identity(n: int) -> np.ndarray:
     return eye
 
 
-def discretize(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Transition Phi and discrete process noise Qd over dt for constant F and Qc.
+def discretize(F: np.ndarray, Qc: np.ndarray, dt: float, qc_diagonal: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Transition Phi and discrete process noise Qd over dt for constant F and Qc (``qc_diagonal``: Qc's
+    diagonal when Qc is diagonal, so that F Qc is a scaling of F's columns).
 
     Phi = I + F dt + F^2 dt^2/2 + F^3 dt^3/6; Qd from the Van Loan integral int_0^dt Phi(s) Qc Phi(s)^T ds
     expanded to third order: Qc dt + (F Qc + Qc F^T) dt^2/2 + (F^2 Qc + 2 F Qc F^T + Qc F^T^2) dt^3/6.
@@ -296,12 +306,13 @@ def discretize(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np
     Fdt = F * dt
     F2 = Fdt @ Fdt
     phi = _identity(len(F)) + Fdt + F2 / 2.0 + (F2 @ Fdt) / 6.0
-    FQ = F @ Qc
+    FQ = F * qc_diagonal if qc_diagonal is not None else F @ Qc
     FQFt = FQ @ F.T
     FFQ = F @ FQ
     Qd = Qc * dt + (FQ + FQ.T) * (dt * dt / 2.0) + (FFQ + 2.0 * FQFt + FFQ.T) * (dt**3 / 6.0)
     c = slice(CB_IDX, CD_IDX + 1)
-    phi[c, c], Qd[c, c] = _clock_block(Qc[CB_IDX, CB_IDX], Qc[CD_IDX, CD_IDX], -F[CD_IDX, CD_IDX], dt)
+    phi[c, c], Qd[c, c] = _clock_block(float(Qc[CB_IDX, CB_IDX]), float(Qc[CD_IDX, CD_IDX]),
+                                       float(-F[CD_IDX, CD_IDX]), float(dt))
     return phi, 0.5 * (Qd + Qd.T)
 
 

@@ -116,40 +116,38 @@ class MonitorArrays(FilterObserver):
 
     def __init__(self, kinds: tuple[MeasKind, ...]):
         self.kinds = tuple(kinds)
-        self.rows: list[MeasurementRecord] = []  # single rows since the last block
-        self._chunks: list[tuple[np.ndarray, ...]] = []  # every row so far but ``rows``, in order, as arrays
+        self.rows: list[MeasurementRecord] = []  # every single row, at the run positions ``_row_at``
+        self._row_at: list[int] = []
+        self._chunks: list[tuple[np.ndarray, ...]] = []  # every block as arrays, from the run positions ``_chunk_at``
+        self._chunk_at: list[int] = []
         self._n_rows = 0
         self.epochs: list[tuple[int, float]] = []  # (rows before the epoch's end, covariance asymmetry)
         self._arrays: dict[str, np.ndarray] | None = None
 
     def on_measurement(self, record: MeasurementRecord) -> None:
         self.rows.append(record)
+        self._row_at.append(self._n_rows)
         self._n_rows += 1
         self._arrays = None
 
     def on_measurements(self, block: MeasurementBlock) -> None:
         """The epoch's rows as arrays (counted as :meth:`on_measurement`'s rows are)."""
-        self._flush()
         n = len(block.kind)
         self._chunks.append((np.full(n, block.t, float), np.asarray(block.prn, np.int32),
                              np.asarray(block.kind, np.int8), np.asarray(block.status, np.int8),
                              np.asarray(block.nis, float), np.asarray(block.residual, float),
                              np.asarray(block.weight, float)))
+        self._chunk_at.append(self._n_rows)
         self._n_rows += n
         self._arrays = None
 
-    def _flush(self) -> None:
-        """The single rows since the last block into one chunk of arrays."""
+    def _row_fields(self) -> tuple[np.ndarray, ...]:
+        """The single rows' fields as arrays, in the order of :meth:`arrays`' per-measurement names."""
         rows = self.rows
-        if rows:
-            self._chunks.append((np.array([r.meta.t for r in rows], float),
-                                 np.array([r.meta.prn for r in rows], np.int32),
-                                 np.array([r.meta.kind for r in rows], np.int8),
-                                 np.array([r.status for r in rows], np.int8),
-                                 np.array([r.nis for r in rows], float),
-                                 np.array([r.residual for r in rows], float),
-                                 np.array([r.weight for r in rows], float)))
-            self.rows = []
+        return (np.array([r.meta.t for r in rows], float), np.array([r.meta.prn for r in rows], np.int32),
+                np.array([r.meta.kind for r in rows], np.int8), np.array([r.status for r in rows], np.int8),
+                np.array([r.nis for r in rows], float), np.array([r.residual for r in rows], float),
+                np.array([r.weight for r in rows], float))
 
     def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
         self.epochs.append((self._n_rows, ekf.asymmetry))
@@ -175,12 +173,21 @@ class MonitorArrays(FilterObserver):
         ``meas_t``, ``meas_prn``, ``meas_kind``, ``meas_status``, ``meas_nis``, ``meas_residual``, ``meas_weight``."""
         if self._arrays is not None:
             return self._arrays
-        self._flush()
         names = ("meas_t", "meas_prn", "meas_kind", "meas_status", "meas_nis", "meas_residual", "meas_weight")
         types = (float, np.int32, np.int8, np.int8, float, float, float)
         chunks = self._chunks
-        rows = {name: (np.concatenate([c[i] for c in chunks]) if chunks else np.zeros(0, dtype))
-                for i, (name, dtype) in enumerate(zip(names, types, strict=True))}
+        lengths = np.array([len(c[0]) for c in chunks], np.int64)
+        # run position of every block row: its chunk's start plus its place in the chunk
+        block_at = np.arange(int(lengths.sum())) + np.repeat(np.array(self._chunk_at, np.int64)
+                                                               - (np.cumsum(lengths) - lengths), lengths)
+        singles = self._row_fields()
+        rows = {}
+        for i, (name, dtype) in enumerate(zip(names, types, strict=True)):
+            field = np.empty(self._n_rows, dtype)
+            if chunks:
+                field[block_at] = np.concatenate([c[i] for c in chunks])
+            field[self._row_at] = singles[i]
+            rows[name] = field
         ends = np.array([x[0] for x in self.epochs], np.int64)
         n_epochs = len(ends)
         in_epochs = int(ends[-1]) if n_epochs else 0  # rows after the last epoch's end belong to no epoch
