@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -77,11 +78,12 @@ def _calibration_attrs(hist: FilterHistory, e: int, dx: np.ndarray, P: np.ndarra
     return attrs
 
 
-def _output_monitor(hist: FilterHistory, sel: np.ndarray, P_out: np.ndarray) -> dict[str, np.ndarray]:
+def _output_monitor(hist: FilterHistory, sel: np.ndarray, health: tuple[np.ndarray, np.ndarray]
+                    ) -> dict[str, np.ndarray]:
     """Monitor arrays at the output epochs ``sel``: per-epoch counts with those of the epochs between two
-    outputs (measurements between integer seconds) folded into the next output, covariance health, and
-    every measurement row."""
-    min_eig, cond = covariance_health(P_out)
+    outputs (measurements between integer seconds) folded into the next output, covariance health
+    (:func:`covariance_health` of the output covariances), and every measurement row."""
+    min_eig, cond = health
     mon = hist.monitor
     monitor = {"t": hist.t[sel], "n_gnss_used": mon["n_gnss_used"][sel],
                "n_gnss_rejected": mon["n_gnss_rejected"][sel], "star_used": mon["star_used"][sel],
@@ -161,7 +163,12 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     ratio = hist.t / step
     sel = np.flatnonzero(np.abs(ratio - np.round(ratio)) < 1e-6)
     P_out = hist.P_post[sel]
-    monitor = _output_monitor(hist, sel, P_out)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        # the output covariances' eigenvalues (LAPACK, which needs no interpreter lock) beside the RTS pass
+        filter_health = pool.submit(covariance_health, P_out)
+        if rts:
+            s, Ps = rts_smooth(hist)
+        monitor = _output_monitor(hist, sel, filter_health.result())
     attrs = {f"n_{k}": int(v) for k, v in hist.counts.items()}
     attrs.update({"gravity_degree": opts.gravity_degree, "gravity_psd": opts.gravity_psd,
                   "gate_probability": opts.gate_probability, "cov_step_s": opts.cov_step_s,
@@ -188,7 +195,6 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     if not rts:
         return {method: ekf}
 
-    s, Ps = rts_smooth(hist)
     states_s = _smoothed_states(states, s[sel])
     Ps_out = Ps[sel]
     min_eig_s, cond_s = covariance_health(Ps_out)
