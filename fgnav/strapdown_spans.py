@@ -16,11 +16,13 @@ estimates enter through their offsets d_g = b_g - c_g, d_a = b_a - c_a to first 
   sum W_i is R0 (F_i + B_i d_g - A_i d_a) with F_i = sum_k W_ik f_k, B_i = sum_k W_ik [f_k x] G_k,
   A_i = sum_k W_ik dR_k.
 
-Neglected: terms of second order in the offsets, |h_k d_g|^2 / 2 in the attitude and |theta_k| |d_a| T in the
-velocity; the trapezoid's |phi|^2 / 12 of theta (1e-11 of it at the orbit rate, 1e-7 at 0.1 rad/s);
-the offset's change of the coning term, relative (h / 12) |w_j+1 - w_j| of it. :class:`SpanCache` rebuilds the
-terms at the current estimates whenever |d_g| T exceeds :data:`GYRO_OFFSET_RAD` or |d_a| T exceeds
-:data:`ACCEL_OFFSET_MS`, so the neglected terms stay below 5e-11 rad and 1e-9 m/s per span.
+Neglected: terms of second order in the gyro offset, |theta_k|^2 / 2 in the attitude; the product of the two
+offsets in the velocity, R0 dR_k (Exp(theta_k) - I) d_a, at most |d_g| T |d_a| T (the accelerometer offset
+enters exactly otherwise); the trapezoid's |phi|^2 / 12 of theta (1e-11 of it at the orbit rate, 1e-7 at
+0.1 rad/s); the offset's change of the coning term, relative (h / 12) |w_j+1 - w_j| of it. :class:`SpanCache`
+makes the terms again at the current estimates whenever |d_g| T exceeds :data:`GYRO_OFFSET_RAD` or
+|d_g| T |d_a| T exceeds :data:`CROSS_OFFSET_MS`, so the neglected terms stay below 5e-11 rad and 1e-10 m/s per
+span.
 """
 
 from __future__ import annotations
@@ -36,8 +38,8 @@ from fgnav.ins import BlockEnd, GravityModel, InsState, block_weights, cross_row
 
 #: Largest |b_g - c_g| T (rad) over a span before its terms are made again at the current estimate.
 GYRO_OFFSET_RAD = 1e-5
-#: Largest |b_a - c_a| T (m/s) over a span before its terms are made again at the current estimate.
-ACCEL_OFFSET_MS = 1e-4
+#: Largest |b_g - c_g| T |b_a - c_a| T (m/s) over a span before its terms are made again at the current estimate.
+CROSS_OFFSET_MS = 1e-10
 #: Most spans whose terms are made at once (about 50 kB per span of 100 samples while they are made).
 CHUNK_SPANS = 512
 
@@ -207,7 +209,7 @@ class SpanCache:
     """The terms of the spans between consecutive ``epochs`` (sample indices, sorted) of one IMU record, made a
     chunk of spans at a time at the bias estimates of the chunk's first span (spans grouped by length), and made
     again from a span on whenever the estimates have moved from the references by more than
-    :data:`GYRO_OFFSET_RAD` / :data:`ACCEL_OFFSET_MS` over it. A chunk is twice as long as the spans the
+    :data:`GYRO_OFFSET_RAD` / :data:`CROSS_OFFSET_MS` over it. A chunk is twice as long as the spans the
     previous one served (from 16 up to :data:`CHUNK_SPANS`), so estimates that move fast at first (a filter
     converging) are not followed by long chunks made for nothing."""
 
@@ -237,7 +239,8 @@ class SpanCache:
         span_s = (k - k0) * self.dt
         if self._first <= s < self._stop:
             d_g, d_a = gyro_bias - self._refs[0], accel_bias - self._refs[1]
-            if math.sqrt(d_g @ d_g) * span_s <= GYRO_OFFSET_RAD and math.sqrt(d_a @ d_a) * span_s <= ACCEL_OFFSET_MS:
+            turn = math.sqrt(d_g @ d_g) * span_s
+            if turn <= GYRO_OFFSET_RAD and turn * math.sqrt(d_a @ d_a) * span_s <= CROSS_OFFSET_MS:
                 terms, row = self._where[s - self._first]
                 return terms, row, d_g, d_a
             self._chunk = max(16, 2 * (s - self._first))

@@ -81,7 +81,7 @@ def test_span_at_its_reference_biases_is_the_span_mechanization(rate_scale, thru
 def test_bias_offsets_enter_to_first_order(rate_scale, thrust):
     """Away from the references, the velocity's error against the exact mechanization falls as the square of the
     offsets (halving both quarters it: the gyro x accelerometer offset term), and at the cache's largest
-    offsets the errors stay within the bounds the module states (5e-11 rad, 1e-9 m/s); without the offsets'
+    offsets the errors stay within the bounds the module states (5e-11 rad, 1e-10 m/s); without the offsets'
     terms the attitude would be off by the gyro offset over the span itself (1e-5 rad)."""
     gyro, accel = _samples(200, rate_scale, thrust)
     gyro_ref, accel_ref = np.array([1e-6, 2e-6, -1e-6]), np.array([1e-4, 0.0, 2e-4])
@@ -92,7 +92,7 @@ def test_bias_offsets_enter_to_first_order(rate_scale, thrust):
     errors = []
     for scale in (1.0, 0.5):
         d_g = scale * spans.GYRO_OFFSET_RAD / span_s * direction_g
-        d_a = scale * spans.ACCEL_OFFSET_MS / span_s * direction_a
+        d_a = scale * spans.CROSS_OFFSET_MS / spans.GYRO_OFFSET_RAD / span_s * direction_a
         exact, fast = _both(gyro, accel, 40, 140, gyro_ref, accel_ref, gyro_ref + d_g, accel_ref + d_a, state)
         errors.append(_differences(exact, fast))
         if scale == 1.0:
@@ -101,14 +101,15 @@ def test_bias_offsets_enter_to_first_order(rate_scale, thrust):
             assert _angle(unshifted.end.q_ib, exact.end.q_ib) > 0.5 * spans.GYRO_OFFSET_RAD
     at_limit, half = errors
     assert at_limit["q_end"] < 5e-11 and at_limit["q_mid"] < 5e-11, at_limit
-    assert at_limit["v_end"] < 1e-9, at_limit
+    assert at_limit["v_end"] < 1e-10, at_limit
     assert 3.0 < at_limit["v_end"] / half["v_end"] < 5.0, (at_limit["v_end"], half["v_end"])
 
 
 def test_cache_groups_lengths_and_remakes_terms_when_the_biases_move():
     """Spans of several lengths between consecutive epochs come from one cache; a span that is not between
-    consecutive epochs is refused; estimates moved beyond the offset bound remake the terms from that span,
-    at the new estimates (offsets zero), and every span still equals its own mechanization."""
+    consecutive epochs is refused; a large accelerometer offset alone is taken as it is (it enters exactly), and
+    estimates moved beyond the gyro bound or the bound on the two offsets' product remake the terms from that
+    span, at the new estimates (offsets zero); every span still equals its own mechanization."""
     gyro, accel = _samples(1200, 1.0, 0.2)
     epochs = np.array([0, 100, 137, 237, 300, 400, 401, 500, 1100])
     cache = spans.SpanCache(gyro, accel, DT, epochs)
@@ -118,11 +119,17 @@ def test_cache_groups_lengths_and_remakes_terms_when_the_biases_move():
     bg, ba = np.array([1e-6, 0.0, -2e-6]), np.zeros(3)
     state = ins.InsState(R0, V0, Q0)
     for j, (k0, k) in enumerate(zip(epochs[:-1].tolist(), epochs[1:].tolist(), strict=True)):
+        if j == 2:
+            ba = ba + np.array([2e-3, 0.0, -1e-3])  # 2.2e-3 m/s over a 1 s span, no gyro offset
         if j == 4:
             bg = bg + np.array([0.0, 2.0 * spans.GYRO_OFFSET_RAD, 0.0])  # 2e-5 rad over a 1 s span
+        if j == 6:
+            bg = bg + np.array([1e-6, 0.0, 0.0])  # 1e-6 rad over the 0.99 s span, no accelerometer offset
+        if j == 7:
+            ba = ba + np.array([0.0, 1e-4, 0.0])  # over the 6 s span: 6e-6 rad times 6e-4 m/s
         builds = cache.builds
         terms, row, d_g, d_a = cache.span(k0, k, bg, ba)
-        if j == 0 or j == 4:
+        if j in (0, 4, 7):
             assert cache.builds == builds + 1 and not d_g.any() and not d_a.any()
         else:
             assert cache.builds == builds
