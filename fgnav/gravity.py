@@ -98,6 +98,24 @@ def _powers(x: np.ndarray, kmax: int) -> np.ndarray:
     return out
 
 
+def _j2_scalars(gm: float, k: float, q, u, accel_only: bool = False) -> tuple:
+    """The closed-form scalars (V, alpha, beta, gamma, delta, eps) of point mass + J2 (K = GM J2 R^2) from 1/r ``q``
+    and the pole cosine ``u`` (floats or arrays alike); ``accel_only``: (alpha, beta), the acceleration's pair."""
+    q2 = q * q
+    q3 = q2 * q
+    q5 = q3 * q2
+    u2 = u * u
+    alpha = -3.0 * k * u * q3 * q
+    beta = -gm * q3 + 0.5 * k * q5 * (15.0 * u2 - 3.0)
+    if accel_only:
+        return alpha, beta
+    v = gm * q + 0.5 * k * q3 * (1.0 - 3.0 * u2)
+    gamma = -3.0 * k * q5
+    delta = 15.0 * k * u * q5 * q
+    eps = 3.0 * gm * q5 + 0.5 * k * q5 * q2 * (15.0 - 105.0 * u2)
+    return v, alpha, beta, gamma, delta, eps
+
+
 class ZonalGravity:
     """Point mass plus zonal harmonics J2..J_degree (degree <= 6), with the analytic gravity gradient.
 
@@ -199,19 +217,7 @@ class ZonalGravity:
         u = (px * x + py * y + pz * z) * q
         gm = self.gm
         if self.degree == 2:
-            # Closed form, J2 only: K = GM J2 R^2.
-            k = self._k_j2
-            q2 = q * q
-            q3 = q2 * q
-            q5 = q3 * q2
-            u2 = u * u
-            v = gm * q + 0.5 * k * q3 * (1.0 - 3.0 * u2)
-            alpha = -3.0 * k * u * q3 * q
-            beta = -gm * q3 + 0.5 * k * q5 * (15.0 * u2 - 3.0)
-            gamma = -3.0 * k * q5
-            delta = 15.0 * k * u * q5 * q
-            eps = 3.0 * gm * q5 + 0.5 * k * q5 * q2 * (15.0 - 105.0 * u2)
-            return v, alpha, beta, gamma, delta, eps
+            return _j2_scalars(gm, self._k_j2, q, u)
         aq = self.radius * q
         sums = [0.0] * 6
         for n, polys in self._scalar_terms:
@@ -276,31 +282,11 @@ class ZonalGravity:
         return tuple(out)
 
     def _scalars_many_j2(self, q: np.ndarray, u: np.ndarray, names: tuple[str, ...]) -> tuple[np.ndarray, ...]:
-        """The closed-form J2 scalars of :meth:`_scalars_one` at many points (1/r ``q``, pole cosine ``u``)."""
-        gm, k = self.gm, self._k_j2
-        q2 = q * q
-        q3 = q2 * q
-        q5 = q3 * q2
-        u2 = u * u
-        if names == ("al", "be"):  # the acceleration's pair, without the general dispatch
-            return -3.0 * k * u * q3 * q, -gm * q3 + 0.5 * k * q5 * (15.0 * u2 - 3.0)
-        out = []
-        for name, _ in self._SCALARS:
-            if name not in names:
-                continue
-            if name == "v":
-                out.append(gm * q + 0.5 * k * q3 * (1.0 - 3.0 * u2))
-            elif name == "al":
-                out.append(-3.0 * k * u * q3 * q)
-            elif name == "be":
-                out.append(-gm * q3 + 0.5 * k * q5 * (15.0 * u2 - 3.0))
-            elif name == "ga":
-                out.append(-3.0 * k * q5)
-            elif name == "de":
-                out.append(15.0 * k * u * q5 * q)
-            else:
-                out.append(3.0 * gm * q5 + 0.5 * k * q5 * q2 * (15.0 - 105.0 * u2))
-        return tuple(out)
+        """The closed-form J2 scalars ``names`` at many points (1/r ``q``, pole cosine ``u``)."""
+        if names == ("al", "be"):  # the acceleration's pair alone
+            return _j2_scalars(self.gm, self._k_j2, q, u, accel_only=True)
+        scalars = dict(zip((name for name, _ in self._SCALARS), _j2_scalars(self.gm, self._k_j2, q, u), strict=True))
+        return tuple(scalars[name] for name, _ in self._SCALARS if name in names)
 
     # ---------------------------------------------------------------- public API
     def potential(self, r) -> np.ndarray | float:
