@@ -345,3 +345,24 @@ def test_spans_made_ahead_equal_the_sample_by_sample_mechanization(nominal_log, 
         dth = att.quat_to_rotvec(att.quat_multiply(att.quat_conjugate(fast.q_ib), exact.q_ib))
         assert np.max(np.linalg.norm(dth, axis=1)) < 1e-11
         assert np.max(np.abs(fast.cov - exact.cov) / np.sqrt(np.einsum("nii,njj->nij", exact.cov, exact.cov))) < 1e-9
+
+
+@pytest.mark.parametrize("stream_window_s", [0.0, 150.0])
+def test_covariance_health_from_the_worker_is_that_of_the_output_covariances(nominal_log, monkeypatch,
+                                                                             stream_window_s):
+    """The monitors' covariance health, computed by a worker thread in chunks while the filter and the RTS pass run
+    (chunks of 64 covariances here, the RTS pass's of 100 epochs), equals ``covariance_health`` of the estimates'
+    stored output covariances, in order: the whole log and a log filtered in 150 s windows."""
+    from fgnav.baselines.ekf import observers, rts
+    from fgnav.baselines.ekf.observers import covariance_health
+
+    monkeypatch.setattr(observers, "HEALTH_CHUNK", 64)
+    monkeypatch.setattr(rts, "_CHUNK", 100)
+    out = run_ekf(nominal_log, EkfOptions(store_cov=True, stream_window_s=stream_window_s),
+                  rts=stream_window_s == 0.0)
+    assert len(out) == (2 if stream_window_s == 0.0 else 1)
+    for est in out.values():
+        min_eig, cond = covariance_health(est.cov)
+        np.testing.assert_array_equal(est.monitor["cov_min_eig"], min_eig)
+        np.testing.assert_array_equal(est.monitor["cov_condition"], cond)
+        assert len(min_eig) == len(est.t) > 300

@@ -30,7 +30,7 @@ from fgnav.baselines.ekf.model import (
     TH_IDX,
     V_IDX,
 )
-from fgnav.baselines.ekf.observers import LiveView, covariance_health
+from fgnav.baselines.ekf.observers import LiveView, OutputHealth, covariance_health, on_output_grid
 from fgnav.baselines.ekf.rts import rts_smooth
 from fgnav.baselines.ekf.stream import needs_streaming, stream_filter
 from fgnav.estimate import Estimate
@@ -100,6 +100,30 @@ def _output_monitor(hist: FilterHistory, sel: np.ndarray, health: tuple[np.ndarr
     return monitor
 
 
+class _SmoothedHealth:
+    """:func:`covariance_health` of the RTS pass's output covariances, handed to the worker ``pool`` chunk by chunk
+    as the backward pass makes them final (:func:`fgnav.baselines.ekf.rts.rts_corrections`' ``done``)."""
+
+    def __init__(self, sel: np.ndarray, pool: ThreadPoolExecutor):
+        self.sel = sel
+        self.pool = pool
+        self._final_from = None  # the first epoch of the final rows so far
+        self._futures: list = []  # newest rows first
+
+    def done(self, Ps: np.ndarray, first: int) -> None:
+        upto = len(Ps) if self._final_from is None else self._final_from
+        rows = self.sel[(self.sel >= first) & (self.sel < upto)]
+        if len(rows):
+            self._futures.append(self.pool.submit(covariance_health, Ps[rows]))
+        self._final_from = first
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        parts = [future.result() for future in reversed(self._futures)]
+        if not parts:
+            return np.zeros(0), np.zeros(0)
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
 def _smoothed_states(states: dict, s_out: np.ndarray) -> dict:
     """Filter states corrected by the RTS corrections s (additive; attitude q (x) Exp(s_theta))."""
     states_s = {"r": states["r"] + s_out[:, R_IDX], "v": states["v"] + s_out[:, V_IDX],
@@ -141,34 +165,41 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
     and their ``*_sigma_*`` (the filter's at its last epoch; the RTS pass's smoothed values at its first).
     """
     opts = options if options is not None else EkfOptions()
+    with ThreadPoolExecutor(max_workers=1) as pool:  # the covariance health's LAPACK beside the Python
+        return _run_ekf(log_or_path, opts, rts, progress, live, method, clock_jumps, pool)
+
+
+def _run_ekf(log_or_path, opts: EkfOptions, rts: bool, progress: bool, live, method: str, clock_jumps,
+             pool: ThreadPoolExecutor) -> dict[str, Estimate]:
+    """:func:`run_ekf` with the worker ``pool`` that computes the covariance health of the filter's outputs while
+    it runs and of the RTS pass's while that runs."""
     view = LiveView(live) if live is not None else None
+    health = OutputHealth(opts.output_step_s, pool)
+    observers = (health,) if view is None else (view, health)
     start = time.perf_counter()
     try:
         if not isinstance(log_or_path, RunLog) and not rts and needs_streaming(log_or_path, opts.stream_window_s):
             hist, epoch_gps_s, opts = stream_filter(log_or_path, opts, opts.stream_window_s, clock_jumps,
-                                                    observers=(view,) if view is not None else (),
-                                                    progress=progress)
+                                                    observers=observers, progress=progress)
         else:
             log = log_or_path if isinstance(log_or_path, RunLog) else read_runlog(log_or_path, load_truth=False)
             epoch_gps_s = log.epoch_gps_s
             opts = with_empirical_accel(opts, log)
-            hist = run_filter(log, opts, progress=progress, observers=(view,) if view is not None else (),
-                              clock_jumps=clock_jumps)
+            hist = run_filter(log, opts, progress=progress, observers=observers, clock_jumps=clock_jumps)
     finally:
         if view is not None:
             view.close()
     t_filter = time.perf_counter() - start
 
-    step = opts.output_step_s
-    ratio = hist.t / step
-    sel = np.flatnonzero(np.abs(ratio - np.round(ratio)) < 1e-6)
+    sel = np.flatnonzero(on_output_grid(hist.t, opts.output_step_s))
     P_out = hist.P_post[sel]
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        # the output covariances' eigenvalues (LAPACK, which needs no interpreter lock) beside the RTS pass
-        filter_health = pool.submit(covariance_health, P_out)
-        if rts:
-            s, Ps = rts_smooth(hist)
-        monitor = _output_monitor(hist, sel, filter_health.result())
+    if rts:
+        smoothed_health = _SmoothedHealth(sel, pool)
+        s, Ps = rts_smooth(hist, smoothed_health.done)
+    filter_health = health.result()
+    if len(filter_health[0]) != len(sel):  # the observer saw other epochs than the history holds
+        filter_health = covariance_health(P_out)
+    monitor = _output_monitor(hist, sel, filter_health)
     attrs = {f"n_{k}": int(v) for k, v in hist.counts.items()}
     attrs.update({"gravity_degree": opts.gravity_degree, "gravity_psd": opts.gravity_psd,
                   "gate_probability": opts.gate_probability, "cov_step_s": opts.cov_step_s,
@@ -197,7 +228,7 @@ def run_ekf(log_or_path: RunLog | str | os.PathLike, options: EkfOptions | None 
 
     states_s = _smoothed_states(states, s[sel])
     Ps_out = Ps[sel]
-    min_eig_s, cond_s = covariance_health(Ps_out)
+    min_eig_s, cond_s = smoothed_health.result()
     monitor_s = dict(monitor)
     monitor_s.update({"cov_min_eig": min_eig_s, "cov_condition": cond_s,
                       "cov_asymmetry": np.zeros(len(sel))})

@@ -260,6 +260,43 @@ class ProgressBar(FilterObserver):
 HEALTH_CHUNK = 4096  # covariances per pass of covariance_health
 
 
+def on_output_grid(t, step_s: float):
+    """Whether the epoch time(s) ``t`` lie on the output grid of ``step_s`` seconds (to 1e-6 of a step)."""
+    ratio = np.asarray(t) / step_s
+    return np.abs(ratio - np.round(ratio)) < 1e-6
+
+
+class OutputHealth(FilterObserver):
+    """:func:`covariance_health` of the output epochs' covariances (the epochs on the grid of ``output_step_s``),
+    computed by the worker ``pool`` while the filter runs (LAPACK needs no interpreter lock), ``HEALTH_CHUNK``
+    covariances at a time; :meth:`result` gathers them in epoch order."""
+
+    def __init__(self, output_step_s: float, pool):
+        self.step = float(output_step_s)
+        self.pool = pool
+        self._pending: list[np.ndarray] = []
+        self._futures: list = []
+
+    def on_epoch(self, e: int, ekf: ErrorStateEkf) -> None:
+        if on_output_grid(ekf.t, self.step):
+            self._pending.append(ekf.P)  # the filter replaces P, never writes into it
+            if len(self._pending) == HEALTH_CHUNK:
+                self._submit()
+
+    def _submit(self) -> None:
+        if self._pending:
+            self._futures.append(self.pool.submit(covariance_health, np.array(self._pending)))
+            self._pending = []
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        """(smallest eigenvalue, correlation condition number) of every output epoch so far, in order."""
+        self._submit()
+        parts = [future.result() for future in self._futures]
+        if not parts:
+            return np.zeros(0), np.zeros(0)
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
 def covariance_health(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per covariance (N,n,n): smallest eigenvalue (SI, mixed units) and the condition number of the
     correlation matrix D^-1/2 P D^-1/2 (the raw condition number mixes units from 1e-14 rad^2/s^2 to 1e6 m^2

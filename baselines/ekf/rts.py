@@ -17,14 +17,18 @@ covariance mixes units over twenty decades.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from fgnav.baselines.ekf.filter import FilterHistory
 
 
-def rts_smooth(hist: FilterHistory) -> tuple[np.ndarray, np.ndarray]:
-    """Smoothed corrections s (E,n) to the posterior nominal states and smoothed covariances (E,n,n)."""
-    return rts_corrections(hist.P_prior, hist.P_post, hist.phi, hist.dx)
+def rts_smooth(hist: FilterHistory, done: Callable[[np.ndarray, int], None] | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Smoothed corrections s (E,n) to the posterior nominal states and smoothed covariances (E,n,n) (``done``:
+    see :func:`rts_corrections`)."""
+    return rts_corrections(hist.P_prior, hist.P_post, hist.phi, hist.dx, done)
 
 
 _CHUNK = 1024
@@ -40,15 +44,18 @@ def _gains(P_prior_next: np.ndarray, P_post: np.ndarray, phi_next: np.ndarray) -
     return np.swapaxes(np.linalg.solve(Pn, X) * d[:, :, None], 1, 2)
 
 
-def rts_corrections(P_prior: np.ndarray, P_post: np.ndarray, phi: np.ndarray,
-                    dx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def rts_corrections(P_prior: np.ndarray, P_post: np.ndarray, phi: np.ndarray, dx: np.ndarray,
+                    done: Callable[[np.ndarray, int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The recursion of the module docstring on a closed-loop filter's stored arrays (E epochs): priors and
     posteriors (E,n,n), transitions phi[e] from epoch e-1 to e (E,n,n), corrections fed back (E,n). The
-    gains C_e are computed per chunk of epochs (:func:`_gains`), the recursion epoch by epoch."""
+    gains C_e are computed per chunk of epochs (:func:`_gains`), the recursion epoch by epoch. ``done(Ps,
+    first)``, when given, is called after each chunk: the smoothed covariances ``Ps[first:]`` are final."""
     n = len(P_post)
     s = np.zeros_like(dx)
     Ps = np.empty_like(P_post)
     Ps[-1] = P_post[-1]
+    if n == 1 and done is not None:
+        done(Ps, 0)
     for stop in range(n - 1, 0, -_CHUNK):
         start = max(0, stop - _CHUNK)
         gains = _gains(P_prior[start + 1:stop + 1], P_post[start:stop], phi[start + 1:stop + 1])
@@ -57,4 +64,6 @@ def rts_corrections(P_prior: np.ndarray, P_post: np.ndarray, phi: np.ndarray,
             s[e] = C @ (dx[e + 1] + s[e + 1])
             M = P_post[e] + C @ (Ps[e + 1] - P_prior[e + 1]) @ C.T
             Ps[e] = 0.5 * (M + M.T)
+        if done is not None:
+            done(Ps, start)
     return s, Ps
