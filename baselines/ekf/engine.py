@@ -402,8 +402,9 @@ def sequential_scalar_updates(P: np.ndarray, dx: np.ndarray, y: np.ndarray, H: n
     nis = np.empty(m)
     innovation = np.empty(m)
     rows = np.arange(m)
+    every = True  # rows is every row, in order (the first pass): the arrays themselves serve
     while len(rows):
-        nu, pht, S = _innovations(P, dx, y[rows], H[rows], R[rows])
+        nu, pht, S = _innovations(P, dx, y, H, R) if every else _innovations(P, dx, y[rows], H[rows], R[rows])
         marginal = nu * nu / S.diagonal()
         lead = _leading_failures(marginal, gate)
         if lead:
@@ -412,12 +413,17 @@ def sequential_scalar_updates(P: np.ndarray, dx: np.ndarray, y: np.ndarray, H: n
             if lead == len(rows):
                 break
             rows, nu, pht, S = rows[lead:], nu[lead:], pht[:, lead:], S[lead:, lead:]
+            every = False
         C_inv = _inverse_cholesky(S)
         w = C_inv @ nu
         z2 = w * w
         fails = ~(z2 <= gate)
         n_ok = int(fails.argmax())
         n_ok = n_ok if fails[n_ok] else len(rows)
+        if every and n_ok == m:  # every row passes: the usual epoch, without the row bookkeeping
+            nis[:], innovation[:] = z2, w / C_inv.diagonal()
+            P = _block_joseph(P, dx, C_inv, pht, nu, H, R, eye)
+            break
         seen = slice(0, min(n_ok + 1, len(rows)))
         nis[rows[seen]], innovation[rows[seen]] = z2[seen], w[seen] / C_inv.diagonal()[seen]
         if n_ok:
@@ -427,6 +433,7 @@ def sequential_scalar_updates(P: np.ndarray, dx: np.ndarray, y: np.ndarray, H: n
             break
         status[rows[n_ok]] = int(MeasStatus.GATED)
         rows = rows[n_ok + 1:]
+        every = False
     return RowResults(status, nis, innovation), P
 
 

@@ -374,7 +374,7 @@ def _gnss_scalar_updates(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, op
     usable[:m] &= options.use_pseudorange
     usable[m:] &= options.use_pseudorange_rate
     variance = np.repeat([gnss.var_rho, gnss.var_rate], m)
-    H = np.vstack([rows.H_rho, rows.H_rate])
+    H = rows.H
     if usable.all():
         status, nis, innovation = ekf.update_rows(y, H, variance, gate)
     else:

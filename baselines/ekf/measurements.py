@@ -105,7 +105,8 @@ class GnssMeasurements:
 
 class GnssRows(NamedTuple):
     """The rows of one receive epoch: time, PRNs (m,), pseudorange and rate residuals y (m,) (measured minus
-    predicted) and their Jacobians H (m, n) on the whole error state."""
+    predicted) and their Jacobians H (m, n) on the whole error state; ``H`` (2m, n) holds both, the pseudorange
+    rows first (``H_rho`` and ``H_rate`` are its two halves)."""
 
     t: float
     prn: np.ndarray
@@ -113,6 +114,7 @@ class GnssRows(NamedTuple):
     H_rho: np.ndarray
     y_rate: np.ndarray
     H_rate: np.ndarray
+    H: np.ndarray
 
 
 def gnss_rows(ekf: ErrorStateEkf | NominalState, gnss: GnssMeasurements, gi: int, block_s: float) -> GnssRows:
@@ -133,12 +135,13 @@ def gnss_rows(ekf: ErrorStateEkf | NominalState, gnss: GnssMeasurements, gi: int
     sats = gnss.transmit_states(gi, r_ant, v_ant, g_now, block_s)
     rho, rho_rate, los = predict_pseudorange(r_ant, v_ant, ekf.cb + ekf.cd * off, ekf.cd, sats)
     rng = np.linalg.norm(sats.sat_pos_eci - r_ant, axis=1)
-    H_rho, H_rate = model.pseudorange_jacobians(los, rng, sats.sat_vel_eci, v_ant, rot, w_now, gnss.lever,
-                                                ekf.n_state)
+    H = model.pseudorange_jacobian_rows(los, rng, sats.sat_vel_eci, v_ant, rot, w_now, gnss.lever, ekf.n_state)
+    m = b - a
+    H_rho, H_rate = H[:m], H[m:]
     if off != 0.0:
         H_rho[:, V_IDX] += H_rho[:, R_IDX] * off
         H_rho[:, CD_IDX] += off
-    return GnssRows(t_m, gnss.prn[a:b], gnss.rho[a:b] - rho, H_rho, gnss.rate[a:b] - rho_rate, H_rate)
+    return GnssRows(t_m, gnss.prn[a:b], gnss.rho[a:b] - rho, H_rho, gnss.rate[a:b] - rho_rate, H_rate, H)
 
 
 def _attitude_at(ekf: ErrorStateEkf | NominalState, t_meas: float) -> np.ndarray:

@@ -318,16 +318,59 @@ def discretize(F: np.ndarray, Qc: np.ndarray, dt: float, qc_diagonal: np.ndarray
 
 # -- measurement Jacobians ----------------------------------------------------------------------------
 
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
+
+
 def antenna_state(r_eci: np.ndarray, v_eci: np.ndarray, rot_ib: np.ndarray, w_b: np.ndarray,
                   lever_arm_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Antenna phase-centre position and velocity in J2000: r + R l, v + R (w x l)."""
     return r_eci + rot_ib @ lever_arm_b, v_eci + rot_ib @ cross_one(w_b, lever_arm_b)
 
 
+def _antenna_columns(rot_ib: np.ndarray, w_b: np.ndarray, lever_arm_b: np.ndarray) -> np.ndarray:
+    """B (6, 12): the columns [dr | dv | dtheta | db_g] of the antenna's position and (negated) velocity,
+    d r_ant = dr - R [l x] dtheta and -d v_ant = -dv + R [(w x l) x] dtheta - R [l x] db_g, so that
+    [d rho / d r_ant, 0] B and [d rate / d r_ant, -d rate / d v_ant] B are the rows' columns (3 x 3 products in
+    scalar arithmetic: a dozen small array calls cost more)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rot_ib.tolist()
+    lx, ly, lz = lever_arm_b.tolist()
+    wx, wy, wz = w_b.tolist()
+    cx, cy, cz = wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx  # w x l
+
+    def times_skew(x: float, y: float, z: float) -> list[list[float]]:
+        """R [v x] for v = (x, y, z)."""
+        return [[r01 * z - r02 * y, r02 * x - r00 * z, r00 * y - r01 * x],
+                [r11 * z - r12 * y, r12 * x - r10 * z, r10 * y - r11 * x],
+                [r21 * z - r22 * y, r22 * x - r20 * z, r20 * y - r21 * x]]
+
+    rl = times_skew(lx, ly, lz)
+    rc = times_skew(cx, cy, cz)
+    out = []
+    for i in range(3):
+        e = [0.0, 0.0, 0.0]
+        e[i] = 1.0
+        out.append(e + [0.0, 0.0, 0.0] + [-x for x in rl[i]] + [0.0, 0.0, 0.0])
+    for i in range(3):
+        e = [0.0, 0.0, 0.0]
+        e[i] = -1.0
+        out.append([0.0, 0.0, 0.0] + e + rc[i] + [-x for x in rl[i]])
+    return np.array(out)
+
+
 def pseudorange_jacobians(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci: np.ndarray,
                           v_ant_eci: np.ndarray, rot_ib: np.ndarray, w_b: np.ndarray,
                           lever_arm_b: np.ndarray, n_state: int = N_STATE) -> tuple[np.ndarray, np.ndarray]:
-    """Rows H (M,17) of the pseudorange (eq. 1) and pseudorange rate with respect to the error state.
+    """Rows H (M,17) of the pseudorange and of its rate (:func:`pseudorange_jacobian_rows`' two halves)."""
+    H = pseudorange_jacobian_rows(los_unit, range_m, sat_vel_eci, v_ant_eci, rot_ib, w_b, lever_arm_b, n_state)
+    m = len(H) // 2
+    return H[:m], H[m:]
+
+
+def pseudorange_jacobian_rows(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci: np.ndarray,
+                              v_ant_eci: np.ndarray, rot_ib: np.ndarray, w_b: np.ndarray,
+                              lever_arm_b: np.ndarray, n_state: int = N_STATE) -> np.ndarray:
+    """Rows H (2M,17) with respect to the error state: the M pseudoranges (eq. 1), then their M rates.
 
     rho = |r_sat(t - tau) - r_ant| + cb - c dt_sat, tau = geometric range / c; with u the unit line of sight
     receiver -> satellite, d rho = -u . d r_ant / (1 + u . v_sat / c) (light-time coupling) and
@@ -338,22 +381,17 @@ def pseudorange_jacobians(los_unit: np.ndarray, range_m: np.ndarray, sat_vel_eci
     """
     u = np.asarray(los_unit, float)
     m = len(u)
-    lx = skew_one(lever_arm_b)
-    wl = cross_one(w_b, lever_arm_b)
     k = (1.0 / (1.0 + np.einsum("ij,ij->i", u, sat_vel_eci) / SPEED_OF_LIGHT))[:, None]
-    d_rant_dtheta = -rot_ib @ lx  # (3,3)
-    H_rho = np.zeros((m, n_state))
-    d_rho_dr = -u * k
-    H_rho[:, R_IDX] = d_rho_dr
-    H_rho[:, TH_IDX] = d_rho_dr @ d_rant_dtheta
-    H_rho[:, CB_IDX] = 1.0
     v_rel = sat_vel_eci - v_ant_eci
-    d_rate_dr = -(v_rel - u * np.einsum("ij,ij->i", u, v_rel)[:, None]) / np.asarray(range_m, float)[:, None]
-    H_rate = np.zeros((m, n_state))
-    H_rate[:, R_IDX] = d_rate_dr
-    H_rate[:, V_IDX] = -u
-    H_rate[:, TH_IDX] = d_rate_dr @ d_rant_dtheta + u @ (rot_ib @ skew_one(wl))
-    H_rate[:, BG_IDX] = -u @ (rot_ib @ lx)
-    H_rate[:, :CB_IDX] *= k
-    H_rate[:, CD_IDX] = 1.0
-    return H_rho, H_rate
+    d_rate_dr = (u * np.einsum("ij,ij->i", u, v_rel)[:, None] - v_rel) / np.asarray(range_m, float)[:, None]
+    ku = k * u
+    rows = np.empty((2 * m, 6))  # [d rho / d r_ant, 0] and [d rate / d r_ant, -d rate / d v_ant]
+    rows[:m, :3] = -ku
+    rows[:m, 3:] = 0.0
+    rows[m:, :3] = k * d_rate_dr
+    rows[m:, 3:] = ku
+    H = np.zeros((2 * m, n_state))
+    H[:, :12] = rows @ _antenna_columns(rot_ib, w_b, lever_arm_b)
+    H[:m, CB_IDX] = 1.0
+    H[m:, CD_IDX] = 1.0
+    return H
