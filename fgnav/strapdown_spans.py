@@ -30,6 +30,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -61,6 +62,28 @@ class SpanTerms:
     weight_sums: np.ndarray
     gyro_mean: np.ndarray
     accel_mean: np.ndarray
+
+    @functools.cached_property
+    def _lists(self) -> tuple[list, ...]:
+        return (self.force.tolist(), self.bias_maps.tolist(), self.weight_sums.tolist(), self.h_end.tolist(),
+                self.h_mid.tolist(), self.dq_end.tolist(), self.dq_mid.tolist())
+
+    def rows(self, i: int) -> SpanRows:
+        """Span i's terms as lists of floats (the whole chunk's converted once)."""
+        force, bias_maps, weight_sums, h_end, h_mid, dq_end, dq_mid = self._lists
+        return SpanRows(force[i], bias_maps[i], weight_sums, h_end[i], h_mid[i], dq_end[i], dq_mid[i])
+
+
+class SpanRows(NamedTuple):
+    """One span's terms of :class:`SpanTerms` as lists of floats (``weight_sums`` shared by the spans)."""
+
+    force: list
+    bias_maps: list
+    weight_sums: list
+    h_end: list
+    h_mid: list
+    dq_end: list
+    dq_mid: list
 
 
 def _increments(gyro: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -159,11 +182,18 @@ def _gravity_nodes(n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return guess, maps
 
 
-def _turned(q0: tuple[float, ...], dq: np.ndarray, theta: np.ndarray) -> np.ndarray:
+@functools.lru_cache(maxsize=8)
+def _gravity_node_lists(n: int, dt: float) -> tuple[tuple[float, ...], tuple[tuple[float, ...], ...]]:
+    """:func:`_gravity_nodes` as floats: the node times t_j and the maps' rows."""
+    guess, maps = _gravity_nodes(n, dt)
+    return tuple(guess[:, 1].tolist()), tuple(tuple(row) for row in maps.tolist())
+
+
+def _turned(q0: list[float], dq: list[float], theta: list[float]) -> np.ndarray:
     """q0 (x) dq (x) Exp(theta), normalised (theta below 1e-4 rad: the series of :func:`_increments`)."""
     aw, ax, ay, az = q0
-    bw, bx, by, bz = dq.tolist()
-    x, y, z = theta.tolist()
+    bw, bx, by, bz = dq
+    x, y, z = theta
     angle2 = x * x + y * y + z * z
     if angle2 < 1e-8:
         cw, scale = 1.0 - angle2 * (0.125 - angle2 / 384.0), 0.5 - angle2 / 48.0
@@ -183,26 +213,55 @@ def _turned(q0: tuple[float, ...], dq: np.ndarray, theta: np.ndarray) -> np.ndar
     return np.array((w / norm, x / norm, y / norm, z / norm))
 
 
+def _rotation_rows(q: list[float]) -> tuple[tuple[float, float, float], ...]:
+    """R(q) of a unit quaternion [w, x, y, z] as three rows of floats (normalised first)."""
+    w, x, y, z = q
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+
+
 def propagate_span(terms: SpanTerms, i: int, state: InsState, gyro_offset: np.ndarray, accel_offset: np.ndarray,
                    n: int, dt: float, gravity: GravityModel, extra_accel_eci: np.ndarray | None = None) -> BlockEnd:
     """Span ``i`` of ``terms`` (n samples) from ``state`` with the bias offsets d_g, d_a from the terms'
     references: :func:`fgnav.ins.propagate_short` of the bias-corrected samples to first order in the offsets
-    (the module docstring), gravity through :data:`GRAVITY_NODES` nodes. ``extra_accel_eci`` (m/s^2, J2000) is
-    added to the rotated specific force."""
-    guess, maps = _gravity_nodes(n, dt)
-    q0, r0, v0 = np.asarray(state.q_ib, float), state.r_eci, state.v_eci
-    body = terms.force[i] + terms.bias_maps[i] @ np.concatenate((gyro_offset, accel_offset))
-    g0 = np.asarray(gravity.accel(r0)).reshape(3)
-    sums = body @ att.quat_to_rotmat_one(q0).T + maps @ gravity.accel(guess @ np.stack((r0, v0, g0)))
-    if extra_accel_eci is not None:
-        sums += terms.weight_sums[:, None] * extra_accel_eci
+    (the module docstring), gravity through :data:`GRAVITY_NODES` nodes (each by the model's one-point call).
+    ``extra_accel_eci`` (m/s^2, J2000) is added to the rotated specific force. The few dozen products of a span
+    are done in scalar arithmetic on the terms' rows as lists (a dozen small array calls cost more)."""
+    t_nodes, maps = _gravity_node_lists(n, dt)
+    rows = terms.rows(i)
+    r0, v0, q0 = state.r_eci.tolist(), state.v_eci.tolist(), np.asarray(state.q_ib, float).tolist()
+    o0, o1, o2, o3, o4, o5 = gyro_offset.tolist() + accel_offset.tolist()
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = _rotation_rows(q0)
+    g0 = np.asarray(gravity.accel(state.r_eci), float).reshape(3).tolist()
+    # gravity at the nodes of the first guess r0 + v0 t + g0 t^2 / 2 (the first node is r0 itself)
+    g_nodes = [g0] + [np.asarray(gravity.accel(np.array([r0[c] + t * (v0[c] + 0.5 * t * g0[c]) for c in range(3)])),
+                                 float).reshape(3).tolist() for t in t_nodes[1:]]
+    gx, gy, gz = zip(*g_nodes, strict=True)
+    extra = (0.0, 0.0, 0.0) if extra_accel_eci is None else np.asarray(extra_accel_eci, float).tolist()
+    sums = []
+    for f_row, m_row, map_row, w_sum in zip(rows.force, rows.bias_maps, maps, rows.weight_sums, strict=True):
+        # the body-frame sum F_i + [B_i, -A_i] (d_g, d_a), rotated into J2000 by R(q0), plus gravity and extra
+        bx, by, bz = (f + c[0] * o0 + c[1] * o1 + c[2] * o2 + c[3] * o3 + c[4] * o4 + c[5] * o5
+                      for f, c in zip(f_row, m_row, strict=True))
+        m0, m1, m2, m3, m4 = map_row
+        sums.append([a00 * bx + a01 * by + a02 * bz
+                     + (m0 * gx[0] + m1 * gx[1] + m2 * gx[2] + m3 * gx[3] + m4 * gx[4]) + w_sum * extra[0],
+                     a10 * bx + a11 * by + a12 * bz
+                     + (m0 * gy[0] + m1 * gy[1] + m2 * gy[2] + m3 * gy[3] + m4 * gy[4]) + w_sum * extra[1],
+                     a20 * bx + a21 * by + a22 * bz
+                     + (m0 * gz[0] + m1 * gz[1] + m2 * gz[2] + m3 * gz[3] + m4 * gz[4]) + w_sum * extra[2]])
     dv, dr_mid, dr_end = sums
     m = (n - 1) // 2
-    q_start = tuple(q0.tolist())
-    end = InsState(r0 + v0 * ((n - 1) * dt) + dr_end, v0 + dv,
-                   _turned(q_start, terms.dq_end[i], -(terms.h_end[i] @ gyro_offset)))
-    q_mid = _turned(q_start, terms.dq_mid[i], -(terms.h_mid[i] @ gyro_offset))
-    return BlockEnd(end, r0 + v0 * (m * dt) + dr_mid, q_mid)
+    span_end, span_mid = (n - 1) * dt, m * dt
+    theta_end = [-(h[0] * o0 + h[1] * o1 + h[2] * o2) for h in rows.h_end]
+    theta_mid = [-(h[0] * o0 + h[1] * o1 + h[2] * o2) for h in rows.h_mid]
+    end = InsState(np.array([r0[c] + v0[c] * span_end + dr_end[c] for c in range(3)]),
+                   np.array([v0[c] + dv[c] for c in range(3)]), _turned(q0, rows.dq_end, theta_end))
+    return BlockEnd(end, np.array([r0[c] + v0[c] * span_mid + dr_mid[c] for c in range(3)]),
+                    _turned(q0, rows.dq_mid, theta_mid))
 
 
 class SpanCache:
