@@ -198,12 +198,12 @@ class ErrorStateEkf:
         self.P = self.phi @ self.P @ self.phi.T + Qd
         self.P_prior = self.P
         self.r, self.v, self.q = block.end.r_eci, block.end.v_eci, block.end.q_ib.copy()
-        self.bg = self.bg * np.exp(-span / noise.gyro_bias_tau_s)
-        self.ba = self.ba * np.exp(-span / noise.accel_bias_tau_s)
+        self.bg = self.bg * math.exp(-span / noise.gyro_bias_tau_s)
+        self.ba = self.ba * math.exp(-span / noise.accel_bias_tau_s)
         if self.empirical:
-            self.ea = self.ea * np.exp(-span / noise.empirical_tau_s)
+            self.ea = self.ea * math.exp(-span / noise.empirical_tau_s)
         if noise.clock_beta > 0:
-            decay = np.exp(-noise.clock_beta * span)
+            decay = math.exp(-noise.clock_beta * span)
             self.cb += self.cd * (1.0 - decay) / noise.clock_beta
             self.cd *= decay
         else:

@@ -371,9 +371,11 @@ def _gnss_scalar_updates(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, op
     m = len(rows.prn)
     y = np.concatenate([rows.y_rho, rows.y_rate])
     usable = np.isfinite(y)
-    usable[:m] &= options.use_pseudorange
-    usable[m:] &= options.use_pseudorange_rate
-    variance = np.repeat([gnss.var_rho, gnss.var_rate], m)
+    if not options.use_pseudorange:
+        usable[:m] = False
+    if not options.use_pseudorange_rate:
+        usable[m:] = False
+    variance = _row_variances(gnss.var_rho, gnss.var_rate, m)
     H = rows.H
     if usable.all():
         status, nis, innovation = ekf.update_rows(y, H, variance, gate)
@@ -388,6 +390,14 @@ def _gnss_scalar_updates(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, op
     return MeasurementBlock(float(rows.t), _gnss_kinds(m), np.concatenate((prn, prn)), status,
                             np.asarray(nis, float), np.asarray(innovation, float),
                             (status == int(MeasStatus.USED)).astype(float))
+
+
+@functools.lru_cache(maxsize=64)
+def _row_variances(var_rho: float, var_rate: float, m: int) -> np.ndarray:
+    """The variances of an epoch's m pseudorange then m rate rows (read only)."""
+    variance = np.repeat([var_rho, var_rate], m)
+    variance.flags.writeable = False
+    return variance
 
 
 @functools.lru_cache(maxsize=64)

@@ -307,13 +307,14 @@ def discretize(F: np.ndarray, Qc: np.ndarray, dt: float, qc_diagonal: np.ndarray
     F2 = Fdt @ Fdt
     phi = _identity(len(F)) + Fdt + F2 / 2.0 + (F2 @ Fdt) / 6.0
     FQ = F * qc_diagonal if qc_diagonal is not None else F @ Qc
-    FQFt = FQ @ F.T
-    FFQ = F @ FQ
-    Qd = Qc * dt + (FQ + FQ.T) * (dt * dt / 2.0) + (FFQ + 2.0 * FQFt + FFQ.T) * (dt**3 / 6.0)
+    # Qd = Qc dt + X + X^T with X = F Qc dt^2/2 + (F^2 Qc + F Qc F^T) dt^3/6 (F Qc F^T is symmetric, so its
+    # 2 dt^3/6 splits between X and X^T): symmetric by construction
+    half = FQ * (dt * dt / 2.0) + (F @ FQ + FQ @ F.T) * (dt**3 / 6.0)
+    Qd = Qc * dt + half + half.T
     c = slice(CB_IDX, CD_IDX + 1)
     phi[c, c], Qd[c, c] = _clock_block(float(Qc[CB_IDX, CB_IDX]), float(Qc[CD_IDX, CD_IDX]),
                                        float(-F[CD_IDX, CD_IDX]), float(dt))
-    return phi, 0.5 * (Qd + Qd.T)
+    return phi, Qd
 
 
 # -- measurement Jacobians ----------------------------------------------------------------------------
