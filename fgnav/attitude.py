@@ -84,6 +84,23 @@ def quat_from_rotvec_one(phi: np.ndarray) -> np.ndarray:
     return np.array((math.cos(half), scale * x, scale * y, scale * z))
 
 
+def quat_times_exp_one(q: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """q (x) Exp(phi), normalised, for one quaternion (4,) and rotation vector (3,): :func:`quat_multiply_one` of
+    :func:`quat_from_rotvec_one` in one pass of scalar arithmetic (equal to rounding)."""
+    aw, ax, ay, az = q.tolist()
+    x, y, z = phi.tolist()
+    angle = math.sqrt(x * x + y * y + z * z)
+    half = 0.5 * angle
+    scale = 0.5 - angle * angle / 48.0 if angle < _SMALL_ANGLE else math.sin(half) / angle
+    bw, bx, by, bz = math.cos(half), scale * x, scale * y, scale * z
+    w = aw * bw - ax * bx - ay * by - az * bz
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    return np.array((w / norm, x / norm, y / norm, z / norm))
+
+
 def quat_to_rotmat(q: ArrayLike) -> np.ndarray:
     """Rotation matrix (..., 3, 3) of unit quaternion(s): v' = R v = q (x) [0, v] (x) q*."""
     w, x, y, z = np.moveaxis(quat_normalize(q), -1, 0)

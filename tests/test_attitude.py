@@ -163,3 +163,17 @@ def test_slew_reaches_target_and_stops():
     extra = w1 - np.einsum("nji,nj->ni", rel, w0)
     assert np.abs(extra[[0, 1, 3, 4]]).max() < 1e-15
     assert abs(np.linalg.norm(extra[2]) - 2 * angle / 50.0) < 1e-12
+
+
+@pytest.mark.parametrize("angle", [0.0, 3e-9, 5e-5, 2e-4, 0.3, 3.0])
+def test_quat_times_exp_one_is_the_array_product(angle):
+    """q (x) Exp(phi) in scalar arithmetic equals the array functions' product, normalised, below and above the
+    small-angle series threshold, and is a unit quaternion."""
+    rng = np.random.default_rng(7)
+    q = att.quat_normalize(rng.standard_normal(4))
+    axis = rng.standard_normal(3)
+    phi = angle * axis / np.linalg.norm(axis)
+    expected = att.quat_multiply(q, att.quat_from_rotvec(phi))
+    got = att.quat_times_exp_one(q, phi)
+    np.testing.assert_allclose(got, expected / np.linalg.norm(expected), rtol=0, atol=1e-15)
+    assert abs(np.linalg.norm(got) - 1.0) < 1e-15

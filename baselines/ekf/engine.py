@@ -277,14 +277,13 @@ class ErrorStateEkf:
         """Symmetrise P, inject the accumulated error state into the nominal state (r += dr, v += dv,
         q <- q (x) Exp(dtheta), biases, clock, empirical accelerations, K += dK) and reset it to zero."""
         P = self.P
-        self.asymmetry = np.max(np.abs(P - P.T)) / np.max(np.abs(P))
+        self.asymmetry = abs(P - P.T).max() / abs(P).max()
         self.P = 0.5 * (P + P.T)
         dx = self.dx
         if self._corrected:
             self.r = self.r + dx[R_IDX]
             self.v = self.v + dx[V_IDX]
-            q = att.quat_multiply_one(self.q, att.quat_from_rotvec_one(dx[TH_IDX]))
-            self.q = q / math.sqrt(q @ q)
+            self.q = att.quat_times_exp_one(self.q, dx[TH_IDX])
             self.bg = self.bg + dx[BG_IDX]
             self.ba = self.ba + dx[BA_IDX]
             self.cb += dx[CB_IDX]

@@ -147,7 +147,7 @@ def gnss_rows(ekf: ErrorStateEkf | NominalState, gnss: GnssMeasurements, gi: int
 def _attitude_at(ekf: ErrorStateEkf | NominalState, t_meas: float) -> np.ndarray:
     """Nominal q_ib carried from the epoch to t_meas with the current body rate: q Exp(w off)."""
     off = float(t_meas - ekf.t)
-    return att.quat_multiply(ekf.q, att.quat_from_rotvec(ekf.w_now * off)) if off != 0.0 else ekf.q
+    return att.quat_times_exp_one(ekf.q, ekf.w_now * off) if off != 0.0 else ekf.q
 
 
 _EYE3 = np.eye(3)
