@@ -366,3 +366,18 @@ def test_covariance_health_from_the_worker_is_that_of_the_output_covariances(nom
         np.testing.assert_array_equal(est.monitor["cov_min_eig"], min_eig)
         np.testing.assert_array_equal(est.monitor["cov_condition"], cond)
         assert len(min_eig) == len(est.t) > 300
+
+
+def test_small_inverse_is_the_array_inverse():
+    """The 3 x 3 adjugate inverse of the star update equals numpy's inverse (SPD innovation covariances of star
+    tracker size and a general matrix), and a singular matrix raises as numpy's does."""
+    from fgnav.baselines.ekf.engine import _inverse_3x3
+
+    rng = np.random.default_rng(5)
+    for scale in (1e-10, 1.0, 1e6):
+        a = rng.standard_normal((3, 3))
+        for S in (scale * (a @ a.T + 0.1 * np.eye(3)), scale * a):
+            expected = np.linalg.inv(S)
+            np.testing.assert_allclose(_inverse_3x3(S), expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+    with pytest.raises(np.linalg.LinAlgError):
+        _inverse_3x3(np.ones((3, 3)))

@@ -307,6 +307,20 @@ def _identity_minus(eye: np.ndarray, KH: np.ndarray, cols: slice) -> np.ndarray:
     return A
 
 
+def _inverse_3x3(S: np.ndarray) -> np.ndarray:
+    """S^-1 of a 3 x 3 matrix by its adjugate in scalar arithmetic (a star update's innovation covariance: the
+    array inverse of so small a matrix costs four times as much); singular S raises as ``np.linalg.inv``."""
+    (a, b, c), (d, e, f), (g, h, i) = S.tolist()
+    co_a, co_b, co_c = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * co_a + b * co_b + c * co_c
+    if det == 0.0 or not math.isfinite(det):
+        return np.linalg.inv(S)
+    r = 1.0 / det
+    return np.array(((co_a * r, (c * h - b * i) * r, (b * f - c * e) * r),
+                     (co_b * r, (a * i - c * g) * r, (c * d - a * f) * r),
+                     (co_c * r, (b * g - a * h) * r, (a * e - b * d) * r)))
+
+
 def gated_joseph_update(P: np.ndarray, dx: np.ndarray, y, H: np.ndarray, R, gate: float, cols: slice,
                         eye: np.ndarray) -> tuple[UpdateResult, np.ndarray]:
     """One measurement update, Joseph form, with a chi-square gate on the NIS (every measurement type of
@@ -333,7 +347,7 @@ def gated_joseph_update(P: np.ndarray, dx: np.ndarray, y, H: np.ndarray, R, gate
     isotropic = np.ndim(R) == 0
     pht = P[:, cols] @ H.T
     S = H @ pht[cols] + (R * np.eye(len(y)) if isotropic else R)
-    S_inv = np.linalg.inv(S)
+    S_inv = _inverse_3x3(S) if S.shape == (3, 3) else np.linalg.inv(S)
     nu = y - H @ dx[cols]
     nis = float(nu @ S_inv @ nu)
     if not nis <= gate:
