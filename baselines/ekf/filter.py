@@ -15,6 +15,7 @@ vector mode a single misidentified star is gated on its own instead of biasing t
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -414,7 +415,7 @@ def _apply(ekf: ErrorStateEkf, meas: Measurement, use: bool, gates: dict[int, fl
     if not use or not np.all(np.isfinite(meas.y)):
         return MeasurementRecord(meas.meta, MeasStatus.UNUSED, np.nan, np.nan, 0.0)
     status, nis, nu = ekf.update(meas.y, meas.H, meas.R, gates[np.size(meas.y)], meas.cols)
-    residual = nu if np.ndim(nu) == 0 else float(np.linalg.norm(nu))
+    residual = nu if np.ndim(nu) == 0 else math.sqrt(float(nu @ nu))
     return MeasurementRecord(meas.meta, status, nis, residual, 1.0 if status == MeasStatus.USED else 0.0)
 
 

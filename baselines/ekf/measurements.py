@@ -134,7 +134,8 @@ def gnss_rows(ekf: ErrorStateEkf | NominalState, gnss: GnssMeasurements, gi: int
     r_ant, v_ant = model.antenna_state(r_m, v_m, rot, w_now, gnss.lever)
     sats = gnss.transmit_states(gi, r_ant, v_ant, g_now, block_s)
     rho, rho_rate, los = predict_pseudorange(r_ant, v_ant, ekf.cb + ekf.cd * off, ekf.cd, sats)
-    rng = np.linalg.norm(sats.sat_pos_eci - r_ant, axis=1)
+    d = sats.sat_pos_eci - r_ant
+    rng = np.sqrt(np.einsum("ij,ij->i", d, d))
     H = model.pseudorange_jacobian_rows(los, rng, sats.sat_vel_eci, v_ant, rot, w_now, gnss.lever, ekf.n_state)
     m = b - a
     H_rho, H_rate = H[:m], H[m:]
