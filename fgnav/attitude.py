@@ -84,11 +84,11 @@ def quat_from_rotvec_one(phi: np.ndarray) -> np.ndarray:
     return np.array((math.cos(half), scale * x, scale * y, scale * z))
 
 
-def quat_times_exp_one(q: np.ndarray, phi: np.ndarray) -> np.ndarray:
-    """q (x) Exp(phi), normalised, for one quaternion (4,) and rotation vector (3,): :func:`quat_multiply_one` of
-    :func:`quat_from_rotvec_one` in one pass of scalar arithmetic (equal to rounding)."""
-    aw, ax, ay, az = q.tolist()
-    x, y, z = phi.tolist()
+def quat_times_exp_one(q, phi) -> np.ndarray:
+    """q (x) Exp(phi), normalised, for one quaternion (4,) and rotation vector (3,) (arrays or sequences of floats):
+    :func:`quat_multiply_one` of :func:`quat_from_rotvec_one` in one pass of scalar arithmetic (equal to rounding)."""
+    aw, ax, ay, az = q.tolist() if isinstance(q, np.ndarray) else q
+    x, y, z = phi.tolist() if isinstance(phi, np.ndarray) else phi
     angle = math.sqrt(x * x + y * y + z * z)
     half = 0.5 * angle
     scale = 0.5 - angle * angle / 48.0 if angle < _SMALL_ANGLE else math.sin(half) / angle

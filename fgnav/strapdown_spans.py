@@ -190,27 +190,11 @@ def _gravity_node_lists(n: int, dt: float) -> tuple[tuple[float, ...], tuple[tup
 
 
 def _turned(q0: list[float], dq: list[float], theta: list[float]) -> np.ndarray:
-    """q0 (x) dq (x) Exp(theta), normalised (theta below 1e-4 rad: the series of :func:`_increments`)."""
+    """q0 (x) dq (x) Exp(theta), normalised."""
     aw, ax, ay, az = q0
     bw, bx, by, bz = dq
-    x, y, z = theta
-    angle2 = x * x + y * y + z * z
-    if angle2 < 1e-8:
-        cw, scale = 1.0 - angle2 * (0.125 - angle2 / 384.0), 0.5 - angle2 / 48.0
-    else:
-        angle = math.sqrt(angle2)
-        cw, scale = math.cos(0.5 * angle), math.sin(0.5 * angle) / angle
-    cx, cy, cz = scale * x, scale * y, scale * z
-    pw = aw * bw - ax * bx - ay * by - az * bz
-    px = aw * bx + ax * bw + ay * bz - az * by
-    py = aw * by - ax * bz + ay * bw + az * bx
-    pz = aw * bz + ax * by - ay * bx + az * bw
-    w = pw * cw - px * cx - py * cy - pz * cz
-    x = pw * cx + px * cw + py * cz - pz * cy
-    y = pw * cy - px * cz + py * cw + pz * cx
-    z = pw * cz + px * cy - py * cx + pz * cw
-    norm = math.sqrt(w * w + x * x + y * y + z * z)
-    return np.array((w / norm, x / norm, y / norm, z / norm))
+    return att.quat_times_exp_one((aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                                   aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw), theta)
 
 
 def _rotation_rows(q: list[float]) -> tuple[tuple[float, float, float], ...]:
