@@ -30,7 +30,13 @@ from fgnav.baselines.ekf.model import (
     TH_IDX,
     V_IDX,
 )
-from fgnav.baselines.ekf.observers import LiveView, OutputHealth, covariance_health, on_output_grid
+from fgnav.baselines.ekf.observers import (
+    LiveView,
+    OutputHealth,
+    covariance_health,
+    gathered_health,
+    on_output_grid,
+)
 from fgnav.baselines.ekf.rts import rts_smooth
 from fgnav.baselines.ekf.stream import needs_streaming, stream_filter
 from fgnav.estimate import Estimate
@@ -118,10 +124,7 @@ class _SmoothedHealth:
         self._final_from = first
 
     def result(self) -> tuple[np.ndarray, np.ndarray]:
-        parts = [future.result() for future in reversed(self._futures)]
-        if not parts:
-            return np.zeros(0), np.zeros(0)
-        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+        return gathered_health(reversed(self._futures))
 
 
 def _smoothed_states(states: dict, s_out: np.ndarray) -> dict:

@@ -376,7 +376,7 @@ def _gnss_scalar_updates(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, op
         usable[:m] = False
     if not options.use_pseudorange_rate:
         usable[m:] = False
-    variance = _row_variances(gnss.var_rho, gnss.var_rate, m)
+    variance = _per_row((gnss.var_rho, gnss.var_rate), float, m)
     H = rows.H
     if usable.all():
         status, nis, innovation = ekf.update_rows(y, H, variance, gate)
@@ -388,25 +388,17 @@ def _gnss_scalar_updates(ekf: ErrorStateEkf, gnss: GnssMeasurements, gi: int, op
         status[usable], nis[usable], innovation[usable] = result
     status = np.asarray(status)
     prn = np.asarray(rows.prn, np.int32)
-    return MeasurementBlock(float(rows.t), _gnss_kinds(m), np.concatenate((prn, prn)), status,
+    return MeasurementBlock(float(rows.t), _per_row(_GNSS_KINDS, np.int8, m), np.concatenate((prn, prn)), status,
                             np.asarray(nis, float), np.asarray(innovation, float),
                             (status == int(MeasStatus.USED)).astype(float))
 
 
 @functools.lru_cache(maxsize=64)
-def _row_variances(var_rho: float, var_rate: float, m: int) -> np.ndarray:
-    """The variances of an epoch's m pseudorange then m rate rows (read only)."""
-    variance = np.repeat([var_rho, var_rate], m)
-    variance.flags.writeable = False
-    return variance
-
-
-@functools.lru_cache(maxsize=64)
-def _gnss_kinds(m: int) -> np.ndarray:
-    """The kinds of an epoch's m pseudorange then m rate rows (read only)."""
-    kinds = np.repeat(np.array(_GNSS_KINDS, np.int8), m)
-    kinds.flags.writeable = False
-    return kinds
+def _per_row(values: tuple, dtype, m: int) -> np.ndarray:
+    """``values`` (one per row kind) repeated for an epoch's m pseudorange then m rate rows (read only)."""
+    out = np.repeat(np.array(values, dtype), m)
+    out.flags.writeable = False
+    return out
 
 
 def _apply(ekf: ErrorStateEkf, meas: Measurement, use: bool, gates: dict[int, float]) -> MeasurementRecord:

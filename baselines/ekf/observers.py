@@ -291,10 +291,15 @@ class OutputHealth(FilterObserver):
     def result(self) -> tuple[np.ndarray, np.ndarray]:
         """(smallest eigenvalue, correlation condition number) of every output epoch so far, in order."""
         self._submit()
-        parts = [future.result() for future in self._futures]
-        if not parts:
-            return np.zeros(0), np.zeros(0)
-        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+        return gathered_health(self._futures)
+
+
+def gathered_health(futures) -> tuple[np.ndarray, np.ndarray]:
+    """The :func:`covariance_health` results of ``futures`` (in their order) joined into one pair of arrays."""
+    parts = [future.result() for future in futures]
+    if not parts:
+        return np.zeros(0), np.zeros(0)
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
 def covariance_health(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
