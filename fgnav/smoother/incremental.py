@@ -49,10 +49,11 @@ from fgnav.estimate import Estimate
 from fgnav.smoother.batch import keyframe_marginals, load_problem
 from fgnav.smoother.chain_marginals import ChainBroken, SquareRootChain
 from fgnav.smoother.deep_stack import call_with_deep_stack
-from fgnav.smoother.factors import C_LIGHT, G, V, X
+from fgnav.smoother.factors import C_LIGHT, B, C, D, G, V, X
 from fgnav.smoother.graph import Problem
 from fgnav.smoother.monitor import measurement_monitor
 from fgnav.smoother.options import FixedLagOptions, Isam2Options, SmootherOptions
+from fgnav.smoother.ordered_window import OrderedFixedLag
 from fgnav.smoother.output import CovarianceBlocks, covariance_blocks, covariance_health, make_estimate, star_attrs
 from fgnav.smoother.preintegration import block_view, gravity_inputs, hermite_midpoints, preintegrate, propagate
 from fgnav.smoother.state import (
@@ -264,7 +265,8 @@ class Isam2Backend:
         """The object answering ``calculateEstimate*`` for single keys."""
         return self.isam
 
-    def update(self, graph, values, stamps: dict, remove: list[int]) -> list[int]:
+    def update(self, graph, values, stamps: dict, remove: list[int], groups: dict | None = None) -> list[int]:
+        """Add the factors and variables (``stamps`` and the elimination ``groups`` are not used here)."""
         return list(self.isam.update(graph, values, remove).getNewFactorsIndices())
 
     def factors(self) -> gtsam.NonlinearFactorGraph:
@@ -306,7 +308,8 @@ class FixedLagBackend(Isam2Backend):
     def solver(self):
         return self.smoother
 
-    def update(self, graph, values, stamps: dict, remove: list[int]) -> list[int]:
+    def update(self, graph, values, stamps: dict, remove: list[int], groups: dict | None = None) -> list[int]:
+        """Add the factors and timestamped variables (GTSAM's smoother orders them itself: ``groups`` unused)."""
         self.smoother.update(graph, values, stamps, remove)
         return list(self.smoother.getISAM2Result().getNewFactorsIndices())
 
@@ -346,7 +349,7 @@ class WindowedIsam2Backend:
     def __init__(self, window_s: float, params: gtsam.ISAM2Params) -> None:
         self.params = params
         self.window_s = float(window_s)
-        self.window = FixedLagBackend(window_s, params)
+        self.window = OrderedFixedLag(window_s, params)
         self.all_factors = gtsam.NonlinearFactorGraph()
         self.left = gtsam.Values()  # estimates of the variables that left the window, as they left
         self.keys_by_stamp: dict[float, list[int]] = {}  # the window's variables by fixed-lag timestamp
@@ -361,10 +364,11 @@ class WindowedIsam2Backend:
     def solver(self):
         return self.window.solver
 
-    def update(self, graph, values, stamps: dict, remove: list[int]) -> list[int]:
-        """Add ``graph`` and ``values`` (variables timestamped by ``stamps``); returns the factors' run-wide
-        indices. Before the window's update, the variables it will marginalise (GTSAM's rule: timestamp older
-        than the newest less ``window_s``) are read from an exact back-substitution of the window."""
+    def update(self, graph, values, stamps: dict, remove: list[int], groups: dict | None = None) -> list[int]:
+        """Add ``graph`` and ``values`` (variables timestamped by ``stamps``, re-eliminated in ``groups``, see
+        :class:`OrderedFixedLag`); returns the factors' run-wide indices. Before the window's update, the
+        variables it will marginalise (GTSAM's rule: timestamp older than the newest less ``window_s``) are read
+        from an exact back-substitution of the window."""
         if remove:
             raise ValueError("a windowed iSAM2 removes no factors while running")
         first = self.all_factors.size()
@@ -377,7 +381,7 @@ class WindowedIsam2Backend:
         if leaving:
             keys = [key for s in leaving for key in self.keys_by_stamp.pop(s)]
             self.left.insert(self.window_estimate().extract(keys))
-        self.window.update(graph, values, stamps, [])
+        self.window.update(graph, values, stamps, [], groups)
         self._window_values = None
         return list(range(first, self.all_factors.size()))
 
@@ -442,13 +446,16 @@ class IncrementalSmoother:
                                   "'cauchy'")
         relinearize = opt.robust is not None or opt.star_robust is not None
         params = isam2_params(relinearize=relinearize)
+        # nothing relinearises and nothing is rebuilt while running: the factors form a chain that grows at its
+        # end, whose windows re-eliminate in the keyframes' order (fgnav.smoother.ordered_window)
+        self.ordered = not relinearize and np.isinf(self.running_rebuild_m)
         self.chain: SquareRootChain | None = None
         if lag_s is None:
             self.lag_keys = None
             # the updates on a bounded window when marginalising is exact: nothing relinearises and nothing is
             # rebuilt while running (WindowedIsam2Backend); variables leave it a timestamp block (LAG_BLOCK
             # keyframes) at a time, and the window holds at least one block beside the newest
-            if online_window_s > 0 and not relinearize and np.isinf(self.running_rebuild_m):
+            if online_window_s > 0 and self.ordered:
                 window_s = max(float(online_window_s), LAG_BLOCK * opt.keyframe_interval_s)
                 self.backend = WindowedIsam2Backend(window_s, params)
             else:
@@ -456,10 +463,11 @@ class IncrementalSmoother:
         else:
             # keyframes are read out in blocks of LAG_BLOCK, each block when its newest keyframe has lag_s of
             # later data, and marginalised together right after (all variables of a block carry the timestamp
-            # of the block's first keyframe, and the window is as long as the read-out needs). Marginalising
-            # re-eliminates the whole window; doing it once per block instead of at every keyframe divides
-            # that cost by LAG_BLOCK. Without relinearisation the marginal factors are exact, so the
-            # estimates do not depend on when a keyframe leaves the window.
+            # of the block's first keyframe, and the window is as long as the read-out needs). GTSAM's smoother
+            # re-eliminates the whole window to marginalise (relinearising or rebuilding runs); doing it once
+            # per block instead of at every keyframe divides that cost by LAG_BLOCK. The ordered window
+            # marginalises its leaves as they are. Without relinearisation the marginal factors are exact, so
+            # the estimates do not depend on when a keyframe leaves the window.
             self.lag_keys = int(round(lag_s / opt.keyframe_interval_s))
             internal_lag = opt.keyframe_interval_s * (LAG_BLOCK * ((LAG_BLOCK - 1 + self.lag_keys) // LAG_BLOCK) + 0.5)
             if not marginalise:
@@ -467,13 +475,15 @@ class IncrementalSmoother:
             if keep_factors:
                 # every factor and the estimates of the variables leaving the window kept for iSAM2's final pass
                 # (the fixed-lag smoother and iSAM2 in one pass, fgnav.smoother.incremental_pair)
-                if relinearize or not np.isinf(self.running_rebuild_m):
+                if not self.ordered:
                     raise ValueError("the fixed-lag window keeps its factors for a final pass only when nothing "
                                      "relinearises or is rebuilt while running")
                 self.backend = WindowedIsam2Backend(internal_lag, params)
+            elif self.ordered:
+                self.backend = OrderedFixedLag(internal_lag, params)
             else:
                 self.backend = FixedLagBackend(internal_lag, params)
-            if marginalise and not relinearize and np.isinf(self.running_rebuild_m):
+            if marginalise and self.ordered:
                 # one linear problem whose steps form a chain: the read-out blocks' marginals from a square-root
                 # filter along it (fgnav.smoother.chain_marginals), the conditionals of the lag and a block kept
                 self.chain = SquareRootChain((self.lag_keys + LAG_BLOCK) // CHAIN_STEP_KEYFRAMES + 2,
@@ -482,6 +492,11 @@ class IncrementalSmoother:
         self._chain_values: list[gtsam.Values] = []  # the variables of the last two keyframes in it, as they entered
         self.guess = problem.initial_state()  # keyframe 0 and the single-epoch GNSS clocks are used from it
         self.online = self.guess.copy()
+        # the key of letter L at keyframe j is L(0) + j: the letters retiring one keyframe on and two keyframes on
+        # (pose first: a gravity variable exists for the intervals before the newest keyframe only)
+        self._retire_letters = (
+            [V(0), B(0)] + ([C(0), D(0)] if self.online.has_clock else []),
+            [X(0)] + ([G(0)] if opt.gravity_variables else []))
         self.bias_rows = np.zeros((n_key, 6))
         self.online_cov_pose = np.full((n_key, 6, 6), np.nan)
         self.online_cov = CovarianceBlocks.unknown(n_key)
@@ -654,6 +669,22 @@ class IncrementalSmoother:
         self.gnss_by_key[k] = rows[~rejected]
         return sats.subset(~rejected)
 
+    def _elimination_groups(self, k: int) -> dict[int, int]:
+        """The elimination groups of the update adding keyframe k (:class:`OrderedFixedLag`): every variable of
+        keyframes k-3..k by the last keyframe whose factors reach it, counted from the oldest. The IMU and
+        process factors of j -> j+1 are the last to reach keyframe j's velocity, bias and clock; the gravity tie
+        of keyframe j+2 is the last to reach its pose and the gravity variable of interval j."""
+        lo = max(k - 3, 0)
+        firsts, seconds = self._retire_letters
+        groups = {}
+        for j in range(lo, k + 1):
+            first = j - lo
+            for base in firsts:
+                groups[base + j] = first
+            for base in seconds if j < k else seconds[:1]:
+                groups[base + j] = first + 1
+        return groups
+
     def _stamp(self, k: int) -> float:
         """Fixed-lag timestamp of keyframe k's variables: the time of the first keyframe of its read-out block."""
         pb = self.problem
@@ -683,7 +714,8 @@ class IncrementalSmoother:
         if k > 1 and (due or k % self.refresh_every == 0 or k == self.n_key - 1):
             restarted, rebuilt, remove = self.refresh(k, graph, values)
         if not restarted:
-            new_idx = self.backend.update(graph, values, stamps, remove)
+            groups = self._elimination_groups(k) if self.ordered else None
+            new_idx = self.backend.update(graph, values, stamps, remove, groups)
             if k > 0:
                 self.imu_index[k - 1] = new_idx[0]
             for j, i in enumerate(rebuilt):
