@@ -11,7 +11,7 @@ one keyframe on; the three-keyframe gravity tie reaches the pose and the gravity
 With every re-eliminated variable in that order, the Bayes tree stays a path in time order:
 
 - an update re-eliminates only the top cliques, those holding the variables the new keyframe's factors reach
-  (about 16 variables; free ordering re-eliminates about 23 and leaves the top out of time order);
+  (16 variables with the new ones on the paper run, against 19 under free ordering);
 - the oldest variables are always leaves, so they leave the window through ``ISAM2.marginalizeLeaves`` at once
   (the same Schur complement GTSAM's smoother forms, without re-ordering the window).
 
