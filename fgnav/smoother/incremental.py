@@ -352,8 +352,6 @@ class WindowedIsam2Backend:
         self.window = OrderedFixedLag(window_s, params)
         self.all_factors = gtsam.NonlinearFactorGraph()
         self.left = gtsam.Values()  # estimates of the variables that left the window, as they left
-        self.keys_by_stamp: dict[float, list[int]] = {}  # the window's variables by fixed-lag timestamp
-        self.newest_stamp = -np.inf
         self._window_values: gtsam.Values | None = None  # the window's estimate since the last update
 
     @property
@@ -373,14 +371,9 @@ class WindowedIsam2Backend:
             raise ValueError("a windowed iSAM2 removes no factors while running")
         first = self.all_factors.size()
         self.all_factors.push_back(graph)
-        for key, stamp in stamps.items():
-            self.keys_by_stamp.setdefault(stamp, []).append(key)
-        self.newest_stamp = max(self.newest_stamp, max(stamps.values(), default=-np.inf))
-        cut = self.newest_stamp - self.window_s
-        leaving = [s for s in self.keys_by_stamp if s < cut]
+        leaving = self.window.due_to_leave(stamps)
         if leaving:
-            keys = [key for s in leaving for key in self.keys_by_stamp.pop(s)]
-            self.left.insert(self.window_estimate().extract(keys))
+            self.left.insert(self.window_estimate().extract(leaving))
         self.window.update(graph, values, stamps, [], groups)
         self._window_values = None
         return list(range(first, self.all_factors.size()))

@@ -83,8 +83,7 @@ class OrderedFixedLag:
         for key, stamp in stamps.items():
             self.keys_by_stamp.setdefault(stamp, []).append(key)
         self.newest_stamp = max(self.newest_stamp, max(stamps.values(), default=-np.inf))
-        cut = self.newest_stamp - self.lag_s
-        leaving = sorted(stamp for stamp in self.keys_by_stamp if stamp < cut)
+        leaving = self._stamps_before(self.newest_stamp - self.lag_s)
         if leaving:
             keys = gtsam.KeyList()
             for stamp in leaving:
@@ -92,6 +91,15 @@ class OrderedFixedLag:
                     keys.push_back(key)
             self.isam.marginalizeLeaves(keys)
         return list(result.getNewFactorsIndices())
+
+    def due_to_leave(self, stamps: dict) -> list[int]:
+        """The variables held now that an update adding ``stamps`` will marginalise (GTSAM's rule: timestamp older
+        than the newest less the lag), read before it: iSAM2's bounded window keeps their estimates."""
+        cut = max(self.newest_stamp, max(stamps.values(), default=-np.inf)) - self.lag_s
+        return [key for stamp in self._stamps_before(cut) for key in self.keys_by_stamp[stamp]]
+
+    def _stamps_before(self, cut: float) -> list[float]:
+        return sorted(stamp for stamp in self.keys_by_stamp if stamp < cut)
 
     def extra_iteration(self) -> None:
         self.isam.update()
